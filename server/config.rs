@@ -1,0 +1,700 @@
+//! Configuration: TOML -> typed structs, validated once at load.
+//!
+//! Every field states its unit in its name and its default in its doc comment; the defaults are
+//! the Keuning rig of `PHYSICS.md`. A file may leave out any key (the default applies), but a key
+//! the program does not know is an error that names it, so a typo never silently falls back to a
+//! default. `config/sim.toml` spells out every key with its default.
+//!
+//! Pure: no I/O beyond reading the file in [`Config::load`].
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Why a configuration was refused. Messages name the offending key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config file {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config key `{key}`: {message}")]
+    Invalid { key: String, message: String },
+}
+
+impl ConfigError {
+    fn invalid(key: &str, message: impl Into<String>) -> Self {
+        ConfigError::Invalid {
+            key: key.to_string(),
+            message: message.into(),
+        }
+    }
+}
+
+/// The whole configuration of one rig (real or simulated).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub rig: RigConfig,
+    pub coils: CoilConfig,
+    pub field: FieldConfig,
+    pub particle: ParticleConfig,
+    pub water: WaterConfig,
+    pub camera: CameraConfig,
+    #[serde(rename = "loop")]
+    pub control_loop: LoopConfig,
+    pub sim: SimConfig,
+    /// Directory the config file was read from; relative paths inside it resolve against this.
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+}
+
+/// Reservoir geometry (rig frame: origin at the reservoir centre, x right, y up).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigConfig {
+    /// Side of the square reservoir [um]. Default 10000.
+    pub reservoir_width_um: f64,
+    /// Depth of the reservoir [um]. Default 5000 (documentation only: beads float at z = 0).
+    pub reservoir_depth_um: f64,
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        RigConfig {
+            reservoir_width_um: 10_000.0,
+            reservoir_depth_um: 5_000.0,
+        }
+    }
+}
+
+/// The four equal air-core coils on the +x, -x, +y and -y axes, each pointing at the centre.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct CoilConfig {
+    /// Winding inner diameter [mm]. Default 10.
+    pub inner_diameter_mm: f64,
+    /// Winding outer diameter [mm]. Default 39.
+    pub outer_diameter_mm: f64,
+    /// Winding length along the axis [mm]. Default 30.
+    pub length_mm: f64,
+    /// Number of turns. Default 1680.
+    pub turns: f64,
+    /// Distance from the reservoir centre to the coil's near face [mm]. Default 20 (PHYSICS.md).
+    pub near_face_distance_mm: f64,
+    /// Self inductance [H]. Default 0.025.
+    pub inductance_h: f64,
+    /// Series resistance [ohm]. Default 12.
+    pub resistance_ohm: f64,
+    /// Largest current the amplifier delivers, per coil [A]. Default 0.8. Commands beyond it
+    /// are refused, never clipped.
+    pub max_current_a: f64,
+}
+
+impl Default for CoilConfig {
+    fn default() -> Self {
+        CoilConfig {
+            inner_diameter_mm: 10.0,
+            outer_diameter_mm: 39.0,
+            length_mm: 30.0,
+            turns: 1680.0,
+            near_face_distance_mm: 20.0,
+            inductance_h: 0.025,
+            resistance_ohm: 12.0,
+            max_current_a: 0.8,
+        }
+    }
+}
+
+impl CoilConfig {
+    /// The L/R time constant [s].
+    pub fn time_constant_s(&self) -> f64 {
+        self.inductance_h / self.resistance_ohm
+    }
+}
+
+/// Which field model turns currents into a field.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum FieldModelKind {
+    /// Computed from the coil geometry (thick solenoid), precomputed on a grid.
+    Solenoid,
+    /// The thesis's fitted 5th-order polynomial surface, loaded from `poly55_file`.
+    Poly55,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct FieldConfig {
+    /// `"solenoid"` (default) or `"poly55"`.
+    pub model: FieldModelKind,
+    /// Gauss–Legendre filaments across the winding thickness. Default 8 (converged to 1e-9).
+    pub radial_filaments: usize,
+    /// Gauss–Legendre filaments along the winding length. Default 8.
+    pub axial_filaments: usize,
+    /// Node spacing of the precomputed interpolation grid [um]. Default 250.
+    pub grid_spacing_um: f64,
+    /// Poly55 coefficient file written by `microsteer fit-field` (relative to the config file).
+    /// Default empty; required when `model = "poly55"`.
+    pub poly55_file: String,
+}
+
+impl Default for FieldConfig {
+    fn default() -> Self {
+        FieldConfig {
+            model: FieldModelKind::Solenoid,
+            radial_filaments: 8,
+            axial_filaments: 8,
+            grid_spacing_um: 250.0,
+            poly55_file: String::new(),
+        }
+    }
+}
+
+/// The steered bead (superparamagnetic iron-oxide/PLA sphere).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ParticleConfig {
+    /// Diameter [um]. Default 100.
+    pub diameter_um: f64,
+    /// Density [kg/m^3]. Default 1400.
+    pub density_kg_m3: f64,
+    /// Effective magnetic coefficient alpha in m = alpha V B [A^2/N]. Default 3.7e5: twice the
+    /// thesis's VSM value 1.85e5, so that the correct force formula reproduces the measured
+    /// ~190 um/s for one coil at 0.8 A (PHYSICS.md, "Calibration of alpha").
+    pub alpha_a2_per_n: f64,
+    /// Saturation magnetisation M_s [A/m]; the moment is capped at M_s V. Default 9240.
+    pub saturation_magnetization_a_per_m: f64,
+}
+
+impl Default for ParticleConfig {
+    fn default() -> Self {
+        ParticleConfig {
+            diameter_um: 100.0,
+            density_kg_m3: 1400.0,
+            alpha_a2_per_n: 3.7e5,
+            saturation_magnetization_a_per_m: 9240.0,
+        }
+    }
+}
+
+/// The fluid.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct WaterConfig {
+    /// Dynamic viscosity [Pa s]. Default 1.0e-3.
+    pub viscosity_pa_s: f64,
+    /// Density [kg/m^3]. Default 998.2.
+    pub density_kg_m3: f64,
+    /// Multiplier on Stokes drag 6 pi eta r, for wall effects and partial immersion. Default 1.0.
+    pub drag_factor: f64,
+    /// Temperature [K], for Brownian motion. Default 293.15.
+    pub temperature_k: f64,
+    /// Added-mass coefficient (fraction of the displaced water mass that moves with the bead).
+    /// Default 0.5, the value for a sphere.
+    pub added_mass_coefficient: f64,
+}
+
+impl Default for WaterConfig {
+    fn default() -> Self {
+        WaterConfig {
+            viscosity_pa_s: 1.0e-3,
+            density_kg_m3: 998.2,
+            drag_factor: 1.0,
+            temperature_k: 293.15,
+            added_mass_coefficient: 0.5,
+        }
+    }
+}
+
+/// What the camera is (the same for the real and the simulated rig).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Frame width [px]. Default 1024.
+    pub width_px: u32,
+    /// Frame height [px]. Default 768.
+    pub height_px: u32,
+    /// Nominal scale before calibration [um/px]. Default 2.34.
+    pub nominal_um_per_px: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig {
+            width_px: 1024,
+            height_px: 768,
+            nominal_um_per_px: 2.34,
+        }
+    }
+}
+
+/// The control loop.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopConfig {
+    /// Ticks per second; the twin's camera delivers one frame per tick [Hz]. Default 30.
+    pub rate_hz: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        LoopConfig { rate_hz: 30.0 }
+    }
+}
+
+/// The digital twin: everything here describes the simulated world, not the software.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// Master seed; every random source derives its own stream from it. Default 1.
+    pub seed: u64,
+    /// Longest physics sub-step [s]; a tick is split into sub-steps no longer than this so the
+    /// coil-current lag is resolved. Default 5e-4.
+    pub max_substep_s: f64,
+    /// Start position of the first bead (the one meant to be steered) [um]. Default -300.
+    pub start_x_um: f64,
+    /// Default -200.
+    pub start_y_um: f64,
+    /// Further beads placed at random (seeded) in the field of view. Default 4.
+    pub extra_particles: usize,
+    /// Smallest extra-bead diameter [um]. Default 60.
+    pub extra_diameter_min_um: f64,
+    /// Largest extra-bead diameter [um]. Default 110.
+    pub extra_diameter_max_um: f64,
+    /// Induced dipole–dipole forces between beads (they chain when close). Default true.
+    pub dipole_interaction: bool,
+    pub disturbances: DisturbanceConfig,
+    pub camera: SimCameraConfig,
+    pub marker_plate: MarkerPlateConfig,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            seed: 1,
+            max_substep_s: 5e-4,
+            start_x_um: -300.0,
+            start_y_um: -200.0,
+            extra_particles: 4,
+            extra_diameter_min_um: 60.0,
+            extra_diameter_max_um: 110.0,
+            dipole_interaction: true,
+            disturbances: DisturbanceConfig::default(),
+            camera: SimCameraConfig::default(),
+            marker_plate: MarkerPlateConfig::default(),
+        }
+    }
+}
+
+/// Seeded disturbances of the twin.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct DisturbanceConfig {
+    /// Stationary standard deviation of the fluid drift velocity, per axis [um/s]. Default 15.
+    pub drift_sigma_um_s: f64,
+    /// Correlation time of the drift (Ornstein–Uhlenbeck) [s]. Default 3.
+    pub drift_correlation_s: f64,
+    /// Thermal (Brownian) forcing of the beads. Default true.
+    pub brownian: bool,
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        DisturbanceConfig {
+            drift_sigma_um_s: 15.0,
+            drift_correlation_s: 3.0,
+            brownian: true,
+        }
+    }
+}
+
+/// The simulated camera: its true pose relative to the rig (what calibration must find) and
+/// its image formation.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimCameraConfig {
+    /// True scale [um/px]. Default 2.338 (the nominal 2.34 is what calibration starts from).
+    pub um_per_px: f64,
+    /// True rotation of the rig axes in the image, counter-clockwise as displayed [deg].
+    /// Default 0.6.
+    pub rotation_deg: f64,
+    /// Where the rig origin appears, right of the image centre [px]. Default 7.3.
+    pub offset_x_px: f64,
+    /// Where the rig origin appears, below the image centre [px]. Default -4.1.
+    pub offset_y_px: f64,
+    /// Clean background brightness at the image centre [DN of 255]. Default 190.
+    pub background_dn: f64,
+    /// Fractional darkening of a bead's body (0..1). Default 0.55.
+    pub particle_contrast: f64,
+    /// Contrast-to-noise ratio: (background - bead body) / noise sigma at the background level.
+    /// Default 12 (PHYSICS.md).
+    pub contrast_to_noise: f64,
+    /// Share of the noise variance at the background level that is shot noise (the rest is read
+    /// noise); shot noise grows with brightness. Default 0.5.
+    pub shot_noise_fraction: f64,
+    /// Optical blur (Gaussian PSF sigma) [px]. Default 0.9 (NA 0.055 objective, 2.34 um/px).
+    pub blur_sigma_px: f64,
+    /// Draw the bright centre that lensing puts in real beads. Default true.
+    pub lensing: bool,
+    /// Radius (Gaussian sigma) of the bright centre as a fraction of the bead radius. Default 0.25.
+    pub lens_radius_fraction: f64,
+    /// Brightness at the bead centre relative to the background. Default 1.05.
+    pub lens_peak: f64,
+    /// Illumination gradient: fractional brightness change from one image edge to the other
+    /// along `illumination_gradient_deg`. Default 0.1.
+    pub illumination_gradient: f64,
+    /// Direction of the illumination gradient, counter-clockwise from the image x axis [deg].
+    /// Default 30.
+    pub illumination_gradient_deg: f64,
+    /// Vignetting: fractional brightness drop at the image corners. Default 0.12.
+    pub vignetting: f64,
+}
+
+impl Default for SimCameraConfig {
+    fn default() -> Self {
+        SimCameraConfig {
+            um_per_px: 2.338,
+            rotation_deg: 0.6,
+            offset_x_px: 7.3,
+            offset_y_px: -4.1,
+            background_dn: 190.0,
+            particle_contrast: 0.55,
+            contrast_to_noise: 12.0,
+            shot_noise_fraction: 0.5,
+            blur_sigma_px: 0.9,
+            lensing: true,
+            lens_radius_fraction: 0.25,
+            lens_peak: 1.05,
+            illumination_gradient: 0.1,
+            illumination_gradient_deg: 30.0,
+            vignetting: 0.12,
+        }
+    }
+}
+
+/// The marker plate that replaces the reservoir for calibration (thesis appendix "Markers").
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct MarkerPlateConfig {
+    /// Distance between the centre dot and its neighbours [um]. Default 300.
+    pub dot_spacing_um: f64,
+    /// Dot diameter [um]. Default 80.
+    pub dot_diameter_um: f64,
+    /// Fractional darkening of a dot (0..1). Default 0.8.
+    pub dot_contrast: f64,
+}
+
+impl Default for MarkerPlateConfig {
+    fn default() -> Self {
+        MarkerPlateConfig {
+            dot_spacing_um: 300.0,
+            dot_diameter_um: 80.0,
+            dot_contrast: 0.8,
+        }
+    }
+}
+
+impl Config {
+    /// Read, parse and validate a config file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut config = Config::parse(&text).map_err(|e| match e {
+            ConfigError::Parse { message, .. } => ConfigError::Parse {
+                path: path.to_path_buf(),
+                message,
+            },
+            other => other,
+        })?;
+        config.base_dir = path
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."));
+        Ok(config)
+    }
+
+    /// Parse and validate TOML text. Relative paths resolve against the current directory.
+    pub fn parse(text: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: PathBuf::from("<text>"),
+            message: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Resolve a path named in the config relative to the config file's directory.
+    pub fn resolve(&self, path: &str) -> PathBuf {
+        let p = Path::new(path);
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.base_dir.join(p)
+        }
+    }
+
+    /// Half the reservoir side [m].
+    pub fn reservoir_half_width_m(&self) -> f64 {
+        self.rig.reservoir_width_um * 0.5e-6
+    }
+
+    /// Check every value once, so the rest of the program can trust them.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = &self.coils;
+        positive("rig.reservoir_width_um", self.rig.reservoir_width_um)?;
+        positive("rig.reservoir_depth_um", self.rig.reservoir_depth_um)?;
+        positive("coils.inner_diameter_mm", c.inner_diameter_mm)?;
+        positive("coils.outer_diameter_mm", c.outer_diameter_mm)?;
+        if c.outer_diameter_mm <= c.inner_diameter_mm {
+            return Err(ConfigError::invalid(
+                "coils.outer_diameter_mm",
+                format!(
+                    "must exceed coils.inner_diameter_mm ({}), got {}",
+                    c.inner_diameter_mm, c.outer_diameter_mm
+                ),
+            ));
+        }
+        positive("coils.length_mm", c.length_mm)?;
+        positive("coils.turns", c.turns)?;
+        positive("coils.near_face_distance_mm", c.near_face_distance_mm)?;
+        let half_width_mm = self.rig.reservoir_width_um * 0.5e-3;
+        if c.near_face_distance_mm <= half_width_mm {
+            return Err(ConfigError::invalid(
+                "coils.near_face_distance_mm",
+                format!(
+                    "the coil face must lie outside the reservoir (half width {half_width_mm} mm), got {}",
+                    c.near_face_distance_mm
+                ),
+            ));
+        }
+        // Neighbouring coils (at 90 degrees) must not intersect: the near corner of one winding
+        // must clear the other's outer radius.
+        if c.near_face_distance_mm < c.outer_diameter_mm * 0.5 {
+            return Err(ConfigError::invalid(
+                "coils.near_face_distance_mm",
+                format!(
+                    "neighbouring coils would intersect: must be at least the outer radius {} mm, got {}",
+                    c.outer_diameter_mm * 0.5,
+                    c.near_face_distance_mm
+                ),
+            ));
+        }
+        positive("coils.inductance_h", c.inductance_h)?;
+        positive("coils.resistance_ohm", c.resistance_ohm)?;
+        positive("coils.max_current_a", c.max_current_a)?;
+
+        let f = &self.field;
+        count_in("field.radial_filaments", f.radial_filaments, 1, 64)?;
+        count_in("field.axial_filaments", f.axial_filaments, 1, 64)?;
+        positive("field.grid_spacing_um", f.grid_spacing_um)?;
+        if f.grid_spacing_um > self.rig.reservoir_width_um / 4.0 {
+            return Err(ConfigError::invalid(
+                "field.grid_spacing_um",
+                format!(
+                    "must be at most a quarter of the reservoir width ({} um), got {}",
+                    self.rig.reservoir_width_um / 4.0,
+                    f.grid_spacing_um
+                ),
+            ));
+        }
+        if f.model == FieldModelKind::Poly55 && f.poly55_file.trim().is_empty() {
+            return Err(ConfigError::invalid(
+                "field.poly55_file",
+                "model = \"poly55\" needs a coefficient file (write one with `microsteer fit-field`)",
+            ));
+        }
+
+        let p = &self.particle;
+        positive("particle.diameter_um", p.diameter_um)?;
+        positive("particle.density_kg_m3", p.density_kg_m3)?;
+        positive("particle.alpha_a2_per_n", p.alpha_a2_per_n)?;
+        positive(
+            "particle.saturation_magnetization_a_per_m",
+            p.saturation_magnetization_a_per_m,
+        )?;
+
+        let w = &self.water;
+        positive("water.viscosity_pa_s", w.viscosity_pa_s)?;
+        positive("water.density_kg_m3", w.density_kg_m3)?;
+        positive("water.drag_factor", w.drag_factor)?;
+        positive("water.temperature_k", w.temperature_k)?;
+        non_negative("water.added_mass_coefficient", w.added_mass_coefficient)?;
+
+        let cam = &self.camera;
+        count_in("camera.width_px", cam.width_px as usize, 16, 16384)?;
+        count_in("camera.height_px", cam.height_px as usize, 16, 16384)?;
+        positive("camera.nominal_um_per_px", cam.nominal_um_per_px)?;
+
+        let rate = self.control_loop.rate_hz;
+        if !(rate.is_finite() && (0.1..=10_000.0).contains(&rate)) {
+            return Err(ConfigError::invalid(
+                "loop.rate_hz",
+                format!("must be between 0.1 and 10000 Hz, got {rate}"),
+            ));
+        }
+
+        let s = &self.sim;
+        positive("sim.max_substep_s", s.max_substep_s)?;
+        finite("sim.start_x_um", s.start_x_um)?;
+        finite("sim.start_y_um", s.start_y_um)?;
+        let limit_um = self.rig.reservoir_width_um * 0.5 - p.diameter_um * 0.5;
+        for (key, v) in [("sim.start_x_um", s.start_x_um), ("sim.start_y_um", s.start_y_um)] {
+            if v.abs() > limit_um {
+                return Err(ConfigError::invalid(
+                    key,
+                    format!("the bead must start inside the reservoir (|value| <= {limit_um} um), got {v}"),
+                ));
+            }
+        }
+        count_in("sim.extra_particles", s.extra_particles, 0, 64)?;
+        positive("sim.extra_diameter_min_um", s.extra_diameter_min_um)?;
+        positive("sim.extra_diameter_max_um", s.extra_diameter_max_um)?;
+        if s.extra_diameter_max_um < s.extra_diameter_min_um {
+            return Err(ConfigError::invalid(
+                "sim.extra_diameter_max_um",
+                format!(
+                    "must be at least sim.extra_diameter_min_um ({}), got {}",
+                    s.extra_diameter_min_um, s.extra_diameter_max_um
+                ),
+            ));
+        }
+        let d = &s.disturbances;
+        non_negative("sim.disturbances.drift_sigma_um_s", d.drift_sigma_um_s)?;
+        positive("sim.disturbances.drift_correlation_s", d.drift_correlation_s)?;
+
+        let sc = &s.camera;
+        positive("sim.camera.um_per_px", sc.um_per_px)?;
+        finite("sim.camera.rotation_deg", sc.rotation_deg)?;
+        finite("sim.camera.offset_x_px", sc.offset_x_px)?;
+        finite("sim.camera.offset_y_px", sc.offset_y_px)?;
+        in_range("sim.camera.background_dn", sc.background_dn, 1.0, 255.0)?;
+        in_range("sim.camera.particle_contrast", sc.particle_contrast, 0.0, 1.0)?;
+        positive("sim.camera.contrast_to_noise", sc.contrast_to_noise)?;
+        in_range("sim.camera.shot_noise_fraction", sc.shot_noise_fraction, 0.0, 1.0)?;
+        non_negative("sim.camera.blur_sigma_px", sc.blur_sigma_px)?;
+        in_range(
+            "sim.camera.lens_radius_fraction",
+            sc.lens_radius_fraction,
+            0.0,
+            1.0,
+        )?;
+        in_range("sim.camera.lens_peak", sc.lens_peak, 0.0, 2.0)?;
+        in_range(
+            "sim.camera.illumination_gradient",
+            sc.illumination_gradient,
+            0.0,
+            1.5,
+        )?;
+        finite(
+            "sim.camera.illumination_gradient_deg",
+            sc.illumination_gradient_deg,
+        )?;
+        in_range("sim.camera.vignetting", sc.vignetting, 0.0, 0.9)?;
+
+        let m = &s.marker_plate;
+        positive("sim.marker_plate.dot_spacing_um", m.dot_spacing_um)?;
+        positive("sim.marker_plate.dot_diameter_um", m.dot_diameter_um)?;
+        if m.dot_diameter_um >= m.dot_spacing_um {
+            return Err(ConfigError::invalid(
+                "sim.marker_plate.dot_diameter_um",
+                format!(
+                    "dots would touch: must be less than sim.marker_plate.dot_spacing_um ({}), got {}",
+                    m.dot_spacing_um, m.dot_diameter_um
+                ),
+            ));
+        }
+        in_range("sim.marker_plate.dot_contrast", m.dot_contrast, 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
+fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be a finite number, got {v}")))
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be a positive number, got {v}")))
+    }
+}
+
+fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be zero or positive, got {v}")))
+    }
+}
+
+fn in_range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be between {lo} and {hi}, got {v}")))
+    }
+}
+
+fn count_in(key: &str, v: usize, lo: usize, hi: usize) -> Result<(), ConfigError> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(key, format!("must be between {lo} and {hi}, got {v}")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_text_gives_the_defaults() {
+        let c = Config::parse("").unwrap();
+        assert_eq!(c, Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let err = Config::parse("[coils]\nturnz = 3\n").unwrap_err().to_string();
+        assert!(err.contains("turnz"), "{err}");
+    }
+
+    #[test]
+    fn unknown_section_is_named() {
+        let err = Config::parse("[coil]\nturns = 3\n").unwrap_err().to_string();
+        assert!(err.contains("coil"), "{err}");
+    }
+
+    #[test]
+    fn negative_value_names_the_key() {
+        let err = Config::parse("[coils]\nlength_mm = -3\n").unwrap_err().to_string();
+        assert!(err.contains("coils.length_mm") && err.contains("-3"), "{err}");
+    }
+
+    #[test]
+    fn intersecting_coils_are_refused() {
+        let err = Config::parse("[coils]\nnear_face_distance_mm = 12\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("near_face_distance_mm"), "{err}");
+    }
+
+    #[test]
+    fn poly55_without_file_is_refused() {
+        let err = Config::parse("[field]\nmodel = \"poly55\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("field.poly55_file"), "{err}");
+    }
+}

@@ -1,0 +1,25 @@
+//! microsteer: image-based magnetic steering of microparticles.
+//!
+//! A camera looks down a microscope at ~100 um superparamagnetic beads floating in water; four
+//! air-core coils around the reservoir pull on them. Each tick the server tracks the bead in the
+//! frame, estimates its state, runs a controller or planner, turns the wanted force into four coil
+//! currents and applies them within safe limits. Until a real rig is attached everything runs
+//! against the digital twin in [`rig::sim`].
+//!
+//! Module map (pure modules import nothing from tokio, axum, serialport or wgpu):
+//!
+//! | module | owns |
+//! | --- | --- |
+//! | [`config`] | TOML -> typed, validated configuration |
+//! | [`geometry`] | the rig frame, the pixel frame and the transform between them |
+//! | [`frame`] | camera frames (8-bit grey images with sequence number and timestamp) |
+//! | [`physics`] | coil field models, the force on a bead, drag — pure |
+//! | [`rig`] | the hardware seams (`Camera`, `CoilDriver`, `Clock`) and the digital twin |
+//!
+//! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
+
+pub mod config;
+pub mod frame;
+pub mod geometry;
+pub mod physics;
+pub mod rig;

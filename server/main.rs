@@ -1,0 +1,390 @@
+//! The `microsteer` command: the edge of the program. Parses the command line, loads the
+//! configuration, builds the rig and runs one subcommand. Bad input exits with status 2 and a
+//! message that names what is wrong; other failures exit with status 1.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use nalgebra::Vector2;
+
+use microsteer::config::Config;
+use microsteer::physics::{poly55, CoilId, Currents, ForceModel, SolenoidField};
+use microsteer::rig::image_file::write_image;
+use microsteer::rig::sim::{Scene, SimRig};
+use microsteer::rig::{Camera, CoilDriver, VirtualClock, WallClock};
+
+/// Image-based magnetic steering of microparticles, on the digital twin or a real rig.
+#[derive(Parser)]
+#[command(name = "microsteer", version, about)]
+struct Cli {
+    /// Configuration file (TOML); every key is documented in config/sim.toml.
+    #[arg(long, global = true, default_value = "config/sim.toml")]
+    config: PathBuf,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Field, grad(B^2), force and terminal velocity of the configured bead at a point.
+    Field {
+        /// x of the point in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true)]
+        x_um: f64,
+        /// y of the point in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true)]
+        y_um: f64,
+        /// Four coil currents [A] in the order +x,-x,+y,-y.
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
+        currents: Currents,
+        /// Bead diameter [um] (default: particle.diameter_um of the config).
+        #[arg(long)]
+        diameter_um: Option<f64>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Render one frame of the simulated camera to an image file.
+    Render {
+        /// What is under the microscope: particles or marker-plate.
+        #[arg(long, default_value = "particles")]
+        scene: Scene,
+        /// Output image (.png recommended).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the twin (bead placement, drift, camera noise); default sim.seed.
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+    /// Fit the Poly55 field model to field samples and write its coefficients as TOML.
+    FitField {
+        /// CSV with columns x_um,y_um,coil,bx_mt,by_mt (optionally current_a).
+        #[arg(long)]
+        samples: PathBuf,
+        /// Coefficient file to write; point field.poly55_file at it.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write field samples of the thick-solenoid model as CSV (the format fit-field reads).
+    FieldSamples {
+        #[arg(long)]
+        out: PathBuf,
+        /// Samples cover |x|, |y| <= this [um].
+        #[arg(long, default_value_t = 1500.0)]
+        half_extent_um: f64,
+        /// Sample spacing [um].
+        #[arg(long, default_value_t = 150.0)]
+        spacing_um: f64,
+    },
+    /// Run the twin headless and print what the beads do.
+    Simulate {
+        /// How long to run [s of simulated time].
+        #[arg(long, default_value_t = 8.0)]
+        duration_s: f64,
+        /// Run as fast as possible instead of in real time.
+        #[arg(long = "virtual")]
+        virtual_time: bool,
+        /// Hold these currents [A] (+x,-x,+y,-y) instead of the demo (each coil in turn).
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
+        currents: Option<Currents>,
+        /// Seconds between printed lines.
+        #[arg(long, default_value_t = 0.5)]
+        print_every_s: f64,
+    },
+}
+
+/// Input that the user must fix: exit status 2.
+#[derive(Debug)]
+struct UsageError(String);
+
+impl std::fmt::Display for UsageError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for UsageError {}
+
+fn usage(message: impl Into<String>) -> anyhow::Error {
+    UsageError(message.into()).into()
+}
+
+fn parse_currents(text: &str) -> Result<Currents, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 4 {
+        return Err(format!(
+            "expected 4 currents in the order +x,-x,+y,-y, got {}",
+            parts.len()
+        ));
+    }
+    let mut out = [0.0; 4];
+    for ((slot, part), coil) in out.iter_mut().zip(&parts).zip(CoilId::ALL) {
+        let v: f64 = part
+            .parse()
+            .map_err(|_| format!("current of coil {coil} is `{part}`, not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("current of coil {coil} is {v}, not a finite number"));
+        }
+        *slot = v;
+    }
+    Ok(Currents(out))
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if e.downcast_ref::<UsageError>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn load_config(path: &PathBuf) -> anyhow::Result<Config> {
+    Config::load(path).map_err(|e| usage(e.to_string()))
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Field {
+            x_um,
+            y_um,
+            currents,
+            diameter_um,
+            json,
+        } => {
+            let config = load_config(&cli.config)?;
+            field(&config, x_um, y_um, currents, diameter_um, json)
+        }
+        Command::Render { scene, out, seed } => {
+            let mut config = load_config(&cli.config)?;
+            if let Some(seed) = seed {
+                config.sim.seed = seed;
+            }
+            render(&config, scene, &out)
+        }
+        Command::FitField { samples, out } => fit_field(&samples, &out),
+        Command::FieldSamples {
+            out,
+            half_extent_um,
+            spacing_um,
+        } => {
+            let config = load_config(&cli.config)?;
+            if !(spacing_um.is_finite() && spacing_um > 0.0) {
+                return Err(usage(format!("--spacing-um must be positive, got {spacing_um}")));
+            }
+            let limit = config.rig.reservoir_width_um * 0.5;
+            if !(half_extent_um.is_finite() && half_extent_um > 0.0 && half_extent_um <= limit) {
+                return Err(usage(format!(
+                    "--half-extent-um must be between 0 and the reservoir half width {limit}, got {half_extent_um}"
+                )));
+            }
+            let model = SolenoidField::new(
+                microsteer::physics::CoilGeometry::from_config(&config.coils),
+                config.field.radial_filaments,
+                config.field.axial_filaments,
+            );
+            let csv = poly55::samples_csv(&model, half_extent_um, spacing_um);
+            std::fs::write(&out, csv).with_context(|| format!("writing {}", out.display()))?;
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+        Command::Simulate {
+            duration_s,
+            virtual_time,
+            currents,
+            print_every_s,
+        } => {
+            let config = load_config(&cli.config)?;
+            simulate(&config, duration_s, virtual_time, currents, print_every_s)
+        }
+    }
+}
+
+fn field(
+    config: &Config,
+    x_um: f64,
+    y_um: f64,
+    currents: Currents,
+    diameter_um: Option<f64>,
+    json: bool,
+) -> anyhow::Result<()> {
+    for (name, v) in [("--x-um", x_um), ("--y-um", y_um)] {
+        if !v.is_finite() {
+            return Err(usage(format!("{name} is {v}, not a finite number")));
+        }
+    }
+    let half = config.rig.reservoir_width_um * 0.5;
+    if x_um.abs() > half || y_um.abs() > half {
+        return Err(usage(format!(
+            "point ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half} um)"
+        )));
+    }
+    let limit = config.coils.max_current_a;
+    if let Some((coil, i)) = currents.first_out_of_range(limit) {
+        return Err(usage(format!(
+            "current of coil {coil} is {i} A, beyond the amplifier limit of ±{limit} A"
+        )));
+    }
+    let d_um = diameter_um.unwrap_or(config.particle.diameter_um);
+    if !(d_um.is_finite() && d_um > 0.0) {
+        return Err(usage(format!("--diameter-um must be positive, got {d_um}")));
+    }
+    let mut model = ForceModel::from_config(config).map_err(|e| usage(e.to_string()))?;
+    model.bead = microsteer::physics::BeadModel::new(&config.particle, &config.water, d_um);
+    let at = model.evaluate(Vector2::new(x_um, y_um) * 1e-6, &currents);
+    let b_mt = at.field.b_t * 1e3;
+    // T^2/m -> mT^2/mm: x 1e6 (T^2 -> mT^2) x 1e-3 (per m -> per mm).
+    let grad_b2 = at.field.grad_b_squared() * 1e3;
+    let velocity = at.velocity_m_s * 1e6;
+    if json {
+        let out = serde_json::json!({
+            "x_um": x_um,
+            "y_um": y_um,
+            "currents_a": currents.0,
+            "diameter_um": d_um,
+            "b_mt": [b_mt.x, b_mt.y],
+            "grad_b2_mt2_per_mm": [grad_b2.x, grad_b2.y],
+            "force_n": [at.force_n.x, at.force_n.y],
+            "velocity_um_s": [velocity.x, velocity.y],
+            "model": model.field.describe(),
+        });
+        println!("{out}");
+    } else {
+        println!("point          ({x_um}, {y_um}) um, bead {d_um} um");
+        println!("currents       {:?} A (+x, -x, +y, -y)", currents.0);
+        println!("B              [{:.4}, {:.4}] mT  (|B| {:.4} mT)", b_mt.x, b_mt.y, b_mt.norm());
+        println!(
+            "grad(B^2)      [{:.4}, {:.4}] mT^2/mm",
+            grad_b2.x, grad_b2.y
+        );
+        println!("force          [{:.4e}, {:.4e}] N", at.force_n.x, at.force_n.y);
+        println!(
+            "velocity       [{:.2}, {:.2}] um/s  (|v| {:.2} um/s)",
+            velocity.x,
+            velocity.y,
+            velocity.norm()
+        );
+        println!("model          {}", model.field.describe());
+    }
+    Ok(())
+}
+
+fn render(config: &Config, scene: Scene, out: &std::path::Path) -> anyhow::Result<()> {
+    let rig = SimRig::new(config).map_err(|e| usage(e.to_string()))?;
+    rig.handle().set_scene(scene);
+    let mut camera = rig.camera(Box::new(VirtualClock::new()));
+    let frame = camera.next_frame()?;
+    let path = out.to_string_lossy();
+    write_image(&path, &frame)?;
+    let t = rig.renderer().transform();
+    println!(
+        "wrote {path}: {} x {} px, {scene:?} (simulated), seed {}, true scale {} um/px, rotation {:.3} deg, rig origin at ({:.2}, {:.2}) px",
+        frame.width,
+        frame.height,
+        config.sim.seed,
+        t.um_per_px,
+        t.rotation_rad.to_degrees(),
+        t.origin_px[0],
+        t.origin_px[1]
+    );
+    Ok(())
+}
+
+fn fit_field(samples: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(samples)
+        .map_err(|e| usage(format!("cannot read {}: {e}", samples.display())))?;
+    let rows = poly55::parse_samples_csv(&text)
+        .map_err(|e| usage(format!("{}: {e}", samples.display())))?;
+    let file = poly55::fit(&rows, &samples.display().to_string())
+        .map_err(|e| usage(format!("{}: {e}", samples.display())))?;
+    let mut text = String::from(
+        "# Poly55 field model written by `microsteer fit-field`.\n\
+         # B per ampere [mT/A] of each coil as a 5th-order polynomial in x, y [mm] (rig frame),\n\
+         # monomials in Matlab's poly55 order: p00 p10 p01 p20 p11 p02 p30 p21 p12 p03 p40 p31\n\
+         # p22 p13 p04 p50 p41 p32 p23 p14 p05. Use it with [field] model = \"poly55\".\n",
+    );
+    text.push_str(&toml::to_string(&file)?);
+    std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
+    for coil in &file.coil {
+        println!(
+            "coil {}: rms residual Bx {:.3e}, By {:.3e} mT/A",
+            coil.name, coil.rms_residual_mt_per_a[0], coil.rms_residual_mt_per_a[1]
+        );
+    }
+    println!("wrote {} from {}", out.display(), file.source);
+    Ok(())
+}
+
+fn simulate(
+    config: &Config,
+    duration_s: f64,
+    virtual_time: bool,
+    currents: Option<Currents>,
+    print_every_s: f64,
+) -> anyhow::Result<()> {
+    if !(duration_s.is_finite() && duration_s > 0.0) {
+        return Err(usage(format!("--duration-s must be positive, got {duration_s}")));
+    }
+    if !(print_every_s.is_finite() && print_every_s > 0.0) {
+        return Err(usage(format!("--print-every-s must be positive, got {print_every_s}")));
+    }
+    let limit = config.coils.max_current_a;
+    if let Some((coil, i)) = currents.and_then(|c| c.first_out_of_range(limit)) {
+        return Err(usage(format!(
+            "current of coil {coil} is {i} A, beyond the amplifier limit of ±{limit} A"
+        )));
+    }
+    let rig = SimRig::new(config).map_err(|e| usage(e.to_string()))?;
+    let handle = rig.handle();
+    let clock: Box<dyn microsteer::rig::Clock> = if virtual_time {
+        Box::new(VirtualClock::new())
+    } else {
+        Box::new(WallClock::new())
+    };
+    let mut camera = rig.camera(clock);
+    let mut coils = rig.coils();
+    let ticks = (duration_s * config.control_loop.rate_hz).round() as u64;
+    let every = ((print_every_s * config.control_loop.rate_hz).round() as u64).max(1);
+    println!(
+        "digital twin (simulated): {} beads, {} Hz, {} time, field: {}",
+        handle.beads().len(),
+        config.control_loop.rate_hz,
+        if virtual_time { "virtual" } else { "real" },
+        handle.with_world(|w| w.field_model().describe())
+    );
+    println!("   t_s    x_um     y_um    vx_um_s  vy_um_s   I+x    I-x    I+y    I-y  (bead 0; currents in A)");
+    // The demo: each coil in turn at 0.6 A for a quarter of the run, pulling bead 0 round a square.
+    let demo = |t: f64| {
+        let quarter = ((t / duration_s * 4.0).floor() as usize).min(3);
+        let mut c = [0.0; 4];
+        c[[0, 2, 1, 3][quarter]] = 0.6;
+        Currents(c)
+    };
+    let result = (|| -> anyhow::Result<()> {
+        for tick in 0..ticks {
+            let t = tick as f64 / config.control_loop.rate_hz;
+            coils.apply(&currents.unwrap_or_else(|| demo(t)))?;
+            let frame = camera.next_frame()?;
+            if tick % every == 0 || tick + 1 == ticks {
+                let b = handle.beads()[0];
+                let i = handle.actual_currents().0;
+                println!(
+                    "{:6.2} {:8.1} {:8.1} {:8.1} {:8.1}  {:5.2}  {:5.2}  {:5.2}  {:5.2}",
+                    frame.timestamp_s, b.x_um, b.y_um, b.vx_um_s, b.vy_um_s, i[0], i[1], i[2], i[3]
+                );
+            }
+        }
+        Ok(())
+    })();
+    // Coils off on every exit path.
+    coils.safe_off()?;
+    result
+}

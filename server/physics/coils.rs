@@ -1,0 +1,124 @@
+//! The four coils: their order, their currents and their geometry.
+
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+
+use crate::config::CoilConfig;
+
+/// One of the four coils. The order `[+x, -x, +y, -y]` is used everywhere (API, CLI, CSV,
+/// WebSocket, config).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum CoilId {
+    #[serde(rename = "+x")]
+    PlusX,
+    #[serde(rename = "-x")]
+    MinusX,
+    #[serde(rename = "+y")]
+    PlusY,
+    #[serde(rename = "-y")]
+    MinusY,
+}
+
+impl CoilId {
+    pub const ALL: [CoilId; 4] = [CoilId::PlusX, CoilId::MinusX, CoilId::PlusY, CoilId::MinusY];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// `"+x"`, `"-x"`, `"+y"` or `"-y"`.
+    pub fn name(self) -> &'static str {
+        ["+x", "-x", "+y", "-y"][self.index()]
+    }
+
+    /// Accepts a name (`+x` ...) or an index (`0`..`3`).
+    pub fn parse(s: &str) -> Option<CoilId> {
+        let s = s.trim();
+        CoilId::ALL
+            .into_iter()
+            .find(|c| c.name() == s || c.index().to_string() == s)
+    }
+
+    /// Unit vector from the reservoir centre towards the coil.
+    pub fn axis(self) -> Vector2<f64> {
+        match self {
+            CoilId::PlusX => Vector2::new(1.0, 0.0),
+            CoilId::MinusX => Vector2::new(-1.0, 0.0),
+            CoilId::PlusY => Vector2::new(0.0, 1.0),
+            CoilId::MinusY => Vector2::new(0.0, -1.0),
+        }
+    }
+}
+
+impl std::fmt::Display for CoilId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Coil currents [A] in the order `[+x, -x, +y, -y]`.
+///
+/// Sign (PHYSICS.md): a positive current makes that coil's field at the centre point along the
+/// coil's axis from the coil towards the centre.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Currents(pub [f64; 4]);
+
+impl Currents {
+    pub const ZERO: Currents = Currents([0.0; 4]);
+
+    pub fn get(&self, coil: CoilId) -> f64 {
+        self.0[coil.index()]
+    }
+
+    /// Largest magnitude over the four coils [A].
+    pub fn max_abs(&self) -> f64 {
+        self.0.iter().fold(0.0, |m, i| m.max(i.abs()))
+    }
+
+    /// The first coil whose current is not a finite number within `±limit_a`, with its value.
+    pub fn first_out_of_range(&self, limit_a: f64) -> Option<(CoilId, f64)> {
+        CoilId::ALL
+            .into_iter()
+            .map(|c| (c, self.get(c)))
+            .find(|(_, i)| !(i.is_finite() && i.abs() <= limit_a))
+    }
+}
+
+/// Geometry of one coil in SI units, shared by all four (they are equal and placed with
+/// 90-degree symmetry).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoilGeometry {
+    /// Winding inner radius [m].
+    pub inner_radius_m: f64,
+    /// Winding outer radius [m].
+    pub outer_radius_m: f64,
+    /// Winding length [m].
+    pub length_m: f64,
+    pub turns: f64,
+    /// Distance from the reservoir centre to the near face [m].
+    pub near_face_m: f64,
+}
+
+impl CoilGeometry {
+    pub fn from_config(c: &CoilConfig) -> Self {
+        CoilGeometry {
+            inner_radius_m: c.inner_diameter_mm * 0.5e-3,
+            outer_radius_m: c.outer_diameter_mm * 0.5e-3,
+            length_m: c.length_mm * 1e-3,
+            turns: c.turns,
+            near_face_m: c.near_face_distance_mm * 1e-3,
+        }
+    }
+
+    /// Distance from the reservoir centre to the far face [m].
+    pub fn far_face_m(&self) -> f64 {
+        self.near_face_m + self.length_m
+    }
+}
+
+impl Default for CoilGeometry {
+    fn default() -> Self {
+        CoilGeometry::from_config(&CoilConfig::default())
+    }
+}

@@ -1,0 +1,58 @@
+//! Frames to and from image files, through OpenCV's codecs.
+
+use opencv::core::{Mat, Vector};
+use opencv::imgcodecs;
+use opencv::prelude::*;
+
+use crate::frame::Frame;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImageFileError {
+    #[error("{path}: {message}")]
+    Codec { path: String, message: String },
+}
+
+fn codec(path: &str, message: impl std::fmt::Display) -> ImageFileError {
+    ImageFileError::Codec {
+        path: path.to_string(),
+        message: message.to_string(),
+    }
+}
+
+/// Write `frame` as an 8-bit grey image; the format follows the extension (`.png`, `.jpg`...).
+pub fn write_image(path: &str, frame: &Frame) -> Result<(), ImageFileError> {
+    let mat = Mat::new_rows_cols_with_data(frame.height as i32, frame.width as i32, &frame.data)
+        .map_err(|e| codec(path, e))?;
+    match imgcodecs::imwrite(path, &mat, &Vector::new()) {
+        Ok(true) => Ok(()),
+        Ok(false) => Err(codec(path, "OpenCV could not write this file (check the extension and folder)")),
+        Err(e) => Err(codec(path, e)),
+    }
+}
+
+/// Read an image file as an 8-bit grey frame (colour images are converted).
+pub fn read_image(path: &str) -> Result<Frame, ImageFileError> {
+    let mat = imgcodecs::imread(path, imgcodecs::IMREAD_GRAYSCALE).map_err(|e| codec(path, e))?;
+    if mat.empty() {
+        return Err(codec(path, "not a readable image"));
+    }
+    let (width, height) = (mat.cols() as u32, mat.rows() as u32);
+    let data = if mat.is_continuous() {
+        mat.data_bytes().map_err(|e| codec(path, e))?.to_vec()
+    } else {
+        let mut data = Vec::with_capacity((width * height) as usize);
+        for r in 0..mat.rows() {
+            let row = mat.row(r).map_err(|e| codec(path, e))?;
+            let row = row.try_clone().map_err(|e| codec(path, e))?;
+            data.extend_from_slice(row.data_bytes().map_err(|e| codec(path, e))?);
+        }
+        data
+    };
+    Ok(Frame {
+        width,
+        height,
+        data,
+        seq: 0,
+        timestamp_s: 0.0,
+    })
+}

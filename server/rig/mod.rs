@@ -1,0 +1,86 @@
+//! The hardware seams and their backends.
+//!
+//! The control loop sees the rig only through three object-safe traits: a [`Camera`] that
+//! delivers frames, a [`CoilDriver`] that applies currents, and a [`Clock`]. The digital twin in
+//! [`sim`] implements the first two over one simulated world, so the real tracker and controllers
+//! run on rendered frames unchanged.
+//!
+//! Errors carry a [`RigErrorKind`] the loop can act on without knowing the backend.
+
+pub mod clock;
+pub mod image_file;
+pub mod sim;
+
+pub use clock::{Clock, VirtualClock, WallClock};
+
+use crate::frame::Frame;
+use crate::physics::{CoilId, Currents};
+
+/// What kind of failure, for the loop's fault handling.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RigErrorKind {
+    /// Nothing arrived in time.
+    Timeout,
+    /// The device is gone or was never there.
+    Disconnected,
+    /// The device answered something unexpected.
+    Protocol,
+    /// A command beyond a safe limit was refused.
+    Limit,
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum RigError {
+    #[error("{device}: nothing arrived within {waited_ms} ms")]
+    Timeout { device: String, waited_ms: u64 },
+    #[error("{device}: disconnected: {reason}")]
+    Disconnected { device: String, reason: String },
+    #[error("{device}: protocol error: {message}")]
+    Protocol { device: String, message: String },
+    #[error("coil {coil}: current {current_a} A is outside the limit of ±{limit_a} A")]
+    CurrentLimit {
+        coil: CoilId,
+        current_a: f64,
+        limit_a: f64,
+    },
+}
+
+impl RigError {
+    pub fn kind(&self) -> RigErrorKind {
+        match self {
+            RigError::Timeout { .. } => RigErrorKind::Timeout,
+            RigError::Disconnected { .. } => RigErrorKind::Disconnected,
+            RigError::Protocol { .. } => RigErrorKind::Protocol,
+            RigError::CurrentLimit { .. } => RigErrorKind::Limit,
+        }
+    }
+}
+
+/// A source of frames. `next_frame` blocks until the next frame is exposed (a real camera) or
+/// until the clock says it is due (the twin).
+pub trait Camera: Send {
+    fn next_frame(&mut self) -> Result<Frame, RigError>;
+}
+
+/// Four coil current sources.
+pub trait CoilDriver: Send {
+    /// Command the four currents [A]. Values that are not finite or exceed the driver's limit
+    /// are refused with [`RigError::CurrentLimit`], never clipped, and change nothing.
+    fn apply(&mut self, currents: &Currents) -> Result<(), RigError>;
+
+    /// Zero every coil. Called on every fault and exit path; must not fail silently.
+    fn safe_off(&mut self) -> Result<(), RigError>;
+}
+
+/// Refuse currents that are not finite or exceed `limit_a` (shared by every driver).
+pub fn check_currents(currents: &Currents, limit_a: f64) -> Result<(), RigError> {
+    match currents.first_out_of_range(limit_a) {
+        None => Ok(()),
+        Some((coil, current_a)) => Err(RigError::CurrentLimit {
+            coil,
+            current_a,
+            limit_a,
+        }),
+    }
+}

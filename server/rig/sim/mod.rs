@@ -1,0 +1,277 @@
+//! The digital twin: a physically faithful simulation of the coils, the beads and the camera,
+//! behind the same [`Camera`] and [`CoilDriver`] seams as the real rig.
+//!
+//! One [`SimRig`] owns the simulated world; [`SimRig::camera`] and [`SimRig::coils`] hand out the
+//! two halves the control loop holds, and [`SimHandle`] is the side door for tests and the
+//! dashboard (ground truth, the marker-plate scene, injected faults). Each call to
+//! [`Camera::next_frame`] advances the world by one loop period on simulated time, waits on the
+//! clock (real time for the dashboard, no wait in virtual time) and renders the frame.
+
+pub mod disturbances;
+pub mod renderer;
+pub mod world;
+
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use nalgebra::Vector2;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+pub use renderer::{Disc, SyntheticCamera};
+pub use world::{SimBead, SimWorld};
+
+use super::{check_currents, Camera, Clock, CoilDriver, RigError};
+use crate::config::{Config, MarkerPlateConfig};
+use crate::frame::Frame;
+use crate::physics::{field_model_from_config, Currents, FieldModelError};
+
+/// What is under the microscope.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scene {
+    /// The reservoir with its beads.
+    Particles,
+    /// The calibration plate in place of the reservoir.
+    MarkerPlate,
+}
+
+impl std::str::FromStr for Scene {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "particles" => Ok(Scene::Particles),
+            "marker-plate" => Ok(Scene::MarkerPlate),
+            other => Err(format!("unknown scene `{other}`: use particles or marker-plate")),
+        }
+    }
+}
+
+/// Faults the twin can be told to show, so tests cover the loop's fault handling.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SimFaults {
+    /// Every `next_frame` fails with this error (a stalled or unplugged camera).
+    pub camera: Option<RigError>,
+    /// Every `apply` fails with this error (a serial cable pulled).
+    pub coils: Option<RigError>,
+}
+
+struct Shared {
+    world: SimWorld,
+    scene: Scene,
+    faults: SimFaults,
+}
+
+/// The simulated rig.
+pub struct SimRig {
+    shared: Arc<Mutex<Shared>>,
+    renderer: Arc<SyntheticCamera>,
+    marker_plate: MarkerPlateConfig,
+    period_s: f64,
+    max_current_a: f64,
+    seed: u64,
+}
+
+fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    // A panic while holding the lock leaves plain data behind; keep going with it.
+    shared.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl SimRig {
+    pub fn new(config: &Config) -> Result<SimRig, FieldModelError> {
+        let field = field_model_from_config(config)?;
+        let renderer = SyntheticCamera::new(&config.camera, &config.sim.camera);
+        let (lo, hi) = renderer
+            .transform()
+            .field_of_view_um(config.camera.width_px, config.camera.height_px);
+        let world = SimWorld::new(config, field, (lo * 1e-6, hi * 1e-6));
+        Ok(SimRig {
+            shared: Arc::new(Mutex::new(Shared {
+                world,
+                scene: Scene::Particles,
+                faults: SimFaults::default(),
+            })),
+            renderer: Arc::new(renderer),
+            marker_plate: config.sim.marker_plate.clone(),
+            period_s: 1.0 / config.control_loop.rate_hz,
+            max_current_a: config.coils.max_current_a,
+            seed: config.sim.seed,
+        })
+    }
+
+    /// The camera half, paced by `clock`.
+    pub fn camera(&self, clock: Box<dyn Clock>) -> SimCamera {
+        SimCamera {
+            shared: self.shared.clone(),
+            renderer: self.renderer.clone(),
+            marker_plate: self.marker_plate.clone(),
+            clock,
+            period_s: self.period_s,
+            frames: 0,
+            rng: world::stream_rng(self.seed, world::Stream::Camera),
+            discs: Vec::new(),
+        }
+    }
+
+    /// The coil half.
+    pub fn coils(&self) -> SimCoils {
+        SimCoils {
+            shared: self.shared.clone(),
+            max_current_a: self.max_current_a,
+        }
+    }
+
+    pub fn handle(&self) -> SimHandle {
+        SimHandle {
+            shared: self.shared.clone(),
+            renderer: self.renderer.clone(),
+        }
+    }
+
+    pub fn renderer(&self) -> &SyntheticCamera {
+        &self.renderer
+    }
+}
+
+/// The twin's camera.
+pub struct SimCamera {
+    shared: Arc<Mutex<Shared>>,
+    renderer: Arc<SyntheticCamera>,
+    marker_plate: MarkerPlateConfig,
+    clock: Box<dyn Clock>,
+    period_s: f64,
+    frames: u64,
+    rng: Xoshiro256PlusPlus,
+    discs: Vec<Disc>,
+}
+
+impl Camera for SimCamera {
+    fn next_frame(&mut self) -> Result<Frame, RigError> {
+        let due_s = (self.frames + 1) as f64 * self.period_s;
+        self.clock.wait_until_s(due_s);
+        let timestamp_s = {
+            let mut shared = lock(&self.shared);
+            // The world keeps moving whether or not the camera works.
+            let dt = due_s - shared.world.time_s();
+            shared.world.step(dt);
+            if let Some(fault) = shared.faults.camera.clone() {
+                self.frames += 1;
+                return Err(fault);
+            }
+            self.discs.clear();
+            match shared.scene {
+                Scene::Particles => {
+                    for bead in shared.world.beads() {
+                        self.discs.push(
+                            self.renderer
+                                .bead_disc(bead.position_m * 1e6, bead.model.radius_m * 1e6),
+                        );
+                    }
+                }
+                Scene::MarkerPlate => {
+                    self.discs = self.renderer.marker_plate_discs(&self.marker_plate);
+                }
+            }
+            shared.world.time_s()
+        };
+        let mut frame = Frame::filled(0, 0, 0);
+        self.renderer.render(&self.discs, Some(&mut self.rng), &mut frame);
+        frame.seq = self.frames;
+        frame.timestamp_s = timestamp_s;
+        self.frames += 1;
+        Ok(frame)
+    }
+}
+
+/// The twin's coil amplifiers.
+pub struct SimCoils {
+    shared: Arc<Mutex<Shared>>,
+    max_current_a: f64,
+}
+
+impl CoilDriver for SimCoils {
+    fn apply(&mut self, currents: &Currents) -> Result<(), RigError> {
+        check_currents(currents, self.max_current_a)?;
+        let mut shared = lock(&self.shared);
+        if let Some(fault) = shared.faults.coils.clone() {
+            return Err(fault);
+        }
+        shared.world.command(*currents);
+        Ok(())
+    }
+
+    fn safe_off(&mut self) -> Result<(), RigError> {
+        // Zeroing always reaches the simulated amplifiers, even under an injected fault.
+        lock(&self.shared).world.command(Currents::ZERO);
+        Ok(())
+    }
+}
+
+/// Ground truth and controls of the twin, for tests and the dashboard.
+#[derive(Clone)]
+pub struct SimHandle {
+    shared: Arc<Mutex<Shared>>,
+    renderer: Arc<SyntheticCamera>,
+}
+
+/// A bead's true state, in the units of the wire.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct BeadTruth {
+    pub x_um: f64,
+    pub y_um: f64,
+    pub vx_um_s: f64,
+    pub vy_um_s: f64,
+    pub diameter_um: f64,
+}
+
+impl SimHandle {
+    pub fn time_s(&self) -> f64 {
+        lock(&self.shared).world.time_s()
+    }
+
+    pub fn beads(&self) -> Vec<BeadTruth> {
+        lock(&self.shared)
+            .world
+            .beads()
+            .iter()
+            .map(|b| BeadTruth {
+                x_um: b.position_m.x * 1e6,
+                y_um: b.position_m.y * 1e6,
+                vx_um_s: b.velocity_m_s.x * 1e6,
+                vy_um_s: b.velocity_m_s.y * 1e6,
+                diameter_um: b.diameter_um(),
+            })
+            .collect()
+    }
+
+    /// The currents flowing in the coils now [A].
+    pub fn actual_currents(&self) -> Currents {
+        lock(&self.shared).world.actual_currents()
+    }
+
+    /// Move bead `index` to (`x_um`, `y_um`) at rest.
+    pub fn place_bead(&self, index: usize, x_um: f64, y_um: f64) {
+        lock(&self.shared)
+            .world
+            .place_bead(index, Vector2::new(x_um, y_um) * 1e-6);
+    }
+
+    pub fn scene(&self) -> Scene {
+        lock(&self.shared).scene
+    }
+
+    pub fn set_scene(&self, scene: Scene) {
+        lock(&self.shared).scene = scene;
+    }
+
+    pub fn set_faults(&self, faults: SimFaults) {
+        lock(&self.shared).faults = faults;
+    }
+
+    /// Run `f` on the world itself (scenario set-up in tests).
+    pub fn with_world<R>(&self, f: impl FnOnce(&mut SimWorld) -> R) -> R {
+        f(&mut lock(&self.shared).world)
+    }
+
+    pub fn renderer(&self) -> &SyntheticCamera {
+        &self.renderer
+    }
+}

@@ -1,0 +1,311 @@
+//! The simulated world: beads in water over four coils, stepped in simulated time.
+//!
+//! Per sub-step of length h (a tick is split into sub-steps no longer than
+//! `sim.max_substep_s`):
+//!
+//! 1. Coil currents follow their command with the L/R lag, exactly:
+//!    I(t+h) = I_cmd + (I - I_cmd) e^{-h R/L}; the force uses the current at mid-step. The
+//!    amplifier cannot deliver more than its limit, so the command saturates there (physics of
+//!    the amplifier; the software driver refuses such commands before they get here).
+//! 2. Each bead feels the coil force F = (m . grad) B at its position (see
+//!    [`crate::physics::particle`]) and, when enabled, the induced dipole–dipole force of every
+//!    other bead (the moments induced by the coil field; the small field of the neighbours on
+//!    the moment itself is neglected).
+//! 3. The bead moves by the exact Langevin step with the fluid drift as the water velocity
+//!    ([`super::disturbances`]): overdamped with its ~1 ms velocity time constant, stable at any h.
+//! 4. Beads do not overlap (contacts push them apart and cancel their approach velocity) and
+//!    stop at the reservoir walls.
+//!
+//! Same seed and same sequence of steps and commands give the same world, bit for bit.
+
+use std::sync::Arc;
+
+use nalgebra::Vector2;
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+use super::disturbances::{LangevinStep, OrnsteinUhlenbeck};
+use crate::config::Config;
+use crate::physics::particle::dipole_force;
+use crate::physics::{superpose, BeadModel, Currents, FieldModel};
+
+/// Independent random streams, so switching one source off leaves the others unchanged.
+#[derive(Clone, Copy, Debug)]
+pub enum Stream {
+    Placement = 1,
+    Drift = 2,
+    Thermal = 3,
+    Camera = 4,
+}
+
+/// A generator for one stream of the master seed.
+pub fn stream_rng(seed: u64, stream: Stream) -> Xoshiro256PlusPlus {
+    Xoshiro256PlusPlus::seed_from_u64(seed ^ (stream as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+/// One bead and its true state.
+#[derive(Clone, Debug)]
+pub struct SimBead {
+    pub model: BeadModel,
+    pub position_m: Vector2<f64>,
+    pub velocity_m_s: Vector2<f64>,
+    step: Option<LangevinStep>,
+}
+
+impl SimBead {
+    pub fn new(model: BeadModel, position_m: Vector2<f64>) -> Self {
+        SimBead {
+            model,
+            position_m,
+            velocity_m_s: Vector2::zeros(),
+            step: None,
+        }
+    }
+
+    pub fn diameter_um(&self) -> f64 {
+        self.model.radius_m * 2e6
+    }
+}
+
+/// The simulated rig's physical state.
+pub struct SimWorld {
+    time_s: f64,
+    field: Arc<dyn FieldModel>,
+    beads: Vec<SimBead>,
+    commanded_a: Currents,
+    actual_a: Currents,
+    coil_time_constant_s: f64,
+    amplifier_limit_a: f64,
+    drift: OrnsteinUhlenbeck,
+    half_width_m: f64,
+    max_substep_s: f64,
+    brownian: bool,
+    dipoles: bool,
+    drift_rng: Xoshiro256PlusPlus,
+    thermal_rng: Xoshiro256PlusPlus,
+    /// Scratch per bead: force and moment.
+    scratch: Vec<(Vector2<f64>, Vector2<f64>)>,
+}
+
+impl SimWorld {
+    /// The configured world: the steered bead at the start position and the extra beads placed
+    /// at random (seeded) inside `fov_m` = (min corner, max corner) of the camera's view.
+    pub fn new(config: &Config, field: Arc<dyn FieldModel>, fov_m: (Vector2<f64>, Vector2<f64>)) -> Self {
+        let sim = &config.sim;
+        let mut drift_rng = stream_rng(sim.seed, Stream::Drift);
+        let drift = OrnsteinUhlenbeck::new(
+            sim.disturbances.drift_sigma_um_s * 1e-6,
+            sim.disturbances.drift_correlation_s,
+            &mut drift_rng,
+        );
+        let main = BeadModel::new(&config.particle, &config.water, config.particle.diameter_um);
+        let mut beads = vec![SimBead::new(
+            main,
+            Vector2::new(sim.start_x_um, sim.start_y_um) * 1e-6,
+        )];
+        let mut rng = stream_rng(sim.seed, Stream::Placement);
+        for _ in 0..sim.extra_particles {
+            let d_um = rng.random_range(sim.extra_diameter_min_um..=sim.extra_diameter_max_um);
+            let model = BeadModel::new(&config.particle, &config.water, d_um);
+            let position = place_apart(&beads, model.radius_m, fov_m, &mut rng);
+            beads.push(SimBead::new(model, position));
+        }
+        SimWorld {
+            time_s: 0.0,
+            field,
+            beads,
+            commanded_a: Currents::ZERO,
+            actual_a: Currents::ZERO,
+            coil_time_constant_s: config.coils.time_constant_s(),
+            amplifier_limit_a: config.coils.max_current_a,
+            drift,
+            half_width_m: config.reservoir_half_width_m(),
+            max_substep_s: sim.max_substep_s,
+            brownian: sim.disturbances.brownian,
+            dipoles: sim.dipole_interaction,
+            drift_rng,
+            thermal_rng: stream_rng(sim.seed, Stream::Thermal),
+            scratch: Vec::new(),
+        }
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    pub fn beads(&self) -> &[SimBead] {
+        &self.beads
+    }
+
+    /// Move a bead (tests and scenario set-up). Its velocity is reset.
+    pub fn place_bead(&mut self, index: usize, position_m: Vector2<f64>) {
+        let bead = &mut self.beads[index];
+        bead.position_m = position_m;
+        bead.velocity_m_s = Vector2::zeros();
+    }
+
+    /// Replace the beads (tests and scenario set-up).
+    pub fn set_beads(&mut self, beads: Vec<SimBead>) {
+        self.beads = beads;
+    }
+
+    /// Current the amplifiers are told to drive; each saturates at the amplifier limit.
+    pub fn command(&mut self, currents: Currents) {
+        let limit = self.amplifier_limit_a;
+        self.commanded_a = Currents(currents.0.map(|i| {
+            if i.is_finite() {
+                i.clamp(-limit, limit)
+            } else {
+                0.0
+            }
+        }));
+    }
+
+    pub fn commanded_currents(&self) -> Currents {
+        self.commanded_a
+    }
+
+    /// The currents actually flowing now [A].
+    pub fn actual_currents(&self) -> Currents {
+        self.actual_a
+    }
+
+    /// Fluid drift velocity now [m/s].
+    pub fn drift_velocity(&self) -> Vector2<f64> {
+        self.drift.value()
+    }
+
+    pub fn field_model(&self) -> &Arc<dyn FieldModel> {
+        &self.field
+    }
+
+    /// Advance by `dt_s` in sub-steps no longer than `max_substep_s`.
+    pub fn step(&mut self, dt_s: f64) {
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return;
+        }
+        let n = (dt_s / self.max_substep_s).ceil().max(1.0) as usize;
+        let h = dt_s / n as f64;
+        for _ in 0..n {
+            self.substep(h);
+        }
+    }
+
+    fn substep(&mut self, h: f64) {
+        // 1. Currents: exact first-order lag; mid-step value drives the force.
+        let tau = self.coil_time_constant_s;
+        let (half, full) = ((-0.5 * h / tau).exp(), (-h / tau).exp());
+        let mut mid = Currents::ZERO;
+        for k in 0..4 {
+            let (c, a) = (self.commanded_a.0[k], self.actual_a.0[k]);
+            mid.0[k] = c + (a - c) * half;
+            self.actual_a.0[k] = c + (a - c) * full;
+        }
+        // 2. Forces.
+        self.scratch.clear();
+        for bead in &self.beads {
+            let field = superpose(&self.field.coil_fields(bead.position_m), &mid);
+            self.scratch
+                .push((bead.model.magnetic_force(&field), bead.model.moment(field.b_t)));
+        }
+        if self.dipoles {
+            for i in 0..self.beads.len() {
+                for j in i + 1..self.beads.len() {
+                    let r = self.beads[j].position_m - self.beads[i].position_m;
+                    let on_j = dipole_force(self.scratch[j].1, self.scratch[i].1, r);
+                    self.scratch[j].0 += on_j;
+                    self.scratch[i].0 -= on_j;
+                }
+            }
+        }
+        // 3. Motion in the drifting water.
+        let water = self.drift.value();
+        for (bead, (force, _)) in self.beads.iter_mut().zip(&self.scratch) {
+            let step = match bead.step {
+                Some(s) if s.h_s == h => s,
+                _ => {
+                    let m = &bead.model;
+                    let s = LangevinStep::new(
+                        h,
+                        1.0 / m.velocity_time_constant_s(),
+                        m.diffusion_m2_per_s(),
+                        self.brownian,
+                    );
+                    bead.step = Some(s);
+                    s
+                }
+            };
+            let v_inf = water + bead.model.terminal_velocity(*force);
+            step.apply(
+                &mut bead.position_m,
+                &mut bead.velocity_m_s,
+                v_inf,
+                &mut self.thermal_rng,
+            );
+        }
+        self.drift.step(h, &mut self.drift_rng);
+        // 4. Contacts and walls.
+        self.resolve_contacts();
+        for bead in &mut self.beads {
+            let limit = self.half_width_m - bead.model.radius_m;
+            for axis in 0..2 {
+                let p = bead.position_m[axis];
+                if p.abs() > limit {
+                    bead.position_m[axis] = p.clamp(-limit, limit);
+                    bead.velocity_m_s[axis] = 0.0;
+                }
+            }
+        }
+        self.time_s += h;
+    }
+
+    /// Push overlapping beads apart along their line of centres, each in proportion to the
+    /// other's drag, and cancel the velocity with which they approach.
+    fn resolve_contacts(&mut self) {
+        let n = self.beads.len();
+        for i in 0..n {
+            for j in i + 1..n {
+                let (a, b) = (&self.beads[i], &self.beads[j]);
+                let r = b.position_m - a.position_m;
+                let d = r.norm();
+                let contact = a.model.radius_m + b.model.radius_m;
+                if d >= contact || d == 0.0 {
+                    continue;
+                }
+                let normal = r / d;
+                let (ca, cb) = (a.model.drag_n_s_per_m, b.model.drag_n_s_per_m);
+                let share_a = cb / (ca + cb);
+                let overlap = contact - d;
+                let approach = (a.velocity_m_s - b.velocity_m_s).dot(&normal).max(0.0);
+                self.beads[i].position_m -= normal * overlap * share_a;
+                self.beads[i].velocity_m_s -= normal * approach * share_a;
+                self.beads[j].position_m += normal * overlap * (1.0 - share_a);
+                self.beads[j].velocity_m_s += normal * approach * (1.0 - share_a);
+            }
+        }
+    }
+}
+
+/// A random point in `fov` for a bead of `radius_m`, at least a bead diameter from the edge
+/// and 100 um of clear water from every other bead; after many tries, the last candidate
+/// (contacts then separate any overlap).
+fn place_apart(
+    beads: &[SimBead],
+    radius_m: f64,
+    fov: (Vector2<f64>, Vector2<f64>),
+    rng: &mut impl Rng,
+) -> Vector2<f64> {
+    let margin = 2.0 * radius_m;
+    let (lo, hi) = (fov.0.add_scalar(margin), fov.1.add_scalar(-margin));
+    let mut candidate = Vector2::zeros();
+    for _ in 0..1000 {
+        candidate = Vector2::new(rng.random_range(lo.x..hi.x), rng.random_range(lo.y..hi.y));
+        let clear = beads.iter().all(|b| {
+            (b.position_m - candidate).norm() > b.model.radius_m + radius_m + 100e-6
+        });
+        if clear {
+            break;
+        }
+    }
+    candidate
+}

@@ -1,0 +1,3 @@
+//! Integration tests, one binary. Each module is one area.
+
+mod field;
