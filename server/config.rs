@@ -47,6 +47,9 @@ pub struct Config {
     #[serde(rename = "loop")]
     pub control_loop: LoopConfig,
     pub sim: SimConfig,
+    pub tracker: TrackerConfig,
+    pub estimator: EstimatorConfig,
+    pub calibration: CalibrationConfig,
     /// Directory the config file was read from; relative paths inside it resolve against this.
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -398,6 +401,156 @@ impl Default for MarkerPlateConfig {
     }
 }
 
+/// Which tracking algorithm follows the steered bead.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum TrackerMode {
+    /// Thesis Part I section II-D: ROI, mean-minus-std threshold, three erosions, moments,
+    /// area gate.
+    Thesis,
+    /// Connected components, component choice, subpixel edge fit, error estimate, recovery.
+    Refined,
+}
+
+impl std::str::FromStr for TrackerMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "thesis" => Ok(TrackerMode::Thesis),
+            "refined" => Ok(TrackerMode::Refined),
+            other => Err(format!(
+                "unknown tracker mode `{other}`: use thesis or refined"
+            )),
+        }
+    }
+}
+
+/// The particle tracker (`server/vision`). Sizes are in camera pixels unless the name says um.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackerConfig {
+    /// `"refined"` (default) or `"thesis"`.
+    pub mode: TrackerMode,
+    /// Half the side of the square region of interest around the predicted position [px].
+    /// Default 48 (the ROI is 96 x 96 px, a 100 um bead is about 43 px across).
+    pub roi_half_width_px: u32,
+    /// Smallest diameter accepted as a bead [um]. Default 40.
+    pub min_diameter_um: f64,
+    /// Largest diameter accepted as a single bead [um]; larger dark blobs are split or refused.
+    /// Default 140.
+    pub max_diameter_um: f64,
+    /// A pixel belongs to a dark object when it is darker than the local background by more
+    /// than this fraction of the background (refined mode and full-frame detection). Default 0.25.
+    pub threshold_depth_fraction: f64,
+    /// Detections whose estimated standard error (per axis) exceeds this are reported as lost
+    /// rather than used [px]. Default 0.3.
+    pub max_error_px: f64,
+    /// Largest accepted distance between the predicted and the detected position in one frame
+    /// [px]; anything farther is refused, so the track never jumps. Default 30.
+    pub max_jump_px: f64,
+    /// Refined mode: after a loss, the full-frame search accepts a bead within
+    /// `max_jump_px` x (1 + frames lost) of the last position, but never farther than this [px].
+    /// Default 150.
+    pub recovery_radius_px: f64,
+    /// Thesis mode: iterations of the 3 x 3 erosion. Default 3 (thesis Part I II-D).
+    pub thesis_erosions: u32,
+    /// Thesis mode: the area gate accepts eroded areas within reference x (1 +- this). Default 0.5.
+    pub thesis_area_tolerance: f64,
+    /// Thesis mode: reference eroded area [px]; 0 calibrates it on the first detection (the
+    /// clicked bead). The eroded area is much smaller than pi r^2. Default 0.
+    pub thesis_reference_area_px: f64,
+    /// All-particles tracking: largest distance between a track's predicted position and a
+    /// detection it may be assigned to [px]. Default 25.
+    pub assignment_gate_px: f64,
+    /// All-particles tracking: a track not seen for more than this many frames is dropped.
+    /// Default 5.
+    pub max_missed_frames: u32,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        TrackerConfig {
+            mode: TrackerMode::Refined,
+            roi_half_width_px: 48,
+            min_diameter_um: 40.0,
+            max_diameter_um: 140.0,
+            threshold_depth_fraction: 0.25,
+            max_error_px: 0.3,
+            max_jump_px: 30.0,
+            recovery_radius_px: 150.0,
+            thesis_erosions: 3,
+            thesis_area_tolerance: 0.5,
+            thesis_reference_area_px: 0.0,
+            assignment_gate_px: 25.0,
+            max_missed_frames: 5,
+        }
+    }
+}
+
+/// State estimation: the Kalman filter and the thesis's Luenberger observer (`server/vision`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// Expected fluid drift velocity, stationary standard deviation per axis [um/s]. Default 15
+    /// (PHYSICS.md, "Disturbances").
+    pub drift_sigma_um_s: f64,
+    /// Correlation time of that drift [s]. Default 3.
+    pub drift_correlation_s: f64,
+    /// Relative uncertainty of the force model (alpha, field map), as a fraction of the
+    /// force-driven velocity. Default 0.2.
+    pub force_uncertainty: f64,
+    /// Measurements farther than this many standard deviations from the prediction are refused
+    /// as outliers. Default 6.
+    pub outlier_gate_sigma: f64,
+    /// Luenberger observer: the two closed-loop poles in the z-plane (each in [0, 1)).
+    /// Default [0.0, 0.5]: the velocity pole at the bead's own (practically 0: it follows the force
+    /// within a tick), the position pole at 0.5. Slower velocity poles need gains of order
+    /// 1 / (velocity time constant) and amplify the position noise a thousandfold.
+    pub observer_poles: [f64; 2],
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        EstimatorConfig {
+            drift_sigma_um_s: 15.0,
+            drift_correlation_s: 3.0,
+            force_uncertainty: 0.2,
+            outlier_gate_sigma: 6.0,
+            observer_poles: [0.0, 0.5],
+        }
+    }
+}
+
+/// Marker-plate calibration of the camera (thesis appendix "Markers").
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// Where the calibration is persisted and reloaded at start (TOML, relative to the config
+    /// file). Default "calibration.toml". Without the file the nominal scale applies.
+    pub file: String,
+    /// Distance between the plate's centre dot and its neighbours [um]. Default 300.
+    pub dot_spacing_um: f64,
+    /// Diameter of the plate's dots [um]. Default 80.
+    pub dot_diameter_um: f64,
+    /// A click must land within this distance of a dot's centre [px]. Default 25.
+    pub click_tolerance_px: f64,
+    /// Also use the dots left of, above and below the centre when they are found (least squares
+    /// over all found dots). Default true.
+    pub use_all_dots: bool,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        CalibrationConfig {
+            file: "calibration.toml".to_string(),
+            dot_spacing_um: 300.0,
+            dot_diameter_um: 80.0,
+            click_tolerance_px: 25.0,
+            use_all_dots: true,
+        }
+    }
+}
+
 impl Config {
     /// Read, parse and validate a config file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
@@ -610,6 +763,86 @@ impl Config {
             ));
         }
         in_range("sim.marker_plate.dot_contrast", m.dot_contrast, 0.0, 1.0)?;
+
+        let t = &self.tracker;
+        count_in(
+            "tracker.roi_half_width_px",
+            t.roi_half_width_px as usize,
+            8,
+            512,
+        )?;
+        positive("tracker.min_diameter_um", t.min_diameter_um)?;
+        positive("tracker.max_diameter_um", t.max_diameter_um)?;
+        if t.max_diameter_um <= t.min_diameter_um {
+            return Err(ConfigError::invalid(
+                "tracker.max_diameter_um",
+                format!(
+                    "must exceed tracker.min_diameter_um ({}), got {}",
+                    t.min_diameter_um, t.max_diameter_um
+                ),
+            ));
+        }
+        in_range(
+            "tracker.threshold_depth_fraction",
+            t.threshold_depth_fraction,
+            0.02,
+            0.95,
+        )?;
+        positive("tracker.max_error_px", t.max_error_px)?;
+        positive("tracker.max_jump_px", t.max_jump_px)?;
+        positive("tracker.recovery_radius_px", t.recovery_radius_px)?;
+        count_in("tracker.thesis_erosions", t.thesis_erosions as usize, 0, 20)?;
+        in_range(
+            "tracker.thesis_area_tolerance",
+            t.thesis_area_tolerance,
+            0.01,
+            10.0,
+        )?;
+        non_negative(
+            "tracker.thesis_reference_area_px",
+            t.thesis_reference_area_px,
+        )?;
+        positive("tracker.assignment_gate_px", t.assignment_gate_px)?;
+        count_in(
+            "tracker.max_missed_frames",
+            t.max_missed_frames as usize,
+            0,
+            10_000,
+        )?;
+
+        let e = &self.estimator;
+        non_negative("estimator.drift_sigma_um_s", e.drift_sigma_um_s)?;
+        positive("estimator.drift_correlation_s", e.drift_correlation_s)?;
+        non_negative("estimator.force_uncertainty", e.force_uncertainty)?;
+        positive("estimator.outlier_gate_sigma", e.outlier_gate_sigma)?;
+        for pole in e.observer_poles {
+            if !(pole.is_finite() && (0.0..1.0).contains(&pole)) {
+                return Err(ConfigError::invalid(
+                    "estimator.observer_poles",
+                    format!("each pole must lie in [0, 1) (inside the unit circle), got {pole}"),
+                ));
+            }
+        }
+
+        let k = &self.calibration;
+        if k.file.trim().is_empty() {
+            return Err(ConfigError::invalid(
+                "calibration.file",
+                "must name a file (the calibration is saved there and reloaded at start)",
+            ));
+        }
+        positive("calibration.dot_spacing_um", k.dot_spacing_um)?;
+        positive("calibration.dot_diameter_um", k.dot_diameter_um)?;
+        if k.dot_diameter_um >= k.dot_spacing_um {
+            return Err(ConfigError::invalid(
+                "calibration.dot_diameter_um",
+                format!(
+                    "dots would touch: must be less than calibration.dot_spacing_um ({}), got {}",
+                    k.dot_spacing_um, k.dot_diameter_um
+                ),
+            ));
+        }
+        positive("calibration.click_tolerance_px", k.click_tolerance_px)?;
         Ok(())
     }
 }
