@@ -15,6 +15,7 @@
 //! | [`frame`] | camera frames (8-bit grey images with sequence number and timestamp) |
 //! | [`physics`] | coil field models, the force on a bead, drag — pure |
 //! | [`rig`] | the hardware seams (`Camera`, `CoilDriver`, `Clock`) and the digital twin |
+//! | [`vision`] | tracker, all-particle detection and ids, state estimation, marker calibration |
 //!
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
 
@@ -23,3 +24,4 @@ pub mod frame;
 pub mod geometry;
 pub mod physics;
 pub mod rig;
+pub mod vision;
