@@ -5,10 +5,15 @@
 //! [`sim`] implements the first two over one simulated world, so the real tracker and controllers
 //! run on rendered frames unchanged.
 //!
+//! Recorded or live frames come from [`opencv_camera::OpencvCamera`] (device, video file,
+//! stream URL) and [`image_folder_camera::ImageFolderCamera`] (a folder of images).
+//!
 //! Errors carry a [`RigErrorKind`] the loop can act on without knowing the backend.
 
 pub mod clock;
 pub mod image_file;
+pub mod image_folder_camera;
+pub mod opencv_camera;
 pub mod sim;
 
 pub use clock::{Clock, VirtualClock, WallClock};
