@@ -9,11 +9,15 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use nalgebra::Vector2;
 
-use microsteer::config::Config;
+use microsteer::config::{Config, TrackerMode};
 use microsteer::physics::{poly55, CoilId, Currents, ForceModel, SolenoidField};
 use microsteer::rig::image_file::write_image;
 use microsteer::rig::sim::{Scene, SimRig};
+use microsteer::rig::image_folder_camera::ImageFolderCamera;
+use microsteer::rig::opencv_camera::{CaptureOptions, OpencvCamera, VideoSource};
 use microsteer::rig::{Camera, CoilDriver, VirtualClock, WallClock};
+use microsteer::vision::marker_calibration::{self, TransformSource};
+use microsteer::vision::{MultiTracker, Tracker};
 
 /// Image-based magnetic steering of microparticles, on the digital twin or a real rig.
 #[derive(Parser)]
@@ -78,6 +82,41 @@ enum Command {
         #[arg(long, default_value_t = 150.0)]
         spacing_um: f64,
     },
+    /// Track beads in a video file or an image folder; write every detection as CSV
+    /// (frame,id,x_px,y_px,area_px,err_px; pixel centre of (0, 0) at (0.5, 0.5)).
+    Track {
+        /// A video file, or a folder of images (taken in file-name order).
+        path: PathBuf,
+        /// thesis or refined (default: tracker.mode of the config).
+        #[arg(long)]
+        mode: Option<TrackerMode>,
+        /// Every bead, with stable track ids (default: one bead, id 0).
+        #[arg(long)]
+        all: bool,
+        /// The CSV file to write.
+        #[arg(long)]
+        csv: PathBuf,
+        /// Start the single-bead tracker at X,Y [px] (default: the bead nearest the centre of
+        /// the first frame).
+        #[arg(long, value_parser = parse_point)]
+        start_px: Option<[f64; 2]>,
+    },
+    /// Calibrate the camera from an image of the marker plate and two clicks; saves the
+    /// transform to calibration.file, which every later start loads.
+    Calibrate {
+        /// Image of the marker plate (e.g. from `render --scene marker-plate`).
+        #[arg(long)]
+        image: PathBuf,
+        /// The click on the centre dot, X,Y [px].
+        #[arg(long, value_parser = parse_point)]
+        centre_px: [f64; 2],
+        /// The click on the dot to the right of the centre, X,Y [px].
+        #[arg(long, value_parser = parse_point)]
+        right_px: [f64; 2],
+        /// Write here instead of calibration.file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
@@ -130,6 +169,24 @@ fn parse_currents(text: &str) -> Result<Currents, String> {
         *slot = v;
     }
     Ok(Currents(out))
+}
+
+fn parse_point(text: &str) -> Result<[f64; 2], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 2 {
+        return Err(format!("expected X,Y in pixels, got `{text}`"));
+    }
+    let mut out = [0.0; 2];
+    for (slot, part) in out.iter_mut().zip(&parts) {
+        let v: f64 = part
+            .parse()
+            .map_err(|_| format!("`{part}` is not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("{v} is not a finite number"));
+        }
+        *slot = v;
+    }
+    Ok(out)
 }
 
 fn main() -> ExitCode {
@@ -195,6 +252,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             std::fs::write(&out, csv).with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {}", out.display());
             Ok(())
+        }
+        Command::Track {
+            path,
+            mode,
+            all,
+            csv,
+            start_px,
+        } => {
+            let config = load_config(&cli.config)?;
+            track(&config, &path, mode, all, &csv, start_px)
+        }
+        Command::Calibrate {
+            image,
+            centre_px,
+            right_px,
+            out,
+        } => {
+            let config = load_config(&cli.config)?;
+            calibrate(&config, &image, centre_px, right_px, out)
         }
         Command::Simulate {
             duration_s,
@@ -387,4 +463,163 @@ fn simulate(
     // Coils off on every exit path.
     coils.safe_off()?;
     result
+}
+
+/// Open a video file or an image folder as a camera.
+fn open_recording(config: &Config, path: &std::path::Path) -> anyhow::Result<Box<dyn Camera>> {
+    if path.is_dir() {
+        let folder = ImageFolderCamera::open(path, config.control_loop.rate_hz)
+            .map_err(|e| usage(e.to_string()))?;
+        Ok(Box::new(folder))
+    } else if path.is_file() {
+        let video = OpencvCamera::open(
+            VideoSource::File(path.to_path_buf()),
+            CaptureOptions::default(),
+        )
+        .map_err(|e| {
+            usage(format!(
+                "{e} (not a video file OpenCV can read, nor an image folder)"
+            ))
+        })?;
+        Ok(Box::new(video))
+    } else {
+        Err(usage(format!(
+            "{}: no such video file or image folder",
+            path.display()
+        )))
+    }
+}
+
+/// Whether a camera error means a recording has simply ended.
+fn recording_ended(error: &microsteer::rig::RigError) -> bool {
+    matches!(error, microsteer::rig::RigError::Disconnected { reason, .. }
+        if reason.starts_with("end of"))
+}
+
+fn track(
+    config: &Config,
+    path: &std::path::Path,
+    mode: Option<TrackerMode>,
+    all: bool,
+    csv: &std::path::Path,
+    start_px: Option<[f64; 2]>,
+) -> anyhow::Result<()> {
+    use std::io::Write;
+    let (transform, source) =
+        marker_calibration::load_transform(config).map_err(|e| usage(e.to_string()))?;
+    let mode = mode.unwrap_or(config.tracker.mode);
+    let mut camera = open_recording(config, path)?;
+    let file = std::fs::File::create(csv)
+        .map_err(|e| usage(format!("cannot write {}: {e}", csv.display())))?;
+    let mut out = std::io::BufWriter::new(file);
+    writeln!(out, "frame,id,x_px,y_px,area_px,err_px")?;
+    let mut tracker = Tracker::with_mode(&config.tracker, transform.um_per_px, mode);
+    let mut multi = MultiTracker::new(&config.tracker, transform.um_per_px);
+    let (mut frames, mut rows, mut lost) = (0u64, 0u64, 0u64);
+    let mut tracking_s = 0.0;
+    let started = std::time::Instant::now();
+    loop {
+        let frame = match camera.next_frame() {
+            Ok(frame) => frame,
+            Err(e) if recording_ended(&e) => break,
+            Err(e) => return Err(anyhow::Error::new(e).context(format!("reading frame {frames}"))),
+        };
+        let t = std::time::Instant::now();
+        if all {
+            let tracks = multi.update(&frame)?;
+            tracking_s += t.elapsed().as_secs_f64();
+            for track in tracks.iter().filter(|t| t.misses == 0) {
+                let d = &track.detection;
+                writeln!(
+                    out,
+                    "{frames},{},{:.4},{:.4},{:.1},{:.4}",
+                    track.id, d.x_px, d.y_px, d.area_px, d.err_px
+                )?;
+                rows += 1;
+            }
+        } else {
+            let result = if frames == 0 {
+                match start_px {
+                    Some([x, y]) => {
+                        tracker.start_at(x, y);
+                        tracker.update(&frame, None)
+                    }
+                    None => tracker.acquire(&frame, None),
+                }
+            } else {
+                tracker.update(&frame, None)
+            };
+            tracking_s += t.elapsed().as_secs_f64();
+            match result {
+                Ok(d) => {
+                    writeln!(
+                        out,
+                        "{frames},0,{:.4},{:.4},{:.1},{:.4}",
+                        d.x_px, d.y_px, d.area_px, d.err_px
+                    )?;
+                    rows += 1;
+                }
+                Err(_) => lost += 1,
+            }
+        }
+        frames += 1;
+    }
+    out.flush()?;
+    let total_s = started.elapsed().as_secs_f64();
+    let calibration = match source {
+        TransformSource::Calibrated(p) => format!("calibration {}", p.display()),
+        TransformSource::Nominal => "nominal scale (no calibration file)".to_string(),
+    };
+    println!(
+        "{frames} frames, {rows} detections{}, {mode:?} mode{}, {} um/px ({calibration})",
+        if all {
+            String::new()
+        } else {
+            format!(", {lost} frames lost")
+        },
+        if all { ", all particles" } else { "" },
+        transform.um_per_px
+    );
+    println!(
+        "{:.1} fps tracking ({:.3} ms per frame), {:.1} fps including decoding; wrote {}",
+        frames as f64 / tracking_s.max(1e-9),
+        tracking_s * 1e3 / (frames.max(1)) as f64,
+        frames as f64 / total_s.max(1e-9),
+        csv.display()
+    );
+    Ok(())
+}
+
+fn calibrate(
+    config: &Config,
+    image: &std::path::Path,
+    centre_px: [f64; 2],
+    right_px: [f64; 2],
+    out: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let frame = microsteer::rig::image_file::read_image(&image.to_string_lossy())
+        .map_err(|e| usage(e.to_string()))?;
+    let calibration = marker_calibration::calibrate(
+        &frame,
+        Vector2::from(centre_px),
+        Vector2::from(right_px),
+        &config.calibration,
+        &config.tracker,
+        config.camera.nominal_um_per_px,
+    )
+    .map_err(|e| usage(e.to_string()))?;
+    let path = out.unwrap_or_else(|| marker_calibration::calibration_path(config));
+    marker_calibration::save(&path, &calibration)?;
+    let t = calibration.transform;
+    println!(
+        "rig origin at ({:.3}, {:.3}) px, rotation {:.4} deg, scale {:.5} um/px, from {} dots (rms {:.3} px); wrote {}",
+        t.origin_px[0],
+        t.origin_px[1],
+        t.rotation_rad.to_degrees(),
+        t.um_per_px,
+        calibration.dots_used,
+        calibration.residual_rms_px,
+        path.display()
+    );
+    Ok(())
 }
