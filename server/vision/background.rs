@@ -94,19 +94,24 @@ pub fn border_plane(data: &[u8], width: usize, rect: PixelRect) -> Option<Plane>
 
 /// Least squares z = a + b x + c y over centred coordinates.
 fn fit_plane(samples: impl Iterator<Item = (f64, f64, f64)>) -> Option<(f64, f64, f64)> {
-    let mut m = nalgebra::Matrix3::<f64>::zeros();
-    let mut rhs = nalgebra::Vector3::<f64>::zeros();
-    let mut n = 0usize;
+    let (mut n, mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut sz, mut sxz, mut syz) = (0.0, 0.0, 0.0);
     for (x, y, z) in samples {
-        let row = nalgebra::Vector3::new(1.0, x, y);
-        m += row * row.transpose();
-        rhs += row * z;
-        n += 1;
+        n += 1.0;
+        sx += x;
+        sy += y;
+        sxx += x * x;
+        sxy += x * y;
+        syy += y * y;
+        sz += z;
+        sxz += x * z;
+        syz += y * z;
     }
-    if n < 6 {
+    if n < 6.0 {
         return None;
     }
-    let sol = m.cholesky()?.solve(&rhs);
+    let m = nalgebra::Matrix3::new(n, sx, sy, sx, sxx, sxy, sy, sxy, syy);
+    let sol = m.cholesky()?.solve(&nalgebra::Vector3::new(sz, sxz, syz));
     sol.iter()
         .all(|v| v.is_finite())
         .then_some((sol[0], sol[1], sol[2]))
@@ -230,17 +235,23 @@ pub fn roi_dark_mask(
     depth_fraction: f64,
     mask: &mut Vec<u8>,
 ) {
-    let keep = 1.0 - depth_fraction;
+    let keep = (1.0 - depth_fraction) as f32;
+    let w = rect.w as usize;
     mask.clear();
-    mask.reserve(smoothed.len());
-    for (i, &value) in smoothed.iter().enumerate() {
-        let (du, dv) = ((i % rect.w as usize) as f64, (i / rect.w as usize) as f64);
-        let level = plane.at(rect.x0 as f64 + du + 0.5, rect.y0 as f64 + dv + 0.5);
-        mask.push(if (value as f64) < level * keep {
-            255
-        } else {
-            0
-        });
+    mask.resize(smoothed.len(), 0);
+    for (row, (values, out)) in smoothed
+        .chunks(w.max(1))
+        .zip(mask.chunks_mut(w.max(1)))
+        .enumerate()
+    {
+        // The threshold along the row is linear in u: start and step.
+        let start = plane.at(rect.x0 as f64 + 0.5, rect.y0 as f64 + row as f64 + 0.5) as f32 * keep;
+        let step = plane.slope_u_dn_per_px as f32 * keep;
+        for (u, (&value, m)) in values.iter().zip(out.iter_mut()).enumerate() {
+            if (value as f32) < start + step * u as f32 {
+                *m = 255;
+            }
+        }
     }
 }
 

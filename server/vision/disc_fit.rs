@@ -93,6 +93,58 @@ pub enum DiscFitError {
 const MIN_PIXELS: usize = 40;
 const MAX_ITERATIONS: u32 = 20;
 
+/// Pixels folded into the sums together.
+const LANES: usize = 4;
+
+/// Up to [`LANES`] pixels' Jacobian rows and residuals, structure of arrays.
+#[derive(Default)]
+struct Lanes {
+    j: [[f64; LANES]; N],
+    residual: [f64; LANES],
+    n: usize,
+}
+
+/// Per-lane partial sums of J^T J (upper triangle, row by row), J^T r and r^T r.
+struct Accumulator {
+    upper: [[f64; LANES]; N * (N + 1) / 2],
+    jtr: [[f64; LANES]; N],
+    rss: [f64; LANES],
+    n: usize,
+}
+
+impl Default for Accumulator {
+    fn default() -> Self {
+        Accumulator {
+            upper: [[0.0; LANES]; N * (N + 1) / 2],
+            jtr: [[0.0; LANES]; N],
+            rss: [0.0; LANES],
+            n: 0,
+        }
+    }
+}
+
+impl Accumulator {
+    #[inline]
+    fn fold(&mut self, lanes: &Lanes) {
+        let mut idx = 0;
+        for a in 0..N {
+            for b in a..N {
+                for l in 0..LANES {
+                    self.upper[idx][l] += lanes.j[a][l] * lanes.j[b][l];
+                }
+                idx += 1;
+            }
+            for l in 0..LANES {
+                self.jtr[a][l] += lanes.j[a][l] * lanes.residual[l];
+            }
+        }
+        for l in 0..LANES {
+            self.rss[l] += lanes.residual[l] * lanes.residual[l];
+        }
+        self.n += lanes.n;
+    }
+}
+
 /// Sums of one pass over the annulus at fixed parameters.
 struct Pass {
     jtj: Mat8,
@@ -291,13 +343,14 @@ pub fn fit_disc_from(
             }
         }
         let step = solve(&pass)?;
-        // Converged once the step is far below any noise floor (1e-3 px); the step is still
-        // taken, Gauss-Newton being quadratic its remainder is of order 1e-6 px.
-        let converged = step[0].abs() < 1e-3
-            && step[1].abs() < 1e-3
-            && step[2].abs() < 1e-2
-            && step[3].abs() < 1e-2
-            && step[4].abs() < 1e-3;
+        // Converged once the step is well below any noise floor (3e-3 px against >= 0.01 px
+        // at contrast-to-noise 24). The step is still taken; Gauss-Newton shrinks the error
+        // by about ten each pass, so what remains is of order 3e-4 px.
+        let converged = step[0].abs() < 3e-3
+            && step[1].abs() < 3e-3
+            && step[2].abs() < 3e-2
+            && step[3].abs() < 3e-2
+            && step[4].abs() < 3e-3;
         if converged || iterations >= MAX_ITERATIONS {
             if !converged && step.fixed_rows::<2>(0).amax() > 0.05 {
                 return Err(DiscFitError::NoConvergence { iterations });
@@ -399,12 +452,11 @@ fn accumulate(
         .filter(|o| (o.centre_px - band.centre).norm() < rmax + o.radius_px + outer)
         .copied()
         .collect();
-    // Upper triangle of J^T J, row by row, in a flat fixed-size array.
-    let mut upper = [0.0f64; N * (N + 1) / 2];
+    // J rows are gathered four pixels at a time (structure of arrays) and folded into J^T J
+    // lane by lane: the compiler turns the lanes into packed SIMD operations.
+    let mut acc = Accumulator::default();
+    let mut lanes = Lanes::default();
     let table = EdgeTable::get();
-    let mut jtr = [0.0f64; N];
-    let (mut rss, mut n) = (0.0, 0usize);
-    let mut j = [0.0f64; N];
     let data = &frame.data;
     for v in v0..v1 {
         let vc = v as f64 + 0.5;
@@ -455,43 +507,44 @@ fn accumulate(
                 let pu = uc - reference.x;
                 let plane = b0 + bx * pu + by * pv;
                 let t = 1.0 - c * e;
-                let residual = level as f64 - plane * t;
                 let k = -plane * c * phi;
                 let inv_r = 1.0 / r;
-                j[0] = k * dx * inv_r;
-                j[1] = k * dy * inv_r;
-                j[2] = k;
-                j[3] = k * (r - radius) * inv_s;
-                j[4] = -plane * e;
-                j[5] = t;
-                j[6] = pu * t;
-                j[7] = pv * t;
-                let mut idx = 0;
-                for a in 0..N {
-                    let ja = j[a];
-                    for &jb in &j[a..] {
-                        upper[idx] += ja * jb;
-                        idx += 1;
-                    }
+                let l = lanes.n;
+                lanes.j[0][l] = k * dx * inv_r;
+                lanes.j[1][l] = k * dy * inv_r;
+                lanes.j[2][l] = k;
+                lanes.j[3][l] = k * (r - radius) * inv_s;
+                lanes.j[4][l] = -plane * e;
+                lanes.j[5][l] = t;
+                lanes.j[6][l] = pu * t;
+                lanes.j[7][l] = pv * t;
+                lanes.residual[l] = level as f64 - plane * t;
+                lanes.n += 1;
+                if lanes.n == LANES {
+                    acc.fold(&lanes);
+                    lanes = Lanes::default();
                 }
-                for (acc, &ja) in jtr.iter_mut().zip(&j) {
-                    *acc += ja * residual;
-                }
-                rss += residual * residual;
-                n += 1;
             }
         }
     }
+    if lanes.n > 0 {
+        // Unused lanes are zero: they add nothing.
+        acc.fold(&lanes);
+    }
+    let (upper, jtr, rss, n) = (acc.upper, acc.jtr, acc.rss, acc.n);
+    let sum = |lanes: &[f64; LANES]| lanes.iter().sum::<f64>();
     let mut jtj = Mat8::zeros();
     let mut idx = 0;
     for a in 0..N {
         for b in a..N {
-            jtj[(a, b)] = upper[idx];
-            jtj[(b, a)] = upper[idx];
+            let v = sum(&upper[idx]);
+            jtj[(a, b)] = v;
+            jtj[(b, a)] = v;
             idx += 1;
         }
     }
-    let jtr = Vec8::from(jtr);
+    let jtr = Vec8::from_fn(|a, _| sum(&jtr[a]));
+    let rss = sum(&rss);
     Pass { jtj, jtr, rss, n }
 }
 
