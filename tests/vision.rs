@@ -875,6 +875,86 @@ fn video_file_frames_through_opencv_and_typed_errors_for_bad_sources() {
     );
 }
 
+/// An MJPEG-over-HTTP server on 127.0.0.1 that sends `frames` grey frames, then holds the
+/// connection open in silence (a stalled camera). Returns the URL.
+fn stalling_mjpeg_stream(frames: usize) -> String {
+    use opencv::prelude::*;
+    use std::io::{Read, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let grey = opencv::core::Mat::new_rows_cols_with_default(
+        48,
+        64,
+        opencv::core::CV_8UC1,
+        opencv::core::Scalar::all(120.0),
+    )
+    .unwrap();
+    let mut jpeg = opencv::core::Vector::<u8>::new();
+    opencv::imgcodecs::imencode(".jpg", &grey, &mut jpeg, &opencv::core::Vector::new()).unwrap();
+    let jpeg = jpeg.to_vec();
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for stream in listener.incoming() {
+            let Ok(mut s) = stream else { return };
+            let mut request = [0u8; 2048];
+            let _ = s.read(&mut request);
+            let _ = s.write_all(b"HTTP/1.0 200 OK\r\nContent-Type: multipart/x-mixed-replace; boundary=frame\r\n\r\n");
+            for _ in 0..frames {
+                let _ = write!(
+                    s,
+                    "--frame\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\n\r\n",
+                    jpeg.len()
+                );
+                let _ = s.write_all(&jpeg);
+                let _ = s.write_all(b"\r\n");
+            }
+            let _ = s.flush();
+            held.push(s);
+        }
+    });
+    format!("http://127.0.0.1:{port}/stream.mjpg")
+}
+
+#[test]
+fn a_live_stream_that_stalls_times_out_and_never_hangs() {
+    // FFmpeg probes a few frames before it reports the stream open.
+    let url = stalling_mjpeg_stream(8);
+    let options = CaptureOptions {
+        open_timeout_ms: 2000,
+        frame_timeout_ms: 300,
+    };
+    let mut camera = OpencvCamera::open(VideoSource::parse(&url), options).unwrap();
+    let mut frames = 0u64;
+    let error = loop {
+        let started = std::time::Instant::now();
+        match camera.next_frame() {
+            Ok(f) => {
+                assert_eq!((f.seq, f.width, f.height), (frames, 64, 48));
+                frames += 1;
+                assert!(frames <= 8);
+            }
+            Err(e) => {
+                assert!(started.elapsed() < std::time::Duration::from_secs(2));
+                break e;
+            }
+        }
+    };
+    assert!(frames >= 3, "{frames} frames");
+    assert_eq!(error.kind(), RigErrorKind::Timeout, "{error}");
+    // A device or a stream that is not there fails at once.
+    let quick = CaptureOptions {
+        open_timeout_ms: 1000,
+        frame_timeout_ms: 300,
+    };
+    for source in [
+        VideoSource::Device(97),
+        VideoSource::parse("http://127.0.0.1:9/none.mjpg"),
+    ] {
+        let e = OpencvCamera::open(source, quick).err().unwrap();
+        assert_eq!(e.kind(), RigErrorKind::Disconnected, "{e}");
+    }
+}
+
 #[test]
 fn track_command_writes_the_csv_and_refuses_bad_input() {
     let (_, cam) = camera_with(|_| {});
