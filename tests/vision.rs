@@ -924,12 +924,20 @@ fn a_live_stream_that_stalls_times_out_and_never_hangs() {
         frame_timeout_ms: 300,
     };
     let mut camera = OpencvCamera::open(VideoSource::parse(&url), options).unwrap();
-    let mut frames = 0u64;
+    // Live sources drop the oldest queued frame when the reader lags: seq may skip, never
+    // repeat or go back.
+    let (mut frames, mut last_seq) = (0u64, None);
     let error = loop {
         let started = std::time::Instant::now();
         match camera.next_frame() {
             Ok(f) => {
-                assert_eq!((f.seq, f.width, f.height), (frames, 64, 48));
+                assert_eq!((f.width, f.height), (64, 48));
+                assert!(
+                    last_seq.is_none_or(|s| f.seq > s),
+                    "seq {} after {last_seq:?}",
+                    f.seq
+                );
+                last_seq = Some(f.seq);
                 frames += 1;
                 assert!(frames <= 8);
             }
