@@ -544,7 +544,10 @@ impl Config {
         finite("sim.start_x_um", s.start_x_um)?;
         finite("sim.start_y_um", s.start_y_um)?;
         let limit_um = self.rig.reservoir_width_um * 0.5 - p.diameter_um * 0.5;
-        for (key, v) in [("sim.start_x_um", s.start_x_um), ("sim.start_y_um", s.start_y_um)] {
+        for (key, v) in [
+            ("sim.start_x_um", s.start_x_um),
+            ("sim.start_y_um", s.start_y_um),
+        ] {
             if v.abs() > limit_um {
                 return Err(ConfigError::invalid(
                     key,
@@ -566,7 +569,10 @@ impl Config {
         }
         let d = &s.disturbances;
         non_negative("sim.disturbances.drift_sigma_um_s", d.drift_sigma_um_s)?;
-        positive("sim.disturbances.drift_correlation_s", d.drift_correlation_s)?;
+        positive(
+            "sim.disturbances.drift_correlation_s",
+            d.drift_correlation_s,
+        )?;
 
         let sc = &s.camera;
         positive("sim.camera.um_per_px", sc.um_per_px)?;
@@ -574,9 +580,19 @@ impl Config {
         finite("sim.camera.offset_x_px", sc.offset_x_px)?;
         finite("sim.camera.offset_y_px", sc.offset_y_px)?;
         in_range("sim.camera.background_dn", sc.background_dn, 1.0, 255.0)?;
-        in_range("sim.camera.particle_contrast", sc.particle_contrast, 0.0, 1.0)?;
+        in_range(
+            "sim.camera.particle_contrast",
+            sc.particle_contrast,
+            0.0,
+            1.0,
+        )?;
         positive("sim.camera.contrast_to_noise", sc.contrast_to_noise)?;
-        in_range("sim.camera.shot_noise_fraction", sc.shot_noise_fraction, 0.0, 1.0)?;
+        in_range(
+            "sim.camera.shot_noise_fraction",
+            sc.shot_noise_fraction,
+            0.0,
+            1.0,
+        )?;
         non_negative("sim.camera.blur_sigma_px", sc.blur_sigma_px)?;
         in_range(
             "sim.camera.lens_radius_fraction",
@@ -618,7 +634,10 @@ fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be a finite number, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be a finite number, got {v}"),
+        ))
     }
 }
 
@@ -626,7 +645,10 @@ fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be a positive number, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be a positive number, got {v}"),
+        ))
     }
 }
 
@@ -634,7 +656,10 @@ fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be zero or positive, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be zero or positive, got {v}"),
+        ))
     }
 }
 
@@ -642,7 +667,10 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if v.is_finite() && (lo..=hi).contains(&v) {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be between {lo} and {hi}, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be between {lo} and {hi}, got {v}"),
+        ))
     }
 }
 
@@ -650,7 +678,10 @@ fn count_in(key: &str, v: usize, lo: usize, hi: usize) -> Result<(), ConfigError
     if (lo..=hi).contains(&v) {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be between {lo} and {hi}, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be between {lo} and {hi}, got {v}"),
+        ))
     }
 }
 
@@ -666,20 +697,29 @@ mod tests {
 
     #[test]
     fn unknown_key_is_named() {
-        let err = Config::parse("[coils]\nturnz = 3\n").unwrap_err().to_string();
+        let err = Config::parse("[coils]\nturnz = 3\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("turnz"), "{err}");
     }
 
     #[test]
     fn unknown_section_is_named() {
-        let err = Config::parse("[coil]\nturns = 3\n").unwrap_err().to_string();
+        let err = Config::parse("[coil]\nturns = 3\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("coil"), "{err}");
     }
 
     #[test]
     fn negative_value_names_the_key() {
-        let err = Config::parse("[coils]\nlength_mm = -3\n").unwrap_err().to_string();
-        assert!(err.contains("coils.length_mm") && err.contains("-3"), "{err}");
+        let err = Config::parse("[coils]\nlength_mm = -3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("coils.length_mm") && err.contains("-3"),
+            "{err}"
+        );
     }
 
     #[test]

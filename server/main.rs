@@ -40,7 +40,7 @@ enum Command {
         #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
         currents: Currents,
         /// Bead diameter [um] (default: particle.diameter_um of the config).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         diameter_um: Option<f64>,
         /// Print one JSON object instead of text.
         #[arg(long)]
@@ -72,16 +72,16 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Samples cover |x|, |y| <= this [um].
-        #[arg(long, default_value_t = 1500.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 1500.0)]
         half_extent_um: f64,
         /// Sample spacing [um].
-        #[arg(long, default_value_t = 150.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 150.0)]
         spacing_um: f64,
     },
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
-        #[arg(long, default_value_t = 8.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 8.0)]
         duration_s: f64,
         /// Run as fast as possible instead of in real time.
         #[arg(long = "virtual")]
@@ -90,7 +90,7 @@ enum Command {
         #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
         currents: Option<Currents>,
         /// Seconds between printed lines.
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 0.5)]
         print_every_s: f64,
     },
 }
@@ -125,7 +125,9 @@ fn parse_currents(text: &str) -> Result<Currents, String> {
             .parse()
             .map_err(|_| format!("current of coil {coil} is `{part}`, not a number"))?;
         if !v.is_finite() {
-            return Err(format!("current of coil {coil} is {v}, not a finite number"));
+            return Err(format!(
+                "current of coil {coil} is {v}, not a finite number"
+            ));
         }
         *slot = v;
     }
@@ -147,7 +149,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn load_config(path: &PathBuf) -> anyhow::Result<Config> {
+fn load_config(path: &std::path::Path) -> anyhow::Result<Config> {
     Config::load(path).map_err(|e| usage(e.to_string()))
 }
 
@@ -178,7 +180,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let config = load_config(&cli.config)?;
             if !(spacing_um.is_finite() && spacing_um > 0.0) {
-                return Err(usage(format!("--spacing-um must be positive, got {spacing_um}")));
+                return Err(usage(format!(
+                    "--spacing-um must be positive, got {spacing_um}"
+                )));
             }
             let limit = config.rig.reservoir_width_um * 0.5;
             if !(half_extent_um.is_finite() && half_extent_um > 0.0 && half_extent_um <= limit) {
@@ -260,12 +264,20 @@ fn field(
     } else {
         println!("point          ({x_um}, {y_um}) um, bead {d_um} um");
         println!("currents       {:?} A (+x, -x, +y, -y)", currents.0);
-        println!("B              [{:.4}, {:.4}] mT  (|B| {:.4} mT)", b_mt.x, b_mt.y, b_mt.norm());
+        println!(
+            "B              [{:.4}, {:.4}] mT  (|B| {:.4} mT)",
+            b_mt.x,
+            b_mt.y,
+            b_mt.norm()
+        );
         println!(
             "grad(B^2)      [{:.4}, {:.4}] mT^2/mm",
             grad_b2.x, grad_b2.y
         );
-        println!("force          [{:.4e}, {:.4e}] N", at.force_n.x, at.force_n.y);
+        println!(
+            "force          [{:.4e}, {:.4e}] N",
+            at.force_n.x, at.force_n.y
+        );
         println!(
             "velocity       [{:.2}, {:.2}] um/s  (|v| {:.2} um/s)",
             velocity.x,
@@ -331,10 +343,14 @@ fn simulate(
     print_every_s: f64,
 ) -> anyhow::Result<()> {
     if !(duration_s.is_finite() && duration_s > 0.0) {
-        return Err(usage(format!("--duration-s must be positive, got {duration_s}")));
+        return Err(usage(format!(
+            "--duration-s must be positive, got {duration_s}"
+        )));
     }
     if !(print_every_s.is_finite() && print_every_s > 0.0) {
-        return Err(usage(format!("--print-every-s must be positive, got {print_every_s}")));
+        return Err(usage(format!(
+            "--print-every-s must be positive, got {print_every_s}"
+        )));
     }
     let limit = config.coils.max_current_a;
     if let Some((coil, i)) = currents.and_then(|c| c.first_out_of_range(limit)) {

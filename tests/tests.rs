@@ -1,3 +1,7 @@
 //! Integration tests, one binary. Each module is one area.
 
+mod camera;
+mod cli;
+mod config;
 mod field;
+mod twin;

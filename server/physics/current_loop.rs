@@ -12,7 +12,8 @@
 //!   on-axis field B0(z) = mu0 a^2 / (2 (a^2 + z^2)^(3/2)):
 //!   - B_z   = B0 - (rho^2 / 4) B0'' + (rho^4 / 64) B0''''
 //!   - B_rho = -(rho / 2) B0' + (rho^3 / 16) B0'''
-//!   truncated after terms of relative size (rho / R)^4 < 1e-12.
+//!
+//! Both series are truncated after terms of relative size (rho / R)^4 < 1e-12.
 
 use std::f64::consts::PI;
 
@@ -84,17 +85,28 @@ mod tests {
 
     #[test]
     fn series_and_exact_agree_where_they_meet() {
-        for &(a, z) in &[(0.005, 0.02), (0.0195, 0.05), (0.012, 0.035), (0.01, -0.03)] {
-            let r = ((a * a + z * z) as f64).sqrt();
+        for &(a, z) in &[
+            (0.005f64, 0.02f64),
+            (0.0195, 0.05),
+            (0.012, 0.035),
+            (0.01, -0.03),
+        ] {
+            let r = (a * a + z * z).sqrt();
             // Just inside and outside the switch, and well out where the exact form is clean.
             for &frac in &[0.9e-3, 1.1e-3, 2e-2] {
                 let rho = frac * r;
                 let (br_s, bz_s) = paraxial_field(a, rho, z);
                 let (br_e, bz_e) = exact_field(a, rho, z);
                 let tol_z = if frac < 1e-2 { 1e-11 } else { 1e-6 };
-                assert!(((bz_s - bz_e) / bz_e).abs() < tol_z, "Bz a={a} z={z} frac={frac}");
+                assert!(
+                    ((bz_s - bz_e) / bz_e).abs() < tol_z,
+                    "Bz a={a} z={z} frac={frac}"
+                );
                 let tol_r = if frac < 1e-2 { 1e-8 } else { 1e-5 };
-                assert!(((br_s - br_e) / br_e).abs() < tol_r, "Brho a={a} z={z} frac={frac}: {br_s} vs {br_e}");
+                assert!(
+                    ((br_s - br_e) / br_e).abs() < tol_r,
+                    "Brho a={a} z={z} frac={frac}: {br_s} vs {br_e}"
+                );
             }
         }
     }

@@ -61,7 +61,11 @@ pub fn superpose(fields: &CoilFields, currents: &Currents) -> FieldSample {
 /// Fourth-order central difference of a smooth vector field in the plane, used to take the
 /// gradient of an analytic field (never of noisy data): f' = (f(-2h) - 8 f(-h) + 8 f(h) - f(2h)) / 12h,
 /// truncation error h^4 f^(5) / 30.
-pub fn central_gradient(f: impl Fn(Vector2<f64>) -> Vector2<f64>, p: Vector2<f64>, h: f64) -> Matrix2<f64> {
+pub fn central_gradient(
+    f: impl Fn(Vector2<f64>) -> Vector2<f64>,
+    p: Vector2<f64>,
+    h: f64,
+) -> Matrix2<f64> {
     let mut g = Matrix2::zeros();
     for axis in 0..2 {
         let mut e = Vector2::zeros();

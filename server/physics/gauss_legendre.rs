@@ -57,7 +57,10 @@ mod tests {
         for n in 1..=16 {
             let rule = nodes_and_weights(n);
             let total: f64 = rule.iter().map(|(_, w)| w).sum();
-            assert!((total - 2.0).abs() < 1e-13, "n = {n}: weights sum to {total}");
+            assert!(
+                (total - 2.0).abs() < 1e-13,
+                "n = {n}: weights sum to {total}"
+            );
             // x^(2n-2) integrates to 2 / (2n - 1).
             let deg = 2 * n - 2;
             let integral: f64 = rule.iter().map(|(x, w)| w * x.powi(deg as i32)).sum();

@@ -41,7 +41,9 @@ impl GridField {
         let half_nodes = (half_width_m / spacing_m).ceil() as usize + 2;
         let n = 2 * half_nodes + 1;
         let mut values = vec![[0.0; PER_NODE]; n * n];
-        let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(8);
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |t| t.get())
+            .min(8);
         let rows_per_thread = n.div_ceil(threads);
         std::thread::scope(|scope| {
             for (chunk_index, chunk) in values.chunks_mut(rows_per_thread * n).enumerate() {

@@ -106,7 +106,11 @@ impl BeadModel {
 /// Force on dipole `m_target` from dipole `m_source` [N], with `r` the vector from the source
 /// to the target [m]: F = 3 mu0 / (4 pi r^4) [(m_s.r^) m_t + (m_t.r^) m_s + (m_s.m_t) r^
 /// - 5 (m_s.r^)(m_t.r^) r^]. Two moments in line attract; side by side they repel.
-pub fn dipole_force(m_target: Vector2<f64>, m_source: Vector2<f64>, r: Vector2<f64>) -> Vector2<f64> {
+pub fn dipole_force(
+    m_target: Vector2<f64>,
+    m_source: Vector2<f64>,
+    r: Vector2<f64>,
+) -> Vector2<f64> {
     let d = r.norm();
     if d == 0.0 {
         return Vector2::zeros();

@@ -137,7 +137,8 @@ impl Poly55Field {
     }
 
     pub fn parse_toml(text: &str) -> Result<Self, Poly55Error> {
-        let file: Poly55File = toml::from_str(text).map_err(|e| Poly55Error::File(e.to_string()))?;
+        let file: Poly55File =
+            toml::from_str(text).map_err(|e| Poly55Error::File(e.to_string()))?;
         Poly55Field::from_file(&file)
     }
 
@@ -248,7 +249,10 @@ pub fn parse_samples_csv(text: &str) -> Result<Vec<FieldSampleRow>, Poly55Error>
         };
         let coil = CoilId::parse(cells[idx[2]]).ok_or_else(|| Poly55Error::Sample {
             line,
-            message: format!("coil `{}` is not one of +x, -x, +y, -y, 0..3", cells[idx[2]]),
+            message: format!(
+                "coil `{}` is not one of +x, -x, +y, -y, 0..3",
+                cells[idx[2]]
+            ),
         })?;
         let per_amp = match current_col {
             Some(col) => {
@@ -282,10 +286,20 @@ pub fn fit(samples: &[FieldSampleRow], source: &str) -> Result<Poly55File, Poly5
     if samples.is_empty() {
         return Err(Poly55Error::Fit("no samples".into()));
     }
-    let mut region = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+    let mut region = [
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ];
     for s in samples {
         let (x, y) = (s.x_um * 1e-3, s.y_um * 1e-3);
-        region = [region[0].min(x), region[1].max(x), region[2].min(y), region[3].max(y)];
+        region = [
+            region[0].min(x),
+            region[1].max(x),
+            region[2].min(y),
+            region[3].max(y),
+        ];
     }
     let scale = region.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-9);
     let mut coils = Vec::with_capacity(4);
@@ -316,7 +330,8 @@ pub fn fit(samples: &[FieldSampleRow], source: &str) -> Result<Poly55File, Poly5
         for component in 0..2 {
             let target = DVector::from_iterator(
                 rows.len(),
-                rows.iter().map(|s| if component == 0 { s.bx_mt } else { s.by_mt }),
+                rows.iter()
+                    .map(|s| if component == 0 { s.bx_mt } else { s.by_mt }),
             );
             let solution = svd
                 .solve(&target, largest * 1e-14)
@@ -356,7 +371,12 @@ pub fn samples_csv(model: &dyn FieldModel, half_extent_um: f64, spacing_um: f64)
             let fields = model.coil_fields(Vector2::new(x, y) * 1e-6);
             for coil in CoilId::ALL {
                 let b = fields[coil.index()].b * 1e3;
-                out.push_str(&format!("{x},{y},{},{:.9e},{:.9e}\n", coil.name(), b.x, b.y));
+                out.push_str(&format!(
+                    "{x},{y},{},{:.9e},{:.9e}\n",
+                    coil.name(),
+                    b.x,
+                    b.y
+                ));
             }
         }
     }
@@ -415,7 +435,10 @@ mod tests {
         // 30 samples for +x, all on one line: the surface is undetermined.
         let on_a_line: Vec<_> = (0..30).map(|i| at(i as f64, CoilId::PlusX)).collect();
         let err = fit(&on_a_line, "t").unwrap_err().to_string();
-        assert!(err.contains("coil +x") && err.contains("do not determine"), "{err}");
+        assert!(
+            err.contains("coil +x") && err.contains("do not determine"),
+            "{err}"
+        );
         // Five samples for one coil are too few.
         let few: Vec<_> = (0..5).map(|i| at(i as f64, CoilId::PlusX)).collect();
         let err = fit(&few, "t").unwrap_err().to_string();
@@ -428,7 +451,9 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("line 3") && err.contains("y_um"), "{err}");
-        let err = parse_samples_csv("x_um,y_um,bx_mt,by_mt\n").unwrap_err().to_string();
+        let err = parse_samples_csv("x_um,y_um,bx_mt,by_mt\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("coil"), "{err}");
         let err = parse_samples_csv("x_um,y_um,coil,bx_mt,by_mt\n0,0,+z,1,2\n")
             .unwrap_err()
@@ -438,7 +463,8 @@ mod tests {
 
     #[test]
     fn current_column_scales_to_per_amp() {
-        let rows = parse_samples_csv("coil,x_um,y_um,bx_mt,by_mt,current_a\n-y,1,2,3.2,-1.6,0.8\n").unwrap();
+        let rows = parse_samples_csv("coil,x_um,y_um,bx_mt,by_mt,current_a\n-y,1,2,3.2,-1.6,0.8\n")
+            .unwrap();
         assert_eq!(rows[0].coil, CoilId::MinusY);
         assert!((rows[0].bx_mt - 4.0).abs() < 1e-12 && (rows[0].by_mt + 2.0).abs() < 1e-12);
     }

@@ -83,7 +83,11 @@ impl SolenoidField {
             b_rho += f.weight * br;
             b_axis += f.weight * bz;
         }
-        let rho_hat = if rho > 0.0 { radial / rho } else { Vector3::zeros() };
+        let rho_hat = if rho > 0.0 {
+            radial / rho
+        } else {
+            Vector3::zeros()
+        };
         -u * b_axis + rho_hat * b_rho
     }
 
@@ -103,10 +107,7 @@ impl FieldModel for SolenoidField {
             let off = 0.5 * (grad[(0, 1)] + grad[(1, 0)]);
             grad[(0, 1)] = off;
             grad[(1, 0)] = off;
-            UnitField {
-                b: f(p_m),
-                grad,
-            }
+            UnitField { b: f(p_m), grad }
         })
     }
 

@@ -25,13 +25,19 @@ pub fn write_image(path: &str, frame: &Frame) -> Result<(), ImageFileError> {
         .map_err(|e| codec(path, e))?;
     match imgcodecs::imwrite(path, &mat, &Vector::new()) {
         Ok(true) => Ok(()),
-        Ok(false) => Err(codec(path, "OpenCV could not write this file (check the extension and folder)")),
+        Ok(false) => Err(codec(
+            path,
+            "OpenCV could not write this file (check the extension and folder)",
+        )),
         Err(e) => Err(codec(path, e)),
     }
 }
 
 /// Read an image file as an 8-bit grey frame (colour images are converted).
 pub fn read_image(path: &str) -> Result<Frame, ImageFileError> {
+    if !std::path::Path::new(path).is_file() {
+        return Err(codec(path, "no such file"));
+    }
     let mat = imgcodecs::imread(path, imgcodecs::IMREAD_GRAYSCALE).map_err(|e| codec(path, e))?;
     if mat.empty() {
         return Err(codec(path, "not a readable image"));

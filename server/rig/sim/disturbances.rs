@@ -142,7 +142,10 @@ mod tests {
         let var = sum2 / n as f64;
         assert!((var.sqrt() - 15.0).abs() < 0.6, "sigma {}", var.sqrt());
         let rho = lag_sum / n as f64 / var;
-        assert!((rho - (-h / 3.0f64).exp()).abs() < 0.01, "lag-1 correlation {rho}");
+        assert!(
+            (rho - (-h / 3.0f64).exp()).abs() < 0.01,
+            "lag-1 correlation {rho}"
+        );
     }
 
     #[test]

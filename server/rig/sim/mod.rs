@@ -40,7 +40,9 @@ impl std::str::FromStr for Scene {
         match s {
             "particles" => Ok(Scene::Particles),
             "marker-plate" => Ok(Scene::MarkerPlate),
-            other => Err(format!("unknown scene `{other}`: use particles or marker-plate")),
+            other => Err(format!(
+                "unknown scene `{other}`: use particles or marker-plate"
+            )),
         }
     }
 }
@@ -173,7 +175,8 @@ impl Camera for SimCamera {
             shared.world.time_s()
         };
         let mut frame = Frame::filled(0, 0, 0);
-        self.renderer.render(&self.discs, Some(&mut self.rng), &mut frame);
+        self.renderer
+            .render(&self.discs, Some(&mut self.rng), &mut frame);
         frame.seq = self.frames;
         frame.timestamp_s = timestamp_s;
         self.frames += 1;

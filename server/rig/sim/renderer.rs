@@ -60,7 +60,10 @@ impl SyntheticCamera {
     pub fn new(camera: &CameraConfig, sim: &SimCameraConfig) -> Self {
         let (w, h) = (camera.width_px, camera.height_px);
         let transform = PixelTransform {
-            origin_px: [w as f64 * 0.5 + sim.offset_x_px, h as f64 * 0.5 + sim.offset_y_px],
+            origin_px: [
+                w as f64 * 0.5 + sim.offset_x_px,
+                h as f64 * 0.5 + sim.offset_y_px,
+            ],
             rotation_rad: sim.rotation_deg.to_radians(),
             um_per_px: sim.um_per_px,
         };
@@ -166,9 +169,15 @@ impl SyntheticCamera {
             let out = &mut frame.data[row..row + w];
             match rng.as_deref_mut() {
                 Some(r) => {
+                    // Four pixels per 64-bit draw, 16 bits each.
                     let sig = &self.background_sigma[row..row + w];
-                    for ((o, &b), &s) in out.iter_mut().zip(bg).zip(sig) {
-                        *o = quantise(b + s * noise.next(r, &self.normal));
+                    let table = &self.normal[..];
+                    for ((o, b), s) in out.chunks_mut(4).zip(bg.chunks(4)).zip(sig.chunks(4)) {
+                        let bits = r.next_u64();
+                        for k in 0..o.len() {
+                            let n = table[((bits >> (16 * k)) & 0xFFFF) as usize];
+                            o[k] = quantise(b[k] + s[k] * n);
+                        }
                     }
                 }
                 None => {
@@ -212,7 +221,8 @@ impl SyntheticCamera {
 
     /// Transmission of `disc` at distance `d` [px] from its centre.
     fn disc_transmission(&self, disc: &Disc, d: f64) -> f64 {
-        let cover = 0.5 * erfc((d - disc.radius_px) / (std::f64::consts::SQRT_2 * self.edge_sigma_px));
+        let cover =
+            0.5 * erfc((d - disc.radius_px) / (std::f64::consts::SQRT_2 * self.edge_sigma_px));
         let mut t = 1.0 - disc.contrast * cover;
         if let Some((width, peak)) = disc.lens {
             t += (peak - (1.0 - disc.contrast)) * (-0.5 * d * d / (width * width)).exp() * cover;
@@ -263,7 +273,7 @@ pub fn inverse_normal_cdf(p: f64) -> f64 {
         -3.969683028665376e+01,
         2.209460984245205e+02,
         -2.759285104469687e+02,
-        1.383577518672690e+02,
+        1.383_577_518_672_69e+02,
         -3.066479806614716e+01,
         2.506628277459239e+00,
     ];
@@ -311,7 +321,8 @@ pub fn erfc(x: f64) -> f64 {
     let t = 1.0 / (1.0 + 0.327_591_1 * z);
     let poly = t
         * (0.254_829_592
-            + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
     let tail = poly * (-z * z).exp();
     if x >= 0.0 {
         tail

@@ -90,7 +90,11 @@ pub struct SimWorld {
 impl SimWorld {
     /// The configured world: the steered bead at the start position and the extra beads placed
     /// at random (seeded) inside `fov_m` = (min corner, max corner) of the camera's view.
-    pub fn new(config: &Config, field: Arc<dyn FieldModel>, fov_m: (Vector2<f64>, Vector2<f64>)) -> Self {
+    pub fn new(
+        config: &Config,
+        field: Arc<dyn FieldModel>,
+        fov_m: (Vector2<f64>, Vector2<f64>),
+    ) -> Self {
         let sim = &config.sim;
         let mut drift_rng = stream_rng(sim.seed, Stream::Drift);
         let drift = OrnsteinUhlenbeck::new(
@@ -205,8 +209,10 @@ impl SimWorld {
         self.scratch.clear();
         for bead in &self.beads {
             let field = superpose(&self.field.coil_fields(bead.position_m), &mid);
-            self.scratch
-                .push((bead.model.magnetic_force(&field), bead.model.moment(field.b_t)));
+            self.scratch.push((
+                bead.model.magnetic_force(&field),
+                bead.model.moment(field.b_t),
+            ));
         }
         if self.dipoles {
             for i in 0..self.beads.len() {
@@ -300,9 +306,9 @@ fn place_apart(
     let mut candidate = Vector2::zeros();
     for _ in 0..1000 {
         candidate = Vector2::new(rng.random_range(lo.x..hi.x), rng.random_range(lo.y..hi.y));
-        let clear = beads.iter().all(|b| {
-            (b.position_m - candidate).norm() > b.model.radius_m + radius_m + 100e-6
-        });
+        let clear = beads
+            .iter()
+            .all(|b| (b.position_m - candidate).norm() > b.model.radius_m + radius_m + 100e-6);
         if clear {
             break;
         }

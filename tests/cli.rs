@@ -1,0 +1,227 @@
+//! The `microsteer` command as a user runs it: outputs, files, and exit status 2 with a message
+//! naming what is wrong for bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn microsteer(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_microsteer"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run microsteer")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn json(o: &Output) -> serde_json::Value {
+    assert!(o.status.success(), "failed: {}", stderr(o));
+    serde_json::from_slice(&o.stdout).expect("one JSON object")
+}
+
+fn pair(v: &serde_json::Value, key: &str) -> [f64; 2] {
+    let a = v[key]
+        .as_array()
+        .unwrap_or_else(|| panic!("no {key} in {v}"));
+    [a[0].as_f64().unwrap(), a[1].as_f64().unwrap()]
+}
+
+#[test]
+fn field_reports_the_reference_values() {
+    let v = json(&microsteer(&[
+        "field",
+        "--x-um",
+        "0",
+        "--y-um",
+        "0",
+        "--currents",
+        "0.8,0,0,0",
+        "--json",
+    ]));
+    let b = pair(&v, "b_mt");
+    assert!((b[0] + 3.344).abs() < 0.001 && b[1].abs() < 1e-9, "{b:?}");
+    let g = pair(&v, "grad_b2_mt2_per_mm");
+    assert!((g[0] - 1.863).abs() < 0.001, "{g:?}");
+    let f = pair(&v, "force_n");
+    assert!(f[0] > 1.7e-10 && f[0] < 1.9e-10);
+    let vel = pair(&v, "velocity_um_s");
+    assert!((vel[0] - 191.0).abs() < 1.0, "{vel:?}");
+}
+
+#[test]
+fn field_accepts_negative_numbers_and_the_coil_order() {
+    // Coil -y at -0.5 A pulls the bead towards -y (F(I) = F(-I)); the field points away from it.
+    let v = json(&microsteer(&[
+        "field",
+        "--x-um",
+        "-250",
+        "--y-um",
+        "120",
+        "--currents",
+        "0,0,0,-0.5",
+        "--json",
+    ]));
+    let b = pair(&v, "b_mt");
+    let vel = pair(&v, "velocity_um_s");
+    assert!(
+        vel[1] < -50.0 && vel[0].abs() < 0.2 * vel[1].abs(),
+        "{vel:?}"
+    );
+    assert!(b[1] < 0.0, "{b:?}");
+}
+
+#[test]
+fn field_refuses_bad_input_with_status_2() {
+    // (x_um, y_um, currents, extra arguments, what the message must name)
+    let cases = [
+        ("0", "0", "0.8,0,0", None, "4 currents"),
+        ("0", "0", "0.8,0,0,0,0", None, "4 currents"),
+        ("0", "0", "NaN,0,0,0", None, "not a finite number"),
+        ("0", "0", "0,abc,0,0", None, "coil -x"),
+        ("0", "0", "0,0,0.9,0", None, "limit"),
+        ("5200", "0", "0.8,0,0,0", None, "outside the reservoir"),
+        ("nan", "0", "0.8,0,0,0", None, "not a finite number"),
+        (
+            "0",
+            "0",
+            "0,0,0,0",
+            Some(["--diameter-um", "-5"]),
+            "diameter",
+        ),
+    ];
+    for (x, y, currents, extra, needle) in cases {
+        let mut args = vec!["field", "--x-um", x, "--y-um", y, "--currents", currents];
+        args.extend(extra.iter().flatten());
+        let o = microsteer(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(needle), "{args:?}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn a_config_with_an_unknown_key_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    std::fs::write(&path, "[coils]\nturns = 1680\nwire_gauge = 0.5\n").unwrap();
+    let o = microsteer(&[
+        "--config",
+        path.to_str().unwrap(),
+        "field",
+        "--x-um",
+        "0",
+        "--y-um",
+        "0",
+        "--currents",
+        "0,0,0,0",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("wire_gauge"), "{}", stderr(&o));
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let f = microsteer::rig::image_file::read_image(path.to_str().unwrap()).unwrap();
+    (f.width, f.height)
+}
+
+#[test]
+fn render_writes_a_frame_of_each_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    for scene in ["particles", "marker-plate"] {
+        let out: PathBuf = dir.path().join(format!("{scene}.png"));
+        let o = microsteer(&[
+            "render",
+            "--scene",
+            scene,
+            "--out",
+            out.to_str().unwrap(),
+            "--seed",
+            "3",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(png_size(&out), (1024, 768));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("simulated"));
+    }
+    let o = microsteer(&["render", "--scene", "galaxy", "--out", "x.png"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("galaxy"));
+}
+
+#[test]
+fn fitted_field_file_drives_the_field_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let samples = dir.path().join("samples.csv");
+    let coefficients = dir.path().join("poly55.toml");
+    let o = microsteer(&["field-samples", "--out", samples.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = microsteer(&[
+        "fit-field",
+        "--samples",
+        samples.to_str().unwrap(),
+        "--out",
+        coefficients.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let config = dir.path().join("fitted.toml");
+    std::fs::write(
+        &config,
+        "[field]\nmodel = \"poly55\"\npoly55_file = \"poly55.toml\"\n",
+    )
+    .unwrap();
+    let args = [
+        "field",
+        "--x-um",
+        "300",
+        "--y-um",
+        "-200",
+        "--currents",
+        "0.5,0,-0.3,0",
+        "--json",
+    ];
+    let solenoid = json(&microsteer(&args));
+    let mut with_config = vec!["--config", config.to_str().unwrap()];
+    with_config.extend_from_slice(&args);
+    let fitted = json(&microsteer(&with_config));
+    assert!(fitted["model"].as_str().unwrap().contains("Poly55"));
+    let (a, b) = (pair(&solenoid, "force_n"), pair(&fitted, "force_n"));
+    let rel = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt() / a[0].hypot(a[1]);
+    assert!(rel < 1e-4, "fitted force differs by {rel:e}");
+
+    // A sample file with a bad row is refused with its line number.
+    std::fs::write(
+        &samples,
+        "x_um,y_um,coil,bx_mt,by_mt\n0,0,+x,1,2\n0,0,+q,1,2\n",
+    )
+    .unwrap();
+    let o = microsteer(&[
+        "fit-field",
+        "--samples",
+        samples.to_str().unwrap(),
+        "--out",
+        coefficients.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("line 3"), "{}", stderr(&o));
+}
+
+#[test]
+fn simulate_runs_the_twin_headless() {
+    let o = microsteer(&[
+        "simulate",
+        "--virtual",
+        "--duration-s",
+        "2",
+        "--currents",
+        "0.8,0,0,0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("simulated"));
+    // Bead 0 starts at (-300, -200) um and is pulled towards +x at about 190 um/s.
+    let last = out.lines().last().unwrap();
+    let x: f64 = last.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(x > -300.0 + 250.0 && x < -300.0 + 500.0, "{last}");
+    let o = microsteer(&["simulate", "--virtual", "--currents", "0.9,0,0,0"]);
+    assert_eq!(o.status.code(), Some(2));
+}
