@@ -19,6 +19,7 @@
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
 
 pub mod config;
+pub mod control;
 pub mod frame;
 pub mod geometry;
 pub mod physics;

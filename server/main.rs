@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 use nalgebra::Vector2;
 
 use microsteer::config::Config;
+use microsteer::control::{AllocatorKind, ForceMap};
 use microsteer::physics::{poly55, CoilId, Currents, ForceModel, SolenoidField};
 use microsteer::rig::image_file::write_image;
 use microsteer::rig::sim::{Scene, SimRig};
@@ -42,6 +43,31 @@ enum Command {
         /// Bead diameter [um] (default: particle.diameter_um of the config).
         #[arg(long, allow_hyphen_values = true)]
         diameter_um: Option<f64>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Currents for a force at a point: `--force-n FX,FY`, or `--direction-deg D --max` for the
+    /// largest force in a direction.
+    Allocate {
+        /// x of the point in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true)]
+        x_um: f64,
+        /// y of the point in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true)]
+        y_um: f64,
+        /// Requested force [N] as FX,FY.
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_force, conflicts_with_all = ["direction_deg", "max"])]
+        force_n: Option<Vector2<f64>>,
+        /// Direction of the largest-force query, counter-clockwise from +x [deg].
+        #[arg(long, allow_hyphen_values = true, requires = "max")]
+        direction_deg: Option<f64>,
+        /// Ask for the largest force along --direction-deg.
+        #[arg(long, requires = "direction_deg")]
+        max: bool,
+        /// optimal (default), axis or thesis-lm.
+        #[arg(long, default_value = "optimal")]
+        allocator: AllocatorKind,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -134,6 +160,27 @@ fn parse_currents(text: &str) -> Result<Currents, String> {
     Ok(Currents(out))
 }
 
+fn parse_force(text: &str) -> Result<Vector2<f64>, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 2 {
+        return Err(format!(
+            "expected FX,FY in newtons, got {} values",
+            parts.len()
+        ));
+    }
+    let mut out = [0.0; 2];
+    for ((slot, part), axis) in out.iter_mut().zip(&parts).zip(["FX", "FY"]) {
+        let v: f64 = part
+            .parse()
+            .map_err(|_| format!("{axis} is `{part}`, not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("{axis} is {v}, not a finite number"));
+        }
+        *slot = v;
+    }
+    Ok(Vector2::new(out[0], out[1]))
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
@@ -164,6 +211,32 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let config = load_config(&cli.config)?;
             field(&config, x_um, y_um, currents, diameter_um, json)
+        }
+        Command::Allocate {
+            x_um,
+            y_um,
+            force_n,
+            direction_deg,
+            max,
+            allocator,
+            json,
+        } => {
+            let config = load_config(&cli.config)?;
+            let request = match (force_n, direction_deg, max) {
+                (Some(f), None, false) => AllocationRequest::Force(f),
+                (None, Some(d), true) if d.is_finite() => AllocationRequest::Largest(d),
+                (None, Some(d), true) => {
+                    return Err(usage(format!(
+                        "--direction-deg is {d}, not a finite number"
+                    )))
+                }
+                _ => {
+                    return Err(usage(
+                        "give either --force-n FX,FY or --direction-deg D --max",
+                    ))
+                }
+            };
+            allocate(&config, x_um, y_um, request, allocator, json)
         }
         Command::Render { scene, out, seed } => {
             let mut config = load_config(&cli.config)?;
@@ -220,17 +293,7 @@ fn field(
     diameter_um: Option<f64>,
     json: bool,
 ) -> anyhow::Result<()> {
-    for (name, v) in [("--x-um", x_um), ("--y-um", y_um)] {
-        if !v.is_finite() {
-            return Err(usage(format!("{name} is {v}, not a finite number")));
-        }
-    }
-    let half = config.rig.reservoir_width_um * 0.5;
-    if x_um.abs() > half || y_um.abs() > half {
-        return Err(usage(format!(
-            "point ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half} um)"
-        )));
-    }
+    check_point(config, x_um, y_um)?;
     let limit = config.coils.max_current_a;
     if let Some((coil, i)) = currents.first_out_of_range(limit) {
         return Err(usage(format!(
@@ -285,6 +348,89 @@ fn field(
             velocity.norm()
         );
         println!("model          {}", model.field.describe());
+    }
+    Ok(())
+}
+
+enum AllocationRequest {
+    Force(Vector2<f64>),
+    /// Direction [deg].
+    Largest(f64),
+}
+
+/// Refuse a point that is not a finite position inside the reservoir.
+fn check_point(config: &Config, x_um: f64, y_um: f64) -> anyhow::Result<()> {
+    for (name, v) in [("--x-um", x_um), ("--y-um", y_um)] {
+        if !v.is_finite() {
+            return Err(usage(format!("{name} is {v}, not a finite number")));
+        }
+    }
+    let half = config.rig.reservoir_width_um * 0.5;
+    if x_um.abs() > half || y_um.abs() > half {
+        return Err(usage(format!(
+            "point ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half} um)"
+        )));
+    }
+    Ok(())
+}
+
+fn allocate(
+    config: &Config,
+    x_um: f64,
+    y_um: f64,
+    request: AllocationRequest,
+    kind: AllocatorKind,
+    json: bool,
+) -> anyhow::Result<()> {
+    check_point(config, x_um, y_um)?;
+    let model = ForceModel::from_config(config).map_err(|e| usage(e.to_string()))?;
+    let map = ForceMap::at(&model, Vector2::new(x_um, y_um), config.coils.max_current_a);
+    let mut allocator = kind.build();
+    let a = match request {
+        AllocationRequest::Force(f) => allocator.allocate(&map, f),
+        AllocationRequest::Largest(deg) => {
+            let (s, c) = deg.to_radians().sin_cos();
+            allocator.max_force(&map, Vector2::new(c, s))
+        }
+    };
+    let velocity = map.velocity_um_s(a.force_n);
+    if json {
+        let out = serde_json::json!({
+            "x_um": x_um,
+            "y_um": y_um,
+            "allocator": allocator.name(),
+            "currents_a": a.currents.0,
+            "force_n": [a.force_n.x, a.force_n.y],
+            "velocity_um_s": [velocity.x, velocity.y],
+            "target_force_n": [a.target_n.x, a.target_n.y],
+            "residual_n": a.residual_n,
+            "saturated": a.saturated,
+        });
+        println!("{out}");
+    } else {
+        println!(
+            "point          ({x_um}, {y_um}) um, allocator {}",
+            allocator.name()
+        );
+        println!(
+            "currents       {:?} A (+x, -x, +y, -y)",
+            a.currents.0.map(|i| (i * 1e4).round() / 1e4)
+        );
+        println!(
+            "force          [{:.4e}, {:.4e}] N (target [{:.4e}, {:.4e}])",
+            a.force_n.x, a.force_n.y, a.target_n.x, a.target_n.y
+        );
+        println!(
+            "velocity       [{:.2}, {:.2}] um/s  (|v| {:.2} um/s)",
+            velocity.x,
+            velocity.y,
+            velocity.norm()
+        );
+        println!(
+            "residual       {:.3e} N{}",
+            a.residual_n,
+            if a.saturated { ", saturated" } else { "" }
+        );
     }
     Ok(())
 }

@@ -225,3 +225,61 @@ fn simulate_runs_the_twin_headless() {
     let o = microsteer(&["simulate", "--virtual", "--currents", "0.9,0,0,0"]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+#[test]
+fn allocate_answers_a_force_and_the_largest_force_query() {
+    let v = json(&microsteer(&[
+        "allocate",
+        "--x-um",
+        "300",
+        "--y-um",
+        "-200",
+        "--force-n",
+        "1e-10,-2e-10",
+        "--json",
+    ]));
+    let f = pair(&v, "force_n");
+    assert!(
+        (f[0] - 1e-10).abs() < 1e-12 && (f[1] + 2e-10).abs() < 2e-12,
+        "{f:?}"
+    );
+    assert_eq!(v["saturated"], false);
+    let currents = v["currents_a"].as_array().unwrap();
+    assert_eq!(currents.len(), 4);
+    assert!(currents.iter().all(|i| i.as_f64().unwrap().abs() <= 0.8));
+
+    let v = json(&microsteer(&[
+        "allocate",
+        "--x-um",
+        "0",
+        "--y-um",
+        "0",
+        "--direction-deg",
+        "0",
+        "--max",
+        "--json",
+    ]));
+    let vel = pair(&v, "velocity_um_s");
+    // 2.25 times the one-coil 191 um/s (PHYSICS.md).
+    assert!(
+        (vel[0] - 2.25 * 191.5).abs() < 3.0 && vel[1].abs() < 1e-6,
+        "{vel:?}"
+    );
+    assert_eq!(v["saturated"], true);
+
+    for (args, needle) in [
+        (vec!["--force-n", "1e-10"], "FX,FY"),
+        (vec!["--force-n", "1e-10,inf"], "finite"),
+        (vec!["--direction-deg", "10"], "--max"),
+        (vec!["--x-um", "9000"], "outside the reservoir"),
+    ] {
+        let mut full = vec!["allocate", "--x-um", "0", "--y-um", "0"];
+        if args[0] == "--x-um" {
+            full = vec!["allocate", "--y-um", "0", "--force-n", "1e-10,0"];
+        }
+        full.extend(args);
+        let o = microsteer(&full);
+        assert_eq!(o.status.code(), Some(2), "{full:?}");
+        assert!(stderr(&o).contains(needle), "{full:?}: {}", stderr(&o));
+    }
+}

@@ -1,5 +1,6 @@
 //! Integration tests, one binary. Each module is one area.
 
+mod allocation;
 mod camera;
 mod cli;
 mod config;
