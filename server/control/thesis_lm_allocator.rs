@@ -126,10 +126,16 @@ mod tests {
 
     #[test]
     fn hand_written_jacobian_matches_numerical() {
+        // Force matrices are symmetric by construction (BeadModel::force_matrices).
+        let symmetric = |m: Matrix4<f64>| (m + m.transpose()) * 0.5;
         let map = ForceMap {
             q: [
-                Matrix4::from_fn(|i, j| ((i * 3 + j * 5) % 7) as f64 * 1e-11 - 3e-11),
-                Matrix4::from_fn(|i, j| ((i * 2 + j) % 5) as f64 * 1e-11 - 2e-11),
+                symmetric(Matrix4::from_fn(|i, j| {
+                    ((i * 3 + j * 5) % 7) as f64 * 1e-11 - 3e-11
+                })),
+                symmetric(Matrix4::from_fn(|i, j| {
+                    ((i * 2 + j) % 5) as f64 * 1e-11 - 2e-11
+                })),
             ],
             limit_a: 0.8,
             drag_n_s_per_m: 1e-6,
