@@ -20,6 +20,7 @@
 
 pub mod config;
 pub mod control;
+pub mod experiments;
 pub mod frame;
 pub mod geometry;
 pub mod physics;

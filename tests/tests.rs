@@ -4,5 +4,6 @@ mod allocation;
 mod camera;
 mod cli;
 mod config;
+mod control;
 mod field;
 mod twin;

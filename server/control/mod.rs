@@ -1,12 +1,31 @@
-//! Control: current allocation (force request -> four coil currents), the controllers, and the
-//! limits. Pure: plain code with explicit dt, in the rig frame in micrometres; imports nothing
-//! from tokio, axum, serialport or wgpu.
+//! Control: the controllers, the current allocation (force request -> four coil currents) and
+//! the paths they follow. Pure: plain code with explicit dt, in the rig frame in micrometres;
+//! imports nothing from tokio, axum, serialport or wgpu.
+//!
+//! | controller | source |
+//! | --- | --- |
+//! | [`PiController`] | thesis Part I: PI per axis, waypoints switched within 10 px |
+//! | [`LineTracker`] | thesis Part II eq. 1-5: line tracking with a boundary, smooth switching |
+//! | [`PathFollower`] | ours: speed feed-forward from the available force, cross-track feedback, drift cancelling, planned corner speeds, point hold |
 
+pub mod actuation;
 pub mod allocator;
 pub mod axis_allocator;
+pub mod controller;
 pub mod force_map;
+pub mod line_tracker;
 pub mod optimal_allocator;
+pub mod path;
+pub mod path_follower;
+pub mod pi_controller;
 pub mod thesis_lm_allocator;
 
+pub use actuation::{actuate, MapReach};
 pub use allocator::{Allocation, Allocator, AllocatorKind};
+pub use controller::{ControlInput, ControlOutput, Controller, Demand, ForceReach, Goal};
 pub use force_map::ForceMap;
+pub use line_tracker::{LineParams, LineTracker, SwitchRule};
+pub use optimal_allocator::OptimalAllocator;
+pub use path::Path;
+pub use path_follower::{FollowerParams, PathFollower};
+pub use pi_controller::{PiController, PiParams};

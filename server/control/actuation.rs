@@ -1,0 +1,53 @@
+//! From a controller's demand to coil currents, and the reach a controller may ask about.
+
+use nalgebra::Vector2;
+
+use super::allocator::{Allocation, Allocator};
+use super::controller::{Demand, ForceReach};
+use super::force_map::ForceMap;
+use super::optimal_allocator::OptimalAllocator;
+use crate::physics::Currents;
+
+/// Turn `demand` into an allocation at the map's point.
+///
+/// A direction demand at `fraction` < 1 scales the largest-force currents by sqrt(fraction)
+/// (F(sI) = s^2 F(I)), which keeps the direction exactly.
+pub fn actuate(demand: &Demand, map: &ForceMap, allocator: &mut dyn Allocator) -> Allocation {
+    match *demand {
+        Demand::Off => Allocation::zero(),
+        Demand::Velocity { through_water_um_s } => {
+            allocator.allocate(map, map.force_for_velocity(through_water_um_s))
+        }
+        Demand::Direction {
+            direction,
+            fraction,
+        } => {
+            let full = allocator.max_force(map, direction);
+            let f = fraction.clamp(0.0, 1.0);
+            if f >= 1.0 {
+                return full;
+            }
+            let s = f.sqrt();
+            let currents = Currents(full.currents.0.map(|i| i * s));
+            Allocation::evaluate(map, direction, full.target_n * f, currents, false)
+        }
+    }
+}
+
+/// The largest speed through the water at one point, from the optimal allocator's
+/// largest-force query (the physics, whichever allocator drives the coils).
+pub struct MapReach<'a> {
+    pub map: &'a ForceMap,
+    pub solver: &'a mut OptimalAllocator,
+}
+
+impl ForceReach for MapReach<'_> {
+    fn max_speed_um_s(&mut self, direction: Vector2<f64>) -> f64 {
+        let n = direction.norm();
+        if n.is_nan() || n == 0.0 {
+            return 0.0;
+        }
+        let best = self.solver.max_force(self.map, direction);
+        self.map.velocity_um_s(best.force_n).norm()
+    }
+}

@@ -1,0 +1,119 @@
+//! The controller seam: what a controller sees each tick and what it asks for.
+//!
+//! Controllers are plain structs with an explicit dt, in the rig frame in micrometres. They do
+//! not know about coils: they ask for a [`Demand`] and the loop turns it into currents through
+//! the allocator. What they may know about the coils is the largest speed the force can give
+//! in a direction, through [`ForceReach`].
+
+use nalgebra::Vector2;
+use serde::Serialize;
+
+use super::path::Path;
+
+/// What a controller asks the coils for.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Demand {
+    /// No force: currents to zero.
+    Off,
+    /// Move through the water at this velocity [um/s]: force = drag x velocity.
+    Velocity { through_water_um_s: Vector2<f64> },
+    /// The largest force along `direction` (a unit vector), scaled by `fraction` in [0, 1]
+    /// (thesis Part II: "all available force").
+    Direction {
+        direction: Vector2<f64>,
+        fraction: f64,
+    },
+}
+
+/// The largest speed the coils can give the bead through the water here.
+pub trait ForceReach {
+    /// Along `direction` (any length) [um/s].
+    fn max_speed_um_s(&mut self, direction: Vector2<f64>) -> f64;
+}
+
+/// What the controller knows this tick.
+pub struct ControlInput<'a> {
+    /// Time of the measurement [s].
+    pub time_s: f64,
+    /// Time since the last tick [s].
+    pub dt_s: f64,
+    /// Estimated bead position [um].
+    pub position_um: Vector2<f64>,
+    /// Estimated bead velocity over ground [um/s].
+    pub velocity_um_s: Vector2<f64>,
+    /// Estimated water drift: the velocity the force does not explain [um/s]. Zero when the
+    /// estimator does not provide it.
+    pub drift_um_s: Vector2<f64>,
+    pub reach: &'a mut dyn ForceReach,
+}
+
+/// What the controller answers.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ControlOutput {
+    pub demand: Demand,
+    /// The point it steers to now: waypoint, target, or the foot on the path [um].
+    pub setpoint_um: Option<Vector2<f64>>,
+    /// Index of the segment being tracked.
+    pub segment: Option<usize>,
+    /// Signed cross-track error, positive left of the direction of travel [um].
+    pub cross_track_um: Option<f64>,
+    /// The goal is reached (open path ended, or target held).
+    pub finished: bool,
+}
+
+impl ControlOutput {
+    pub fn off() -> Self {
+        ControlOutput {
+            demand: Demand::Off,
+            setpoint_um: None,
+            segment: None,
+            cross_track_um: None,
+            finished: false,
+        }
+    }
+}
+
+/// What the controller is asked to do.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Goal {
+    /// Nothing: demand off.
+    #[default]
+    Idle,
+    /// Go to and hold a point [um].
+    Hold { target_um: Vector2<f64> },
+    /// Follow a path.
+    Follow { path: Path },
+}
+
+pub trait Controller: Send {
+    fn name(&self) -> &'static str;
+
+    /// Replace the goal; integrators and progress start again.
+    fn set_goal(&mut self, goal: Goal);
+
+    fn goal(&self) -> &Goal;
+
+    fn update(&mut self, input: &mut ControlInput) -> ControlOutput;
+
+    /// Forget internal state (integrators, progress), keep the goal.
+    fn reset(&mut self);
+}
+
+/// Wrap an angle to (-pi, pi].
+pub fn wrap_angle(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let mut x = a % t;
+    if x <= -std::f64::consts::PI {
+        x += t;
+    } else if x > std::f64::consts::PI {
+        x -= t;
+    }
+    x
+}
+
+/// Unit vector at angle `a` [rad] counter-clockwise from +x.
+pub fn heading(a: f64) -> Vector2<f64> {
+    Vector2::new(a.cos(), a.sin())
+}
