@@ -47,6 +47,7 @@ pub struct Config {
     #[serde(rename = "loop")]
     pub control_loop: LoopConfig,
     pub sim: SimConfig,
+    pub planning: PlanningConfig,
     /// Directory the config file was read from; relative paths inside it resolve against this.
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -398,6 +399,77 @@ impl Default for MarkerPlateConfig {
     }
 }
 
+/// Motion planning around virtual obstacles (thesis Part II section III; `server/planning/`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlanningConfig {
+    /// A* grid columns over the camera's field of view [cells], 2..=1024. Default 64 (thesis).
+    pub grid_width_cells: u32,
+    /// A* grid rows [cells], 2..=768. Default 48 (thesis).
+    pub grid_height_cells: u32,
+    /// G_w,max of thesis Algorithm 1: the weight at an obstacle's edge, falling linearly to 0 at
+    /// its boundary [cost units; a free orthogonal move costs 10], 1..=255. Default 100.
+    pub max_weight: u32,
+    /// Most obstacles accepted at once, 1..=1024. Default 32.
+    pub max_obstacles: usize,
+    /// A* heuristic: "octile" (default; optimal), "manhattan" (thesis eq. 25), "chebyshev",
+    /// "euclidean".
+    pub heuristic: crate::planning::Heuristic,
+    /// Waypoints from the A* path: "los" (default; thesis Algorithm 2), "none", "any-angle".
+    pub smoothing: crate::planning::Smoothing,
+    /// "combined" (default; A* waypoints as sub-targets of the potential field, thesis III-C) or
+    /// "potential" (the field alone, towards the goal; falls back to A* sub-targets when stuck).
+    pub mode: crate::planning::PlannerMode,
+    /// F_a, the homogeneous attraction to the (sub-)target [relative units; only the ratio to
+    /// `repulsion` matters; a request of length 1 is F_a]. Default 40 (thesis IV-3).
+    pub attraction: f64,
+    /// F_r of thesis eq. 23, the repulsion at an obstacle's edge [same units]. Default 40.
+    pub repulsion: f64,
+    /// The field is "in equilibrium" (a local minimum, thesis Fig. 14) when its magnitude is below
+    /// this fraction of `attraction` away from the target [fraction], 0..=1. Default 0.1.
+    pub equilibrium_fraction: f64,
+    /// A sub-target counts as reached within this distance [um]. Default 50.
+    pub switch_radius_um: f64,
+    /// The goal counts as reached within this distance [um]. Default 20.
+    pub arrival_radius_um: f64,
+    /// The bead is stuck when it stays within `stuck_distance_um` for this long [s]. Default 3.
+    pub stuck_time_s: f64,
+    /// See `stuck_time_s` [um]. Default 30.
+    pub stuck_distance_um: f64,
+    /// Replan when an obstacle has moved this far since the last plan [um]. Default 10.
+    pub replan_distance_um: f64,
+    /// A replan slower than this [ms] throttles replanning to once per
+    /// `throttled_replan_interval_s`; the potential field avoids moving obstacles in between.
+    /// Default 10.
+    pub replan_budget_ms: f64,
+    /// See `replan_budget_ms` [s]. Default 1.
+    pub throttled_replan_interval_s: f64,
+}
+
+impl Default for PlanningConfig {
+    fn default() -> Self {
+        PlanningConfig {
+            grid_width_cells: 64,
+            grid_height_cells: 48,
+            max_weight: 100,
+            max_obstacles: 32,
+            heuristic: crate::planning::Heuristic::Octile,
+            smoothing: crate::planning::Smoothing::LineOfSight,
+            mode: crate::planning::PlannerMode::Combined,
+            attraction: 40.0,
+            repulsion: 40.0,
+            equilibrium_fraction: 0.1,
+            switch_radius_um: 50.0,
+            arrival_radius_um: 20.0,
+            stuck_time_s: 3.0,
+            stuck_distance_um: 30.0,
+            replan_distance_um: 10.0,
+            replan_budget_ms: 10.0,
+            throttled_replan_interval_s: 1.0,
+        }
+    }
+}
+
 impl Config {
     /// Read, parse and validate a config file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
@@ -610,6 +682,40 @@ impl Config {
             ));
         }
         in_range("sim.marker_plate.dot_contrast", m.dot_contrast, 0.0, 1.0)?;
+
+        let pl = &self.planning;
+        count_in(
+            "planning.grid_width_cells",
+            pl.grid_width_cells as usize,
+            2,
+            1024,
+        )?;
+        count_in(
+            "planning.grid_height_cells",
+            pl.grid_height_cells as usize,
+            2,
+            768,
+        )?;
+        count_in("planning.max_weight", pl.max_weight as usize, 1, 255)?;
+        count_in("planning.max_obstacles", pl.max_obstacles, 1, 1024)?;
+        positive("planning.attraction", pl.attraction)?;
+        non_negative("planning.repulsion", pl.repulsion)?;
+        in_range(
+            "planning.equilibrium_fraction",
+            pl.equilibrium_fraction,
+            0.0,
+            1.0,
+        )?;
+        non_negative("planning.switch_radius_um", pl.switch_radius_um)?;
+        non_negative("planning.arrival_radius_um", pl.arrival_radius_um)?;
+        positive("planning.stuck_time_s", pl.stuck_time_s)?;
+        non_negative("planning.stuck_distance_um", pl.stuck_distance_um)?;
+        non_negative("planning.replan_distance_um", pl.replan_distance_um)?;
+        positive("planning.replan_budget_ms", pl.replan_budget_ms)?;
+        positive(
+            "planning.throttled_replan_interval_s",
+            pl.throttled_replan_interval_s,
+        )?;
         Ok(())
     }
 }
@@ -688,6 +794,30 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("near_face_distance_mm"), "{err}");
+    }
+
+    #[test]
+    fn planning_keys_are_checked_by_name() {
+        for (text, key) in [
+            (
+                "[planning]\ngrid_width_cells = 2000\n",
+                "planning.grid_width_cells",
+            ),
+            (
+                "[planning]\ngrid_height_cells = 1\n",
+                "planning.grid_height_cells",
+            ),
+            ("[planning]\nmax_weight = 300\n", "planning.max_weight"),
+            ("[planning]\nmax_obstacles = 0\n", "planning.max_obstacles"),
+            ("[planning]\nattraction = -1\n", "planning.attraction"),
+        ] {
+            let err = Config::parse(text).unwrap_err().to_string();
+            assert!(err.contains(key), "{err}");
+        }
+        let err = Config::parse("[planning]\nheuristic = \"astar\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("astar"), "{err}");
     }
 
     #[test]

@@ -14,6 +14,7 @@
 //! | [`geometry`] | the rig frame, the pixel frame and the transform between them |
 //! | [`frame`] | camera frames (8-bit grey images with sequence number and timestamp) |
 //! | [`physics`] | coil field models, the force on a bead, drag — pure |
+//! | [`planning`] | obstacles, the A* weight map and search, smoothing, potential fields, the combined planner — pure |
 //! | [`rig`] | the hardware seams (`Camera`, `CoilDriver`, `Clock`) and the digital twin |
 //!
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
@@ -22,4 +23,5 @@ pub mod config;
 pub mod frame;
 pub mod geometry;
 pub mod physics;
+pub mod planning;
 pub mod rig;
