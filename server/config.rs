@@ -48,6 +48,7 @@ pub struct Config {
     pub control_loop: LoopConfig,
     pub sim: SimConfig,
     pub planning: PlanningConfig,
+    pub control: ControlConfig,
     /// Directory the config file was read from; relative paths inside it resolve against this.
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -239,12 +240,46 @@ impl Default for CameraConfig {
 pub struct LoopConfig {
     /// Ticks per second; the twin's camera delivers one frame per tick [Hz]. Default 30.
     pub rate_hz: f64,
+    /// A driving mode falls back to idle with a latched fault when the bead has been lost for
+    /// this long [s]. Default 0.5.
+    pub lost_track_limit_s: f64,
+    /// A tick overruns when its processing takes longer than this many loop periods. Default 1.5.
+    pub overrun_factor: f64,
+    /// Consecutive overruns that latch a fault. Default 5.
+    pub overrun_limit: u32,
+    /// Frames per second streamed to the dashboard at most [Hz]. Default 30.
+    pub stream_fps: f64,
+    /// JPEG quality of the streamed frames (1-100). Default 80.
+    pub jpeg_quality: u32,
+    /// Detect every bead in the frame (for the particle list) every this many ticks. Default 1.
+    pub detect_all_every: u32,
 }
 
 impl Default for LoopConfig {
     fn default() -> Self {
-        LoopConfig { rate_hz: 30.0 }
+        LoopConfig {
+            rate_hz: 30.0,
+            lost_track_limit_s: 0.5,
+            overrun_factor: 1.5,
+            overrun_limit: 5,
+            stream_fps: 30.0,
+            jpeg_quality: 80,
+            detect_all_every: 1,
+        }
     }
+}
+
+/// Which controller drives, and the gains of each (they can be changed at run time).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlConfig {
+    /// `"follower"` (default: ours), `"line"` (thesis Part II) or `"pi"` (thesis Part I).
+    pub controller: crate::control::ControllerKind,
+    /// `"optimal"` (default), `"axis"` (thesis Part I) or `"thesis-lm"` (thesis Part II).
+    pub allocator: crate::control::AllocatorKind,
+    pub pi: crate::control::PiParams,
+    pub line: crate::control::LineParams,
+    pub follower: crate::control::FollowerParams,
 }
 
 /// The digital twin: everything here describes the simulated world, not the software.
@@ -470,6 +505,28 @@ impl Default for PlanningConfig {
     }
 }
 
+impl ControlConfig {
+    /// Check every gain; errors name the key below `control.`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        fn prefix(section: &'static str) -> impl Fn((String, String)) -> (String, String) {
+            move |(key, message)| (format!("{section}.{key}"), message)
+        }
+        self.pi.validate().map_err(prefix("pi"))?;
+        self.line.validate().map_err(prefix("line"))?;
+        self.follower.validate().map_err(prefix("follower"))
+    }
+
+    /// The configured controller, with its goal idle.
+    pub fn build_controller(&self) -> Box<dyn crate::control::Controller> {
+        use crate::control::{ControllerKind, LineTracker, PathFollower, PiController};
+        match self.controller {
+            ControllerKind::Pi => Box::new(PiController::new(self.pi.clone())),
+            ControllerKind::Line => Box::new(LineTracker::new(self.line.clone())),
+            ControllerKind::Follower => Box::new(PathFollower::new(self.follower.clone())),
+        }
+    }
+}
+
 impl Config {
     /// Read, parse and validate a config file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
@@ -610,6 +667,27 @@ impl Config {
                 format!("must be between 0.1 and 10000 Hz, got {rate}"),
             ));
         }
+
+        let l = &self.control_loop;
+        positive("loop.lost_track_limit_s", l.lost_track_limit_s)?;
+        if !(l.overrun_factor.is_finite() && l.overrun_factor >= 1.0) {
+            return Err(ConfigError::invalid(
+                "loop.overrun_factor",
+                format!("must be at least 1, got {}", l.overrun_factor),
+            ));
+        }
+        count_in("loop.overrun_limit", l.overrun_limit as usize, 1, 10_000)?;
+        positive("loop.stream_fps", l.stream_fps)?;
+        count_in("loop.jpeg_quality", l.jpeg_quality as usize, 1, 100)?;
+        count_in(
+            "loop.detect_all_every",
+            l.detect_all_every as usize,
+            1,
+            100_000,
+        )?;
+        self.control
+            .validate()
+            .map_err(|(key, message)| ConfigError::invalid(&format!("control.{key}"), message))?;
 
         let s = &self.sim;
         positive("sim.max_substep_s", s.max_substep_s)?;

@@ -117,3 +117,45 @@ pub fn wrap_angle(a: f64) -> f64 {
 pub fn heading(a: f64) -> Vector2<f64> {
     Vector2::new(a.cos(), a.sin())
 }
+
+/// Which controller, as named in config, API and CLI.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerKind {
+    /// Thesis Part I: PI per axis.
+    Pi,
+    /// Thesis Part II: line tracking.
+    Line,
+    /// Ours: the path follower.
+    #[default]
+    Follower,
+}
+
+impl std::str::FromStr for ControllerKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "pi" => Ok(ControllerKind::Pi),
+            "line" => Ok(ControllerKind::Line),
+            "follower" => Ok(ControllerKind::Follower),
+            other => Err(format!(
+                "unknown controller `{other}`: use pi, line or follower"
+            )),
+        }
+    }
+}
+
+/// A gain or setting that is out of range: (key, message).
+pub type ParamError = (String, String);
+
+/// `Err` naming `key` unless `v` is finite and within [lo, hi].
+pub fn check_param(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ParamError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err((
+            key.to_string(),
+            format!("must be between {lo} and {hi}, got {v}"),
+        ))
+    }
+}

@@ -68,6 +68,16 @@ impl Default for LineParams {
     }
 }
 
+impl LineParams {
+    pub fn validate(&self) -> Result<(), super::controller::ParamError> {
+        use super::controller::check_param;
+        check_param("boundary_um", self.boundary_um, 0.1, 1e4)?;
+        check_param("exponent", self.exponent, 0.05, 20.0)?;
+        check_param("ki_rad_per_um_s", self.ki_rad_per_um_s, 0.0, 1.0)?;
+        check_param("force_fraction", self.force_fraction, 0.0, 1.0)
+    }
+}
+
 #[derive(Clone, Debug, Default)]
 pub struct LineTracker {
     pub params: LineParams,

@@ -22,7 +22,9 @@ pub mod thesis_lm_allocator;
 
 pub use actuation::{actuate, MapReach};
 pub use allocator::{Allocation, Allocator, AllocatorKind};
-pub use controller::{ControlInput, ControlOutput, Controller, Demand, ForceReach, Goal};
+pub use controller::{
+    ControlInput, ControlOutput, Controller, ControllerKind, Demand, ForceReach, Goal,
+};
 pub use force_map::ForceMap;
 pub use line_tracker::{LineParams, LineTracker, SwitchRule};
 pub use optimal_allocator::OptimalAllocator;
