@@ -62,3 +62,19 @@ pub fn read_image(path: &str) -> Result<Frame, ImageFileError> {
         timestamp_s: 0.0,
     })
 }
+
+/// Encode `frame` as JPEG at `quality` (1-100).
+pub fn encode_jpeg(frame: &Frame, quality: u32) -> Result<Vec<u8>, ImageFileError> {
+    let mat = Mat::new_rows_cols_with_data(frame.height as i32, frame.width as i32, &frame.data)
+        .map_err(|e| codec("<jpeg>", e))?;
+    let mut buf = Vector::<u8>::new();
+    let params = Vector::<i32>::from_slice(&[
+        imgcodecs::IMWRITE_JPEG_QUALITY,
+        quality.clamp(1, 100) as i32,
+    ]);
+    match imgcodecs::imencode(".jpg", &mat, &mut buf, &params) {
+        Ok(true) => Ok(buf.to_vec()),
+        Ok(false) => Err(codec("<jpeg>", "OpenCV could not encode the frame")),
+        Err(e) => Err(codec("<jpeg>", e)),
+    }
+}
