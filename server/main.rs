@@ -78,6 +78,33 @@ enum Command {
         #[arg(long, default_value_t = 150.0)]
         spacing_um: f64,
     },
+    /// Plan a path around circular obstacles (A* on the camera view's grid, thesis Part II III).
+    Plan {
+        /// JSON list of obstacles: [{"x_um", "y_um", "radius_um", "boundary_um"}, ...].
+        #[arg(long)]
+        obstacles: PathBuf,
+        /// Start X,Y in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_point)]
+        from: [f64; 2],
+        /// Goal X,Y in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_point)]
+        to: [f64; 2],
+        /// Grid WxH in cells (default planning.grid_width_cells x planning.grid_height_cells).
+        #[arg(long, value_parser = parse_grid)]
+        grid: Option<(u32, u32)>,
+        /// manhattan, chebyshev, euclidean or octile (default planning.heuristic).
+        #[arg(long)]
+        heuristic: Option<microsteer::planning::Heuristic>,
+        /// none, los or any-angle (default planning.smoothing).
+        #[arg(long)]
+        smooth: Option<microsteer::planning::Smoothing>,
+        /// Plan N times (weight map and search) and report the median time as median_ms.
+        #[arg(long)]
+        repeat: Option<u32>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
@@ -130,6 +157,39 @@ fn parse_currents(text: &str) -> Result<Currents, String> {
         *slot = v;
     }
     Ok(Currents(out))
+}
+
+fn parse_point(text: &str) -> Result<[f64; 2], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 2 {
+        return Err(format!("expected X,Y in um, got `{text}`"));
+    }
+    let mut out = [0.0; 2];
+    for ((slot, part), axis) in out.iter_mut().zip(&parts).zip(["X", "Y"]) {
+        let v: f64 = part
+            .parse()
+            .map_err(|_| format!("{axis} is `{part}`, not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("{axis} is {v}, not a finite number"));
+        }
+        *slot = v;
+    }
+    Ok(out)
+}
+
+fn parse_grid(text: &str) -> Result<(u32, u32), String> {
+    let (w, h) = text
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WxH in cells (e.g. 64x48), got `{text}`"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .map_err(|_| format!("grid width `{w}` is not a whole number"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .map_err(|_| format!("grid height `{h}` is not a whole number"))?;
+    Ok((w, h))
 }
 
 fn main() -> ExitCode {
@@ -195,6 +255,29 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             std::fs::write(&out, csv).with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {}", out.display());
             Ok(())
+        }
+        Command::Plan {
+            obstacles,
+            from,
+            to,
+            grid,
+            heuristic,
+            smooth,
+            repeat,
+            json,
+        } => {
+            let config = load_config(&cli.config)?;
+            let request = PlanRequest {
+                obstacles_file: obstacles,
+                from,
+                to,
+                grid,
+                heuristic,
+                smooth,
+                repeat,
+                json,
+            };
+            plan(&config, &request)
         }
         Command::Simulate {
             duration_s,
@@ -387,4 +470,103 @@ fn simulate(
     // Coils off on every exit path.
     coils.safe_off()?;
     result
+}
+
+/// The arguments of `microsteer plan`.
+struct PlanRequest {
+    obstacles_file: PathBuf,
+    from: [f64; 2],
+    to: [f64; 2],
+    grid: Option<(u32, u32)>,
+    heuristic: Option<microsteer::planning::Heuristic>,
+    smooth: Option<microsteer::planning::Smoothing>,
+    repeat: Option<u32>,
+    json: bool,
+}
+
+fn plan(config: &Config, req: &PlanRequest) -> anyhow::Result<()> {
+    use microsteer::planning::{
+        limits_from_config, GridBounds, GridSpec, Obstacle, PathPlanner, PlanOptions,
+    };
+    let file = req.obstacles_file.display();
+    let text = std::fs::read_to_string(&req.obstacles_file)
+        .map_err(|e| usage(format!("cannot read {file}: {e}")))?;
+    let obstacles: Vec<Obstacle> = serde_json::from_str(&text).map_err(|e| {
+        usage(format!(
+            "{file}: {e} (expected a list of {{\"x_um\", \"y_um\", \"radius_um\", \"boundary_um\"}})"
+        ))
+    })?;
+    let (w, h) = req.grid.unwrap_or((
+        config.planning.grid_width_cells,
+        config.planning.grid_height_cells,
+    ));
+    let grid = GridSpec::new(GridBounds::camera_view(&config.camera), w, h)
+        .map_err(|e| usage(format!("--grid: {e}")))?;
+    let max_weight = config.planning.max_weight.clamp(1, 255) as u8;
+    let mut planner = PathPlanner::new(grid, max_weight, limits_from_config(config));
+    let options = PlanOptions {
+        heuristic: req.heuristic.unwrap_or(config.planning.heuristic),
+        smoothing: req.smooth.unwrap_or(config.planning.smoothing),
+    };
+    let (from, to) = (Vector2::from(req.from), Vector2::from(req.to));
+    let run_once = |planner: &mut PathPlanner| -> anyhow::Result<microsteer::planning::Plan> {
+        planner
+            .set_obstacles(&obstacles, 0.0)
+            .map_err(|e| usage(format!("{file}: {e}")))?;
+        planner.plan(from, to, options).map_err(|e| usage(e.to_string()))
+    };
+    let result = run_once(&mut planner)?;
+    let median_ms = match req.repeat {
+        None => None,
+        Some(0) => return Err(usage("--repeat must be at least 1")),
+        Some(n) => {
+            let mut times: Vec<f64> = Vec::with_capacity(n as usize);
+            for _ in 0..n {
+                let t0 = std::time::Instant::now();
+                std::hint::black_box(run_once(&mut planner)?);
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            times.sort_by(f64::total_cmp);
+            Some(times[times.len() / 2])
+        }
+    };
+    let path: Vec<[f64; 2]> = result.waypoints_um.iter().map(|p| [p.x, p.y]).collect();
+    if req.json {
+        let mut out = serde_json::json!({
+            "path_um": path,
+            "cost": result.cost,
+            "expanded": result.expanded,
+            "grid_cost": result.grid_cost,
+            "start_moved": result.start_moved,
+            "grid": [w, h],
+            "heuristic": options.heuristic.name(),
+            "smooth": options.smoothing.name(),
+        });
+        if let Some(ms) = median_ms {
+            out["median_ms"] = serde_json::json!(ms);
+        }
+        println!("{out}");
+    } else {
+        let points: Vec<String> = path
+            .iter()
+            .map(|p| format!("[{:.1}, {:.1}]", p[0], p[1]))
+            .collect();
+        println!("path_um        [{}]", points.join(", "));
+        println!("cost           {}", result.cost);
+        println!("expanded       {}", result.expanded);
+        println!(
+            "grid           {w} x {h} cells, heuristic {}, smoothing {}{}",
+            options.heuristic,
+            options.smoothing,
+            if result.start_moved {
+                ", start moved out of an obstacle"
+            } else {
+                ""
+            }
+        );
+        if let Some(ms) = median_ms {
+            println!("median_ms      {ms:.4}");
+        }
+    }
+    Ok(())
 }

@@ -1,3 +1,4 @@
 //! Integration tests, one binary. Each module is one area.
 
 mod field;
+mod planning;

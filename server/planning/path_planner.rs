@@ -160,9 +160,12 @@ impl PathPlanner {
             Smoothing::AnyAngle => {
                 let stats = self
                     .theta
-                    .search(&self.map, start, goal, &mut out.cells)
+                    .search(&self.map, start, goal, &mut self.raw)
                     .map_err(|u| unreachable(u.expanded))?;
-                out.cost = stats.cost_tenths / 10.0;
+                // Drop the corners that lie on a straight stretch.
+                smooth_line_of_sight(&self.map, &self.raw, &mut out.cells);
+                let _ = stats.cost_tenths;
+                out.cost = self.map.polyline_cost(&out.cells) / 10.0;
                 out.grid_cost = None;
                 out.expanded = stats.expanded;
             }

@@ -62,34 +62,33 @@ impl std::str::FromStr for Smoothing {
     }
 }
 
-/// Thesis Algorithm 2 (with the two corrections of the module doc) on an A* path of legal moves.
-/// Writes the kept nodes (first and last included) into `out`.
+/// Thesis Algorithm 2 (with the two corrections of the module doc) on a path through cell
+/// centres: an A* path of moves, or the waypoints of the any-angle search (whose collinear
+/// corners it removes). Writes the kept nodes (first and last included) into `out`.
 pub fn smooth_line_of_sight(map: &WeightMap, path: &[Cell], out: &mut Vec<Cell>) {
     out.clear();
     if path.len() <= 2 {
         out.extend_from_slice(path);
         return;
     }
-    // g[i]: A* cost from path[0] to path[i], in tenths, exact.
+    // g[i]: cost from path[0] to path[i] along the path [tenths]; exact integers for moves.
     let mut g = Vec::with_capacity(path.len());
-    let mut acc = 0u64;
-    g.push(0u64);
+    let mut acc = 0.0;
+    g.push(0.0);
     for w in path.windows(2) {
-        acc += map.edge_cost(w[0], w[1]).map_or(u32::MAX as u64, u64::from);
+        acc += map.segment_cost(w[0], w[1]);
         g.push(acc);
     }
     out.push(path[0]);
     let mut anchor = 0usize;
-    let mut i = 2usize;
-    while i < path.len() {
-        let stretch = (g[i] - g[anchor]) as f64;
+    for i in 2..path.len() {
+        let stretch = g[i] - g[anchor];
         let accept = map.line_clear(path[anchor], path[i])
-            && map.segment_cost(path[anchor], path[i]) <= stretch * (1.0 + 1e-12);
+            && map.segment_cost(path[anchor], path[i]) <= stretch + 1e-9;
         if !accept {
             anchor = i - 1;
             out.push(path[anchor]);
         }
-        i += 1;
     }
     out.push(path[path.len() - 1]);
 }

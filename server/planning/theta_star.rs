@@ -145,7 +145,8 @@ impl ThetaStar {
                 let mut best_parent = n;
                 if p != n && map.line_clear(p_cell, m_cell) {
                     let via = p_g + map.segment_cost(p_cell, m_cell);
-                    if via < best_g {
+                    // Ties go to the shortcut: fewer corners for the same cost.
+                    if via <= best_g + 1e-9 {
                         best_g = via;
                         best_parent = p;
                     }
