@@ -181,10 +181,16 @@ fn around_the_search(c: &mut Criterion) {
             planner.update(RigPointUm::new(-1150.0, -850.0), &moved, t)
         })
     });
+    // A tick that does not replan: obstacles still, the bead moving (so it is never stuck).
     group.bench_function("combined_tick_steady/64x48", |b| {
         b.iter(|| {
-            t += 1.0;
-            planner.update(RigPointUm::new(-1150.0, -850.0), &moved, t)
+            t += 1.0 / 30.0;
+            let x = if (t * 30.0) as u64 % 2 == 0 {
+                -1150.0
+            } else {
+                -1100.0
+            };
+            planner.update(RigPointUm::new(x, -850.0), &moved, t)
         })
     });
     group.finish();

@@ -173,79 +173,71 @@ impl WeightMap {
             self.step[row..row + w].fill(FREE_STEP);
         }
         let g_max = self.max_weight as f64;
-        // Pass 1: walls and the maximum weight of the rings.
+        // Pass 1: walls and the maximum weight of the rings, and the move costs from them. A wall
+        // wins over any weight, whichever obstacle comes first.
         for c in circles {
             let reach = c.radius_um + c.boundary_um;
             let Some((i0, i1, j0, j1)) = self.cells_within(c, reach) else {
                 continue;
             };
+            let (r2, reach2) = (c.radius_um * c.radius_um, reach * reach);
             for j in j0..=j1 {
                 for i in i0..=i1 {
                     let cell = Cell::new(i, j);
                     let idx = self.index(cell);
-                    let d = (self.grid.centre_um(cell) - c.centre_um()).norm();
-                    if d <= c.radius_um {
+                    let d2 = (self.grid.centre_um(cell) - c.centre_um()).norm_squared();
+                    if d2 <= r2 {
                         self.step[idx] = BLOCKED_STEP;
-                    } else if c.boundary_um > 0.0 && d <= reach {
-                        let wt = ((reach - d) * g_max / c.boundary_um)
+                        self.weight[idx] = 0;
+                    } else if c.boundary_um > 0.0 && d2 <= reach2 && self.step[idx].orth != BLOCKED
+                    {
+                        let wt = ((reach - d2.sqrt()) * g_max / c.boundary_um)
                             .round()
                             .clamp(0.0, g_max) as u8;
-                        self.weight[idx] = self.weight[idx].max(wt);
+                        if wt > self.weight[idx] {
+                            self.weight[idx] = wt;
+                            let wt = wt as u16;
+                            self.step[idx] = StepCost {
+                                orth: 100 + 10 * wt,
+                                diag: 140 + 14 * wt,
+                            };
+                        }
                     }
                 }
             }
         }
-        // Pass 2: move costs from the weights, where weights changed.
+        // Pass 2: moves between walkable centres whose segment still cuts an obstacle. Only cells
+        // within one diagonal step of the rim can have one, and only moves towards the centre.
+        let (dx, dy) = (self.grid.dx_um(), self.grid.dy_um());
+        let step_um = dx.hypot(dy);
         for c in circles {
-            let Some((i0, i1, j0, j1)) = self.cells_within(c, c.radius_um + c.boundary_um) else {
+            let Some((i0, i1, j0, j1)) = self.cells_within(c, c.radius_um + step_um) else {
                 continue;
             };
-            for j in j0..=j1 {
-                for i in i0..=i1 {
-                    let idx = self.index(Cell::new(i, j));
-                    if self.step[idx].orth == BLOCKED {
-                        self.weight[idx] = 0;
-                    } else {
-                        let wt = self.weight[idx] as u16;
-                        self.step[idx] = StepCost {
-                            orth: 100 + 10 * wt,
-                            diag: 140 + 14 * wt,
-                        };
-                    }
-                }
-            }
-        }
-        // Pass 3: moves between walkable centres whose segment still cuts an obstacle.
-        for c in circles {
-            let margin = 2.0 * self.grid.dx_um().max(self.grid.dy_um());
-            let Some((i0, i1, j0, j1)) = self.cells_within(c, c.radius_um + margin) else {
-                continue;
-            };
+            let near2 = (c.radius_um + step_um).powi(2);
             for j in j0..=j1 {
                 for i in i0..=i1 {
                     let cell = Cell::new(i, j);
                     let n = self.index(cell);
-                    if self.step[n].orth == BLOCKED {
+                    let a = self.grid.centre_um(cell);
+                    let to_centre = c.centre_um() - a;
+                    if self.step[n].orth == BLOCKED || to_centre.norm_squared() > near2 {
                         continue;
                     }
-                    let a = self.grid.centre_um(cell);
                     for (d, &(di, dj)) in DIRECTIONS.iter().enumerate() {
-                        let m = self.offset(n, di, dj);
-                        if self.step[m].orth == BLOCKED {
+                        let v = RigPointUm::new(di as f64 * dx, dj as f64 * dy);
+                        if v.dot(&to_centre) <= 0.0 {
                             continue;
                         }
-                        let b = a + RigPointUm::new(
-                            di as f64 * self.grid.dx_um(),
-                            dj as f64 * self.grid.dy_um(),
-                        );
-                        if c.crosses_segment(a, b) {
+                        let m = self.offset(n, di, dj);
+                        if self.step[m].orth != BLOCKED && c.crosses_segment(a, a + v) {
                             self.cut[n] |= 1 << d;
                         }
                     }
                 }
             }
         }
-        // Pass 4: legal moves where walls or cuts changed them.
+        // Pass 3: legal moves where walls or cuts changed them.
         for c in circles {
             let margin = 2.0 * self.grid.dx_um().max(self.grid.dy_um());
             let Some((i0, i1, j0, j1)) = self.cells_within(c, c.radius_um + margin) else {
