@@ -20,6 +20,8 @@
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
 
 pub mod config;
+pub mod control;
+pub mod experiments;
 pub mod frame;
 pub mod geometry;
 pub mod physics;

@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 use nalgebra::Vector2;
 
 use microsteer::config::Config;
+use microsteer::control::{AllocatorKind, ForceMap};
 use microsteer::physics::{poly55, CoilId, Currents, ForceModel, SolenoidField};
 use microsteer::rig::image_file::write_image;
 use microsteer::rig::sim::{Scene, SimRig};
@@ -40,8 +41,33 @@ enum Command {
         #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
         currents: Currents,
         /// Bead diameter [um] (default: particle.diameter_um of the config).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         diameter_um: Option<f64>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Currents for a force at a point: `--force-n FX,FY`, or `--direction-deg D --max` for the
+    /// largest force in a direction.
+    Allocate {
+        /// x of the point in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true)]
+        x_um: f64,
+        /// y of the point in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true)]
+        y_um: f64,
+        /// Requested force [N] as FX,FY.
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_force, conflicts_with_all = ["direction_deg", "max"])]
+        force_n: Option<Vector2<f64>>,
+        /// Direction of the largest-force query, counter-clockwise from +x [deg].
+        #[arg(long, allow_hyphen_values = true, requires = "max")]
+        direction_deg: Option<f64>,
+        /// Ask for the largest force along --direction-deg.
+        #[arg(long, requires = "direction_deg")]
+        max: bool,
+        /// optimal (default), axis or thesis-lm.
+        #[arg(long, default_value = "optimal")]
+        allocator: AllocatorKind,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -72,10 +98,10 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Samples cover |x|, |y| <= this [um].
-        #[arg(long, default_value_t = 1500.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 1500.0)]
         half_extent_um: f64,
         /// Sample spacing [um].
-        #[arg(long, default_value_t = 150.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 150.0)]
         spacing_um: f64,
     },
     /// Plan a path around circular obstacles (A* on the camera view's grid, thesis Part II III).
@@ -108,7 +134,7 @@ enum Command {
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
-        #[arg(long, default_value_t = 8.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 8.0)]
         duration_s: f64,
         /// Run as fast as possible instead of in real time.
         #[arg(long = "virtual")]
@@ -117,7 +143,7 @@ enum Command {
         #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
         currents: Option<Currents>,
         /// Seconds between printed lines.
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 0.5)]
         print_every_s: f64,
     },
 }
@@ -152,11 +178,34 @@ fn parse_currents(text: &str) -> Result<Currents, String> {
             .parse()
             .map_err(|_| format!("current of coil {coil} is `{part}`, not a number"))?;
         if !v.is_finite() {
-            return Err(format!("current of coil {coil} is {v}, not a finite number"));
+            return Err(format!(
+                "current of coil {coil} is {v}, not a finite number"
+            ));
         }
         *slot = v;
     }
     Ok(Currents(out))
+}
+
+fn parse_force(text: &str) -> Result<Vector2<f64>, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 2 {
+        return Err(format!(
+            "expected FX,FY in newtons, got {} values",
+            parts.len()
+        ));
+    }
+    let mut out = [0.0; 2];
+    for ((slot, part), axis) in out.iter_mut().zip(&parts).zip(["FX", "FY"]) {
+        let v: f64 = part
+            .parse()
+            .map_err(|_| format!("{axis} is `{part}`, not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("{axis} is {v}, not a finite number"));
+        }
+        *slot = v;
+    }
+    Ok(Vector2::new(out[0], out[1]))
 }
 
 fn parse_point(text: &str) -> Result<[f64; 2], String> {
@@ -207,7 +256,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn load_config(path: &PathBuf) -> anyhow::Result<Config> {
+fn load_config(path: &std::path::Path) -> anyhow::Result<Config> {
     Config::load(path).map_err(|e| usage(e.to_string()))
 }
 
@@ -222,6 +271,32 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let config = load_config(&cli.config)?;
             field(&config, x_um, y_um, currents, diameter_um, json)
+        }
+        Command::Allocate {
+            x_um,
+            y_um,
+            force_n,
+            direction_deg,
+            max,
+            allocator,
+            json,
+        } => {
+            let config = load_config(&cli.config)?;
+            let request = match (force_n, direction_deg, max) {
+                (Some(f), None, false) => AllocationRequest::Force(f),
+                (None, Some(d), true) if d.is_finite() => AllocationRequest::Largest(d),
+                (None, Some(d), true) => {
+                    return Err(usage(format!(
+                        "--direction-deg is {d}, not a finite number"
+                    )))
+                }
+                _ => {
+                    return Err(usage(
+                        "give either --force-n FX,FY or --direction-deg D --max",
+                    ))
+                }
+            };
+            allocate(&config, x_um, y_um, request, allocator, json)
         }
         Command::Render { scene, out, seed } => {
             let mut config = load_config(&cli.config)?;
@@ -238,7 +313,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let config = load_config(&cli.config)?;
             if !(spacing_um.is_finite() && spacing_um > 0.0) {
-                return Err(usage(format!("--spacing-um must be positive, got {spacing_um}")));
+                return Err(usage(format!(
+                    "--spacing-um must be positive, got {spacing_um}"
+                )));
             }
             let limit = config.rig.reservoir_width_um * 0.5;
             if !(half_extent_um.is_finite() && half_extent_um > 0.0 && half_extent_um <= limit) {
@@ -299,17 +376,7 @@ fn field(
     diameter_um: Option<f64>,
     json: bool,
 ) -> anyhow::Result<()> {
-    for (name, v) in [("--x-um", x_um), ("--y-um", y_um)] {
-        if !v.is_finite() {
-            return Err(usage(format!("{name} is {v}, not a finite number")));
-        }
-    }
-    let half = config.rig.reservoir_width_um * 0.5;
-    if x_um.abs() > half || y_um.abs() > half {
-        return Err(usage(format!(
-            "point ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half} um)"
-        )));
-    }
+    check_point(config, x_um, y_um)?;
     let limit = config.coils.max_current_a;
     if let Some((coil, i)) = currents.first_out_of_range(limit) {
         return Err(usage(format!(
@@ -343,12 +410,20 @@ fn field(
     } else {
         println!("point          ({x_um}, {y_um}) um, bead {d_um} um");
         println!("currents       {:?} A (+x, -x, +y, -y)", currents.0);
-        println!("B              [{:.4}, {:.4}] mT  (|B| {:.4} mT)", b_mt.x, b_mt.y, b_mt.norm());
+        println!(
+            "B              [{:.4}, {:.4}] mT  (|B| {:.4} mT)",
+            b_mt.x,
+            b_mt.y,
+            b_mt.norm()
+        );
         println!(
             "grad(B^2)      [{:.4}, {:.4}] mT^2/mm",
             grad_b2.x, grad_b2.y
         );
-        println!("force          [{:.4e}, {:.4e}] N", at.force_n.x, at.force_n.y);
+        println!(
+            "force          [{:.4e}, {:.4e}] N",
+            at.force_n.x, at.force_n.y
+        );
         println!(
             "velocity       [{:.2}, {:.2}] um/s  (|v| {:.2} um/s)",
             velocity.x,
@@ -356,6 +431,89 @@ fn field(
             velocity.norm()
         );
         println!("model          {}", model.field.describe());
+    }
+    Ok(())
+}
+
+enum AllocationRequest {
+    Force(Vector2<f64>),
+    /// Direction [deg].
+    Largest(f64),
+}
+
+/// Refuse a point that is not a finite position inside the reservoir.
+fn check_point(config: &Config, x_um: f64, y_um: f64) -> anyhow::Result<()> {
+    for (name, v) in [("--x-um", x_um), ("--y-um", y_um)] {
+        if !v.is_finite() {
+            return Err(usage(format!("{name} is {v}, not a finite number")));
+        }
+    }
+    let half = config.rig.reservoir_width_um * 0.5;
+    if x_um.abs() > half || y_um.abs() > half {
+        return Err(usage(format!(
+            "point ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half} um)"
+        )));
+    }
+    Ok(())
+}
+
+fn allocate(
+    config: &Config,
+    x_um: f64,
+    y_um: f64,
+    request: AllocationRequest,
+    kind: AllocatorKind,
+    json: bool,
+) -> anyhow::Result<()> {
+    check_point(config, x_um, y_um)?;
+    let model = ForceModel::from_config(config).map_err(|e| usage(e.to_string()))?;
+    let map = ForceMap::at(&model, Vector2::new(x_um, y_um), config.coils.max_current_a);
+    let mut allocator = kind.build();
+    let a = match request {
+        AllocationRequest::Force(f) => allocator.allocate(&map, f),
+        AllocationRequest::Largest(deg) => {
+            let (s, c) = deg.to_radians().sin_cos();
+            allocator.max_force(&map, Vector2::new(c, s))
+        }
+    };
+    let velocity = map.velocity_um_s(a.force_n);
+    if json {
+        let out = serde_json::json!({
+            "x_um": x_um,
+            "y_um": y_um,
+            "allocator": allocator.name(),
+            "currents_a": a.currents.0,
+            "force_n": [a.force_n.x, a.force_n.y],
+            "velocity_um_s": [velocity.x, velocity.y],
+            "target_force_n": [a.target_n.x, a.target_n.y],
+            "residual_n": a.residual_n,
+            "saturated": a.saturated,
+        });
+        println!("{out}");
+    } else {
+        println!(
+            "point          ({x_um}, {y_um}) um, allocator {}",
+            allocator.name()
+        );
+        println!(
+            "currents       {:?} A (+x, -x, +y, -y)",
+            a.currents.0.map(|i| (i * 1e4).round() / 1e4)
+        );
+        println!(
+            "force          [{:.4e}, {:.4e}] N (target [{:.4e}, {:.4e}])",
+            a.force_n.x, a.force_n.y, a.target_n.x, a.target_n.y
+        );
+        println!(
+            "velocity       [{:.2}, {:.2}] um/s  (|v| {:.2} um/s)",
+            velocity.x,
+            velocity.y,
+            velocity.norm()
+        );
+        println!(
+            "residual       {:.3e} N{}",
+            a.residual_n,
+            if a.saturated { ", saturated" } else { "" }
+        );
     }
     Ok(())
 }
@@ -414,10 +572,14 @@ fn simulate(
     print_every_s: f64,
 ) -> anyhow::Result<()> {
     if !(duration_s.is_finite() && duration_s > 0.0) {
-        return Err(usage(format!("--duration-s must be positive, got {duration_s}")));
+        return Err(usage(format!(
+            "--duration-s must be positive, got {duration_s}"
+        )));
     }
     if !(print_every_s.is_finite() && print_every_s > 0.0) {
-        return Err(usage(format!("--print-every-s must be positive, got {print_every_s}")));
+        return Err(usage(format!(
+            "--print-every-s must be positive, got {print_every_s}"
+        )));
     }
     let limit = config.coils.max_current_a;
     if let Some((coil, i)) = currents.and_then(|c| c.first_out_of_range(limit)) {
@@ -513,7 +675,9 @@ fn plan(config: &Config, req: &PlanRequest) -> anyhow::Result<()> {
         planner
             .set_obstacles(&obstacles, 0.0)
             .map_err(|e| usage(format!("{file}: {e}")))?;
-        planner.plan(from, to, options).map_err(|e| usage(e.to_string()))
+        planner
+            .plan(from, to, options)
+            .map_err(|e| usage(e.to_string()))
     };
     let result = run_once(&mut planner)?;
     let median_ms = match req.repeat {
