@@ -164,7 +164,6 @@ impl PathPlanner {
                     .map_err(|u| unreachable(u.expanded))?;
                 // Drop the corners that lie on a straight stretch.
                 smooth_line_of_sight(&self.map, &self.raw, &mut out.cells);
-                let _ = stats.cost_tenths;
                 out.cost = self.map.polyline_cost(&out.cells) / 10.0;
                 out.grid_cost = None;
                 out.expanded = stats.expanded;
