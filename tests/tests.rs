@@ -6,4 +6,5 @@ mod cli;
 mod config;
 mod control;
 mod field;
+mod planning;
 mod twin;
