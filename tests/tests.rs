@@ -8,3 +8,4 @@ mod control;
 mod field;
 mod planning;
 mod twin;
+mod vision;
