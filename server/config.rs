@@ -655,7 +655,7 @@ impl Default for EstimatorConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct CalibrationConfig {
     /// Where the calibration is persisted and reloaded at start (TOML, relative to the config
-    /// file). Default "calibration.toml". Without the file the nominal scale applies.
+    /// file). Default "../var/calibration.toml" (outside config/, whose files are all configurations). Without the file the nominal scale applies.
     pub file: String,
     /// Distance between the plate's centre dot and its neighbours [um]. Default 300.
     pub dot_spacing_um: f64,
@@ -671,7 +671,7 @@ pub struct CalibrationConfig {
 impl Default for CalibrationConfig {
     fn default() -> Self {
         CalibrationConfig {
-            file: "calibration.toml".to_string(),
+            file: "../var/calibration.toml".to_string(),
             dot_spacing_um: 300.0,
             dot_diameter_um: 80.0,
             click_tolerance_px: 25.0,

@@ -28,4 +28,5 @@ pub mod geometry;
 pub mod physics;
 pub mod planning;
 pub mod rig;
+pub mod runtime;
 pub mod vision;

@@ -7,5 +7,6 @@ mod config;
 mod control;
 mod field;
 mod planning;
+mod runtime;
 mod twin;
 mod vision;

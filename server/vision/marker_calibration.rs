@@ -309,6 +309,9 @@ pub fn save(path: &Path, calibration: &MarkerCalibration) -> Result<(), Calibrat
         t.rotation_rad.to_degrees(),
         t.um_per_px
     );
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| file_error(e.to_string()))?;
+    }
     std::fs::write(path, text).map_err(|e| file_error(e.to_string()))
 }
 

@@ -1,0 +1,168 @@
+//! What handlers may ask of the loop, and how the loop answers.
+//!
+//! Commands arrive on a bounded channel and are applied between ticks; each carries a oneshot
+//! reply so a REST handler returns the real result or error.
+
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+use tokio::sync::oneshot;
+
+use crate::config::ControlConfig;
+use crate::planning::Obstacle;
+use crate::vision::MarkerCalibration;
+
+/// How the loop drives the bead.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Coils off.
+    #[default]
+    Idle,
+    /// Go to the target and hold it (the controller).
+    Hold,
+    /// Follow the waypoints (the controller).
+    Follow,
+    /// The potential field towards the target (thesis Part II III-A).
+    Potential,
+    /// A* waypoints as sub-targets of the potential field (thesis Part II III-C).
+    Combined,
+}
+
+impl Mode {
+    pub fn drives(self) -> bool {
+        self != Mode::Idle
+    }
+}
+
+/// Which planner `POST plan` runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlannerChoice {
+    /// A* on the weight map, smoothed: the path becomes the waypoints.
+    Astar,
+    /// Where the potential field alone would take the bead (a streamline), and whether it gets
+    /// stuck.
+    Potential,
+    /// The A* plan the combined planner would use as sub-targets.
+    Combined,
+}
+
+/// A planner's answer, shown before Go.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PlanPreview {
+    pub planner: PlannerChoice,
+    pub path_um: Vec<[f64; 2]>,
+    /// Cost in the thesis's units (A* and combined).
+    pub cost: Option<f64>,
+    /// Nodes expanded (A* and combined).
+    pub expanded: Option<u32>,
+    /// The potential streamline ends in a local minimum, not at the target.
+    pub stuck: bool,
+    /// Planning time [ms].
+    pub duration_ms: f64,
+    /// Revision of the waypoints after the plan (A* replaces them).
+    pub waypoints_revision: u64,
+}
+
+/// Why a command was refused. Nothing changed.
+#[derive(Clone, Debug, PartialEq, thiserror::Error, Serialize)]
+#[serde(tag = "error", rename_all = "snake_case")]
+pub enum CommandError {
+    /// A value is out of range or malformed.
+    #[error("{field}: {message}")]
+    Invalid { field: String, message: String },
+    /// The loop's state does not allow it now (no target, a latched fault...).
+    #[error("{message}")]
+    Conflict { message: String },
+    /// It refers to something that does not exist.
+    #[error("{message}")]
+    NotFound { message: String },
+    /// Not possible with this rig (e.g. the marker plate scene on a real rig).
+    #[error("{message}")]
+    Unavailable { message: String },
+    /// The loop has stopped.
+    #[error("the control loop is not running")]
+    Stopped,
+}
+
+impl CommandError {
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        CommandError::Invalid {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    pub fn conflict(message: impl Into<String>) -> Self {
+        CommandError::Conflict {
+            message: message.into(),
+        }
+    }
+}
+
+pub type Reply<T> = oneshot::Sender<Result<T, CommandError>>;
+
+/// A request to the loop. Resource changes answer with the resource's new revision.
+pub enum Command {
+    SetTarget {
+        target_um: Option<Vector2<f64>>,
+        reply: Reply<u64>,
+    },
+    SetWaypoints {
+        waypoints_um: Vec<Vector2<f64>>,
+        closed: bool,
+        reply: Reply<u64>,
+    },
+    SetObstacles {
+        obstacles: Vec<Obstacle>,
+        reply: Reply<u64>,
+    },
+    Plan {
+        planner: PlannerChoice,
+        reply: Reply<PlanPreview>,
+    },
+    SetController {
+        control: ControlConfig,
+        reply: Reply<u64>,
+    },
+    SetMode {
+        mode: Mode,
+        reply: Reply<u64>,
+    },
+    SelectParticle {
+        id: u32,
+        reply: Reply<u64>,
+    },
+    EmergencyStop {
+        reason: String,
+        reply: Reply<()>,
+    },
+    /// Clear latched faults (mode stays idle).
+    Reset {
+        reply: Reply<()>,
+    },
+    /// The operator holding the lease went silent: stop driving, latch a fault.
+    OperatorLost {
+        who: String,
+    },
+    StartCalibration {
+        reply: Reply<()>,
+    },
+    SubmitCalibration {
+        centre_click_px: Vector2<f64>,
+        right_click_px: Vector2<f64>,
+        reply: Reply<MarkerCalibration>,
+    },
+    AcceptCalibration {
+        reply: Reply<u64>,
+    },
+    CancelCalibration {
+        reply: Reply<()>,
+    },
+    /// Twin only: inject or clear faults (tests and demonstrations).
+    SimFaults {
+        faults: crate::rig::sim::SimFaults,
+        reply: Reply<()>,
+    },
+    Shutdown,
+}

@@ -1,0 +1,219 @@
+//! The control loop on its own named OS thread, owning the rig and all loop state; the rest of
+//! the program talks to it only through a [`LoopHandle`] (an actor: a thread plus a handle).
+//!
+//! | direction | channel | why |
+//! | --- | --- | --- |
+//! | handlers -> loop | bounded `mpsc` of [`Command`], drained before each tick | backpressure; applied between ticks |
+//! | loop -> handler | a `oneshot` reply inside each command | REST returns the real result or error |
+//! | loop -> clients, latest state | `watch` of `Arc<Telemetry>` | slow clients skip stale state |
+//! | loop -> clients, events | `broadcast` of [`Event`] | faults, mode changes; lagging clients skip |
+//! | frames | JPEG encoded once on an encoder thread, `watch` of the newest | never per client, never on the loop |
+//!
+//! The coils are zeroed when the thread ends for any reason ([`super::safety::LimitedCoils`] is
+//! dropped with the loop state, and `shutdown` zeroes them first).
+
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
+
+use super::commands::{Command, CommandError, Reply};
+use super::loop_core::{LoopCore, LoopError, Rig};
+use super::telemetry::{Event, Telemetry};
+use crate::config::Config;
+use crate::frame::Frame;
+use crate::rig::image_file::encode_jpeg;
+
+/// One streamed frame: encoded once, shared by every client.
+#[derive(Clone, Debug)]
+pub struct EncodedFrame {
+    pub seq: u64,
+    /// Exposure time on the loop's clock [ns].
+    pub timestamp_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    pub jpeg: bytes::Bytes,
+}
+
+/// Newest-wins hand-off of frames from the loop to the encoder.
+struct LatestFrame {
+    slot: Mutex<(Option<Arc<Frame>>, bool)>,
+    ready: Condvar,
+}
+
+impl LatestFrame {
+    fn put(&self, frame: Arc<Frame>) {
+        let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+        slot.0 = Some(frame);
+        self.ready.notify_one();
+    }
+
+    fn close(&self) {
+        self.slot.lock().unwrap_or_else(|e| e.into_inner()).1 = true;
+        self.ready.notify_one();
+    }
+
+    /// The newest frame, or `None` once closed.
+    fn take(&self) -> Option<Arc<Frame>> {
+        let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            if let Some(f) = slot.0.take() {
+                return Some(f);
+            }
+            if slot.1 {
+                return None;
+            }
+            slot = self.ready.wait(slot).unwrap_or_else(|e| e.into_inner());
+        }
+    }
+}
+
+/// The way in to the loop. Cheap to clone.
+#[derive(Clone)]
+pub struct LoopHandle {
+    commands: mpsc::Sender<Command>,
+    telemetry: watch::Receiver<Arc<Telemetry>>,
+    frames: watch::Receiver<Option<Arc<EncodedFrame>>>,
+    events: broadcast::Sender<Event>,
+    threads: Arc<Mutex<Vec<JoinHandle<()>>>>,
+}
+
+impl LoopHandle {
+    /// Send a command built around a reply channel and wait for its answer.
+    pub async fn request<T>(
+        &self,
+        make: impl FnOnce(Reply<T>) -> Command,
+    ) -> Result<T, CommandError> {
+        let (tx, rx) = oneshot::channel();
+        self.commands
+            .send(make(tx))
+            .await
+            .map_err(|_| CommandError::Stopped)?;
+        rx.await.map_err(|_| CommandError::Stopped)?
+    }
+
+    /// Send a command without waiting for an answer (fire and forget).
+    pub fn notify(&self, command: Command) -> Result<(), CommandError> {
+        self.commands
+            .try_send(command)
+            .map_err(|_| CommandError::Stopped)
+    }
+
+    pub fn telemetry(&self) -> Arc<Telemetry> {
+        self.telemetry.borrow().clone()
+    }
+
+    pub fn subscribe_telemetry(&self) -> watch::Receiver<Arc<Telemetry>> {
+        self.telemetry.clone()
+    }
+
+    pub fn subscribe_frames(&self) -> watch::Receiver<Option<Arc<EncodedFrame>>> {
+        self.frames.clone()
+    }
+
+    pub fn latest_frame(&self) -> Option<Arc<EncodedFrame>> {
+        self.frames.borrow().clone()
+    }
+
+    pub fn subscribe_events(&self) -> broadcast::Receiver<Event> {
+        self.events.subscribe()
+    }
+
+    /// Ask the loop to stop, zero the coils and wait for its threads.
+    pub async fn shutdown(&self) {
+        let _ = self.commands.send(Command::Shutdown).await;
+        let threads: Vec<JoinHandle<()>> =
+            std::mem::take(&mut *self.threads.lock().unwrap_or_else(|e| e.into_inner()));
+        let _ = tokio::task::spawn_blocking(move || {
+            for t in threads {
+                let _ = t.join();
+            }
+        })
+        .await;
+    }
+
+    /// True while the loop thread runs.
+    pub fn is_running(&self) -> bool {
+        !self.commands.is_closed()
+    }
+}
+
+/// Build the loop state and start the loop and encoder threads.
+pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
+    let stream_period_s = 1.0 / config.control_loop.stream_fps;
+    let quality = config.control_loop.jpeg_quality;
+    let mut core = LoopCore::new(config, rig)?;
+    let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);
+    let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(core.telemetry()));
+    let (frame_tx, frame_rx) = watch::channel::<Option<Arc<EncodedFrame>>>(None);
+    let (event_tx, _) = broadcast::channel::<Event>(256);
+    let latest = Arc::new(LatestFrame {
+        slot: Mutex::new((None, false)),
+        ready: Condvar::new(),
+    });
+
+    let encoder_latest = latest.clone();
+    let encoder = std::thread::Builder::new()
+        .name("frame-encoder".into())
+        .spawn(move || {
+            while let Some(frame) = encoder_latest.take() {
+                match encode_jpeg(&frame, quality) {
+                    Ok(jpeg) => {
+                        let _ = frame_tx.send(Some(Arc::new(EncodedFrame {
+                            seq: frame.seq,
+                            timestamp_ns: (frame.timestamp_s * 1e9).max(0.0) as u64,
+                            width: frame.width,
+                            height: frame.height,
+                            jpeg: bytes::Bytes::from(jpeg),
+                        })));
+                    }
+                    Err(e) => tracing::warn!(error = %e, "frame not encoded"),
+                }
+            }
+        })
+        .expect("spawn the frame encoder thread");
+
+    let loop_events = event_tx.clone();
+    let loop_latest = latest.clone();
+    let control = std::thread::Builder::new()
+        .name("control-loop".into())
+        .spawn(move || {
+            let mut last_streamed: Option<Instant> = None;
+            'run: loop {
+                loop {
+                    match command_rx.try_recv() {
+                        Ok(Command::Shutdown) => break 'run,
+                        Ok(command) => core.handle(command),
+                        Err(mpsc::error::TryRecvError::Empty) => break,
+                        Err(mpsc::error::TryRecvError::Disconnected) => break 'run,
+                    }
+                }
+                let outcome = core.tick();
+                for event in outcome.events {
+                    let _ = loop_events.send(event);
+                }
+                telemetry_tx.send_replace(Arc::new(outcome.telemetry));
+                if let Some(frame) = outcome.frame {
+                    let due = last_streamed
+                        .is_none_or(|t| t.elapsed().as_secs_f64() >= stream_period_s * 0.999);
+                    if due {
+                        last_streamed = Some(Instant::now());
+                        loop_latest.put(frame);
+                    }
+                }
+            }
+            core.shutdown();
+            loop_latest.close();
+            tracing::info!("control loop stopped; coils zeroed");
+        })
+        .expect("spawn the control loop thread");
+
+    Ok(LoopHandle {
+        commands: command_tx,
+        telemetry: telemetry_rx,
+        frames: frame_rx,
+        events: event_tx,
+        threads: Arc::new(Mutex::new(vec![control, encoder])),
+    })
+}

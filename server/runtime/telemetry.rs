@@ -1,0 +1,210 @@
+//! What the loop publishes: the latest state every tick (a `watch`), and events (a
+//! `broadcast`). All positions carry their frame and unit in their names.
+
+use serde::Serialize;
+
+use super::commands::Mode;
+use super::safety::Fault;
+use crate::config::ControlConfig;
+use crate::control::Demand;
+use crate::geometry::PixelTransform;
+use crate::rig::sim::BeadTruth;
+use crate::vision::MarkerCalibration;
+
+/// Revisions per resource: a client refetches only what changed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Revisions {
+    pub target: u64,
+    pub waypoints: u64,
+    pub obstacles: u64,
+    pub controller: u64,
+    pub mode: u64,
+    pub calibration: u64,
+    pub particles: u64,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct FrameInfo {
+    pub seq: u64,
+    pub timestamp_s: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackState {
+    /// Not started: no bead selected yet.
+    Searching,
+    Tracking,
+    Lost,
+    /// The marker plate is under the microscope.
+    Calibrating,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrackingInfo {
+    pub state: TrackState,
+    /// Last detection [px].
+    pub x_px: Option<f64>,
+    pub y_px: Option<f64>,
+    pub radius_px: Option<f64>,
+    pub err_px: Option<f64>,
+    /// How long the bead has been lost [s].
+    pub lost_for_s: f64,
+    /// Why it is lost.
+    pub message: Option<String>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct EstimateInfo {
+    pub x_um: f64,
+    pub y_um: f64,
+    pub vx_um_s: f64,
+    pub vy_um_s: f64,
+    /// Standard deviation of the position [um] (largest axis).
+    pub sigma_um: f64,
+    /// Water drift the estimator infers [um/s].
+    pub drift_x_um_s: f64,
+    pub drift_y_um_s: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ParticleInfo {
+    pub id: u32,
+    pub x_px: f64,
+    pub y_px: f64,
+    pub radius_px: f64,
+    /// In the rig frame through the calibration [um].
+    pub x_um: f64,
+    pub y_um: f64,
+    /// The steered bead.
+    pub steered: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ObstacleInfo {
+    /// Centre now [um].
+    pub x_um: f64,
+    pub y_um: f64,
+    pub radius_um: f64,
+    pub boundary_um: f64,
+    pub moving: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PlannerInfo {
+    pub status: crate::planning::StepStatus,
+    pub sub_target_um: Option<[f64; 2]>,
+    pub local_minimum: bool,
+    pub stuck: bool,
+    pub escaping: bool,
+    pub replanned: bool,
+}
+
+/// Milliseconds per stage of the last tick, and the loop's period statistics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Timing {
+    /// Waiting for and receiving the frame.
+    pub capture_ms: f64,
+    pub track_ms: f64,
+    /// Full-frame detection of every bead.
+    pub detect_ms: f64,
+    pub control_ms: f64,
+    pub allocate_ms: f64,
+    pub apply_ms: f64,
+    /// Everything after the frame arrived.
+    pub processing_ms: f64,
+    /// Nominal loop period [ms].
+    pub nominal_period_ms: f64,
+    /// Time between the last two frames [ms].
+    pub period_ms: f64,
+    /// Median and 99th percentile of the period over the last ticks [ms].
+    pub period_p50_ms: f64,
+    pub period_p99_ms: f64,
+    /// 99th percentile of |period - nominal| [ms].
+    pub jitter_p99_ms: f64,
+    /// Ticks per second over the last ticks.
+    pub fps: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CalibrationInfo {
+    /// The transform in use.
+    pub transform: PixelTransform,
+    /// `calibrated` (from the file) or `nominal`.
+    pub source: &'static str,
+    /// The marker-plate view is up.
+    pub active: bool,
+    /// A result waiting to be accepted.
+    pub pending: Option<MarkerCalibration>,
+}
+
+/// The whole state after one tick.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Telemetry {
+    /// Ticks since start.
+    pub tick: u64,
+    /// Loop time (the frame's timestamp) [s].
+    pub time_s: f64,
+    /// On the digital twin.
+    pub simulated: bool,
+    pub frame: FrameInfo,
+    pub mode: Mode,
+    pub faults: Vec<Fault>,
+    pub tracking: TrackingInfo,
+    pub estimate: Option<EstimateInfo>,
+    pub particles: Vec<ParticleInfo>,
+    pub target_um: Option<[f64; 2]>,
+    pub waypoints_um: Vec<[f64; 2]>,
+    pub waypoints_closed: bool,
+    /// The sub-targets the combined planner follows, or the last A* plan [um].
+    pub planned_path_um: Vec<[f64; 2]>,
+    pub segment: Option<usize>,
+    pub cross_track_um: Option<f64>,
+    pub setpoint_um: Option<[f64; 2]>,
+    pub obstacles: Vec<ObstacleInfo>,
+    pub planner: Option<PlannerInfo>,
+    pub demand: Demand,
+    /// Applied currents [A], +x, -x, +y, -y.
+    pub currents_a: [f64; 4],
+    pub max_current_a: f64,
+    pub force_request_n: [f64; 2],
+    pub force_n: [f64; 2],
+    pub saturated: bool,
+    pub control: ControlConfig,
+    pub timing: Timing,
+    pub revisions: Revisions,
+    pub calibration: CalibrationInfo,
+    /// The twin's ground truth (simulated); absent on a real rig.
+    pub truth: Option<Vec<BeadTruth>>,
+}
+
+/// Something that happened, for every client.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum Event {
+    Fault {
+        fault: Fault,
+    },
+    FaultsCleared {
+        time_s: f64,
+    },
+    ModeChanged {
+        from: Mode,
+        to: Mode,
+        time_s: f64,
+    },
+    TrackLost {
+        time_s: f64,
+        message: String,
+    },
+    TrackRecovered {
+        time_s: f64,
+    },
+    /// A resource changed: refetch it.
+    Changed {
+        resource: &'static str,
+        revision: u64,
+    },
+}
