@@ -47,6 +47,8 @@ pub struct Config {
     #[serde(rename = "loop")]
     pub control_loop: LoopConfig,
     pub sim: SimConfig,
+    pub planning: PlanningConfig,
+    pub control: ControlConfig,
     pub tracker: TrackerConfig,
     pub estimator: EstimatorConfig,
     pub calibration: CalibrationConfig,
@@ -241,12 +243,46 @@ impl Default for CameraConfig {
 pub struct LoopConfig {
     /// Ticks per second; the twin's camera delivers one frame per tick [Hz]. Default 30.
     pub rate_hz: f64,
+    /// A driving mode falls back to idle with a latched fault when the bead has been lost for
+    /// this long [s]. Default 0.5.
+    pub lost_track_limit_s: f64,
+    /// A tick overruns when its processing takes longer than this many loop periods. Default 1.5.
+    pub overrun_factor: f64,
+    /// Consecutive overruns that latch a fault. Default 5.
+    pub overrun_limit: u32,
+    /// Frames per second streamed to the dashboard at most [Hz]. Default 30.
+    pub stream_fps: f64,
+    /// JPEG quality of the streamed frames (1-100). Default 80.
+    pub jpeg_quality: u32,
+    /// Detect every bead in the frame (for the particle list) every this many ticks. Default 1.
+    pub detect_all_every: u32,
 }
 
 impl Default for LoopConfig {
     fn default() -> Self {
-        LoopConfig { rate_hz: 30.0 }
+        LoopConfig {
+            rate_hz: 30.0,
+            lost_track_limit_s: 0.5,
+            overrun_factor: 1.5,
+            overrun_limit: 5,
+            stream_fps: 30.0,
+            jpeg_quality: 80,
+            detect_all_every: 1,
+        }
     }
+}
+
+/// Which controller drives, and the gains of each (they can be changed at run time).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlConfig {
+    /// `"follower"` (default: ours), `"line"` (thesis Part II) or `"pi"` (thesis Part I).
+    pub controller: crate::control::ControllerKind,
+    /// `"optimal"` (default), `"axis"` (thesis Part I) or `"thesis-lm"` (thesis Part II).
+    pub allocator: crate::control::AllocatorKind,
+    pub pi: crate::control::PiParams,
+    pub line: crate::control::LineParams,
+    pub follower: crate::control::FollowerParams,
 }
 
 /// The digital twin: everything here describes the simulated world, not the software.
@@ -401,6 +437,77 @@ impl Default for MarkerPlateConfig {
     }
 }
 
+/// Motion planning around virtual obstacles (thesis Part II section III; `server/planning/`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlanningConfig {
+    /// A* grid columns over the camera's field of view [cells], 2..=1024. Default 64 (thesis).
+    pub grid_width_cells: u32,
+    /// A* grid rows [cells], 2..=768. Default 48 (thesis).
+    pub grid_height_cells: u32,
+    /// G_w,max of thesis Algorithm 1: the weight at an obstacle's edge, falling linearly to 0 at
+    /// its boundary [cost units; a free orthogonal move costs 10], 1..=255. Default 100.
+    pub max_weight: u32,
+    /// Most obstacles accepted at once, 1..=1024. Default 32.
+    pub max_obstacles: usize,
+    /// A* heuristic: "octile" (default; optimal), "manhattan" (thesis eq. 25), "chebyshev",
+    /// "euclidean".
+    pub heuristic: crate::planning::Heuristic,
+    /// Waypoints from the A* path: "los" (default; thesis Algorithm 2), "none", "any-angle".
+    pub smoothing: crate::planning::Smoothing,
+    /// "combined" (default; A* waypoints as sub-targets of the potential field, thesis III-C) or
+    /// "potential" (the field alone, towards the goal; falls back to A* sub-targets when stuck).
+    pub mode: crate::planning::PlannerMode,
+    /// F_a, the homogeneous attraction to the (sub-)target [relative units; only the ratio to
+    /// `repulsion` matters; a request of length 1 is F_a]. Default 40 (thesis IV-3).
+    pub attraction: f64,
+    /// F_r of thesis eq. 23, the repulsion at an obstacle's edge [same units]. Default 40.
+    pub repulsion: f64,
+    /// The field is "in equilibrium" (a local minimum, thesis Fig. 14) when its magnitude is below
+    /// this fraction of `attraction` away from the target [fraction], 0..=1. Default 0.1.
+    pub equilibrium_fraction: f64,
+    /// A sub-target counts as reached within this distance [um]. Default 50.
+    pub switch_radius_um: f64,
+    /// The goal counts as reached within this distance [um]. Default 20.
+    pub arrival_radius_um: f64,
+    /// The bead is stuck when it stays within `stuck_distance_um` for this long [s]. Default 3.
+    pub stuck_time_s: f64,
+    /// See `stuck_time_s` [um]. Default 30.
+    pub stuck_distance_um: f64,
+    /// Replan when an obstacle has moved this far since the last plan [um]. Default 10.
+    pub replan_distance_um: f64,
+    /// A replan slower than this [ms] throttles replanning to once per
+    /// `throttled_replan_interval_s`; the potential field avoids moving obstacles in between.
+    /// Default 10.
+    pub replan_budget_ms: f64,
+    /// See `replan_budget_ms` [s]. Default 1.
+    pub throttled_replan_interval_s: f64,
+}
+
+impl Default for PlanningConfig {
+    fn default() -> Self {
+        PlanningConfig {
+            grid_width_cells: 64,
+            grid_height_cells: 48,
+            max_weight: 100,
+            max_obstacles: 32,
+            heuristic: crate::planning::Heuristic::Octile,
+            smoothing: crate::planning::Smoothing::LineOfSight,
+            mode: crate::planning::PlannerMode::Combined,
+            attraction: 40.0,
+            repulsion: 40.0,
+            equilibrium_fraction: 0.1,
+            switch_radius_um: 50.0,
+            arrival_radius_um: 20.0,
+            stuck_time_s: 3.0,
+            stuck_distance_um: 30.0,
+            replan_distance_um: 10.0,
+            replan_budget_ms: 10.0,
+            throttled_replan_interval_s: 1.0,
+        }
+    }
+}
+
 /// Which tracking algorithm follows the steered bead.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
@@ -487,6 +594,28 @@ impl Default for TrackerConfig {
     }
 }
 
+impl ControlConfig {
+    /// Check every gain; errors name the key below `control.`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        fn prefix(section: &'static str) -> impl Fn((String, String)) -> (String, String) {
+            move |(key, message)| (format!("{section}.{key}"), message)
+        }
+        self.pi.validate().map_err(prefix("pi"))?;
+        self.line.validate().map_err(prefix("line"))?;
+        self.follower.validate().map_err(prefix("follower"))
+    }
+
+    /// The configured controller, with its goal idle.
+    pub fn build_controller(&self) -> Box<dyn crate::control::Controller> {
+        use crate::control::{ControllerKind, LineTracker, PathFollower, PiController};
+        match self.controller {
+            ControllerKind::Pi => Box::new(PiController::new(self.pi.clone())),
+            ControllerKind::Line => Box::new(LineTracker::new(self.line.clone())),
+            ControllerKind::Follower => Box::new(PathFollower::new(self.follower.clone())),
+        }
+    }
+}
+
 /// State estimation: the Kalman filter and the thesis's Luenberger observer (`server/vision`).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
@@ -526,7 +655,7 @@ impl Default for EstimatorConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct CalibrationConfig {
     /// Where the calibration is persisted and reloaded at start (TOML, relative to the config
-    /// file). Default "calibration.toml". Without the file the nominal scale applies.
+    /// file). Default "../var/calibration.toml" (outside config/, whose files are all configurations). Without the file the nominal scale applies.
     pub file: String,
     /// Distance between the plate's centre dot and its neighbours [um]. Default 300.
     pub dot_spacing_um: f64,
@@ -542,7 +671,7 @@ pub struct CalibrationConfig {
 impl Default for CalibrationConfig {
     fn default() -> Self {
         CalibrationConfig {
-            file: "calibration.toml".to_string(),
+            file: "../var/calibration.toml".to_string(),
             dot_spacing_um: 300.0,
             dot_diameter_um: 80.0,
             click_tolerance_px: 25.0,
@@ -692,12 +821,36 @@ impl Config {
             ));
         }
 
+        let l = &self.control_loop;
+        positive("loop.lost_track_limit_s", l.lost_track_limit_s)?;
+        if !(l.overrun_factor.is_finite() && l.overrun_factor >= 1.0) {
+            return Err(ConfigError::invalid(
+                "loop.overrun_factor",
+                format!("must be at least 1, got {}", l.overrun_factor),
+            ));
+        }
+        count_in("loop.overrun_limit", l.overrun_limit as usize, 1, 10_000)?;
+        positive("loop.stream_fps", l.stream_fps)?;
+        count_in("loop.jpeg_quality", l.jpeg_quality as usize, 1, 100)?;
+        count_in(
+            "loop.detect_all_every",
+            l.detect_all_every as usize,
+            1,
+            100_000,
+        )?;
+        self.control
+            .validate()
+            .map_err(|(key, message)| ConfigError::invalid(&format!("control.{key}"), message))?;
+
         let s = &self.sim;
         positive("sim.max_substep_s", s.max_substep_s)?;
         finite("sim.start_x_um", s.start_x_um)?;
         finite("sim.start_y_um", s.start_y_um)?;
         let limit_um = self.rig.reservoir_width_um * 0.5 - p.diameter_um * 0.5;
-        for (key, v) in [("sim.start_x_um", s.start_x_um), ("sim.start_y_um", s.start_y_um)] {
+        for (key, v) in [
+            ("sim.start_x_um", s.start_x_um),
+            ("sim.start_y_um", s.start_y_um),
+        ] {
             if v.abs() > limit_um {
                 return Err(ConfigError::invalid(
                     key,
@@ -719,7 +872,10 @@ impl Config {
         }
         let d = &s.disturbances;
         non_negative("sim.disturbances.drift_sigma_um_s", d.drift_sigma_um_s)?;
-        positive("sim.disturbances.drift_correlation_s", d.drift_correlation_s)?;
+        positive(
+            "sim.disturbances.drift_correlation_s",
+            d.drift_correlation_s,
+        )?;
 
         let sc = &s.camera;
         positive("sim.camera.um_per_px", sc.um_per_px)?;
@@ -727,9 +883,19 @@ impl Config {
         finite("sim.camera.offset_x_px", sc.offset_x_px)?;
         finite("sim.camera.offset_y_px", sc.offset_y_px)?;
         in_range("sim.camera.background_dn", sc.background_dn, 1.0, 255.0)?;
-        in_range("sim.camera.particle_contrast", sc.particle_contrast, 0.0, 1.0)?;
+        in_range(
+            "sim.camera.particle_contrast",
+            sc.particle_contrast,
+            0.0,
+            1.0,
+        )?;
         positive("sim.camera.contrast_to_noise", sc.contrast_to_noise)?;
-        in_range("sim.camera.shot_noise_fraction", sc.shot_noise_fraction, 0.0, 1.0)?;
+        in_range(
+            "sim.camera.shot_noise_fraction",
+            sc.shot_noise_fraction,
+            0.0,
+            1.0,
+        )?;
         non_negative("sim.camera.blur_sigma_px", sc.blur_sigma_px)?;
         in_range(
             "sim.camera.lens_radius_fraction",
@@ -764,6 +930,39 @@ impl Config {
         }
         in_range("sim.marker_plate.dot_contrast", m.dot_contrast, 0.0, 1.0)?;
 
+        let pl = &self.planning;
+        count_in(
+            "planning.grid_width_cells",
+            pl.grid_width_cells as usize,
+            2,
+            1024,
+        )?;
+        count_in(
+            "planning.grid_height_cells",
+            pl.grid_height_cells as usize,
+            2,
+            768,
+        )?;
+        count_in("planning.max_weight", pl.max_weight as usize, 1, 255)?;
+        count_in("planning.max_obstacles", pl.max_obstacles, 1, 1024)?;
+        positive("planning.attraction", pl.attraction)?;
+        non_negative("planning.repulsion", pl.repulsion)?;
+        in_range(
+            "planning.equilibrium_fraction",
+            pl.equilibrium_fraction,
+            0.0,
+            1.0,
+        )?;
+        non_negative("planning.switch_radius_um", pl.switch_radius_um)?;
+        non_negative("planning.arrival_radius_um", pl.arrival_radius_um)?;
+        positive("planning.stuck_time_s", pl.stuck_time_s)?;
+        non_negative("planning.stuck_distance_um", pl.stuck_distance_um)?;
+        non_negative("planning.replan_distance_um", pl.replan_distance_um)?;
+        positive("planning.replan_budget_ms", pl.replan_budget_ms)?;
+        positive(
+            "planning.throttled_replan_interval_s",
+            pl.throttled_replan_interval_s,
+        )?;
         let t = &self.tracker;
         count_in(
             "tracker.roi_half_width_px",
@@ -851,7 +1050,10 @@ fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be a finite number, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be a finite number, got {v}"),
+        ))
     }
 }
 
@@ -859,7 +1061,10 @@ fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be a positive number, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be a positive number, got {v}"),
+        ))
     }
 }
 
@@ -867,7 +1072,10 @@ fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be zero or positive, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be zero or positive, got {v}"),
+        ))
     }
 }
 
@@ -875,7 +1083,10 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if v.is_finite() && (lo..=hi).contains(&v) {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be between {lo} and {hi}, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be between {lo} and {hi}, got {v}"),
+        ))
     }
 }
 
@@ -883,7 +1094,10 @@ fn count_in(key: &str, v: usize, lo: usize, hi: usize) -> Result<(), ConfigError
     if (lo..=hi).contains(&v) {
         Ok(())
     } else {
-        Err(ConfigError::invalid(key, format!("must be between {lo} and {hi}, got {v}")))
+        Err(ConfigError::invalid(
+            key,
+            format!("must be between {lo} and {hi}, got {v}"),
+        ))
     }
 }
 
@@ -899,20 +1113,29 @@ mod tests {
 
     #[test]
     fn unknown_key_is_named() {
-        let err = Config::parse("[coils]\nturnz = 3\n").unwrap_err().to_string();
+        let err = Config::parse("[coils]\nturnz = 3\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("turnz"), "{err}");
     }
 
     #[test]
     fn unknown_section_is_named() {
-        let err = Config::parse("[coil]\nturns = 3\n").unwrap_err().to_string();
+        let err = Config::parse("[coil]\nturns = 3\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("coil"), "{err}");
     }
 
     #[test]
     fn negative_value_names_the_key() {
-        let err = Config::parse("[coils]\nlength_mm = -3\n").unwrap_err().to_string();
-        assert!(err.contains("coils.length_mm") && err.contains("-3"), "{err}");
+        let err = Config::parse("[coils]\nlength_mm = -3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("coils.length_mm") && err.contains("-3"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -921,6 +1144,30 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("near_face_distance_mm"), "{err}");
+    }
+
+    #[test]
+    fn planning_keys_are_checked_by_name() {
+        for (text, key) in [
+            (
+                "[planning]\ngrid_width_cells = 2000\n",
+                "planning.grid_width_cells",
+            ),
+            (
+                "[planning]\ngrid_height_cells = 1\n",
+                "planning.grid_height_cells",
+            ),
+            ("[planning]\nmax_weight = 300\n", "planning.max_weight"),
+            ("[planning]\nmax_obstacles = 0\n", "planning.max_obstacles"),
+            ("[planning]\nattraction = -1\n", "planning.attraction"),
+        ] {
+            let err = Config::parse(text).unwrap_err().to_string();
+            assert!(err.contains(key), "{err}");
+        }
+        let err = Config::parse("[planning]\nheuristic = \"astar\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("astar"), "{err}");
     }
 
     #[test]

@@ -10,11 +10,12 @@ use clap::{Parser, Subcommand};
 use nalgebra::Vector2;
 
 use microsteer::config::{Config, TrackerMode};
+use microsteer::control::{AllocatorKind, ForceMap};
 use microsteer::physics::{poly55, CoilId, Currents, ForceModel, SolenoidField};
 use microsteer::rig::image_file::write_image;
-use microsteer::rig::sim::{Scene, SimRig};
 use microsteer::rig::image_folder_camera::ImageFolderCamera;
 use microsteer::rig::opencv_camera::{CaptureOptions, OpencvCamera, VideoSource};
+use microsteer::rig::sim::{Scene, SimRig};
 use microsteer::rig::{Camera, CoilDriver, VirtualClock, WallClock};
 use microsteer::vision::marker_calibration::{self, TransformSource};
 use microsteer::vision::{MultiTracker, Tracker};
@@ -44,8 +45,33 @@ enum Command {
         #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
         currents: Currents,
         /// Bead diameter [um] (default: particle.diameter_um of the config).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         diameter_um: Option<f64>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Currents for a force at a point: `--force-n FX,FY`, or `--direction-deg D --max` for the
+    /// largest force in a direction.
+    Allocate {
+        /// x of the point in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true)]
+        x_um: f64,
+        /// y of the point in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true)]
+        y_um: f64,
+        /// Requested force [N] as FX,FY.
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_force, conflicts_with_all = ["direction_deg", "max"])]
+        force_n: Option<Vector2<f64>>,
+        /// Direction of the largest-force query, counter-clockwise from +x [deg].
+        #[arg(long, allow_hyphen_values = true, requires = "max")]
+        direction_deg: Option<f64>,
+        /// Ask for the largest force along --direction-deg.
+        #[arg(long, requires = "direction_deg")]
+        max: bool,
+        /// optimal (default), axis or thesis-lm.
+        #[arg(long, default_value = "optimal")]
+        allocator: AllocatorKind,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -76,11 +102,38 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Samples cover |x|, |y| <= this [um].
-        #[arg(long, default_value_t = 1500.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 1500.0)]
         half_extent_um: f64,
         /// Sample spacing [um].
-        #[arg(long, default_value_t = 150.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 150.0)]
         spacing_um: f64,
+    },
+    /// Plan a path around circular obstacles (A* on the camera view's grid, thesis Part II III).
+    Plan {
+        /// JSON list of obstacles: [{"x_um", "y_um", "radius_um", "boundary_um"}, ...].
+        #[arg(long)]
+        obstacles: PathBuf,
+        /// Start X,Y in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_point_um)]
+        from: [f64; 2],
+        /// Goal X,Y in the rig frame [um].
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_point_um)]
+        to: [f64; 2],
+        /// Grid WxH in cells (default planning.grid_width_cells x planning.grid_height_cells).
+        #[arg(long, value_parser = parse_grid)]
+        grid: Option<(u32, u32)>,
+        /// manhattan, chebyshev, euclidean or octile (default planning.heuristic).
+        #[arg(long)]
+        heuristic: Option<microsteer::planning::Heuristic>,
+        /// none, los or any-angle (default planning.smoothing).
+        #[arg(long)]
+        smooth: Option<microsteer::planning::Smoothing>,
+        /// Plan N times (weight map and search) and report the median time as median_ms.
+        #[arg(long)]
+        repeat: Option<u32>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Track beads in a video file or an image folder; write every detection as CSV
     /// (frame,id,x_px,y_px,area_px,err_px; pixel centre of (0, 0) at (0.5, 0.5)).
@@ -98,7 +151,7 @@ enum Command {
         csv: PathBuf,
         /// Start the single-bead tracker at X,Y [px] (default: the bead nearest the centre of
         /// the first frame).
-        #[arg(long, value_parser = parse_point)]
+        #[arg(long, value_parser = parse_point_px)]
         start_px: Option<[f64; 2]>,
     },
     /// Calibrate the camera from an image of the marker plate and two clicks; saves the
@@ -108,10 +161,10 @@ enum Command {
         #[arg(long)]
         image: PathBuf,
         /// The click on the centre dot, X,Y [px].
-        #[arg(long, value_parser = parse_point)]
+        #[arg(long, value_parser = parse_point_px)]
         centre_px: [f64; 2],
         /// The click on the dot to the right of the centre, X,Y [px].
-        #[arg(long, value_parser = parse_point)]
+        #[arg(long, value_parser = parse_point_px)]
         right_px: [f64; 2],
         /// Write here instead of calibration.file.
         #[arg(long)]
@@ -120,7 +173,7 @@ enum Command {
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
-        #[arg(long, default_value_t = 8.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 8.0)]
         duration_s: f64,
         /// Run as fast as possible instead of in real time.
         #[arg(long = "virtual")]
@@ -129,7 +182,7 @@ enum Command {
         #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
         currents: Option<Currents>,
         /// Seconds between printed lines.
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 0.5)]
         print_every_s: f64,
     },
 }
@@ -164,14 +217,55 @@ fn parse_currents(text: &str) -> Result<Currents, String> {
             .parse()
             .map_err(|_| format!("current of coil {coil} is `{part}`, not a number"))?;
         if !v.is_finite() {
-            return Err(format!("current of coil {coil} is {v}, not a finite number"));
+            return Err(format!(
+                "current of coil {coil} is {v}, not a finite number"
+            ));
         }
         *slot = v;
     }
     Ok(Currents(out))
 }
 
-fn parse_point(text: &str) -> Result<[f64; 2], String> {
+fn parse_force(text: &str) -> Result<Vector2<f64>, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 2 {
+        return Err(format!(
+            "expected FX,FY in newtons, got {} values",
+            parts.len()
+        ));
+    }
+    let mut out = [0.0; 2];
+    for ((slot, part), axis) in out.iter_mut().zip(&parts).zip(["FX", "FY"]) {
+        let v: f64 = part
+            .parse()
+            .map_err(|_| format!("{axis} is `{part}`, not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("{axis} is {v}, not a finite number"));
+        }
+        *slot = v;
+    }
+    Ok(Vector2::new(out[0], out[1]))
+}
+
+fn parse_point_um(text: &str) -> Result<[f64; 2], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 2 {
+        return Err(format!("expected X,Y in um, got `{text}`"));
+    }
+    let mut out = [0.0; 2];
+    for ((slot, part), axis) in out.iter_mut().zip(&parts).zip(["X", "Y"]) {
+        let v: f64 = part
+            .parse()
+            .map_err(|_| format!("{axis} is `{part}`, not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("{axis} is {v}, not a finite number"));
+        }
+        *slot = v;
+    }
+    Ok(out)
+}
+
+fn parse_point_px(text: &str) -> Result<[f64; 2], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 2 {
         return Err(format!("expected X,Y in pixels, got `{text}`"));
@@ -189,6 +283,21 @@ fn parse_point(text: &str) -> Result<[f64; 2], String> {
     Ok(out)
 }
 
+fn parse_grid(text: &str) -> Result<(u32, u32), String> {
+    let (w, h) = text
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WxH in cells (e.g. 64x48), got `{text}`"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .map_err(|_| format!("grid width `{w}` is not a whole number"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .map_err(|_| format!("grid height `{h}` is not a whole number"))?;
+    Ok((w, h))
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
@@ -204,7 +313,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn load_config(path: &PathBuf) -> anyhow::Result<Config> {
+fn load_config(path: &std::path::Path) -> anyhow::Result<Config> {
     Config::load(path).map_err(|e| usage(e.to_string()))
 }
 
@@ -219,6 +328,32 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let config = load_config(&cli.config)?;
             field(&config, x_um, y_um, currents, diameter_um, json)
+        }
+        Command::Allocate {
+            x_um,
+            y_um,
+            force_n,
+            direction_deg,
+            max,
+            allocator,
+            json,
+        } => {
+            let config = load_config(&cli.config)?;
+            let request = match (force_n, direction_deg, max) {
+                (Some(f), None, false) => AllocationRequest::Force(f),
+                (None, Some(d), true) if d.is_finite() => AllocationRequest::Largest(d),
+                (None, Some(d), true) => {
+                    return Err(usage(format!(
+                        "--direction-deg is {d}, not a finite number"
+                    )))
+                }
+                _ => {
+                    return Err(usage(
+                        "give either --force-n FX,FY or --direction-deg D --max",
+                    ))
+                }
+            };
+            allocate(&config, x_um, y_um, request, allocator, json)
         }
         Command::Render { scene, out, seed } => {
             let mut config = load_config(&cli.config)?;
@@ -235,7 +370,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let config = load_config(&cli.config)?;
             if !(spacing_um.is_finite() && spacing_um > 0.0) {
-                return Err(usage(format!("--spacing-um must be positive, got {spacing_um}")));
+                return Err(usage(format!(
+                    "--spacing-um must be positive, got {spacing_um}"
+                )));
             }
             let limit = config.rig.reservoir_width_um * 0.5;
             if !(half_extent_um.is_finite() && half_extent_um > 0.0 && half_extent_um <= limit) {
@@ -252,6 +389,29 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             std::fs::write(&out, csv).with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {}", out.display());
             Ok(())
+        }
+        Command::Plan {
+            obstacles,
+            from,
+            to,
+            grid,
+            heuristic,
+            smooth,
+            repeat,
+            json,
+        } => {
+            let config = load_config(&cli.config)?;
+            let request = PlanRequest {
+                obstacles_file: obstacles,
+                from,
+                to,
+                grid,
+                heuristic,
+                smooth,
+                repeat,
+                json,
+            };
+            plan(&config, &request)
         }
         Command::Track {
             path,
@@ -292,17 +452,7 @@ fn field(
     diameter_um: Option<f64>,
     json: bool,
 ) -> anyhow::Result<()> {
-    for (name, v) in [("--x-um", x_um), ("--y-um", y_um)] {
-        if !v.is_finite() {
-            return Err(usage(format!("{name} is {v}, not a finite number")));
-        }
-    }
-    let half = config.rig.reservoir_width_um * 0.5;
-    if x_um.abs() > half || y_um.abs() > half {
-        return Err(usage(format!(
-            "point ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half} um)"
-        )));
-    }
+    check_point(config, x_um, y_um)?;
     let limit = config.coils.max_current_a;
     if let Some((coil, i)) = currents.first_out_of_range(limit) {
         return Err(usage(format!(
@@ -336,12 +486,20 @@ fn field(
     } else {
         println!("point          ({x_um}, {y_um}) um, bead {d_um} um");
         println!("currents       {:?} A (+x, -x, +y, -y)", currents.0);
-        println!("B              [{:.4}, {:.4}] mT  (|B| {:.4} mT)", b_mt.x, b_mt.y, b_mt.norm());
+        println!(
+            "B              [{:.4}, {:.4}] mT  (|B| {:.4} mT)",
+            b_mt.x,
+            b_mt.y,
+            b_mt.norm()
+        );
         println!(
             "grad(B^2)      [{:.4}, {:.4}] mT^2/mm",
             grad_b2.x, grad_b2.y
         );
-        println!("force          [{:.4e}, {:.4e}] N", at.force_n.x, at.force_n.y);
+        println!(
+            "force          [{:.4e}, {:.4e}] N",
+            at.force_n.x, at.force_n.y
+        );
         println!(
             "velocity       [{:.2}, {:.2}] um/s  (|v| {:.2} um/s)",
             velocity.x,
@@ -349,6 +507,89 @@ fn field(
             velocity.norm()
         );
         println!("model          {}", model.field.describe());
+    }
+    Ok(())
+}
+
+enum AllocationRequest {
+    Force(Vector2<f64>),
+    /// Direction [deg].
+    Largest(f64),
+}
+
+/// Refuse a point that is not a finite position inside the reservoir.
+fn check_point(config: &Config, x_um: f64, y_um: f64) -> anyhow::Result<()> {
+    for (name, v) in [("--x-um", x_um), ("--y-um", y_um)] {
+        if !v.is_finite() {
+            return Err(usage(format!("{name} is {v}, not a finite number")));
+        }
+    }
+    let half = config.rig.reservoir_width_um * 0.5;
+    if x_um.abs() > half || y_um.abs() > half {
+        return Err(usage(format!(
+            "point ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half} um)"
+        )));
+    }
+    Ok(())
+}
+
+fn allocate(
+    config: &Config,
+    x_um: f64,
+    y_um: f64,
+    request: AllocationRequest,
+    kind: AllocatorKind,
+    json: bool,
+) -> anyhow::Result<()> {
+    check_point(config, x_um, y_um)?;
+    let model = ForceModel::from_config(config).map_err(|e| usage(e.to_string()))?;
+    let map = ForceMap::at(&model, Vector2::new(x_um, y_um), config.coils.max_current_a);
+    let mut allocator = kind.build();
+    let a = match request {
+        AllocationRequest::Force(f) => allocator.allocate(&map, f),
+        AllocationRequest::Largest(deg) => {
+            let (s, c) = deg.to_radians().sin_cos();
+            allocator.max_force(&map, Vector2::new(c, s))
+        }
+    };
+    let velocity = map.velocity_um_s(a.force_n);
+    if json {
+        let out = serde_json::json!({
+            "x_um": x_um,
+            "y_um": y_um,
+            "allocator": allocator.name(),
+            "currents_a": a.currents.0,
+            "force_n": [a.force_n.x, a.force_n.y],
+            "velocity_um_s": [velocity.x, velocity.y],
+            "target_force_n": [a.target_n.x, a.target_n.y],
+            "residual_n": a.residual_n,
+            "saturated": a.saturated,
+        });
+        println!("{out}");
+    } else {
+        println!(
+            "point          ({x_um}, {y_um}) um, allocator {}",
+            allocator.name()
+        );
+        println!(
+            "currents       {:?} A (+x, -x, +y, -y)",
+            a.currents.0.map(|i| (i * 1e4).round() / 1e4)
+        );
+        println!(
+            "force          [{:.4e}, {:.4e}] N (target [{:.4e}, {:.4e}])",
+            a.force_n.x, a.force_n.y, a.target_n.x, a.target_n.y
+        );
+        println!(
+            "velocity       [{:.2}, {:.2}] um/s  (|v| {:.2} um/s)",
+            velocity.x,
+            velocity.y,
+            velocity.norm()
+        );
+        println!(
+            "residual       {:.3e} N{}",
+            a.residual_n,
+            if a.saturated { ", saturated" } else { "" }
+        );
     }
     Ok(())
 }
@@ -407,10 +648,14 @@ fn simulate(
     print_every_s: f64,
 ) -> anyhow::Result<()> {
     if !(duration_s.is_finite() && duration_s > 0.0) {
-        return Err(usage(format!("--duration-s must be positive, got {duration_s}")));
+        return Err(usage(format!(
+            "--duration-s must be positive, got {duration_s}"
+        )));
     }
     if !(print_every_s.is_finite() && print_every_s > 0.0) {
-        return Err(usage(format!("--print-every-s must be positive, got {print_every_s}")));
+        return Err(usage(format!(
+            "--print-every-s must be positive, got {print_every_s}"
+        )));
     }
     let limit = config.coils.max_current_a;
     if let Some((coil, i)) = currents.and_then(|c| c.first_out_of_range(limit)) {
@@ -463,6 +708,108 @@ fn simulate(
     // Coils off on every exit path.
     coils.safe_off()?;
     result
+}
+
+/// The arguments of `microsteer plan`.
+struct PlanRequest {
+    obstacles_file: PathBuf,
+    from: [f64; 2],
+    to: [f64; 2],
+    grid: Option<(u32, u32)>,
+    heuristic: Option<microsteer::planning::Heuristic>,
+    smooth: Option<microsteer::planning::Smoothing>,
+    repeat: Option<u32>,
+    json: bool,
+}
+
+fn plan(config: &Config, req: &PlanRequest) -> anyhow::Result<()> {
+    use microsteer::planning::{
+        limits_from_config, GridBounds, GridSpec, Obstacle, PathPlanner, PlanOptions,
+    };
+    let file = req.obstacles_file.display();
+    let text = std::fs::read_to_string(&req.obstacles_file)
+        .map_err(|e| usage(format!("cannot read {file}: {e}")))?;
+    let obstacles: Vec<Obstacle> = serde_json::from_str(&text).map_err(|e| {
+        usage(format!(
+            "{file}: {e} (expected a list of {{\"x_um\", \"y_um\", \"radius_um\", \"boundary_um\"}})"
+        ))
+    })?;
+    let (w, h) = req.grid.unwrap_or((
+        config.planning.grid_width_cells,
+        config.planning.grid_height_cells,
+    ));
+    let grid = GridSpec::new(GridBounds::camera_view(&config.camera), w, h)
+        .map_err(|e| usage(format!("--grid: {e}")))?;
+    let max_weight = config.planning.max_weight.clamp(1, 255) as u8;
+    let mut planner = PathPlanner::new(grid, max_weight, limits_from_config(config));
+    let options = PlanOptions {
+        heuristic: req.heuristic.unwrap_or(config.planning.heuristic),
+        smoothing: req.smooth.unwrap_or(config.planning.smoothing),
+    };
+    let (from, to) = (Vector2::from(req.from), Vector2::from(req.to));
+    let run_once = |planner: &mut PathPlanner| -> anyhow::Result<microsteer::planning::Plan> {
+        planner
+            .set_obstacles(&obstacles, 0.0)
+            .map_err(|e| usage(format!("{file}: {e}")))?;
+        planner
+            .plan(from, to, options)
+            .map_err(|e| usage(e.to_string()))
+    };
+    let result = run_once(&mut planner)?;
+    let median_ms = match req.repeat {
+        None => None,
+        Some(0) => return Err(usage("--repeat must be at least 1")),
+        Some(n) => {
+            let mut times: Vec<f64> = Vec::with_capacity(n as usize);
+            for _ in 0..n {
+                let t0 = std::time::Instant::now();
+                std::hint::black_box(run_once(&mut planner)?);
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            times.sort_by(f64::total_cmp);
+            Some(times[times.len() / 2])
+        }
+    };
+    let path: Vec<[f64; 2]> = result.waypoints_um.iter().map(|p| [p.x, p.y]).collect();
+    if req.json {
+        let mut out = serde_json::json!({
+            "path_um": path,
+            "cost": result.cost,
+            "expanded": result.expanded,
+            "grid_cost": result.grid_cost,
+            "start_moved": result.start_moved,
+            "grid": [w, h],
+            "heuristic": options.heuristic.name(),
+            "smooth": options.smoothing.name(),
+        });
+        if let Some(ms) = median_ms {
+            out["median_ms"] = serde_json::json!(ms);
+        }
+        println!("{out}");
+    } else {
+        let points: Vec<String> = path
+            .iter()
+            .map(|p| format!("[{:.1}, {:.1}]", p[0], p[1]))
+            .collect();
+        println!("path_um        [{}]", points.join(", "));
+        println!("cost           {}", result.cost);
+        println!("expanded       {}", result.expanded);
+        println!(
+            "grid           {w} x {h} cells, heuristic {}, smoothing {}{}",
+            options.heuristic,
+            options.smoothing,
+            if result.start_moved {
+                ", start moved out of an obstacle"
+            } else {
+                ""
+            }
+        );
+        if let Some(ms) = median_ms {
+            println!("median_ms      {ms:.4}");
+        }
+    }
+
+    Ok(())
 }
 
 /// Open a video file or an image folder as a camera.

@@ -1,4 +1,12 @@
 //! Integration tests, one binary. Each module is one area.
 
+mod allocation;
+mod camera;
+mod cli;
+mod config;
+mod control;
 mod field;
+mod planning;
+mod runtime;
+mod twin;
 mod vision;

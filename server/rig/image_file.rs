@@ -25,13 +25,19 @@ pub fn write_image(path: &str, frame: &Frame) -> Result<(), ImageFileError> {
         .map_err(|e| codec(path, e))?;
     match imgcodecs::imwrite(path, &mat, &Vector::new()) {
         Ok(true) => Ok(()),
-        Ok(false) => Err(codec(path, "OpenCV could not write this file (check the extension and folder)")),
+        Ok(false) => Err(codec(
+            path,
+            "OpenCV could not write this file (check the extension and folder)",
+        )),
         Err(e) => Err(codec(path, e)),
     }
 }
 
 /// Read an image file as an 8-bit grey frame (colour images are converted).
 pub fn read_image(path: &str) -> Result<Frame, ImageFileError> {
+    if !std::path::Path::new(path).is_file() {
+        return Err(codec(path, "no such file"));
+    }
     let mat = imgcodecs::imread(path, imgcodecs::IMREAD_GRAYSCALE).map_err(|e| codec(path, e))?;
     if mat.empty() {
         return Err(codec(path, "not a readable image"));
@@ -55,4 +61,20 @@ pub fn read_image(path: &str) -> Result<Frame, ImageFileError> {
         seq: 0,
         timestamp_s: 0.0,
     })
+}
+
+/// Encode `frame` as JPEG at `quality` (1-100).
+pub fn encode_jpeg(frame: &Frame, quality: u32) -> Result<Vec<u8>, ImageFileError> {
+    let mat = Mat::new_rows_cols_with_data(frame.height as i32, frame.width as i32, &frame.data)
+        .map_err(|e| codec("<jpeg>", e))?;
+    let mut buf = Vector::<u8>::new();
+    let params = Vector::<i32>::from_slice(&[
+        imgcodecs::IMWRITE_JPEG_QUALITY,
+        quality.clamp(1, 100) as i32,
+    ]);
+    match imgcodecs::imencode(".jpg", &mat, &mut buf, &params) {
+        Ok(true) => Ok(buf.to_vec()),
+        Ok(false) => Err(codec("<jpeg>", "OpenCV could not encode the frame")),
+        Err(e) => Err(codec("<jpeg>", e)),
+    }
 }
