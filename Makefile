@@ -36,7 +36,7 @@ build: deps
 	$(CARGO) build --release --locked
 
 run: build
-	./target/release/microsteer simulate --duration-s 20
+	./target/release/microsteer serve
 
 test: test-deps
 	$(CARGO) test --locked

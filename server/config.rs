@@ -52,6 +52,7 @@ pub struct Config {
     pub tracker: TrackerConfig,
     pub estimator: EstimatorConfig,
     pub calibration: CalibrationConfig,
+    pub server: ServerConfig,
     /// Directory the config file was read from; relative paths inside it resolve against this.
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -268,6 +269,45 @@ impl Default for LoopConfig {
             stream_fps: 30.0,
             jpeg_quality: 80,
             detect_all_every: 1,
+        }
+    }
+}
+
+/// The web server.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// Address to listen on. Default "127.0.0.1:8080" (this machine only).
+    pub bind: String,
+    /// Operator token; empty (the default) means: from MICROSTEER_OPERATOR_TOKEN, or a new
+    /// random one printed at start.
+    pub operator_token: String,
+    /// The control lease lapses after this long without a request or heartbeat from its
+    /// holder [s]. Default 5.
+    pub lease_timeout_s: f64,
+    /// Most waypoints accepted. Default 500.
+    pub max_waypoints: usize,
+    /// Largest request body [bytes]. Default 65536.
+    pub max_body_bytes: usize,
+    /// Telemetry messages per second per WebSocket client at most [Hz]. Default 30.
+    pub telemetry_hz: f64,
+    /// The dashboard's files (relative to this config file). Default "../web".
+    pub web_dir: String,
+    /// Assets served under /static (relative to this config file). Default "../static".
+    pub static_dir: String,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            bind: "127.0.0.1:8080".into(),
+            operator_token: String::new(),
+            lease_timeout_s: 5.0,
+            max_waypoints: 500,
+            max_body_bytes: 65536,
+            telemetry_hz: 30.0,
+            web_dir: "../web".into(),
+            static_dir: "../static".into(),
         }
     }
 }
@@ -838,6 +878,29 @@ impl Config {
             1,
             100_000,
         )?;
+        let sv = &self.server;
+        if sv.bind.parse::<std::net::SocketAddr>().is_err() {
+            return Err(ConfigError::invalid(
+                "server.bind",
+                format!("must be an address like 127.0.0.1:8080, got {:?}", sv.bind),
+            ));
+        }
+        if !sv.operator_token.is_empty()
+            && (sv.operator_token.len() < 8
+                || !sv
+                    .operator_token
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
+        {
+            return Err(ConfigError::invalid(
+                "server.operator_token",
+                "must be at least 8 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
+            ));
+        }
+        positive("server.lease_timeout_s", sv.lease_timeout_s)?;
+        count_in("server.max_waypoints", sv.max_waypoints, 1, 100_000)?;
+        count_in("server.max_body_bytes", sv.max_body_bytes, 1024, 64 << 20)?;
+        positive("server.telemetry_hz", sv.telemetry_hz)?;
         self.control
             .validate()
             .map_err(|(key, message)| ConfigError::invalid(&format!("control.{key}"), message))?;

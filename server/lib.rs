@@ -20,6 +20,7 @@
 //!
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
 
+pub mod api;
 pub mod config;
 pub mod control;
 pub mod experiments;

@@ -170,6 +170,19 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Start the control loop on the digital twin and serve the dashboard and the API.
+    Serve {
+        /// Listen address (default server.bind, 127.0.0.1:8080).
+        #[arg(long)]
+        bind: Option<String>,
+        /// Operator token (default: MICROSTEER_OPERATOR_TOKEN, server.operator_token, or a new
+        /// random token, printed).
+        #[arg(long)]
+        operator_token: Option<String>,
+        /// Seed of the twin (default sim.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+    },
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
@@ -432,6 +445,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let config = load_config(&cli.config)?;
             calibrate(&config, &image, centre_px, right_px, out)
         }
+        Command::Serve {
+            bind,
+            operator_token,
+            seed,
+        } => {
+            let mut config = load_config(&cli.config)?;
+            if let Some(b) = bind {
+                config.server.bind = b;
+            }
+            if let Some(s) = seed {
+                config.sim.seed = s;
+            }
+            if let Some(t) = operator_token {
+                config.server.operator_token = t;
+            } else if config.server.operator_token.is_empty() {
+                if let Ok(t) = std::env::var("MICROSTEER_OPERATOR_TOKEN") {
+                    config.server.operator_token = t;
+                }
+            }
+            config.validate().map_err(|e| usage(e.to_string()))?;
+            serve(config)
+        }
         Command::Simulate {
             duration_s,
             virtual_time,
@@ -638,6 +673,67 @@ fn fit_field(samples: &std::path::Path, out: &std::path::Path) -> anyhow::Result
     }
     println!("wrote {} from {}", out.display(), file.source);
     Ok(())
+}
+
+fn serve(mut config: Config) -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,tower_http=warn")),
+        )
+        .with_target(false)
+        .init();
+    let generated = config.server.operator_token.is_empty();
+    if generated {
+        config.server.operator_token = microsteer::api::auth::new_token();
+    }
+    let token = config.server.operator_token.clone();
+    let twin = SimRig::new(&config).map_err(|e| usage(e.to_string()))?;
+    let rig = microsteer::runtime::Rig {
+        camera: Box::new(twin.camera(Box::new(WallClock::new()))),
+        coils: Box::new(twin.coils()),
+        sim: Some(twin.handle()),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("server")
+        .build()?;
+    runtime.block_on(async move {
+        let handle = microsteer::runtime::spawn(config.clone(), rig)?;
+        let listener = tokio::net::TcpListener::bind(&config.server.bind)
+            .await
+            .with_context(|| format!("cannot listen on {}", config.server.bind))?;
+        let addr = listener.local_addr()?;
+        let state = microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone())?;
+        println!("microsteer on the digital twin (simulated rig), loop at {} Hz", config.control_loop.rate_hz);
+        println!("  dashboard (viewers):   http://{addr}/");
+        println!("  dashboard (operator):  http://{addr}/#token={token}");
+        println!("  API docs:              http://{addr}/api/v1/docs");
+        if generated {
+            println!("  operator token (new each start; set MICROSTEER_OPERATOR_TOKEN to fix it): {token}");
+        }
+        println!("Ctrl-C stops the loop and zeroes the coils.");
+        let shutdown = async {
+            let ctrl_c = tokio::signal::ctrl_c();
+            #[cfg(unix)]
+            {
+                let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    .expect("install the SIGTERM handler");
+                tokio::select! { _ = ctrl_c => {}, _ = term.recv() => {} }
+            }
+            #[cfg(not(unix))]
+            {
+                let _ = ctrl_c.await;
+            }
+        };
+        let served = axum::serve(listener, microsteer::api::app(state))
+            .with_graceful_shutdown(shutdown)
+            .await;
+        // Every exit path: stop the loop, which zeroes the coils.
+        handle.shutdown().await;
+        println!("stopped; coils zeroed");
+        served.map_err(anyhow::Error::from)
+    })
 }
 
 fn simulate(

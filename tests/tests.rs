@@ -1,6 +1,7 @@
 //! Integration tests, one binary. Each module is one area.
 
 mod allocation;
+mod api;
 mod camera;
 mod cli;
 mod config;

@@ -102,19 +102,77 @@ impl CommandError {
 
 pub type Reply<T> = oneshot::Sender<Result<T, CommandError>>;
 
+/// An edit of a list resource (waypoints, obstacles), applied in order by the loop so that
+/// edits arriving within one tick never overwrite each other.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ListEdit<T> {
+    Replace(Vec<T>),
+    /// Insert at `index` (append when `None`).
+    Insert {
+        index: Option<usize>,
+        item: T,
+    },
+    Update {
+        index: usize,
+        item: T,
+    },
+    Delete {
+        index: usize,
+    },
+    Clear,
+}
+
+impl<T: Clone> ListEdit<T> {
+    /// The list after the edit; `what` names the list in errors.
+    pub fn applied(&self, list: &[T], what: &str) -> Result<Vec<T>, CommandError> {
+        let missing = |index: usize| CommandError::NotFound {
+            message: format!(
+                "{what}[{index}] does not exist ({} in the list)",
+                list.len()
+            ),
+        };
+        let mut out = list.to_vec();
+        match self {
+            ListEdit::Replace(items) => out = items.clone(),
+            ListEdit::Insert { index: None, item } => out.push(item.clone()),
+            ListEdit::Insert {
+                index: Some(i),
+                item,
+            } => {
+                if *i > out.len() {
+                    return Err(missing(*i));
+                }
+                out.insert(*i, item.clone());
+            }
+            ListEdit::Update { index, item } => {
+                *out.get_mut(*index).ok_or_else(|| missing(*index))? = item.clone();
+            }
+            ListEdit::Delete { index } => {
+                if *index >= out.len() {
+                    return Err(missing(*index));
+                }
+                out.remove(*index);
+            }
+            ListEdit::Clear => out.clear(),
+        }
+        Ok(out)
+    }
+}
+
 /// A request to the loop. Resource changes answer with the resource's new revision.
 pub enum Command {
     SetTarget {
         target_um: Option<Vector2<f64>>,
         reply: Reply<u64>,
     },
-    SetWaypoints {
-        waypoints_um: Vec<Vector2<f64>>,
-        closed: bool,
+    EditWaypoints {
+        edit: ListEdit<Vector2<f64>>,
+        /// Change whether the path closes on itself (unchanged when `None`).
+        closed: Option<bool>,
         reply: Reply<u64>,
     },
-    SetObstacles {
-        obstacles: Vec<Obstacle>,
+    EditObstacles {
+        edit: ListEdit<Obstacle>,
         reply: Reply<u64>,
     },
     Plan {

@@ -104,6 +104,24 @@ impl LoopHandle {
         self.telemetry.borrow().clone()
     }
 
+    /// Wait (up to `timeout`) until the published telemetry satisfies `ready`: after a command
+    /// answered with a revision, a read then sees that revision (read-your-writes).
+    pub async fn telemetry_where(
+        &self,
+        timeout: std::time::Duration,
+        ready: impl Fn(&Telemetry) -> bool,
+    ) -> Arc<Telemetry> {
+        let mut rx = self.telemetry.clone();
+        let found = tokio::time::timeout(timeout, async {
+            rx.wait_for(|t| ready(t)).await.map(|t| t.clone())
+        })
+        .await;
+        match found {
+            Ok(Ok(t)) => t,
+            _ => self.telemetry(),
+        }
+    }
+
     pub fn subscribe_telemetry(&self) -> watch::Receiver<Arc<Telemetry>> {
         self.telemetry.clone()
     }
@@ -181,13 +199,21 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         .spawn(move || {
             let mut last_streamed: Option<Instant> = None;
             'run: loop {
+                let mut handled = false;
                 loop {
                     match command_rx.try_recv() {
                         Ok(Command::Shutdown) => break 'run,
-                        Ok(command) => core.handle(command),
+                        Ok(command) => {
+                            core.handle(command);
+                            handled = true;
+                        }
                         Err(mpsc::error::TryRecvError::Empty) => break,
                         Err(mpsc::error::TryRecvError::Disconnected) => break 'run,
                     }
+                }
+                if handled {
+                    // Readers see a change at once, not a tick later.
+                    telemetry_tx.send_replace(Arc::new(core.telemetry()));
                 }
                 let outcome = core.tick();
                 for event in outcome.events {

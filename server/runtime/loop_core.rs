@@ -521,15 +521,23 @@ impl LoopCore {
             Command::SetTarget { target_um, reply } => {
                 let _ = reply.send(self.set_target(target_um));
             }
-            Command::SetWaypoints {
-                waypoints_um,
+            Command::EditWaypoints {
+                edit,
                 closed,
                 reply,
             } => {
-                let _ = reply.send(self.set_waypoints(waypoints_um, closed));
+                let result = edit
+                    .applied(&self.waypoints.waypoints_um, "waypoints")
+                    .and_then(|list| {
+                        self.set_waypoints(list, closed.unwrap_or(self.waypoints.closed))
+                    });
+                let _ = reply.send(result);
             }
-            Command::SetObstacles { obstacles, reply } => {
-                let _ = reply.send(self.set_obstacles(obstacles));
+            Command::EditObstacles { edit, reply } => {
+                let result = edit
+                    .applied(&self.obstacles, "obstacles")
+                    .and_then(|list| self.set_obstacles(list));
+                let _ = reply.send(result);
             }
             Command::Plan { planner, reply } => {
                 let _ = reply.send(self.plan(planner));

@@ -8,7 +8,7 @@ pub mod safety;
 pub mod telemetry;
 pub mod timing;
 
-pub use commands::{Command, CommandError, Mode, PlanPreview, PlannerChoice};
+pub use commands::{Command, CommandError, ListEdit, Mode, PlanPreview, PlannerChoice};
 pub use control_loop::{spawn, EncodedFrame, LoopHandle};
 pub use loop_core::{LoopCore, LoopError, Rig, TickOutcome};
 pub use safety::{Fault, FaultKind, LimitedCoils};

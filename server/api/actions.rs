@@ -1,0 +1,577 @@
+//! Everything a client may ask the rig to do, in one place: REST handlers and WebSocket
+//! commands both build an [`Action`] and call [`perform`], so both get the same checks (role,
+//! lease, values) and the same answers.
+
+use nalgebra::Vector2;
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+use super::auth::{Actor, Role};
+use super::error::ApiError;
+use super::AppState;
+use crate::planning::Obstacle;
+use crate::rig::sim::SimFaults;
+use crate::rig::RigError;
+use crate::runtime::{Command, ListEdit, Mode, PlannerChoice};
+
+/// A point of the rig frame [um].
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointBody {
+    pub x_um: f64,
+    pub y_um: f64,
+}
+
+impl PointBody {
+    fn vector(self) -> Vector2<f64> {
+        Vector2::new(self.x_um, self.y_um)
+    }
+}
+
+/// A point of the pixel frame [px].
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PixelBody {
+    pub x_px: f64,
+    pub y_px: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WaypointsBody {
+    pub waypoints: Vec<PointBody>,
+    /// Join the last waypoint back to the first and go round again. Default false.
+    #[serde(default)]
+    pub closed: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InsertWaypointBody {
+    pub x_um: f64,
+    pub y_um: f64,
+    /// Insert before this index; append when left out.
+    #[serde(default)]
+    pub index: Option<usize>,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstaclesBody {
+    pub obstacles: Vec<Obstacle>,
+}
+
+/// A fault to inject into the twin.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InjectedFault {
+    Timeout,
+    Disconnected,
+    Protocol,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimFaultsBody {
+    #[serde(default)]
+    pub camera: Option<InjectedFault>,
+    #[serde(default)]
+    pub coils: Option<InjectedFault>,
+}
+
+impl SimFaultsBody {
+    fn faults(self) -> SimFaults {
+        let make = |f: Option<InjectedFault>, device: &str| {
+            f.map(|f| match f {
+                InjectedFault::Timeout => RigError::Timeout {
+                    device: device.into(),
+                    waited_ms: 1000,
+                },
+                InjectedFault::Disconnected => RigError::Disconnected {
+                    device: device.into(),
+                    reason: "injected".into(),
+                },
+                InjectedFault::Protocol => RigError::Protocol {
+                    device: device.into(),
+                    message: "injected".into(),
+                },
+            })
+        };
+        SimFaults {
+            camera: make(self.camera, "sim camera"),
+            coils: make(self.coils, "sim coils"),
+        }
+    }
+}
+
+/// Every command, as sent over the WebSocket: `{"type": "command", "id": 1, "action":
+/// "set_target", "body": {"x_um": 100, "y_um": 0}}`. Each has a REST twin (see the docs page).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(
+    tag = "action",
+    content = "body",
+    rename_all = "snake_case",
+    deny_unknown_fields
+)]
+pub enum Action {
+    SetTarget(PointBody),
+    ClearTarget,
+    SetWaypoints(WaypointsBody),
+    AddWaypoint(InsertWaypointBody),
+    MoveWaypoint {
+        index: usize,
+        x_um: f64,
+        y_um: f64,
+    },
+    DeleteWaypoint {
+        index: usize,
+    },
+    ClearWaypoints,
+    SetObstacles(ObstaclesBody),
+    AddObstacle(Obstacle),
+    MoveObstacle {
+        index: usize,
+        obstacle: Obstacle,
+    },
+    DeleteObstacle {
+        index: usize,
+    },
+    ClearObstacles,
+    Plan {
+        planner: PlannerChoice,
+    },
+    /// Any subset of `{controller, allocator, pi, line, follower}`; the rest stays.
+    SetController(Value),
+    SetMode {
+        mode: Mode,
+    },
+    SelectParticle {
+        id: u32,
+    },
+    Estop {
+        #[serde(default)]
+        reason: String,
+    },
+    Reset,
+    CalibrationStart,
+    CalibrationClicks {
+        centre_px: PixelBody,
+        right_px: PixelBody,
+    },
+    CalibrationAccept,
+    CalibrationCancel,
+    LeaseAcquire {
+        #[serde(default)]
+        take_over: bool,
+    },
+    LeaseRelease,
+    SimFaults(SimFaultsBody),
+}
+
+impl Action {
+    /// The resource whose revision the action's answer carries.
+    fn resource(&self) -> Option<&'static str> {
+        Some(match self {
+            Action::SetTarget(_) | Action::ClearTarget => "target",
+            Action::SetWaypoints(_)
+            | Action::AddWaypoint(_)
+            | Action::MoveWaypoint { .. }
+            | Action::DeleteWaypoint { .. }
+            | Action::ClearWaypoints
+            | Action::Plan { .. } => "waypoints",
+            Action::SetObstacles(_)
+            | Action::AddObstacle(_)
+            | Action::MoveObstacle { .. }
+            | Action::DeleteObstacle { .. }
+            | Action::ClearObstacles => "obstacles",
+            Action::SetController(_) => "controller",
+            Action::SetMode { .. } => "mode",
+            Action::SelectParticle { .. } => "particles",
+            Action::CalibrationAccept => "calibration",
+            _ => return None,
+        })
+    }
+
+    /// A short name for the audit log.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Action::SetTarget(_) => "set_target",
+            Action::ClearTarget => "clear_target",
+            Action::SetWaypoints(_) => "set_waypoints",
+            Action::AddWaypoint(_) => "add_waypoint",
+            Action::MoveWaypoint { .. } => "move_waypoint",
+            Action::DeleteWaypoint { .. } => "delete_waypoint",
+            Action::ClearWaypoints => "clear_waypoints",
+            Action::SetObstacles(_) => "set_obstacles",
+            Action::AddObstacle(_) => "add_obstacle",
+            Action::MoveObstacle { .. } => "move_obstacle",
+            Action::DeleteObstacle { .. } => "delete_obstacle",
+            Action::ClearObstacles => "clear_obstacles",
+            Action::Plan { .. } => "plan",
+            Action::SetController(_) => "set_controller",
+            Action::SetMode { .. } => "set_mode",
+            Action::SelectParticle { .. } => "select_particle",
+            Action::Estop { .. } => "estop",
+            Action::Reset => "reset",
+            Action::CalibrationStart => "calibration_start",
+            Action::CalibrationClicks { .. } => "calibration_clicks",
+            Action::CalibrationAccept => "calibration_accept",
+            Action::CalibrationCancel => "calibration_cancel",
+            Action::LeaseAcquire { .. } => "lease_acquire",
+            Action::LeaseRelease => "lease_release",
+            Action::SimFaults(_) => "sim_faults",
+        }
+    }
+}
+
+fn finite(field: &str, v: f64) -> Result<(), ApiError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(ApiError::invalid(
+            field,
+            format!("{v} is not a finite number"),
+        ))
+    }
+}
+
+fn point(field: &str, p: PointBody) -> Result<Vector2<f64>, ApiError> {
+    finite(&format!("{field}.x_um"), p.x_um)?;
+    finite(&format!("{field}.y_um"), p.y_um)?;
+    Ok(p.vector())
+}
+
+/// JSON merge of `patch` into `base` (objects recursively, anything else replaced).
+fn merge(base: &mut Value, patch: Value) {
+    match (base, patch) {
+        (Value::Object(b), Value::Object(p)) => {
+            for (k, v) in p {
+                merge(b.entry(k).or_insert(Value::Null), v);
+            }
+        }
+        (b, p) => *b = p,
+    }
+}
+
+/// Check the actor's right to `action`, apply it, and answer with its result.
+pub async fn perform(state: &AppState, actor: &Actor, action: Action) -> Result<Value, ApiError> {
+    let name = action.name();
+    let resource = action.resource();
+    let result = perform_inner(state, actor, action).await;
+    state.audit.record(actor, name, &result);
+    // Read-your-writes: answer once the published state carries the change.
+    if let (Ok(value), Some(resource)) = (&result, resource) {
+        let revision = value
+            .get("revision")
+            .or_else(|| value.get("waypoints_revision"))
+            .and_then(Value::as_u64);
+        if let Some(r) = revision {
+            state
+                .loop_handle
+                .telemetry_where(std::time::Duration::from_secs(1), |t| {
+                    let rev = &t.revisions;
+                    let now = match resource {
+                        "target" => rev.target,
+                        "waypoints" => rev.waypoints,
+                        "obstacles" => rev.obstacles,
+                        "controller" => rev.controller,
+                        "mode" => rev.mode,
+                        "calibration" => rev.calibration,
+                        _ => rev.particles,
+                    };
+                    now >= r
+                })
+                .await;
+        }
+    }
+    result
+}
+
+async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Result<Value, ApiError> {
+    let handle = &state.loop_handle;
+    match &action {
+        // Any operator may stop the rig, lease or not: safety comes first.
+        Action::Estop { .. } => {
+            if actor.role != Role::Operator {
+                return Err(ApiError::unauthorized());
+            }
+        }
+        Action::LeaseAcquire { .. } | Action::LeaseRelease => {}
+        _ => state.lease.authorize(actor)?,
+    }
+    let max_waypoints = state.config.server.max_waypoints;
+    let revision = |r: u64| json!({ "revision": r });
+    match action {
+        Action::SetTarget(p) => {
+            let t = point("target", p)?;
+            let r = handle
+                .request(|reply| Command::SetTarget {
+                    target_um: Some(t),
+                    reply,
+                })
+                .await?;
+            Ok(revision(r))
+        }
+        Action::ClearTarget => {
+            let r = handle
+                .request(|reply| Command::SetTarget {
+                    target_um: None,
+                    reply,
+                })
+                .await?;
+            Ok(revision(r))
+        }
+        Action::SetWaypoints(body) => {
+            if body.waypoints.len() > max_waypoints {
+                return Err(ApiError::invalid(
+                    "waypoints",
+                    format!(
+                        "{} waypoints, at most {max_waypoints} (server.max_waypoints)",
+                        body.waypoints.len()
+                    ),
+                ));
+            }
+            let points = body
+                .waypoints
+                .iter()
+                .enumerate()
+                .map(|(k, p)| point(&format!("waypoints[{k}]"), *p))
+                .collect::<Result<Vec<_>, _>>()?;
+            edit_waypoints(state, ListEdit::Replace(points), Some(body.closed)).await
+        }
+        Action::AddWaypoint(b) => {
+            let count = handle.telemetry().waypoints_um.len();
+            if count >= max_waypoints {
+                return Err(ApiError::invalid(
+                    "waypoints",
+                    format!(
+                        "already {count} waypoints, at most {max_waypoints} (server.max_waypoints)"
+                    ),
+                ));
+            }
+            let p = point(
+                "waypoint",
+                PointBody {
+                    x_um: b.x_um,
+                    y_um: b.y_um,
+                },
+            )?;
+            edit_waypoints(
+                state,
+                ListEdit::Insert {
+                    index: b.index,
+                    item: p,
+                },
+                None,
+            )
+            .await
+        }
+        Action::MoveWaypoint { index, x_um, y_um } => {
+            let p = point("waypoint", PointBody { x_um, y_um })?;
+            edit_waypoints(state, ListEdit::Update { index, item: p }, None).await
+        }
+        Action::DeleteWaypoint { index } => {
+            edit_waypoints(state, ListEdit::Delete { index }, None).await
+        }
+        Action::ClearWaypoints => edit_waypoints(state, ListEdit::Clear, None).await,
+        Action::SetObstacles(body) => {
+            edit_obstacles(state, ListEdit::Replace(body.obstacles)).await
+        }
+        Action::AddObstacle(o) => {
+            edit_obstacles(
+                state,
+                ListEdit::Insert {
+                    index: None,
+                    item: o,
+                },
+            )
+            .await
+        }
+        Action::MoveObstacle { index, obstacle } => {
+            edit_obstacles(
+                state,
+                ListEdit::Update {
+                    index,
+                    item: obstacle,
+                },
+            )
+            .await
+        }
+        Action::DeleteObstacle { index } => edit_obstacles(state, ListEdit::Delete { index }).await,
+        Action::ClearObstacles => edit_obstacles(state, ListEdit::Clear).await,
+        Action::Plan { planner } => {
+            let preview = handle
+                .request(|reply| Command::Plan { planner, reply })
+                .await?;
+            Ok(serde_json::to_value(preview).unwrap_or(Value::Null))
+        }
+        Action::SetController(patch) => {
+            if !patch.is_object() {
+                return Err(ApiError::invalid("controller", "expected a JSON object"));
+            }
+            let mut current =
+                serde_json::to_value(&handle.telemetry().control).unwrap_or(Value::Null);
+            merge(&mut current, patch);
+            let control: crate::config::ControlConfig =
+                serde_path_to_error::deserialize(current)
+                    .map_err(|e| ApiError::invalid(e.path().to_string(), e.inner().to_string()))?;
+            let r = handle
+                .request(|reply| Command::SetController { control, reply })
+                .await?;
+            Ok(revision(r))
+        }
+        Action::SetMode { mode } => {
+            let r = handle
+                .request(|reply| Command::SetMode { mode, reply })
+                .await?;
+            Ok(revision(r))
+        }
+        Action::SelectParticle { id } => {
+            let r = handle
+                .request(|reply| Command::SelectParticle { id, reply })
+                .await?;
+            Ok(revision(r))
+        }
+        Action::Estop { reason } => {
+            let reason = if reason.trim().is_empty() {
+                format!("emergency stop by {}", actor.client)
+            } else {
+                format!(
+                    "{} (by {})",
+                    reason.chars().take(200).collect::<String>(),
+                    actor.client
+                )
+            };
+            handle
+                .request(|reply| Command::EmergencyStop { reason, reply })
+                .await?;
+            Ok(json!({ "stopped": true }))
+        }
+        Action::Reset => {
+            handle.request(|reply| Command::Reset { reply }).await?;
+            Ok(json!({ "reset": true }))
+        }
+        Action::CalibrationStart => {
+            handle
+                .request(|reply| Command::StartCalibration { reply })
+                .await?;
+            Ok(json!({ "calibrating": true }))
+        }
+        Action::CalibrationClicks {
+            centre_px,
+            right_px,
+        } => {
+            for (field, p) in [("centre_px", centre_px), ("right_px", right_px)] {
+                finite(&format!("{field}.x_px"), p.x_px)?;
+                finite(&format!("{field}.y_px"), p.y_px)?;
+            }
+            let result = handle
+                .request(|reply| Command::SubmitCalibration {
+                    centre_click_px: Vector2::new(centre_px.x_px, centre_px.y_px),
+                    right_click_px: Vector2::new(right_px.x_px, right_px.y_px),
+                    reply,
+                })
+                .await?;
+            Ok(json!({
+                "transform": result.transform,
+                "rotation_deg": result.transform.rotation_rad.to_degrees(),
+                "centre_dot_px": result.centre_dot_px,
+                "right_dot_px": result.right_dot_px,
+                "dots_used": result.dots_used,
+                "residual_rms_px": result.residual_rms_px,
+            }))
+        }
+        Action::CalibrationAccept => {
+            let r = handle
+                .request(|reply| Command::AcceptCalibration { reply })
+                .await?;
+            Ok(revision(r))
+        }
+        Action::CalibrationCancel => {
+            handle
+                .request(|reply| Command::CancelCalibration { reply })
+                .await?;
+            Ok(json!({ "calibrating": false }))
+        }
+        Action::LeaseAcquire { take_over } => {
+            let previous = state.lease.acquire(actor, take_over)?;
+            if let Some(p) = &previous {
+                tracing::info!(from = %p, to = %actor.client, "control lease taken over");
+            }
+            Ok(json!({ "lease": state.lease.info(), "taken_from": previous }))
+        }
+        Action::LeaseRelease => {
+            state.lease.release(actor)?;
+            Ok(json!({ "lease": state.lease.info() }))
+        }
+        Action::SimFaults(body) => {
+            let faults = body.faults();
+            handle
+                .request(|reply| Command::SimFaults { faults, reply })
+                .await?;
+            Ok(json!({ "injected": true }))
+        }
+    }
+}
+
+async fn edit_waypoints(
+    state: &AppState,
+    edit: ListEdit<Vector2<f64>>,
+    closed: Option<bool>,
+) -> Result<Value, ApiError> {
+    let r = state
+        .loop_handle
+        .request(|reply| Command::EditWaypoints {
+            edit,
+            closed,
+            reply,
+        })
+        .await?;
+    Ok(json!({ "revision": r }))
+}
+
+async fn edit_obstacles(state: &AppState, edit: ListEdit<Obstacle>) -> Result<Value, ApiError> {
+    let r = state
+        .loop_handle
+        .request(|reply| Command::EditObstacles { edit, reply })
+        .await?;
+    Ok(json!({ "revision": r }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn websocket_commands_parse_into_actions() {
+        let a: Action = serde_json::from_value(
+            json!({"action": "set_target", "body": {"x_um": 1.0, "y_um": 2.0}}),
+        )
+        .unwrap();
+        assert_eq!(
+            a,
+            Action::SetTarget(PointBody {
+                x_um: 1.0,
+                y_um: 2.0
+            })
+        );
+        let a: Action = serde_json::from_value(json!({"action": "reset"})).unwrap();
+        assert_eq!(a, Action::Reset);
+        let a: Action =
+            serde_json::from_value(json!({"action": "set_mode", "body": {"mode": "follow"}}))
+                .unwrap();
+        assert_eq!(a, Action::SetMode { mode: Mode::Follow });
+        assert!(serde_json::from_value::<Action>(json!({"action": "launch"})).is_err());
+        assert!(serde_json::from_value::<Action>(
+            json!({"action": "set_target", "body": {"x_um": 1.0}})
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn merge_patches_objects() {
+        let mut base = json!({"a": 1, "b": {"c": 2, "d": 3}});
+        merge(&mut base, json!({"b": {"c": 5}, "e": true}));
+        assert_eq!(base, json!({"a": 1, "b": {"c": 5, "d": 3}, "e": true}));
+    }
+}

@@ -1,0 +1,240 @@
+//! The HTTP edge: REST under `/api/v1`, the WebSocket at `/api/v1/ws`, the OpenAPI spec and its
+//! docs page, and the browser dashboard's files.
+//!
+//! [`app`] builds the router from an [`AppState`]; `main` serves it and the tests drive it
+//! with `oneshot` requests and through a real listener. Handlers never touch the rig: they talk
+//! to the control loop through its [`LoopHandle`].
+
+pub mod actions;
+pub mod audit;
+pub mod auth;
+pub mod error;
+pub mod openapi;
+pub mod rest;
+pub mod ws;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::{DefaultBodyLimit, State, WebSocketUpgrade};
+use axum::http::{header, HeaderMap};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post, put};
+use axum::Router;
+use bytes::Bytes;
+use serde_json::{json, Value};
+use tokio::sync::watch;
+use tower_http::services::{ServeDir, ServeFile};
+
+use crate::config::Config;
+use crate::physics::FieldModel;
+use crate::runtime::{Command, LoopHandle};
+use audit::AuditLog;
+use auth::{token_matches, Actor, Lease, Role};
+use error::ApiError;
+
+/// What every handler shares. Cheap to clone.
+#[derive(Clone)]
+pub struct AppState {
+    pub loop_handle: LoopHandle,
+    pub config: Arc<Config>,
+    /// The operator token.
+    pub token: Arc<str>,
+    pub lease: Arc<Lease>,
+    pub audit: Arc<AuditLog>,
+    /// The field model, for `GET field`.
+    pub field: Arc<dyn FieldModel>,
+    /// The latest telemetry as one JSON text, serialised once for every client.
+    pub telemetry_json: watch::Receiver<Arc<str>>,
+    /// The latest frame as one binary WebSocket message, built once for every client.
+    pub frame_messages: watch::Receiver<Option<Bytes>>,
+    sessions: Arc<AtomicU64>,
+}
+
+impl AppState {
+    /// Wire the state to a running loop. Spawns (on the current tokio runtime) the tasks that
+    /// serialise telemetry and frames once per change, and the lease watchdog.
+    pub fn new(
+        config: Config,
+        loop_handle: LoopHandle,
+        token: String,
+    ) -> Result<AppState, crate::physics::FieldModelError> {
+        let field = crate::physics::field_model_from_config(&config)?;
+        let lease = Arc::new(Lease::new(Duration::from_secs_f64(
+            config.server.lease_timeout_s,
+        )));
+
+        let mut telemetry = loop_handle.subscribe_telemetry();
+        let (json_tx, json_rx) = watch::channel::<Arc<str>>(Arc::from("{}"));
+        let json_lease = lease.clone();
+        tokio::spawn(async move {
+            loop {
+                let t = telemetry.borrow_and_update().clone();
+                let mut v = serde_json::to_value(&*t).unwrap_or(Value::Null);
+                if let Value::Object(m) = &mut v {
+                    m.insert("type".into(), json!("telemetry"));
+                    m.insert("lease".into(), json!(json_lease.info()));
+                }
+                if json_tx.send(Arc::from(v.to_string())).is_err()
+                    || telemetry.changed().await.is_err()
+                {
+                    break;
+                }
+            }
+        });
+
+        let mut frames = loop_handle.subscribe_frames();
+        let (frame_tx, frame_rx) = watch::channel::<Option<Bytes>>(None);
+        tokio::spawn(async move {
+            while frames.changed().await.is_ok() {
+                let message = frames
+                    .borrow_and_update()
+                    .as_ref()
+                    .map(|f| ws::frame_message(f.timestamp_ns, &f.jpeg));
+                if frame_tx.send(message).is_err() {
+                    break;
+                }
+            }
+        });
+
+        // A lease whose holder went silent lapses; if the loop was driving, it stops.
+        let watch_lease = lease.clone();
+        let watch_loop = loop_handle.clone();
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_millis(250));
+            loop {
+                tick.tick().await;
+                if !watch_loop.is_running() {
+                    break;
+                }
+                if let Some(who) = watch_lease.expire() {
+                    tracing::warn!(client = %who, "operator heartbeat lost: lease released");
+                    let _ = watch_loop.notify(Command::OperatorLost { who });
+                }
+            }
+        });
+
+        Ok(AppState {
+            loop_handle,
+            config: Arc::new(config),
+            token: Arc::from(token),
+            lease,
+            audit: Arc::new(AuditLog::new(1000)),
+            field,
+            telemetry_json: json_rx,
+            frame_messages: frame_rx,
+            sessions: Arc::new(AtomicU64::new(1)),
+        })
+    }
+
+    fn resolve(&self, dir: &str) -> PathBuf {
+        self.config.resolve(dir)
+    }
+}
+
+/// The router: API, WebSocket, docs, and the dashboard's files.
+pub fn app(state: AppState) -> Router {
+    let web = state.resolve(&state.config.server.web_dir);
+    let static_dir = state.resolve(&state.config.server.static_dir);
+    let api = Router::new()
+        .route("/status", get(rest::status))
+        .route("/particles", get(rest::particles))
+        .route("/particles/selected", put(rest::select_particle))
+        .route(
+            "/target",
+            get(rest::get_target)
+                .put(rest::put_target)
+                .delete(rest::delete_target),
+        )
+        .route(
+            "/waypoints",
+            get(rest::get_waypoints)
+                .put(rest::put_waypoints)
+                .post(rest::post_waypoint)
+                .delete(rest::delete_waypoints),
+        )
+        .route(
+            "/waypoints/{index}",
+            put(rest::put_waypoint).delete(rest::delete_waypoint),
+        )
+        .route(
+            "/obstacles",
+            get(rest::get_obstacles)
+                .put(rest::put_obstacles)
+                .post(rest::post_obstacle)
+                .delete(rest::delete_obstacles),
+        )
+        .route(
+            "/obstacles/{index}",
+            put(rest::put_obstacle).delete(rest::delete_obstacle),
+        )
+        .route("/plan", post(rest::plan))
+        .route(
+            "/controller",
+            get(rest::get_controller).put(rest::put_controller),
+        )
+        .route("/mode", get(rest::get_mode).put(rest::put_mode))
+        .route("/estop", post(rest::estop))
+        .route("/reset", post(rest::reset))
+        .route("/field", get(rest::field))
+        .route("/calibration", get(rest::get_calibration))
+        .route("/calibration/start", post(rest::calibration_start))
+        .route("/calibration/clicks", post(rest::calibration_clicks))
+        .route("/calibration/accept", post(rest::calibration_accept))
+        .route("/calibration/cancel", post(rest::calibration_cancel))
+        .route(
+            "/lease",
+            get(rest::get_lease)
+                .post(rest::post_lease)
+                .delete(rest::delete_lease),
+        )
+        .route("/lease/heartbeat", post(rest::lease_heartbeat))
+        .route("/frame.jpg", get(rest::frame_jpeg))
+        .route("/audit", get(rest::audit))
+        .route("/sim/faults", post(rest::sim_faults))
+        .route("/sim/truth", get(rest::sim_truth))
+        .route("/openapi.json", get(openapi::spec_handler))
+        .route("/docs", get(openapi::docs_handler))
+        .route("/ws", get(ws_upgrade))
+        .fallback(rest::not_found);
+    let max_body = state.config.server.max_body_bytes;
+    Router::new()
+        .nest("/api/v1", api)
+        .nest_service("/static", ServeDir::new(static_dir))
+        .nest_service("/vendor", ServeDir::new(web.join("node_modules")))
+        .fallback_service(ServeDir::new(&web).fallback(ServeFile::new(web.join("index.html"))))
+        .layer(DefaultBodyLimit::max(max_body))
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+/// Upgrade to the WebSocket; the subprotocol `bearer.<token>` makes the client an operator.
+async fn ws_upgrade(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Result<Response, ApiError> {
+    let offered: Vec<String> = headers
+        .get_all(header::SEC_WEBSOCKET_PROTOCOL)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(',').map(|p| p.trim().to_string()))
+        .collect();
+    let role = match offered.iter().find_map(|p| p.strip_prefix("bearer.")) {
+        None => Role::Viewer,
+        Some(token) if token_matches(token, &state.token) => Role::Operator,
+        Some(_) => return Err(ApiError::forbidden("the operator token is wrong")),
+    };
+    let n = state.sessions.fetch_add(1, Ordering::Relaxed);
+    let actor = Actor {
+        role,
+        client: format!("browser-{n}"),
+    };
+    tracing::info!(client = %actor.client, ?role, "websocket session");
+    Ok(ws
+        .protocols(["microsteer.v1"])
+        .on_upgrade(move |socket| ws::session(socket, state, actor))
+        .into_response())
+}

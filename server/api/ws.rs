@@ -1,0 +1,208 @@
+//! The WebSocket at `/api/v1/ws`: one per browser.
+//!
+//! Protocol (version 1):
+//!
+//! - The server speaks first: `{"type": "hello", "protocol": 1, "session", "role",
+//!   "capabilities", "rig", "calibration", "simulated"}`.
+//! - Frames are binary messages `[opcode u8 = 1][channel u32 LE = 1][timestamp_ns u64 LE][JPEG]`
+//!   (the layout of Foxglove's ws-protocol), encoded once per frame for every client; newest
+//!   wins, so a slow client skips frames.
+//! - Telemetry is `{"type": "telemetry", ...}` (the fields of `GET /api/v1/status`), newest
+//!   wins, at most `server.telemetry_hz` per second; events are `{"type": "event", ...}`;
+//!   `{"type": "heartbeat", "time_s"}` every second.
+//! - The client sends `{"type": "heartbeat"}` (keeps an operator's lease) and commands
+//!   `{"type": "command", "id": 7, "action": "set_target", "body": {...}}`, answered by
+//!   `{"type": "reply", "id": 7, "ok": true, "result": {...}}` or `"ok": false, "error": {...}`.
+//!   Commands are the same actions, with the same checks, as the REST endpoints.
+//! - Operators authenticate with the subprotocol `bearer.<token>` beside `microsteer.v1`; the
+//!   server answers with `microsteer.v1`.
+//!
+//! The session is written over any `Sink` + `Stream` of messages so a test can drive it.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::ws::{Message, Utf8Bytes};
+use bytes::Bytes;
+use futures_util::{Sink, SinkExt, Stream, StreamExt};
+use serde::Deserialize;
+use serde_json::{json, Value};
+use tokio::sync::broadcast::error::RecvError;
+
+use super::actions::{perform, Action};
+use super::auth::{Actor, Role};
+use super::error::ApiError;
+use super::AppState;
+
+/// Opcode of a frame message.
+pub const OPCODE_FRAME: u8 = 1;
+/// The camera channel.
+pub const CHANNEL_CAMERA: u32 = 1;
+
+/// A frame as one binary WebSocket message.
+pub fn frame_message(timestamp_ns: u64, jpeg: &[u8]) -> Bytes {
+    let mut out = Vec::with_capacity(13 + jpeg.len());
+    out.push(OPCODE_FRAME);
+    out.extend_from_slice(&CHANNEL_CAMERA.to_le_bytes());
+    out.extend_from_slice(&timestamp_ns.to_le_bytes());
+    out.extend_from_slice(jpeg);
+    Bytes::from(out)
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+enum ClientMessage {
+    Heartbeat,
+    Command {
+        id: Value,
+        #[serde(flatten)]
+        action: Value,
+    },
+}
+
+/// The hello message for this session.
+pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
+    let c = &state.config;
+    let t = state.loop_handle.telemetry();
+    json!({
+        "type": "hello",
+        "protocol": 1,
+        "session": session,
+        "role": role,
+        "capabilities": {
+            "frames": {"opcode": OPCODE_FRAME, "channel": CHANNEL_CAMERA, "encoding": "jpeg"},
+            "commands": role == Role::Operator,
+            "planners": ["astar", "potential", "combined"],
+            "modes": ["idle", "hold", "follow", "potential", "combined"],
+            "controllers": ["follower", "line", "pi"],
+            "allocators": ["optimal", "axis", "thesis-lm"],
+            "fault_injection": t.simulated,
+        },
+        "rig": {
+            "reservoir_width_um": c.rig.reservoir_width_um,
+            "camera": {"width_px": c.camera.width_px, "height_px": c.camera.height_px},
+            "max_current_a": c.coils.max_current_a,
+            "coil_order": ["+x", "-x", "+y", "-y"],
+            "loop_rate_hz": c.control_loop.rate_hz,
+            "max_waypoints": c.server.max_waypoints,
+            "max_obstacles": c.planning.max_obstacles,
+        },
+        "calibration": t.calibration,
+        "simulated": t.simulated,
+        "lease": state.lease.info(),
+    })
+}
+
+/// Run one client session until it closes.
+pub async fn session<S>(socket: S, state: AppState, actor: Actor)
+where
+    S: Sink<Message> + Stream<Item = Result<Message, axum::Error>> + Send + Unpin + 'static,
+{
+    let (mut tx, mut rx) = socket.split();
+    let mut telemetry = state.telemetry_json.clone();
+    let mut frames = state.frame_messages.clone();
+    let mut events = state.loop_handle.subscribe_events();
+    let min_telemetry_gap = Duration::from_secs_f64(1.0 / state.config.server.telemetry_hz);
+    let mut heartbeat = tokio::time::interval(Duration::from_secs(1));
+    heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut last_telemetry = tokio::time::Instant::now() - min_telemetry_gap;
+
+    let text = |v: Value| Message::Text(Utf8Bytes::from(v.to_string()));
+    if tx
+        .send(text(hello(&state, &actor.client, actor.role)))
+        .await
+        .is_err()
+    {
+        return;
+    }
+    // Send what there is now, then follow the changes.
+    telemetry.mark_changed();
+    frames.mark_changed();
+    loop {
+        tokio::select! {
+            changed = telemetry.changed() => {
+                if changed.is_err() { break; }
+                let wait = min_telemetry_gap.saturating_sub(last_telemetry.elapsed());
+                if !wait.is_zero() {
+                    tokio::time::sleep(wait).await;
+                }
+                let body: Arc<str> = telemetry.borrow_and_update().clone();
+                last_telemetry = tokio::time::Instant::now();
+                if tx.send(Message::Text(Utf8Bytes::from(&*body))).await.is_err() { break; }
+            }
+            changed = frames.changed() => {
+                if changed.is_err() { break; }
+                let msg = frames.borrow_and_update().clone();
+                if let Some(bytes) = msg {
+                    if tx.send(Message::Binary(bytes)).await.is_err() { break; }
+                }
+            }
+            event = events.recv() => {
+                match event {
+                    Ok(e) => {
+                        let mut v = serde_json::to_value(&e).unwrap_or(Value::Null);
+                        if let Value::Object(m) = &mut v { m.insert("type".into(), json!("event")); }
+                        if tx.send(text(v)).await.is_err() { break; }
+                    }
+                    // A slow client misses events; it is not disconnected.
+                    Err(RecvError::Lagged(_)) => continue,
+                    Err(RecvError::Closed) => break,
+                }
+            }
+            _ = heartbeat.tick() => {
+                let t = state.loop_handle.telemetry();
+                let beat = json!({"type": "heartbeat", "time_s": t.time_s, "lease": state.lease.info()});
+                if tx.send(text(beat)).await.is_err() { break; }
+            }
+            incoming = rx.next() => {
+                let Some(Ok(message)) = incoming else { break };
+                match message {
+                    Message::Text(body) => {
+                        if let Some(reply) = handle_client_text(&state, &actor, body.as_str()).await {
+                            if tx.send(text(reply)).await.is_err() { break; }
+                        }
+                    }
+                    Message::Close(_) => break,
+                    _ => {}
+                }
+            }
+        }
+    }
+}
+
+async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Option<Value> {
+    if actor.role == Role::Operator {
+        state.lease.heartbeat(&actor.client);
+    }
+    let message: ClientMessage = match serde_json::from_str(body) {
+        Ok(m) => m,
+        Err(e) => {
+            let err = ApiError::bad_request(format!("not a client message: {e}"));
+            return Some(json!({"type": "reply", "id": Value::Null, "ok": false, "error": err}));
+        }
+    };
+    match message {
+        ClientMessage::Heartbeat => None,
+        ClientMessage::Command { id, mut action } => {
+            let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
+            if parsed.is_err() && action.get("body").is_none() {
+                // Actions whose fields all have defaults may leave the body out.
+                action["body"] = json!({});
+                if let Ok(a) = serde_path_to_error::deserialize::<_, Action>(action) {
+                    parsed = Ok(a);
+                }
+            }
+            let result = match parsed {
+                Ok(action) => perform(state, actor, action).await,
+                Err(e) => Err(super::error::from_serde(
+                    e.path().to_string(),
+                    e.into_inner().to_string(),
+                )),
+            };
+            Some(match result {
+                Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
+                Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
+            })
+        }
+    }
+}

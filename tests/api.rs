@@ -1,0 +1,934 @@
+//! The server: every endpoint through `app().oneshot`, every class of bad input, roles and the
+//! lease, e-stop, faults injected through the twin, shutdown, and a real listener with a
+//! WebSocket client that steers the bead. The rig is the twin (simulated).
+
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use futures_util::{SinkExt, StreamExt};
+use microsteer::api::openapi::ENDPOINTS;
+use microsteer::api::{app, AppState};
+use microsteer::config::Config;
+use microsteer::rig::sim::{SimHandle, SimRig};
+use microsteer::rig::WallClock;
+use microsteer::runtime::{spawn, LoopHandle, Rig};
+use serde_json::{json, Value};
+use tower::ServiceExt;
+
+const TOKEN: &str = "test-operator-token";
+
+struct Server {
+    state: AppState,
+    handle: LoopHandle,
+    sim: SimHandle,
+}
+
+fn test_config() -> Config {
+    let mut c = Config::default();
+    c.control_loop.rate_hz = 50.0;
+    c.server.lease_timeout_s = 60.0;
+    c.calibration.file = std::env::temp_dir()
+        .join(format!("microsteer-api-test-{}.toml", std::process::id()))
+        .to_string_lossy()
+        .into_owned();
+    c
+}
+
+async fn start(config: Config) -> Server {
+    let twin = SimRig::new(&config).unwrap();
+    let sim = twin.handle();
+    let rig = Rig {
+        camera: Box::new(twin.camera(Box::new(WallClock::new()))),
+        coils: Box::new(twin.coils()),
+        sim: Some(sim.clone()),
+    };
+    let handle = spawn(config.clone(), rig).unwrap();
+    let state = AppState::new(config, handle.clone(), TOKEN.into()).unwrap();
+    // Wait for the first frames and the bead.
+    wait_for(&handle, Duration::from_secs(10), |t| t.estimate.is_some()).await;
+    Server { state, handle, sim }
+}
+
+async fn wait_for(
+    handle: &LoopHandle,
+    timeout: Duration,
+    ok: impl Fn(&microsteer::runtime::Telemetry) -> bool,
+) {
+    let deadline = tokio::time::Instant::now() + timeout;
+    while tokio::time::Instant::now() < deadline {
+        if ok(&handle.telemetry()) {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!(
+        "condition not met within {timeout:?}: {:?}",
+        handle.telemetry().faults
+    );
+}
+
+enum Who {
+    Viewer,
+    Operator(&'static str),
+    WrongToken,
+}
+
+async fn call(
+    s: &Server,
+    method: &str,
+    path: &str,
+    who: Who,
+    body: Option<Value>,
+) -> (StatusCode, Value) {
+    call_raw(s, method, path, who, body.map(|b| b.to_string())).await
+}
+
+async fn call_raw(
+    s: &Server,
+    method: &str,
+    path: &str,
+    who: Who,
+    body: Option<String>,
+) -> (StatusCode, Value) {
+    let mut req = Request::builder().method(method).uri(path);
+    match who {
+        Who::Viewer => {}
+        Who::Operator(name) => {
+            req = req
+                .header("authorization", format!("Bearer {TOKEN}"))
+                .header("x-microsteer-client", name);
+        }
+        Who::WrongToken => req = req.header("authorization", "Bearer nope"),
+    }
+    let req = match body {
+        Some(b) => req
+            .header("content-type", "application/json")
+            .body(Body::from(b)),
+        None => req.body(Body::empty()),
+    }
+    .unwrap();
+    let res = app(s.state.clone()).oneshot(req).await.unwrap();
+    let status = res.status();
+    let bytes = axum::body::to_bytes(res.into_body(), 10 << 20)
+        .await
+        .unwrap();
+    let value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+    (status, value)
+}
+
+fn concrete(path: &str) -> String {
+    format!("/api/v1{}", path.replace("{index}", "0"))
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_endpoint_is_routed_and_guarded_by_its_role() {
+    let s = start(test_config()).await;
+    for e in ENDPOINTS {
+        let path = concrete(e.path);
+        let method = e.method.to_uppercase();
+        if e.role == "viewer" {
+            let (status, body) = call(&s, &method, &path, Who::Viewer, None).await;
+            assert_ne!(body["error"], "not_found", "{method} {path} is not routed");
+            if path.ends_with("/field") {
+                assert_eq!(
+                    status,
+                    StatusCode::BAD_REQUEST,
+                    "{method} {path} without a query"
+                );
+            } else if path.ends_with("/docs") || path.ends_with("/frame.jpg") {
+                assert!(
+                    status.is_success() || status == StatusCode::SERVICE_UNAVAILABLE,
+                    "{method} {path}: {status}"
+                );
+            } else {
+                assert_eq!(status, StatusCode::OK, "{method} {path}: {body}");
+            }
+        } else {
+            let body = e.body.map(|_| json!({}));
+            let (status, answer) = call(&s, &method, &path, Who::Viewer, body.clone()).await;
+            assert_ne!(
+                answer["error"], "not_found",
+                "{method} {path} is not routed"
+            );
+            // Viewers are refused before anything else (or the body is refused unparsed).
+            assert!(
+                status == StatusCode::UNAUTHORIZED || status == StatusCode::BAD_REQUEST,
+                "{method} {path} as a viewer: {status} {answer}"
+            );
+            let (status, _) = call(&s, &method, &path, Who::WrongToken, body).await;
+            assert!(
+                status == StatusCode::FORBIDDEN || status == StatusCode::BAD_REQUEST,
+                "{method} {path} with a wrong token: {status}"
+            );
+        }
+    }
+    // The spec lists them all, and an unknown path is a JSON 404.
+    let (status, spec) = call(&s, "GET", "/api/v1/openapi.json", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::OK);
+    assert!(spec["paths"]["/api/v1/waypoints/{index}"]["put"].is_object());
+    let (status, body) = call(&s, "GET", "/api/v1/nothing", Who::Viewer, None).await;
+    assert_eq!(
+        (status, body["error"].as_str()),
+        (StatusCode::NOT_FOUND, Some("not_found"))
+    );
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn bad_input_is_refused_with_the_field_named_and_changes_nothing() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    let (_, before) = call(&s, "GET", "/api/v1/target", Who::Viewer, None).await;
+    let cases: Vec<(&str, &str, String, StatusCode, &str)> = vec![
+        (
+            "PUT",
+            "/api/v1/target",
+            r#"{"x_um": "a", "y_um": 0}"#.into(),
+            StatusCode::BAD_REQUEST,
+            "x_um",
+        ),
+        (
+            "PUT",
+            "/api/v1/target",
+            r#"{"x_um": 1}"#.into(),
+            StatusCode::BAD_REQUEST,
+            "y_um",
+        ),
+        (
+            "PUT",
+            "/api/v1/target",
+            r#"{"x_um": NaN, "y_um": 0}"#.into(),
+            StatusCode::BAD_REQUEST,
+            "",
+        ),
+        (
+            "PUT",
+            "/api/v1/target",
+            r#"{"x_um": 1e999, "y_um": 0}"#.into(),
+            StatusCode::BAD_REQUEST,
+            "",
+        ),
+        (
+            "PUT",
+            "/api/v1/target",
+            r#"{"x_um": 9000, "y_um": 0}"#.into(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "target",
+        ),
+        (
+            "PUT",
+            "/api/v1/target",
+            r#"{"x_um": 1, "y_um": 0, "z_um": 3}"#.into(),
+            StatusCode::BAD_REQUEST,
+            "",
+        ),
+        (
+            "PUT",
+            "/api/v1/target",
+            "not json".into(),
+            StatusCode::BAD_REQUEST,
+            "",
+        ),
+        (
+            "POST",
+            "/api/v1/obstacles",
+            r#"{"x_um": 0, "y_um": 0, "radius_um": -5, "boundary_um": 10}"#.into(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "obstacles",
+        ),
+        (
+            "PUT",
+            "/api/v1/mode",
+            r#"{"mode": "warp"}"#.into(),
+            StatusCode::BAD_REQUEST,
+            "mode",
+        ),
+        (
+            "PUT",
+            "/api/v1/controller",
+            r#"{"follower": {"speed_margin": 7}}"#.into(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "follower.speed_margin",
+        ),
+        (
+            "PUT",
+            "/api/v1/controller",
+            r#"{"follower": {"speed": 7}}"#.into(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "follower",
+        ),
+        (
+            "PUT",
+            "/api/v1/waypoints/7",
+            r#"{"x_um": 0, "y_um": 0}"#.into(),
+            StatusCode::NOT_FOUND,
+            "",
+        ),
+        (
+            "PUT",
+            "/api/v1/mode",
+            r#"{"mode": "hold"}"#.into(),
+            StatusCode::CONFLICT,
+            "",
+        ),
+    ];
+    for (method, path, body, want, field) in cases {
+        let (status, answer) = call_raw(&s, method, path, op(), Some(body.clone())).await;
+        assert_eq!(status, want, "{method} {path} {body}: {answer}");
+        assert!(
+            answer["error"].is_string() && answer["message"].is_string(),
+            "{answer}"
+        );
+        if !field.is_empty() {
+            let f = answer["field"].as_str().unwrap_or("");
+            assert!(
+                f.contains(field),
+                "{method} {path} {body}: field {f:?}, expected {field}"
+            );
+        }
+    }
+    // Too many waypoints and obstacles, and an oversize body.
+    let many: Vec<Value> = (0..501)
+        .map(|k| json!({"x_um": k as f64, "y_um": 0.0}))
+        .collect();
+    let (status, answer) = call(
+        &s,
+        "PUT",
+        "/api/v1/waypoints",
+        op(),
+        Some(json!({"waypoints": many})),
+    )
+    .await;
+    assert_eq!(
+        (status, answer["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("waypoints"))
+    );
+    let obstacles: Vec<Value> = (0..40)
+        .map(|k| json!({"x_um": k as f64 * 10.0, "y_um": 0, "radius_um": 5, "boundary_um": 5}))
+        .collect();
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/obstacles",
+        op(),
+        Some(json!({"obstacles": obstacles})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    let huge = format!(
+        r#"{{"waypoints": [{}]}}"#,
+        vec![r#"{"x_um": 1, "y_um": 1}"#; 5000].join(",")
+    );
+    let (status, _) = call_raw(&s, "PUT", "/api/v1/waypoints", op(), Some(huge)).await;
+    assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
+    // None of it changed anything.
+    let (_, after) = call(&s, "GET", "/api/v1/target", Who::Viewer, None).await;
+    assert_eq!(before, after);
+    let t = s.handle.telemetry();
+    assert!(t.waypoints_um.is_empty() && t.obstacles.is_empty() && t.faults.is_empty());
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn viewers_and_wrong_tokens_change_nothing() {
+    let s = start(test_config()).await;
+    let body = json!({"x_um": 100, "y_um": 100});
+    let (status, _) = call(&s, "PUT", "/api/v1/target", Who::Viewer, Some(body.clone())).await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        Who::WrongToken,
+        Some(body.clone()),
+    )
+    .await;
+    assert_eq!(status, StatusCode::FORBIDDEN);
+    let (status, _) = call(&s, "POST", "/api/v1/estop", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    let t = s.handle.telemetry();
+    assert!(t.target_um.is_none() && t.revisions.target == 0 && t.faults.is_empty());
+    // The audit log saw the denials.
+    let (_, audit) = call(&s, "GET", "/api/v1/audit", Who::Operator("alice"), None).await;
+    let denied = audit["entries"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["ok"] == false)
+        .count();
+    assert!(denied >= 2, "{audit}");
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn one_operator_holds_the_lease_until_it_is_handed_over() {
+    let s = start(test_config()).await;
+    let target = json!({"x_um": 50, "y_um": 50});
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        Who::Operator("alice"),
+        Some(target.clone()),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let (_, lease) = call(&s, "GET", "/api/v1/lease", Who::Viewer, None).await;
+    assert_eq!(lease["lease"]["holder"], "alice");
+    let (status, answer) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        Who::Operator("bob"),
+        Some(target.clone()),
+    )
+    .await;
+    assert_eq!(
+        (status, answer["error"].as_str()),
+        (StatusCode::CONFLICT, Some("lease_held"))
+    );
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/lease",
+        Who::Operator("bob"),
+        Some(json!({})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT);
+    let (status, answer) = call(
+        &s,
+        "POST",
+        "/api/v1/lease",
+        Who::Operator("bob"),
+        Some(json!({"take_over": true})),
+    )
+    .await;
+    assert_eq!(
+        (status, answer["taken_from"].as_str()),
+        (StatusCode::OK, Some("alice"))
+    );
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        Who::Operator("alice"),
+        Some(target.clone()),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT);
+    // Any operator may still stop the rig.
+    let (status, _) = call(&s, "POST", "/api/v1/estop", Who::Operator("alice"), None).await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = call(&s, "DELETE", "/api/v1/lease", Who::Operator("bob"), None).await;
+    assert_eq!(status, StatusCode::OK);
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn emergency_stop_latches_until_reset() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 400, "y_um": 0})),
+    )
+    .await;
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        op(),
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    wait_for(&s.handle, Duration::from_secs(5), |t| {
+        t.currents_a.iter().any(|i| *i != 0.0)
+    })
+    .await;
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/estop",
+        op(),
+        Some(json!({"reason": "test"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    // The command is applied before the next tick: zero at once.
+    assert_eq!(s.sim.with_world(|w| w.commanded_currents()).max_abs(), 0.0);
+    wait_for(&s.handle, Duration::from_secs(2), |t| {
+        t.mode == microsteer::runtime::Mode::Idle
+    })
+    .await;
+    let (_, status_body) = call(&s, "GET", "/api/v1/status", Who::Viewer, None).await;
+    assert_eq!(status_body["faults"][0]["kind"], "emergency_stop");
+    assert!(status_body["faults"][0]["message"]
+        .as_str()
+        .unwrap()
+        .contains("test"));
+    assert_eq!(status_body["currents_a"], json!([0.0, 0.0, 0.0, 0.0]));
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        op(),
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT, "latched");
+    let (status, _) = call(&s, "POST", "/api/v1/reset", op(), None).await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        op(),
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn watchdog_faults_from_the_twin_zero_the_coils() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": -300, "y_um": 200})),
+    )
+    .await;
+    call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        op(),
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    // The camera stops delivering.
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/sim/faults",
+        op(),
+        Some(json!({"camera": "timeout"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    wait_for(&s.handle, Duration::from_secs(3), |t| {
+        t.faults
+            .iter()
+            .any(|f| f.kind == microsteer::runtime::FaultKind::CameraFailed)
+    })
+    .await;
+    assert_eq!(s.sim.with_world(|w| w.commanded_currents()).max_abs(), 0.0);
+    call(&s, "POST", "/api/v1/sim/faults", op(), Some(json!({}))).await;
+    call(&s, "POST", "/api/v1/reset", op(), None).await;
+    wait_for(&s.handle, Duration::from_secs(3), |t| {
+        t.faults.is_empty() && t.estimate.is_some()
+    })
+    .await;
+    // The bead is lost while driving.
+    call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        op(),
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    s.sim.place_bead(0, 4000.0, -4000.0);
+    for k in 1..5 {
+        // Keep the other beads out of the ROI too.
+        s.sim.place_bead(k, -4000.0 + 300.0 * k as f64, 4000.0);
+    }
+    wait_for(&s.handle, Duration::from_secs(3), |t| {
+        t.faults
+            .iter()
+            .any(|f| f.kind == microsteer::runtime::FaultKind::TrackLost)
+    })
+    .await;
+    assert_eq!(s.sim.with_world(|w| w.commanded_currents()).max_abs(), 0.0);
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn shutdown_zeroes_the_coils() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 500, "y_um": 300})),
+    )
+    .await;
+    call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        op(),
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    wait_for(&s.handle, Duration::from_secs(5), |t| {
+        t.currents_a.iter().any(|i| *i != 0.0)
+    })
+    .await;
+    s.handle.shutdown().await;
+    assert_eq!(s.sim.with_world(|w| w.commanded_currents()).max_abs(), 0.0);
+    assert!(!s.handle.is_running());
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 0, "y_um": 0})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_silent_operator_loses_the_lease_and_the_rig_stops() {
+    let mut c = test_config();
+    c.server.lease_timeout_s = 0.5;
+    let s = start(c).await;
+    let op = || Who::Operator("alice");
+    call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 300, "y_um": 300})),
+    )
+    .await;
+    call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        op(),
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    // No heartbeat: the lease lapses and the drive stops with a latched fault.
+    wait_for(&s.handle, Duration::from_secs(3), |t| {
+        t.faults
+            .iter()
+            .any(|f| f.kind == microsteer::runtime::FaultKind::OperatorLost)
+    })
+    .await;
+    assert_eq!(s.sim.with_world(|w| w.commanded_currents()).max_abs(), 0.0);
+    let (_, lease) = call(&s, "GET", "/api/v1/lease", Who::Viewer, None).await;
+    assert!(lease["lease"]["holder"].is_null());
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn field_and_plan_answer_like_the_cli() {
+    let s = start(test_config()).await;
+    let (status, v) = call(
+        &s,
+        "GET",
+        "/api/v1/field?x_um=0&y_um=0&currents=0.8,0,0,0",
+        Who::Viewer,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert!(
+        (v["velocity_um_s"][0].as_f64().unwrap() - 191.5).abs() < 1.0,
+        "{v}"
+    );
+    let (status, v) = call(
+        &s,
+        "GET",
+        "/api/v1/field?x_um=0&y_um=0&currents=0.9,0,0,0",
+        Who::Viewer,
+        None,
+    )
+    .await;
+    assert_eq!(
+        (status, v["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("currents"))
+    );
+    let op = || Who::Operator("alice");
+    call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 700, "y_um": 300})),
+    )
+    .await;
+    let b = s.handle.telemetry().estimate.unwrap();
+    // An obstacle between the bead and the target.
+    let mid = json!({"x_um": (b.x_um + 700.0) / 2.0, "y_um": (b.y_um + 300.0) / 2.0, "radius_um": 120, "boundary_um": 60});
+    let (status, _) = call(&s, "POST", "/api/v1/obstacles", op(), Some(mid.clone())).await;
+    assert_eq!(status, StatusCode::CREATED);
+    let (status, plan) = call(
+        &s,
+        "POST",
+        "/api/v1/plan",
+        op(),
+        Some(json!({"planner": "astar"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{plan}");
+    let path = plan["path_um"].as_array().unwrap();
+    assert!(path.len() >= 3, "goes round: {plan}");
+    let (cx, cy) = (mid["x_um"].as_f64().unwrap(), mid["y_um"].as_f64().unwrap());
+    for p in path {
+        let d =
+            ((p[0].as_f64().unwrap() - cx).powi(2) + (p[1].as_f64().unwrap() - cy).powi(2)).sqrt();
+        assert!(d > 120.0, "waypoint inside the obstacle: {p}");
+    }
+    let (_, wps) = call(&s, "GET", "/api/v1/waypoints", Who::Viewer, None).await;
+    assert_eq!(
+        wps["waypoints"].as_array().unwrap().len(),
+        path.len(),
+        "A* replaced the waypoints"
+    );
+    let (status, plan) = call(
+        &s,
+        "POST",
+        "/api/v1/plan",
+        op(),
+        Some(json!({"planner": "potential"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{plan}");
+    assert!(plan["stuck"].is_boolean());
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_websocket_client_sees_frames_and_telemetry_and_steers_the_bead() {
+    let s = start(test_config()).await;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let router = app(s.state.clone());
+    tokio::spawn(async move { axum::serve(listener, router).await });
+
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    use tokio_tungstenite::tungstenite::Message;
+    let mut request = format!("ws://{addr}/api/v1/ws")
+        .into_client_request()
+        .unwrap();
+    request.headers_mut().insert(
+        "sec-websocket-protocol",
+        format!("microsteer.v1, bearer.{TOKEN}").parse().unwrap(),
+    );
+    let (mut ws, response) = tokio_tungstenite::connect_async(request).await.unwrap();
+    assert_eq!(
+        response.headers()["sec-websocket-protocol"],
+        "microsteer.v1"
+    );
+    let hello: Value = match ws.next().await.unwrap().unwrap() {
+        Message::Text(t) => serde_json::from_str(&t).unwrap(),
+        other => panic!("hello first, got {other:?}"),
+    };
+    assert_eq!(hello["type"], "hello");
+    assert_eq!(hello["role"], "operator");
+    assert_eq!(hello["rig"]["camera"]["width_px"], 1024);
+
+    let (mut frames, mut telemetry) = (0, 0);
+    let target = (350.0, -250.0);
+    ws.send(Message::Text(json!({"type": "command", "id": 1, "action": "set_target", "body": {"x_um": target.0, "y_um": target.1}}).to_string().into())).await.unwrap();
+    ws.send(Message::Text(
+        json!({"type": "command", "id": 2, "action": "set_mode", "body": {"mode": "hold"}})
+            .to_string()
+            .into(),
+    ))
+    .await
+    .unwrap();
+    let mut replies = 0;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    let mut reached = false;
+    while tokio::time::Instant::now() < deadline && !reached {
+        let Ok(Some(Ok(msg))) = tokio::time::timeout(Duration::from_secs(2), ws.next()).await
+        else {
+            continue;
+        };
+        match msg {
+            Message::Binary(b) => {
+                assert_eq!(b[0], 1, "opcode");
+                assert_eq!(u32::from_le_bytes([b[1], b[2], b[3], b[4]]), 1, "channel");
+                assert_eq!(&b[13..15], &[0xFF, 0xD8], "JPEG");
+                frames += 1;
+            }
+            Message::Text(t) => {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                match v["type"].as_str() {
+                    Some("telemetry") => {
+                        telemetry += 1;
+                        if let Some(truth) = v["truth"].as_array() {
+                            let (x, y) = (
+                                truth[0]["x_um"].as_f64().unwrap(),
+                                truth[0]["y_um"].as_f64().unwrap(),
+                            );
+                            // The truth, not the estimate: the twin's camera is uncalibrated
+                            // here, so allow for its small offset and scale error.
+                            reached =
+                                ((x - target.0).powi(2) + (y - target.1).powi(2)).sqrt() < 25.0;
+                        }
+                    }
+                    Some("reply") => {
+                        assert_eq!(v["ok"], true, "{v}");
+                        replies += 1;
+                    }
+                    _ => {}
+                }
+                ws.send(Message::Text(
+                    json!({"type": "heartbeat"}).to_string().into(),
+                ))
+                .await
+                .unwrap();
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(replies, 2);
+    assert!(
+        frames > 5 && telemetry > 5,
+        "frames {frames}, telemetry {telemetry}"
+    );
+    assert!(
+        reached,
+        "the bead reached the target set over the WebSocket"
+    );
+
+    // A viewer's command is refused with a reply, not obeyed.
+    let (mut viewer, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws"))
+        .await
+        .unwrap();
+    viewer.next().await.unwrap().unwrap();
+    viewer
+        .send(Message::Text(
+            json!({"type": "command", "id": 9, "action": "estop"})
+                .to_string()
+                .into(),
+        ))
+        .await
+        .unwrap();
+    let mut refused = false;
+    for _ in 0..200 {
+        if let Ok(Some(Ok(Message::Text(t)))) =
+            tokio::time::timeout(Duration::from_secs(2), viewer.next()).await
+        {
+            let v: Value = serde_json::from_str(&t).unwrap();
+            if v["type"] == "reply" {
+                assert_eq!(v["ok"], false);
+                assert_eq!(v["error"]["error"], "unauthorized");
+                refused = true;
+                break;
+            }
+        }
+    }
+    assert!(refused);
+    assert!(s.handle.telemetry().faults.is_empty());
+    // A wrong token is refused at the upgrade.
+    let mut bad = format!("ws://{addr}/api/v1/ws")
+        .into_client_request()
+        .unwrap();
+    bad.headers_mut().insert(
+        "sec-websocket-protocol",
+        "microsteer.v1, bearer.wrong".parse().unwrap(),
+    );
+    assert!(tokio_tungstenite::connect_async(bad).await.is_err());
+    s.handle.shutdown().await;
+}
+
+/// The session over an in-memory duplex: the WebSocket logic without a network.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_session_runs_over_any_sink_and_stream() {
+    use axum::extract::ws::Message;
+    use futures::channel::mpsc;
+    use std::pin::Pin;
+    use std::task::{Context, Poll};
+
+    struct Duplex {
+        to_client: mpsc::UnboundedSender<Message>,
+        from_client: mpsc::UnboundedReceiver<Result<Message, axum::Error>>,
+    }
+    impl futures_util::Sink<Message> for Duplex {
+        type Error = mpsc::SendError;
+        fn poll_ready(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Pin::new(&mut self.get_mut().to_client).poll_ready(cx)
+        }
+        fn start_send(self: Pin<&mut Self>, item: Message) -> Result<(), Self::Error> {
+            Pin::new(&mut self.get_mut().to_client).start_send(item)
+        }
+        fn poll_flush(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Pin::new(&mut self.get_mut().to_client).poll_flush(cx)
+        }
+        fn poll_close(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Pin::new(&mut self.get_mut().to_client).poll_close(cx)
+        }
+    }
+    impl futures_util::Stream for Duplex {
+        type Item = Result<Message, axum::Error>;
+        fn poll_next(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Self::Item>> {
+            Pin::new(&mut self.get_mut().from_client).poll_next(cx)
+        }
+    }
+
+    let s = start(test_config()).await;
+    let (to_client, mut client_rx) = mpsc::unbounded();
+    let (client_tx, from_client) = mpsc::unbounded();
+    let actor = microsteer::api::auth::Actor {
+        role: microsteer::api::auth::Role::Operator,
+        client: "duplex".into(),
+    };
+    let task = tokio::spawn(microsteer::api::ws::session(
+        Duplex {
+            to_client,
+            from_client,
+        },
+        s.state.clone(),
+        actor,
+    ));
+    let first = client_rx.next().await.unwrap();
+    let Message::Text(hello) = first else {
+        panic!("hello first")
+    };
+    assert!(hello.as_str().contains("\"hello\""));
+    client_tx
+        .unbounded_send(Ok(Message::Text(json!({"type": "command", "id": "x", "action": "set_target", "body": {"x_um": 10, "y_um": 20}}).to_string().into())))
+        .unwrap();
+    client_tx
+        .unbounded_send(Ok(Message::Text("garbage".into())))
+        .unwrap();
+    let (mut ok_reply, mut bad_reply) = (false, false);
+    while !(ok_reply && bad_reply) {
+        if let Message::Text(t) = client_rx.next().await.unwrap() {
+            let v: Value = serde_json::from_str(t.as_str()).unwrap();
+            if v["type"] == "reply" {
+                if v["id"] == "x" {
+                    assert_eq!(v["ok"], true);
+                    ok_reply = true;
+                } else {
+                    assert_eq!(v["error"]["error"], "bad_request");
+                    bad_reply = true;
+                }
+            }
+        }
+    }
+    // The command over the duplex reached the loop.
+    assert_eq!(s.handle.telemetry().target_um, Some([10.0, 20.0]));
+    client_tx.unbounded_send(Ok(Message::Close(None))).unwrap();
+    task.await.unwrap();
+    s.handle.shutdown().await;
+}
