@@ -171,6 +171,7 @@ pub fn app(state: AppState) -> Router {
             put(rest::put_obstacle).delete(rest::delete_obstacle),
         )
         .route("/plan", post(rest::plan))
+        .route("/costmap", get(rest::cost_map))
         .route(
             "/controller",
             get(rest::get_controller).put(rest::put_controller),

@@ -62,6 +62,7 @@ pub const ENDPOINTS: &[Endpoint] = &[
     ep("put", "/obstacles/{index}", "Replace one obstacle", "operator", Some("Obstacle"), Some("move_obstacle")),
     ep("delete", "/obstacles/{index}", "Remove one obstacle", "operator", None, Some("delete_obstacle")),
     ep("post", "/plan", "Run a planner from the bead to the target and return its path (A* also replaces the waypoints)", "operator", Some("Plan"), Some("plan")),
+    ep("get", "/costmap", "The A* weight map (Algorithm 1) for the obstacles where they are now: weights row by row from y_min, -1 inside an obstacle", "viewer", None, None),
     ep("get", "/controller", "Controller kind, allocator and every gain", "viewer", None, None),
     ep("put", "/controller", "Change any subset of controller, allocator and gains", "operator", Some("Controller"), Some("set_controller")),
     ep("get", "/mode", "The mode", "viewer", None, None),

@@ -250,6 +250,15 @@ pub async fn plan(
     act(&s, &headers, Action::Plan { planner: b.planner }).await
 }
 
+/// The A* weight map for the obstacles now (viewers may see it).
+pub async fn cost_map(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
+    let map = s
+        .loop_handle
+        .request(|reply| crate::runtime::Command::CostMap { reply })
+        .await?;
+    Ok(Json(serde_json::to_value(map).unwrap_or(Value::Null)))
+}
+
 pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     let mut v = serde_json::to_value(&t.control).unwrap_or(Value::Null);

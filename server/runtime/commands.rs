@@ -64,6 +64,21 @@ pub struct PlanPreview {
     pub waypoints_revision: u64,
 }
 
+/// The A* weight map (thesis Algorithm 1) for display.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CostMap {
+    pub width_cells: u32,
+    pub height_cells: u32,
+    pub x_min_um: f64,
+    pub y_min_um: f64,
+    pub x_max_um: f64,
+    pub y_max_um: f64,
+    /// Row-major from the bottom row (j = 0 at y_min) up: the weight of each cell (0 free, up
+    /// to `max_weight`), or -1 where the cell is inside an obstacle.
+    pub weights: Vec<i16>,
+    pub max_weight: u32,
+}
+
 /// Why a command was refused. Nothing changed.
 #[derive(Clone, Debug, PartialEq, thiserror::Error, Serialize)]
 #[serde(tag = "error", rename_all = "snake_case")]
@@ -178,6 +193,10 @@ pub enum Command {
     Plan {
         planner: PlannerChoice,
         reply: Reply<PlanPreview>,
+    },
+    /// The weight map for the obstacles where they are now.
+    CostMap {
+        reply: Reply<CostMap>,
     },
     SetController {
         control: ControlConfig,

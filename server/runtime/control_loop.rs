@@ -29,7 +29,8 @@ use crate::rig::image_file::encode_jpeg;
 #[derive(Clone, Debug)]
 pub struct EncodedFrame {
     pub seq: u64,
-    /// Exposure time on the loop's clock [ns].
+    /// Wall-clock time the frame reached the loop, Unix epoch [ns] (the WebSocket frame header's
+    /// timestamp, so a page can show end-to-end latency).
     pub timestamp_ns: u64,
     pub width: u32,
     pub height: u32,
@@ -38,12 +39,13 @@ pub struct EncodedFrame {
 
 /// Newest-wins hand-off of frames from the loop to the encoder.
 struct LatestFrame {
-    slot: Mutex<(Option<Arc<Frame>>, bool)>,
+    /// (frame, wall-clock capture time [ns]), closed.
+    slot: Mutex<(Option<(Arc<Frame>, u64)>, bool)>,
     ready: Condvar,
 }
 
 impl LatestFrame {
-    fn put(&self, frame: Arc<Frame>) {
+    fn put(&self, frame: (Arc<Frame>, u64)) {
         let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
         slot.0 = Some(frame);
         self.ready.notify_one();
@@ -55,7 +57,7 @@ impl LatestFrame {
     }
 
     /// The newest frame, or `None` once closed.
-    fn take(&self) -> Option<Arc<Frame>> {
+    fn take(&self) -> Option<(Arc<Frame>, u64)> {
         let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
         loop {
             if let Some(f) = slot.0.take() {
@@ -175,12 +177,12 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let encoder = std::thread::Builder::new()
         .name("frame-encoder".into())
         .spawn(move || {
-            while let Some(frame) = encoder_latest.take() {
+            while let Some((frame, captured_ns)) = encoder_latest.take() {
                 match encode_jpeg(&frame, quality) {
                     Ok(jpeg) => {
                         let _ = frame_tx.send(Some(Arc::new(EncodedFrame {
                             seq: frame.seq,
-                            timestamp_ns: (frame.timestamp_s * 1e9).max(0.0) as u64,
+                            timestamp_ns: captured_ns,
                             width: frame.width,
                             height: frame.height,
                             jpeg: bytes::Bytes::from(jpeg),
@@ -216,6 +218,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                     telemetry_tx.send_replace(Arc::new(core.telemetry()));
                 }
                 let outcome = core.tick();
+                let captured_ns = (outcome.telemetry.frame.captured_unix_ms * 1e6) as u64;
                 for event in outcome.events {
                     let _ = loop_events.send(event);
                 }
@@ -225,7 +228,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                         .is_none_or(|t| t.elapsed().as_secs_f64() >= stream_period_s * 0.999);
                     if due {
                         last_streamed = Some(Instant::now());
-                        loop_latest.put(frame);
+                        loop_latest.put((frame, captured_ns));
                     }
                 }
             }

@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use nalgebra::Vector2;
 
-use super::commands::{Command, CommandError, Mode, PlanPreview, PlannerChoice};
+use super::commands::{Command, CommandError, CostMap, Mode, PlanPreview, PlannerChoice};
 use super::safety::{Fault, FaultKind, LimitedCoils};
 use super::telemetry::{
     CalibrationInfo, EstimateInfo, Event, FrameInfo, ObstacleInfo, ParticleInfo, PlannerInfo,
@@ -90,6 +90,7 @@ pub struct LoopCore {
     time_s: f64,
     last_frame: Option<Arc<Frame>>,
     last_frame_at: Option<Instant>,
+    captured_unix_ms: f64,
     last_force_n: Vector2<f64>,
     last_detection: Option<Detection>,
     lost_since_s: Option<f64>,
@@ -157,6 +158,7 @@ impl LoopCore {
             time_s: 0.0,
             last_frame: None,
             last_frame_at: None,
+            captured_unix_ms: 0.0,
             last_force_n: Vector2::zeros(),
             last_detection: None,
             lost_since_s: None,
@@ -265,6 +267,9 @@ impl LoopCore {
             }
         };
         let arrived = Instant::now();
+        self.captured_unix_ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64() * 1e3);
         self.timing.capture_ms = (arrived - started).as_secs_f64() * 1e3;
         if let Some(prev) = self.last_frame_at {
             let period = (arrived - prev).as_secs_f64();
@@ -542,6 +547,9 @@ impl LoopCore {
             Command::Plan { planner, reply } => {
                 let _ = reply.send(self.plan(planner));
             }
+            Command::CostMap { reply } => {
+                let _ = reply.send(self.cost_map());
+            }
             Command::SetController { control, reply } => {
                 let _ = reply.send(self.set_control(control));
             }
@@ -655,6 +663,35 @@ impl LoopCore {
             .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
         self.obstacles = obstacles;
         Ok(self.bump("obstacles"))
+    }
+
+    pub fn cost_map(&mut self) -> Result<CostMap, CommandError> {
+        self.path_planner
+            .set_obstacles(&self.obstacles, self.time_s)
+            .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+        let grid = self.path_planner.grid();
+        let (w, h) = (grid.width_cells(), grid.height_cells());
+        let b = grid.bounds();
+        let map = self.path_planner.map();
+        let mut weights = Vec::with_capacity((w * h) as usize);
+        for j in 0..h {
+            for i in 0..w {
+                weights.push(
+                    map.weight(crate::planning::Cell::new(i, j))
+                        .map_or(-1, i16::from),
+                );
+            }
+        }
+        Ok(CostMap {
+            width_cells: w,
+            height_cells: h,
+            x_min_um: b.x_min_um,
+            y_min_um: b.y_min_um,
+            x_max_um: b.x_max_um,
+            y_max_um: b.y_max_um,
+            weights,
+            max_weight: self.config.planning.max_weight,
+        })
     }
 
     pub fn set_control(&mut self, control: ControlConfig) -> Result<u64, CommandError> {
@@ -981,6 +1018,7 @@ impl LoopCore {
             frame: FrameInfo {
                 seq: frame.map_or(0, |f| f.seq),
                 timestamp_s: frame.map_or(0.0, |f| f.timestamp_s),
+                captured_unix_ms: self.captured_unix_ms,
                 width: frame.map_or(self.config.camera.width_px, |f| f.width),
                 height: frame.map_or(self.config.camera.height_px, |f| f.height),
             },

@@ -26,7 +26,11 @@ pub struct Revisions {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct FrameInfo {
     pub seq: u64,
+    /// Exposure time on the rig's clock (simulated time on the twin) [s].
     pub timestamp_s: f64,
+    /// Wall-clock time the frame reached the loop, Unix epoch [ms]: end-to-end latency is the
+    /// display time minus this.
+    pub captured_unix_ms: f64,
     pub width: u32,
     pub height: u32,
 }
