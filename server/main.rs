@@ -131,6 +131,30 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Talk to the coil firmware on a serial port, to check the wiring before running the
+    /// dashboard: shows its identity, then pings, applies currents for a while, or zeroes.
+    #[command(group(clap::ArgGroup::new("action").required(true).args(["ping", "currents", "zero"])))]
+    Coils {
+        /// Serial port path, e.g. /dev/ttyACM0 (default serial.port of the config).
+        #[arg(long)]
+        port: Option<String>,
+        /// Baud rate [bit/s] (default serial.baud of the config).
+        #[arg(long)]
+        baud: Option<u32>,
+        /// Heartbeat: report the currents the firmware applies now and the round-trip time.
+        #[arg(long)]
+        ping: bool,
+        /// Apply four currents [A] in the order +x,-x,+y,-y, hold them for --hold-s with
+        /// heartbeats, then zero them.
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_currents)]
+        currents: Option<Currents>,
+        /// Zero all four coils.
+        #[arg(long)]
+        zero: bool,
+        /// How long --currents holds the currents before zeroing them [s].
+        #[arg(long, allow_hyphen_values = true, default_value_t = 2.0)]
+        hold_s: f64,
+    },
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
@@ -355,6 +379,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 json,
             };
             plan(&config, &request)
+        }
+        Command::Coils {
+            port,
+            baud,
+            ping: _,
+            currents,
+            zero,
+            hold_s,
+        } => {
+            let config = load_config(&cli.config)?;
+            let action = match (currents, zero) {
+                (Some(c), _) => CoilsAction::Currents(c),
+                (None, true) => CoilsAction::Zero,
+                (None, false) => CoilsAction::Ping,
+            };
+            coils(&config, port, baud, action, hold_s)
         }
         Command::Simulate {
             duration_s,
@@ -632,6 +672,106 @@ fn simulate(
     // Coils off on every exit path.
     coils.safe_off()?;
     result
+}
+
+/// What `microsteer coils` does after the handshake.
+enum CoilsAction {
+    Ping,
+    Currents(Currents),
+    Zero,
+}
+
+fn coils(
+    config: &Config,
+    port: Option<String>,
+    baud: Option<u32>,
+    action: CoilsAction,
+    hold_s: f64,
+) -> anyhow::Result<()> {
+    use microsteer::rig::serial_coils::SerialCoils;
+    let mut settings = config.serial.clone();
+    if let Some(port) = port {
+        settings.port = port;
+    }
+    if let Some(baud) = baud {
+        settings.baud = baud;
+    }
+    if settings.port.trim().is_empty() {
+        return Err(usage(
+            "give --port PATH (e.g. /dev/ttyACM0), or set serial.port in the config",
+        ));
+    }
+    settings.validate(true).map_err(|(key, message)| {
+        let flag = match key.as_str() {
+            "baud" => "--baud",
+            "port" => "--port",
+            _ => "",
+        };
+        usage(format!("serial.{key} {flag}: {message}"))
+    })?;
+    let limit = config.coils.max_current_a;
+    if let CoilsAction::Currents(c) = &action {
+        if let Some((coil, i)) = c.first_out_of_range(limit) {
+            return Err(usage(format!(
+                "current of coil {coil} is {i} A, beyond coils.max_current_a of ±{limit} A"
+            )));
+        }
+    }
+    if !(hold_s.is_finite() && (0.0..=600.0).contains(&hold_s)) {
+        return Err(usage(format!(
+            "--hold-s must be between 0 and 600 s, got {hold_s}"
+        )));
+    }
+    let mut coils = SerialCoils::open(&settings, limit)?;
+    let id = coils.identity().clone();
+    println!(
+        "{}: {} {} (protocol {}), limit {} A, DAC step {} A, watchdog {} ms",
+        coils.device(),
+        id.name,
+        id.version,
+        id.protocol,
+        id.limit_a,
+        id.step_a,
+        id.watchdog_ms
+    );
+    match action {
+        CoilsAction::Ping => {
+            let t0 = std::time::Instant::now();
+            let applied = coils.ping()?;
+            println!(
+                "ping: {:.1} ms round trip; applied {:?} A (+x, -x, +y, -y)",
+                t0.elapsed().as_secs_f64() * 1e3,
+                applied.0
+            );
+        }
+        CoilsAction::Zero => {
+            coils.safe_off()?;
+            println!("zeroed: applied {:?} A", coils.applied().0);
+        }
+        CoilsAction::Currents(c) => {
+            let held = (|| -> anyhow::Result<()> {
+                coils.apply(&c)?;
+                println!(
+                    "applied {:?} A (+x, -x, +y, -y), as the firmware reports; holding {hold_s} s",
+                    coils.applied().0
+                );
+                let until = std::time::Instant::now() + std::time::Duration::from_secs_f64(hold_s);
+                let step = std::time::Duration::from_millis((settings.heartbeat_ms / 2).max(1));
+                while let Some(left) = until.checked_duration_since(std::time::Instant::now()) {
+                    std::thread::sleep(left.min(step));
+                    // Unchanged currents: a heartbeat when one is due.
+                    coils.apply(&c)?;
+                }
+                Ok(())
+            })();
+            // Coils off on every exit path (the firmware's watchdog is the backstop).
+            let off = coils.safe_off();
+            held?;
+            off?;
+            println!("zeroed");
+        }
+    }
+    Ok(())
 }
 
 /// The arguments of `microsteer plan`.

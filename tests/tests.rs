@@ -7,4 +7,5 @@ mod config;
 mod control;
 mod field;
 mod planning;
+mod serial;
 mod twin;

@@ -5,10 +5,14 @@
 //! [`sim`] implements the first two over one simulated world, so the real tracker and controllers
 //! run on rendered frames unchanged.
 //!
+//! Real coils are driven by [`serial_coils::SerialCoils`]: an Arduino firmware (`firmware/`) on a
+//! serial port.
+//!
 //! Errors carry a [`RigErrorKind`] the loop can act on without knowing the backend.
 
 pub mod clock;
 pub mod image_file;
+pub mod serial_coils;
 pub mod sim;
 
 pub use clock::{Clock, VirtualClock, WallClock};
@@ -44,6 +48,18 @@ pub enum RigError {
         current_a: f64,
         limit_a: f64,
     },
+    #[error("{device}: the firmware's current limit {firmware_limit_a} A exceeds the configured coils.max_current_a of {configured_limit_a} A")]
+    FirmwareLimit {
+        device: String,
+        firmware_limit_a: f64,
+        configured_limit_a: f64,
+    },
+    #[error(
+        "{device}: the firmware zeroed the coils after {watchdog_ms} ms without a valid command"
+    )]
+    WatchdogTripped { device: String, watchdog_ms: u64 },
+    #[error("{device}: the firmware restarted (reset or power loss); the coils are off")]
+    FirmwareRestarted { device: String },
 }
 
 impl RigError {
@@ -53,6 +69,9 @@ impl RigError {
             RigError::Disconnected { .. } => RigErrorKind::Disconnected,
             RigError::Protocol { .. } => RigErrorKind::Protocol,
             RigError::CurrentLimit { .. } => RigErrorKind::Limit,
+            RigError::FirmwareLimit { .. } => RigErrorKind::Limit,
+            RigError::WatchdogTripped { .. } => RigErrorKind::Timeout,
+            RigError::FirmwareRestarted { .. } => RigErrorKind::Disconnected,
         }
     }
 }
