@@ -16,6 +16,7 @@
 //! | [`physics`] | coil field models, the force on a bead, drag — pure |
 //! | [`planning`] | obstacles, the A* weight map and search, smoothing, potential fields, the combined planner — pure |
 //! | [`rig`] | the hardware seams (`Camera`, `CoilDriver`, `Clock`) and the digital twin |
+//! | [`vision`] | tracker, all-particle detection and ids, state estimation, marker calibration |
 //!
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
 
@@ -27,3 +28,5 @@ pub mod geometry;
 pub mod physics;
 pub mod planning;
 pub mod rig;
+pub mod runtime;
+pub mod vision;

@@ -7,5 +7,7 @@ mod config;
 mod control;
 mod field;
 mod planning;
+mod runtime;
 mod serial;
 mod twin;
+mod vision;

@@ -5,6 +5,9 @@
 //! [`sim`] implements the first two over one simulated world, so the real tracker and controllers
 //! run on rendered frames unchanged.
 //!
+//! Recorded or live frames come from [`opencv_camera::OpencvCamera`] (device, video file,
+//! stream URL) and [`image_folder_camera::ImageFolderCamera`] (a folder of images).
+//!
 //! Real coils are driven by [`serial_coils::SerialCoils`]: an Arduino firmware (`firmware/`) on a
 //! serial port.
 //!
@@ -12,6 +15,8 @@
 
 pub mod clock;
 pub mod image_file;
+pub mod image_folder_camera;
+pub mod opencv_camera;
 pub mod serial_coils;
 pub mod sim;
 
