@@ -9,5 +9,6 @@ mod control;
 mod field;
 mod planning;
 mod runtime;
+mod serial;
 mod twin;
 mod vision;
