@@ -932,3 +932,65 @@ async fn the_session_runs_over_any_sink_and_stream() {
     task.await.unwrap();
     s.handle.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn hold_stops_the_bead_where_it_is_and_keeps_the_target() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    let (status, _) = call(&s, "POST", "/api/v1/hold", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 300, "y_um": 200})),
+    )
+    .await;
+    let (status, _) = call(&s, "POST", "/api/v1/hold", op(), None).await;
+    assert_eq!(status, StatusCode::OK);
+    let here = s.handle.telemetry().estimate.unwrap();
+    wait_for(&s.handle, Duration::from_secs(2), |t| {
+        t.setpoint_um.is_some()
+    })
+    .await;
+    let t = s.handle.telemetry();
+    assert_eq!(t.mode, microsteer::runtime::Mode::Hold);
+    assert_eq!(t.target_um, Some([300.0, 200.0]), "the target stays");
+    let p = t.setpoint_um.unwrap();
+    let off = ((p[0] - here.x_um).powi(2) + (p[1] - here.y_um).powi(2)).sqrt();
+    assert!(off < 5.0, "holds where the bead was, {off} um away");
+    // Latched faults refuse it, like any mode that drives.
+    call(&s, "POST", "/api/v1/estop", op(), None).await;
+    let (status, _) = call(&s, "POST", "/api/v1/hold", op(), None).await;
+    assert_eq!(status, StatusCode::CONFLICT);
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn obstacles_in_telemetry_carry_their_base_and_motion() {
+    let s = start(test_config()).await;
+    let motion = json!({"sinusoidal": {"amplitude_x_um": 50.0, "amplitude_y_um": 0.0,
+        "period_s": 4.0, "phase_rad": 0.0}});
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/obstacles",
+        Who::Operator("alice"),
+        Some(
+            json!({"x_um": 100, "y_um": -50, "radius_um": 80, "boundary_um": 40,
+            "motion": motion}),
+        ),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED);
+    let (_, body) = call(&s, "GET", "/api/v1/status", Who::Viewer, None).await;
+    let o = &body["obstacles"][0];
+    assert_eq!(
+        (o["base_x_um"].as_f64(), o["base_y_um"].as_f64()),
+        (Some(100.0), Some(-50.0))
+    );
+    assert_eq!(o["motion"], motion);
+    assert_eq!(o["moving"], true);
+    s.handle.shutdown().await;
+}

@@ -145,6 +145,8 @@ pub enum Action {
     SetMode {
         mode: Mode,
     },
+    /// Stop moving and hold the bead where it is now (target, waypoints and obstacles stay).
+    Hold,
     SelectParticle {
         id: u32,
     },
@@ -185,7 +187,7 @@ impl Action {
             | Action::DeleteObstacle { .. }
             | Action::ClearObstacles => "obstacles",
             Action::SetController(_) => "controller",
-            Action::SetMode { .. } => "mode",
+            Action::SetMode { .. } | Action::Hold => "mode",
             Action::SelectParticle { .. } => "particles",
             Action::CalibrationAccept => "calibration",
             _ => return None,
@@ -210,6 +212,7 @@ impl Action {
             Action::Plan { .. } => "plan",
             Action::SetController(_) => "set_controller",
             Action::SetMode { .. } => "set_mode",
+            Action::Hold => "hold",
             Action::SelectParticle { .. } => "select_particle",
             Action::Estop { .. } => "estop",
             Action::Reset => "reset",
@@ -424,6 +427,10 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
             let r = handle
                 .request(|reply| Command::SetMode { mode, reply })
                 .await?;
+            Ok(revision(r))
+        }
+        Action::Hold => {
+            let r = handle.request(|reply| Command::HoldHere { reply }).await?;
             Ok(revision(r))
         }
         Action::SelectParticle { id } => {

@@ -177,6 +177,7 @@ pub fn app(state: AppState) -> Router {
             get(rest::get_controller).put(rest::put_controller),
         )
         .route("/mode", get(rest::get_mode).put(rest::put_mode))
+        .route("/hold", post(rest::hold))
         .route("/estop", post(rest::estop))
         .route("/reset", post(rest::reset))
         .route("/field", get(rest::field))

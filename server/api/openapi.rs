@@ -67,6 +67,7 @@ pub const ENDPOINTS: &[Endpoint] = &[
     ep("put", "/controller", "Change any subset of controller, allocator and gains", "operator", Some("Controller"), Some("set_controller")),
     ep("get", "/mode", "The mode", "viewer", None, None),
     ep("put", "/mode", "Set the mode: idle, hold, follow, potential, combined", "operator", Some("Mode"), Some("set_mode")),
+    ep("post", "/hold", "Stop moving: hold the bead where it is now (mode hold; target, waypoints and obstacles stay)", "operator", None, Some("hold")),
     ep("post", "/estop", "Emergency stop: currents to zero now, latched until reset (any operator, lease or not)", "operator", Some("Estop"), Some("estop")),
     ep("post", "/reset", "Clear latched faults (mode idle)", "operator", None, Some("reset")),
     ep("get", "/field", "Field, grad(B^2), force and velocity at a point: ?x_um=&y_um=&currents=I1,I2,I3,I4[&diameter_um=]", "viewer", None, None),

@@ -318,6 +318,10 @@ pub async fn estop(
     act(&s, &headers, Action::Estop { reason }).await
 }
 
+pub async fn hold(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
+    act(&s, &headers, Action::Hold).await
+}
+
 pub async fn reset(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::Reset).await
 }

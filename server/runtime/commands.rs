@@ -206,6 +206,10 @@ pub enum Command {
         mode: Mode,
         reply: Reply<u64>,
     },
+    /// Hold the bead where it is now (mode hold at the estimate; the target stays).
+    HoldHere {
+        reply: Reply<u64>,
+    },
     SelectParticle {
         id: u32,
         reply: Reply<u64>,

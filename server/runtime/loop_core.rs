@@ -556,6 +556,9 @@ impl LoopCore {
             Command::SetMode { mode, reply } => {
                 let _ = reply.send(self.set_mode(mode));
             }
+            Command::HoldHere { reply } => {
+                let _ = reply.send(self.hold_here());
+            }
             Command::SelectParticle { id, reply } => {
                 let _ = reply.send(self.select_particle(id));
             }
@@ -765,6 +768,29 @@ impl LoopCore {
         }
         self.allocator.reset();
         self.change_mode(mode);
+        Ok(self.revisions.mode)
+    }
+
+    /// Stop moving: hold the bead at its current estimate. The target, the waypoints and the
+    /// obstacles stay, so Go resumes; the hold point is the telemetry's `setpoint_um`.
+    pub fn hold_here(&mut self) -> Result<u64, CommandError> {
+        if let Some(f) = self.faults.first() {
+            return Err(CommandError::conflict(format!(
+                "a fault is latched ({:?}: {}): reset it first",
+                f.kind, f.message
+            )));
+        }
+        if self.calibrating {
+            return Err(CommandError::conflict(
+                "calibration is in progress: accept or cancel it first",
+            ));
+        }
+        let here = self.position_um().ok_or_else(|| {
+            CommandError::conflict("the bead is not tracked: select a particle first")
+        })?;
+        self.controller.set_goal(Goal::Hold { target_um: here });
+        self.allocator.reset();
+        self.change_mode(Mode::Hold);
         Ok(self.revisions.mode)
     }
 
@@ -1058,6 +1084,9 @@ impl LoopCore {
                         radius_um: c.radius_um,
                         boundary_um: c.boundary_um,
                         moving: o.motion != crate::planning::ObstacleMotion::Static,
+                        base_x_um: o.x_um,
+                        base_y_um: o.y_um,
+                        motion: o.motion,
                     }
                 })
                 .collect(),

@@ -94,6 +94,11 @@ pub struct ObstacleInfo {
     pub radius_um: f64,
     pub boundary_um: f64,
     pub moving: bool,
+    /// Centre at t = 0 and the motion, as given: what `move_obstacle` takes back, so a client
+    /// can move or resize a moving obstacle without stopping it [um].
+    pub base_x_um: f64,
+    pub base_y_um: f64,
+    pub motion: crate::planning::ObstacleMotion,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
