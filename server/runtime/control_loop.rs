@@ -162,6 +162,7 @@ impl LoopHandle {
 /// Build the loop state and start the loop and encoder threads.
 pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let stream_period_s = 1.0 / config.control_loop.stream_fps;
+    let loop_period_s = 1.0 / config.control_loop.rate_hz;
     let quality = config.control_loop.jpeg_quality;
     let mut core = LoopCore::new(config, rig)?;
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);
@@ -224,9 +225,8 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                 }
                 telemetry_tx.send_replace(Arc::new(outcome.telemetry));
                 if let Some(frame) = outcome.frame {
-                    let due = last_streamed
-                        .is_none_or(|t| t.elapsed().as_secs_f64() >= stream_period_s * 0.999);
-                    if due {
+                    let since = last_streamed.map(|t: Instant| t.elapsed().as_secs_f64());
+                    if stream_due(since, stream_period_s, loop_period_s) {
                         last_streamed = Some(Instant::now());
                         loop_latest.put((frame, captured_ns));
                     }
@@ -245,4 +245,44 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         events: event_tx,
         threads: Arc::new(Mutex::new(vec![control, encoder])),
     })
+}
+
+/// Is a frame due for streaming, `since_s` after the last one streamed (`None`: none yet)?
+/// Ticks jitter around the loop period, so a frame counts as due half a loop period early:
+/// with `stream_fps` equal to the loop rate every frame goes out, not only those that happen
+/// to arrive a little late.
+fn stream_due(since_s: Option<f64>, stream_period_s: f64, loop_period_s: f64) -> bool {
+    since_s.is_none_or(|s| s >= stream_period_s - 0.5 * loop_period_s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::stream_due;
+
+    #[test]
+    fn frames_stream_at_the_configured_rate_despite_jitter() {
+        let loop_period = 1.0 / 30.0;
+        // Streaming at the loop rate: an early tick (32.9 ms after a 33.3 ms period) still
+        // streams; a tick right after a streamed one does not.
+        assert!(stream_due(None, loop_period, loop_period));
+        assert!(stream_due(Some(0.0329), loop_period, loop_period));
+        assert!(!stream_due(Some(0.010), loop_period, loop_period));
+        // At half the loop rate: every other tick, early or late.
+        let half = 2.0 * loop_period;
+        assert!(!stream_due(Some(0.0335), half, loop_period));
+        assert!(stream_due(Some(0.0660), half, loop_period));
+        // Count over jittered ticks: 1 s of ticks alternating 32.8 / 33.8 ms.
+        for (stream, expected) in [(loop_period, 30), (half, 15)] {
+            let (mut since, mut sent) = (None::<f64>, 0);
+            for k in 0..30 {
+                if stream_due(since, stream, loop_period) {
+                    sent += 1;
+                    since = Some(0.0);
+                }
+                let dt = if k % 2 == 0 { 0.0328 } else { 0.0338 };
+                since = since.map(|s| s + dt);
+            }
+            assert_eq!(sent, expected, "stream period {stream}");
+        }
+    }
 }
