@@ -1,0 +1,131 @@
+// The page connects, shows live frames with overlays, follows the system's light/dark scheme,
+// fits 1280x800 and 1920x1080, lists its shortcuts, ignores shortcuts while typing, and keeps
+// its frame rate while plotting (the measured rates go to target/e2e/fps.json).
+
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import fs from 'node:fs';
+import path from 'node:path';
+import { launchBrowser, withDashboard, waitFor, stats, screenshot, OUT, sleep, layout, assertFits } from './harness.mjs';
+
+let browser;
+before(async () => {
+  browser = await launchBrowser();
+});
+after(async () => {
+  await browser.close();
+});
+
+test('the page connects and shows live frames with overlays', async (t) => {
+  await withDashboard(t, 'connect', { browser }, async ({ page, server }) => {
+    await waitFor(async () => (await stats(page)).framesShown >= 30, { what: '30 frames on screen' });
+    const s = await stats(page);
+    assert.equal(s.connection, 'open');
+    assert.equal(s.role, 'operator');
+    assert.equal(s.decodeErrors, 0);
+    await page.getByText('● connected').waitFor();
+    await page.getByText(`role: operator (${s.session})`).waitFor();
+    // The camera image is on the canvas: the centre of the image is the twin's grey background.
+    const centre = await page.evaluate(() => {
+      const c = document.getElementById('camera');
+      const [x, y] = window.microsteer.imageToClient(512, 300);
+      const r = c.getBoundingClientRect();
+      const k = c.width / r.width;
+      const d = c.getContext('2d').getImageData(Math.round((x - r.left) * k), Math.round((y - r.top) * k), 1, 1).data;
+      return Array.from(d);
+    });
+    assert.ok(centre[0] > 80 && centre[0] < 250, `grey background on the canvas, got ${centre}`);
+    // Every tracked particle is drawn with its id, the steered one named.
+    const status = await server.status();
+    assert.ok(status.particles.length >= 3, 'the twin shows several beads');
+    const steered = status.particles.find((p) => p.steered);
+    assert.ok(steered, 'one bead is steered');
+    await waitFor(async () => (await stats(page)).trail > 10, { what: 'a trail of the steered bead' });
+    // The click mode is visible: an operator page starts placing the target.
+    await page.locator('#mode-indicator .mode-name', { hasText: 'Place target' }).waitFor();
+    // Status bar figures.
+    await page.getByText(/data \d+\.\d fps · display \d+\.\d fps/).waitFor();
+    await page.getByText(/latency \d+ ms/).waitFor();
+    await page.getByText(/loop 33\.\d ms \(nominal 33\.3\)/).waitFor();
+  });
+});
+
+test('shortcuts: ? lists them, and they never fire while typing', async (t) => {
+  await withDashboard(t, 'shortcuts', { browser }, async ({ page }) => {
+    await page.keyboard.press('?');
+    await page.getByRole('dialog', { name: 'Keyboard shortcuts' }).waitFor();
+    await screenshot(page, 'shortcuts-help');
+    await page.keyboard.press('Escape');
+    await waitFor(() => page.evaluate(() => !document.getElementById('help').open), { what: 'the help to close' });
+    // 'w' switches to waypoints...
+    await page.locator('#camera').focus();
+    await page.keyboard.press('w');
+    await page.locator('#mode-indicator .mode-name', { hasText: 'Waypoints' }).waitFor();
+    // ...but typed into a field it is just a character: the mode stays.
+    await page.keyboard.press('t');
+    await page.locator('#mode-indicator .mode-name', { hasText: 'Place target' }).waitFor();
+    const size = page.getByRole('spinbutton', { name: 'Preset size' });
+    await size.fill('');
+    await size.focus();
+    await page.keyboard.type('5w0o0');
+    await sleep(200);
+    assert.equal(await page.locator('#mode-indicator .mode-name').textContent(), 'Place target');
+    // Esc leaves the mode.
+    await page.locator('#camera').focus();
+    await page.keyboard.press('Escape');
+    await page.locator('#mode-indicator .mode-name', { hasText: 'Look' }).waitFor();
+  });
+});
+
+test('light and dark follow the system; 1280x800 and 1920x1080 fit', async (t) => {
+  await withDashboard(t, 'layout-1280x800-light', { browser }, async ({ page }) => {
+    let f = await assertFits(page, 'at 1280x800');
+    assert.ok(f.canvas > 600, `a usable camera view: ${f.canvas}px wide`);
+    const light = f.bg;
+    await page.emulateMedia({ colorScheme: 'dark' });
+    await sleep(300);
+    await screenshot(page, 'layout-1280x800-dark');
+    f = await layout(page);
+    assert.notEqual(f.bg, light, 'dark scheme changes the background');
+    await page.setViewportSize({ width: 1920, height: 1080 });
+    await sleep(500);
+    f = await assertFits(page, 'at 1920x1080');
+    assert.ok(f.canvas > 1200, `the camera view grows: ${f.canvas}px`);
+    await screenshot(page, 'layout-1920x1080-dark');
+    await page.emulateMedia({ colorScheme: 'light' });
+    await page.setViewportSize({ width: 1280, height: 800 });
+  });
+});
+
+test('frame rate while plotting, with the bead moving', async (t) => {
+  await withDashboard(t, 'fps-while-plotting', { browser }, async ({ page, server }) => {
+    // Give the plots something to draw: follow a figure-eight.
+    await page.getByRole('button', { name: 'Figure-eight' }).click();
+    await waitFor(async () => (await server.status()).waypoints_um.length > 0, { what: 'the preset waypoints' });
+    await page.getByRole('button', { name: 'Go', exact: true }).click();
+    await waitFor(async () => (await server.status()).mode === 'follow', { what: 'follow mode' });
+    await sleep(3000);
+    const a = await stats(page);
+    const t0 = Date.now();
+    await sleep(10000);
+    const b = await stats(page);
+    const seconds = (Date.now() - t0) / 1000;
+    const s = await server.status();
+    const result = {
+      measured_over_s: seconds,
+      server_loop_hz: 1000 / s.timing.nominal_period_ms,
+      frames_received_per_s: (b.framesReceived - a.framesReceived) / seconds,
+      frames_painted_per_s: (b.framesShown - a.framesShown) / seconds,
+      telemetry_per_s: (b.telemetryReceived - a.telemetryReceived) / seconds,
+      plot_redraws_per_s: (b.plots.redraws - a.plots.redraws) / seconds,
+      plot_points: b.plots.points,
+      plot_draw_ms_median: b.plots.drawMsMedian,
+      latency_ms_median: b.latencyMs,
+    };
+    fs.writeFileSync(path.join(OUT, 'fps.json'), `${JSON.stringify(result, null, 2)}\n`);
+    console.log(`# frame rate while plotting: ${JSON.stringify(result)}`);
+    assert.ok(result.frames_painted_per_s >= 0.9 * result.frames_received_per_s, 'every frame received is painted');
+    assert.ok(result.frames_painted_per_s >= 15, `at least 15 fps on screen, got ${result.frames_painted_per_s}`);
+    assert.ok(result.plot_redraws_per_s >= 10, `plots redraw at least 10 times a second, got ${result.plot_redraws_per_s}`);
+  });
+});

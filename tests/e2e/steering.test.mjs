@@ -1,0 +1,129 @@
+// Steering by clicking: a target placed by a click is reached (seen in the server's
+// telemetry), and waypoints drawn by clicking (and edited by dragging and right-clicking) are
+// followed. Presets draw closed paths.
+
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import {
+  launchBrowser, withDashboard, waitFor, stats, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, sleep,
+} from './harness.mjs';
+
+let browser;
+before(async () => {
+  browser = await launchBrowser();
+});
+after(async () => {
+  await browser.close();
+});
+
+/** A point `dx, dy` um from the bead, kept well inside the view. */
+async function nearBead(server, dx, dy) {
+  const s = await server.status();
+  const [x, y] = estimateOf(s);
+  return [x + dx, y + dy];
+}
+
+test('a click places the target and the bead, seen in telemetry, moves to it', async (t) => {
+  await withDashboard(t, 'target-reached', { browser }, async ({ page, server }) => {
+    await page.getByRole('button', { name: 'Target', exact: true }).click();
+    await page.locator('#mode-indicator .mode-name', { hasText: 'Place target' }).waitFor();
+    const goal = await nearBead(server, 320, 180);
+    await clickRig(page, server, ...goal);
+    const s = await waitFor(async () => {
+      const st = await server.status();
+      return st.target_um && st;
+    }, { what: 'the target to be set' });
+    // One screen pixel is about 4 um at this zoom: the click lands within a few um.
+    assert.ok(distance(s.target_um, goal) < 6, `target ${s.target_um} near the click ${goal}`);
+    await page.getByRole('button', { name: 'Go', exact: true }).click();
+    await waitFor(async () => (await server.status()).mode === 'hold', { what: 'hold mode' });
+    await waitFor(async () => {
+      const st = await server.status();
+      return distance(estimateOf(st), st.target_um) < 8;
+    }, { timeoutMs: 30000, what: 'the bead to reach the target' });
+    // The twin's ground truth agrees (through the true camera pose, within the calibration error).
+    const truth = await server.rest('GET', '/sim/truth');
+    const steered = truth.body.beads[0];
+    assert.ok(distance([steered.x_um, steered.y_um], s.target_um) < 40, 'the real bead is there too');
+    assert.ok((await stats(page)).trail > 20, 'its trail is drawn');
+    // Hold stops it where it is; the target stays.
+    await page.getByRole('button', { name: 'Hold', exact: true }).click();
+    await waitFor(async () => (await server.status()).setpoint_um != null, { what: 'a hold point' });
+    assert.deepEqual((await server.status()).target_um, s.target_um);
+    await page.getByRole('button', { name: 'Stop', exact: true }).click();
+    await waitFor(async () => (await server.status()).mode === 'idle', { what: 'idle after Stop' });
+  });
+});
+
+test('waypoints drawn by clicking are followed', async (t) => {
+  await withDashboard(t, 'waypoints-followed', { browser }, async ({ page, server }) => {
+    // A preset first: a closed circle of 24 waypoints.
+    await page.getByRole('button', { name: 'Circle' }).click();
+    await waitFor(async () => (await server.status()).waypoints_um.length === 24, { what: '24 circle waypoints' });
+    assert.equal((await server.status()).waypoints_closed, true);
+    await screenshot(page, 'waypoints-preset-circle');
+    await page.getByRole('button', { name: 'Clear waypoints' }).click();
+    await waitFor(async () => (await server.status()).waypoints_um.length === 0, { what: 'cleared waypoints' });
+
+    await page.keyboard.press('w');
+    await page.locator('#mode-indicator .mode-name', { hasText: 'Waypoints' }).waitFor();
+    // As an operator draws a path: from the bead, then round three corners.
+    const plan = [
+      await nearBead(server, 0, 0),
+      await nearBead(server, 250, 0),
+      await nearBead(server, 250, 250),
+      await nearBead(server, -50, 200),
+    ];
+    for (const p of plan) {
+      await clickRig(page, server, ...p);
+      await sleep(150);
+    }
+    // A fifth, removed again by a right-click.
+    const extra = await nearBead(server, -100, -100);
+    await clickRig(page, server, ...extra);
+    await waitFor(async () => (await server.status()).waypoints_um.length === 5, { what: 'five waypoints' });
+    await clickRig(page, server, ...extra, { button: 'right' });
+    await waitFor(async () => (await server.status()).waypoints_um.length === 4, { what: 'the fifth removed' });
+    // Drag the last one 40 um to the left.
+    let s = await server.status();
+    const T = s.calibration.transform;
+    const last = s.waypoints_um[3];
+    const moved = [last[0] - 40, last[1]];
+    await dragImage(page, rigToPx(T, ...last), rigToPx(T, ...moved));
+    s = await waitFor(async () => {
+      const st = await server.status();
+      return distance(st.waypoints_um[3], moved) < 6 && st;
+    }, { what: 'the dragged waypoint to move' });
+    plan[3] = s.waypoints_um[3];
+    s.waypoints_um.forEach((w, k) => assert.ok(distance(w, plan[k]) < 6, `waypoint ${k} where clicked`));
+
+    await page.getByRole('button', { name: 'Go', exact: true }).click();
+    await waitFor(async () => (await server.status()).mode === 'follow', { what: 'follow mode' });
+    await screenshot(page, 'waypoints-following');
+    // Watch the bead: it passes every waypoint, keeps to the path, and ends at the last.
+    const closest = plan.map(() => Infinity);
+    const segments = new Set();
+    let offPath = 0;
+    let worst = null;
+    const deadline = Date.now() + 40000;
+    let done = false;
+    while (!done && Date.now() < deadline) {
+      const st = await server.status();
+      const p = estimateOf(st);
+      plan.forEach((w, k) => (closest[k] = Math.min(closest[k], distance(p, w))));
+      if (st.segment != null) segments.add(st.segment);
+      if (segments.size > 0) {
+        const fromPath = Math.min(...plan.slice(1).map((w, k) => distanceToSegment(p, plan[k], w)));
+        if (fromPath > offPath) worst = { at: p.map((v) => v.toFixed(0)), segment: st.segment, speed: Math.hypot(st.estimate.vx_um_s, st.estimate.vy_um_s).toFixed(0) };
+        offPath = Math.max(offPath, fromPath);
+      }
+      done = closest.every((d) => d < 20) && distance(p, plan[3]) < 8;
+      await sleep(50);
+    }
+    const report = `closest to each waypoint ${closest.map((d) => d.toFixed(1))} um, farthest from the path ${offPath.toFixed(1)} um (${JSON.stringify(worst)}), segments ${[...segments]}`;
+    console.log(`# waypoints: ${report}`);
+    assert.ok(done, `the bead passes every waypoint and ends at the last: ${report}`);
+    assert.ok(segments.has(0) && segments.has(1) && segments.has(2), `tracked segments 0..2: ${report}`);
+    assert.ok(offPath < 40, `kept to the path once on it: ${report}`);
+  });
+});

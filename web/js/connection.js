@@ -1,0 +1,164 @@
+// The one WebSocket to the server: connects, says heartbeat every second, reconnects by
+// itself with a growing delay, and turns commands into promises answered by their replies.
+//
+// Listeners: on('state', {state, attempt, retryInMs, reason}), on('hello', msg),
+// on('telemetry', msg), on('event', msg), on('heartbeat', msg), on('frame', decoded).
+
+import { subprotocols, decodeBinary, heartbeat, command, OPCODE_FRAME } from './protocol.js';
+
+const HEARTBEAT_MS = 1000;
+const COMMAND_TIMEOUT_MS = 10000;
+const RETRY_MIN_MS = 500;
+const RETRY_MAX_MS = 5000;
+
+/** A refused or failed command: `code` is the server's machine-readable error. */
+export class CommandError extends Error {
+  constructor(action, error) {
+    super(error?.message || String(error));
+    this.name = 'CommandError';
+    this.action = action;
+    this.code = error?.error || 'failed';
+    this.field = error?.field;
+  }
+}
+
+export class Connection {
+  constructor({ url, token }) {
+    this.url = url;
+    this.token = token;
+    this.ws = null;
+    this.state = 'connecting';
+    this.attempt = 0;
+    this.nextId = 1;
+    this.pending = new Map();
+    this.listeners = new Map();
+    this.heartbeatTimer = null;
+    this.retryTimer = null;
+    this.stats = { framesReceived: 0, telemetryReceived: 0, connects: 0 };
+  }
+
+  on(kind, fn) {
+    if (!this.listeners.has(kind)) this.listeners.set(kind, []);
+    this.listeners.get(kind).push(fn);
+  }
+
+  emit(kind, value) {
+    for (const fn of this.listeners.get(kind) || []) fn(value);
+  }
+
+  setState(state, extra = {}) {
+    this.state = state;
+    this.emit('state', { state, attempt: this.attempt, ...extra });
+  }
+
+  get open() {
+    return this.ws !== null && this.ws.readyState === WebSocket.OPEN;
+  }
+
+  connect() {
+    clearTimeout(this.retryTimer);
+    this.attempt += 1;
+    this.setState(this.stats.connects > 0 ? 'reconnecting' : 'connecting');
+    let ws;
+    try {
+      ws = new WebSocket(this.url, subprotocols(this.token));
+    } catch (e) {
+      this.scheduleRetry(String(e));
+      return;
+    }
+    ws.binaryType = 'arraybuffer';
+    this.ws = ws;
+    ws.onopen = () => {
+      this.stats.connects += 1;
+      this.attempt = 0;
+      this.setState('open');
+      this.heartbeatTimer = setInterval(() => this.sendRaw(heartbeat()), HEARTBEAT_MS);
+    };
+    ws.onmessage = (e) => this.receive(e.data);
+    ws.onclose = (e) => {
+      if (this.ws !== ws) return;
+      clearInterval(this.heartbeatTimer);
+      this.ws = null;
+      this.failPending('the connection closed');
+      this.scheduleRetry(e.reason || (e.code === 1006 ? 'connection lost' : `closed (${e.code})`));
+    };
+    // An error is always followed by close, which does the work.
+    ws.onerror = () => {};
+  }
+
+  scheduleRetry(reason) {
+    const delay = Math.min(RETRY_MAX_MS, RETRY_MIN_MS * 2 ** Math.min(this.attempt, 4));
+    this.setState('closed', { retryInMs: delay, reason });
+    this.retryTimer = setTimeout(() => this.connect(), delay);
+  }
+
+  /** Try again now (the status bar's "reconnect now"). */
+  retryNow() {
+    if (this.state === 'closed') this.connect();
+  }
+
+  receive(data) {
+    if (typeof data !== 'string') {
+      const decoded = decodeBinary(data);
+      if (decoded && decoded.opcode === OPCODE_FRAME) {
+        this.stats.framesReceived += 1;
+        this.emit('frame', decoded);
+      }
+      return;
+    }
+    let msg;
+    try {
+      msg = JSON.parse(data);
+    } catch {
+      return;
+    }
+    switch (msg.type) {
+      case 'reply': {
+        const p = this.pending.get(msg.id);
+        if (!p) return;
+        this.pending.delete(msg.id);
+        clearTimeout(p.timer);
+        if (msg.ok) p.resolve(msg.result ?? {});
+        else p.reject(new CommandError(p.action, msg.error));
+        break;
+      }
+      case 'telemetry':
+        this.stats.telemetryReceived += 1;
+        this.emit('telemetry', msg);
+        break;
+      default:
+        this.emit(msg.type, msg);
+    }
+  }
+
+  sendRaw(text) {
+    if (!this.open) return false;
+    this.ws.send(text);
+    return true;
+  }
+
+  /** Send a command; resolves with its result, rejects with a CommandError. */
+  command(action, body) {
+    return new Promise((resolve, reject) => {
+      if (!this.open) {
+        reject(new CommandError(action, { error: 'disconnected', message: 'not connected to the server' }));
+        return;
+      }
+      const id = this.nextId++;
+      const timer = setTimeout(() => {
+        this.pending.delete(id);
+        reject(new CommandError(action, { error: 'timeout', message: `no reply to ${action} within ${COMMAND_TIMEOUT_MS / 1000} s` }));
+      }, COMMAND_TIMEOUT_MS);
+      this.pending.set(id, { resolve, reject, timer, action });
+      this.ws.send(command(id, action, body));
+    });
+  }
+
+  failPending(message) {
+    for (const [id, p] of this.pending) {
+      clearTimeout(p.timer);
+      p.reject(new CommandError(p.action, { error: 'disconnected', message }));
+      this.pending.delete(id);
+    }
+  }
+}

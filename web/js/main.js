@@ -1,0 +1,140 @@
+// The dashboard's entry point: builds the store, the connection and every part of the page,
+// and wires them together. `window.microsteer` exposes the parts for the browser tests and for
+// a look from the developer console.
+
+import { Store } from './store.js';
+import { Connection } from './connection.js';
+import { tokenFromLocation } from './protocol.js';
+import { CameraView } from './camera_view.js';
+import { loadColours, noteTelemetry, trailLength } from './overlay.js';
+import { Notices } from './notices.js';
+import { Commands } from './commands.js';
+import { Modes } from './modes.js';
+import { Controls } from './controls.js';
+import { GainsForm } from './gains.js';
+import { CalibrationWizard } from './calibration_wizard.js';
+import { Plots } from './plots.js';
+import { StatusBar } from './status_bar.js';
+import { installShortcuts } from './shortcuts.js';
+
+const $ = (id) => document.getElementById(id);
+
+const token = tokenFromLocation();
+const store = new Store();
+const notices = new Notices($('notices'));
+const wsUrl = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/api/v1/ws`;
+const connection = new Connection({ url: wsUrl, token });
+const commands = new Commands({ connection, store, notices, token });
+const canvas = $('camera');
+const view = new CameraView(canvas, store);
+
+const modes = new Modes({
+  canvas,
+  view,
+  store,
+  commands,
+  notices,
+  indicator: $('mode-indicator'),
+  buttons: {
+    look: $('mode-look'),
+    target: $('mode-target'),
+    waypoints: $('mode-waypoints'),
+    obstacles: $('mode-obstacles'),
+    select: $('mode-select'),
+  },
+  boundaryInput: $('obstacle-boundary'),
+});
+const controls = new Controls({ store, commands, notices, view, modes });
+new GainsForm({ root: $('controller'), store, commands, notices });
+const wizard = new CalibrationWizard({ root: $('calibration'), store, commands, notices, modes, view });
+const plots = new Plots($('plots'), store);
+const statusBar = new StatusBar({ root: $('statusbar'), store, connection, view, commands, notices });
+$('readonly-take').addEventListener('click', () => statusBar.take());
+
+installShortcuts({
+  help: $('help'),
+  actions: {
+    estop: () => commands.estop('Shift+Space'),
+    escape: () => {
+      if (!wizard.escape()) modes.cancel();
+    },
+    mode: (m) => modes.set(m),
+    deleteSelection: () => modes.deleteSelection(),
+    go: () => controls.go(),
+    hold: () => controls.hold(),
+    stop: () => controls.stop(),
+    plan: (p) => controls.plan(p),
+    toggleCostMap: () => {
+      const box = $('show-costmap');
+      box.checked = !box.checked;
+      controls.setCostMap(box.checked);
+    },
+  },
+});
+
+// ---- the connection feeds the store ----------------------------------------------------------
+
+let everOpen = false;
+connection.on('state', ({ state }) => {
+  store.setConnection(state);
+  if (state === 'open' && everOpen) notices.info('Reconnected to the server.');
+  if (state === 'open') everOpen = true;
+  if (state === 'closed' && everOpen && !store.wasClosed) notices.error('Connection to the server lost: reconnecting…');
+  store.wasClosed = state === 'closed';
+});
+connection.on('hello', (hello) => {
+  store.setHello(hello);
+  const cam = hello.rig?.camera;
+  if (cam) view.setImageSize(cam.width_px, cam.height_px);
+  // An operator page starts in target mode, a viewer page only looks.
+  if (store.ui.mode === 'look' && store.canCommand && !store.startedMode) {
+    store.startedMode = true;
+    modes.set('target');
+  }
+});
+connection.on('telemetry', (t) => {
+  store.setTelemetry(t);
+  noteTelemetry(t);
+  view.invalidate();
+});
+connection.on('heartbeat', (h) => store.setLease(h.lease));
+connection.on('event', (e) => {
+  if (e.event === 'fault') notices.error(`Fault: ${e.fault.kind.replace(/_/g, ' ')}: ${e.fault.message}`);
+  // A bead lost for a frame or two is common while it moves fast; say so at most every 5 s.
+  if (e.event === 'track_lost' && Date.now() - (store.lostNoticeAt || 0) > 5000) {
+    store.lostNoticeAt = Date.now();
+    notices.error(`Bead lost: ${e.message}`);
+  }
+  if (e.event === 'faults_cleared') notices.info('Faults cleared.');
+});
+connection.on('frame', (f) => view.pushFrame(f));
+
+// Light and dark follow the system.
+window.matchMedia('(prefers-color-scheme: dark)').addEventListener('change', () => {
+  loadColours();
+  view.invalidate();
+});
+
+connection.connect();
+
+window.microsteer = {
+  store,
+  connection,
+  commands,
+  view,
+  plots,
+  notices,
+  stats: () => ({
+    connection: connection.state,
+    role: store.role,
+    session: store.session,
+    ...view.stats(),
+    plots: plots.stats(),
+    framesReceived: connection.stats.framesReceived,
+    telemetryReceived: connection.stats.telemetryReceived,
+    connects: connection.stats.connects,
+    trail: trailLength(),
+  }),
+  /** Client coordinates of a camera pixel, for tests that click on the image. */
+  imageToClient: (u, v) => view.toClient(u, v),
+};

@@ -1,0 +1,45 @@
+// The WebSocket protocol of server/api/ws.rs (version 1): subprotocols, frame messages, and
+// the messages the page sends.
+
+export const PROTOCOL = 'microsteer.v1';
+export const OPCODE_FRAME = 1;
+export const CHANNEL_CAMERA = 1;
+const HEADER_BYTES = 13;
+
+/** Subprotocols to offer: `bearer.<token>` makes the session an operator. */
+export function subprotocols(token) {
+  return token ? [PROTOCOL, `bearer.${token}`] : [PROTOCOL];
+}
+
+/**
+ * Decode a binary message `[u8 opcode][u32 LE channel][u64 LE timestamp_ns][payload]`.
+ * Returns {opcode, channel, timestampMs, payload} or null when it is too short.
+ */
+export function decodeBinary(buffer) {
+  if (buffer.byteLength < HEADER_BYTES) return null;
+  const view = new DataView(buffer);
+  return {
+    opcode: view.getUint8(0),
+    channel: view.getUint32(1, true),
+    // Wall-clock Unix time of capture; ms as a double keeps sub-microsecond precision.
+    timestampMs: Number(view.getBigUint64(5, true)) / 1e6,
+    payload: new Uint8Array(buffer, HEADER_BYTES),
+  };
+}
+
+export function heartbeat() {
+  return JSON.stringify({ type: 'heartbeat' });
+}
+
+export function command(id, action, body) {
+  const msg = { type: 'command', id, action };
+  if (body !== undefined) msg.body = body;
+  return JSON.stringify(msg);
+}
+
+/** The operator token from the page address (`#token=...`), or null. */
+export function tokenFromLocation(loc = window.location) {
+  const hash = new URLSearchParams(loc.hash.replace(/^#/, ''));
+  const token = hash.get('token');
+  return token && token.length > 0 ? token : null;
+}
