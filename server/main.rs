@@ -207,6 +207,23 @@ enum Command {
         #[arg(long, allow_hyphen_values = true, default_value_t = 2.0)]
         hold_s: f64,
     },
+    /// Run the thesis's experiments on the twin (virtual time) with the thesis's controllers and
+    /// the best one; write a markdown report, CSV samples and SVG plots.
+    Reproduce {
+        /// Output folder.
+        #[arg(long, default_value = "out/reproduce")]
+        out: PathBuf,
+        /// Print one JSON object of every metric on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Seed of the twin.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Only these experiments (comma-separated keys: step, circle, figure_eight,
+        /// square_simple, square_smooth, allocation, potential, local_minimum, astar, combined).
+        #[arg(long)]
+        only: Option<String>,
+    },
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
@@ -507,6 +524,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             coils(&config, port, baud, action, hold_s)
         }
+        Command::Reproduce {
+            out,
+            json,
+            seed,
+            only,
+        } => reproduce(&out, json, seed, only.as_deref()),
         Command::Simulate {
             duration_s,
             virtual_time,
@@ -774,6 +797,49 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         println!("stopped; coils zeroed");
         served.map_err(anyhow::Error::from)
     })
+}
+
+fn reproduce(
+    out: &std::path::Path,
+    json: bool,
+    seed: u64,
+    only: Option<&str>,
+) -> anyhow::Result<()> {
+    use microsteer::experiments::{report, suite};
+    let keys: Vec<&str> = suite::experiments().iter().map(|e| e.key).collect();
+    let wanted: Option<Vec<String>> =
+        only.map(|o| o.split(',').map(|k| k.trim().to_string()).collect());
+    if let Some(w) = &wanted {
+        if let Some(bad) = w.iter().find(|k| !keys.contains(&k.as_str())) {
+            return Err(usage(format!(
+                "unknown experiment `{bad}`: use {}",
+                keys.join(", ")
+            )));
+        }
+    }
+    let started = std::time::Instant::now();
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(4);
+    eprintln!(
+        "reproducing the thesis's experiments on the digital twin (simulated), {threads} at a time"
+    );
+    let results = suite::run_all(seed, threads, wanted.as_deref(), &|line| {
+        eprintln!("{line}")
+    })?;
+    let wall = started.elapsed().as_secs_f64();
+    report::write_all(out, &results, seed, wall)
+        .with_context(|| format!("writing {}", out.display()))?;
+    if json {
+        println!("{}", report::metrics_json(&results));
+    } else {
+        println!("{}", report::markdown(&results, seed, wall));
+    }
+    eprintln!(
+        "wrote {}/report.md, runs/*.csv, plots/*.svg in {wall:.0} s",
+        out.display()
+    );
+    Ok(())
 }
 
 fn simulate(

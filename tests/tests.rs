@@ -6,6 +6,7 @@ mod camera;
 mod cli;
 mod config;
 mod control;
+mod experiments;
 mod field;
 mod planning;
 mod runtime;

@@ -37,15 +37,18 @@ pub struct EncodedFrame {
     pub jpeg: bytes::Bytes,
 }
 
+/// A frame and the wall-clock time it reached the loop [ns].
+type CapturedFrame = (Arc<Frame>, u64);
+
 /// Newest-wins hand-off of frames from the loop to the encoder.
 struct LatestFrame {
-    /// (frame, wall-clock capture time [ns]), closed.
-    slot: Mutex<(Option<(Arc<Frame>, u64)>, bool)>,
+    /// (the newest frame not yet encoded, closed)
+    slot: Mutex<(Option<CapturedFrame>, bool)>,
     ready: Condvar,
 }
 
 impl LatestFrame {
-    fn put(&self, frame: (Arc<Frame>, u64)) {
+    fn put(&self, frame: CapturedFrame) {
         let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
         slot.0 = Some(frame);
         self.ready.notify_one();
@@ -57,7 +60,7 @@ impl LatestFrame {
     }
 
     /// The newest frame, or `None` once closed.
-    fn take(&self) -> Option<(Arc<Frame>, u64)> {
+    fn take(&self) -> Option<CapturedFrame> {
         let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
         loop {
             if let Some(f) = slot.0.take() {

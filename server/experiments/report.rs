@@ -1,0 +1,448 @@
+//! The suite's outputs: a markdown report with the comparison table, a CSV of samples per run,
+//! SVG plots (path vs trajectory, error vs time), and one JSON object of every metric.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path as FsPath;
+
+use plotters::prelude::*;
+use serde_json::{json, Value};
+
+use super::suite::{experiments, Experiment, RunResult, Task};
+use crate::planning::Obstacle;
+
+/// Every metric as `{experiment: {setup: {metric: value}}}` (NaN as null).
+pub fn metrics_json(results: &[RunResult]) -> Value {
+    let mut out = serde_json::Map::new();
+    for r in results {
+        let mut metrics = serde_json::Map::new();
+        for (k, v) in &r.metrics {
+            metrics.insert(
+                k.clone(),
+                if v.is_finite() { json!(v) } else { Value::Null },
+            );
+        }
+        if let Some(f) = &r.fault {
+            metrics.insert("fault".into(), json!(f));
+        }
+        out.entry(r.experiment.to_string())
+            .or_insert_with(|| json!({}))[r.setup.label] = Value::Object(metrics);
+    }
+    Value::Object(out)
+}
+
+fn fmt(v: Option<f64>) -> String {
+    match v {
+        None => "—".into(),
+        Some(x) if x.is_nan() => "—".into(),
+        Some(x) if x.abs() >= 100.0 => format!("{x:.0}"),
+        Some(x) if x.abs() >= 10.0 => format!("{x:.1}"),
+        Some(x) => format!("{x:.2}"),
+    }
+}
+
+/// The metrics shown per experiment, in order.
+fn shown(key: &str) -> &'static [&'static str] {
+    match key {
+        "step" => &[
+            "mean_speed_um_s",
+            "speed_x_um_s",
+            "speed_y_um_s",
+            "settling_time_s",
+            "std_error_x_um",
+            "std_error_y_um",
+            "max_error_x_um",
+            "max_error_y_um",
+            "max_overshoot_um",
+        ],
+        "circle" | "figure_eight" => &[
+            "mean_speed_um_s",
+            "rms_cross_track_um",
+            "max_cross_track_um",
+        ],
+        "square_simple" | "square_smooth" => {
+            &["max_overshoot_um", "mean_speed_um_s", "rms_cross_track_um"]
+        }
+        "allocation" => &[
+            "current_jump_rms_a",
+            "wasted_current_fraction",
+            "mean_force_efficiency",
+            "rms_cross_track_um",
+            "mean_speed_um_s",
+        ],
+        _ => &[
+            "reached",
+            "time_to_target_s",
+            "stuck",
+            "collisions",
+            "min_clearance_um",
+            "path_length_um",
+        ],
+    }
+}
+
+/// The markdown report.
+pub fn markdown(results: &[RunResult], seed: u64, wall_s: f64) -> String {
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# microsteer: the thesis's experiments on the digital twin\n\n\
+         **Simulated.** Every number in the twin columns comes from the digital twin (the default\n\
+         `config/sim.toml`: 100 um bead, effective alpha 3.7e5 A^2/N, Ornstein-Uhlenbeck drift 15 um/s\n\
+         with 3 s correlation, Brownian motion, camera noise at contrast-to-noise 12), run in virtual\n\
+         time through the whole loop: rendered frames, the tracker, the estimator, the controller, the\n\
+         allocator. Seed {seed}. The thesis column is Keuning's measurement on the real rig.\n\
+         The suite took {wall_s:.0} s.\n"
+    );
+    let _ = writeln!(md, "## Setups\n");
+    let mut seen = std::collections::BTreeSet::new();
+    for r in results {
+        if seen.insert(r.setup.label) {
+            let _ = writeln!(md, "- `{}`: {}", r.setup.label, r.setup.description);
+        }
+    }
+    let by_key: BTreeMap<(&str, &str), &RunResult> = results
+        .iter()
+        .map(|r| ((r.experiment, r.setup.label), r))
+        .collect();
+    for e in experiments() {
+        let labels: Vec<&str> = e.runs.iter().map(|(s, _)| s.label).collect();
+        if !labels.iter().any(|l| by_key.contains_key(&(e.key, *l))) {
+            continue;
+        }
+        let _ = writeln!(md, "\n## {} (`{}`; {})\n", e.title, e.key, e.source);
+        let mut header = String::from("| metric | thesis, real rig |");
+        let mut rule = String::from("| --- | --- |");
+        for l in &labels {
+            let _ = write!(header, " `{l}` on the twin |");
+            rule.push_str(" --- |");
+        }
+        let _ = writeln!(md, "{header}\n{rule}");
+        for metric in shown(e.key) {
+            let thesis: Vec<String> = e
+                .thesis
+                .iter()
+                .filter(|(m, _, _)| m == metric)
+                .map(|(_, who, v)| format!("{} ({who})", fmt(Some(*v))))
+                .collect();
+            let mut row = format!(
+                "| `{metric}` | {} |",
+                if thesis.is_empty() {
+                    "—".into()
+                } else {
+                    thesis.join(", ")
+                }
+            );
+            for l in &labels {
+                let v = by_key
+                    .get(&(e.key, *l))
+                    .and_then(|r| r.metrics.get(*metric).copied());
+                let _ = write!(row, " {} |", fmt(v));
+            }
+            let _ = writeln!(md, "{row}");
+        }
+        for l in &labels {
+            if let Some(f) = by_key.get(&(e.key, *l)).and_then(|r| r.fault.as_ref()) {
+                let _ = writeln!(
+                    md,
+                    "\n`{l}` ended early: the loop latched a fault ({f}) and zeroed the coils."
+                );
+            }
+        }
+        let _ = writeln!(
+            md,
+            "\n![{} path](plots/{}_path.svg) ![{} error](plots/{}_error.svg)",
+            e.key, e.key, e.key, e.key
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n## Notes\n\n\
+         - The thesis's PI gains were in its own units; the PI here uses gains that give its\n\
+         behaviour on the twin (config `[control.pi]`). With one coil per axis, both positive, the two\n\
+         active coils weaken each other (0.71 of one coil's force), which slows the PI near the target.\n\
+         - The thesis's line tracker asks for the largest force in a direction; its own Levenberg-Marquardt\n\
+         allocation was unstable (its appendix \"Solver issues\"), so the `thesis` runs take the direction's\n\
+         largest force from our allocator and the `allocation` experiment shows the LM solver against it.\n\
+         - Cross-track errors and overshoots are measured on the twin's true bead position against the\n\
+         shape (the circle itself, the square's edges), not the controller's own estimate.\n\
+         - The planning scenes use a repulsion of twice the attraction (80 against 40): with equal\n\
+         gains the field's equilibrium lies on the obstacle's surface and the bead touches it.\n\
+         - `wasted_current_fraction` counts ticks whose currents give less than a fifth of the force\n\
+         one coil would give for the same current (opposing coils cancelling).\n\
+         - `reached` means the true bead came within 30 um of the target; `collisions` that its edge\n\
+         touched an obstacle; `stuck` that it moved less than 50 um in the last third of the run\n\
+         without reaching the target.\n"
+    );
+    md
+}
+
+/// Write CSV samples of one run.
+pub fn write_csv(path: &FsPath, r: &RunResult) -> std::io::Result<()> {
+    let mut text = String::from(
+        "t_s,x_um,y_um,true_x_um,true_y_um,setpoint_x_um,setpoint_y_um,cross_track_um,segment,request_fx_n,request_fy_n,force_x_n,force_y_n,i_px_a,i_mx_a,i_py_a,i_my_a,lost\n",
+    );
+    for s in &r.samples {
+        let _ = writeln!(
+            text,
+            "{:.4},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{},{:.4e},{:.4e},{:.4e},{:.4e},{:.4},{:.4},{:.4},{:.4},{}",
+            s.t_s, s.x_um, s.y_um, s.true_x_um, s.true_y_um, s.setpoint_x_um, s.setpoint_y_um, s.cross_track_um,
+            s.segment, s.request_fx_n, s.request_fy_n, s.force_x_n, s.force_y_n, s.i_px_a, s.i_mx_a, s.i_py_a, s.i_my_a, s.lost as u8
+        );
+    }
+    std::fs::write(path, text)
+}
+
+const COLOURS: [RGBColor; 4] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+];
+
+fn plot_error<E: std::fmt::Debug>(e: E) -> std::io::Error {
+    std::io::Error::other(format!("plot: {e:?}"))
+}
+
+fn obstacles_of(e: &Experiment) -> Vec<Obstacle> {
+    match &e.task {
+        Task::Potential { obstacles, .. } | Task::Astar { obstacles, .. } => obstacles.clone(),
+        Task::Combined { moving, .. } => moving.clone(),
+        _ => Vec::new(),
+    }
+}
+
+fn reference_path(e: &Experiment) -> Vec<(f64, f64)> {
+    match &e.task {
+        Task::Follow { path } => {
+            let mut pts: Vec<(f64, f64)> = path.waypoints_um.iter().map(|p| (p.x, p.y)).collect();
+            if path.closed {
+                if let Some(f) = pts.first().copied() {
+                    pts.push(f);
+                }
+            }
+            pts
+        }
+        Task::Step { target } => vec![(e.start_um.x, e.start_um.y), (target.x, target.y)],
+        Task::Potential { target, .. }
+        | Task::Astar { target, .. }
+        | Task::Combined { target, .. } => {
+            vec![(e.start_um.x, e.start_um.y), (target.x, target.y)]
+        }
+    }
+}
+
+/// Path (dashed, as in the thesis's figures) against the true trajectories of every setup.
+pub fn write_path_plot(path: &FsPath, e: &Experiment, runs: &[&RunResult]) -> std::io::Result<()> {
+    let root = SVGBackend::new(path, (760, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{} (simulated)", e.title), ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(48)
+        .build_cartesian_2d(-1200.0..1200.0, -900.0..900.0)
+        .map_err(plot_error)?;
+    chart
+        .configure_mesh()
+        .x_desc("x [um]")
+        .y_desc("y [um]")
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(plot_error)?;
+    let ring = |x: f64, y: f64, r: f64| -> Vec<(f64, f64)> {
+        (0..=72)
+            .map(|k| {
+                let a = k as f64 / 72.0 * std::f64::consts::TAU;
+                (x + r * a.cos(), y + r * a.sin())
+            })
+            .collect()
+    };
+    if let Task::Combined { obstacles, .. } = &e.task {
+        // Where the obstacles were when the path was planned.
+        for o in obstacles {
+            chart
+                .draw_series(LineSeries::new(
+                    ring(o.x_um, o.y_um, o.radius_um),
+                    RGBColor(120, 120, 120).mix(0.4),
+                ))
+                .map_err(plot_error)?;
+        }
+    }
+    for o in obstacles_of(e) {
+        let c = o.at(0.0);
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                ring(c.x_um, c.y_um, c.radius_um),
+                RGBColor(120, 120, 120).mix(0.35),
+            )))
+            .map_err(plot_error)?;
+        chart
+            .draw_series(LineSeries::new(
+                ring(c.x_um, c.y_um, c.radius_um + c.boundary_um),
+                RGBColor(120, 120, 120).mix(0.6),
+            ))
+            .map_err(plot_error)?;
+    }
+    // The reference, dashed.
+    let reference = reference_path(e);
+    for w in reference.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let n = (((b.0 - a.0).hypot(b.1 - a.1)) / 25.0).ceil().max(1.0) as usize;
+        for k in (0..n).step_by(2) {
+            let t0 = k as f64 / n as f64;
+            let t1 = ((k + 1) as f64 / n as f64).min(1.0);
+            chart
+                .draw_series(LineSeries::new(
+                    [
+                        (a.0 + (b.0 - a.0) * t0, a.1 + (b.1 - a.1) * t0),
+                        (a.0 + (b.0 - a.0) * t1, a.1 + (b.1 - a.1) * t1),
+                    ],
+                    RED.stroke_width(2),
+                ))
+                .map_err(plot_error)?;
+        }
+    }
+    for (k, r) in runs.iter().enumerate() {
+        let colour = COLOURS[k % COLOURS.len()];
+        if !r.planned_um.is_empty() {
+            chart
+                .draw_series(LineSeries::new(
+                    r.planned_um.iter().map(|p| (p[0], p[1])),
+                    colour.mix(0.5).stroke_width(1),
+                ))
+                .map_err(plot_error)?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                r.samples.iter().map(|s| (s.true_x_um, s.true_y_um)),
+                colour.stroke_width(2),
+            ))
+            .map_err(plot_error)?
+            .label(r.setup.label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_error)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// Error against time: distance from the target (step, planning) or from the path.
+pub fn write_error_plot(path: &FsPath, e: &Experiment, runs: &[&RunResult]) -> std::io::Result<()> {
+    let error = |r: &RunResult, s: &super::metrics::Sample| -> f64 {
+        let p = s.truth();
+        match &e.task {
+            Task::Step { target } => (p - target).norm(),
+            Task::Follow { path } => {
+                if e.key == "circle" || e.key == "allocation" {
+                    p.norm() - 600.0
+                } else {
+                    path.distance_um(p)
+                }
+            }
+            Task::Potential { target, .. }
+            | Task::Astar { target, .. }
+            | Task::Combined { target, .. } => {
+                let _ = r;
+                (p - target).norm()
+            }
+        }
+    };
+    let t_max = runs.iter().map(|r| r.duration_s).fold(1.0, f64::max);
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    for r in runs {
+        for s in r.samples.iter().filter(|s| s.t_s > 1.0) {
+            let v = error(r, s);
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+    }
+    let pad = 0.05 * (hi - lo).max(1.0);
+    let root = SVGBackend::new(path, (760, 360)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let label = match e.task {
+        Task::Follow { .. } => "distance from the path [um]",
+        _ => "distance from the target [um]",
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{}: error (simulated)", e.key), ("sans-serif", 16))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0.0..t_max, (lo - pad)..(hi + pad))
+        .map_err(plot_error)?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc(label)
+        .draw()
+        .map_err(plot_error)?;
+    for (k, r) in runs.iter().enumerate() {
+        let colour = COLOURS[k % COLOURS.len()];
+        chart
+            .draw_series(LineSeries::new(
+                r.samples.iter().map(|s| (s.t_s, error(r, s))),
+                colour.stroke_width(1),
+            ))
+            .map_err(plot_error)?
+            .label(r.setup.label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_error)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// Write the report, the CSVs and the plots into `dir`.
+pub fn write_all(
+    dir: &FsPath,
+    results: &[RunResult],
+    seed: u64,
+    wall_s: f64,
+) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir.join("plots"))?;
+    std::fs::create_dir_all(dir.join("runs"))?;
+    for r in results {
+        write_csv(
+            &dir.join("runs")
+                .join(format!("{}_{}.csv", r.experiment, r.setup.label)),
+            r,
+        )?;
+    }
+    for e in experiments() {
+        let runs: Vec<&RunResult> = results.iter().filter(|r| r.experiment == e.key).collect();
+        if runs.is_empty() {
+            continue;
+        }
+        write_path_plot(
+            &dir.join("plots").join(format!("{}_path.svg", e.key)),
+            &e,
+            &runs,
+        )?;
+        write_error_plot(
+            &dir.join("plots").join(format!("{}_error.svg", e.key)),
+            &e,
+            &runs,
+        )?;
+    }
+    std::fs::write(dir.join("report.md"), markdown(results, seed, wall_s))?;
+    std::fs::write(
+        dir.join("metrics.json"),
+        serde_json::to_string_pretty(&metrics_json(results)).unwrap_or_default(),
+    )?;
+    Ok(())
+}

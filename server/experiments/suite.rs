@@ -1,0 +1,826 @@
+//! The thesis's experiments, run on the twin through the whole loop (rendered frames, the real
+//! tracker, the estimator, the controller, the allocator) in virtual time, with the thesis's
+//! controllers and with the best one. Everything here is simulated; the thesis's figures are
+//! measurements on the real rig and are quoted beside them.
+//!
+//! Geometry (rig frame, um; all inside the 2.4 x 1.8 mm view with at least 250 um margin):
+//! step from (-400, -300) to (400, 300); circle of radius 600 about the centre (36 waypoints);
+//! figure-eight 1600 x 1000 (48 waypoints); square of side 1000, clockwise from the top-left
+//! corner (thesis Fig. 9); the planning scenes are listed in [`experiments`].
+//!
+//! Every run calibrates the camera from the marker plate first (clicks 2 px off the dots, as an
+//! operator would), then lets the tracker and the estimator settle for half a second.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use nalgebra::Vector2;
+use serde::Serialize;
+
+use super::metrics::{max_outside_um, mean_speed_um_s, rms_distance_um, step_metrics, Sample};
+use crate::config::{Config, TrackerMode};
+use crate::control::path::presets;
+use crate::control::{AllocatorKind, ControllerKind, Path, SwitchRule};
+use crate::planning::Obstacle;
+use crate::rig::sim::{SimHandle, SimRig};
+use crate::rig::VirtualClock;
+use crate::runtime::{LoopCore, Mode, PlannerChoice, Rig};
+
+/// How a run is controlled.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Setup {
+    /// `thesis`, `thesis_pi`, `thesis_lm` or `best`.
+    pub label: &'static str,
+    pub description: &'static str,
+    pub rate_hz: f64,
+    pub tracker: TrackerMode,
+    pub controller: ControllerKind,
+    pub allocator: AllocatorKind,
+    pub switching: SwitchRule,
+    /// The combined planner replans when obstacles move (ours) or keeps its first plan (thesis).
+    pub replan_online: bool,
+}
+
+impl Setup {
+    /// Thesis Part I: PI per axis, one coil per axis, 10 Hz, the thesis tracker.
+    pub fn thesis_pi() -> Setup {
+        Setup {
+            label: "thesis_pi",
+            description: "thesis Part I: PI per axis + one coil per axis (axis allocator), thesis tracker, 10 Hz",
+            rate_hz: 10.0,
+            tracker: TrackerMode::Thesis,
+            controller: ControllerKind::Pi,
+            allocator: AllocatorKind::Axis,
+            switching: SwitchRule::Progress,
+            replan_online: false,
+        }
+    }
+
+    /// Thesis Part II: line tracking with smooth switching, all force in the wanted direction,
+    /// 10 Hz, the thesis tracker. The force direction comes from our allocator: the thesis's own
+    /// LM solver was unstable (see the `thesis_lm` runs).
+    pub fn thesis_line(switching: SwitchRule) -> Setup {
+        Setup {
+            label: "thesis",
+            description: "thesis Part II: line tracking (eq. 1-5) at the largest force, thesis tracker, 10 Hz",
+            rate_hz: 10.0,
+            tracker: TrackerMode::Thesis,
+            controller: ControllerKind::Line,
+            allocator: AllocatorKind::Optimal,
+            switching,
+            replan_online: false,
+        }
+    }
+
+    /// Line tracking with the thesis's Levenberg–Marquardt allocation.
+    pub fn thesis_lm() -> Setup {
+        Setup {
+            label: "thesis_lm",
+            description:
+                "thesis Part II line tracking with the thesis's Levenberg-Marquardt allocation",
+            allocator: AllocatorKind::ThesisLm,
+            ..Setup::thesis_line(SwitchRule::Smooth)
+        }
+    }
+
+    /// Ours: the path follower, optimal allocation, refined tracker and Kalman, 100 Hz.
+    pub fn best() -> Setup {
+        Setup {
+            label: "best",
+            description: "ours: path follower (speed feed-forward, cross-track feedback, drift cancelling) + optimal allocation, refined tracker + Kalman, 100 Hz",
+            rate_hz: 100.0,
+            tracker: TrackerMode::Refined,
+            controller: ControllerKind::Follower,
+            allocator: AllocatorKind::Optimal,
+            switching: SwitchRule::Smooth,
+            replan_online: true,
+        }
+    }
+}
+
+/// What the bead is asked to do.
+#[derive(Clone, Debug)]
+pub enum Task {
+    Step {
+        target: Vector2<f64>,
+    },
+    Follow {
+        path: Path,
+    },
+    /// The potential field alone (thesis III-A) towards the target.
+    Potential {
+        target: Vector2<f64>,
+        obstacles: Vec<Obstacle>,
+    },
+    /// A* around the obstacles, then follow the planned path (thesis III-B).
+    Astar {
+        target: Vector2<f64>,
+        obstacles: Vec<Obstacle>,
+    },
+    /// A* waypoints as sub-targets of the field (thesis III-C); `moving` replaces the obstacles
+    /// `after_s` seconds in (the thesis's obstacle that has moved after planning).
+    Combined {
+        target: Vector2<f64>,
+        obstacles: Vec<Obstacle>,
+        moving: Vec<Obstacle>,
+        after_s: f64,
+    },
+}
+
+#[derive(Clone, Debug)]
+pub struct Experiment {
+    pub key: &'static str,
+    pub title: &'static str,
+    /// Where in the thesis.
+    pub source: &'static str,
+    pub start_um: Vector2<f64>,
+    pub task: Task,
+    /// (setup, duration [s])
+    pub runs: Vec<(Setup, f64)>,
+    /// The thesis's measurement on the real rig, per metric and setup label.
+    pub thesis: Vec<(&'static str, &'static str, f64)>,
+}
+
+fn obstacle(x: f64, y: f64, r: f64) -> Obstacle {
+    // The thesis's boundary: 50 px = 117 um.
+    Obstacle::fixed(x, y, r, 117.0)
+}
+
+/// The suite, in the order of the report.
+pub fn experiments() -> Vec<Experiment> {
+    let centre = Vector2::zeros();
+    let square = presets::square(centre, 1000.0);
+    let fig13 = vec![
+        obstacle(-350.0, -250.0, 130.0),
+        obstacle(250.0, 250.0, 130.0),
+        obstacle(350.0, -400.0, 110.0),
+    ];
+    // A cup open towards the start: the field's local minimum (thesis Fig. 14).
+    // Five overlapping obstacles, no gap a bead fits through.
+    let cup = vec![
+        obstacle(330.0, 0.0, 120.0),
+        obstacle(280.0, 220.0, 120.0),
+        obstacle(280.0, -220.0, 120.0),
+        obstacle(120.0, 330.0, 120.0),
+        obstacle(120.0, -330.0, 120.0),
+    ];
+    let fig15 = vec![
+        obstacle(0.0, -550.0, 200.0),
+        obstacle(-450.0, -250.0, 130.0),
+        obstacle(450.0, -250.0, 130.0),
+    ];
+    let fig16_before = vec![
+        obstacle(0.0, 450.0, 180.0),
+        obstacle(-500.0, -350.0, 130.0),
+        obstacle(500.0, -350.0, 130.0),
+    ];
+    let mut moved = fig16_before.clone();
+    // After planning, the top middle obstacle moves down into the planned path.
+    moved[0].y_um = 60.0;
+    vec![
+        Experiment {
+            key: "step",
+            title: "Step response to a setpoint",
+            source: "Part I Fig. 9, Table I",
+            start_um: Vector2::new(-400.0, -300.0),
+            task: Task::Step {
+                target: Vector2::new(400.0, 300.0),
+            },
+            runs: vec![
+                (
+                    Setup {
+                        label: "thesis",
+                        ..Setup::thesis_pi()
+                    },
+                    40.0,
+                ),
+                (Setup::best(), 10.0),
+            ],
+            thesis: vec![
+                ("mean_speed_um_s", "thesis", 235.0),
+                ("speed_x_um_s", "thesis", 182.0),
+                ("speed_y_um_s", "thesis", 148.0),
+                ("settling_time_s", "thesis", 15.0),
+                ("std_error_x_um", "thesis", 1.8),
+                ("std_error_y_um", "thesis", 2.0),
+                ("max_error_x_um", "thesis", 4.7),
+                ("max_error_y_um", "thesis", 7.0),
+                ("max_error_um", "thesis", 7.0),
+            ],
+        },
+        Experiment {
+            key: "circle",
+            title: "Circle, radius 600 um",
+            source: "Part I Fig. 10; Part II Fig. 11",
+            start_um: Vector2::new(600.0, 0.0),
+            task: Task::Follow {
+                path: presets::circle(centre, 600.0, 36),
+            },
+            runs: vec![
+                (Setup::thesis_pi(), 40.0),
+                (Setup::thesis_line(SwitchRule::Smooth), 20.0),
+                (Setup::best(), 12.0),
+            ],
+            thesis: vec![
+                ("mean_speed_um_s", "thesis_pi", 83.0),
+                ("mean_speed_um_s", "thesis", 286.0),
+            ],
+        },
+        Experiment {
+            key: "figure_eight",
+            title: "Figure-eight, 1600 x 1000 um",
+            source: "Part I Fig. 11; Part II Fig. 12",
+            start_um: Vector2::new(0.0, 0.0),
+            task: Task::Follow {
+                path: presets::figure_eight(centre, 1600.0, 1000.0, 48),
+            },
+            runs: vec![
+                (Setup::thesis_pi(), 40.0),
+                (Setup::thesis_line(SwitchRule::Smooth), 25.0),
+                (Setup::best(), 15.0),
+            ],
+            thesis: vec![
+                ("mean_speed_um_s", "thesis_pi", 122.0),
+                ("mean_speed_um_s", "thesis", 197.0),
+            ],
+        },
+        Experiment {
+            key: "square_simple",
+            title: "Square, side 1000 um, switching where the segments meet",
+            source: "Part II Fig. 9",
+            start_um: Vector2::new(-500.0, 500.0),
+            task: Task::Follow {
+                path: square.clone(),
+            },
+            runs: vec![
+                (Setup::thesis_line(SwitchRule::Progress), 20.0),
+                (Setup::best(), 12.0),
+            ],
+            thesis: vec![("max_overshoot_um", "thesis", 200.0)],
+        },
+        Experiment {
+            key: "square_smooth",
+            title: "Square, side 1000 um, smooth waypoint switching",
+            source: "Part II Fig. 10",
+            start_um: Vector2::new(-500.0, 500.0),
+            task: Task::Follow { path: square },
+            runs: vec![
+                (Setup::thesis_line(SwitchRule::Smooth), 20.0),
+                (Setup::best(), 12.0),
+            ],
+            thesis: vec![("max_overshoot_um", "thesis", 50.0)],
+        },
+        Experiment {
+            key: "allocation",
+            title: "Circle with the thesis's LM allocation against ours",
+            source: "Part II appendix \"Solver issues\"",
+            start_um: Vector2::new(600.0, 0.0),
+            task: Task::Follow {
+                path: presets::circle(centre, 600.0, 36),
+            },
+            runs: vec![
+                (Setup::thesis_lm(), 20.0),
+                (Setup::thesis_line(SwitchRule::Smooth), 20.0),
+            ],
+            thesis: vec![],
+        },
+        Experiment {
+            key: "potential",
+            title: "Potential field to a target among obstacles",
+            source: "Part II Fig. 13",
+            start_um: Vector2::new(-900.0, -650.0),
+            task: Task::Potential {
+                target: Vector2::new(900.0, 650.0),
+                obstacles: fig13,
+            },
+            runs: vec![
+                (Setup::thesis_line(SwitchRule::Smooth), 30.0),
+                (Setup::best(), 15.0),
+            ],
+            thesis: vec![("reached", "thesis", 1.0)],
+        },
+        Experiment {
+            key: "local_minimum",
+            title: "Potential field into a local minimum",
+            source: "Part II Fig. 14",
+            start_um: Vector2::new(-800.0, 0.0),
+            task: Task::Potential {
+                target: Vector2::new(800.0, 0.0),
+                obstacles: cup,
+            },
+            runs: vec![
+                (Setup::thesis_line(SwitchRule::Smooth), 30.0),
+                (Setup::best(), 20.0),
+            ],
+            thesis: vec![("reached", "thesis", 0.0), ("stuck", "thesis", 1.0)],
+        },
+        Experiment {
+            key: "astar",
+            title: "A* path around static obstacles",
+            source: "Part II Fig. 15",
+            start_um: Vector2::new(-900.0, -600.0),
+            task: Task::Astar {
+                target: Vector2::new(900.0, -600.0),
+                obstacles: fig15,
+            },
+            runs: vec![
+                (Setup::thesis_line(SwitchRule::Smooth), 30.0),
+                (Setup::best(), 15.0),
+            ],
+            thesis: vec![("reached", "thesis", 1.0), ("collisions", "thesis", 0.0)],
+        },
+        Experiment {
+            key: "combined",
+            title: "Combined planner; an obstacle moves after planning",
+            source: "Part II Fig. 16",
+            start_um: Vector2::new(-900.0, 0.0),
+            task: Task::Combined {
+                target: Vector2::new(900.0, 0.0),
+                obstacles: fig16_before,
+                moving: moved,
+                after_s: 0.5,
+            },
+            runs: vec![
+                (Setup::thesis_line(SwitchRule::Smooth), 30.0),
+                (Setup::best(), 15.0),
+            ],
+            thesis: vec![("reached", "thesis", 1.0), ("collisions", "thesis", 0.0)],
+        },
+    ]
+}
+
+/// One run's samples and metrics.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunResult {
+    pub experiment: &'static str,
+    pub setup: Setup,
+    pub duration_s: f64,
+    #[serde(skip)]
+    pub samples: Vec<Sample>,
+    /// Named with units.
+    pub metrics: BTreeMap<String, f64>,
+    /// The planned path, when a planner made one [um].
+    #[serde(skip)]
+    pub planned_um: Vec<[f64; 2]>,
+    /// A fault that ended the run early (the loop latched it and zeroed the coils).
+    pub fault: Option<String>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SuiteError {
+    #[error("twin: {0}")]
+    Twin(#[from] crate::physics::FieldModelError),
+    #[error("loop: {0}")]
+    Loop(#[from] crate::runtime::LoopError),
+    #[error("{experiment}/{setup}: {message}")]
+    Run {
+        experiment: &'static str,
+        setup: &'static str,
+        message: String,
+    },
+}
+
+fn base_config(setup: &Setup, seed: u64, scratch: &std::path::Path) -> Config {
+    let mut c = Config::default();
+    c.sim.seed = seed;
+    c.sim.extra_particles = 0;
+    c.control_loop.rate_hz = setup.rate_hz;
+    // Only the steered bead is in view; full-frame detection once a second is plenty.
+    c.control_loop.detect_all_every = setup.rate_hz.round().max(1.0) as u32;
+    // Virtual time runs faster than real time: an overrun means nothing here.
+    c.control_loop.overrun_limit = 1_000_000;
+    c.tracker.mode = setup.tracker;
+    c.control.controller = setup.controller;
+    c.control.allocator = setup.allocator;
+    c.control.line.switching = setup.switching;
+    c.control.follower.reaction_s = 2.0 / setup.rate_hz;
+    if !setup.replan_online {
+        // The thesis planned once, and its potential field had no escape from a local minimum.
+        c.planning.replan_distance_um = 1e9;
+        c.planning.stuck_time_s = 1e9;
+    }
+    // Repulsion twice the attraction: the field's equilibrium then lies inside an obstacle's
+    // boundary (half way), not on its surface, so the bead stops short of it as in the thesis's
+    // figures. The thesis does not give its gains for Figs. 13-15.
+    c.planning.repulsion = 2.0 * c.planning.attraction;
+    c.calibration.file = scratch
+        .join("calibration.toml")
+        .to_string_lossy()
+        .into_owned();
+    c
+}
+
+/// Calibrate from the marker plate as an operator would: click near the centre dot and the
+/// dot to its right (2 px off), accept.
+fn calibrate(core: &mut LoopCore, sim: &SimHandle) -> Result<(), String> {
+    core.start_calibration().map_err(|e| e.to_string())?;
+    core.tick();
+    let t = sim.renderer().transform();
+    let spacing = core.config().calibration.dot_spacing_um;
+    let centre = t.rig_to_px(Vector2::zeros()) + Vector2::new(2.0, -1.5);
+    let right = t.rig_to_px(Vector2::new(spacing, 0.0)) + Vector2::new(-1.0, 2.0);
+    core.submit_calibration(centre, right)
+        .map_err(|e| e.to_string())?;
+    core.accept_calibration().map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// Run one experiment with one setup.
+pub fn run(
+    experiment: &Experiment,
+    setup: &Setup,
+    duration_s: f64,
+    seed: u64,
+) -> Result<RunResult, SuiteError> {
+    let fail = |message: String| SuiteError::Run {
+        experiment: experiment.key,
+        setup: setup.label,
+        message,
+    };
+    let scratch = tempdir_for(experiment.key, setup.label);
+    let config = base_config(setup, seed, &scratch);
+    let twin = SimRig::new(&config)?;
+    let sim = twin.handle();
+    sim.place_bead(0, experiment.start_um.x, experiment.start_um.y);
+    let rig = Rig {
+        camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
+        coils: Box::new(twin.coils()),
+        sim: Some(sim.clone()),
+    };
+    let mut core = LoopCore::new(config, rig)?;
+    calibrate(&mut core, &sim).map_err(fail)?;
+    let settle = (0.5 * setup.rate_hz).ceil() as usize;
+    for _ in 0..settle {
+        core.tick();
+    }
+    let mut planned_um = Vec::new();
+    let obstacles_for = |t: &Task| match t {
+        Task::Potential { obstacles, .. }
+        | Task::Astar { obstacles, .. }
+        | Task::Combined { obstacles, .. } => obstacles.clone(),
+        _ => Vec::new(),
+    };
+    let all_obstacles = obstacles_for(&experiment.task);
+    match &experiment.task {
+        Task::Step { target } => {
+            core.set_target(Some(*target))
+                .map_err(|e| fail(e.to_string()))?;
+            core.set_mode(Mode::Hold).map_err(|e| fail(e.to_string()))?;
+        }
+        Task::Follow { path } => {
+            core.set_waypoints(path.waypoints_um.clone(), path.closed)
+                .map_err(|e| fail(e.to_string()))?;
+            core.set_mode(Mode::Follow)
+                .map_err(|e| fail(e.to_string()))?;
+        }
+        Task::Potential { target, obstacles } => {
+            core.set_obstacles(obstacles.clone())
+                .map_err(|e| fail(e.to_string()))?;
+            core.set_target(Some(*target))
+                .map_err(|e| fail(e.to_string()))?;
+            // The thesis's field alone; ours escapes a local minimum by A* sub-targets.
+            let mode = if setup.label == "best" {
+                Mode::Combined
+            } else {
+                Mode::Potential
+            };
+            core.set_mode(mode).map_err(|e| fail(e.to_string()))?;
+        }
+        Task::Astar { target, obstacles } => {
+            core.set_obstacles(obstacles.clone())
+                .map_err(|e| fail(e.to_string()))?;
+            core.set_target(Some(*target))
+                .map_err(|e| fail(e.to_string()))?;
+            let plan = core
+                .plan(PlannerChoice::Astar)
+                .map_err(|e| fail(e.to_string()))?;
+            planned_um = plan.path_um;
+            core.set_mode(Mode::Follow)
+                .map_err(|e| fail(e.to_string()))?;
+        }
+        Task::Combined {
+            target, obstacles, ..
+        } => {
+            core.set_obstacles(obstacles.clone())
+                .map_err(|e| fail(e.to_string()))?;
+            core.set_target(Some(*target))
+                .map_err(|e| fail(e.to_string()))?;
+            let plan = core
+                .plan(PlannerChoice::Combined)
+                .map_err(|e| fail(e.to_string()))?;
+            planned_um = plan.path_um;
+            core.set_mode(Mode::Combined)
+                .map_err(|e| fail(e.to_string()))?;
+        }
+    }
+    let t0 = core.telemetry().time_s;
+    let ticks = (duration_s * setup.rate_hz).round() as usize;
+    let mut samples = Vec::with_capacity(ticks);
+    let mut moved = false;
+    let mut fault = None;
+    let mut min_clearance = f64::INFINITY;
+    let radius_um = core.config().particle.diameter_um * 0.5;
+    for _ in 0..ticks {
+        let out = core.tick();
+        let t = out.telemetry;
+        let time = t.time_s - t0;
+        if let Task::Combined {
+            moving, after_s, ..
+        } = &experiment.task
+        {
+            if !moved && time >= *after_s {
+                core.set_obstacles(moving.clone())
+                    .map_err(|e| fail(e.to_string()))?;
+                moved = true;
+            }
+        }
+        let Some(truth) = t.truth.as_ref().and_then(|b| b.first()).copied() else {
+            return Err(fail("no ground truth from the twin".into()));
+        };
+        for o in &t.obstacles {
+            let d = ((truth.x_um - o.x_um).powi(2) + (truth.y_um - o.y_um).powi(2)).sqrt()
+                - o.radius_um
+                - radius_um;
+            min_clearance = min_clearance.min(d);
+        }
+        let measured = t.estimate.map_or([f64::NAN; 2], |e| [e.x_um, e.y_um]);
+        let sp = t.setpoint_um.unwrap_or([f64::NAN; 2]);
+        samples.push(Sample {
+            t_s: time,
+            x_um: measured[0],
+            y_um: measured[1],
+            true_x_um: truth.x_um,
+            true_y_um: truth.y_um,
+            setpoint_x_um: sp[0],
+            setpoint_y_um: sp[1],
+            cross_track_um: t.cross_track_um.unwrap_or(f64::NAN),
+            segment: t.segment.map_or(-1, |s| s as i64),
+            request_fx_n: t.force_request_n[0],
+            request_fy_n: t.force_request_n[1],
+            force_x_n: t.force_n[0],
+            force_y_n: t.force_n[1],
+            i_px_a: t.currents_a[0],
+            i_mx_a: t.currents_a[1],
+            i_py_a: t.currents_a[2],
+            i_my_a: t.currents_a[3],
+            lost: t.tracking.state == crate::runtime::telemetry::TrackState::Lost,
+        });
+        if let Some(f) = t.faults.first() {
+            fault = Some(format!("{:?} at {:.1} s: {}", f.kind, time, f.message));
+            break;
+        }
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    if planned_um.is_empty() {
+        planned_um = core.telemetry().planned_path_um;
+    }
+    // Force per ampere squared of one coil alone at the centre, the reference for how well the
+    // currents are used.
+    let model = crate::physics::ForceModel::from_config(core.config())?;
+    let map =
+        crate::control::ForceMap::at(&model, Vector2::zeros(), core.config().coils.max_current_a);
+    let one_coil_n_per_a2 = map.one_coil_force_n() / map.limit_a.powi(2);
+    let metrics = metrics_for(
+        experiment,
+        &samples,
+        duration_s,
+        &all_obstacles,
+        min_clearance,
+        one_coil_n_per_a2,
+    );
+    Ok(RunResult {
+        experiment: experiment.key,
+        setup: setup.clone(),
+        duration_s,
+        samples,
+        metrics,
+        planned_um,
+        fault,
+    })
+}
+
+fn tempdir_for(experiment: &str, setup: &str) -> PathBuf {
+    std::env::temp_dir().join(format!(
+        "microsteer-suite-{}-{experiment}-{setup}",
+        std::process::id()
+    ))
+}
+
+/// Distance from `p` to a dense polyline of `path` (the shape, not its waypoints only).
+fn path_distance(path: &Path) -> impl Fn(Vector2<f64>) -> f64 + '_ {
+    move |p| path.distance_um(p)
+}
+
+fn metrics_for(
+    experiment: &Experiment,
+    s: &[Sample],
+    duration_s: f64,
+    obstacles: &[Obstacle],
+    min_clearance_um: f64,
+    one_coil_n_per_a2: f64,
+) -> BTreeMap<String, f64> {
+    let mut m = BTreeMap::new();
+    let lost = s.iter().filter(|x| x.lost).count() as f64;
+    m.insert("lost_ticks".into(), lost);
+    match &experiment.task {
+        Task::Step { target } => {
+            let steady_from = (duration_s * 0.5).max(duration_s - 20.0);
+            let r = step_metrics(s, experiment.start_um, *target, 10.0, steady_from);
+            m.insert("mean_speed_um_s".into(), r.speed_um_s);
+            m.insert("speed_x_um_s".into(), r.speed_x_um_s);
+            m.insert("speed_y_um_s".into(), r.speed_y_um_s);
+            m.insert("settling_time_s".into(), r.settling_time_s);
+            m.insert("std_error_x_um".into(), r.std_error_x_um);
+            m.insert("std_error_y_um".into(), r.std_error_y_um);
+            m.insert(
+                "std_error_um".into(),
+                r.std_error_x_um.hypot(r.std_error_y_um),
+            );
+            m.insert("max_error_x_um".into(), r.max_error_x_um);
+            m.insert("max_error_y_um".into(), r.max_error_y_um);
+            m.insert(
+                "max_error_um".into(),
+                r.max_error_x_um.max(r.max_error_y_um),
+            );
+            m.insert("max_overshoot_um".into(), r.max_overshoot_um);
+        }
+        Task::Follow { path } => {
+            let from = 2.0;
+            let reference: Box<dyn Fn(Vector2<f64>) -> f64> =
+                if experiment.key == "circle" || experiment.key == "allocation" {
+                    Box::new(|p: Vector2<f64>| (p.norm() - 600.0).abs())
+                } else {
+                    Box::new(path_distance(path))
+                };
+            m.insert(
+                "mean_speed_um_s".into(),
+                mean_speed_um_s(s, from, duration_s),
+            );
+            m.insert(
+                "rms_cross_track_um".into(),
+                rms_distance_um(s, reference.as_ref(), from, duration_s),
+            );
+            let worst = s
+                .iter()
+                .filter(|x| x.t_s >= from)
+                .map(|x| reference(x.truth()))
+                .fold(0.0, f64::max);
+            m.insert("max_cross_track_um".into(), worst);
+            if experiment.key.starts_with("square") {
+                m.insert(
+                    "max_overshoot_um".into(),
+                    max_outside_um(s, path, from, duration_s),
+                );
+            }
+            // Allocation stability: how much the currents jump from tick to tick, and how often
+            // large currents give little force (opposing coils cancelling, thesis appendix).
+            // Efficiency = |F| / (k1 sum I^2), k1 the force per A^2 of one coil alone: 1 for
+            // one coil, about 0.7 for the largest-force patterns, near 0 when coils cancel.
+            let jumps: Vec<f64> = s
+                .windows(2)
+                .map(|w| {
+                    let a = [w[0].i_px_a, w[0].i_mx_a, w[0].i_py_a, w[0].i_my_a];
+                    let b = [w[1].i_px_a, w[1].i_mx_a, w[1].i_py_a, w[1].i_my_a];
+                    (0..4).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max)
+                })
+                .collect();
+            let rms_jump =
+                (jumps.iter().map(|j| j * j).sum::<f64>() / jumps.len().max(1) as f64).sqrt();
+            m.insert("current_jump_rms_a".into(), rms_jump);
+            let driven: Vec<f64> = s
+                .iter()
+                .filter_map(|x| {
+                    let i2 =
+                        x.i_px_a.powi(2) + x.i_mx_a.powi(2) + x.i_py_a.powi(2) + x.i_my_a.powi(2);
+                    (i2 > 0.1).then(|| x.force_x_n.hypot(x.force_y_n) / (one_coil_n_per_a2 * i2))
+                })
+                .collect();
+            let n = driven.len().max(1) as f64;
+            m.insert(
+                "mean_force_efficiency".into(),
+                driven.iter().sum::<f64>() / n,
+            );
+            m.insert(
+                "wasted_current_fraction".into(),
+                driven.iter().filter(|e| **e < 0.2).count() as f64 / n,
+            );
+        }
+        Task::Potential { target, .. }
+        | Task::Astar { target, .. }
+        | Task::Combined { target, .. } => {
+            let reached_at = s
+                .iter()
+                .find(|x| (x.truth() - target).norm() <= 30.0)
+                .map(|x| x.t_s);
+            m.insert(
+                "reached".into(),
+                if reached_at.is_some() { 1.0 } else { 0.0 },
+            );
+            m.insert("time_to_target_s".into(), reached_at.unwrap_or(f64::NAN));
+            let last = s.last().map_or(f64::NAN, |x| (x.truth() - target).norm());
+            m.insert("final_distance_um".into(), last);
+            m.insert(
+                "min_clearance_um".into(),
+                if obstacles.is_empty() {
+                    f64::NAN
+                } else {
+                    min_clearance_um
+                },
+            );
+            m.insert(
+                "collisions".into(),
+                if min_clearance_um < 0.0 { 1.0 } else { 0.0 },
+            );
+            let until = reached_at.unwrap_or(duration_s);
+            let length: f64 = s
+                .windows(2)
+                .filter(|w| w[1].t_s <= until)
+                .map(|w| (w[1].truth() - w[0].truth()).norm())
+                .sum();
+            m.insert("path_length_um".into(), length);
+            // Stuck: the last third of the run moved less than 50 um while not at the target.
+            let tail: Vec<&Sample> = s
+                .iter()
+                .filter(|x| x.t_s >= duration_s * 2.0 / 3.0)
+                .collect();
+            let span = tail
+                .iter()
+                .map(|x| (x.truth() - tail[0].truth()).norm())
+                .fold(0.0, f64::max);
+            m.insert(
+                "stuck".into(),
+                if reached_at.is_none() && span < 50.0 {
+                    1.0
+                } else {
+                    0.0
+                },
+            );
+        }
+    }
+    m
+}
+
+/// Run every experiment (or those in `only`), `threads` runs at a time, reporting progress.
+pub fn run_all(
+    seed: u64,
+    threads: usize,
+    only: Option<&[String]>,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<Vec<RunResult>, SuiteError> {
+    let experiments: Vec<Experiment> = experiments()
+        .into_iter()
+        .filter(|e| only.is_none_or(|keys| keys.iter().any(|k| k == e.key)))
+        .collect();
+    let jobs: Vec<(&Experiment, &Setup, f64)> = experiments
+        .iter()
+        .flat_map(|e| e.runs.iter().map(move |(s, d)| (e, s, *d)))
+        .collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(Vec::new());
+    let first_error = std::sync::Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..threads.max(1) {
+            scope.spawn(|| loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((e, s, d)) = jobs.get(k) else { break };
+                let started = std::time::Instant::now();
+                match run(e, s, *d, seed) {
+                    Ok(r) => {
+                        progress(&format!(
+                            "[{}/{}] {} with {}: {:.0} s simulated in {:.1} s",
+                            k + 1,
+                            jobs.len(),
+                            e.key,
+                            s.label,
+                            d,
+                            started.elapsed().as_secs_f64()
+                        ));
+                        results
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .push((k, r));
+                    }
+                    Err(err) => {
+                        progress(&format!(
+                            "[{}/{}] {} with {}: FAILED: {err}",
+                            k + 1,
+                            jobs.len(),
+                            e.key,
+                            s.label
+                        ));
+                        first_error
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .get_or_insert(err);
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = first_error.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e);
+    }
+    let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    results.sort_by_key(|(k, _)| *k);
+    Ok(results.into_iter().map(|(_, r)| r).collect())
+}

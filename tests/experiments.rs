@@ -1,0 +1,111 @@
+//! The experiment suite: runs through the whole loop on the twin, and its command. Simulated.
+
+use std::process::Command;
+
+use microsteer::experiments::suite::{experiments, run, Setup};
+
+fn experiment(key: &str) -> microsteer::experiments::suite::Experiment {
+    experiments().into_iter().find(|e| e.key == key).unwrap()
+}
+
+#[test]
+fn the_best_controller_holds_a_step_target_within_the_goal() {
+    let e = experiment("step");
+    let r = run(&e, &Setup::best(), 6.0, 1).unwrap();
+    assert!(r.fault.is_none(), "{:?}", r.fault);
+    let m = &r.metrics;
+    // Goal (issue 4): steady-state maximum error at most 3 um (thesis 8.4 um).
+    assert!(m["max_error_um"] <= 3.0, "{m:?}");
+    assert!(m["settling_time_s"] < 4.0, "{m:?}");
+    assert_eq!(m["lost_ticks"], 0.0);
+}
+
+#[test]
+fn the_thesis_pi_drives_one_coil_per_axis_and_smooth_switching_helps() {
+    let step = experiment("step");
+    let r = run(&step, &Setup::thesis_pi(), 12.0, 1).unwrap();
+    assert!(
+        r.metrics["speed_x_um_s"] < 215.0 && r.metrics["speed_y_um_s"] < 215.0,
+        "{:?}",
+        r.metrics
+    );
+    for s in &r.samples {
+        assert!(s.i_px_a == 0.0 || s.i_mx_a == 0.0, "both x coils on");
+    }
+    let simple = run(
+        &experiment("square_simple"),
+        &Setup::thesis_line(microsteer::control::SwitchRule::Progress),
+        12.0,
+        1,
+    )
+    .unwrap();
+    let smooth = run(
+        &experiment("square_smooth"),
+        &Setup::thesis_line(microsteer::control::SwitchRule::Smooth),
+        12.0,
+        1,
+    )
+    .unwrap();
+    assert!(
+        smooth.metrics["max_overshoot_um"] < simple.metrics["max_overshoot_um"],
+        "smooth {} vs simple {}",
+        smooth.metrics["max_overshoot_um"],
+        simple.metrics["max_overshoot_um"]
+    );
+}
+
+#[test]
+fn the_potential_field_gets_stuck_where_the_thesis_did_and_ours_does_not() {
+    let e = experiment("local_minimum");
+    let thesis = run(
+        &e,
+        &Setup::thesis_line(microsteer::control::SwitchRule::Smooth),
+        20.0,
+        1,
+    )
+    .unwrap();
+    assert_eq!(thesis.metrics["stuck"], 1.0, "{:?}", thesis.metrics);
+    assert_eq!(thesis.metrics["reached"], 0.0);
+    let best = run(&e, &Setup::best(), 10.0, 1).unwrap();
+    assert_eq!(best.metrics["reached"], 1.0, "{:?}", best.metrics);
+    assert_eq!(best.metrics["collisions"], 0.0);
+}
+
+#[test]
+fn reproduce_writes_the_report_csv_plots_and_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
+        .args(["reproduce", "--json", "--only", "square_smooth", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for who in ["thesis", "best"] {
+        let overshoot = v["square_smooth"][who]["max_overshoot_um"]
+            .as_f64()
+            .unwrap();
+        assert!(overshoot.is_finite() && overshoot >= 0.0);
+        assert!(v["square_smooth"][who]["mean_speed_um_s"].as_f64().unwrap() > 100.0);
+    }
+    // The goal: corner overshoot at most 20 um (thesis 50 um with smooth switching).
+    assert!(
+        v["square_smooth"]["best"]["max_overshoot_um"]
+            .as_f64()
+            .unwrap()
+            <= 20.0
+    );
+    let report = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+    assert!(
+        report.contains("Simulated") && report.contains("| `max_overshoot_um` | 50.0 (thesis)")
+    );
+    assert!(dir.path().join("runs/square_smooth_best.csv").exists());
+    let svg = std::fs::read_to_string(dir.path().join("plots/square_smooth_path.svg")).unwrap();
+    assert!(svg.starts_with("<svg") || svg.contains("<svg"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("square_smooth with best"));
+    let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
+        .args(["reproduce", "--only", "triangle"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+}
