@@ -61,5 +61,45 @@ fn allocation(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, allocation);
+/// One control tick as the loop runs it: the force map at the bead, the path follower (with its
+/// largest-speed queries), and the allocation of its demand (issue 4 goal: under 50 us).
+fn control_tick(c: &mut Criterion) {
+    use microsteer::control::path::presets;
+    use microsteer::control::{
+        actuate, ControlInput, Controller, Goal, MapReach, OptimalAllocator, PathFollower,
+    };
+    let model = ForceModel::from_config(&Config::default()).unwrap();
+    let mut follower = PathFollower::default();
+    follower.set_goal(Goal::Follow {
+        path: presets::circle(Vector2::zeros(), 600.0, 36),
+    });
+    let mut allocator = AllocatorKind::Optimal.build();
+    let mut reach_solver = OptimalAllocator::default();
+    let mut k = 0u32;
+    c.bench_function("tick/follower_and_allocation", |b| {
+        b.iter(|| {
+            k += 1;
+            // The bead goes round the circle, a little off it.
+            let a = k as f64 * 0.004;
+            let p = Vector2::new(a.cos(), a.sin()) * 603.0;
+            let map = ForceMap::at(&model, p, 0.8);
+            let mut reach = MapReach {
+                map: &map,
+                solver: &mut reach_solver,
+            };
+            let mut input = ControlInput {
+                time_s: k as f64 * 0.01,
+                dt_s: 0.01,
+                position_um: p,
+                velocity_um_s: Vector2::new(-a.sin(), a.cos()) * 380.0,
+                drift_um_s: Vector2::new(3.0, -2.0),
+                reach: &mut reach,
+            };
+            let out = follower.update(&mut input);
+            black_box(actuate(&out.demand, &map, allocator.as_mut()))
+        })
+    });
+}
+
+criterion_group!(benches, allocation, control_tick);
 criterion_main!(benches);

@@ -259,6 +259,10 @@ pub struct LoopConfig {
     pub jpeg_quality: u32,
     /// Detect every bead in the frame (for the particle list) every this many ticks. Default 1.
     pub detect_all_every: u32,
+    /// Real-time (SCHED_FIFO) priority of the loop thread, 1-99, so a busy machine does not
+    /// delay its ticks; 0 keeps normal scheduling. Needs CAP_SYS_NICE (or an rtprio limit);
+    /// without it the loop runs at normal priority and says so. Default 20.
+    pub realtime_priority: u32,
 }
 
 impl Default for LoopConfig {
@@ -271,6 +275,7 @@ impl Default for LoopConfig {
             stream_fps: 30.0,
             jpeg_quality: 80,
             detect_all_every: 1,
+            realtime_priority: 20,
         }
     }
 }

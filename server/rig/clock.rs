@@ -38,13 +38,22 @@ impl Clock for WallClock {
         self.start.elapsed().as_secs_f64()
     }
 
+    /// Sleeps until shortly before `t_s`, then yields in a loop until it: an OS sleep wakes a
+    /// millisecond or more late on a busy machine, and the loop's period jitter is what that
+    /// lateness is.
     fn wait_until_s(&mut self, t_s: f64) {
         let remaining = t_s - self.now_s();
-        if remaining > 0.0 {
-            std::thread::sleep(Duration::from_secs_f64(remaining));
+        if remaining > SPIN_S {
+            std::thread::sleep(Duration::from_secs_f64(remaining - SPIN_S));
+        }
+        while self.now_s() < t_s {
+            std::thread::yield_now();
         }
     }
 }
+
+/// How long before a deadline the wall clock stops sleeping and yields instead [s].
+const SPIN_S: f64 = 2e-3;
 
 /// A clock that moves only when waited on: as fast as possible, and the same every run.
 #[derive(Clone, Debug, Default)]

@@ -162,9 +162,35 @@ impl LoopHandle {
     }
 }
 
+/// Put the calling thread in the SCHED_FIFO class at `priority` (Linux), so that other work on
+/// a busy machine does not delay the loop's ticks.
+#[cfg(target_os = "linux")]
+fn set_realtime_priority(priority: u32) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority.min(99) as libc::c_int,
+    };
+    // SAFETY: pthread_self() is the calling thread, and `param` is a valid, initialised
+    // sched_param that lives for the duration of the call.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::from_raw_os_error(rc))
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn set_realtime_priority(_priority: u32) -> std::io::Result<()> {
+    Err(std::io::Error::other(
+        "real-time scheduling is only set up on Linux",
+    ))
+}
+
 /// Build the loop state and start the loop and encoder threads.
 pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
-    let stream_period_s = 1.0 / config.control_loop.stream_fps;
+    // A frame is due when a stream period has passed, give or take half a loop period (the
+    // ticks themselves jitter a little).
+    let stream_period_s = 1.0 / config.control_loop.stream_fps - 0.5 / config.control_loop.rate_hz;
     let quality = config.control_loop.jpeg_quality;
     let mut core = LoopCore::new(config, rig)?;
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);
@@ -197,11 +223,18 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         })
         .expect("spawn the frame encoder thread");
 
+    let realtime_priority = core.config().control_loop.realtime_priority;
     let loop_events = event_tx.clone();
     let loop_latest = latest.clone();
     let control = std::thread::Builder::new()
         .name("control-loop".into())
         .spawn(move || {
+            if realtime_priority > 0 {
+                match set_realtime_priority(realtime_priority) {
+                    Ok(()) => tracing::info!(priority = realtime_priority, "control loop runs at real-time priority"),
+                    Err(e) => tracing::warn!(error = %e, "control loop runs at normal priority (no real-time scheduling)"),
+                }
+            }
             let mut last_streamed: Option<Instant> = None;
             'run: loop {
                 let mut handled = false;
