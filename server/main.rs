@@ -738,6 +738,53 @@ fn fit_field(samples: &std::path::Path, out: &std::path::Path) -> anyhow::Result
     Ok(())
 }
 
+/// The rig `[hardware]` asks for: the twin (default), or a camera through OpenCV and the coil
+/// firmware on a serial port. A real camera with the twin's coils is a dry run (tracking a live
+/// feed with no coils driven); the twin's camera with real coils is refused (it cannot see a
+/// real bead).
+fn build_rig(config: &Config) -> anyhow::Result<(microsteer::runtime::Rig, &'static str)> {
+    use microsteer::config::CoilBackend;
+    let real_camera = config.hardware.camera.trim() != "sim";
+    match (real_camera, config.hardware.coils) {
+        (false, CoilBackend::Sim) => {
+            let twin = SimRig::new(config).map_err(|e| usage(e.to_string()))?;
+            let rig = microsteer::runtime::Rig {
+                camera: Box::new(twin.camera(Box::new(WallClock::new()))),
+                coils: Box::new(twin.coils()),
+                sim: Some(twin.handle()),
+            };
+            Ok((rig, "the digital twin (simulated rig)"))
+        }
+        (false, CoilBackend::Serial) => Err(usage(
+            "hardware.coils = \"serial\" needs a real camera: set hardware.camera to a device index, video file or URL",
+        )),
+        (true, coils) => {
+            let source = microsteer::rig::opencv_camera::VideoSource::parse(&config.hardware.camera);
+            let camera = microsteer::rig::opencv_camera::OpencvCamera::open(source, Default::default())
+                .map_err(|e| anyhow::anyhow!("hardware.camera: {e}"))?;
+            let (coil_driver, what): (Box<dyn microsteer::rig::CoilDriver>, &'static str) = match coils {
+                CoilBackend::Serial => (
+                    Box::new(
+                        microsteer::rig::serial_coils::SerialCoils::from_config(config)
+                            .map_err(|e| anyhow::anyhow!("serial coils: {e}"))?,
+                    ),
+                    "the real rig (camera and coils)",
+                ),
+                CoilBackend::Sim => (
+                    Box::new(SimRig::new(config).map_err(|e| usage(e.to_string()))?.coils()),
+                    "a live camera with simulated coils (dry run: nothing is driven)",
+                ),
+            };
+            let rig = microsteer::runtime::Rig {
+                camera: Box::new(camera),
+                coils: coil_driver,
+                sim: None,
+            };
+            Ok((rig, what))
+        }
+    }
+}
+
 fn serve(mut config: Config) -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -751,12 +798,7 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         config.server.operator_token = microsteer::api::auth::new_token();
     }
     let token = config.server.operator_token.clone();
-    let twin = SimRig::new(&config).map_err(|e| usage(e.to_string()))?;
-    let rig = microsteer::runtime::Rig {
-        camera: Box::new(twin.camera(Box::new(WallClock::new()))),
-        coils: Box::new(twin.coils()),
-        sim: Some(twin.handle()),
-    };
+    let (rig, what) = build_rig(&config)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("server")
@@ -768,7 +810,7 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
         let addr = listener.local_addr()?;
         let state = microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone())?;
-        println!("microsteer on the digital twin (simulated rig), loop at {} Hz", config.control_loop.rate_hz);
+        println!("microsteer on {what}, loop at {} Hz", config.control_loop.rate_hz);
         println!("  dashboard (viewers):   http://{addr}/");
         println!("  dashboard (operator):  http://{addr}/#token={token}");
         println!("  API docs:              http://{addr}/api/v1/docs");

@@ -283,3 +283,23 @@ fn allocate_answers_a_force_and_the_largest_force_query() {
         assert!(stderr(&o).contains(needle), "{full:?}: {}", stderr(&o));
     }
 }
+
+#[test]
+fn serve_refuses_real_coils_behind_the_twins_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("mixed.toml");
+    std::fs::write(
+        &config,
+        "[hardware]\ncoils = \"serial\"\ncamera = \"sim\"\n[serial]\nport = \"/dev/null\"\n",
+    )
+    .unwrap();
+    let o = microsteer(&[
+        "--config",
+        config.to_str().unwrap(),
+        "serve",
+        "--bind",
+        "127.0.0.1:0",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("hardware.camera"), "{}", stderr(&o));
+}
