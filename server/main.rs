@@ -354,6 +354,17 @@ fn parse_grid(text: &str) -> Result<(u32, u32), String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !matches!(cli.command, Command::Serve { .. }) {
+        // One-shot commands end quietly when their output pipe closes (`microsteer ... | head`),
+        // as Unix tools do, instead of panicking on the write. The server keeps Rust's default:
+        // a client that hangs up is an error to handle, not a reason to exit.
+        #[cfg(unix)]
+        // SAFETY: resetting a signal's disposition to the default at start-up, before any other
+        // thread exists.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
