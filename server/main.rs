@@ -207,6 +207,23 @@ enum Command {
         #[arg(long, allow_hyphen_values = true, default_value_t = 2.0)]
         hold_s: f64,
     },
+    /// Run the thesis's experiments on the twin (virtual time) with the thesis's controllers and
+    /// the best one; write a markdown report, CSV samples and SVG plots.
+    Reproduce {
+        /// Output folder.
+        #[arg(long, default_value = "out/reproduce")]
+        out: PathBuf,
+        /// Print one JSON object of every metric on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Seed of the twin.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Only these experiments (comma-separated keys: step, circle, figure_eight,
+        /// square_simple, square_smooth, allocation, potential, local_minimum, astar, combined).
+        #[arg(long)]
+        only: Option<String>,
+    },
     /// Run the twin headless and print what the beads do.
     Simulate {
         /// How long to run [s of simulated time].
@@ -337,6 +354,17 @@ fn parse_grid(text: &str) -> Result<(u32, u32), String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !matches!(cli.command, Command::Serve { .. }) {
+        // One-shot commands end quietly when their output pipe closes (`microsteer ... | head`),
+        // as Unix tools do, instead of panicking on the write. The server keeps Rust's default:
+        // a client that hangs up is an error to handle, not a reason to exit.
+        #[cfg(unix)]
+        // SAFETY: resetting a signal's disposition to the default at start-up, before any other
+        // thread exists.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -507,6 +535,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             coils(&config, port, baud, action, hold_s)
         }
+        Command::Reproduce {
+            out,
+            json,
+            seed,
+            only,
+        } => reproduce(&out, json, seed, only.as_deref()),
         Command::Simulate {
             duration_s,
             virtual_time,
@@ -715,6 +749,53 @@ fn fit_field(samples: &std::path::Path, out: &std::path::Path) -> anyhow::Result
     Ok(())
 }
 
+/// The rig `[hardware]` asks for: the twin (default), or a camera through OpenCV and the coil
+/// firmware on a serial port. A real camera with the twin's coils is a dry run (tracking a live
+/// feed with no coils driven); the twin's camera with real coils is refused (it cannot see a
+/// real bead).
+fn build_rig(config: &Config) -> anyhow::Result<(microsteer::runtime::Rig, &'static str)> {
+    use microsteer::config::CoilBackend;
+    let real_camera = config.hardware.camera.trim() != "sim";
+    match (real_camera, config.hardware.coils) {
+        (false, CoilBackend::Sim) => {
+            let twin = SimRig::new(config).map_err(|e| usage(e.to_string()))?;
+            let rig = microsteer::runtime::Rig {
+                camera: Box::new(twin.camera(Box::new(WallClock::new()))),
+                coils: Box::new(twin.coils()),
+                sim: Some(twin.handle()),
+            };
+            Ok((rig, "the digital twin (simulated rig)"))
+        }
+        (false, CoilBackend::Serial) => Err(usage(
+            "hardware.coils = \"serial\" needs a real camera: set hardware.camera to a device index, video file or URL",
+        )),
+        (true, coils) => {
+            let source = microsteer::rig::opencv_camera::VideoSource::parse(&config.hardware.camera);
+            let camera = microsteer::rig::opencv_camera::OpencvCamera::open(source, Default::default())
+                .map_err(|e| anyhow::anyhow!("hardware.camera: {e}"))?;
+            let (coil_driver, what): (Box<dyn microsteer::rig::CoilDriver>, &'static str) = match coils {
+                CoilBackend::Serial => (
+                    Box::new(
+                        microsteer::rig::serial_coils::SerialCoils::from_config(config)
+                            .map_err(|e| anyhow::anyhow!("serial coils: {e}"))?,
+                    ),
+                    "the real rig (camera and coils)",
+                ),
+                CoilBackend::Sim => (
+                    Box::new(SimRig::new(config).map_err(|e| usage(e.to_string()))?.coils()),
+                    "a live camera with simulated coils (dry run: nothing is driven)",
+                ),
+            };
+            let rig = microsteer::runtime::Rig {
+                camera: Box::new(camera),
+                coils: coil_driver,
+                sim: None,
+            };
+            Ok((rig, what))
+        }
+    }
+}
+
 fn serve(mut config: Config) -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -728,12 +809,7 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         config.server.operator_token = microsteer::api::auth::new_token();
     }
     let token = config.server.operator_token.clone();
-    let twin = SimRig::new(&config).map_err(|e| usage(e.to_string()))?;
-    let rig = microsteer::runtime::Rig {
-        camera: Box::new(twin.camera(Box::new(WallClock::new()))),
-        coils: Box::new(twin.coils()),
-        sim: Some(twin.handle()),
-    };
+    let (rig, what) = build_rig(&config)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("server")
@@ -745,7 +821,7 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
         let addr = listener.local_addr()?;
         let state = microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone())?;
-        println!("microsteer on the digital twin (simulated rig), loop at {} Hz", config.control_loop.rate_hz);
+        println!("microsteer on {what}, loop at {} Hz", config.control_loop.rate_hz);
         println!("  dashboard (viewers):   http://{addr}/");
         println!("  dashboard (operator):  http://{addr}/#token={token}");
         println!("  API docs:              http://{addr}/api/v1/docs");
@@ -774,6 +850,49 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         println!("stopped; coils zeroed");
         served.map_err(anyhow::Error::from)
     })
+}
+
+fn reproduce(
+    out: &std::path::Path,
+    json: bool,
+    seed: u64,
+    only: Option<&str>,
+) -> anyhow::Result<()> {
+    use microsteer::experiments::{report, suite};
+    let keys: Vec<&str> = suite::experiments().iter().map(|e| e.key).collect();
+    let wanted: Option<Vec<String>> =
+        only.map(|o| o.split(',').map(|k| k.trim().to_string()).collect());
+    if let Some(w) = &wanted {
+        if let Some(bad) = w.iter().find(|k| !keys.contains(&k.as_str())) {
+            return Err(usage(format!(
+                "unknown experiment `{bad}`: use {}",
+                keys.join(", ")
+            )));
+        }
+    }
+    let started = std::time::Instant::now();
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(4);
+    eprintln!(
+        "reproducing the thesis's experiments on the digital twin (simulated), {threads} at a time"
+    );
+    let results = suite::run_all(seed, threads, wanted.as_deref(), &|line| {
+        eprintln!("{line}")
+    })?;
+    let wall = started.elapsed().as_secs_f64();
+    report::write_all(out, &results, seed, wall)
+        .with_context(|| format!("writing {}", out.display()))?;
+    if json {
+        println!("{}", report::metrics_json(&results));
+    } else {
+        println!("{}", report::markdown(&results, seed, wall));
+    }
+    eprintln!(
+        "wrote {}/report.md, runs/*.csv, plots/*.svg in {wall:.0} s",
+        out.display()
+    );
+    Ok(())
 }
 
 fn simulate(
