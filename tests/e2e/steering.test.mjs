@@ -117,12 +117,14 @@ test('waypoints drawn by clicking are followed', async (t) => {
         if (fromPath > offPath) worst = { at: p.map((v) => v.toFixed(0)), segment: st.segment, speed: Math.hypot(st.estimate.vx_um_s, st.estimate.vy_um_s).toFixed(0) };
         offPath = Math.max(offPath, fromPath);
       }
-      done = closest.every((d) => d < 20) && distance(p, plan[3]) < 8;
+      // The follower joins the first segment where the bead is (it drifts while the path is
+      // drawn), so the first waypoint is a start, not a point to pass through.
+      done = closest.slice(1).every((d) => d < 20) && distance(p, plan[3]) < 8;
       await sleep(50);
     }
     const report = `closest to each waypoint ${closest.map((d) => d.toFixed(1))} um, farthest from the path ${offPath.toFixed(1)} um (${JSON.stringify(worst)}), segments ${[...segments]}`;
     console.log(`# waypoints: ${report}`);
-    assert.ok(done, `the bead passes every waypoint and ends at the last: ${report}`);
+    assert.ok(done, `the bead passes every waypoint after the first and ends at the last: ${report}`);
     assert.ok(segments.has(0) && segments.has(1) && segments.has(2), `tracked segments 0..2: ${report}`);
     assert.ok(offPath < 40, `kept to the path once on it: ${report}`);
   });
