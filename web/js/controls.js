@@ -100,7 +100,8 @@ export class Controls {
     const parts = [`${PLANNER_NAMES[planner]}: ${r.path_um.length} points`];
     if (r.cost != null) parts.push(`cost ${r.cost.toFixed(0)}`);
     if (r.expanded != null) parts.push(`${r.expanded} nodes expanded`);
-    parts.push(`${r.duration_ms.toFixed(1)} ms`);
+    // Small maps plan in microseconds: say so rather than "0.0 ms".
+    parts.push(r.duration_ms < 1 ? `${(r.duration_ms * 1000).toFixed(0)} us` : `${r.duration_ms.toFixed(1)} ms`);
     if (r.stuck) parts.push('stops in a local minimum before the target');
     out.textContent = `${parts.join(' · ')}. Press Go to ${planner === 'astar' ? 'follow it' : `drive with the ${PLANNER_NAMES[planner].toLowerCase()} planner`}.`;
     out.dataset.planner = planner;
