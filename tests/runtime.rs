@@ -4,7 +4,7 @@
 use microsteer::config::Config;
 use microsteer::rig::sim::{SimFaults, SimHandle, SimRig};
 use microsteer::rig::{RigError, VirtualClock};
-use microsteer::runtime::{FaultKind, LoopCore, Mode, Rig};
+use microsteer::runtime::{Event, FaultKind, LoopCore, Mode, Rig};
 use nalgebra::Vector2;
 
 fn core(config: Config) -> (LoopCore, SimHandle) {
@@ -87,6 +87,37 @@ fn emergency_stop_zeroes_the_currents_at_once_and_latches() {
     core.reset();
     assert!(core.telemetry().faults.is_empty());
     core.set_mode(Mode::Hold).unwrap();
+}
+
+#[test]
+fn an_emergency_stop_at_full_speed_keeps_the_track() {
+    // The bead stops within milliseconds when the coils go off (overdamped); the estimator
+    // must predict that stop, not the force from before the e-stop, or it refuses the
+    // stopped bead as an outlier and reports it lost.
+    let (mut core, _sim) = core(one_bead());
+    run(&mut core, 3);
+    let start = core.position_um().unwrap();
+    core.set_target(Some(start + Vector2::new(800.0, 0.0)))
+        .unwrap();
+    core.set_mode(Mode::Hold).unwrap();
+    run(&mut core, 40);
+    let v = core.telemetry().estimate.unwrap();
+    assert!(v.vx_um_s.hypot(v.vy_um_s) > 150.0, "moving fast: {v:?}");
+    core.emergency_stop("test");
+    for _ in 0..20 {
+        let outcome = core.tick();
+        let lost: Vec<_> = outcome
+            .events
+            .iter()
+            .filter(|e| matches!(e, Event::TrackLost { .. }))
+            .collect();
+        assert!(
+            lost.is_empty(),
+            "the track was lost after the e-stop: {lost:?}"
+        );
+    }
+    let v = core.telemetry().estimate.unwrap();
+    assert!(v.vx_um_s.hypot(v.vy_um_s) < 60.0, "stopped: {v:?}");
 }
 
 #[test]

@@ -205,6 +205,9 @@ impl LoopCore {
     fn latch(&mut self, kind: FaultKind, message: impl Into<String>) {
         let _ = self.coils.safe_off();
         self.allocation = Allocation::zero();
+        // The coils are off from now on: the estimator must predict the bead stopping, not
+        // the force from before (else it refuses the stopped bead as an outlier).
+        self.last_force_n = Vector2::zeros();
         if self.faults.iter().any(|f| f.kind == kind) {
             return;
         }
@@ -921,6 +924,7 @@ impl LoopCore {
         self.change_mode(Mode::Idle);
         self.output = ControlOutput::off();
         let _ = self.coils.safe_off();
+        self.last_force_n = Vector2::zeros();
         if let Some(sim) = &self.sim {
             sim.set_scene(Scene::MarkerPlate);
         }
