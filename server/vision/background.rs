@@ -58,17 +58,23 @@ pub fn border_plane(data: &[u8], width: usize, rect: PixelRect) -> Option<Plane>
     }
     let ref_u = x0 as f64 + w as f64 * 0.5;
     let ref_v = y0 as f64 + h as f64 * 0.5;
+    // The two outermost rows and columns: whole rows at the top and bottom, two pixels at
+    // each end of the rows between.
     let mut samples: Vec<(f64, f64, f64)> = Vec::with_capacity(4 * (w + h));
+    let mut push = |u: usize, v: usize| {
+        samples.push((
+            u as f64 + 0.5 - ref_u,
+            v as f64 + 0.5 - ref_v,
+            data[v * width + u] as f64,
+        ));
+    };
     for v in y0..y0 + h {
-        let on_edge_row = v < y0 + 2 || v >= y0 + h - 2;
-        for u in x0..x0 + w {
-            if on_edge_row || u < x0 + 2 || u >= x0 + w - 2 {
-                samples.push((
-                    u as f64 + 0.5 - ref_u,
-                    v as f64 + 0.5 - ref_v,
-                    data[v * width + u] as f64,
-                ));
-            }
+        if v < y0 + 2 || v >= y0 + h - 2 {
+            (x0..x0 + w).for_each(|u| push(u, v));
+        } else {
+            [x0, x0 + 1, x0 + w - 2, x0 + w - 1]
+                .into_iter()
+                .for_each(|u| push(u, v));
         }
     }
     let first = fit_plane(samples.iter().copied())?;
@@ -247,10 +253,13 @@ pub fn roi_dark_mask(
         // The threshold along the row is linear in u: start and step.
         let start = plane.at(rect.x0 as f64 + 0.5, rect.y0 as f64 + row as f64 + 0.5) as f32 * keep;
         let step = plane.slope_u_dn_per_px as f32 * keep;
+        // Branch-free, so the compiler vectorises the row.
         for (u, (&value, m)) in values.iter().zip(out.iter_mut()).enumerate() {
-            if (value as f32) < start + step * u as f32 {
-                *m = 255;
-            }
+            *m = if (value as f32) < start + step * u as f32 {
+                255
+            } else {
+                0
+            };
         }
     }
 }
