@@ -718,19 +718,25 @@ impl LoopCore {
         Ok(self.bump("controller"))
     }
 
+    /// Driving needs no latched fault and no calibration in progress.
+    fn may_drive(&self) -> Result<(), CommandError> {
+        if let Some(f) = self.faults.first() {
+            return Err(CommandError::conflict(format!(
+                "a fault is latched ({:?}: {}): reset it first",
+                f.kind, f.message
+            )));
+        }
+        if self.calibrating {
+            return Err(CommandError::conflict(
+                "calibration is in progress: accept or cancel it first",
+            ));
+        }
+        Ok(())
+    }
+
     pub fn set_mode(&mut self, mode: Mode) -> Result<u64, CommandError> {
         if mode.drives() {
-            if let Some(f) = self.faults.first() {
-                return Err(CommandError::conflict(format!(
-                    "a fault is latched ({:?}: {}): reset it first",
-                    f.kind, f.message
-                )));
-            }
-            if self.calibrating {
-                return Err(CommandError::conflict(
-                    "calibration is in progress: accept or cancel it first",
-                ));
-            }
+            self.may_drive()?;
         }
         match mode {
             Mode::Idle => {}
@@ -777,17 +783,7 @@ impl LoopCore {
     /// Stop moving: hold the bead at its current estimate. The target, the waypoints and the
     /// obstacles stay, so Go resumes; the hold point is the telemetry's `setpoint_um`.
     pub fn hold_here(&mut self) -> Result<u64, CommandError> {
-        if let Some(f) = self.faults.first() {
-            return Err(CommandError::conflict(format!(
-                "a fault is latched ({:?}: {}): reset it first",
-                f.kind, f.message
-            )));
-        }
-        if self.calibrating {
-            return Err(CommandError::conflict(
-                "calibration is in progress: accept or cancel it first",
-            ));
-        }
+        self.may_drive()?;
         let here = self.position_um().ok_or_else(|| {
             CommandError::conflict("the bead is not tracked: select a particle first")
         })?;
