@@ -343,14 +343,14 @@ pub fn fit_disc_from(
             }
         }
         let step = solve(&pass)?;
-        // Converged once the step is well below any noise floor (3e-3 px against >= 0.01 px
+        // Converged once the step is below the noise floor (1e-2 px against >= 0.01 px RMSE
         // at contrast-to-noise 24). The step is still taken; Gauss-Newton shrinks the error
-        // by about ten each pass, so what remains is of order 3e-4 px.
-        let converged = step[0].abs() < 3e-3
-            && step[1].abs() < 3e-3
-            && step[2].abs() < 3e-2
-            && step[3].abs() < 3e-2
-            && step[4].abs() < 3e-3;
+        // by about ten each pass, so what remains is of order 1e-3 px.
+        let converged = step[0].abs() < 1e-2
+            && step[1].abs() < 1e-2
+            && step[2].abs() < 1e-1
+            && step[3].abs() < 1e-1
+            && step[4].abs() < 1e-2;
         if converged || iterations >= MAX_ITERATIONS {
             if !converged && step.fixed_rows::<2>(0).amax() > 0.05 {
                 return Err(DiscFitError::NoConvergence { iterations });
