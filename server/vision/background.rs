@@ -19,6 +19,7 @@ use opencv::core::{Mat, Point, Size, BORDER_REPLICATE};
 use opencv::imgproc;
 use opencv::prelude::*;
 
+use super::blob_finder::MaskPlacement;
 use super::frame_mat::{cv, frame_mat, mat_bytes, PixelRect};
 use super::VisionError;
 use crate::frame::Frame;
@@ -233,26 +234,33 @@ impl FrameBackground {
 }
 
 /// Dark-pixel mask of a ROI (255 = dark): `smoothed` holds the ROI's pixels (row-major,
-/// `rect.w` wide), the plane is the ROI's background.
+/// `w` x `h`, placed in the frame by `placement`: a reduced copy has a scale above 1), the
+/// plane is the ROI's background in full-resolution pixels.
 pub fn roi_dark_mask(
     smoothed: &[u8],
-    rect: PixelRect,
+    (w, h): (usize, usize),
+    placement: MaskPlacement,
     plane: &Plane,
     depth_fraction: f64,
     mask: &mut Vec<u8>,
 ) {
     let keep = (1.0 - depth_fraction) as f32;
-    let w = rect.w as usize;
+    let MaskPlacement { scale, offset_px } = placement;
     mask.clear();
-    mask.resize(smoothed.len(), 0);
+    mask.resize(w * h, 0);
     for (row, (values, out)) in smoothed
         .chunks(w.max(1))
         .zip(mask.chunks_mut(w.max(1)))
         .enumerate()
     {
-        // The threshold along the row is linear in u: start and step.
-        let start = plane.at(rect.x0 as f64 + 0.5, rect.y0 as f64 + row as f64 + 0.5) as f32 * keep;
-        let step = plane.slope_u_dn_per_px as f32 * keep;
+        // The threshold along the row is linear in u: start (at the first pixel's centre)
+        // and step.
+        let start = plane.at(
+            offset_px.x + 0.5 * scale.x,
+            offset_px.y + (row as f64 + 0.5) * scale.y,
+        ) as f32
+            * keep;
+        let step = (plane.slope_u_dn_per_px * scale.x) as f32 * keep;
         // Branch-free, so the compiler vectorises the row.
         for (u, (&value, m)) in values.iter().zip(out.iter_mut()).enumerate() {
             *m = if (value as f32) < start + step * u as f32 {

@@ -2,8 +2,8 @@
 //! it is weak.
 //!
 //! Per frame, in a ROI around the predicted (or last) position:
-//! 1. A 5 x 5 Gaussian smoothing (sigma 1 px) for the mask only; the measurement later uses the
-//!    original frame.
+//! 1. The ROI at half resolution (2 x 2 means), smoothed by a 3 x 3 Gaussian, for the mask only
+//!    (`RoiSearch`); the measurement later uses the original frame at full resolution.
 //! 2. The ROI's background plane from its border ([`super::background::border_plane`]) and the
 //!    dark mask relative to it: illumination gradients do not move the threshold.
 //! 3. Blobs: connected components, holes filled (ring-shaped beads with a bright lensing
@@ -281,9 +281,16 @@ impl RefinedTracker {
 
 /// Steps 1-3 of the refined tracker in one ROI (also used by the marker calibration), with
 /// its scratch space.
+///
+/// The blobs are found at half resolution, as the full-frame detector does: a bead is ~20 px
+/// in radius at the default scale, 10 px at half, ample for its blob, its holes and a split
+/// of touching beads; the blob is only the seed, the disc fit measures at full resolution.
+/// Halving (2 x 2 means) and a 3 x 3 Gaussian smooth the mask's noise about as the 5 x 5
+/// (sigma 1 px) did at full resolution, for a quarter of the pixels in every step.
 #[derive(Default)]
 pub(crate) struct RoiSearch {
     finder: BlobFinder,
+    half: Mat,
     smoothed: Mat,
     smoothed_bytes: Vec<u8>,
     mask: Vec<u8>,
@@ -300,15 +307,25 @@ impl RoiSearch {
         limits: &BlobLimits,
         out: &mut Vec<Blob>,
     ) -> Result<bool, VisionError> {
+        let (hw, hh) = ((rect.w / 2).max(1) as usize, (rect.h / 2).max(1) as usize);
         {
             let mat = frame_mat(frame)?;
             let roi = mat.roi(rect.cv_rect()).map_err(cv("ROI"))?;
-            imgproc::gaussian_blur(
+            imgproc::resize(
                 &roi,
+                &mut self.half,
+                Size::new(hw as i32, hh as i32),
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
+            )
+            .map_err(cv("halving the ROI"))?;
+            imgproc::gaussian_blur(
+                &self.half,
                 &mut self.smoothed,
-                Size::new(5, 5),
-                1.0,
-                1.0,
+                Size::new(3, 3),
+                0.8,
+                0.8,
                 BORDER_REPLICATE,
             )
             .map_err(cv("smoothing the ROI"))?;
@@ -317,24 +334,20 @@ impl RoiSearch {
         let Some(plane) = border_plane(&frame.data, frame.width as usize, rect) else {
             return Ok(false);
         };
+        let placement = MaskPlacement {
+            scale: Vector2::new(rect.w as f64 / hw as f64, rect.h as f64 / hh as f64),
+            offset_px: Vector2::new(rect.x0 as f64, rect.y0 as f64),
+        };
         roi_dark_mask(
             &self.smoothed_bytes,
-            rect,
+            (hw, hh),
+            placement,
             &plane,
             depth_fraction,
             &mut self.mask,
         );
-        let placement = MaskPlacement {
-            scale: Vector2::new(1.0, 1.0),
-            offset_px: Vector2::new(rect.x0 as f64, rect.y0 as f64),
-        };
-        self.finder.find(
-            &self.mask,
-            (rect.w as usize, rect.h as usize),
-            placement,
-            limits,
-            out,
-        )?;
+        self.finder
+            .find(&self.mask, (hw, hh), placement, limits, out)?;
         Ok(true)
     }
 }
