@@ -81,9 +81,9 @@ export class Controls {
     return this.commands.send('set_mode', { mode: 'idle' });
   }
 
-  async reset() {
-    const r = await this.commands.send('reset');
-    if (r) this.notices.info('Faults cleared; the rig is idle.');
+  /** The server's faults_cleared event tells every page, this one too. */
+  reset() {
+    return this.commands.send('reset');
   }
 
   async plan(planner) {

@@ -105,7 +105,7 @@ connection.on('event', (e) => {
     store.lostNoticeAt = Date.now();
     notices.error(`Bead lost: ${e.message}`);
   }
-  if (e.event === 'faults_cleared') notices.info('Faults cleared.');
+  if (e.event === 'faults_cleared') notices.info('Faults cleared; the rig is idle.');
 });
 connection.on('frame', (f) => view.pushFrame(f));
 
