@@ -1,16 +1,21 @@
 //! A* on the weight map's 8-connected graph (thesis Part II III-B, `PathPlanner::FindPath`).
 //!
-//! Built to replan every frame: all per-node state sits in one flat array that is reused between
-//! searches and never cleared (a generation stamp tells this search's nodes from stale ones), and
-//! closed nodes are skipped lazily instead of being removed from the open list. The heuristic and
-//! the open list are type parameters, so each combination gets its own monomorphised loop:
+//! Built to replan every frame: all per-node state sits in one flat array of 8-byte words that is
+//! reused between searches and never cleared (a generation stamp in the high bits tells this
+//! search's nodes from stale ones, so a single compare decides whether a move improves a node).
+//! A node whose cost drops is pushed again rather than moved; each open-list entry carries the
+//! cost it was queued with, and an entry whose cost no longer matches its node's is skipped when
+//! popped (so no closed flag is needed). The eight moves are written out per direction, each with
+//! its offset and cost field fixed at compile time; the open list's hot fields live in a per-search
+//! value so they stay in registers. The heuristic and the open list are type parameters, so each
+//! combination gets its own monomorphised loop:
 //!
 //! - consistent heuristics (octile, Chebyshev): a **bucket queue** on the integer `f`. With
 //!   consistent `h`, the `f` of every open node lies within one move cost plus one heuristic step
 //!   of the smallest (at most 3710 + 140 tenths with weights up to 255), and all costs are even,
 //!   so 2048 circular buckets of `f / 2` hold them all; push and pop are O(1). Within a bucket the
 //!   newest node comes first, which favours nodes nearer the goal on ties.
-//! - the others (Manhattan, Euclidean): a binary heap of 16-byte entries keyed `f << 18 | h` (ties
+//! - the others (Manhattan, Euclidean): a binary heap of 24-byte entries keyed `f << 18 | h` (ties
 //!   to the node nearer the goal).
 //!
 //! With a consistent heuristic (octile, Chebyshev) the returned path is optimal on the graph.
@@ -41,30 +46,47 @@ pub struct Unreachable {
     pub expanded: u32,
 }
 
-/// Eight bytes per node: the cost so far and a tag `stamp << 3 | direction from the parent`,
-/// where the stamp is `2 * generation` while open and `2 * generation + 1` once closed (older
-/// stamps mean "not seen in this search").
-#[derive(Clone, Copy, Debug, Default)]
-struct NodeState {
-    g: u32,
-    tag: u32,
+/// Eight bytes per node, packed so that one comparison decides a relaxation:
+/// `age << 35 | g << 3 | direction from the parent`. The age is `MAX_GENERATION - generation`,
+/// so the current search's nodes have the smallest age and any older (or never written,
+/// `u64::MAX`) state compares above every candidate, as "g = infinity".
+type NodeState = u64;
+
+/// Never written in any search: larger than every stamped state.
+const UNSEEN: NodeState = u64::MAX;
+
+/// Generations before the ages wrap and the node array is cleared once (29 bits of age).
+const MAX_GENERATION: u64 = (1 << 29) - 2;
+
+/// The cost so far stored in a node's state.
+#[inline(always)]
+fn state_g(state: NodeState) -> u32 {
+    (state >> 3) as u32
 }
 
-/// Generations before the stamps wrap and the node array is cleared once.
-const MAX_GENERATION: u32 = (1 << 28) - 2;
-
-/// What the open list stores: the node and its cell (so no division per expansion).
+/// What the open list stores: the node, its cost when queued (an entry whose cost no longer
+/// matches the node's is stale: a cheaper way was queued since) and its cell (so no division
+/// per expansion).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Queued {
     node: u32,
+    g: u32,
     i: u16,
     j: u16,
 }
 
-/// The open list, behind the two implementations of the module doc.
+/// The open list, behind the two implementations of the module doc. A search works on a view
+/// handed out by `start`, a value of its own: its hot fields (pool slots, cursor) can then live in
+/// registers; writes through a `&mut self` would make every push reload them from memory.
 trait OpenList {
-    /// Empty the list before a search whose start has `f = first_f`.
-    fn reset(&mut self, first_f: u32);
+    type Search<'a>: OpenSearch
+    where
+        Self: 'a;
+    /// Empty the list for a search whose start has `f = first_f`.
+    fn start(&mut self, first_f: u32) -> Self::Search<'_>;
+}
+
+trait OpenSearch {
     fn push(&mut self, f: u32, h: u32, q: Queued);
     fn pop(&mut self) -> Option<Queued>;
 }
@@ -91,10 +113,15 @@ impl PartialOrd for HeapEntry {
 }
 
 impl OpenList for BinaryHeap<HeapEntry> {
-    fn reset(&mut self, _first_f: u32) {
-        self.clear();
-    }
+    type Search<'a> = &'a mut BinaryHeap<HeapEntry>;
 
+    fn start(&mut self, _first_f: u32) -> Self::Search<'_> {
+        self.clear();
+        self
+    }
+}
+
+impl OpenSearch for &mut BinaryHeap<HeapEntry> {
     #[inline(always)]
     fn push(&mut self, f: u32, h: u32, q: Queued) {
         BinaryHeap::push(
@@ -113,47 +140,93 @@ impl OpenList for BinaryHeap<HeapEntry> {
 }
 
 /// Circular buckets of `f / 2` (module doc), each a LIFO list threaded through one pool of
-/// entries: a push appends to the pool and relinks the bucket head, a pop unlinks it. Kept to
-/// the fields the loop needs, so they stay in registers.
+/// slots: a push writes the next free slot and relinks the bucket head, a pop unlinks it.
 #[derive(Debug)]
 struct BucketQueue {
     /// Index into `pool` of each bucket's newest entry, `NONE` when empty.
-    heads: Vec<u32>,
-    /// Entries with the index of the next (older) entry of the same bucket.
-    pool: Vec<(Queued, u32)>,
-    /// Smallest `f / 2` that may still be queued.
-    cursor: u32,
+    heads: Box<[u32; BUCKETS]>,
+    /// The slots, kept between searches (a search holds them in its [`BucketSearch`]).
+    pool: Vec<Slot>,
 }
+
+/// An entry and the index of the next (older) entry of the same bucket.
+type Slot = (Queued, u32);
 
 const BUCKETS: usize = 2048;
 const NONE: u32 = u32::MAX;
+const FREE_SLOT: Slot = (
+    Queued {
+        node: 0,
+        g: 0,
+        i: 0,
+        j: 0,
+    },
+    NONE,
+);
 
 impl Default for BucketQueue {
     fn default() -> Self {
         BucketQueue {
-            heads: vec![NONE; BUCKETS],
+            heads: Box::new([NONE; BUCKETS]),
             pool: Vec::new(),
-            cursor: 0,
         }
     }
 }
 
+/// One search's view of a [`BucketQueue`]; gives the pool back when dropped.
+struct BucketSearch<'a> {
+    heads: &'a mut [u32; BUCKETS],
+    home: &'a mut Vec<Slot>,
+    /// Taken from `home` for the search; slots from `top` on are free.
+    pool: Vec<Slot>,
+    top: usize,
+    /// Smallest `f / 2` that may still be queued.
+    cursor: u32,
+}
+
 impl OpenList for BucketQueue {
-    fn reset(&mut self, first_f: u32) {
+    type Search<'a> = BucketSearch<'a>;
+
+    fn start(&mut self, first_f: u32) -> BucketSearch<'_> {
         // 8 KB: cheaper than tracking which buckets were used.
         self.heads.fill(NONE);
-        self.pool.clear();
-        self.cursor = first_f / 2;
+        BucketSearch {
+            heads: &mut self.heads,
+            pool: std::mem::take(&mut self.pool),
+            home: &mut self.pool,
+            top: 0,
+            cursor: first_f / 2,
+        }
     }
+}
 
+impl Drop for BucketSearch<'_> {
+    fn drop(&mut self) {
+        *self.home = std::mem::take(&mut self.pool);
+    }
+}
+
+/// The pool with room for more slots; by value, so the search's copy never has its address
+/// taken (which would send every push through memory again).
+#[cold]
+#[inline(never)]
+fn grown(mut pool: Vec<Slot>) -> Vec<Slot> {
+    pool.resize(2 * pool.len() + 64, FREE_SLOT);
+    pool
+}
+
+impl OpenSearch for BucketSearch<'_> {
     #[inline(always)]
     fn push(&mut self, f: u32, _h: u32, q: Queued) {
         // The clamp is a guard that a consistent heuristic never needs.
         let key = (f / 2).clamp(self.cursor, self.cursor + BUCKETS as u32 - 1);
         let b = key as usize % BUCKETS;
-        let index = self.pool.len() as u32;
-        self.pool.push((q, self.heads[b]));
-        self.heads[b] = index;
+        if self.top == self.pool.len() {
+            self.pool = grown(std::mem::take(&mut self.pool));
+        }
+        self.pool[self.top] = (q, self.heads[b]);
+        self.heads[b] = self.top as u32;
+        self.top += 1;
     }
 
     #[inline(always)]
@@ -242,22 +315,23 @@ impl AStar {
 #[derive(Debug, Default)]
 struct Nodes {
     state: Vec<NodeState>,
-    generation: u32,
+    generation: u64,
 }
 
 impl Nodes {
-    fn next_generation(&mut self, len: usize) -> (u32, u32) {
+    /// Start a search on `len` nodes; returns its `age << 35` (see [`NodeState`]).
+    fn next_generation(&mut self, len: usize) -> u64 {
         if self.state.len() != len {
             self.state.clear();
-            self.state.resize(len, NodeState::default());
+            self.state.resize(len, UNSEEN);
             self.generation = 0;
         }
         if self.generation >= MAX_GENERATION {
-            self.state.fill(NodeState::default());
+            self.state.fill(UNSEEN);
             self.generation = 0;
         }
         self.generation += 1;
-        (2 * self.generation, 2 * self.generation + 1)
+        (MAX_GENERATION + 1 - self.generation) << 35
     }
 }
 
@@ -276,22 +350,21 @@ fn run<H: Fn(u32, u32) -> u32, Q: OpenList>(
     if !map.is_walkable(start) || !map.is_walkable(goal) {
         return Err(Unreachable { expanded: 0 });
     }
-    let (open, closed) = this.next_generation(map.node_count());
+    let age = this.next_generation(map.node_count());
     let s = map.index(start);
     let t = map.index(goal);
     let (gi, gj) = (goal.i, goal.j);
+    let stride = map.stride() as isize;
     let h0 = h(start.i.abs_diff(gi), start.j.abs_diff(gj));
-    open_list.reset(h0);
+    let mut open_list = open_list.start(h0);
     let nodes = &mut this.state[..];
-    nodes[s] = NodeState {
-        g: 0,
-        tag: open << 3,
-    };
+    nodes[s] = age;
     open_list.push(
         h0,
         h0,
         Queued {
             node: s as u32,
+            g: 0,
             i: start.i as u16,
             j: start.j as u16,
         },
@@ -299,56 +372,60 @@ fn run<H: Fn(u32, u32) -> u32, Q: OpenList>(
     let mut expanded = 0u32;
     while let Some(e) = open_list.pop() {
         let n = e.node as usize;
-        let state = &mut nodes[n];
-        if state.tag >> 3 == closed {
+        if state_g(nodes[n]) != e.g {
             continue;
         }
-        state.tag = (closed << 3) | (state.tag & 7);
         if n == t {
-            let cost = state.g as u64;
-            let mut k = t;
+            let (mut k, mut c) = (t, goal);
             while k != s {
-                path.push(map.cell(k));
-                k = map.neighbour_back(k, (nodes[k].tag & 7) as usize);
+                path.push(c);
+                let d = (nodes[k] & 7) as usize;
+                let (di, dj) = DIRECTIONS[d];
+                k = map.neighbour_back(k, d);
+                c = Cell::new((c.i as i32 - di) as u32, (c.j as i32 - dj) as u32);
             }
             path.push(start);
             path.reverse();
             return Ok(SearchStats {
-                cost_tenths: cost,
+                cost_tenths: e.g as u64,
                 expanded,
             });
         }
         expanded += 1;
-        let g = state.g;
-        let (ni, nj) = (e.i as i32, e.j as i32);
-        // A plain loop over the legal-move bits (a callback per move would not be inlined).
-        let mut bits = map.legal_moves(n);
-        while bits != 0 {
-            let d = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            let m = map.neighbour(n, d);
-            let ng = g + map.move_cost(m, d);
-            let ms = &mut nodes[m];
-            if ms.tag >> 3 >= open && ng >= ms.g {
-                continue;
-            }
-            *ms = NodeState {
-                g: ng,
-                tag: (open << 3) | d as u32,
+        let bits = map.legal_moves(n);
+        // Written out per direction (a macro, as a closure called eight times is not inlined)
+        // so that each copy has its offset, cost field and step known at compile time.
+        macro_rules! relax {
+            ($d:literal) => {
+                if bits & (1 << $d) != 0 {
+                    let (di, dj) = DIRECTIONS[$d];
+                    let m = (n as isize + di as isize + dj as isize * stride) as usize;
+                    let ng = e.g + map.move_cost(m, $d);
+                    let candidate = age | (ng as u64) << 3;
+                    // Not seen in this search, or seen at a higher cost (`| 7`: a tie loses).
+                    if candidate | 7 < nodes[m] {
+                        nodes[m] = candidate | $d;
+                        let (mi, mj) = ((e.i as i32 + di) as u32, (e.j as i32 + dj) as u32);
+                        let hm = h(mi.abs_diff(gi), mj.abs_diff(gj));
+                        let q = Queued {
+                            node: m as u32,
+                            g: ng,
+                            i: mi as u16,
+                            j: mj as u16,
+                        };
+                        open_list.push(ng + hm, hm, q);
+                    }
+                }
             };
-            let (di, dj) = DIRECTIONS[d];
-            let (mi, mj) = ((ni + di) as u32, (nj + dj) as u32);
-            let hm = h(mi.abs_diff(gi), mj.abs_diff(gj));
-            open_list.push(
-                ng + hm,
-                hm,
-                Queued {
-                    node: m as u32,
-                    i: mi as u16,
-                    j: mj as u16,
-                },
-            );
         }
+        relax!(0);
+        relax!(1);
+        relax!(2);
+        relax!(3);
+        relax!(4);
+        relax!(5);
+        relax!(6);
+        relax!(7);
     }
     Err(Unreachable { expanded })
 }
