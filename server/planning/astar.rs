@@ -357,7 +357,8 @@ fn run<H: Fn(u32, u32) -> u32, Q: OpenList>(
     let stride = map.stride() as isize;
     let h0 = h(start.i.abs_diff(gi), start.j.abs_diff(gj));
     let mut open_list = open_list.start(h0);
-    let nodes = &mut this.state[..];
+    // As long as the map's arrays: one bounds check per move serves both.
+    let nodes = &mut this.state[..map.node_count()];
     nodes[s] = age;
     open_list.push(
         h0,
