@@ -146,16 +146,30 @@ pub struct SimCamera {
 }
 
 impl Camera for SimCamera {
+    /// The frame exposed at the next frame time, delivered at that time. It is computed
+    /// *before* the wait: the coil currents cannot change until the frame is delivered (the
+    /// loop applies currents and handles commands between frames, on its own thread), so the
+    /// world stepped to the exposure time now is the world at that time. As with a real
+    /// camera's readout, the render's duration (and its variation on a busy machine) then
+    /// does not delay the frame or jitter the loop.
     fn next_frame(&mut self) -> Result<Frame, RigError> {
         let due_s = (self.frames + 1) as f64 * self.period_s;
+        let frame = self.expose(due_s);
+        self.frames += 1;
         self.clock.wait_until_s(due_s);
+        frame
+    }
+}
+
+impl SimCamera {
+    /// Step the world to `time_s` and render what the camera sees then.
+    fn expose(&mut self, time_s: f64) -> Result<Frame, RigError> {
         let timestamp_s = {
             let mut shared = lock(&self.shared);
             // The world keeps moving whether or not the camera works.
-            let dt = due_s - shared.world.time_s();
+            let dt = time_s - shared.world.time_s();
             shared.world.step(dt);
             if let Some(fault) = shared.faults.camera.clone() {
-                self.frames += 1;
                 return Err(fault);
             }
             self.discs.clear();
@@ -179,7 +193,6 @@ impl Camera for SimCamera {
             .render(&self.discs, Some(&mut self.rng), &mut frame);
         frame.seq = self.frames;
         frame.timestamp_s = timestamp_s;
-        self.frames += 1;
         Ok(frame)
     }
 }
