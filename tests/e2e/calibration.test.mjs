@@ -2,9 +2,9 @@
 // click the centre dot and the dot to its right, read offset, rotation and scale, redo once,
 // accept; the server then uses the new transform, close to the twin's true camera pose.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { launchBrowser, withDashboard, waitFor, clickImage, screenshot } from './harness.mjs';
+import { withDashboard, waitFor, clickImage, screenshot } from './harness.mjs';
 
 // The twin's true camera (config/sim.toml [sim.camera] defaults): what calibration must find.
 const TRUE_UM_PER_PX = 2.338;
@@ -20,16 +20,8 @@ function truePx(x, y) {
   ];
 }
 
-let browser;
-before(async () => {
-  browser = await launchBrowser();
-});
-after(async () => {
-  await browser.close();
-});
-
 test('the calibration wizard completes', async (t) => {
-  await withDashboard(t, 'calibration-accepted', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'calibration-accepted', {}, async ({ page, server }) => {
     const before = await server.status();
     assert.equal(before.calibration.source, 'nominal');
     await page.getByRole('button', { name: 'Calibrate camera…' }).click();

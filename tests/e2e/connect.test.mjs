@@ -2,22 +2,14 @@
 // fits 1280x800 and 1920x1080, lists its shortcuts, ignores shortcuts while typing, and keeps
 // its frame rate while plotting (the measured rates go to target/e2e/fps.json).
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import fs from 'node:fs';
 import path from 'node:path';
-import { launchBrowser, withDashboard, waitFor, stats, screenshot, OUT, sleep, layout, assertFits } from './harness.mjs';
-
-let browser;
-before(async () => {
-  browser = await launchBrowser();
-});
-after(async () => {
-  await browser.close();
-});
+import { withDashboard, waitFor, stats, screenshot, OUT, sleep, layout, assertFits } from './harness.mjs';
 
 test('the page connects and shows live frames with overlays', async (t) => {
-  await withDashboard(t, 'connect', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'connect', {}, async ({ page, server }) => {
     await waitFor(async () => (await stats(page)).framesShown >= 30, { what: '30 frames on screen' });
     const s = await stats(page);
     assert.equal(s.connection, 'open');
@@ -51,7 +43,7 @@ test('the page connects and shows live frames with overlays', async (t) => {
 });
 
 test('shortcuts: ? lists them, and they never fire while typing', async (t) => {
-  await withDashboard(t, 'shortcuts', { browser }, async ({ page }) => {
+  await withDashboard(t, 'shortcuts', {}, async ({ page }) => {
     await page.keyboard.press('?');
     await page.getByRole('dialog', { name: 'Keyboard shortcuts' }).waitFor();
     await screenshot(page, 'shortcuts-help');
@@ -78,7 +70,7 @@ test('shortcuts: ? lists them, and they never fire while typing', async (t) => {
 });
 
 test('light and dark follow the system; 1280x800 and 1920x1080 fit', async (t) => {
-  await withDashboard(t, 'layout-1280x800-light', { browser }, async ({ page }) => {
+  await withDashboard(t, 'layout-1280x800-light', {}, async ({ page }) => {
     let f = await assertFits(page, 'at 1280x800');
     assert.ok(f.canvas > 600, `a usable camera view: ${f.canvas}px wide`);
     const light = f.bg;
@@ -98,7 +90,7 @@ test('light and dark follow the system; 1280x800 and 1920x1080 fit', async (t) =
 });
 
 test('frame rate while plotting, with the bead moving', async (t) => {
-  await withDashboard(t, 'fps-while-plotting', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'fps-while-plotting', {}, async ({ page, server }) => {
     // Give the plots something to draw: follow a figure-eight.
     await page.getByRole('button', { name: 'Figure-eight' }).click();
     await waitFor(async () => (await server.status()).waypoints_um.length > 0, { what: 'the preset waypoints' });

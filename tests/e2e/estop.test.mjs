@@ -1,17 +1,9 @@
 // The emergency stop, by the button and by Shift+Space (also while typing in a field): the
 // currents go to zero, the fault latches with its reason on the page, and Reset clears it.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { launchBrowser, withDashboard, waitFor, clickRig, estimateOf, screenshot } from './harness.mjs';
-
-let browser;
-before(async () => {
-  browser = await launchBrowser();
-});
-after(async () => {
-  await browser.close();
-});
+import { withDashboard, waitFor, clickRig, estimateOf, screenshot } from './harness.mjs';
 
 const zero = (s) => s.currents_a.every((i) => i === 0);
 
@@ -26,7 +18,7 @@ async function drive(page, server) {
 }
 
 test('the emergency stop button and Shift+Space zero the currents', async (t) => {
-  await withDashboard(t, 'estop-key', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'estop-key', {}, async ({ page, server }) => {
     await drive(page, server);
     await page.getByRole('button', { name: /EMERGENCY STOP/ }).click();
     let s = await waitFor(async () => {

@@ -10,6 +10,7 @@ import os from 'node:os';
 import path from 'node:path';
 import { fileURLToPath } from 'node:url';
 import assert from 'node:assert/strict';
+import { after } from 'node:test';
 // playwright-core lives with the page's packages (web/package.json, installed by `npm ci`).
 import { chromium } from '../../web/node_modules/playwright-core/index.mjs';
 
@@ -175,6 +176,17 @@ export async function launchBrowser({ viewport = { width: 1280, height: 800 } } 
   return context;
 }
 
+// One chromium for all the tests of a file (node --test runs each file in its own process):
+// launched by the first test that needs it, closed after the file's last test.
+let sharedContext = null;
+function sharedBrowser() {
+  sharedContext ??= launchBrowser();
+  return sharedContext;
+}
+after(async () => {
+  if (sharedContext) await (await sharedContext).close();
+});
+
 /**
  * Open the dashboard at `url`; every console error and page error is recorded. `tolerate(msg)`
  * may excuse a browser message (only the reconnect test uses it, for the browser's own log of
@@ -289,12 +301,13 @@ export function distanceToSegment(p, a, b) {
 export const estimateOf = (s) => [s.estimate.x_um, s.estimate.y_um];
 
 /**
- * One test: a fresh server and page (operator by default); the page's errors are checked at the
- * end and a screenshot is saved even when the test fails.
+ * One test: a fresh server and page (operator by default) in the file's shared chromium, or in
+ * `browser` when given; the page's errors are checked at the end and a screenshot is saved even
+ * when the test fails.
  */
 export async function withDashboard(t, name, { viewer = false, extra, browser }, body) {
   const server = await startServer({ extra });
-  const context = browser || (await launchBrowser());
+  const context = browser || (await sharedBrowser());
   let opened;
   try {
     opened = await openPage(context, viewer ? server.url : server.operatorUrl);
@@ -311,7 +324,6 @@ export async function withDashboard(t, name, { viewer = false, extra, browser },
     throw e;
   } finally {
     if (opened) await opened.page.close().catch(() => {});
-    if (!browser) await context.close();
     await server.stop();
     fs.rmSync(server.dir, { recursive: true, force: true });
   }

@@ -2,22 +2,14 @@
 // target makes Plan A* return a path around it, shown (dashed) before Go; the cost map shows
 // on demand; an obstacle can be moved by dragging and its boundary edited.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  launchBrowser, withDashboard, waitFor, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, sleep,
+  withDashboard, waitFor, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, sleep,
 } from './harness.mjs';
 
-let browser;
-before(async () => {
-  browser = await launchBrowser();
-});
-after(async () => {
-  await browser.close();
-});
-
 test('an obstacle placed by click-drag makes Plan A* return a path around it', async (t) => {
-  await withDashboard(t, 'plan-astar-around-obstacle', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'plan-astar-around-obstacle', {}, async ({ page, server }) => {
     let s = await server.status();
     const T = s.calibration.transform;
     const bead = estimateOf(s);
@@ -78,7 +70,7 @@ test('an obstacle placed by click-drag makes Plan A* return a path around it', a
 });
 
 test('obstacles are moved by dragging and their boundary edited; potential and combined plans show', async (t) => {
-  await withDashboard(t, 'obstacle-edit', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'obstacle-edit', {}, async ({ page, server }) => {
     let s = await server.status();
     const T = s.calibration.transform;
     const bead = estimateOf(s);

@@ -1,20 +1,12 @@
 // The page reconnects by itself after the server restarts: it says it lost the connection,
 // disables its controls meanwhile, and once the server is back shows frames and commands again.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { launchBrowser, withDashboard, waitFor, stats, screenshot, clickRig, estimateOf, assertFits } from './harness.mjs';
-
-let browser;
-before(async () => {
-  browser = await launchBrowser();
-});
-after(async () => {
-  await browser.close();
-});
+import { withDashboard, waitFor, stats, screenshot, clickRig, estimateOf, assertFits } from './harness.mjs';
 
 test('the page reconnects after a server restart', async (t) => {
-  await withDashboard(t, 'reconnected', { browser }, async ({ page, server, setTolerate, tolerated }) => {
+  await withDashboard(t, 'reconnected', {}, async ({ page, server, setTolerate, tolerated }) => {
     assert.equal((await stats(page)).connects, 1);
     // While the server is down on purpose, chromium itself logs each refused connection
     // attempt as a console error; those (and only those) are expected here.

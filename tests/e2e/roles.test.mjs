@@ -2,20 +2,12 @@
 // disabled, a line saying why, and the server refuses what it might send anyway); a second
 // operator page sees who holds the lease and can take it over.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { launchBrowser, withDashboard, openPage, waitFor, clickRig, estimateOf, screenshot, sleep, stats, assertFits } from './harness.mjs';
-
-let browser;
-before(async () => {
-  browser = await launchBrowser();
-});
-after(async () => {
-  await browser.close();
-});
+import { withDashboard, openPage, waitFor, clickRig, estimateOf, screenshot, sleep, stats, assertFits } from './harness.mjs';
 
 test('a viewer page cannot command', async (t) => {
-  await withDashboard(t, 'viewer-readonly', { browser, viewer: true }, async ({ page, server }) => {
+  await withDashboard(t, 'viewer-readonly', { viewer: true }, async ({ page, server }) => {
     const s0 = await stats(page);
     assert.equal(s0.role, 'viewer');
     assert.ok(s0.framesShown > 0, 'a viewer sees the live image');
@@ -48,13 +40,13 @@ test('a viewer page cannot command', async (t) => {
 });
 
 test('a second operator sees the lease holder and takes the lease over', async (t) => {
-  await withDashboard(t, 'lease-first-operator', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'lease-first-operator', {}, async ({ page, server, context }) => {
     // The first page commands, so it holds the lease.
     const [x, y] = estimateOf(await server.status());
     await clickRig(page, server, x + 150, y);
     const holder = await waitFor(async () => (await server.status()).lease.holder, { what: 'a lease holder' });
     assert.equal(holder, (await stats(page)).session);
-    const second = await openPage(browser, server.operatorUrl);
+    const second = await openPage(context, server.operatorUrl);
     try {
       const p2 = second.page;
       await p2.getByRole('note').getByText(`${holder} holds the control lease`).waitFor();

@@ -2,19 +2,11 @@
 // telemetry), and waypoints drawn by clicking (and edited by dragging and right-clicking) are
 // followed. Presets draw closed paths.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  launchBrowser, withDashboard, waitFor, stats, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, sleep,
+  withDashboard, waitFor, stats, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, sleep,
 } from './harness.mjs';
-
-let browser;
-before(async () => {
-  browser = await launchBrowser();
-});
-after(async () => {
-  await browser.close();
-});
 
 /** A point `dx, dy` um from the bead, kept well inside the view. */
 async function nearBead(server, dx, dy) {
@@ -24,7 +16,7 @@ async function nearBead(server, dx, dy) {
 }
 
 test('a click places the target and the bead, seen in telemetry, moves to it', async (t) => {
-  await withDashboard(t, 'target-reached', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'target-reached', {}, async ({ page, server }) => {
     await page.getByRole('button', { name: 'Target', exact: true }).click();
     await page.locator('#mode-indicator .mode-name', { hasText: 'Place target' }).waitFor();
     const goal = await nearBead(server, 320, 180);
@@ -56,7 +48,7 @@ test('a click places the target and the bead, seen in telemetry, moves to it', a
 });
 
 test('waypoints drawn by clicking are followed', async (t) => {
-  await withDashboard(t, 'waypoints-followed', { browser }, async ({ page, server }) => {
+  await withDashboard(t, 'waypoints-followed', {}, async ({ page, server }) => {
     // A preset first: a closed circle of 24 waypoints.
     await page.getByRole('button', { name: 'Circle' }).click();
     await waitFor(async () => (await server.status()).waypoints_um.length === 24, { what: '24 circle waypoints' });
