@@ -31,7 +31,7 @@ use crate::planning::{
     PlannerMode, PotentialField,
 };
 use crate::rig::sim::{Scene, SimFaults, SimHandle};
-use crate::rig::{Camera, CoilDriver};
+use crate::rig::{Camera, CoilDriver, RigError};
 use crate::vision::marker_calibration::{self, TransformSource};
 use crate::vision::{Detection, KalmanEstimator, MarkerCalibration, MultiTracker, Tracker};
 
@@ -202,12 +202,17 @@ impl LoopCore {
             .or_else(|| self.last_detection.map(|d| d.position_um(&self.transform)))
     }
 
-    fn latch(&mut self, kind: FaultKind, message: impl Into<String>) {
-        let _ = self.coils.safe_off();
+    /// Zero the coils now, and with them the force the loop believes acts: the estimator
+    /// must predict the bead stopping, not the force from before (else it refuses the
+    /// stopped bead as an outlier).
+    fn coils_off(&mut self) -> Result<(), RigError> {
         self.allocation = Allocation::zero();
-        // The coils are off from now on: the estimator must predict the bead stopping, not
-        // the force from before (else it refuses the stopped bead as an outlier).
         self.last_force_n = Vector2::zeros();
+        self.coils.safe_off()
+    }
+
+    fn latch(&mut self, kind: FaultKind, message: impl Into<String>) {
+        let _ = self.coils_off();
         if self.faults.iter().any(|f| f.kind == kind) {
             return;
         }
@@ -919,8 +924,7 @@ impl LoopCore {
     pub fn start_calibration(&mut self) -> Result<(), CommandError> {
         self.change_mode(Mode::Idle);
         self.output = ControlOutput::off();
-        let _ = self.coils.safe_off();
-        self.last_force_n = Vector2::zeros();
+        let _ = self.coils_off();
         if let Some(sim) = &self.sim {
             sim.set_scene(Scene::MarkerPlate);
         }
@@ -1009,7 +1013,7 @@ impl LoopCore {
     /// Zero the coils (shutdown).
     pub fn shutdown(&mut self) {
         self.change_mode(Mode::Idle);
-        if let Err(e) = self.coils.safe_off() {
+        if let Err(e) = self.coils_off() {
             tracing::error!(error = %e, "could not zero the coils at shutdown");
         }
     }

@@ -4,7 +4,7 @@
 // Listeners: on('state', {state, attempt, retryInMs, reason}), on('hello', msg),
 // on('telemetry', msg), on('event', msg), on('heartbeat', msg), on('frame', decoded).
 
-import { subprotocols, decodeBinary, heartbeat, command, OPCODE_FRAME } from './protocol.js';
+import { subprotocols, decodeBinary, heartbeat, command, OPCODE_FRAME, CHANNEL_CAMERA } from './protocol.js';
 
 const HEARTBEAT_MS = 1000;
 const COMMAND_TIMEOUT_MS = 10000;
@@ -100,7 +100,7 @@ export class Connection {
   receive(data) {
     if (typeof data !== 'string') {
       const decoded = decodeBinary(data);
-      if (decoded && decoded.opcode === OPCODE_FRAME) {
+      if (decoded && decoded.opcode === OPCODE_FRAME && decoded.channel === CHANNEL_CAMERA) {
         this.stats.framesReceived += 1;
         this.emit('frame', decoded);
       }

@@ -50,13 +50,3 @@ export class PixelTransform {
 export function dist(ax, ay, bx, by) {
   return Math.hypot(ax - bx, ay - by);
 }
-
-/** Distance from point p to the segment a-b. */
-export function distToSegment(px, py, ax, ay, bx, by) {
-  const dx = bx - ax;
-  const dy = by - ay;
-  const len2 = dx * dx + dy * dy;
-  let t = len2 > 0 ? ((px - ax) * dx + (py - ay) * dy) / len2 : 0;
-  t = Math.max(0, Math.min(1, t));
-  return Math.hypot(px - (ax + t * dx), py - (ay + t * dy));
-}

@@ -23,8 +23,6 @@ const SHAPES = {
   },
 };
 
-export const PRESET_NAMES = Object.keys(SHAPES);
-
 /**
  * The preset's waypoints [um] around `centre` [um], moved inside the view described by the
  * transform T and the image size (with a margin of `marginPx`).
