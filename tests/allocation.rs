@@ -1,6 +1,7 @@
 //! Current allocation: the forward model checks every answer. Limits never exceeded, feasible
 //! requests reproduced, infeasible ones scaled down along their direction, continuity in time,
-//! least current, and the largest force against a brute-force search.
+//! least current, and the largest force against a brute-force search and, every degree at
+//! several points, against an independent multi-start search.
 
 use microsteer::config::Config;
 use microsteer::control::{Allocation, AllocatorKind, ForceMap};
@@ -268,4 +269,269 @@ fn mirrored_currents_give_the_same_force() {
         .allocate(&map, unit(60.0) * 2e-10);
     let mirrored = Currents(a.currents.0.map(|i| -i));
     assert!((map.force(&mirrored) - a.force_n).norm() < 1e-12 * a.force_n.norm());
+}
+
+/// Points of the camera's field of view for the every-degree checks [um].
+const SWEEP_POINTS: [(f64, f64); 5] = [
+    (0.0, 0.0),
+    (-900.0, -600.0),
+    (1100.0, -800.0),
+    (600.0, 0.0),
+    (250.0, 700.0),
+];
+
+type M4 = [[f64; 4]; 4];
+
+fn quad(m: &M4, x: &[f64; 4]) -> f64 {
+    (0..4)
+        .map(|i| (0..4).map(|j| m[i][j] * x[i] * x[j]).sum::<f64>())
+        .sum()
+}
+
+/// The largest force along `u` [N] by an independent search (no Lagrange multipliers, no
+/// polynomials): some coil is at the limit (F(sI) = s^2 F(I)), say coil `c` at +I_max (mirror
+/// images give the same force); two more coils run over a 41 x 41 grid of [-I_max, I_max]; the
+/// last one is solved from "no force across u" (a quadratic in it). The best grid point of each
+/// of the 12 choices is then refined by a compass search that halves its step down to 1e-9.
+/// Every value it returns is a force some currents within the limits give, so it can only be
+/// lower than the true maximum, never higher.
+fn oracle_max_force_n(map: &ForceMap, u: Vector2<f64>) -> f64 {
+    let l2 = map.limit_a * map.limit_a;
+    let v = Vector2::new(-u.y, u.x);
+    let a: M4 = std::array::from_fn(|i| {
+        std::array::from_fn(|j| (u.x * map.q[0][(i, j)] + u.y * map.q[1][(i, j)]) * l2)
+    });
+    let b: M4 = std::array::from_fn(|i| {
+        std::array::from_fn(|j| (v.x * map.q[0][(i, j)] + v.y * map.q[1][(i, j)]) * l2)
+    });
+    // Along u at the best root for the solved coil, or -inf where none is within the limit.
+    let value = |c: usize, s: usize, g: [usize; 2], t: [f64; 2]| -> f64 {
+        let mut x = [0.0; 4];
+        x[c] = 1.0;
+        x[g[0]] = t[0];
+        x[g[1]] = t[1];
+        let qa = b[s][s];
+        let qb = 2.0 * (0..4).map(|j| b[s][j] * x[j]).sum::<f64>();
+        let qc = quad(&b, &x);
+        let disc = qb * qb - 4.0 * qa * qc;
+        let roots: Vec<f64> = if qa.abs() < 1e-30 {
+            if qb != 0.0 {
+                vec![-qc / qb]
+            } else {
+                vec![]
+            }
+        } else if disc < 0.0 {
+            vec![]
+        } else {
+            vec![
+                (-qb + disc.sqrt()) / (2.0 * qa),
+                (-qb - disc.sqrt()) / (2.0 * qa),
+            ]
+        };
+        roots
+            .into_iter()
+            .filter(|tau| tau.abs() <= 1.0)
+            .map(|tau| {
+                x[s] = tau;
+                quad(&a, &x)
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    let n = 41;
+    let mut best = 0.0f64;
+    for c in 0..4 {
+        for s in (0..4).filter(|&s| s != c) {
+            let rest: Vec<usize> = (0..4).filter(|&k| k != c && k != s).collect();
+            let g = [rest[0], rest[1]];
+            let mut seed = (f64::NEG_INFINITY, [0.0, 0.0]);
+            for i in 0..n {
+                for j in 0..n {
+                    let t = [
+                        -1.0 + 2.0 * i as f64 / (n - 1) as f64,
+                        -1.0 + 2.0 * j as f64 / (n - 1) as f64,
+                    ];
+                    let f = value(c, s, g, t);
+                    if f > seed.0 {
+                        seed = (f, t);
+                    }
+                }
+            }
+            if seed.0 == f64::NEG_INFINITY {
+                continue;
+            }
+            let (mut f, mut t) = seed;
+            let mut h = 2.0 / (n - 1) as f64;
+            let moves = [
+                [1.0, 0.0],
+                [-1.0, 0.0],
+                [0.0, 1.0],
+                [0.0, -1.0],
+                [1.0, 1.0],
+                [-1.0, -1.0],
+                [1.0, -1.0],
+                [-1.0, 1.0],
+            ];
+            while h > 1e-9 {
+                let mut moved = false;
+                for d in moves {
+                    let trial = [
+                        (t[0] + h * d[0]).clamp(-1.0, 1.0),
+                        (t[1] + h * d[1]).clamp(-1.0, 1.0),
+                    ];
+                    let ft = value(c, s, g, trial);
+                    if ft > f {
+                        (f, t, moved) = (ft, trial, true);
+                        break;
+                    }
+                }
+                if !moved {
+                    h *= 0.5;
+                }
+            }
+            best = best.max(f);
+        }
+    }
+    best
+}
+
+/// The allocator's largest force along `u` is along `u`, within the limits, and agrees with the
+/// oracle within 0.5 %. Returns the relative shortfall against the oracle.
+fn check_largest(a: &Allocation, u: Vector2<f64>, oracle: f64, what: &str) -> f64 {
+    assert!(within_limits(a), "{what}: {:?}", a.currents);
+    assert!(a.saturated, "{what}: the largest force is at a limit");
+    let got = a.force_n.norm();
+    assert!(
+        angle_between_deg(a.force_n, u) < 0.01 && a.residual_n < 1e-6 * got,
+        "{what}: not along the direction: {a:?}"
+    );
+    let rel = (got - oracle) / oracle;
+    assert!(
+        rel.abs() <= 0.005,
+        "{what}: largest force {got:e} N, oracle {oracle:e} N ({:+.2} %), currents {:?}",
+        rel * 100.0,
+        a.currents
+    );
+    rel
+}
+
+#[test]
+fn largest_force_agrees_with_a_multi_start_search_every_degree_cold_and_warm() {
+    let m = model();
+    for &(x, y) in &SWEEP_POINTS {
+        let map = map_at(&m, x, y);
+        let mut warm = AllocatorKind::Optimal.build();
+        let mut cold = AllocatorKind::Optimal.build();
+        let mut after_allocate = AllocatorKind::Optimal.build();
+        for deg in 0..360 {
+            let u = unit(deg as f64);
+            let oracle = oracle_max_force_n(&map, u);
+            let what = format!("({x}, {y}) um at {deg} deg");
+            cold.reset();
+            check_largest(
+                &cold.max_force(&map, u),
+                u,
+                oracle,
+                &format!("{what}, cold"),
+            );
+            check_largest(
+                &warm.max_force(&map, u),
+                u,
+                oracle,
+                &format!("{what}, warm"),
+            );
+            // Warm from an allocation (as the loop runs it): a request, then the query.
+            after_allocate.allocate(&map, u * 0.5 * oracle);
+            check_largest(
+                &after_allocate.max_force(&map, u),
+                u,
+                oracle,
+                &format!("{what}, after an allocation"),
+            );
+        }
+    }
+}
+
+#[test]
+fn a_feasible_request_is_never_reported_saturated() {
+    let m = model();
+    // The regression: 1.6 one-coil forces at 45 deg at the centre (the largest there is about
+    // 2.1) was answered with 1.41 and `saturated`.
+    let map = map_at(&m, 0.0, 0.0);
+    let request = unit(45.0) * 1.6 * map.one_coil_force_n();
+    let a = AllocatorKind::Optimal.build().allocate(&map, request);
+    assert!(
+        !a.saturated && (a.force_n - request).norm() < 1e-3 * request.norm(),
+        "1.6 one-coil forces at 45 deg: {:.3} delivered, saturated {}",
+        a.force_n.norm() / map.one_coil_force_n(),
+        a.saturated
+    );
+    // Every 5 degrees at several points, cold and warm, at 99 % of what some currents give
+    // (the oracle's value, a lower bound of the largest force).
+    for &(x, y) in &SWEEP_POINTS {
+        let map = map_at(&m, x, y);
+        let mut warm = AllocatorKind::Optimal.build();
+        for deg in (0..360).step_by(5) {
+            let u = unit(deg as f64);
+            let request = u * 0.99 * oracle_max_force_n(&map, u);
+            for (how, a) in [
+                (
+                    "cold",
+                    AllocatorKind::Optimal.build().allocate(&map, request),
+                ),
+                ("warm", warm.allocate(&map, request)),
+            ] {
+                assert!(within_limits(&a));
+                assert!(
+                    !a.saturated && (a.force_n - request).norm() < 1e-2 * request.norm(),
+                    "({x}, {y}) um at {deg} deg, {how}: asked {:e} N, got {:e} N, saturated {}",
+                    request.norm(),
+                    a.force_n.norm(),
+                    a.saturated
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn cli_largest_speed_at_the_centre_along_the_diagonal() {
+    // The reported case: 270.8 um/s with currents [0.8, -0.8, -0.8, 0]; the coils give about
+    // 406 um/s there.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_microsteer"))
+        .args([
+            "allocate",
+            "--x-um",
+            "0",
+            "--y-um",
+            "0",
+            "--direction-deg",
+            "45",
+            "--max",
+            "--json",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run microsteer");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let vel: Vec<f64> = v["velocity_um_s"]
+        .as_array()
+        .expect("velocity_um_s")
+        .iter()
+        .map(|c| c.as_f64().unwrap())
+        .collect();
+    let speed = vel[0].hypot(vel[1]);
+    let angle = vel[1].atan2(vel[0]).to_degrees();
+    assert!(
+        (400.0..415.0).contains(&speed) && (angle - 45.0).abs() < 0.01,
+        "{speed} um/s at {angle} deg: {v}"
+    );
+    let currents = v["currents_a"].as_array().expect("currents_a");
+    assert!(currents
+        .iter()
+        .all(|c| c.as_f64().unwrap().abs() <= 0.8 + 1e-12));
 }

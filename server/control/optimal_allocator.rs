@@ -12,20 +12,17 @@
 //!   start seeds from the largest-force solution in the requested direction, scaled down: since
 //!   F(sI) = s^2 F(I), `sqrt(r / r_max) I_max` delivers exactly the request and is a feasible start.
 //!
-//! Both problems are solved in scaled units (currents over the limit, forces over a reference)
-//! by Newton's method on their KKT conditions with an active set for the current limits:
+//! Both problems are solved in scaled units (currents over the limit, forces over a reference):
 //!
-//! - **least current** for a force f: free coils satisfy (1 + w) x - w x_prev - 2 sum_k l_k Q_k x = 0
-//!   and F(x) = f; coils at a limit stay there while their multiplier has the right sign.
-//! - **largest force along u**: maximise r subject to F(x) = r u; free coils satisfy
-//!   sum_k m_k (Q_k x) = 0 with 1 + m . u = 0. The maximum lies on the boundary of the box
-//!   (F grows with the square of the scale), so at least one coil is at its limit. Every
-//!   candidate with three coils at a limit and one free is found in closed form (a quadratic in
-//!   the free current); the best few, and the previous answer, are then polished by Newton,
-//!   which may take a coil off its limit.
-//!
-//! Newton steps are Gauss–Newton steps with a tiny Levenberg damping, so the symmetric points of
-//! the rig (where a multiplier is undetermined) do not break the solve.
+//! - **least current** for a force f: Newton's method on the KKT conditions with an active set
+//!   for the current limits: free coils satisfy (1 + w) x - w x_prev - 2 sum_k l_k Q_k x = 0 and
+//!   F(x) = f; coils at a limit stay there while their multiplier has the right sign. Newton
+//!   steps are Gauss–Newton steps with a tiny Levenberg damping, so the symmetric points of the
+//!   rig (where a multiplier is undetermined) do not break the solve.
+//! - **largest force along u**: exact, by enumerating the faces of the current box
+//!   ([`max_force_exact`]): closed form on the edges, the real roots of a quartic or sextic in
+//!   the Lagrange multiplier on the 2- and 3-dimensional faces. No start point, so no local
+//!   maximum: the answer is the same warm or cold (the previous answer only breaks exact ties).
 
 use nalgebra::{Matrix4, SMatrix, SVector, Vector2, Vector4};
 
@@ -40,7 +37,7 @@ pub struct OptimalAllocator {
     /// (dimensionless). Default 0.05.
     pub smoothing: f64,
     previous: Option<Vector4<f64>>,
-    previous_max: Option<(Vector2<f64>, Vector4<f64>)>,
+    previous_max: Option<Vector4<f64>>,
 }
 
 impl Default for OptimalAllocator {
@@ -144,82 +141,6 @@ fn worst_violation(x: &Vector4<f64>, active: &Active) -> Option<usize> {
         .max_by(|&a, &b| x[a].abs().total_cmp(&x[b].abs()))
 }
 
-/// Largest force along `u`: Newton on the KKT system from `x0`.
-/// Unknowns z = (x0..x3, r, m_x, m_y). Returns (x, r).
-fn max_force_from(s: &Scaled, u: Vector2<f64>, x0: Vector4<f64>) -> Option<(Vector4<f64>, f64)> {
-    let mut active = active_from(&x0);
-    if active.iter().all(Option::is_none) {
-        return None;
-    }
-    let x_start = x0.map(|v| v.clamp(-1.0, 1.0));
-    let r0 = u.dot(&s.force(&x_start));
-    let mut z = SVector::<f64, 7>::from_column_slice(&[
-        x_start[0], x_start[1], x_start[2], x_start[3], r0, -u.x, -u.y,
-    ]);
-    for _ in 0..MAX_ACTIVE_SET_CHANGES {
-        let pinned = active;
-        let system = |z: &SVector<f64, 7>| {
-            let x = Vector4::new(z[0], z[1], z[2], z[3]);
-            let (r, m) = (z[4], Vector2::new(z[5], z[6]));
-            let qx = [s.q[0] * x, s.q[1] * x];
-            let mut res = SVector::<f64, 7>::zeros();
-            let mut jac = SMatrix::<f64, 7, 7>::zeros();
-            for i in 0..4 {
-                match pinned[i] {
-                    Some(sign) => {
-                        res[i] = x[i] - sign;
-                        jac[(i, i)] = 1.0;
-                    }
-                    None => {
-                        res[i] = -2.0 * (m.x * qx[0][i] + m.y * qx[1][i]);
-                        for c in 0..4 {
-                            jac[(i, c)] = -2.0 * (m.x * s.q[0][(i, c)] + m.y * s.q[1][(i, c)]);
-                        }
-                        jac[(i, 5)] = -2.0 * qx[0][i];
-                        jac[(i, 6)] = -2.0 * qx[1][i];
-                    }
-                }
-            }
-            res[4] = 1.0 + m.dot(&u);
-            jac[(4, 5)] = u.x;
-            jac[(4, 6)] = u.y;
-            for k in 0..2 {
-                res[5 + k] = x.dot(&qx[k]) - r * u[k];
-                for c in 0..4 {
-                    jac[(5 + k, c)] = 2.0 * qx[k][c];
-                }
-                jac[(5 + k, 4)] = -u[k];
-            }
-            (res, jac)
-        };
-        z = newton(z, system)?;
-        let x = Vector4::new(z[0], z[1], z[2], z[3]);
-        if let Some(i) = worst_violation(&x, &active) {
-            active[i] = Some(x[i].signum());
-            z[i] = x[i].signum();
-            continue;
-        }
-        // Release a limit whose multiplier says moving inward raises the force, keeping at
-        // least one coil pinned (the maximum is on the boundary).
-        let m = Vector2::new(z[5], z[6]);
-        let pinned_count = active.iter().filter(|a| a.is_some()).count();
-        let release = (0..4)
-            .filter_map(|i| {
-                let sign = active[i]?;
-                let g = -2.0 * (m.x * (s.q[0] * x)[i] + m.y * (s.q[1] * x)[i]);
-                (g * sign < -1e-9).then_some((i, g * sign))
-            })
-            .min_by(|a, b| a.1.total_cmp(&b.1));
-        if let (Some((i, _)), true) = (release, pinned_count > 1) {
-            active[i] = None;
-            continue;
-        }
-        let r = z[4];
-        return (r > 0.0 && x.amax() <= 1.0 + BOX_SLACK).then_some((x, r));
-    }
-    None
-}
-
 /// Least current for the scaled force `f`, near `previous`: Newton on the KKT system from `x0`.
 /// Unknowns z = (x0..x3, l_x, l_y).
 fn least_current_from(
@@ -302,89 +223,445 @@ fn least_current_from(
     None
 }
 
-/// Every largest-force candidate with three coils at a limit and one free, in closed form.
+// ---------------------------------------------------------------------------------------------
+// The largest force along a direction, exactly.
+
+/// A polynomial in the multiplier mu, coefficients from the constant term up, degree <= 6.
+#[derive(Clone, Copy, Debug)]
+struct Poly {
+    c: [f64; 7],
+    len: usize,
+}
+
+impl Poly {
+    const ZERO: Poly = Poly {
+        c: [0.0; 7],
+        len: 0,
+    };
+
+    /// a + b mu.
+    fn linear(a: f64, b: f64) -> Poly {
+        let mut c = [0.0; 7];
+        c[0] = a;
+        c[1] = b;
+        Poly { c, len: 2 }
+    }
+
+    fn eval(&self, x: f64) -> f64 {
+        self.c[..self.len]
+            .iter()
+            .rev()
+            .fold(0.0, |acc, &a| acc * x + a)
+    }
+
+    fn add(&self, o: &Poly) -> Poly {
+        let len = self.len.max(o.len);
+        let mut c = [0.0; 7];
+        for (k, v) in c.iter_mut().enumerate().take(len) {
+            *v = self.c[k] + o.c[k];
+        }
+        Poly { c, len }
+    }
+
+    fn sub(&self, o: &Poly) -> Poly {
+        self.add(&o.scale(-1.0))
+    }
+
+    fn scale(&self, s: f64) -> Poly {
+        let mut p = *self;
+        for v in p.c.iter_mut() {
+            *v *= s;
+        }
+        p
+    }
+
+    fn mul(&self, o: &Poly) -> Poly {
+        if self.len == 0 || o.len == 0 {
+            return Poly::ZERO;
+        }
+        let len = self.len + o.len - 1;
+        debug_assert!(len <= 7);
+        let mut c = [0.0; 7];
+        for i in 0..self.len {
+            for j in 0..o.len {
+                c[i + j] += self.c[i] * o.c[j];
+            }
+        }
+        Poly { c, len }
+    }
+
+    fn derivative(&self) -> Poly {
+        let mut c = [0.0; 7];
+        for k in 1..self.len {
+            c[k - 1] = self.c[k] * k as f64;
+        }
+        Poly {
+            c,
+            len: self.len.saturating_sub(1),
+        }
+    }
+
+    /// Drop leading coefficients that are rounding noise against the largest one.
+    fn trimmed(&self) -> Poly {
+        let big = self.c[..self.len]
+            .iter()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        let mut p = *self;
+        while p.len > 0 && p.c[p.len - 1].abs() <= 1e-13 * big {
+            p.len -= 1;
+        }
+        p
+    }
+}
+
+/// Real roots of `p` (degree <= 6), each once, to rounding.
 ///
-/// With coils p pinned at +-1 and coil f free at t, F_k(t) = Q_k[f][f] t^2 + 2 (Q_k p)_f t + p.Q_k p,
-/// so "F along u" is one quadratic equation in t. One of each mirror pair of sign patterns is
-/// enough (F(-x) = F(x)). Returns (x, r) with |t| <= 1 and r > 0, largest r first.
-fn one_free_candidates(s: &Scaled, u: Vector2<f64>) -> Vec<(Vector4<f64>, f64)> {
-    let perp = Vector2::new(-u.y, u.x);
-    let mut out = Vec::new();
-    for free in 0..4 {
-        let pinned: Vec<usize> = (0..4).filter(|&i| i != free).collect();
-        // Sign patterns of the three pinned coils with the first one positive.
-        for pattern in 0..4u32 {
-            let mut p = Vector4::zeros();
-            p[pinned[0]] = 1.0;
-            p[pinned[1]] = if pattern & 1 == 0 { 1.0 } else { -1.0 };
-            p[pinned[2]] = if pattern & 2 == 0 { 1.0 } else { -1.0 };
-            let (qp0, qp1) = (s.q[0] * p, s.q[1] * p);
-            let a = Vector2::new(s.q[0][(free, free)], s.q[1][(free, free)]);
-            let b = Vector2::new(2.0 * qp0[free], 2.0 * qp1[free]);
-            let c = Vector2::new(p.dot(&qp0), p.dot(&qp1));
-            let (qa, qb, qc) = (perp.dot(&a), perp.dot(&b), perp.dot(&c));
-            let mut roots = Vec::with_capacity(2);
-            if qa.abs() < 1e-14 * (qb.abs() + qc.abs()).max(1e-300) {
-                if qb != 0.0 {
-                    roots.push(-qc / qb);
-                }
-            } else {
-                let disc = qb * qb - 4.0 * qa * qc;
-                if disc >= 0.0 {
-                    // Stable form of the quadratic formula.
-                    let q = -0.5 * (qb + qb.signum() * disc.sqrt());
-                    roots.push(q / qa);
-                    if q != 0.0 {
-                        roots.push(qc / q);
-                    }
+/// Between two neighbouring real roots of p' the polynomial is monotone, so each such interval
+/// (and the two outer ones, bounded by Cauchy's bound 1 + max |a_k / a_n|) holds at most one
+/// root, found by Newton's method safeguarded by bisection. Roots of p' where p touches zero
+/// without a sign change (double roots) are kept too.
+fn real_roots(p: &Poly, out: &mut Vec<f64>) {
+    let p = p.trimmed();
+    match p.len {
+        0 | 1 => {}
+        2 => out.push(-p.c[0] / p.c[1]),
+        3 => {
+            let (a, b, c) = (p.c[2], p.c[1], p.c[0]);
+            let disc = b * b - 4.0 * a * c;
+            if disc >= 0.0 {
+                let q = -0.5 * (b + b.signum() * disc.sqrt());
+                if q != 0.0 {
+                    out.push(q / a);
+                    out.push(c / q);
+                } else {
+                    out.push(0.0);
                 }
             }
-            for t in roots {
-                if t.abs() <= 1.0 {
-                    let mut x = p;
-                    x[free] = t;
-                    let r = u.dot(&s.force(&x));
-                    if r > 0.0 {
-                        out.push((x, r));
+        }
+        _ => {
+            let lead = p.c[p.len - 1];
+            let bound = 1.0
+                + p.c[..p.len - 1]
+                    .iter()
+                    .fold(0.0f64, |m, v| m.max((v / lead).abs()));
+            let dp = p.derivative();
+            let mut critical = Vec::with_capacity(6);
+            real_roots(&dp, &mut critical);
+            critical.retain(|v| v.abs() < bound);
+            critical.sort_by(f64::total_cmp);
+            let scale = p.c[..p.len].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let mut lo = -bound;
+            let mut f_lo = p.eval(lo);
+            for k in 0..=critical.len() {
+                let hi = critical.get(k).copied().unwrap_or(bound);
+                let f_hi = p.eval(hi);
+                if f_lo == 0.0 {
+                    out.push(lo);
+                } else if f_lo.signum() != f_hi.signum() && f_hi != 0.0 {
+                    out.push(bracketed_newton(&p, &dp, lo, hi, f_lo));
+                }
+                if k < critical.len() {
+                    // A touching (double) root at the critical point.
+                    let magnitude = scale * (1.0 + hi.abs()).powi(p.len as i32 - 1);
+                    if f_hi == 0.0 || f_hi.abs() <= 1e-14 * magnitude {
+                        out.push(hi);
                     }
                 }
+                lo = hi;
+                f_lo = f_hi;
             }
         }
     }
-    out.sort_by(|a, b| b.1.total_cmp(&a.1));
+}
+
+/// The root of `p` in [lo, hi], where p changes sign (p(lo) = f_lo).
+fn bracketed_newton(p: &Poly, dp: &Poly, mut lo: f64, mut hi: f64, f_lo: f64) -> f64 {
+    let rising = f_lo < 0.0;
+    let mut x = 0.5 * (lo + hi);
+    for _ in 0..100 {
+        let f = p.eval(x);
+        if f == 0.0 {
+            return x;
+        }
+        if (f < 0.0) == rising {
+            lo = x;
+        } else {
+            hi = x;
+        }
+        let d = dp.eval(x);
+        let newton = x - f / d;
+        let next = if newton > lo && newton < hi {
+            newton
+        } else {
+            0.5 * (lo + hi)
+        };
+        if (next - x).abs() <= 4.0 * f64::EPSILON * x.abs().max(1e-300) || hi - lo <= 0.0 {
+            return next;
+        }
+        x = next;
+    }
+    x
+}
+
+/// One face of the current box: coils in `free` move, the others sit at `sign` (+1 or -1).
+#[derive(Clone, Copy, Debug)]
+struct Face {
+    free: [usize; 3],
+    m: usize,
+    sign: [f64; 4],
+}
+
+/// Every face of dimension 1 to 3 of the box [-1, 1]^4, one of each mirror pair.
+const FACES: [Face; 32] = faces();
+
+const fn faces() -> [Face; 32] {
+    let mut out = [Face {
+        free: [0; 3],
+        m: 0,
+        sign: [0.0; 4],
+    }; 32];
+    let mut n = 0;
+    let mut m = 1;
+    while m <= 3 {
+        let mut mask = 0u32;
+        while mask < 16 {
+            if mask.count_ones() as usize == m {
+                let mut free = [0usize; 3];
+                let mut nf = 0;
+                let mut pinned = [0usize; 4];
+                let mut np = 0;
+                let mut i = 0;
+                while i < 4 {
+                    if mask & (1 << i) != 0 {
+                        free[nf] = i;
+                        nf += 1;
+                    } else {
+                        pinned[np] = i;
+                        np += 1;
+                    }
+                    i += 1;
+                }
+                // The first pinned coil at +1 (its mirror has the same force); the rest either way.
+                let mut pattern = 0u32;
+                while pattern < (1 << (np - 1)) {
+                    let mut sign = [0.0; 4];
+                    sign[pinned[0]] = 1.0;
+                    let mut k = 1;
+                    while k < np {
+                        sign[pinned[k]] = if pattern & (1 << (k - 1)) == 0 {
+                            1.0
+                        } else {
+                            -1.0
+                        };
+                        k += 1;
+                    }
+                    out[n] = Face { free, m, sign };
+                    n += 1;
+                    pattern += 1;
+                }
+            }
+            mask += 1;
+        }
+        m += 1;
+    }
     out
 }
 
+/// The KKT point of a face as polynomials in mu: the free currents are N(mu) / d(mu), with
+/// d = det(M_ff) and N = adj(M_ff) b, for the matrix entries `mat(r, c)` and right side `rhs(r)`
+/// (indices into the face's free coils).
+fn adjugate_solve(
+    m: usize,
+    mat: impl Fn(usize, usize) -> Poly,
+    rhs: impl Fn(usize) -> Poly,
+) -> ([Poly; 3], Poly) {
+    let mut n = [Poly::ZERO; 3];
+    match m {
+        2 => {
+            let (m00, m01, m11) = (mat(0, 0), mat(0, 1), mat(1, 1));
+            let (b0, b1) = (rhs(0), rhs(1));
+            let d = m00.mul(&m11).sub(&m01.mul(&m01));
+            n[0] = m11.mul(&b0).sub(&m01.mul(&b1));
+            n[1] = m00.mul(&b1).sub(&m01.mul(&b0));
+            (n, d)
+        }
+        _ => {
+            let (m00, m01, m02) = (mat(0, 0), mat(0, 1), mat(0, 2));
+            let (m11, m12, m22) = (mat(1, 1), mat(1, 2), mat(2, 2));
+            // Cofactors of the symmetric matrix (its adjugate is symmetric too).
+            let c00 = m11.mul(&m22).sub(&m12.mul(&m12));
+            let c01 = m12.mul(&m02).sub(&m01.mul(&m22));
+            let c02 = m01.mul(&m12).sub(&m11.mul(&m02));
+            let c11 = m00.mul(&m22).sub(&m02.mul(&m02));
+            let c12 = m01.mul(&m02).sub(&m00.mul(&m12));
+            let c22 = m00.mul(&m11).sub(&m01.mul(&m01));
+            let d = m00.mul(&c00).add(&m01.mul(&c01)).add(&m02.mul(&c02));
+            let b = [rhs(0), rhs(1), rhs(2)];
+            let row = |c0: &Poly, c1: &Poly, c2: &Poly| {
+                c0.mul(&b[0]).add(&c1.mul(&b[1])).add(&c2.mul(&b[2]))
+            };
+            n[0] = row(&c00, &c01, &c02);
+            n[1] = row(&c01, &c11, &c12);
+            n[2] = row(&c02, &c12, &c22);
+            (n, d)
+        }
+    }
+}
+
+/// The best candidate so far, and how to break ties.
+struct Best<'a> {
+    a: &'a Matrix4<f64>,
+    b: &'a Matrix4<f64>,
+    prefer: Option<Vector4<f64>>,
+    found: Option<(Vector4<f64>, f64)>,
+}
+
+impl Best<'_> {
+    /// Keep `x` if it is in the box, on the ray (x^T B x = 0 to rounding) and gives more force.
+    /// Between equal forces, the one nearer the previous answer (either sign) wins.
+    fn consider(&mut self, x: Vector4<f64>) {
+        if !(x.amax() <= 1.0 + 1e-9) {
+            return;
+        }
+        let x = x.map(|v| v.clamp(-1.0, 1.0));
+        let r = x.dot(&(self.a * x));
+        let off = x.dot(&(self.b * x));
+        if !(r > 0.0 && off.abs() <= 1e-9 * (1.0 + r)) {
+            return;
+        }
+        let better = match self.found {
+            None => true,
+            Some((xb, rb)) => {
+                r > rb * (1.0 + 1e-9)
+                    || (r >= rb * (1.0 - 1e-9)
+                        && self
+                            .prefer
+                            .is_some_and(|p| p.dot(&x).abs() > p.dot(&xb).abs()))
+            }
+        };
+        if better {
+            self.found = Some((x, r));
+        }
+    }
+}
+
+/// The largest scaled force along unit `u` and its scaled currents, exactly (to rounding).
+///
+/// Problem (PHYSICS.md "Force on the particle": F_k(I) = I^T Q_k I): with A = u_x Q_x + u_y Q_y
+/// and B = v_x Q_x + v_y Q_y for v = u turned by 90 deg,
+///
+///   maximise r = x^T A x  subject to  x^T B x = 0,  |x_i| <= 1,
+///
+/// a nonconvex quadratic program in four variables. Since F(s x) = s^2 F(x), the maximum has
+/// at least one coil at its limit, so it lies on a face of the box with 1 to 3 free coils, and
+/// every face is searched:
+///
+/// - one free coil t: x^T B x = 0 is a quadratic in t, solved in closed form;
+/// - two or three free coils t: a maximum inside the face is a Lagrange point,
+///   (A + mu B)_ff t = -(A + mu B)_fp s for the pinned signs s, so t = N(mu) / d(mu) by the
+///   adjugate, and x^T B x = 0 becomes a polynomial of degree 2m in mu (4 or 6), whose real
+///   roots give every candidate; points where the constraint's gradient vanishes on the face
+///   (B_ff t = -B_fp s) are added, as the Lagrange condition does not cover them.
+///
+/// Edges of a face belong to smaller faces, and the interior of the box holds no maximum, so
+/// the best of these candidates is the global maximum. Mirror images (F(-x) = F(x)) are
+/// searched once.
+fn max_force_exact(
+    s: &Scaled,
+    u: Vector2<f64>,
+    prefer: Option<Vector4<f64>>,
+) -> Option<(Vector4<f64>, f64)> {
+    let v = Vector2::new(-u.y, u.x);
+    let a = s.q[0] * u.x + s.q[1] * u.y;
+    let b = s.q[0] * v.x + s.q[1] * v.y;
+    let mut best = Best {
+        a: &a,
+        b: &b,
+        prefer,
+        found: None,
+    };
+    let mut roots = Vec::with_capacity(8);
+    for face in &FACES {
+        let sign = Vector4::from(face.sign);
+        let (a_s, b_s) = (a * sign, b * sign);
+        let free = &face.free[..face.m];
+        if face.m == 1 {
+            let f = free[0];
+            let (qa, qb, qc) = (b[(f, f)], 2.0 * b_s[f], sign.dot(&b_s));
+            roots.clear();
+            real_roots(
+                &Poly {
+                    c: [qc, qb, qa, 0.0, 0.0, 0.0, 0.0],
+                    len: 3,
+                },
+                &mut roots,
+            );
+            for &t in &roots {
+                let mut x = sign;
+                x[f] = t;
+                best.consider(x);
+            }
+            continue;
+        }
+        let place = |t: &[f64]| {
+            let mut x = sign;
+            for (k, &i) in free.iter().enumerate() {
+                x[i] = t[k];
+            }
+            x
+        };
+        // Lagrange points.
+        let (n, d) = adjugate_solve(
+            face.m,
+            |r, c| Poly::linear(a[(free[r], free[c])], b[(free[r], free[c])]),
+            |r| Poly::linear(-a_s[free[r]], -b_s[free[r]]),
+        );
+        let mut x_poly = [Poly::ZERO; 4];
+        for (i, xp) in x_poly.iter_mut().enumerate() {
+            *xp = d.scale(face.sign[i]);
+        }
+        for (k, &i) in free.iter().enumerate() {
+            x_poly[i] = n[k];
+        }
+        let mut g = Poly::ZERO;
+        for r in 0..4 {
+            g = g.add(&x_poly[r].mul(&x_poly[r]).scale(b[(r, r)]));
+            for c in r + 1..4 {
+                g = g.add(&x_poly[r].mul(&x_poly[c]).scale(2.0 * b[(r, c)]));
+            }
+        }
+        roots.clear();
+        real_roots(&g, &mut roots);
+        for &mu in &roots {
+            let dv = d.eval(mu);
+            let t: [f64; 3] = std::array::from_fn(|k| n[k].eval(mu) / dv);
+            if dv != 0.0 && t[..face.m].iter().all(|v| v.is_finite()) {
+                best.consider(place(&t[..face.m]));
+            }
+        }
+        // Points where the constraint is singular on the face.
+        let (n, d) = adjugate_solve(
+            face.m,
+            |r, c| Poly::linear(b[(free[r], free[c])], 0.0),
+            |r| Poly::linear(-b_s[free[r]], 0.0),
+        );
+        let dv = d.eval(0.0);
+        if dv != 0.0 {
+            let t: [f64; 3] = std::array::from_fn(|k| n[k].eval(0.0) / dv);
+            best.consider(place(&t[..face.m]));
+        }
+    }
+    best.found
+}
+
 impl OptimalAllocator {
-    /// Largest scaled force along unit `u`, with its scaled currents.
+    /// Largest scaled force along unit `u`, with its scaled currents ([`max_force_exact`]).
+    /// The previous answer only breaks ties (symmetric points of the rig), so that the
+    /// currents stay on one branch from call to call; it never stands in for the search.
     fn max_scaled(&mut self, s: &Scaled, u: Vector2<f64>) -> Option<(Vector4<f64>, f64)> {
-        let candidates = one_free_candidates(s, u);
-        let mut best = candidates.first().copied();
-        // The previous answer, polished, keeps the solution on its branch from tick to tick.
-        if let Some((dir, x)) = self.previous_max {
-            if dir.dot(&u) > 0.9 {
-                if let Some((x, r)) = max_force_from(s, u, x / s.limit_a) {
-                    if best.is_none_or(|(_, rb)| r >= rb) {
-                        best = Some((x, r));
-                    }
-                }
-            }
-        }
-        // Polish the best closed-form candidates unless the warm answer already beats them
-        // (Newton may take a coil off its limit and gain force).
-        let warm_won = best.is_some_and(|(_, r)| candidates.first().is_some_and(|c| r > c.1));
-        if !warm_won {
-            for (seed, _) in candidates.iter().take(2) {
-                if let Some((x, r)) = max_force_from(s, u, *seed) {
-                    if best.is_none_or(|(_, rb)| r > rb * (1.0 + 1e-9)) {
-                        best = Some((x, r));
-                    }
-                }
-            }
-        }
-        if let Some((x, _)) = best {
-            self.previous_max = Some((u, x * s.limit_a));
-        }
+        let prefer = self.previous_max.map(|x| x / s.limit_a);
+        let best = max_force_exact(s, u, prefer);
+        self.previous_max = best.map(|(x, _)| x * s.limit_a);
         best
     }
 
@@ -484,8 +761,45 @@ impl Allocator for OptimalAllocator {
 mod tests {
     use super::*;
 
+    fn from_roots(roots: &[f64]) -> Poly {
+        roots.iter().fold(Poly::linear(1.0, 0.0), |p, &r| {
+            p.mul(&Poly::linear(-r, 1.0))
+        })
+    }
+
     #[test]
-    fn one_free_candidates_point_along_the_direction() {
+    fn real_roots_finds_every_real_root_once() {
+        let cases: [&[f64]; 4] = [
+            &[1.0, -2.0, 3.0, 0.5, -4.0, 10.0],
+            &[1.0, 1.0, -1.0, 2.0],
+            &[-3.0, 1e-3, 2e3],
+            &[0.25, -0.25, 7.0, -7.0, 0.0, 1.0],
+        ];
+        for want in cases {
+            let mut got = Vec::new();
+            real_roots(&from_roots(want), &mut got);
+            got.sort_by(f64::total_cmp);
+            got.dedup_by(|a, b| (*a - *b).abs() < 1e-7);
+            let mut want = want.to_vec();
+            want.sort_by(f64::total_cmp);
+            want.dedup();
+            assert_eq!(got.len(), want.len(), "{got:?} vs {want:?}");
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (g - w).abs() < 1e-7 * (1.0 + w.abs()),
+                    "{got:?} vs {want:?}"
+                );
+            }
+        }
+        // x^2 + 1 and (x^2 + 1)(x^2 + 4): none.
+        let mut got = Vec::new();
+        let p = Poly::linear(1.0, 0.0).add(&Poly::linear(0.0, 1.0).mul(&Poly::linear(0.0, 1.0)));
+        real_roots(&p.mul(&p.add(&Poly::linear(3.0, 0.0))), &mut got);
+        assert!(got.is_empty(), "{got:?}");
+    }
+
+    #[test]
+    fn largest_force_lies_along_the_direction() {
         let map = ForceMap {
             q: [
                 Matrix4::from_fn(|i, j| {
@@ -508,13 +822,13 @@ mod tests {
             position_um: Vector2::zeros(),
         };
         let s = Scaled::new(&map);
-        let u = Vector2::new(0.6, 0.8);
-        let c = one_free_candidates(&s, u);
-        assert!(!c.is_empty());
-        for (x, r) in &c {
-            let f = s.force(x);
-            assert!((f - u * *r).norm() < 1e-12, "{f:?} vs {r}");
-            assert!(x.amax() <= 1.0 && x.iter().filter(|v| v.abs() == 1.0).count() >= 3);
+        for deg in (0..360).step_by(15) {
+            let (sn, cs) = (deg as f64).to_radians().sin_cos();
+            let u = Vector2::new(cs, sn);
+            let (x, r) = max_force_exact(&s, u, None).expect("some force along every direction");
+            let f = s.force(&x);
+            assert!((f - u * r).norm() < 1e-9 * r, "{deg}: {f:?} vs {r}");
+            assert!(x.amax() <= 1.0 && x.amax() >= 1.0 - 1e-12, "{x:?}");
         }
     }
 }
