@@ -6,11 +6,10 @@ use std::hint::black_box;
 use criterion::{criterion_group, criterion_main, Criterion};
 use microsteer::config::Config;
 use microsteer::control::{AllocatorKind, ForceMap};
-use microsteer::physics::ForceModel;
 use nalgebra::Vector2;
 
 fn allocation(c: &mut Criterion) {
-    let model = ForceModel::from_config(&Config::default()).unwrap();
+    let model = microsteer::config::force_model(&Config::default()).unwrap();
     let map = ForceMap::at(&model, Vector2::new(-420.0, 310.0), 0.8);
     let one = map.one_coil_force_n();
     let request = |k: u32| {
@@ -68,7 +67,7 @@ fn control_tick(c: &mut Criterion) {
     use microsteer::control::{
         actuate, ControlInput, Controller, Goal, MapReach, OptimalAllocator, PathFollower,
     };
-    let model = ForceModel::from_config(&Config::default()).unwrap();
+    let model = microsteer::config::force_model(&Config::default()).unwrap();
     let mut follower = PathFollower::default();
     follower.set_goal(Goal::Follow {
         path: presets::circle(Vector2::zeros(), 600.0, 36),

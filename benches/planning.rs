@@ -164,7 +164,8 @@ fn around_the_search(c: &mut Criterion) {
     });
     // One tick of the combined planner with the obstacles moving enough to force a replan.
     let config = Config::default();
-    let mut planner = CombinedPlanner::new(&config, bounds()).expect("planner");
+    let mut planner =
+        CombinedPlanner::new(&config.planning, &config.rig, bounds()).expect("planner");
     planner
         .set_goal(RigPointUm::new(1150.0, 850.0))
         .expect("goal");

@@ -8,9 +8,7 @@ use std::hint::black_box;
 use criterion::{criterion_group, criterion_main, Criterion};
 use microsteer::config::Config;
 use microsteer::frame::Frame;
-use microsteer::physics::{
-    field_model_from_config, CoilGeometry, Currents, FieldModel, SolenoidField,
-};
+use microsteer::physics::{CoilGeometry, Currents, FieldModel, SolenoidField};
 use microsteer::rig::sim::{SimRig, SimWorld, SyntheticCamera};
 use nalgebra::Vector2;
 use rand::SeedableRng;
@@ -18,7 +16,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 
 fn field(c: &mut Criterion) {
     let config = Config::default();
-    let grid = field_model_from_config(&config).unwrap();
+    let grid = microsteer::config::field_model(&config).unwrap();
     let exact = SolenoidField::new(CoilGeometry::default(), 8, 8);
     let mut k = 0u32;
     let mut next_point = move || {
@@ -38,7 +36,11 @@ fn field(c: &mut Criterion) {
 
 fn world(config: &Config) -> SimWorld {
     let fov = (Vector2::new(-1.2e-3, -0.9e-3), Vector2::new(1.2e-3, 0.9e-3));
-    SimWorld::new(config, field_model_from_config(config).unwrap(), fov)
+    SimWorld::new(
+        config,
+        microsteer::config::field_model(config).unwrap(),
+        fov,
+    )
 }
 
 fn twin_step(c: &mut Criterion) {

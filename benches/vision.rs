@@ -53,7 +53,12 @@ fn full_frame(c: &mut Criterion) {
 
 fn estimation(c: &mut Criterion) {
     let config = Config::default();
-    let mut kalman = KalmanEstimator::from_config(&config);
+    let mut kalman = KalmanEstimator::for_rig(
+        &config.estimator,
+        &config.particle,
+        &config.water,
+        &config.coils,
+    );
     kalman.update(Vector2::zeros(), 0.05).expect("start");
     let force = Vector2::new(1e-10, -2e-10);
     let mut x = 0.0;

@@ -110,3 +110,67 @@ mod tests {
         assert!(q.x.abs() < 1e-12 && (q.y + 1.0).abs() < 1e-12);
     }
 }
+
+// ---- settings: the reservoir and the camera image ------------------------------------------
+
+/// Reservoir geometry (rig frame: origin at the reservoir centre, x right, y up).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigConfig {
+    /// Side of the square reservoir [um]. Default 10000.
+    pub reservoir_width_um: f64,
+    /// Depth of the reservoir [um]. Default 5000 (documentation only: beads float at z = 0).
+    pub reservoir_depth_um: f64,
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        RigConfig {
+            reservoir_width_um: 10_000.0,
+            reservoir_depth_um: 5_000.0,
+        }
+    }
+}
+
+/// What the camera is (the same for the real and the simulated rig).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Frame width [px]. Default 1024.
+    pub width_px: u32,
+    /// Frame height [px]. Default 768.
+    pub height_px: u32,
+    /// Nominal scale before calibration [um/px]. Default 2.34.
+    pub nominal_um_per_px: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig {
+            width_px: 1024,
+            height_px: 768,
+            nominal_um_per_px: 2.34,
+        }
+    }
+}
+
+impl RigConfig {
+    pub fn validate(&self) -> crate::params::ParamResult {
+        crate::params::positive("reservoir_width_um", self.reservoir_width_um)?;
+        crate::params::positive("reservoir_depth_um", self.reservoir_depth_um)
+    }
+
+    /// Half the reservoir side [um].
+    pub fn half_width_um(&self) -> f64 {
+        self.reservoir_width_um * 0.5
+    }
+}
+
+impl CameraConfig {
+    pub fn validate(&self) -> crate::params::ParamResult {
+        use crate::params::{count_in, positive};
+        count_in("width_px", self.width_px as usize, 16, 16384)?;
+        count_in("height_px", self.height_px as usize, 16, 16384)?;
+        positive("nominal_um_per_px", self.nominal_um_per_px)
+    }
+}

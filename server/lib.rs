@@ -26,6 +26,7 @@ pub mod control;
 pub mod experiments;
 pub mod frame;
 pub mod geometry;
+pub mod params;
 pub mod physics;
 pub mod planning;
 pub mod rig;

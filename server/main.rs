@@ -11,7 +11,7 @@ use nalgebra::Vector2;
 
 use microsteer::config::{Config, TrackerMode};
 use microsteer::control::{AllocatorKind, ForceMap};
-use microsteer::physics::{poly55, CoilId, Currents, ForceModel, SolenoidField};
+use microsteer::physics::{poly55, CoilId, Currents, SolenoidField};
 use microsteer::rig::image_file::write_image;
 use microsteer::rig::image_folder_camera::ImageFolderCamera;
 use microsteer::rig::opencv_camera::{CaptureOptions, OpencvCamera, VideoSource};
@@ -572,7 +572,7 @@ fn field(
     if !(d_um.is_finite() && d_um > 0.0) {
         return Err(usage(format!("--diameter-um must be positive, got {d_um}")));
     }
-    let mut model = ForceModel::from_config(config).map_err(|e| usage(e.to_string()))?;
+    let mut model = microsteer::config::force_model(config).map_err(|e| usage(e.to_string()))?;
     model.bead = microsteer::physics::BeadModel::new(&config.particle, &config.water, d_um);
     let at = model.evaluate(Vector2::new(x_um, y_um) * 1e-6, &currents);
     let b_mt = at.field.b_t * 1e3;
@@ -651,7 +651,7 @@ fn allocate(
     json: bool,
 ) -> anyhow::Result<()> {
     check_point(config, x_um, y_um)?;
-    let model = ForceModel::from_config(config).map_err(|e| usage(e.to_string()))?;
+    let model = microsteer::config::force_model(config).map_err(|e| usage(e.to_string()))?;
     let map = ForceMap::at(&model, Vector2::new(x_um, y_um), config.coils.max_current_a);
     let mut allocator = kind.build();
     let a = match request {
@@ -762,7 +762,7 @@ fn build_rig(config: &Config) -> anyhow::Result<(microsteer::runtime::Rig, &'sta
             let rig = microsteer::runtime::Rig {
                 camera: Box::new(twin.camera(Box::new(WallClock::new()))),
                 coils: Box::new(twin.coils()),
-                sim: Some(twin.handle()),
+                sim: Some(Box::new(twin.handle())),
             };
             Ok((rig, "the digital twin (simulated rig)"))
         }
@@ -992,7 +992,8 @@ fn coils(
             "give --port PATH (e.g. /dev/ttyACM0), or set serial.port in the config",
         ));
     }
-    settings.validate(true).map_err(|(key, message)| {
+    settings.validate(true).map_err(|e| {
+        let (key, message) = (e.key, e.message);
         let flag = match key.as_str() {
             "baud" => "--baud",
             "port" => "--port",
@@ -1079,7 +1080,7 @@ struct PlanRequest {
 
 fn plan(config: &Config, req: &PlanRequest) -> anyhow::Result<()> {
     use microsteer::planning::{
-        limits_from_config, GridBounds, GridSpec, Obstacle, PathPlanner, PlanOptions,
+        obstacle_limits, GridBounds, GridSpec, Obstacle, PathPlanner, PlanOptions,
     };
     let file = req.obstacles_file.display();
     let text = std::fs::read_to_string(&req.obstacles_file)
@@ -1096,7 +1097,11 @@ fn plan(config: &Config, req: &PlanRequest) -> anyhow::Result<()> {
     let grid = GridSpec::new(GridBounds::camera_view(&config.camera), w, h)
         .map_err(|e| usage(format!("--grid: {e}")))?;
     let max_weight = config.planning.max_weight.clamp(1, 255) as u8;
-    let mut planner = PathPlanner::new(grid, max_weight, limits_from_config(config));
+    let mut planner = PathPlanner::new(
+        grid,
+        max_weight,
+        obstacle_limits(&config.planning, &config.rig),
+    );
     let options = PlanOptions {
         heuristic: req.heuristic.unwrap_or(config.planning.heuristic),
         smoothing: req.smooth.unwrap_or(config.planning.smoothing),
@@ -1207,8 +1212,8 @@ fn track(
     start_px: Option<[f64; 2]>,
 ) -> anyhow::Result<()> {
     use std::io::Write;
-    let (transform, source) =
-        marker_calibration::load_transform(config).map_err(|e| usage(e.to_string()))?;
+    let (transform, source) = microsteer::config::calibration_file::load_transform(config)
+        .map_err(|e| usage(e.to_string()))?;
     let mode = mode.unwrap_or(config.tracker.mode);
     let mut camera = open_recording(config, path)?;
     let file = std::fs::File::create(csv)
@@ -1310,8 +1315,9 @@ fn calibrate(
         config.camera.nominal_um_per_px,
     )
     .map_err(|e| usage(e.to_string()))?;
-    let path = out.unwrap_or_else(|| marker_calibration::calibration_path(config));
-    marker_calibration::save(&path, &calibration)?;
+    let path =
+        out.unwrap_or_else(|| microsteer::config::calibration_file::calibration_path(config));
+    microsteer::config::calibration_file::save(&path, &calibration)?;
     let t = calibration.transform;
     println!(
         "rig origin at ({:.3}, {:.3}) px, rotation {:.4} deg, scale {:.5} um/px, from {} dots (rms {:.3} px); wrote {}",

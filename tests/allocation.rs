@@ -8,7 +8,7 @@ use microsteer::physics::{Currents, ForceModel};
 use nalgebra::Vector2;
 
 fn model() -> ForceModel {
-    ForceModel::from_config(&Config::default()).unwrap()
+    microsteer::config::force_model(&Config::default()).unwrap()
 }
 
 fn map_at(model: &ForceModel, x_um: f64, y_um: f64) -> ForceMap {

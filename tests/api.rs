@@ -41,7 +41,7 @@ async fn start(config: Config) -> Server {
     let rig = Rig {
         camera: Box::new(twin.camera(Box::new(WallClock::new()))),
         coils: Box::new(twin.coils()),
-        sim: Some(sim.clone()),
+        sim: Some(Box::new(sim.clone())),
     };
     let handle = spawn(config.clone(), rig).unwrap();
     let state = AppState::new(config, handle.clone(), TOKEN.into()).unwrap();

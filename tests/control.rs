@@ -20,7 +20,7 @@ fn config() -> Config {
 }
 
 fn run(
-    ctl: &mut dyn Controller,
+    mut ctl: Box<dyn Controller>,
     goal: Goal,
     alloc: AllocatorKind,
     rate_hz: f64,
@@ -28,22 +28,14 @@ fn run(
     start: Vector2<f64>,
 ) -> Vec<Sample> {
     ctl.set_goal(goal);
-    run_ideal(
-        &config(),
-        ctl,
-        alloc.build().as_mut(),
-        rate_hz,
-        seconds,
-        start,
-    )
-    .unwrap()
+    run_ideal(&config(), ctl, alloc.build(), rate_hz, seconds, start).unwrap()
 }
 
 #[test]
 fn follower_holds_a_point_to_a_fraction_of_a_micrometre() {
     let (start, target) = (Vector2::new(-400.0, -300.0), Vector2::new(400.0, 300.0));
     let s = run(
-        &mut PathFollower::default(),
+        Box::new(PathFollower::default()),
         Goal::Hold { target_um: target },
         AllocatorKind::Optimal,
         100.0,
@@ -61,7 +53,7 @@ fn follower_holds_a_point_to_a_fraction_of_a_micrometre() {
 fn follower_runs_the_circle_fast_and_close() {
     let circle = presets::circle(Vector2::zeros(), 600.0, 36);
     let s = run(
-        &mut PathFollower::default(),
+        Box::new(PathFollower::default()),
         Goal::Follow { path: circle },
         AllocatorKind::Optimal,
         100.0,
@@ -78,7 +70,7 @@ fn follower_runs_the_circle_fast_and_close() {
 fn follower_turns_square_corners_with_little_overshoot() {
     let square = presets::square(Vector2::zeros(), 1000.0);
     let s = run(
-        &mut PathFollower::default(),
+        Box::new(PathFollower::default()),
         Goal::Follow {
             path: square.clone(),
         },
@@ -96,12 +88,12 @@ fn smooth_switching_overshoots_less_than_switching_at_the_corner() {
     // Thesis Part II Figs. 9-10: 200 um -> 50 um on the real rig.
     let square = presets::square(Vector2::zeros(), 1000.0);
     let overshoot = |switching| {
-        let mut t = LineTracker::new(LineParams {
+        let t = LineTracker::new(LineParams {
             switching,
             ..Default::default()
         });
         let s = run(
-            &mut t,
+            Box::new(t),
             Goal::Follow {
                 path: square.clone(),
             },
@@ -132,9 +124,9 @@ fn line_tracker_stays_near_the_line_and_ends_an_open_path() {
         ],
         false,
     );
-    let mut t = LineTracker::default();
+    let t = LineTracker::default();
     let s = run(
-        &mut t,
+        Box::new(t),
         Goal::Follow { path: path.clone() },
         AllocatorKind::Optimal,
         10.0,
@@ -160,9 +152,9 @@ fn line_tracker_stays_near_the_line_and_ends_an_open_path() {
 #[test]
 fn thesis_pi_gets_there_with_one_coil_per_axis() {
     let (start, target) = (Vector2::new(-400.0, -300.0), Vector2::new(400.0, 300.0));
-    let mut pi = PiController::default();
+    let pi = PiController::default();
     let s = run(
-        &mut pi,
+        Box::new(pi),
         Goal::Hold { target_um: target },
         AllocatorKind::Axis,
         10.0,

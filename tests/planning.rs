@@ -5,7 +5,7 @@
 
 use std::process::Command;
 
-use microsteer::config::Config;
+use microsteer::config::{Config, PlanningConfig, RigConfig};
 use microsteer::geometry::RigPointUm;
 use microsteer::planning::{
     Cell, CombinedPlanner, GridBounds, GridSpec, Heuristic, Obstacle, ObstacleLimits,
@@ -138,7 +138,9 @@ proptest! {
 
 #[test]
 fn default_grid_is_64_by_48_over_the_camera_view() {
-    let planner = PathPlanner::from_config(&Config::default(), view()).unwrap();
+    let planner =
+        PathPlanner::from_settings(&PlanningConfig::default(), &RigConfig::default(), view())
+            .unwrap();
     let g = planner.grid();
     assert_eq!((g.width_cells(), g.height_cells()), (64, 48));
     assert!((g.dx_um() - 1024.0 * 2.34 / 64.0).abs() < 1e-9);
@@ -150,7 +152,9 @@ fn default_grid_is_64_by_48_over_the_camera_view() {
 
 #[test]
 fn start_inside_an_obstacle_moves_out_and_a_walled_goal_is_an_error() {
-    let mut planner = PathPlanner::from_config(&Config::default(), view()).unwrap();
+    let mut planner =
+        PathPlanner::from_settings(&PlanningConfig::default(), &RigConfig::default(), view())
+            .unwrap();
     planner
         .set_obstacles(&[Obstacle::fixed(-500.0, 0.0, 150.0, 50.0)], 0.0)
         .unwrap();
@@ -207,7 +211,7 @@ fn run(
     obstacles: &[Obstacle],
     seconds: f64,
 ) -> Run {
-    let mut planner = CombinedPlanner::new(config, view()).unwrap();
+    let mut planner = CombinedPlanner::new(&config.planning, &config.rig, view()).unwrap();
     planner.set_goal(to).unwrap();
     let (dt, speed) = (1.0 / 30.0, 150.0);
     let mut p = from;
@@ -337,7 +341,7 @@ fn moving_obstacles_trigger_replanning_and_are_avoided() {
 #[test]
 fn planner_refuses_bad_input_with_named_errors() {
     let config = Config::default();
-    let mut planner = CombinedPlanner::new(&config, view()).unwrap();
+    let mut planner = CombinedPlanner::new(&config.planning, &config.rig, view()).unwrap();
     assert!(planner
         .set_goal(RigPointUm::new(5000.0, 0.0))
         .unwrap_err()

@@ -13,7 +13,7 @@ fn core(config: Config) -> (LoopCore, SimHandle) {
     let rig = Rig {
         camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
         coils: Box::new(twin.coils()),
-        sim: Some(sim.clone()),
+        sim: Some(Box::new(sim.clone())),
     };
     let mut c = config;
     // Tests never read or write a calibration file.

@@ -3,7 +3,7 @@
 //! are simulated.
 
 use microsteer::config::Config;
-use microsteer::physics::{field_model_from_config, CoilId, Currents};
+use microsteer::physics::{CoilId, Currents};
 use microsteer::rig::sim::{SimFaults, SimRig, SimWorld};
 use microsteer::rig::{Camera, CoilDriver, RigError, RigErrorKind, VirtualClock};
 use nalgebra::Vector2;
@@ -19,7 +19,7 @@ fn quiet() -> Config {
 
 fn world(c: &Config) -> SimWorld {
     let fov = (Vector2::new(-1.2e-3, -0.9e-3), Vector2::new(1.2e-3, 0.9e-3));
-    SimWorld::new(c, field_model_from_config(c).unwrap(), fov)
+    SimWorld::new(c, microsteer::config::field_model(c).unwrap(), fov)
 }
 
 fn plus_x(i_a: f64) -> Currents {

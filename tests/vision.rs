@@ -2,16 +2,16 @@
 //! synthetic camera with the settings named in each test), the camera sources, the
 //! calibration file and the `track` command.
 
-use microsteer::config::{Config, SimCameraConfig, TrackerMode};
+use microsteer::config::{calibration_file, Config, SimCameraConfig, TrackerMode};
 use microsteer::frame::Frame;
 use microsteer::geometry::PixelTransform;
-use microsteer::physics::{Currents, ForceModel};
+use microsteer::physics::Currents;
 use microsteer::rig::image_file::write_image;
 use microsteer::rig::image_folder_camera::ImageFolderCamera;
 use microsteer::rig::opencv_camera::{CaptureOptions, OpencvCamera, VideoSource};
 use microsteer::rig::sim::{Disc, Scene, SimRig, SyntheticCamera};
 use microsteer::rig::{Camera, CoilDriver, RigError, RigErrorKind, VirtualClock};
-use microsteer::vision::marker_calibration::{self, calibrate, TransformSource};
+use microsteer::vision::marker_calibration::{calibrate, TransformSource};
 use microsteer::vision::particle_detector::DetectorParams;
 use microsteer::vision::{
     CalibrationError, KalmanEstimator, LuenbergerObserver, MovingAverageVelocity, MultiTracker,
@@ -517,9 +517,14 @@ fn kalman_has_lower_velocity_error_at_lower_lag_than_a_moving_average() {
     let transform = rig.renderer().transform();
     let mut camera = rig.camera(Box::new(VirtualClock::new()));
     let mut coils = rig.coils();
-    let model = ForceModel::from_config(&config).unwrap();
+    let model = microsteer::config::force_model(&config).unwrap();
     let mut tracker = Tracker::new(&config.tracker, transform.um_per_px);
-    let mut kalman = KalmanEstimator::from_config(&config);
+    let mut kalman = KalmanEstimator::for_rig(
+        &config.estimator,
+        &config.particle,
+        &config.water,
+        &config.coils,
+    );
     let mut observer =
         LuenbergerObserver::new(&model.bead, dt, config.estimator.observer_poles).unwrap();
     let windows = [1usize, 2, 4, 8];
@@ -721,7 +726,7 @@ fn calibration_is_saved_and_reloaded_at_start() {
     std::fs::write(&config_path, "[calibration]\nfile = \"cal/camera.toml\"\n").unwrap();
     let config = Config::load(&config_path).unwrap();
     // No file yet: the nominal transform.
-    let (nominal, source) = marker_calibration::load_transform(&config).unwrap();
+    let (nominal, source) = calibration_file::load_transform(&config).unwrap();
     assert_eq!(source, TransformSource::Nominal);
     assert_eq!(nominal.um_per_px, config.camera.nominal_um_per_px);
     let (_, cam, frame) = plate_frame((2.3215, -1.37, 23.7, -15.2), 50);
@@ -735,15 +740,15 @@ fn calibration_is_saved_and_reloaded_at_start() {
         config.camera.nominal_um_per_px,
     )
     .unwrap();
-    let path = marker_calibration::calibration_path(&config);
+    let path = calibration_file::calibration_path(&config);
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-    marker_calibration::save(&path, &cal).unwrap();
-    let (loaded, source) = marker_calibration::load_transform(&config).unwrap();
+    calibration_file::save(&path, &cal).unwrap();
+    let (loaded, source) = calibration_file::load_transform(&config).unwrap();
     assert_eq!(source, TransformSource::Calibrated(path.clone()));
     assert_eq!(loaded, cal.transform);
     // A damaged file is an error naming it, never silently the nominal transform.
     std::fs::write(&path, "transform = 3\n").unwrap();
-    let e = marker_calibration::load_transform(&config).unwrap_err();
+    let e = calibration_file::load_transform(&config).unwrap_err();
     assert!(e.to_string().contains("camera.toml"), "{e}");
 }
 
@@ -1104,7 +1109,7 @@ fn calibrate_command_on_a_rendered_plate() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let t = marker_calibration::load(&cal).unwrap().transform;
+    let t = calibration_file::load(&cal).unwrap().transform;
     // The default twin: origin (519.3, 379.9) px, 0.6 deg, 2.338 um/px.
     assert!((Vector2::from(t.origin_px) - Vector2::new(519.3, 379.9)).norm() * t.um_per_px < 0.5);
     assert!(

@@ -12,7 +12,7 @@ use super::AppState;
 use crate::planning::Obstacle;
 use crate::rig::sim::SimFaults;
 use crate::rig::RigError;
-use crate::runtime::{Command, ListEdit, Mode, PlannerChoice};
+use crate::runtime::{Command, CommandError, ListEdit, Mode, PlannerChoice};
 
 /// A point of the rig frame [um].
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
@@ -489,8 +489,29 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
             }))
         }
         Action::CalibrationAccept => {
+            // Saved here, off the loop thread, before the loop uses it: a calibration that
+            // could not be saved is not applied.
+            let calibration = handle
+                .request(|reply| Command::PendingCalibration { reply })
+                .await?;
+            let path = crate::config::calibration_file::calibration_path(&state.config);
+            let saved_path = path.clone();
+            tokio::task::spawn_blocking(move || {
+                crate::config::calibration_file::save(&saved_path, &calibration)
+            })
+            .await
+            .map_err(|e| CommandError::Unavailable {
+                message: format!("could not save the calibration: {e}"),
+            })?
+            .map_err(|e| CommandError::Unavailable {
+                message: format!("could not save the calibration: {e}"),
+            })?;
             let r = handle
-                .request(|reply| Command::AcceptCalibration { reply })
+                .request(|reply| Command::ApplyCalibration {
+                    calibration,
+                    saved_to: Some(path),
+                    reply,
+                })
                 .await?;
             Ok(revision(r))
         }

@@ -61,7 +61,7 @@ impl AppState {
         loop_handle: LoopHandle,
         token: String,
     ) -> Result<AppState, crate::physics::FieldModelError> {
-        let field = crate::physics::field_model_from_config(&config)?;
+        let field = crate::config::field_model(&config)?;
         let lease = Arc::new(Lease::new(Duration::from_secs_f64(
             config.server.lease_timeout_s,
         )));

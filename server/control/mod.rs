@@ -11,6 +11,7 @@
 pub mod actuation;
 pub mod allocator;
 pub mod axis_allocator;
+pub mod control_config;
 pub mod controller;
 pub mod force_map;
 pub mod line_tracker;
@@ -18,10 +19,12 @@ pub mod optimal_allocator;
 pub mod path;
 pub mod path_follower;
 pub mod pi_controller;
+pub mod steering;
 pub mod thesis_lm_allocator;
 
 pub use actuation::{actuate, MapReach};
 pub use allocator::{Allocation, Allocator, AllocatorKind};
+pub use control_config::ControlConfig;
 pub use controller::{
     ControlInput, ControlOutput, Controller, ControllerKind, Demand, ForceReach, Goal,
 };
@@ -31,3 +34,4 @@ pub use optimal_allocator::OptimalAllocator;
 pub use path::Path;
 pub use path_follower::{FollowerParams, PathFollower};
 pub use pi_controller::{PiController, PiParams};
+pub use steering::{BeadState, Decision, Mode, Steering, SteeringInput, SteeringStep};

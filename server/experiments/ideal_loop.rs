@@ -6,47 +6,62 @@ use nalgebra::Vector2;
 
 use super::metrics::Sample;
 use crate::config::Config;
-use crate::control::{
-    actuate, Allocator, ControlInput, Controller, ForceMap, MapReach, OptimalAllocator,
-};
-use crate::physics::{FieldModelError, ForceModel};
+use crate::control::{Allocator, BeadState, Controller, Goal, Mode, Steering, SteeringInput};
+use crate::physics::FieldModelError;
+use crate::planning::{CombinedPlanner, GridBounds, PlanError};
 use crate::rig::sim::SimWorld;
 
-/// Run `controller` with `allocator` at `rate_hz` for `duration_s` from `start_um`.
+/// Run `controller` with `allocator` at `rate_hz` for `duration_s` from `start_um`, through the
+/// loop's own [`Steering::step`] in hold/follow mode (the controller's goal decides which).
 pub fn run_ideal(
     config: &Config,
-    controller: &mut dyn Controller,
-    allocator: &mut dyn Allocator,
+    controller: Box<dyn Controller>,
+    allocator: Box<dyn Allocator>,
     rate_hz: f64,
     duration_s: f64,
     start_um: Vector2<f64>,
-) -> Result<Vec<Sample>, FieldModelError> {
-    let model = ForceModel::from_config(config)?;
+) -> Result<Vec<Sample>, IdealLoopError> {
+    let model = crate::config::force_model(config)?;
     let fov = (Vector2::new(-1.2e-3, -0.9e-3), Vector2::new(1.2e-3, 0.9e-3));
+    let bounds = GridBounds {
+        x_min_um: fov.0.x * 1e6,
+        y_min_um: fov.0.y * 1e6,
+        x_max_um: fov.1.x * 1e6,
+        y_max_um: fov.1.y * 1e6,
+    };
     let mut world = SimWorld::new(config, model.field.clone(), fov);
     world.place_bead(0, start_um * 1e-6);
-    let mut reach_solver = OptimalAllocator::default();
+    let mode = match controller.goal() {
+        Goal::Follow { .. } => Mode::Follow,
+        _ => Mode::Hold,
+    };
+    let planner = CombinedPlanner::new(&config.planning, &config.rig, bounds)?;
+    let mut steering = Steering::new(
+        model,
+        config.coils.max_current_a,
+        controller,
+        allocator,
+        planner,
+    );
     let dt = 1.0 / rate_hz;
     let ticks = (duration_s * rate_hz).round() as usize;
     let mut samples = Vec::with_capacity(ticks);
     for k in 0..ticks {
         let bead = &world.beads()[0];
         let p = bead.position_m * 1e6;
-        let map = ForceMap::at(&model, p, config.coils.max_current_a);
-        let mut reach = MapReach {
-            map: &map,
-            solver: &mut reach_solver,
-        };
-        let mut input = ControlInput {
+        let step = steering.step(SteeringInput {
+            bead: Some(BeadState {
+                position_um: p,
+                velocity_um_s: bead.velocity_m_s * 1e6,
+                drift_um_s: world.drift_velocity() * 1e6,
+            }),
+            mode,
+            enabled: true,
+            obstacles: &[],
             time_s: k as f64 * dt,
             dt_s: dt,
-            position_um: p,
-            velocity_um_s: bead.velocity_m_s * 1e6,
-            drift_um_s: world.drift_velocity() * 1e6,
-            reach: &mut reach,
-        };
-        let out = controller.update(&mut input);
-        let a = actuate(&out.demand, &map, allocator);
+        });
+        let (out, a) = (step.output, step.allocation);
         world.command(a.currents);
         let sp = out.setpoint_um.unwrap_or(Vector2::repeat(f64::NAN));
         samples.push(Sample {
@@ -72,4 +87,12 @@ pub fn run_ideal(
         world.step(dt);
     }
     Ok(samples)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum IdealLoopError {
+    #[error(transparent)]
+    Field(#[from] FieldModelError),
+    #[error("planning: {0}")]
+    Planning(#[from] PlanError),
 }

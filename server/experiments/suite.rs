@@ -12,7 +12,6 @@
 //! operator would), then lets the tracker and the estimator settle for half a second.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 
 use nalgebra::Vector2;
 use serde::Serialize;
@@ -24,7 +23,7 @@ use crate::control::{AllocatorKind, ControllerKind, Path, SwitchRule};
 use crate::planning::Obstacle;
 use crate::rig::sim::{SimHandle, SimRig};
 use crate::rig::VirtualClock;
-use crate::runtime::{LoopCore, Mode, PlannerChoice, Rig};
+use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice, Rig};
 
 /// How a run is controlled.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -380,15 +379,13 @@ pub enum SuiteError {
     },
 }
 
-fn base_config(setup: &Setup, seed: u64, scratch: &std::path::Path) -> Config {
+fn base_config(setup: &Setup, seed: u64) -> Config {
     let mut c = Config::default();
     c.sim.seed = seed;
     c.sim.extra_particles = 0;
     c.control_loop.rate_hz = setup.rate_hz;
     // Only the steered bead is in view; full-frame detection once a second is plenty.
     c.control_loop.detect_all_every = setup.rate_hz.round().max(1.0) as u32;
-    // Virtual time runs faster than real time: an overrun means nothing here.
-    c.control_loop.overrun_limit = 1_000_000;
     c.tracker.mode = setup.tracker;
     c.control.controller = setup.controller;
     c.control.allocator = setup.allocator;
@@ -403,10 +400,6 @@ fn base_config(setup: &Setup, seed: u64, scratch: &std::path::Path) -> Config {
     // boundary (half way), not on its surface, so the bead stops short of it as in the thesis's
     // figures. The thesis does not give its gains for Figs. 13-15.
     c.planning.repulsion = 2.0 * c.planning.attraction;
-    c.calibration.file = scratch
-        .join("calibration.toml")
-        .to_string_lossy()
-        .into_owned();
     c
 }
 
@@ -421,7 +414,9 @@ fn calibrate(core: &mut LoopCore, sim: &SimHandle) -> Result<(), String> {
     let right = t.rig_to_px(Vector2::new(spacing, 0.0)) + Vector2::new(-1.0, 2.0);
     core.submit_calibration(centre, right)
         .map_err(|e| e.to_string())?;
-    core.accept_calibration().map_err(|e| e.to_string())?;
+    let accepted = core.pending_calibration().map_err(|e| e.to_string())?;
+    core.apply_calibration(accepted, None)
+        .map_err(|e| e.to_string())?;
     Ok(())
 }
 
@@ -437,15 +432,14 @@ pub fn run(
         setup: setup.label,
         message,
     };
-    let scratch = tempdir_for(experiment.key, setup.label);
-    let config = base_config(setup, seed, &scratch);
+    let config = base_config(setup, seed);
     let twin = SimRig::new(&config)?;
     let sim = twin.handle();
     sim.place_bead(0, experiment.start_um.x, experiment.start_um.y);
     let rig = Rig {
         camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
         coils: Box::new(twin.coils()),
-        sim: Some(sim.clone()),
+        sim: Some(Box::new(sim.clone())),
     };
     let mut core = LoopCore::new(config, rig)?;
     calibrate(&mut core, &sim).map_err(fail)?;
@@ -492,7 +486,7 @@ pub fn run(
             core.set_target(Some(*target))
                 .map_err(|e| fail(e.to_string()))?;
             let plan = core
-                .plan(PlannerChoice::Astar)
+                .plan(PlannerChoice::Astar, &NoTickClock)
                 .map_err(|e| fail(e.to_string()))?;
             planned_um = plan.path_um;
             core.set_mode(Mode::Follow)
@@ -506,7 +500,7 @@ pub fn run(
             core.set_target(Some(*target))
                 .map_err(|e| fail(e.to_string()))?;
             let plan = core
-                .plan(PlannerChoice::Combined)
+                .plan(PlannerChoice::Combined, &NoTickClock)
                 .map_err(|e| fail(e.to_string()))?;
             planned_um = plan.path_um;
             core.set_mode(Mode::Combined)
@@ -570,13 +564,12 @@ pub fn run(
             break;
         }
     }
-    let _ = std::fs::remove_dir_all(&scratch);
     if planned_um.is_empty() {
         planned_um = core.telemetry().planned_path_um;
     }
     // Force per ampere squared of one coil alone at the centre, the reference for how well the
     // currents are used.
-    let model = crate::physics::ForceModel::from_config(core.config())?;
+    let model = crate::config::force_model(core.config())?;
     let map =
         crate::control::ForceMap::at(&model, Vector2::zeros(), core.config().coils.max_current_a);
     let one_coil_n_per_a2 = map.one_coil_force_n() / map.limit_a.powi(2);
@@ -597,13 +590,6 @@ pub fn run(
         planned_um,
         fault,
     })
-}
-
-fn tempdir_for(experiment: &str, setup: &str) -> PathBuf {
-    std::env::temp_dir().join(format!(
-        "microsteer-suite-{}-{experiment}-{setup}",
-        std::process::id()
-    ))
 }
 
 /// Distance from `p` to a dense polyline of `path` (the shape, not its waypoints only).

@@ -3,7 +3,7 @@
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
-use crate::config::CoilConfig;
+use super::physics_config::CoilConfig;
 
 /// One of the four coils. The order `[+x, -x, +y, -y]` is used everywhere (API, CLI, CSV,
 /// WebSocket, config).

@@ -11,6 +11,7 @@ pub mod field_model;
 pub mod gauss_legendre;
 pub mod grid_field;
 pub mod particle;
+pub mod physics_config;
 pub mod poly55;
 pub mod solenoid_field;
 
@@ -20,10 +21,9 @@ pub use coils::{CoilGeometry, CoilId, Currents};
 pub use field_model::{superpose, CoilFields, FieldModel, FieldSample, UnitField};
 pub use grid_field::GridField;
 pub use particle::BeadModel;
+pub use physics_config::{CoilConfig, FieldConfig, FieldModelKind, ParticleConfig, WaterConfig};
 pub use poly55::Poly55Field;
 pub use solenoid_field::SolenoidField;
-
-use crate::config::{Config, FieldModelKind};
 
 /// Why a field model could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -40,28 +40,20 @@ pub enum FieldModelError {
     },
 }
 
-/// The field model the configuration asks for: the precomputed solenoid grid by default, or a
-/// fitted Poly55 file.
-pub fn field_model_from_config(config: &Config) -> Result<Arc<dyn FieldModel>, FieldModelError> {
-    match config.field.model {
-        FieldModelKind::Solenoid => Ok(GridField::solenoid(
-            CoilGeometry::from_config(&config.coils),
-            config.field.radial_filaments,
-            config.field.axial_filaments,
-            config.reservoir_half_width_m(),
-            config.field.grid_spacing_um * 1e-6,
-        )),
-        FieldModelKind::Poly55 => {
-            let path = config.resolve(&config.field.poly55_file);
-            let text = std::fs::read_to_string(&path).map_err(|source| FieldModelError::Read {
-                path: path.clone(),
-                source,
-            })?;
-            let model = Poly55Field::parse_toml(&text)
-                .map_err(|source| FieldModelError::Poly55 { path, source })?;
-            Ok(Arc::new(model))
-        }
-    }
+/// The thick-solenoid field of the four coils, precomputed on a grid over the reservoir
+/// (`field.model = "solenoid"`; the Poly55 model is read from its file by the caller).
+pub fn solenoid_field_model(
+    coils: &CoilConfig,
+    field: &FieldConfig,
+    reservoir_half_width_m: f64,
+) -> Arc<dyn FieldModel> {
+    GridField::solenoid(
+        CoilGeometry::from_config(coils),
+        field.radial_filaments,
+        field.axial_filaments,
+        reservoir_half_width_m,
+        field.grid_spacing_um * 1e-6,
+    )
 }
 
 /// Everything a tick needs to say what the coils do to a bead at a point.
@@ -71,11 +63,12 @@ pub struct ForceModel {
 }
 
 impl ForceModel {
-    pub fn from_config(config: &Config) -> Result<Self, FieldModelError> {
-        Ok(ForceModel {
-            field: field_model_from_config(config)?,
-            bead: BeadModel::new(&config.particle, &config.water, config.particle.diameter_um),
-        })
+    /// The force on the configured bead in `field`.
+    pub fn new(field: Arc<dyn FieldModel>, particle: &ParticleConfig, water: &WaterConfig) -> Self {
+        ForceModel {
+            field,
+            bead: BeadModel::new(particle, water, particle.diameter_um),
+        }
     }
 
     /// Field, force [N] and terminal velocity [m/s] at `p_m` for `currents`.

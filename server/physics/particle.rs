@@ -18,7 +18,7 @@ use nalgebra::{Matrix4, Vector2};
 
 use super::current_loop::MU0;
 use super::field_model::{CoilFields, FieldSample};
-use crate::config::{ParticleConfig, WaterConfig};
+use super::physics_config::{ParticleConfig, WaterConfig};
 
 /// Boltzmann constant [J/K].
 pub const BOLTZMANN: f64 = 1.380_649e-23;

@@ -11,15 +11,15 @@
 //! [`CombinedPlanner::update`] costs O(obstacles) on a tick without replanning, plus one weight
 //! map rebuild and one A* search (about 10-20 us on the default 64 x 48 grid) when it replans.
 //!
-//! Pure: imports nothing from tokio, axum, serialport or wgpu (it reads `std::time::Instant` to
-//! know how long a replan took).
-
-use std::time::Instant;
+//! Pure: imports nothing from tokio, axum, serialport or wgpu, and reads no clock: how long a
+//! replan takes is its cost model (`planning.replan_ns_per_node` per expanded node), so the
+//! same run replans the same on any machine.
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Config, PlanningConfig};
-use crate::geometry::RigPointUm;
+use crate::geometry::{RigConfig, RigPointUm};
+
+use super::planning_config::PlanningConfig;
 
 use super::grid_spec::GridBounds;
 use super::obstacle::{validate_obstacles, Circle, Obstacle};
@@ -101,10 +101,14 @@ pub struct CombinedPlanner {
 
 impl CombinedPlanner {
     /// From `[planning]` and `[rig]` of the config, over `bounds` (the camera view).
-    pub fn new(config: &Config, bounds: GridBounds) -> Result<Self, PlanError> {
-        let p = config.planning.clone();
+    pub fn new(
+        planning: &PlanningConfig,
+        rig: &RigConfig,
+        bounds: GridBounds,
+    ) -> Result<Self, PlanError> {
+        let p = planning.clone();
         Ok(CombinedPlanner {
-            planner: PathPlanner::from_config(config, bounds)?,
+            planner: PathPlanner::from_settings(planning, rig, bounds)?,
             field: PotentialField::from_config(&p),
             options: PlanOptions {
                 heuristic: p.heuristic,
@@ -255,12 +259,12 @@ impl CombinedPlanner {
         if use_astar {
             let needed = !self.has_plan || self.force_replan || self.obstacles_moved();
             if needed && self.replan_allowed(time_s) {
-                let t0 = Instant::now();
                 self.planner.set_circles(&self.circles);
                 let result =
                     self.planner
                         .plan_into(position_um, goal, self.options, &mut self.plan);
-                self.last_plan_duration_s = t0.elapsed().as_secs_f64();
+                self.last_plan_duration_s =
+                    f64::from(self.plan.expanded) * self.params.replan_ns_per_node * 1e-9;
                 self.last_plan_time_s = Some(time_s);
                 self.planned.clone_from(&self.circles);
                 self.force_replan = false;

@@ -5,7 +5,7 @@
 //!
 //! Pure: imports nothing from tokio, axum, serialport or wgpu.
 
-use crate::config::CameraConfig;
+use crate::geometry::CameraConfig;
 use crate::geometry::RigPointUm;
 
 use super::plan_error::PlanError;

@@ -30,6 +30,7 @@ pub mod heuristic;
 pub mod obstacle;
 pub mod path_planner;
 pub mod plan_error;
+pub mod planning_config;
 pub mod potential_field;
 pub mod smoothing;
 pub mod stuck_detector;
@@ -43,8 +44,9 @@ pub use heuristic::Heuristic;
 pub use obstacle::{
     validate_obstacles, Circle, Obstacle, ObstacleError, ObstacleLimits, ObstacleMotion,
 };
-pub use path_planner::{limits_from_config, PathPlanner, Plan, PlanOptions};
+pub use path_planner::{obstacle_limits, PathPlanner, Plan, PlanOptions};
 pub use plan_error::PlanError;
+pub use planning_config::PlanningConfig;
 pub use potential_field::{PotentialField, PotentialRequest};
 pub use smoothing::{smooth_line_of_sight, Smoothing};
 pub use stuck_detector::StuckDetector;

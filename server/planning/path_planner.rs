@@ -7,8 +7,9 @@
 //!
 //! Pure: imports nothing from tokio, axum, serialport or wgpu.
 
-use crate::config::Config;
-use crate::geometry::RigPointUm;
+use crate::geometry::{RigConfig, RigPointUm};
+
+use super::planning_config::PlanningConfig;
 
 use super::astar::AStar;
 use super::grid_spec::{Cell, GridBounds, GridSpec};
@@ -75,15 +76,14 @@ impl PathPlanner {
     /// A planner from `[planning]` and `[rig]` of the config over `bounds` (normally
     /// [`GridBounds::camera_view`]; a calibrated view once there is one), with
     /// `grid_width_cells x grid_height_cells` cells.
-    pub fn from_config(config: &Config, bounds: GridBounds) -> Result<Self, PlanError> {
-        let p = &config.planning;
+    pub fn from_settings(
+        p: &PlanningConfig,
+        rig: &RigConfig,
+        bounds: GridBounds,
+    ) -> Result<Self, PlanError> {
         let grid = GridSpec::new(bounds, p.grid_width_cells, p.grid_height_cells)?;
         let max_weight = p.max_weight.clamp(1, 255) as u8;
-        Ok(PathPlanner::new(
-            grid,
-            max_weight,
-            limits_from_config(config),
-        ))
+        Ok(PathPlanner::new(grid, max_weight, obstacle_limits(p, rig)))
     }
 
     pub fn map(&self) -> &WeightMap {
@@ -194,9 +194,9 @@ impl PathPlanner {
 }
 
 /// The obstacle limits of a config: reservoir half width and `planning.max_obstacles`.
-pub fn limits_from_config(config: &Config) -> ObstacleLimits {
+pub fn obstacle_limits(planning: &PlanningConfig, rig: &RigConfig) -> ObstacleLimits {
     ObstacleLimits {
-        half_width_um: config.rig.reservoir_width_um * 0.5,
-        max_count: config.planning.max_obstacles,
+        half_width_um: rig.reservoir_width_um * 0.5,
+        max_count: planning.max_obstacles,
     }
 }

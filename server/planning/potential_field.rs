@@ -17,7 +17,7 @@
 
 use nalgebra::Vector2;
 
-use crate::config::PlanningConfig;
+use super::planning_config::PlanningConfig;
 use crate::geometry::RigPointUm;
 
 use super::obstacle::Circle;

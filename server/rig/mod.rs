@@ -25,6 +25,15 @@ pub use clock::{Clock, VirtualClock, WallClock};
 use crate::frame::Frame;
 use crate::physics::{CoilId, Currents};
 
+/// What only the digital twin can do, for the loop: show the marker plate instead of the beads,
+/// inject faults, and report the ground truth (simulated) beside the estimate.
+pub trait TwinExtras: Send {
+    fn set_scene(&self, scene: sim::Scene);
+    fn set_faults(&self, faults: sim::SimFaults);
+    /// Every bead's true state (simulated).
+    fn truth(&self) -> Vec<sim::BeadTruth>;
+}
+
 /// What kind of failure, for the loop's fault handling.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]

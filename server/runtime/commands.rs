@@ -11,28 +11,7 @@ use crate::config::ControlConfig;
 use crate::planning::Obstacle;
 use crate::vision::MarkerCalibration;
 
-/// How the loop drives the bead.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Coils off.
-    #[default]
-    Idle,
-    /// Go to the target and hold it (the controller).
-    Hold,
-    /// Follow the waypoints (the controller).
-    Follow,
-    /// The potential field towards the target (thesis Part II III-A).
-    Potential,
-    /// A* waypoints as sub-targets of the potential field (thesis Part II III-C).
-    Combined,
-}
-
-impl Mode {
-    pub fn drives(self) -> bool {
-        self != Mode::Idle
-    }
-}
+pub use crate::control::Mode;
 
 /// Which planner `POST plan` runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -234,7 +213,14 @@ pub enum Command {
         right_click_px: Vector2<f64>,
         reply: Reply<MarkerCalibration>,
     },
-    AcceptCalibration {
+    /// The result waiting to be accepted (the handler saves it, then applies it).
+    PendingCalibration {
+        reply: Reply<MarkerCalibration>,
+    },
+    /// Use this calibration from now on (`saved_to`: the file it was saved in).
+    ApplyCalibration {
+        calibration: MarkerCalibration,
+        saved_to: Option<std::path::PathBuf>,
         reply: Reply<u64>,
     },
     CancelCalibration {

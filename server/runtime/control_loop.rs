@@ -9,6 +9,11 @@
 //! | loop -> clients, events | `broadcast` of [`Event`] | faults, mode changes; lagging clients skip |
 //! | frames | JPEG encoded once on an encoder thread, `watch` of the newest | never per client, never on the loop |
 //!
+//! This is the loop shell: it owns the clock (pacing comes from the camera, stage timings from a
+//! [`WallTickClock`]), decides overruns from the measured processing time, keeps a failing
+//! camera from spinning the loop, and publishes telemetry and events. [`LoopCore::tick`] itself
+//! reads no clock.
+//!
 //! The coils are zeroed when the thread ends for any reason ([`super::safety::LimitedCoils`] is
 //! dropped with the loop state, and `shutdown` zeroes them first).
 
@@ -20,8 +25,11 @@ use tokio::sync::{broadcast, mpsc, oneshot, watch};
 
 use super::commands::{Command, CommandError, Reply};
 use super::loop_core::{LoopCore, LoopError, Rig};
+use super::safety::FaultKind;
 use super::telemetry::{Event, Telemetry};
-use crate::config::Config;
+use super::timing::{TickClock, WallTickClock};
+use crate::config::calibration_file;
+use crate::config::{Config, LoopConfig};
 use crate::frame::Frame;
 use crate::rig::image_file::encode_jpeg;
 
@@ -186,12 +194,56 @@ fn set_realtime_priority(_priority: u32) -> std::io::Result<()> {
     ))
 }
 
-/// Build the loop state and start the loop and encoder threads.
+/// Counts ticks whose processing overran the period; `loop.overrun_limit` in a row is a fault.
+struct OverrunWatch {
+    factor: f64,
+    limit: u32,
+    nominal_s: f64,
+    in_a_row: u32,
+}
+
+impl OverrunWatch {
+    fn new(c: &LoopConfig) -> Self {
+        OverrunWatch {
+            factor: c.overrun_factor,
+            limit: c.overrun_limit,
+            nominal_s: 1.0 / c.rate_hz,
+            in_a_row: 0,
+        }
+    }
+
+    /// The fault's message once `processing_s` completes a run of overruns.
+    fn check(&mut self, processing_s: f64) -> Option<String> {
+        if processing_s <= self.factor * self.nominal_s {
+            self.in_a_row = 0;
+            return None;
+        }
+        self.in_a_row += 1;
+        if self.in_a_row < self.limit {
+            return None;
+        }
+        let message = format!(
+            "processing took {:.1} ms, more than {} x the {:.1} ms period, {} ticks in a row",
+            processing_s * 1e3,
+            self.factor,
+            self.nominal_s * 1e3,
+            self.in_a_row
+        );
+        self.in_a_row = 0;
+        Some(message)
+    }
+}
+
+/// Build the loop state and start the loop and encoder threads. The camera's pixel-to-rig
+/// transform comes from the calibration file when there is one (read here, before the loop
+/// starts), else the nominal one.
 pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
+    let (transform, source) = calibration_file::load_transform(&config)?;
     let stream_period_s = 1.0 / config.control_loop.stream_fps;
     let loop_period_s = 1.0 / config.control_loop.rate_hz;
     let quality = config.control_loop.jpeg_quality;
-    let mut core = LoopCore::new(config, rig)?;
+    let mut overruns = OverrunWatch::new(&config.control_loop);
+    let mut core = LoopCore::with_transform(config, rig, transform, source)?;
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);
     let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(core.telemetry()));
     let (frame_tx, frame_rx) = watch::channel::<Option<Arc<EncodedFrame>>>(None);
@@ -234,6 +286,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                     Err(e) => tracing::warn!(error = %e, "control loop runs at normal priority (no real-time scheduling)"),
                 }
             }
+            let clock = WallTickClock::new();
             let mut last_streamed: Option<Instant> = None;
             'run: loop {
                 let mut handled = false;
@@ -241,7 +294,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                     match command_rx.try_recv() {
                         Ok(Command::Shutdown) => break 'run,
                         Ok(command) => {
-                            core.handle(command);
+                            core.handle(command, &clock);
                             handled = true;
                         }
                         Err(mpsc::error::TryRecvError::Empty) => break,
@@ -252,7 +305,20 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                     // Readers see a change at once, not a tick later.
                     telemetry_tx.send_replace(Arc::new(core.telemetry()));
                 }
-                let outcome = core.tick();
+                let started_s = clock.monotonic_s();
+                let mut outcome = core.tick_timed(&clock);
+                if outcome.frame.is_none() {
+                    if clock.monotonic_s() - started_s < 0.5 * loop_period_s {
+                        // A camera that fails at once must not spin the loop.
+                        std::thread::sleep(std::time::Duration::from_secs_f64(loop_period_s));
+                    }
+                } else if let Some(message) =
+                    overruns.check(clock.monotonic_s() - outcome.arrived_s)
+                {
+                    core.latch(FaultKind::LoopOverrun, message);
+                    outcome.events.extend(core.take_events());
+                    outcome.telemetry = core.telemetry();
+                }
                 let captured_ns = (outcome.telemetry.frame.captured_unix_ms * 1e6) as u64;
                 for event in outcome.events {
                     let _ = loop_events.send(event);

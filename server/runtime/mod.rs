@@ -3,7 +3,13 @@
 
 pub mod commands;
 pub mod control_loop;
+mod loop_calibration;
+mod loop_commands;
 pub mod loop_core;
+mod loop_planning;
+mod loop_state;
+mod loop_telemetry;
+mod loop_tracking;
 pub mod safety;
 pub mod telemetry;
 pub mod timing;
@@ -12,4 +18,5 @@ pub use commands::{Command, CommandError, ListEdit, Mode, PlanPreview, PlannerCh
 pub use control_loop::{spawn, EncodedFrame, LoopHandle};
 pub use loop_core::{LoopCore, LoopError, Rig, TickOutcome};
 pub use safety::{Fault, FaultKind, LimitedCoils};
-pub use telemetry::{Event, Telemetry};
+pub use telemetry::{Event, Resource, Telemetry};
+pub use timing::{NoTickClock, TickClock, WallTickClock};

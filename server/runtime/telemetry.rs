@@ -3,10 +3,10 @@
 
 use serde::Serialize;
 
-use super::commands::Mode;
 use super::safety::Fault;
 use crate::config::ControlConfig;
 use crate::control::Demand;
+use crate::control::Mode;
 use crate::geometry::PixelTransform;
 use crate::rig::sim::BeadTruth;
 use crate::vision::MarkerCalibration;
@@ -21,6 +21,36 @@ pub struct Revisions {
     pub mode: u64,
     pub calibration: u64,
     pub particles: u64,
+}
+
+/// A resource with a revision (the keys of [`Revisions`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Resource {
+    Target,
+    Waypoints,
+    Obstacles,
+    Controller,
+    Mode,
+    Calibration,
+    Particles,
+}
+
+impl Revisions {
+    /// Count a change of `resource`; its new revision.
+    pub fn bump(&mut self, resource: Resource) -> u64 {
+        let r = match resource {
+            Resource::Target => &mut self.target,
+            Resource::Waypoints => &mut self.waypoints,
+            Resource::Obstacles => &mut self.obstacles,
+            Resource::Controller => &mut self.controller,
+            Resource::Mode => &mut self.mode,
+            Resource::Calibration => &mut self.calibration,
+            Resource::Particles => &mut self.particles,
+        };
+        *r += 1;
+        *r
+    }
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
@@ -213,7 +243,7 @@ pub enum Event {
     },
     /// A resource changed: refetch it.
     Changed {
-        resource: &'static str,
+        resource: Resource,
         revision: u64,
     },
 }

@@ -1,6 +1,65 @@
-//! Loop period statistics over a sliding window.
+//! The loop shell's clocks for stage timings, and loop period statistics over a sliding window.
+//!
+//! The tick itself decides nothing by the clock: a [`TickClock`] only feeds the timings that
+//! telemetry reports, so a run under [`NoTickClock`] (virtual time) decides exactly as one under
+//! [`WallTickClock`].
 
 use std::collections::VecDeque;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+/// Where stage timings come from.
+pub trait TickClock {
+    /// Monotonic seconds since some start.
+    fn monotonic_s(&self) -> f64;
+    /// Wall-clock time, Unix epoch [ms] (when a frame reached the loop, for end-to-end latency).
+    fn unix_ms(&self) -> f64;
+}
+
+/// The wall clock: the loop shell's.
+#[derive(Clone, Copy, Debug)]
+pub struct WallTickClock {
+    start: Instant,
+}
+
+impl WallTickClock {
+    pub fn new() -> Self {
+        WallTickClock {
+            start: Instant::now(),
+        }
+    }
+}
+
+impl Default for WallTickClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl TickClock for WallTickClock {
+    fn monotonic_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    fn unix_ms(&self) -> f64 {
+        SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+    }
+}
+
+/// No clock: every reading is zero (virtual-time runs, tests).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoTickClock;
+
+impl TickClock for NoTickClock {
+    fn monotonic_s(&self) -> f64 {
+        0.0
+    }
+
+    fn unix_ms(&self) -> f64 {
+        0.0
+    }
+}
 
 /// The last `capacity` loop periods [s].
 #[derive(Clone, Debug)]

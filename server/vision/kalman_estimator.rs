@@ -32,8 +32,9 @@
 
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Matrix4x2, Vector2, Vector4};
 
-use crate::config::{Config, EstimatorConfig};
+use super::vision_config::EstimatorConfig;
 use crate::physics::BeadModel;
+use crate::physics::{CoilConfig, ParticleConfig, WaterConfig};
 
 /// Position and velocity with their covariance, rig frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -148,10 +149,15 @@ impl KalmanEstimator {
     }
 
     /// The configured bead and rig.
-    pub fn from_config(config: &Config) -> Self {
-        let bead = BeadModel::new(&config.particle, &config.water, config.particle.diameter_um);
-        let lag = bead.velocity_time_constant_s() + config.coils.time_constant_s();
-        Self::new(&config.estimator, &bead, lag)
+    pub fn for_rig(
+        estimator: &EstimatorConfig,
+        particle: &ParticleConfig,
+        water: &WaterConfig,
+        coils: &CoilConfig,
+    ) -> Self {
+        let bead = BeadModel::new(particle, water, particle.diameter_um);
+        let lag = bead.velocity_time_constant_s() + coils.time_constant_s();
+        Self::new(estimator, &bead, lag)
     }
 
     pub fn is_initialised(&self) -> bool {
@@ -330,12 +336,19 @@ impl KalmanEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+
+    fn default_estimator() -> KalmanEstimator {
+        KalmanEstimator::for_rig(
+            &EstimatorConfig::default(),
+            &ParticleConfig::default(),
+            &WaterConfig::default(),
+            &CoilConfig::default(),
+        )
+    }
 
     #[test]
     fn follows_a_known_force_at_once_and_learns_a_drift() {
-        let config = Config::default();
-        let mut kf = KalmanEstimator::from_config(&config);
+        let mut kf = default_estimator();
         let c = kf.drag_n_s_per_m;
         let dt = 1.0 / 30.0;
         // Force worth 100 um/s along x, plus a 10 um/s drift along y the model does not know.
@@ -357,7 +370,7 @@ mod tests {
 
     #[test]
     fn refuses_bad_input_and_outliers() {
-        let mut kf = KalmanEstimator::from_config(&Config::default());
+        let mut kf = default_estimator();
         assert!(kf.predict(Vector2::new(f64::NAN, 0.0), 0.1).is_err());
         assert!(kf.predict(Vector2::zeros(), 0.0).is_err());
         assert!(kf.update(Vector2::zeros(), -1.0).is_err());

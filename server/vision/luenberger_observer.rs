@@ -150,7 +150,7 @@ impl LuenbergerObserver {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::physics::{ParticleConfig, WaterConfig};
 
     #[test]
     fn thesis_constants_reproduce_eq_20_at_0_11_s() {
@@ -165,8 +165,7 @@ mod tests {
 
     #[test]
     fn poles_are_where_they_were_put() {
-        let c = Config::default();
-        let bead = BeadModel::new(&c.particle, &c.water, 100.0);
+        let bead = BeadModel::new(&ParticleConfig::default(), &WaterConfig::default(), 100.0);
         let obs = LuenbergerObserver::new(&bead, 1.0 / 30.0, [0.5, 0.6]).unwrap();
         let (g, _, l) = obs.matrices();
         let m = g - Matrix2::new(0.0, l[0], 0.0, l[1]);
@@ -178,8 +177,7 @@ mod tests {
 
     #[test]
     fn converges_on_a_steady_force() {
-        let c = Config::default();
-        let bead = BeadModel::new(&c.particle, &c.water, 100.0);
+        let bead = BeadModel::new(&ParticleConfig::default(), &WaterConfig::default(), 100.0);
         let dt = 0.05;
         let mut obs = LuenbergerObserver::new(&bead, dt, [0.3, 0.4]).unwrap();
         let force = Vector2::new(50e-6 * bead.drag_n_s_per_m, 0.0);

@@ -18,13 +18,13 @@
 //!    `u = u0 + a x - b y, v = v0 - b x - a y` (a = cos t / s, b = sin t / s): more dots,
 //!    less noise.
 //!
-//! The result is saved as TOML (`calibration.file`, next to the config) and reloaded at
-//! start by [`load_transform`]; without a file the nominal scale applies, centred.
+//! The result is saved as TOML (`calibration.file`, next to the config; the file I/O is
+//! `config::calibration_file`'s) and reloaded at start; without a file the nominal scale
+//! applies, centred.
 //!
-//! Pure apart from OpenCV calls and reading and writing the calibration file; imports
-//! nothing from tokio, axum, serialport or wgpu.
+//! Pure apart from OpenCV calls; imports nothing from tokio, axum, serialport or wgpu.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use nalgebra::{Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};
@@ -33,8 +33,8 @@ use super::blob_finder::{Blob, BlobLimits};
 use super::disc_fit::{fit_disc, DiscFit, DiscSeed};
 use super::frame_mat::{check_frame, PixelRect};
 use super::refined_tracker::RoiSearch;
+use super::vision_config::{CalibrationConfig, TrackerConfig};
 use super::VisionError;
-use crate::config::{CalibrationConfig, Config, TrackerConfig};
 use crate::frame::Frame;
 use crate::geometry::PixelTransform;
 
@@ -287,20 +287,11 @@ impl DotFinder {
     }
 }
 
-/// The path of the calibration file for `config`.
-pub fn calibration_path(config: &Config) -> PathBuf {
-    config.resolve(&config.calibration.file)
-}
-
-/// Save `calibration` as TOML at `path`.
-pub fn save(path: &Path, calibration: &MarkerCalibration) -> Result<(), CalibrationError> {
-    let file_error = |message: String| CalibrationError::File {
-        path: path.to_path_buf(),
-        message,
-    };
-    let body = toml::to_string(calibration).map_err(|e| file_error(e.to_string()))?;
+/// The calibration as the text of its TOML file, with a readable header.
+pub fn to_toml_text(calibration: &MarkerCalibration) -> Result<String, String> {
+    let body = toml::to_string(calibration).map_err(|e| e.to_string())?;
     let t = &calibration.transform;
-    let text = format!(
+    Ok(format!(
         "# Camera calibration from the marker plate, written by microsteer.\n\
          # Rig origin at ({:.3}, {:.3}) px, rotation {:.4} deg (counter-clockwise as displayed),\n\
          # scale {:.6} um/px. Pixel frame: origin at the top-left corner of the top-left pixel.\n{body}",
@@ -308,51 +299,18 @@ pub fn save(path: &Path, calibration: &MarkerCalibration) -> Result<(), Calibrat
         t.origin_px[1],
         t.rotation_rad.to_degrees(),
         t.um_per_px
-    );
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| file_error(e.to_string()))?;
-    }
-    std::fs::write(path, text).map_err(|e| file_error(e.to_string()))
+    ))
 }
 
-/// Read a calibration file.
-pub fn load(path: &Path) -> Result<MarkerCalibration, CalibrationError> {
-    let file_error = |message: String| CalibrationError::File {
-        path: path.to_path_buf(),
-        message,
-    };
-    let text = std::fs::read_to_string(path).map_err(|e| file_error(e.to_string()))?;
-    let calibration: MarkerCalibration =
-        toml::from_str(&text).map_err(|e| file_error(e.to_string()))?;
+/// A calibration from the text of its TOML file, checked: a positive scale, finite numbers.
+pub fn from_toml_text(text: &str) -> Result<MarkerCalibration, String> {
+    let calibration: MarkerCalibration = toml::from_str(text).map_err(|e| e.to_string())?;
     let t = &calibration.transform;
     if !(t.um_per_px.is_finite() && t.um_per_px > 0.0) {
-        return Err(file_error(format!(
-            "um_per_px must be positive, got {}",
-            t.um_per_px
-        )));
+        return Err(format!("um_per_px must be positive, got {}", t.um_per_px));
     }
     if !(t.rotation_rad.is_finite() && t.origin_px.iter().all(|v| v.is_finite())) {
-        return Err(file_error(
-            "origin_px and rotation_rad must be finite numbers".to_string(),
-        ));
+        return Err("origin_px and rotation_rad must be finite numbers".to_string());
     }
     Ok(calibration)
-}
-
-/// The transform to use at start: the calibration file if there is one, else the nominal
-/// scale centred in the image. A file that exists but cannot be read is an error, never
-/// silently replaced by the nominal transform.
-pub fn load_transform(
-    config: &Config,
-) -> Result<(PixelTransform, TransformSource), CalibrationError> {
-    let path = calibration_path(config);
-    if path.exists() {
-        Ok((load(&path)?.transform, TransformSource::Calibrated(path)))
-    } else {
-        let c = &config.camera;
-        Ok((
-            PixelTransform::centred(c.width_px, c.height_px, c.nominal_um_per_px),
-            TransformSource::Nominal,
-        ))
-    }
 }

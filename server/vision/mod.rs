@@ -40,10 +40,10 @@ pub mod particle_detector;
 pub mod refined_tracker;
 pub mod thesis_tracker;
 pub mod tracker;
+pub mod vision_config;
 
 use nalgebra::Vector2;
 
-pub use crate::config::TrackerMode;
 pub use kalman_estimator::{EstimatorError, KalmanEstimator, StateEstimate};
 pub use luenberger_observer::LuenbergerObserver;
 pub use marker_calibration::{CalibrationError, MarkerCalibration};
@@ -51,6 +51,7 @@ pub use moving_average_velocity::MovingAverageVelocity;
 pub use multi_tracker::{MultiTracker, Track};
 pub use particle_detector::ParticleDetector;
 pub use tracker::{TrackLost, Tracker};
+pub use vision_config::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
 
 use crate::geometry::PixelTransform;
 

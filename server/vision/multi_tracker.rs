@@ -13,8 +13,8 @@ use nalgebra::Vector2;
 
 use super::assignment::assign;
 use super::particle_detector::{DetectorParams, ParticleDetector};
+use super::vision_config::TrackerConfig;
 use super::{Detection, VisionError};
-use crate::config::TrackerConfig;
 use crate::frame::Frame;
 
 /// One bead followed over frames.

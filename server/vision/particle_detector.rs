@@ -16,8 +16,8 @@ use nalgebra::Vector2;
 use super::background::FrameBackground;
 use super::blob_finder::{Blob, BlobFinder, BlobLimits, MaskPlacement};
 use super::disc_fit::{fit_disc, DiscFit, DiscSeed};
+use super::vision_config::TrackerConfig;
 use super::{Detection, VisionError};
-use crate::config::TrackerConfig;
 use crate::frame::Frame;
 
 /// What the detector accepts, in camera pixels.

@@ -37,8 +37,8 @@ use super::disc_fit::{fit_disc_from, DiscFit, DiscSeed};
 use super::frame_mat::{check_frame, cv, frame_mat, mat_bytes, PixelRect};
 use super::particle_detector::{DetectorParams, ParticleDetector};
 use super::tracker::TrackLost;
+use super::vision_config::TrackerConfig;
 use super::{Detection, VisionError};
-use crate::config::TrackerConfig;
 use crate::frame::Frame;
 
 pub struct RefinedTracker {

@@ -28,8 +28,8 @@ use opencv::prelude::*;
 
 use super::frame_mat::{check_frame, cv, frame_mat, PixelRect};
 use super::tracker::TrackLost;
+use super::vision_config::TrackerConfig;
 use super::Detection;
-use crate::config::TrackerConfig;
 use crate::frame::Frame;
 
 pub struct ThesisTracker {

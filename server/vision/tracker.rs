@@ -19,8 +19,8 @@ use super::disc_fit::DiscFitError;
 use super::particle_detector::{DetectorParams, ParticleDetector};
 use super::refined_tracker::RefinedTracker;
 use super::thesis_tracker::ThesisTracker;
+use super::vision_config::{TrackerConfig, TrackerMode};
 use super::{Detection, VisionError};
-use crate::config::{TrackerConfig, TrackerMode};
 use crate::frame::Frame;
 
 /// Why no detection came out of a frame. The track keeps its last position.

@@ -22,7 +22,7 @@ pub use world::{SimBead, SimWorld};
 use super::{check_currents, Camera, Clock, CoilDriver, RigError};
 use crate::config::{Config, MarkerPlateConfig};
 use crate::frame::Frame;
-use crate::physics::{field_model_from_config, Currents, FieldModelError};
+use crate::physics::{Currents, FieldModelError};
 
 /// What is under the microscope.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -79,7 +79,7 @@ fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 
 impl SimRig {
     pub fn new(config: &Config) -> Result<SimRig, FieldModelError> {
-        let field = field_model_from_config(config)?;
+        let field = crate::config::field_model(config)?;
         let renderer = SyntheticCamera::new(&config.camera, &config.sim.camera);
         let (lo, hi) = renderer
             .transform()
@@ -289,5 +289,19 @@ impl SimHandle {
 
     pub fn renderer(&self) -> &SyntheticCamera {
         &self.renderer
+    }
+}
+
+impl crate::rig::TwinExtras for SimHandle {
+    fn set_scene(&self, scene: Scene) {
+        SimHandle::set_scene(self, scene);
+    }
+
+    fn set_faults(&self, faults: SimFaults) {
+        SimHandle::set_faults(self, faults);
+    }
+
+    fn truth(&self) -> Vec<BeadTruth> {
+        self.beads()
     }
 }

@@ -1,0 +1,73 @@
+//! `[loop]`: the control loop's rate, fault limits and streaming.
+
+use serde::{Deserialize, Serialize};
+
+use crate::params::{count_in, positive, ParamError, ParamResult};
+
+/// The control loop.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopConfig {
+    /// Ticks per second; the twin's camera delivers one frame per tick [Hz]. Default 30.
+    pub rate_hz: f64,
+    /// A driving mode falls back to idle with a latched fault when the bead has been lost for
+    /// this long [s]. Default 0.5.
+    pub lost_track_limit_s: f64,
+    /// A tick overruns when its processing takes longer than this many loop periods. Default 1.5.
+    pub overrun_factor: f64,
+    /// Consecutive overruns that latch a fault. Default 5.
+    pub overrun_limit: u32,
+    /// Frames per second streamed to the dashboard at most [Hz]. Default 30.
+    pub stream_fps: f64,
+    /// JPEG quality of the streamed frames (1-100). Default 80.
+    pub jpeg_quality: u32,
+    /// Detect every bead in the frame (for the particle list) every this many ticks. Default 1.
+    pub detect_all_every: u32,
+    /// Real-time (SCHED_FIFO) priority of the loop thread, 1-99, so a busy machine does not
+    /// delay its ticks; 0 keeps normal scheduling. Needs CAP_SYS_NICE (or an rtprio limit);
+    /// without it the loop runs at normal priority and says so. Default 20.
+    pub realtime_priority: u32,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        LoopConfig {
+            rate_hz: 30.0,
+            lost_track_limit_s: 0.5,
+            overrun_factor: 1.5,
+            overrun_limit: 5,
+            stream_fps: 30.0,
+            jpeg_quality: 80,
+            detect_all_every: 1,
+            realtime_priority: 20,
+        }
+    }
+}
+
+impl LoopConfig {
+    pub fn validate(&self) -> ParamResult {
+        let rate = self.rate_hz;
+        if !(rate.is_finite() && (0.1..=10_000.0).contains(&rate)) {
+            return Err(ParamError::new(
+                "rate_hz",
+                format!("must be between 0.1 and 10000 Hz, got {rate}"),
+            ));
+        }
+        positive("lost_track_limit_s", self.lost_track_limit_s)?;
+        if !(self.overrun_factor.is_finite() && self.overrun_factor >= 1.0) {
+            return Err(ParamError::new(
+                "overrun_factor",
+                format!("must be at least 1, got {}", self.overrun_factor),
+            ));
+        }
+        count_in("overrun_limit", self.overrun_limit as usize, 1, 10_000)?;
+        positive("stream_fps", self.stream_fps)?;
+        count_in("jpeg_quality", self.jpeg_quality as usize, 1, 100)?;
+        count_in(
+            "detect_all_every",
+            self.detect_all_every as usize,
+            1,
+            100_000,
+        )
+    }
+}

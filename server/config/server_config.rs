@@ -1,0 +1,74 @@
+//! `[server]`: the HTTP server, roles and limits.
+
+use serde::{Deserialize, Serialize};
+
+use crate::params::{count_in, positive, ParamError, ParamResult};
+
+/// The web server.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// Address to listen on. Default "127.0.0.1:8080" (this machine only).
+    pub bind: String,
+    /// Operator token; empty (the default) means: from MICROSTEER_OPERATOR_TOKEN, or a new
+    /// random one printed at start.
+    pub operator_token: String,
+    /// The control lease lapses after this long without a request or heartbeat from its
+    /// holder [s]. Default 5.
+    pub lease_timeout_s: f64,
+    /// Most waypoints accepted. Default 500.
+    pub max_waypoints: usize,
+    /// Largest request body [bytes]. Default 65536.
+    pub max_body_bytes: usize,
+    /// Telemetry messages per second per WebSocket client at most [Hz]. Default 30.
+    pub telemetry_hz: f64,
+    /// The dashboard's files (relative to this config file). Default "../web".
+    pub web_dir: String,
+    /// Assets served under /static (relative to this config file). Default "../static".
+    pub static_dir: String,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            bind: "127.0.0.1:8080".into(),
+            operator_token: String::new(),
+            lease_timeout_s: 5.0,
+            max_waypoints: 500,
+            max_body_bytes: 65536,
+            telemetry_hz: 30.0,
+            web_dir: "../web".into(),
+            static_dir: "../static".into(),
+        }
+    }
+}
+
+impl ServerConfig {
+    pub fn validate(&self) -> ParamResult {
+        if self.bind.parse::<std::net::SocketAddr>().is_err() {
+            return Err(ParamError::new(
+                "bind",
+                format!(
+                    "must be an address like 127.0.0.1:8080, got {:?}",
+                    self.bind
+                ),
+            ));
+        }
+        if !self.operator_token.is_empty()
+            && (self.operator_token.len() < 8
+                || !self
+                    .operator_token
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
+        {
+            return Err(ParamError::new(
+                "operator_token",
+                "must be at least 8 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
+            ));
+        }
+        positive("lease_timeout_s", self.lease_timeout_s)?;
+        count_in("max_waypoints", self.max_waypoints, 1, 100_000)?;
+        count_in("max_body_bytes", self.max_body_bytes, 1024, 64 << 20)?;
+        positive("telemetry_hz", self.telemetry_hz)
+    }
+}

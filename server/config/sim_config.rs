@@ -1,0 +1,234 @@
+//! `[sim]`: the digital twin (`server/rig/sim`): disturbances, the synthetic camera, the marker
+//! plate. Everything it produces is simulated.
+
+use serde::{Deserialize, Serialize};
+
+use crate::params::{count_in, finite, in_range, non_negative, positive, ParamError, ParamResult};
+
+/// The digital twin: everything here describes the simulated world, not the software.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// Master seed; every random source derives its own stream from it. Default 1.
+    pub seed: u64,
+    /// Longest physics sub-step [s]; a tick is split into sub-steps no longer than this so the
+    /// coil-current lag is resolved. Default 5e-4.
+    pub max_substep_s: f64,
+    /// Start position of the first bead (the one meant to be steered) [um]. Default -300.
+    pub start_x_um: f64,
+    /// Default -200.
+    pub start_y_um: f64,
+    /// Further beads placed at random (seeded) in the field of view. Default 4.
+    pub extra_particles: usize,
+    /// Smallest extra-bead diameter [um]. Default 60.
+    pub extra_diameter_min_um: f64,
+    /// Largest extra-bead diameter [um]. Default 110.
+    pub extra_diameter_max_um: f64,
+    /// Induced dipole–dipole forces between beads (they chain when close). Default true.
+    pub dipole_interaction: bool,
+    pub disturbances: DisturbanceConfig,
+    pub camera: SimCameraConfig,
+    pub marker_plate: MarkerPlateConfig,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            seed: 1,
+            max_substep_s: 5e-4,
+            start_x_um: -300.0,
+            start_y_um: -200.0,
+            extra_particles: 4,
+            extra_diameter_min_um: 60.0,
+            extra_diameter_max_um: 110.0,
+            dipole_interaction: true,
+            disturbances: DisturbanceConfig::default(),
+            camera: SimCameraConfig::default(),
+            marker_plate: MarkerPlateConfig::default(),
+        }
+    }
+}
+
+/// Seeded disturbances of the twin.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct DisturbanceConfig {
+    /// Stationary standard deviation of the fluid drift velocity, per axis [um/s]. Default 15.
+    pub drift_sigma_um_s: f64,
+    /// Correlation time of the drift (Ornstein–Uhlenbeck) [s]. Default 3.
+    pub drift_correlation_s: f64,
+    /// Thermal (Brownian) forcing of the beads. Default true.
+    pub brownian: bool,
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        DisturbanceConfig {
+            drift_sigma_um_s: 15.0,
+            drift_correlation_s: 3.0,
+            brownian: true,
+        }
+    }
+}
+
+/// The simulated camera: its true pose relative to the rig (what calibration must find) and
+/// its image formation.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimCameraConfig {
+    /// True scale [um/px]. Default 2.338 (the nominal 2.34 is what calibration starts from).
+    pub um_per_px: f64,
+    /// True rotation of the rig axes in the image, counter-clockwise as displayed [deg].
+    /// Default 0.6.
+    pub rotation_deg: f64,
+    /// Where the rig origin appears, right of the image centre [px]. Default 7.3.
+    pub offset_x_px: f64,
+    /// Where the rig origin appears, below the image centre [px]. Default -4.1.
+    pub offset_y_px: f64,
+    /// Clean background brightness at the image centre [DN of 255]. Default 190.
+    pub background_dn: f64,
+    /// Fractional darkening of a bead's body (0..1). Default 0.55.
+    pub particle_contrast: f64,
+    /// Contrast-to-noise ratio: (background - bead body) / noise sigma at the background level.
+    /// Default 12 (PHYSICS.md).
+    pub contrast_to_noise: f64,
+    /// Share of the noise variance at the background level that is shot noise (the rest is read
+    /// noise); shot noise grows with brightness. Default 0.5.
+    pub shot_noise_fraction: f64,
+    /// Optical blur (Gaussian PSF sigma) [px]. Default 0.9 (NA 0.055 objective, 2.34 um/px).
+    pub blur_sigma_px: f64,
+    /// Draw the bright centre that lensing puts in real beads. Default true.
+    pub lensing: bool,
+    /// Radius (Gaussian sigma) of the bright centre as a fraction of the bead radius. Default 0.25.
+    pub lens_radius_fraction: f64,
+    /// Brightness at the bead centre relative to the background. Default 1.05.
+    pub lens_peak: f64,
+    /// Illumination gradient: fractional brightness change from one image edge to the other
+    /// along `illumination_gradient_deg`. Default 0.1.
+    pub illumination_gradient: f64,
+    /// Direction of the illumination gradient, counter-clockwise from the image x axis [deg].
+    /// Default 30.
+    pub illumination_gradient_deg: f64,
+    /// Vignetting: fractional brightness drop at the image corners. Default 0.12.
+    pub vignetting: f64,
+}
+
+impl Default for SimCameraConfig {
+    fn default() -> Self {
+        SimCameraConfig {
+            um_per_px: 2.338,
+            rotation_deg: 0.6,
+            offset_x_px: 7.3,
+            offset_y_px: -4.1,
+            background_dn: 190.0,
+            particle_contrast: 0.55,
+            contrast_to_noise: 12.0,
+            shot_noise_fraction: 0.5,
+            blur_sigma_px: 0.9,
+            lensing: true,
+            lens_radius_fraction: 0.25,
+            lens_peak: 1.05,
+            illumination_gradient: 0.1,
+            illumination_gradient_deg: 30.0,
+            vignetting: 0.12,
+        }
+    }
+}
+
+/// The marker plate that replaces the reservoir for calibration (thesis appendix "Markers").
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct MarkerPlateConfig {
+    /// Distance between the centre dot and its neighbours [um]. Default 300.
+    pub dot_spacing_um: f64,
+    /// Dot diameter [um]. Default 80.
+    pub dot_diameter_um: f64,
+    /// Fractional darkening of a dot (0..1). Default 0.8.
+    pub dot_contrast: f64,
+}
+
+impl Default for MarkerPlateConfig {
+    fn default() -> Self {
+        MarkerPlateConfig {
+            dot_spacing_um: 300.0,
+            dot_diameter_um: 80.0,
+            dot_contrast: 0.8,
+        }
+    }
+}
+
+impl SimConfig {
+    /// Every value; the start point against the reservoir is the whole config's check.
+    pub fn validate(&self) -> ParamResult {
+        positive("max_substep_s", self.max_substep_s)?;
+        finite("start_x_um", self.start_x_um)?;
+        finite("start_y_um", self.start_y_um)?;
+        count_in("extra_particles", self.extra_particles, 0, 64)?;
+        positive("extra_diameter_min_um", self.extra_diameter_min_um)?;
+        positive("extra_diameter_max_um", self.extra_diameter_max_um)?;
+        if self.extra_diameter_max_um < self.extra_diameter_min_um {
+            return Err(ParamError::new(
+                "extra_diameter_max_um",
+                format!(
+                    "must be at least sim.extra_diameter_min_um ({}), got {}",
+                    self.extra_diameter_min_um, self.extra_diameter_max_um
+                ),
+            ));
+        }
+        self.disturbances
+            .validate()
+            .map_err(|e| e.within("disturbances"))?;
+        self.camera.validate().map_err(|e| e.within("camera"))?;
+        self.marker_plate
+            .validate()
+            .map_err(|e| e.within("marker_plate"))
+    }
+}
+
+impl DisturbanceConfig {
+    pub fn validate(&self) -> ParamResult {
+        non_negative("drift_sigma_um_s", self.drift_sigma_um_s)?;
+        positive("drift_correlation_s", self.drift_correlation_s)
+    }
+}
+
+impl SimCameraConfig {
+    pub fn validate(&self) -> ParamResult {
+        positive("um_per_px", self.um_per_px)?;
+        finite("rotation_deg", self.rotation_deg)?;
+        finite("offset_x_px", self.offset_x_px)?;
+        finite("offset_y_px", self.offset_y_px)?;
+        in_range("background_dn", self.background_dn, 1.0, 255.0)?;
+        in_range("particle_contrast", self.particle_contrast, 0.0, 1.0)?;
+        positive("contrast_to_noise", self.contrast_to_noise)?;
+        in_range("shot_noise_fraction", self.shot_noise_fraction, 0.0, 1.0)?;
+        non_negative("blur_sigma_px", self.blur_sigma_px)?;
+        in_range("lens_radius_fraction", self.lens_radius_fraction, 0.0, 1.0)?;
+        in_range("lens_peak", self.lens_peak, 0.0, 2.0)?;
+        in_range(
+            "illumination_gradient",
+            self.illumination_gradient,
+            0.0,
+            1.5,
+        )?;
+        finite("illumination_gradient_deg", self.illumination_gradient_deg)?;
+        in_range("vignetting", self.vignetting, 0.0, 0.9)
+    }
+}
+
+impl MarkerPlateConfig {
+    pub fn validate(&self) -> ParamResult {
+        positive("dot_spacing_um", self.dot_spacing_um)?;
+        positive("dot_diameter_um", self.dot_diameter_um)?;
+        if self.dot_diameter_um >= self.dot_spacing_um {
+            return Err(ParamError::new(
+                "dot_diameter_um",
+                format!(
+                    "dots would touch: must be less than sim.marker_plate.dot_spacing_um ({}), got {}",
+                    self.dot_spacing_um, self.dot_diameter_um
+                ),
+            ));
+        }
+        in_range("dot_contrast", self.dot_contrast, 0.0, 1.0)
+    }
+}

@@ -1,0 +1,256 @@
+//! The steering step: from the state estimate of the steered bead, the drive mode and the time to
+//! the four coil currents of this tick. The server's loop and the experiment suite's ideal loop
+//! call the same [`Steering::step`], so what the suite measures is what the dashboard runs.
+//!
+//! The step is pure: time is an argument (`time_s`, `dt_s`), nothing here reads a clock, sleeps
+//! or does I/O; the same inputs in the same order give the same currents, bit for bit.
+//!
+//! One step: the force map at the bead (PHYSICS.md: F = (m . grad) B, linear in the coil-pair
+//! products), then either the controller (hold, follow) or the combined planner of thesis
+//! Part II III-A/C (potential, combined) for the demand, then the allocator for the currents.
+
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+
+use super::actuation::{actuate, MapReach};
+use super::allocator::{Allocation, Allocator};
+use super::controller::{ControlInput, ControlOutput, Controller, Demand, Goal};
+use super::force_map::ForceMap;
+use super::optimal_allocator::OptimalAllocator;
+use crate::physics::ForceModel;
+use crate::planning::{CombinedPlanner, Obstacle, PlanError, PlanStep, StepStatus};
+
+/// How the loop drives the bead.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Coils off.
+    #[default]
+    Idle,
+    /// Go to the target and hold it (the controller).
+    Hold,
+    /// Follow the waypoints (the controller).
+    Follow,
+    /// The potential field towards the target (thesis Part II III-A).
+    Potential,
+    /// A* waypoints as sub-targets of the potential field (thesis Part II III-C).
+    Combined,
+}
+
+impl Mode {
+    pub fn drives(self) -> bool {
+        self != Mode::Idle
+    }
+}
+
+/// What the step knows of the steered bead, in the rig frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BeadState {
+    /// Position [um].
+    pub position_um: Vector2<f64>,
+    /// Velocity over ground [um/s].
+    pub velocity_um_s: Vector2<f64>,
+    /// Velocity the force model does not explain: the water's drift [um/s].
+    pub drift_um_s: Vector2<f64>,
+}
+
+/// The inputs of one step.
+#[derive(Clone, Copy, Debug)]
+pub struct SteeringInput<'a> {
+    /// The bead's state, `None` while it is not tracked (never drive blind).
+    pub bead: Option<BeadState>,
+    pub mode: Mode,
+    /// False while a fault is latched: the map is still evaluated, the demand is off.
+    pub enabled: bool,
+    /// Virtual obstacles, evaluated at `time_s` by the planner.
+    pub obstacles: &'a [Obstacle],
+    /// Time of the frame this step acts on [s].
+    pub time_s: f64,
+    /// Time since the previous step [s].
+    pub dt_s: f64,
+}
+
+/// What one step produced.
+#[derive(Clone, Debug)]
+pub struct SteeringStep {
+    /// The controller's (or planner's) answer: demand, setpoint, segment, cross-track.
+    pub output: ControlOutput,
+    /// The currents to apply and the force they give.
+    pub allocation: Allocation,
+    /// The planner's step in potential and combined modes.
+    pub plan_step: Option<PlanStep>,
+    /// The planner refused this tick (bad input); the demand is off.
+    pub planner_error: Option<PlanError>,
+}
+
+/// The first half of a step, before allocation.
+#[derive(Clone, Debug)]
+pub struct Decision {
+    pub output: ControlOutput,
+    /// The force map at the bead (`None` while it is not tracked).
+    pub map: Option<ForceMap>,
+    pub plan_step: Option<PlanStep>,
+    pub planner_error: Option<PlanError>,
+}
+
+/// The controller, the allocator and the planner of one loop, with the force model they act on.
+pub struct Steering {
+    model: ForceModel,
+    max_current_a: f64,
+    controller: Box<dyn Controller>,
+    allocator: Box<dyn Allocator>,
+    /// The largest-force queries of the controllers: always the optimal allocator's physics,
+    /// whichever allocator drives the coils.
+    reach: OptimalAllocator,
+    planner: CombinedPlanner,
+}
+
+impl Steering {
+    pub fn new(
+        model: ForceModel,
+        max_current_a: f64,
+        controller: Box<dyn Controller>,
+        allocator: Box<dyn Allocator>,
+        planner: CombinedPlanner,
+    ) -> Self {
+        Steering {
+            model,
+            max_current_a,
+            controller,
+            allocator,
+            reach: OptimalAllocator::default(),
+            planner,
+        }
+    }
+
+    pub fn model(&self) -> &ForceModel {
+        &self.model
+    }
+
+    pub fn controller(&self) -> &dyn Controller {
+        self.controller.as_ref()
+    }
+
+    pub fn planner(&self) -> &CombinedPlanner {
+        &self.planner
+    }
+
+    /// The controller's goal (hold a point, follow a path).
+    pub fn set_goal(&mut self, goal: Goal) {
+        self.controller.set_goal(goal);
+    }
+
+    /// The potential/combined planner's goal.
+    pub fn set_planner_goal(&mut self, goal_um: Vector2<f64>) -> Result<(), PlanError> {
+        self.planner.set_goal(goal_um)
+    }
+
+    /// A new controller; it takes over the old one's goal.
+    pub fn replace_controller(&mut self, mut controller: Box<dyn Controller>) {
+        controller.set_goal(self.controller.goal().clone());
+        self.controller = controller;
+    }
+
+    pub fn replace_allocator(&mut self, allocator: Box<dyn Allocator>) {
+        self.allocator = allocator;
+    }
+
+    pub fn replace_planner(&mut self, planner: CombinedPlanner) {
+        self.planner = planner;
+    }
+
+    /// Forget the allocator's warm start (a new mode, a new bead).
+    pub fn reset_allocator(&mut self) {
+        self.allocator.reset();
+    }
+
+    /// One step; see the module doc.
+    pub fn step(&mut self, input: SteeringInput) -> SteeringStep {
+        let decision = self.decide(input);
+        self.allocate(decision)
+    }
+
+    /// The first half of a step: the demand of the controller or the planner, and the force
+    /// map it is allocated on (`None` without a bead).
+    pub fn decide(&mut self, input: SteeringInput) -> Decision {
+        let mut decision = Decision {
+            output: ControlOutput::off(),
+            map: None,
+            plan_step: None,
+            planner_error: None,
+        };
+        let Some(bead) = input.bead else {
+            return decision;
+        };
+        let map = ForceMap::at(&self.model, bead.position_um, self.max_current_a);
+        if input.enabled && input.mode.drives() {
+            match input.mode {
+                Mode::Hold | Mode::Follow => {
+                    let mut reach = MapReach {
+                        map: &map,
+                        solver: &mut self.reach,
+                    };
+                    let mut control = ControlInput {
+                        time_s: input.time_s,
+                        dt_s: input.dt_s,
+                        position_um: bead.position_um,
+                        velocity_um_s: bead.velocity_um_s,
+                        drift_um_s: bead.drift_um_s,
+                        reach: &mut reach,
+                    };
+                    decision.output = self.controller.update(&mut control);
+                }
+                Mode::Potential | Mode::Combined => {
+                    match self
+                        .planner
+                        .update(bead.position_um, input.obstacles, input.time_s)
+                    {
+                        Ok(plan) => {
+                            decision.output = planner_output(&plan);
+                            decision.plan_step = Some(plan);
+                        }
+                        Err(e) => decision.planner_error = Some(e),
+                    }
+                }
+                Mode::Idle => {}
+            }
+        }
+        decision.map = Some(map);
+        decision
+    }
+
+    /// The second half of a step: the currents for the decided demand.
+    pub fn allocate(&mut self, decision: Decision) -> SteeringStep {
+        let allocation = match &decision.map {
+            Some(map) => actuate(&decision.output.demand, map, self.allocator.as_mut()),
+            None => Allocation::zero(),
+        };
+        SteeringStep {
+            output: decision.output,
+            allocation,
+            plan_step: decision.plan_step,
+            planner_error: decision.planner_error,
+        }
+    }
+}
+
+/// A planner step as a controller's output: the request's direction at its fraction of the
+/// largest force (thesis Part II III-A: the field gives the direction, the rig the strength).
+fn planner_output(plan: &PlanStep) -> ControlOutput {
+    let n = plan.request.norm();
+    let demand = if n > 0.0 {
+        Demand::Direction {
+            direction: plan.request / n,
+            fraction: n.min(1.0),
+        }
+    } else {
+        Demand::Off
+    };
+    ControlOutput {
+        demand,
+        setpoint_um: plan.target_um,
+        segment: plan.waypoint_index,
+        cross_track_um: None,
+        finished: plan.status == StepStatus::Arrived,
+    }
+}

@@ -1,0 +1,302 @@
+//! The loop's commands: what handlers may change between ticks, each checked before anything
+//! changes (a refused command changes nothing) and answered with the resource's new revision.
+
+use nalgebra::Vector2;
+
+use super::commands::{Command, CommandError};
+use super::loop_core::{camera_bounds, LoopCore};
+use super::safety::FaultKind;
+use super::telemetry::{Event, Resource};
+use super::timing::TickClock;
+use crate::config::ControlConfig;
+use crate::control::{Goal, Mode, Path};
+use crate::planning::{CombinedPlanner, Obstacle, PlannerMode};
+
+impl LoopCore {
+    /// Apply a command and send its reply. `Shutdown` is the caller's business.
+    pub fn handle(&mut self, command: Command, clock: &dyn TickClock) {
+        match command {
+            Command::SetTarget { target_um, reply } => {
+                let _ = reply.send(self.set_target(target_um));
+            }
+            Command::EditWaypoints {
+                edit,
+                closed,
+                reply,
+            } => {
+                let result = edit
+                    .applied(&self.scene.waypoints.waypoints_um, "waypoints")
+                    .and_then(|list| {
+                        self.set_waypoints(list, closed.unwrap_or(self.scene.waypoints.closed))
+                    });
+                let _ = reply.send(result);
+            }
+            Command::EditObstacles { edit, reply } => {
+                let result = edit
+                    .applied(&self.scene.obstacles, "obstacles")
+                    .and_then(|list| self.set_obstacles(list));
+                let _ = reply.send(result);
+            }
+            Command::Plan { planner, reply } => {
+                let _ = reply.send(self.plan(planner, clock));
+            }
+            Command::CostMap { reply } => {
+                let _ = reply.send(self.cost_map());
+            }
+            Command::SetController { control, reply } => {
+                let _ = reply.send(self.set_control(control));
+            }
+            Command::SetMode { mode, reply } => {
+                let _ = reply.send(self.set_mode(mode));
+            }
+            Command::HoldHere { reply } => {
+                let _ = reply.send(self.hold_here());
+            }
+            Command::SelectParticle { id, reply } => {
+                let _ = reply.send(self.select_particle(id));
+            }
+            Command::EmergencyStop { reason, reply } => {
+                self.emergency_stop(&reason);
+                let _ = reply.send(Ok(()));
+            }
+            Command::Reset { reply } => {
+                self.reset();
+                let _ = reply.send(Ok(()));
+            }
+            Command::OperatorLost { who } => {
+                if self.mode.drives() {
+                    self.latch(
+                        FaultKind::OperatorLost,
+                        format!("no heartbeat from the operator holding the lease ({who})"),
+                    );
+                }
+            }
+            Command::StartCalibration { reply } => {
+                let _ = reply.send(self.start_calibration());
+            }
+            Command::SubmitCalibration {
+                centre_click_px,
+                right_click_px,
+                reply,
+            } => {
+                let _ = reply.send(self.submit_calibration(centre_click_px, right_click_px));
+            }
+            Command::PendingCalibration { reply } => {
+                let _ = reply.send(self.pending_calibration());
+            }
+            Command::ApplyCalibration {
+                calibration,
+                saved_to,
+                reply,
+            } => {
+                let _ = reply.send(self.apply_calibration(calibration, saved_to));
+            }
+            Command::CancelCalibration { reply } => {
+                self.end_calibration();
+                let _ = reply.send(Ok(()));
+            }
+            Command::SimFaults { faults, reply } => {
+                let _ = reply.send(self.set_sim_faults(faults));
+            }
+            Command::Shutdown => {}
+        }
+    }
+
+    fn check_point(&self, field: &str, p: Vector2<f64>) -> Result<(), CommandError> {
+        let half = self.config.rig.reservoir_width_um * 0.5;
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return Err(CommandError::invalid(
+                field,
+                format!("({}, {}) um is not a finite point", p.x, p.y),
+            ));
+        }
+        if p.x.abs() > half || p.y.abs() > half {
+            return Err(CommandError::invalid(
+                field,
+                format!(
+                    "({}, {}) um is outside the reservoir (|x|, |y| <= {half} um)",
+                    p.x, p.y
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn set_target(&mut self, target_um: Option<Vector2<f64>>) -> Result<u64, CommandError> {
+        if let Some(t) = target_um {
+            self.check_point("target", t)?;
+        }
+        self.scene.target_um = target_um;
+        match (self.mode, target_um) {
+            (Mode::Hold, Some(t)) => self.steering.set_goal(Goal::Hold { target_um: t }),
+            (Mode::Potential | Mode::Combined, Some(t)) => {
+                self.steering
+                    .set_planner_goal(t)
+                    .map_err(|e| CommandError::invalid("target", e.to_string()))?;
+            }
+            (Mode::Hold | Mode::Potential | Mode::Combined, None) => self.change_mode(Mode::Idle),
+            _ => {}
+        }
+        Ok(self.bump(Resource::Target))
+    }
+
+    pub fn set_waypoints(
+        &mut self,
+        waypoints_um: Vec<Vector2<f64>>,
+        closed: bool,
+    ) -> Result<u64, CommandError> {
+        for (k, p) in waypoints_um.iter().enumerate() {
+            self.check_point(&format!("waypoints[{k}]"), *p)?;
+        }
+        self.scene.waypoints = Path::new(waypoints_um, closed);
+        if self.mode == Mode::Follow {
+            if self.scene.waypoints.waypoints_um.is_empty() {
+                self.change_mode(Mode::Idle);
+            } else {
+                self.steering.set_goal(Goal::Follow {
+                    path: self.scene.waypoints.clone(),
+                });
+            }
+        }
+        Ok(self.bump(Resource::Waypoints))
+    }
+
+    pub fn set_obstacles(&mut self, obstacles: Vec<Obstacle>) -> Result<u64, CommandError> {
+        crate::planning::validate_obstacles(&obstacles, &self.path_planner.limits())
+            .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+        self.scene.obstacles = obstacles;
+        Ok(self.bump(Resource::Obstacles))
+    }
+
+    pub fn set_control(&mut self, control: ControlConfig) -> Result<u64, CommandError> {
+        control
+            .validate()
+            .map_err(|e| CommandError::invalid(e.key, e.message))?;
+        let kind_changed = control.controller != self.config.control.controller;
+        if control.allocator != self.config.control.allocator {
+            self.steering.replace_allocator(control.allocator.build());
+        }
+        self.steering.replace_controller(control.build_controller());
+        if kind_changed {
+            tracing::info!(controller = ?control.controller, "controller changed");
+        }
+        self.config.control = control;
+        Ok(self.bump(Resource::Controller))
+    }
+
+    /// Driving needs no latched fault and no calibration in progress.
+    fn may_drive(&self) -> Result<(), CommandError> {
+        if let Some(f) = self.faults.first() {
+            return Err(CommandError::conflict(format!(
+                "a fault is latched ({:?}: {}): reset it first",
+                f.kind, f.message
+            )));
+        }
+        if self.calibration.active {
+            return Err(CommandError::conflict(
+                "calibration is in progress: accept or cancel it first",
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn set_mode(&mut self, mode: Mode) -> Result<u64, CommandError> {
+        if mode.drives() {
+            self.may_drive()?;
+        }
+        match mode {
+            Mode::Idle => {}
+            Mode::Hold => {
+                let t = self
+                    .scene
+                    .target_um
+                    .ok_or_else(|| CommandError::conflict("no target set: PUT target first"))?;
+                self.steering.set_goal(Goal::Hold { target_um: t });
+            }
+            Mode::Follow => {
+                if self.scene.waypoints.waypoints_um.is_empty() {
+                    return Err(CommandError::conflict(
+                        "no waypoints: add waypoints or plan a path first",
+                    ));
+                }
+                self.steering.set_goal(Goal::Follow {
+                    path: self.scene.waypoints.clone(),
+                });
+            }
+            Mode::Potential | Mode::Combined => {
+                let t = self
+                    .scene
+                    .target_um
+                    .ok_or_else(|| CommandError::conflict("no target set: PUT target first"))?;
+                let mut config = self.config.clone();
+                config.planning.mode = if mode == Mode::Potential {
+                    PlannerMode::Potential
+                } else {
+                    PlannerMode::Combined
+                };
+                let bounds = camera_bounds(&self.config, &self.calibration.transform);
+                let mut planner = CombinedPlanner::new(&config.planning, &config.rig, bounds)
+                    .map_err(|e| CommandError::conflict(e.to_string()))?;
+                planner
+                    .set_goal(t)
+                    .map_err(|e| CommandError::invalid("target", e.to_string()))?;
+                self.steering.replace_planner(planner);
+            }
+        }
+        self.steering.reset_allocator();
+        self.change_mode(mode);
+        Ok(self.revisions.mode)
+    }
+
+    /// Stop moving: hold the bead at its current estimate. The target, the waypoints and the
+    /// obstacles stay, so Go resumes; the hold point is the telemetry's `setpoint_um`.
+    pub fn hold_here(&mut self) -> Result<u64, CommandError> {
+        self.may_drive()?;
+        let here = self.position_um().ok_or_else(|| {
+            CommandError::conflict("the bead is not tracked: select a particle first")
+        })?;
+        self.steering.set_goal(Goal::Hold { target_um: here });
+        self.steering.reset_allocator();
+        self.change_mode(Mode::Hold);
+        Ok(self.revisions.mode)
+    }
+
+    pub fn select_particle(&mut self, id: u32) -> Result<u64, CommandError> {
+        let particle = self
+            .tracking
+            .particles
+            .iter()
+            .find(|p| p.id == id)
+            .copied()
+            .ok_or_else(|| CommandError::NotFound {
+                message: format!("no particle with id {id} in the last frame"),
+            })?;
+        self.tracking.tracker.start_at(particle.x_px, particle.y_px);
+        self.tracking.estimator.reset();
+        self.tracking.last_detection = None;
+        self.tracking.lost_since_s = None;
+        self.steering.reset_allocator();
+        Ok(self.bump(Resource::Particles))
+    }
+
+    pub fn emergency_stop(&mut self, reason: &str) {
+        let reason = if reason.trim().is_empty() {
+            "emergency stop"
+        } else {
+            reason
+        };
+        self.latch(FaultKind::EmergencyStop, reason.to_string());
+    }
+
+    pub fn reset(&mut self) {
+        if !self.faults.is_empty() {
+            self.faults.clear();
+            self.events.push(Event::FaultsCleared {
+                time_s: self.timer.time_s,
+            });
+            tracing::info!("faults reset");
+        }
+        self.change_mode(Mode::Idle);
+        self.steering.reset_allocator();
+    }
+}

@@ -1,0 +1,135 @@
+//! Planning on demand (`POST plan`, `GET costmap`): A* on the weight map from the bead to the
+//! target, the potential field's streamline, the weight map for display.
+
+use nalgebra::Vector2;
+
+use super::commands::{CommandError, CostMap, PlanPreview, PlannerChoice};
+use super::loop_core::{pair, LoopCore};
+use super::timing::TickClock;
+use crate::planning::{PlanOptions, PotentialField};
+
+impl LoopCore {
+    pub fn cost_map(&mut self) -> Result<CostMap, CommandError> {
+        self.path_planner
+            .set_obstacles(&self.scene.obstacles, self.timer.time_s)
+            .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+        let grid = self.path_planner.grid();
+        let (w, h) = (grid.width_cells(), grid.height_cells());
+        let b = grid.bounds();
+        let map = self.path_planner.map();
+        let mut weights = Vec::with_capacity((w * h) as usize);
+        for j in 0..h {
+            for i in 0..w {
+                weights.push(
+                    map.weight(crate::planning::Cell::new(i, j))
+                        .map_or(-1, i16::from),
+                );
+            }
+        }
+        Ok(CostMap {
+            width_cells: w,
+            height_cells: h,
+            x_min_um: b.x_min_um,
+            y_min_um: b.y_min_um,
+            x_max_um: b.x_max_um,
+            y_max_um: b.y_max_um,
+            weights,
+            max_weight: self.config.planning.max_weight,
+        })
+    }
+
+    /// Plan from the bead to the target; `clock` times the planning for the reply.
+    pub fn plan(
+        &mut self,
+        planner: PlannerChoice,
+        clock: &dyn TickClock,
+    ) -> Result<PlanPreview, CommandError> {
+        let from = self.position_um().ok_or_else(|| {
+            CommandError::conflict("the bead is not tracked: select a particle first")
+        })?;
+        let to = self
+            .scene
+            .target_um
+            .ok_or_else(|| CommandError::conflict("no target set: PUT target first"))?;
+        let started = clock.monotonic_s();
+        let preview = match planner {
+            PlannerChoice::Astar | PlannerChoice::Combined => {
+                self.path_planner
+                    .set_obstacles(&self.scene.obstacles, self.timer.time_s)
+                    .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+                let options = PlanOptions {
+                    heuristic: self.config.planning.heuristic,
+                    smoothing: self.config.planning.smoothing,
+                };
+                let plan = self
+                    .path_planner
+                    .plan(from, to, options)
+                    .map_err(|e| CommandError::conflict(e.to_string()))?;
+                self.scene.planned_path_um = plan.waypoints_um.clone();
+                let mut revision = self.revisions.waypoints;
+                if planner == PlannerChoice::Astar {
+                    revision = self.set_waypoints(plan.waypoints_um.clone(), false)?;
+                }
+                PlanPreview {
+                    planner,
+                    path_um: plan.waypoints_um.iter().map(|p| pair(*p)).collect(),
+                    cost: Some(plan.cost),
+                    expanded: Some(plan.expanded),
+                    stuck: false,
+                    duration_ms: (clock.monotonic_s() - started) * 1e3,
+                    waypoints_revision: revision,
+                }
+            }
+            PlannerChoice::Potential => {
+                let (path, stuck) = self.potential_streamline(from, to);
+                self.scene.planned_path_um = path.clone();
+                PlanPreview {
+                    planner,
+                    path_um: path.iter().map(|p| pair(*p)).collect(),
+                    cost: None,
+                    expanded: None,
+                    stuck,
+                    duration_ms: (clock.monotonic_s() - started) * 1e3,
+                    waypoints_revision: self.revisions.waypoints,
+                }
+            }
+        };
+        Ok(preview)
+    }
+
+    /// Where the potential field alone leads from `from` (10 um steps along the request), and
+    /// whether it stalls in a local minimum before the target (thesis Fig. 14).
+    fn potential_streamline(
+        &self,
+        from: Vector2<f64>,
+        to: Vector2<f64>,
+    ) -> (Vec<Vector2<f64>>, bool) {
+        let field = PotentialField::from_config(&self.config.planning);
+        let circles: Vec<_> = self
+            .scene
+            .obstacles
+            .iter()
+            .map(|o| o.at(self.timer.time_s))
+            .collect();
+        let step_um = 10.0;
+        let mut p = from;
+        let mut path = vec![p];
+        for _ in 0..2000 {
+            if (to - p).norm() <= self.config.planning.arrival_radius_um.max(step_um) {
+                path.push(to);
+                return (path, false);
+            }
+            let r = field.evaluate(p, to, &circles);
+            if r.in_equilibrium || r.request.norm() < 1e-6 {
+                return (path, true);
+            }
+            p += r.request.normalize() * step_um;
+            if path.len() > 20 && (p - path[path.len() - 20]).norm() < 2.0 * step_um {
+                // Circling in place: a local minimum.
+                return (path, true);
+            }
+            path.push(p);
+        }
+        (path, true)
+    }
+}

@@ -1,0 +1,83 @@
+//! Tracking in the tick: the steered bead (tracker + estimator, losing and recovering it) and
+//! every bead in view (full-frame detection with stable ids).
+
+use super::loop_core::LoopCore;
+use super::telemetry::{Event, ParticleInfo};
+use crate::frame::Frame;
+
+impl LoopCore {
+    pub(super) fn track(&mut self, frame: &Frame, dt: f64) {
+        let transform = self.calibration.transform;
+        let t = &mut self.tracking;
+        let prediction_px = t
+            .estimator
+            .predicted_position_um(t.last_force_n, dt)
+            .map(|p| transform.rig_to_px(p));
+        let _ = t.estimator.predict(t.last_force_n, dt);
+        let found = match t.tracker.update(frame, prediction_px) {
+            Err(crate::vision::TrackLost::NoStart) => t.tracker.acquire(frame, None),
+            other => other,
+        };
+        let lost = match found {
+            Ok(detection) => {
+                let z = detection.position_um(&transform);
+                let sigma = detection.sigma_um(&transform).max(1e-3);
+                match t.estimator.update(z, sigma) {
+                    Ok(_) => {
+                        if t.lost_since_s.take().is_some() {
+                            self.events.push(Event::TrackRecovered {
+                                time_s: self.timer.time_s,
+                            });
+                        }
+                        t.lost_message = None;
+                        t.last_detection = Some(detection);
+                        None
+                    }
+                    Err(e) => Some(e.to_string()),
+                }
+            }
+            Err(lost) => Some(lost.to_string()),
+        };
+        if let Some(message) = lost {
+            self.lose(message);
+        }
+    }
+
+    fn lose(&mut self, message: String) {
+        if self.tracking.lost_since_s.is_none() {
+            self.tracking.lost_since_s = Some(self.timer.time_s);
+            self.events.push(Event::TrackLost {
+                time_s: self.timer.time_s,
+                message: message.clone(),
+            });
+        }
+        self.tracking.lost_message = Some(message);
+    }
+
+    pub(super) fn detect_all(&mut self, frame: &Frame) {
+        let transform = self.calibration.transform;
+        let t = &mut self.tracking;
+        let Ok(tracks) = t.multi.update(frame) else {
+            return;
+        };
+        let steered = t.last_detection.filter(|_| t.lost_since_s.is_none());
+        t.particles = tracks
+            .iter()
+            .filter(|t| t.misses == 0)
+            .map(|t| {
+                let d = t.detection;
+                let p = d.position_um(&transform);
+                ParticleInfo {
+                    id: t.id,
+                    x_px: d.x_px,
+                    y_px: d.y_px,
+                    radius_px: d.radius_px,
+                    x_um: p.x,
+                    y_um: p.y,
+                    steered: steered
+                        .is_some_and(|s| (s.position_px() - d.position_px()).norm() < 3.0),
+                }
+            })
+            .collect();
+    }
+}
