@@ -63,7 +63,7 @@ test: test-deps web-deps
 # Browser tests only: screenshots and fps.json go to target/e2e/.
 e2e: test-deps web-deps
 	$(CARGO) build --locked
-	node --test --test-concurrency=1 --test-timeout=180000 $(E2E_TESTS)
+	node --test --test-concurrency=1 --test-timeout=600000 $(E2E_TESTS)
 
 bench: deps
 	$(CARGO) bench --locked

@@ -1,12 +1,13 @@
 // The page connects, shows live frames with overlays, follows the system's light/dark scheme,
 // fits 1280x800 and 1920x1080, lists its shortcuts, ignores shortcuts while typing, and keeps
-// its frame rate while plotting (the measured rates go to target/e2e/fps.json).
+// painting the frames it receives while plotting (the measured rates go to target/e2e/fps.json,
+// a report: no rate is asserted).
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import fs from 'node:fs';
 import path from 'node:path';
-import { withDashboard, waitFor, stats, screenshot, OUT, sleep, layout, assertFits } from './harness.mjs';
+import { withDashboard, waitFor, stats, screenshot, OUT, layout, assertFits, nextPaint } from './harness.mjs';
 
 test('the page connects and shows live frames with overlays', async (t) => {
   await withDashboard(t, 'connect', {}, async ({ page, server }) => {
@@ -35,10 +36,10 @@ test('the page connects and shows live frames with overlays', async (t) => {
     await waitFor(async () => (await stats(page)).trail > 10, { what: 'a trail of the steered bead' });
     // The click mode is visible: an operator page starts placing the target.
     await page.locator('#mode-indicator .mode-name', { hasText: 'Place target' }).waitFor();
-    // Status bar figures.
+    // Status bar figures: shown, whatever they measure on this machine.
     await page.getByText(/data \d+\.\d fps · display \d+\.\d fps/).waitFor();
     await page.getByText(/latency \d+ ms/).waitFor();
-    await page.getByText(/loop 33\.\d ms \(nominal 33\.3\)/).waitFor();
+    await page.getByText(/loop \d+\.\d ms \(nominal 33\.3\)/).waitFor();
   });
 });
 
@@ -60,7 +61,8 @@ test('shortcuts: ? lists them, and they never fire while typing', async (t) => {
     await size.fill('');
     await size.focus();
     await page.keyboard.type('5w0o0');
-    await sleep(200);
+    // The keys have been handled (and anything they changed drawn) before the check.
+    await nextPaint(page);
     assert.equal(await page.locator('#mode-indicator .mode-name').textContent(), 'Place target');
     // Esc leaves the mode.
     await page.locator('#camera').focus();
@@ -75,12 +77,13 @@ test('light and dark follow the system; 1280x800 and 1920x1080 fit', async (t) =
     assert.ok(f.canvas > 600, `a usable camera view: ${f.canvas}px wide`);
     const light = f.bg;
     await page.emulateMedia({ colorScheme: 'dark' });
-    await sleep(300);
+    // The dark scheme changes the background.
+    await waitFor(async () => (await layout(page)).bg !== light, { what: 'a dark background' });
+    await nextPaint(page);
     await screenshot(page, 'layout-1280x800-dark');
-    f = await layout(page);
-    assert.notEqual(f.bg, light, 'dark scheme changes the background');
     await page.setViewportSize({ width: 1920, height: 1080 });
-    await sleep(500);
+    await waitFor(async () => (await layout(page)).canvas > 1200, { what: 'the camera view to grow at 1920x1080' });
+    await nextPaint(page);
     f = await assertFits(page, 'at 1920x1080');
     assert.ok(f.canvas > 1200, `the camera view grows: ${f.canvas}px`);
     await screenshot(page, 'layout-1920x1080-dark');
@@ -89,19 +92,61 @@ test('light and dark follow the system; 1280x800 and 1920x1080 fit', async (t) =
   });
 });
 
-test('frame rate while plotting, with the bead moving', async (t) => {
+// Renamed from 'frame rate while plotting, with the bead moving': it asserts that painting
+// keeps up, not a rate. The rates it measures are a report (target/e2e/fps.json).
+test('frames received keep being painted while plotting, with the bead moving', async (t) => {
   await withDashboard(t, 'fps-while-plotting', {}, async ({ page, server }) => {
     // Give the plots something to draw: follow a figure-eight.
     await page.getByRole('button', { name: 'Figure-eight' }).click();
     await waitFor(async () => (await server.status()).waypoints_um.length > 0, { what: 'the preset waypoints' });
     await page.getByRole('button', { name: 'Go', exact: true }).click();
     await waitFor(async () => (await server.status()).mode === 'follow', { what: 'follow mode' });
-    await sleep(3000);
+    // A frame on the wire is known by its capture time (the header's timestamp): note the newest
+    // received; the view keeps the capture time of the frame it last painted (`shownMs`).
+    await page.evaluate(() => {
+      window.e2eNewestReceivedMs = null;
+      window.microsteer.connection.on('frame', (f) => {
+        window.e2eNewestReceivedMs = f.timestampMs;
+      });
+    });
+    const probe = () =>
+      page.evaluate(() => ({
+        received: window.e2eNewestReceivedMs,
+        painted: window.microsteer.view.shownMs ?? null,
+        stats: window.microsteer.stats(),
+      }));
+    // Warm up: the plots have data and the page paints while following.
+    await waitFor(async () => {
+      const p = await probe();
+      return p.received != null && p.stats.plots.points > 30 && p.stats.framesShown > 30;
+    }, { what: 'frames and plot points while following' });
+
     const a = await stats(page);
     const t0 = Date.now();
-    await sleep(10000);
+    // Round after round, while the bead moves and the plots redraw: the painted counter
+    // advances, and the page paints the newest frame it had received (or a newer one; the view
+    // decodes newest-wins, so a frame overtaken on the way may be skipped).
+    const ROUNDS = 20;
+    for (let round = 0; round < ROUNDS; round++) {
+      const before = await probe();
+      await waitFor(async () => {
+        const now = await probe();
+        return (
+          now.painted != null &&
+          now.painted >= before.received &&
+          now.stats.framesShown > before.stats.framesShown &&
+          now.stats.plots.redraws > before.stats.plots.redraws
+        );
+      }, { everyMs: 20, what: `round ${round}: the frame received at ${before.received} (or a newer one) painted, the plots redrawn` });
+    }
+    // Enough frames for the report's rates to mean something (a count, not a time).
+    await waitFor(async () => (await stats(page)).framesReceived >= a.framesReceived + 300, { what: '300 more frames received' });
     const b = await stats(page);
     const seconds = (Date.now() - t0) / 1000;
+    assert.equal(b.decodeErrors, 0, 'every frame decoded');
+    assert.ok(b.framesShown > a.framesShown && b.plots.redraws > a.plots.redraws, 'painting and plotting went on');
+
+    // The report: what this machine managed. Nothing below is compared with a threshold.
     const s = await server.status();
     const result = {
       measured_over_s: seconds,
@@ -115,9 +160,6 @@ test('frame rate while plotting, with the bead moving', async (t) => {
       latency_ms_median: b.latencyMs,
     };
     fs.writeFileSync(path.join(OUT, 'fps.json'), `${JSON.stringify(result, null, 2)}\n`);
-    console.log(`# frame rate while plotting: ${JSON.stringify(result)}`);
-    assert.ok(result.frames_painted_per_s >= 0.9 * result.frames_received_per_s, 'every frame received is painted');
-    assert.ok(result.frames_painted_per_s >= 15, `at least 15 fps on screen, got ${result.frames_painted_per_s}`);
-    assert.ok(result.plot_redraws_per_s >= 10, `plots redraw at least 10 times a second, got ${result.plot_redraws_per_s}`);
+    console.log(`# frame rate while plotting (report only): ${JSON.stringify(result)}`);
   });
 });

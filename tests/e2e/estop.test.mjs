@@ -24,7 +24,7 @@ test('the emergency stop button and Shift+Space zero the currents', async (t) =>
     let s = await waitFor(async () => {
       const st = await server.status();
       return zero(st) && st.faults.length > 0 && st;
-    }, { timeoutMs: 3000, what: 'zero currents after the button' });
+    }, { what: 'zero currents after the button' });
     assert.equal(s.faults[0].kind, 'emergency_stop');
     assert.equal(s.mode, 'idle');
     // The page shows the latched fault and its reason.
@@ -48,7 +48,7 @@ test('the emergency stop button and Shift+Space zero the currents', async (t) =>
     s = await waitFor(async () => {
       const st = await server.status();
       return zero(st) && st.faults.length > 0 && st;
-    }, { timeoutMs: 3000, what: 'zero currents after Shift+Space' });
+    }, { what: 'zero currents after Shift+Space' });
     assert.match(s.faults[0].message, /Shift\+Space/);
     assert.equal(await field.inputValue(), typed, 'the space did not go into the field');
     await page.getByRole('alert').waitFor();

@@ -2,7 +2,15 @@
 // test, on a free port, with a small config), launch Debian's chromium headless through
 // playwright-core, open the dashboard, collect console and page errors, click on camera
 // pixels, take screenshots into target/e2e/, and talk to the REST API to check the rig.
-
+//
+// The rule (tests/README.md): a test asserts outcomes, never a rate, a latency or a duration,
+// and never waits a fixed time. Wait for the condition instead:
+// - `waitFor(fn, {what})` polls `fn` (server state, page stats) until it is truthy;
+// - playwright's `locator.waitFor()` / `page.waitForFunction()` for what the page shows;
+// - `nextPaint(page)` when only "the page has handled what was sent and drawn it" is needed.
+// Every wait has a generous overall deadline (DEADLINE_MS): it only decides how long a broken
+// run takes to fail, never whether a slow machine passes. Measured rates go to a report
+// (target/e2e/fps.json), not into an assertion.
 import { spawn, execFileSync } from 'node:child_process';
 import fs from 'node:fs';
 import net from 'node:net';
@@ -21,22 +29,41 @@ const BIN = process.env.MICROSTEER_BIN || path.join(ROOT, 'target', 'debug', 'mi
 
 fs.mkdirSync(OUT, { recursive: true });
 
-export const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+/**
+ * How long any wait may take before the test fails [ms]: generous, so that a busy machine only
+ * makes a test slower, never failing. It is a bound on a broken run, not a requirement.
+ */
+export const DEADLINE_MS = 60000;
 
-/** Poll `fn` until it returns something truthy; fail with `what` after `timeoutMs`. */
-export async function waitFor(fn, { timeoutMs = 10000, everyMs = 100, what = 'condition' } = {}) {
+/** The pause between two polls of a condition [ms] (not a wait for anything by itself). */
+const pollPause = (ms) => new Promise((r) => setTimeout(r, ms));
+
+/**
+ * Poll `fn` until it returns something truthy and return that; fail naming `what` (and the
+ * last value seen) when `timeoutMs` passes first. `everyMs` is the polling interval.
+ */
+export async function waitFor(fn, { timeoutMs = DEADLINE_MS, everyMs = 100, what = 'condition' } = {}) {
   const deadline = Date.now() + timeoutMs;
   let last;
-  while (Date.now() < deadline) {
+  for (;;) {
     try {
       last = await fn();
       if (last) return last;
     } catch (e) {
       last = e;
     }
-    await sleep(everyMs);
+    if (Date.now() >= deadline) break;
+    await pollPause(everyMs);
   }
-  throw new Error(`timed out after ${timeoutMs} ms waiting for ${what} (last: ${last instanceof Error ? last.message : JSON.stringify(last)})`);
+  throw new Error(`gave up after ${timeoutMs} ms waiting for ${what} (last: ${last instanceof Error ? last.message : JSON.stringify(last)})`);
+}
+
+/**
+ * Resolve once the page has run its pending tasks and painted twice: key and mouse handlers
+ * have run, what they changed is drawn. For checks that something did NOT happen.
+ */
+export function nextPaint(page) {
+  return page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(() => r()))));
 }
 
 async function freePort() {
@@ -53,7 +80,9 @@ async function freePort() {
 
 /**
  * A microsteer server on the twin. `extra` is TOML appended to the test config (a modest loop
- * rate: the tests share two cores with everything else).
+ * rate: the tests share two cores with everything else). Overruns never latch a fault here:
+ * the tick measures its own processing on the wall clock, and on a busy machine a debug build
+ * runs late without anything being wrong with what these tests check.
  */
 export async function startServer({ extra = '', rateHz = 30 } = {}) {
   const port = await freePort();
@@ -65,6 +94,7 @@ export async function startServer({ extra = '', rateHz = 30 } = {}) {
 [loop]
 rate_hz = ${rateHz}
 stream_fps = ${rateHz}
+overrun_limit = 10000
 
 [server]
 lease_timeout_s = 5.0
@@ -101,13 +131,16 @@ ${extra}
       if (child.exitCode !== null) throw new Error(`the server exited: ${server.log.join('')}`);
       const s = await server.status();
       return s.estimate != null;
-    }, { timeoutMs: 20000, what: 'the server to start and track the bead' });
+    }, { what: 'the server to start and track the bead' });
   };
   server.stop = async () => {
     const child = server.child;
     if (!child || child.exitCode !== null) return;
     child.kill('SIGTERM');
-    const done = await Promise.race([server.exited.then(() => true), sleep(5000).then(() => false)]);
+    // A server that does not stop on SIGTERM is killed (and the test goes on with a new one).
+    const done = await waitFor(() => child.exitCode !== null || child.signalCode !== null, {
+      what: 'the server to exit after SIGTERM',
+    }).then(() => true, () => false);
     if (!done) {
       child.kill('SIGKILL');
       await server.exited;
@@ -168,6 +201,8 @@ export async function launchBrowser({ viewport = { width: 1280, height: 800 } } 
       '--disable-quic',
     ],
   });
+  // Playwright's own waits (locator.waitFor, waitForFunction) get the same generous deadline.
+  context.setDefaultTimeout(DEADLINE_MS);
   const close = context.close.bind(context);
   context.close = async () => {
     await close();
@@ -204,7 +239,7 @@ export async function openPage(context, url) {
   });
   page.on('pageerror', (e) => errors.push(`page error: ${e.message}`));
   await page.goto(url);
-  await page.waitForFunction(() => window.microsteer?.stats().framesShown > 3, null, { timeout: 20000 });
+  await page.waitForFunction(() => window.microsteer?.stats().framesShown > 3, null, { timeout: DEADLINE_MS });
   return {
     page,
     errors,

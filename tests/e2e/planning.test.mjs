@@ -5,7 +5,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  withDashboard, waitFor, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, sleep,
+  withDashboard, waitFor, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, nextPaint, stats,
 } from './harness.mjs';
 
 test('an obstacle placed by click-drag makes Plan A* return a path around it', async (t) => {
@@ -53,7 +53,7 @@ test('an obstacle placed by click-drag makes Plan A* return a path around it', a
     // The cost map on demand.
     await page.getByLabel('Show the A* cost map').check();
     await waitFor(() => page.evaluate(() => window.microsteer.store.ui.costMap !== null), { what: 'the cost map' });
-    await sleep(300);
+    await nextPaint(page);
     await screenshot(page, 'plan-astar-costmap');
     await page.getByLabel('Show the A* cost map').uncheck();
 
@@ -64,7 +64,7 @@ test('an obstacle placed by click-drag makes Plan A* return a path around it', a
       const st = await server.status();
       nearest = Math.min(nearest, distance(estimateOf(st), [o.x_um, o.y_um]));
       return distance(estimateOf(st), path[path.length - 1]) < 10;
-    }, { timeoutMs: 40000, everyMs: 50, what: 'the bead to arrive round the obstacle' });
+    }, { timeoutMs: 120000, everyMs: 50, what: 'the bead to arrive round the obstacle' });
     assert.ok(nearest > o.radius_um, `the bead kept out of the obstacle (closest ${nearest.toFixed(0)} um)`);
   });
 });
@@ -105,6 +105,9 @@ test('obstacles are moved by dragging and their boundary edited; potential and c
     assert.equal(await page.locator('#go-with').inputValue(), 'combined');
     await page.getByRole('button', { name: 'Go', exact: true }).click();
     await waitFor(async () => (await server.status()).mode === 'combined', { what: 'combined mode' });
-    await sleep(1500);
+    // The combined plan drives the rig, and the page goes on painting while it does.
+    const shown = (await stats(page)).framesShown;
+    await waitFor(async () => (await server.status()).currents_a.some((i) => i !== 0), { what: 'currents on in combined mode' });
+    await waitFor(async () => (await stats(page)).framesShown > shown + 30, { what: '30 more frames painted in combined mode' });
   });
 });

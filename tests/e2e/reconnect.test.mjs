@@ -12,13 +12,13 @@ test('the page reconnects after a server restart', async (t) => {
     // attempt as a console error; those (and only those) are expected here.
     setTolerate((text) => /net::ERR_CONNECTION_REFUSED/.test(text));
     await server.stop();
-    await page.getByText(/● disconnected .*reconnecting in \d+ s/).waitFor({ timeout: 10000 });
+    await page.getByText(/● disconnected .*reconnecting in \d+ s/).waitFor();
     assert.ok(await page.getByRole('button', { name: 'Go', exact: true }).isDisabled(), 'controls off while disconnected');
     await page.getByRole('note').getByText(/Not connected to the server/).waitFor();
     await assertFits(page, 'with the not-connected line');
     await screenshot(page, 'reconnect-disconnected');
     await server.start();
-    await waitFor(async () => (await stats(page)).connects === 2, { timeoutMs: 15000, what: 'the page to reconnect' });
+    await waitFor(async () => (await stats(page)).connects === 2, { what: 'the page to reconnect' });
     setTolerate(() => false);
     const shown = (await stats(page)).framesShown;
     await waitFor(async () => (await stats(page)).framesShown > shown + 20, { what: 'frames after reconnecting' });

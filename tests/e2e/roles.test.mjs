@@ -4,7 +4,7 @@
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { withDashboard, openPage, waitFor, clickRig, estimateOf, screenshot, sleep, stats, assertFits } from './harness.mjs';
+import { withDashboard, openPage, waitFor, clickRig, estimateOf, screenshot, stats, assertFits, nextPaint } from './harness.mjs';
 
 test('a viewer page cannot command', async (t) => {
   await withDashboard(t, 'viewer-readonly', { viewer: true }, async ({ page, server }) => {
@@ -25,17 +25,19 @@ test('a viewer page cannot command', async (t) => {
     await page.locator('#camera').focus();
     for (const key of ['t', 'g', 'a', 'Shift+Space']) await page.keyboard.press(key);
     await clickRig(page, server, x + 200, y);
-    await sleep(500);
+    // Whatever those clicks and keys sent went over this page's socket before the command
+    // below, and the server answers a socket's messages in order: once this (hand-sent,
+    // bypassing the page's own checks) command is refused, anything sent before it has been
+    // handled, so the status that follows shows its effect if it had any.
+    await nextPaint(page);
+    const reply = await page.evaluate(() =>
+      window.microsteer.connection.command('set_target', { x_um: 0, y_um: 0 }).then(() => 'accepted', (e) => e.code),
+    );
+    assert.equal(reply, 'unauthorized', 'the server refuses a viewer\'s command');
     const after = await server.status();
     assert.equal(after.target_um, null, 'no target was set');
     assert.equal(after.faults.length, 0, 'no emergency stop either');
     assert.equal(after.mode, 'idle');
-    // Even a command sent over the viewer's socket by hand is refused by the server.
-    const reply = await page.evaluate(() =>
-      window.microsteer.connection.command('set_target', { x_um: 0, y_um: 0 }).then(() => 'accepted', (e) => e.code),
-    );
-    assert.equal(reply, 'unauthorized');
-    assert.equal((await server.status()).target_um, null);
   });
 });
 

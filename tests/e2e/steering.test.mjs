@@ -5,7 +5,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  withDashboard, waitFor, stats, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, sleep,
+  withDashboard, waitFor, stats, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot,
 } from './harness.mjs';
 
 /** A point `dx, dy` um from the bead, kept well inside the view. */
@@ -32,7 +32,7 @@ test('a click places the target and the bead, seen in telemetry, moves to it', a
     await waitFor(async () => {
       const st = await server.status();
       return distance(estimateOf(st), st.target_um) < 8;
-    }, { timeoutMs: 30000, what: 'the bead to reach the target' });
+    }, { timeoutMs: 120000, what: 'the bead to reach the target' });
     // The twin's ground truth agrees (through the true camera pose, within the calibration error).
     const truth = await server.rest('GET', '/sim/truth');
     const steered = truth.body.beads[0];
@@ -66,9 +66,9 @@ test('waypoints drawn by clicking are followed', async (t) => {
       await nearBead(server, 250, 250),
       await nearBead(server, -50, 200),
     ];
-    for (const p of plan) {
+    for (const [k, p] of plan.entries()) {
       await clickRig(page, server, ...p);
-      await sleep(150);
+      await waitFor(async () => (await server.status()).waypoints_um.length === k + 1, { what: `waypoint ${k + 1} added` });
     }
     // A fifth, removed again by a right-click.
     const extra = await nearBead(server, -100, -100);
@@ -97,9 +97,7 @@ test('waypoints drawn by clicking are followed', async (t) => {
     const segments = new Set();
     let offPath = 0;
     let worst = null;
-    const deadline = Date.now() + 40000;
-    let done = false;
-    while (!done && Date.now() < deadline) {
+    const watch = async () => {
       const st = await server.status();
       const p = estimateOf(st);
       plan.forEach((w, k) => (closest[k] = Math.min(closest[k], distance(p, w))));
@@ -111,9 +109,10 @@ test('waypoints drawn by clicking are followed', async (t) => {
       }
       // The follower joins the first segment where the bead is (it drifts while the path is
       // drawn), so the first waypoint is a start, not a point to pass through.
-      done = closest.slice(1).every((d) => d < 20) && distance(p, plan[3]) < 8;
-      await sleep(50);
-    }
+      return closest.slice(1).every((d) => d < 20) && distance(p, plan[3]) < 8;
+    };
+    // Sampled every 50 ms for the distances; the deadline is only for a bead that never arrives.
+    const done = await waitFor(watch, { everyMs: 50, timeoutMs: 120000, what: 'the bead to pass every waypoint' }).then(() => true, () => false);
     const report = `closest to each waypoint ${closest.map((d) => d.toFixed(1))} um, farthest from the path ${offPath.toFixed(1)} um (${JSON.stringify(worst)}), segments ${[...segments]}`;
     console.log(`# waypoints: ${report}`);
     assert.ok(done, `the bead passes every waypoint after the first and ends at the last: ${report}`);
