@@ -1,6 +1,9 @@
 //! The server: every endpoint through `app().oneshot`, every class of bad input, roles and the
 //! lease, e-stop, faults injected through the twin, shutdown, and a real listener with a
-//! WebSocket client that steers the bead. The rig is the twin (simulated).
+//! WebSocket client that steers the bead. The rig is the twin (simulated), on a virtual clock:
+//! the loop ticks as fast as it can and the twin's time moves one tick per tick, so nothing here
+//! depends on how fast the machine is. (The lease lapses on the wall clock: `api::auth` reads
+//! `Instant` itself, so the silent-operator test waits on wall time.)
 
 use std::time::Duration;
 
@@ -11,10 +14,12 @@ use microsteer::api::openapi::ENDPOINTS;
 use microsteer::api::{app, AppState};
 use microsteer::config::Config;
 use microsteer::rig::sim::{SimHandle, SimRig};
-use microsteer::rig::WallClock;
+use microsteer::rig::VirtualClock;
 use microsteer::runtime::{spawn, LoopHandle, Rig};
 use serde_json::{json, Value};
 use tower::ServiceExt;
+
+use crate::support::{tolerate_overruns, DEADLINE};
 
 const TOKEN: &str = "test-operator-token";
 
@@ -27,6 +32,7 @@ struct Server {
 fn test_config() -> Config {
     let mut c = Config::default();
     c.control_loop.rate_hz = 50.0;
+    tolerate_overruns(&mut c);
     c.server.lease_timeout_s = 60.0;
     c.calibration.file = std::env::temp_dir()
         .join(format!("microsteer-api-test-{}.toml", std::process::id()))
@@ -39,33 +45,28 @@ async fn start(config: Config) -> Server {
     let twin = SimRig::new(&config).unwrap();
     let sim = twin.handle();
     let rig = Rig {
-        camera: Box::new(twin.camera(Box::new(WallClock::new()))),
+        camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
         coils: Box::new(twin.coils()),
         sim: Some(sim.clone()),
     };
     let handle = spawn(config.clone(), rig).unwrap();
     let state = AppState::new(config, handle.clone(), TOKEN.into()).unwrap();
     // Wait for the first frames and the bead.
-    wait_for(&handle, Duration::from_secs(10), |t| t.estimate.is_some()).await;
+    wait_for(&handle, |t| t.estimate.is_some()).await;
     Server { state, handle, sim }
 }
 
-async fn wait_for(
-    handle: &LoopHandle,
-    timeout: Duration,
-    ok: impl Fn(&microsteer::runtime::Telemetry) -> bool,
-) {
-    let deadline = tokio::time::Instant::now() + timeout;
-    while tokio::time::Instant::now() < deadline {
-        if ok(&handle.telemetry()) {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
+/// Poll the published telemetry until `ok`; the deadline is only for a broken run.
+async fn wait_for(handle: &LoopHandle, ok: impl Fn(&microsteer::runtime::Telemetry) -> bool) {
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    while !ok(&handle.telemetry()) {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "condition not met within {DEADLINE:?}: faults {:?}",
+            handle.telemetry().faults
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    panic!(
-        "condition not met within {timeout:?}: {:?}",
-        handle.telemetry().faults
-    );
 }
 
 enum Who {
@@ -447,10 +448,7 @@ async fn emergency_stop_latches_until_reset() {
     )
     .await;
     assert_eq!(status, StatusCode::OK);
-    wait_for(&s.handle, Duration::from_secs(5), |t| {
-        t.currents_a.iter().any(|i| *i != 0.0)
-    })
-    .await;
+    wait_for(&s.handle, |t| t.currents_a.iter().any(|i| *i != 0.0)).await;
     let (status, _) = call(
         &s,
         "POST",
@@ -462,10 +460,7 @@ async fn emergency_stop_latches_until_reset() {
     assert_eq!(status, StatusCode::OK);
     // The command is applied before the next tick: zero at once.
     assert_eq!(s.sim.with_world(|w| w.commanded_currents()).max_abs(), 0.0);
-    wait_for(&s.handle, Duration::from_secs(2), |t| {
-        t.mode == microsteer::runtime::Mode::Idle
-    })
-    .await;
+    wait_for(&s.handle, |t| t.mode == microsteer::runtime::Mode::Idle).await;
     let (_, status_body) = call(&s, "GET", "/api/v1/status", Who::Viewer, None).await;
     assert_eq!(status_body["faults"][0]["kind"], "emergency_stop");
     assert!(status_body["faults"][0]["message"]
@@ -526,7 +521,7 @@ async fn watchdog_faults_from_the_twin_zero_the_coils() {
     )
     .await;
     assert_eq!(status, StatusCode::OK);
-    wait_for(&s.handle, Duration::from_secs(3), |t| {
+    wait_for(&s.handle, |t| {
         t.faults
             .iter()
             .any(|f| f.kind == microsteer::runtime::FaultKind::CameraFailed)
@@ -535,10 +530,7 @@ async fn watchdog_faults_from_the_twin_zero_the_coils() {
     assert_eq!(s.sim.with_world(|w| w.commanded_currents()).max_abs(), 0.0);
     call(&s, "POST", "/api/v1/sim/faults", op(), Some(json!({}))).await;
     call(&s, "POST", "/api/v1/reset", op(), None).await;
-    wait_for(&s.handle, Duration::from_secs(3), |t| {
-        t.faults.is_empty() && t.estimate.is_some()
-    })
-    .await;
+    wait_for(&s.handle, |t| t.faults.is_empty() && t.estimate.is_some()).await;
     // The bead is lost while driving.
     call(
         &s,
@@ -553,7 +545,7 @@ async fn watchdog_faults_from_the_twin_zero_the_coils() {
         // Keep the other beads out of the ROI too.
         s.sim.place_bead(k, -4000.0 + 300.0 * k as f64, 4000.0);
     }
-    wait_for(&s.handle, Duration::from_secs(3), |t| {
+    wait_for(&s.handle, |t| {
         t.faults
             .iter()
             .any(|f| f.kind == microsteer::runtime::FaultKind::TrackLost)
@@ -583,10 +575,7 @@ async fn shutdown_zeroes_the_coils() {
         Some(json!({"mode": "hold"})),
     )
     .await;
-    wait_for(&s.handle, Duration::from_secs(5), |t| {
-        t.currents_a.iter().any(|i| *i != 0.0)
-    })
-    .await;
+    wait_for(&s.handle, |t| t.currents_a.iter().any(|i| *i != 0.0)).await;
     s.handle.shutdown().await;
     assert_eq!(s.sim.with_world(|w| w.commanded_currents()).max_abs(), 0.0);
     assert!(!s.handle.is_running());
@@ -624,7 +613,7 @@ async fn a_silent_operator_loses_the_lease_and_the_rig_stops() {
     )
     .await;
     // No heartbeat: the lease lapses and the drive stops with a latched fault.
-    wait_for(&s.handle, Duration::from_secs(3), |t| {
+    wait_for(&s.handle, |t| {
         t.faults
             .iter()
             .any(|f| f.kind == microsteer::runtime::FaultKind::OperatorLost)
@@ -755,9 +744,13 @@ async fn a_websocket_client_sees_frames_and_telemetry_and_steers_the_bead() {
     .await
     .unwrap();
     let mut replies = 0;
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    let deadline = tokio::time::Instant::now() + DEADLINE;
     let mut reached = false;
-    while tokio::time::Instant::now() < deadline && !reached {
+    // Until every outcome is seen: the loop runs on a virtual clock, so the bead may arrive
+    // before many frames have been streamed (those go out at `stream_fps` of wall time).
+    while tokio::time::Instant::now() < deadline
+        && !(reached && replies == 2 && frames > 5 && telemetry > 5)
+    {
         let Ok(Some(Ok(msg))) = tokio::time::timeout(Duration::from_secs(2), ws.next()).await
         else {
             continue;
@@ -781,7 +774,7 @@ async fn a_websocket_client_sees_frames_and_telemetry_and_steers_the_bead() {
                             );
                             // The truth, not the estimate: the twin's camera is uncalibrated
                             // here, so allow for its small offset and scale error.
-                            reached =
+                            reached |=
                                 ((x - target.0).powi(2) + (y - target.1).powi(2)).sqrt() < 25.0;
                         }
                     }
@@ -824,7 +817,8 @@ async fn a_websocket_client_sees_frames_and_telemetry_and_steers_the_bead() {
         .await
         .unwrap();
     let mut refused = false;
-    for _ in 0..200 {
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    while tokio::time::Instant::now() < deadline {
         if let Ok(Some(Ok(Message::Text(t)))) =
             tokio::time::timeout(Duration::from_secs(2), viewer.next()).await
         {
@@ -950,10 +944,7 @@ async fn hold_stops_the_bead_where_it_is_and_keeps_the_target() {
     let (status, _) = call(&s, "POST", "/api/v1/hold", op(), None).await;
     assert_eq!(status, StatusCode::OK);
     let here = s.handle.telemetry().estimate.unwrap();
-    wait_for(&s.handle, Duration::from_secs(2), |t| {
-        t.setpoint_um.is_some()
-    })
-    .await;
+    wait_for(&s.handle, |t| t.setpoint_um.is_some()).await;
     let t = s.handle.telemetry();
     assert_eq!(t.mode, microsteer::runtime::Mode::Hold);
     assert_eq!(t.target_um, Some([300.0, 200.0]), "the target stays");

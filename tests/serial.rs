@@ -3,6 +3,11 @@
 //! The fake device is written here from the protocol description (`firmware/README.md`), with
 //! its own checksum code (table driven, where the driver's is bitwise), so a mistake in the
 //! driver's encoder or parser makes these tests fail instead of agreeing with itself.
+//!
+//! The driver's timeouts are real time (`serialport` reads with a timeout), so the settings
+//! that expect answers are generous: a busy machine that delays the fake's reply by a second
+//! still passes. Only what is meant to time out (a silent device) uses short timeouts, and no
+//! test asserts how long anything took.
 
 use std::io::{Read, Write};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -14,6 +19,8 @@ use microsteer::physics::Currents;
 use microsteer::rig::serial_coils::SerialCoils;
 use microsteer::rig::{CoilDriver, RigError, RigErrorKind};
 use serialport::{SerialPort, TTYPort};
+
+use crate::support::wait_until;
 
 // ---- the fake firmware -------------------------------------------------------------------
 
@@ -67,6 +74,8 @@ struct Device {
     inject: Vec<Vec<u8>>,
     /// Raw bytes to send now, unasked.
     unsolicited: Vec<Vec<u8>>,
+    /// How many of the `unsolicited` messages have been written to the port so far.
+    unsolicited_written: usize,
     /// Until then, swallow everything (a booting Uno), then announce `! BOOT`.
     booting_until: Option<Instant>,
     /// Every line received, without its line end.
@@ -91,6 +100,7 @@ impl Device {
             ignore_zero: 0,
             inject: Vec::new(),
             unsolicited: Vec::new(),
+            unsolicited_written: 0,
             booting_until: None,
             received: Vec::new(),
             watchdog_events: 0,
@@ -217,12 +227,14 @@ impl FakeDevice {
             let mut buf = [0u8; 256];
             loop {
                 let mut out: Vec<Vec<u8>> = Vec::new();
+                let unsolicited;
                 {
                     let mut d = shared.lock().unwrap();
                     if d.close {
                         return; // drops the master end
                     }
                     out.append(&mut d.unsolicited);
+                    unsolicited = out.len();
                     if let Some(until) = d.booting_until {
                         if Instant::now() >= until {
                             d.booting_until = None;
@@ -244,6 +256,9 @@ impl FakeDevice {
                     if master.write_all(&bytes).is_err() {
                         return;
                     }
+                }
+                if unsolicited > 0 {
+                    shared.lock().unwrap().unsolicited_written += unsolicited;
                 }
                 match master.read(&mut buf) {
                     Ok(0) => return,
@@ -308,20 +323,29 @@ impl Drop for FakeDevice {
     }
 }
 
-fn fast_settings() -> SerialConfig {
+/// The firmware watchdog the settings configure [ms].
+const WATCHDOG_MS: u32 = 5000;
+
+/// Settings for a device that answers: every timeout far beyond a reply's round trip on a
+/// loaded machine (the reply timeout must stay below the watchdog).
+fn settings() -> SerialConfig {
     SerialConfig {
         port: String::new(),
         baud: 115_200,
-        reply_timeout_ms: 50,
-        open_timeout_ms: 400,
+        reply_timeout_ms: 2000,
+        open_timeout_ms: 20_000,
         heartbeat_ms: 40,
-        firmware_watchdog_ms: 150,
+        firmware_watchdog_ms: WATCHDOG_MS,
         safe_off_attempts: 3,
     }
 }
 
 fn open(fake: &mut FakeDevice) -> SerialCoils {
-    SerialCoils::with_port(fake.take_port(), &fast_settings(), 0.8).expect("handshake")
+    open_with(fake, &settings())
+}
+
+fn open_with(fake: &mut FakeDevice, settings: &SerialConfig) -> SerialCoils {
+    SerialCoils::with_port(fake.take_port(), settings, 0.8).expect("handshake")
 }
 
 fn kind(result: Result<impl std::fmt::Debug, RigError>) -> RigErrorKind {
@@ -346,7 +370,10 @@ fn a_normal_session_identifies_applies_echoes_and_zeroes() {
     let id = coils.identity().clone();
     assert_eq!(id.name, "microsteer-coils");
     assert_eq!(id.version, "0.9-fake");
-    assert_eq!(id.watchdog_ms, 150, "the configured watchdog was set");
+    assert_eq!(
+        id.watchdog_ms, WATCHDOG_MS,
+        "the configured watchdog was set"
+    );
     assert!((coils.limit_a() - 0.8).abs() < 1e-12);
     assert_eq!(fake.device().verbs(), ["ID", "WDOG", "ZERO"]);
 
@@ -401,11 +428,13 @@ fn out_of_range_or_non_finite_currents_are_refused_before_sending() {
     ] {
         assert_eq!(kind(coils.apply(&bad)), RigErrorKind::Limit, "{bad:?}");
     }
-    std::thread::sleep(Duration::from_millis(20));
-    assert_eq!(fake.device().received.len(), before, "nothing was sent");
     assert_eq!(fake.device().applied, [0.0; 4]);
-    // The limit itself is allowed.
+    // The limit itself is allowed. Its reply means the device has read everything sent
+    // before it: the refused commands would be there, and only this SET is.
     coils.apply(&Currents([0.8, 0.0, 0.0, -0.8])).unwrap();
+    let d = fake.device();
+    assert_eq!(d.received.len(), before + 1, "nothing else was sent");
+    assert_eq!(d.verbs().last().unwrap(), "SET");
 }
 
 #[test]
@@ -421,7 +450,7 @@ fn a_lower_firmware_limit_is_enforced_and_a_higher_one_refused() {
     assert_eq!(fake.device().received.len(), before);
 
     let mut fake = FakeDevice::start(|d| d.limit_a = 1.2);
-    let err = SerialCoils::with_port(fake.take_port(), &fast_settings(), 0.8).unwrap_err();
+    let err = SerialCoils::with_port(fake.take_port(), &settings(), 0.8).unwrap_err();
     assert_eq!(err.kind(), RigErrorKind::Limit);
     assert!(matches!(err, RigError::FirmwareLimit { .. }), "{err}");
     assert!(err.to_string().contains("1.2"), "{err}");
@@ -431,12 +460,12 @@ fn a_lower_firmware_limit_is_enforced_and_a_higher_one_refused() {
 #[test]
 fn wrong_firmware_or_protocol_is_refused_on_open() {
     let mut fake = FakeDevice::start(|d| d.name = "grbl".into());
-    let err = SerialCoils::with_port(fake.take_port(), &fast_settings(), 0.8).unwrap_err();
+    let err = SerialCoils::with_port(fake.take_port(), &settings(), 0.8).unwrap_err();
     assert_eq!(err.kind(), RigErrorKind::Protocol);
     assert!(err.to_string().contains("grbl"), "{err}");
 
     let mut fake = FakeDevice::start(|d| d.protocol = 2);
-    let err = SerialCoils::with_port(fake.take_port(), &fast_settings(), 0.8).unwrap_err();
+    let err = SerialCoils::with_port(fake.take_port(), &settings(), 0.8).unwrap_err();
     assert_eq!(err.kind(), RigErrorKind::Protocol);
 }
 
@@ -445,7 +474,15 @@ fn open_waits_for_a_board_that_resets_when_the_port_opens() {
     let mut fake = FakeDevice::start(|d| {
         d.booting_until = Some(Instant::now() + Duration::from_millis(150));
     });
-    let coils = open(&mut fake);
+    // `ID` is repeated every reply timeout while the board boots: a short one (a late answer
+    // only means one more probe), within a generous open timeout.
+    let coils = open_with(
+        &mut fake,
+        &SerialConfig {
+            reply_timeout_ms: 50,
+            ..settings()
+        },
+    );
     assert_eq!(coils.identity().name, "microsteer-coils");
     // The probes sent while it booted were lost; one got through.
     assert!(fake.device().count("ID") >= 1);
@@ -454,10 +491,15 @@ fn open_waits_for_a_board_that_resets_when_the_port_opens() {
 #[test]
 fn a_silent_device_times_out_on_open() {
     let mut fake = FakeDevice::start(|d| d.silent = true);
-    let t0 = Instant::now();
-    let err = SerialCoils::with_port(fake.take_port(), &fast_settings(), 0.8).unwrap_err();
+    // Nothing will answer, so short timeouts cost nothing here.
+    let short = SerialConfig {
+        reply_timeout_ms: 50,
+        open_timeout_ms: 1000,
+        ..settings()
+    };
+    let err = SerialCoils::with_port(fake.take_port(), &short, 0.8).unwrap_err();
     assert_eq!(err.kind(), RigErrorKind::Timeout, "{err}");
-    assert!(t0.elapsed() < Duration::from_secs(2));
+    assert!(err.to_string().contains("1000 ms"), "{err}");
     assert!(fake.device().count("ID") >= 2, "ID was repeated");
 }
 
@@ -499,11 +541,12 @@ fn a_device_that_stops_answering_times_out() {
     let mut fake = FakeDevice::start(|_| {});
     let mut coils = open(&mut fake);
     fake.device().silent = true;
-    let t0 = Instant::now();
+    let sets = fake.device().count("SET");
     let err = coils.apply(&Currents([0.2, 0.0, 0.0, 0.0])).unwrap_err();
     assert_eq!(err.kind(), RigErrorKind::Timeout, "{err}");
-    let waited = t0.elapsed();
-    assert!(waited >= Duration::from_millis(45) && waited < Duration::from_millis(500));
+    assert!(err.to_string().contains("2000 ms"), "{err}");
+    // It was sent and went unanswered (the driver waited for it, it did not fail at once).
+    assert_eq!(fake.device().count("SET"), sets + 1);
 }
 
 #[test]
@@ -534,7 +577,9 @@ fn late_replies_garbage_and_partial_lines_are_survived() {
     // Between commands, unasked: a late reply, a line of garbage and half a line. All of it is
     // dropped when the next command starts.
     fake.device().unsolicited = vec![framed("2 OK ZERO"), b"\xff\xfe garbage\r\n7 OK SE".to_vec()];
-    std::thread::sleep(Duration::from_millis(20));
+    wait_until("the unasked lines to be written", || {
+        (fake.device().unsolicited_written == 2).then_some(())
+    });
     coils.apply(&Currents([0.2, 0.0, 0.0, 0.0])).unwrap();
     coils.apply(&Currents([0.3, 0.0, 0.0, 0.0])).unwrap();
     let stats = coils.stats();
@@ -571,11 +616,21 @@ fn late_replies_garbage_and_partial_lines_are_survived() {
 #[test]
 fn heartbeats_keep_the_watchdog_quiet_and_silence_trips_it() {
     let mut fake = FakeDevice::start(|_| {});
-    let mut coils = open(&mut fake);
+    // A watchdog 25 heartbeats long: the loop below may be held up for most of a second on a
+    // busy machine without starving it.
+    let watchdog_ms = 1000;
+    let mut coils = open_with(
+        &mut fake,
+        &SerialConfig {
+            firmware_watchdog_ms: watchdog_ms,
+            reply_timeout_ms: 500,
+            ..settings()
+        },
+    );
     let held = Currents([0.3, 0.0, 0.0, 0.2]);
-    // A loop alive at 100 Hz for 3.5 watchdog periods, always applying the same currents.
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_millis(525) {
+    // A loop alive at about 100 Hz (its pace, not a wait), always applying the same currents,
+    // until eight heartbeats have gone out.
+    while fake.device().count("PING") < 8 {
         coils.apply(&held).unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -586,24 +641,19 @@ fn heartbeats_keep_the_watchdog_quiet_and_silence_trips_it() {
             "the watchdog fired while the loop was alive"
         );
         assert_eq!(d.count("SET"), 1, "unchanged currents are not resent");
-        assert!(d.count("PING") >= 8, "{} pings", d.count("PING"));
         assert!(d.applied[0] > 0.29);
     }
     assert!(coils.stats().heartbeats >= 8);
 
     // The loop stalls: the firmware zeroes the coils by itself and says so.
-    std::thread::sleep(Duration::from_millis(300));
+    wait_until("the firmware watchdog to fire", || {
+        (fake.device().watchdog_events > 0).then_some(())
+    });
     assert_eq!(fake.device().watchdog_events, 1);
     assert_eq!(fake.device().applied, [0.0; 4]);
     let err = coils.apply(&held).unwrap_err();
     assert!(
-        matches!(
-            err,
-            RigError::WatchdogTripped {
-                watchdog_ms: 150,
-                ..
-            }
-        ),
+        matches!(err, RigError::WatchdogTripped { watchdog_ms: w, .. } if w == u64::from(watchdog_ms)),
         "{err}"
     );
     assert_eq!(err.kind(), RigErrorKind::Timeout);
@@ -635,7 +685,11 @@ fn a_firmware_restart_is_reported_and_the_watchdog_set_again() {
     assert!(matches!(err, RigError::FirmwareRestarted { .. }), "{err}");
     assert_eq!(err.kind(), RigErrorKind::Disconnected);
     coils.apply(&Currents([0.2, 0.0, 0.0, 0.0])).unwrap();
-    assert_eq!(fake.device().watchdog_ms, 150, "WDOG was sent again");
+    assert_eq!(
+        fake.device().watchdog_ms,
+        u64::from(WATCHDOG_MS),
+        "WDOG was sent again"
+    );
     assert_eq!(coils.stats().restarts, 1);
 }
 
@@ -654,9 +708,7 @@ fn safe_off_retries_until_the_firmware_confirms() {
     coils.apply(&Currents([0.4, 0.0, 0.0, 0.0])).unwrap();
     let zeros_before = fake.device().count("ZERO");
     fake.device().ignore_zero = 10;
-    let t0 = Instant::now();
     assert_eq!(kind(coils.safe_off()), RigErrorKind::Timeout);
-    assert!(t0.elapsed() < Duration::from_millis(600));
     assert_eq!(fake.device().count("ZERO") - zeros_before, 3);
 }
 
@@ -674,7 +726,7 @@ fn dropping_the_driver_zeroes_the_coils() {
 fn open_by_path_reports_a_missing_port_as_disconnected() {
     let settings = SerialConfig {
         port: "/dev/does-not-exist-microsteer".into(),
-        ..fast_settings()
+        ..settings()
     };
     let err = SerialCoils::open(&settings, 0.8).unwrap_err();
     assert_eq!(err.kind(), RigErrorKind::Disconnected);

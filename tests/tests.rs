@@ -1,4 +1,10 @@
-//! Integration tests, one binary. Each module is one area.
+//! Integration tests, one binary. Each module is one area; `support` is shared by all.
+//!
+//! The rule (tests/README.md): assert outcomes, never a rate, a latency or a duration; never
+//! sleep to let something happen, wait for the condition (`support::wait_until`, or
+//! `support::returns` for "it returns and does not hang") under the one generous
+//! `support::DEADLINE`. Loop tests drive the twin on a `VirtualClock`. Timings belong in the
+//! criterion benchmarks (benches/) or a report.
 
 mod allocation;
 mod api;
@@ -11,5 +17,6 @@ mod field;
 mod planning;
 mod runtime;
 mod serial;
+mod support;
 mod twin;
 mod vision;

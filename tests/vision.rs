@@ -925,28 +925,28 @@ fn a_live_stream_that_stalls_times_out_and_never_hangs() {
     };
     let mut camera = OpencvCamera::open(VideoSource::parse(&url), options).unwrap();
     // Live sources drop the oldest queued frame when the reader lags: seq may skip, never
-    // repeat or go back.
-    let (mut frames, mut last_seq) = (0u64, None);
-    let error = loop {
-        let started = std::time::Instant::now();
-        match camera.next_frame() {
-            Ok(f) => {
-                assert_eq!((f.width, f.height), (64, 48));
-                assert!(
-                    last_seq.is_none_or(|s| f.seq > s),
-                    "seq {} after {last_seq:?}",
-                    f.seq
-                );
-                last_seq = Some(f.seq);
-                frames += 1;
-                assert!(frames <= 8);
+    // repeat or go back. Once the stream stalls, a read ends in an error: the reads return
+    // (how fast is not asserted; a hang fails after the shared deadline).
+    let (frames, error) = crate::support::returns("reading the stalling stream", move || {
+        let (mut frames, mut last_seq) = (0u64, None);
+        let error = loop {
+            match camera.next_frame() {
+                Ok(f) => {
+                    assert_eq!((f.width, f.height), (64, 48));
+                    assert!(
+                        last_seq.is_none_or(|s| f.seq > s),
+                        "seq {} after {last_seq:?}",
+                        f.seq
+                    );
+                    last_seq = Some(f.seq);
+                    frames += 1;
+                    assert!(frames <= 8);
+                }
+                Err(e) => break e,
             }
-            Err(e) => {
-                assert!(started.elapsed() < std::time::Duration::from_secs(2));
-                break e;
-            }
-        }
-    };
+        };
+        (frames, error)
+    });
     assert!(frames >= 3, "{frames} frames");
     assert_eq!(error.kind(), RigErrorKind::Timeout, "{error}");
     // A device or a stream that is not there fails at once.
