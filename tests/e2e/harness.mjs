@@ -261,6 +261,21 @@ export async function screenshot(page, name) {
 
 export const stats = (page) => page.evaluate(() => window.microsteer.stats());
 
+/**
+ * Wait until the page's own copy of the telemetry has `n` waypoints and `m` obstacles (when
+ * given): the page picks what a click or a drag hits from it, so a click on a waypoint or an
+ * obstacle the server already has must wait until the page has it too.
+ */
+export function pageSees(page, { waypoints, obstacles }) {
+  return page.waitForFunction(
+    ([w, o]) => {
+      const t = window.microsteer.store.telemetry;
+      return t && (w == null || t.waypoints_um.length === w) && (o == null || t.obstacles.length === o);
+    },
+    [waypoints, obstacles],
+  );
+}
+
 /** Where the main parts are: all in view, no page scrolling, and the camera view's width. */
 export function layout(page) {
   return page.evaluate(() => {

@@ -5,7 +5,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  withDashboard, waitFor, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, nextPaint, stats,
+  withDashboard, waitFor, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, nextPaint, stats, pageSees,
 } from './harness.mjs';
 
 test('an obstacle placed by click-drag makes Plan A* return a path around it', async (t) => {
@@ -79,6 +79,7 @@ test('obstacles are moved by dragging and their boundary edited; potential and c
     const c = [bead[0] + 250, bead[1] - 150];
     await dragImage(page, rigToPx(T, ...c), rigToPx(T, c[0] + 80, c[1]));
     s = await waitFor(async () => ((await server.status()).obstacles.length === 1 ? server.status() : null), { what: 'an obstacle' });
+    await pageSees(page, { obstacles: 1 });
     // Drag its body 150 um up: it moves.
     const moved = [c[0], c[1] + 150];
     await dragImage(page, rigToPx(T, ...c), rigToPx(T, ...moved));
@@ -86,6 +87,11 @@ test('obstacles are moved by dragging and their boundary edited; potential and c
       const st = await server.status();
       return distance([st.obstacles[0].x_um, st.obstacles[0].y_um], moved) < 6 && st;
     }, { what: 'the obstacle to move' });
+    // The editor edits the obstacle the page has selected: wait until the page has it moved.
+    await page.waitForFunction(([x, y]) => {
+      const o = window.microsteer.store.telemetry.obstacles[0];
+      return o && Math.hypot(o.x_um - x, o.y_um - y) < 6;
+    }, moved);
     // The boundary from the editor of the selected obstacle.
     await page.getByRole('spinbutton', { name: 'boundary b [um]' }).fill('150');
     await page.locator('#sel-apply').click();
@@ -94,6 +100,8 @@ test('obstacles are moved by dragging and their boundary edited; potential and c
     await page.locator('#camera').focus();
     await page.keyboard.press('Delete');
     await waitFor(async () => (await server.status()).obstacles.length === 0, { what: 'the obstacle removed' });
+    // The click below lands where the removed one was: the page must know it is gone first.
+    await pageSees(page, { obstacles: 0 });
     // Put one back (a plain click gives the default size), then the other planners.
     await clickRig(page, server, bead[0] + 250, bead[1]);
     await waitFor(async () => (await server.status()).obstacles.length === 1, { what: 'a default obstacle' });

@@ -23,7 +23,9 @@ test('the page reconnects after a server restart', async (t) => {
     const shown = (await stats(page)).framesShown;
     await waitFor(async () => (await stats(page)).framesShown > shown + 20, { what: 'frames after reconnecting' });
     await page.getByText('● connected').waitFor();
-    await page.getByText('Reconnected to the server.').waitFor();
+    // The notice fades after a while (longer than a slow machine may take to get here), so
+    // the page's notice log is what is checked, not the fading toast.
+    await page.waitForFunction(() => window.microsteer.notices.log.some((n) => n.text === 'Reconnected to the server.'));
     // It commands again, as the operator it was.
     assert.equal((await stats(page)).role, 'operator');
     const [x, y] = estimateOf(await server.status());

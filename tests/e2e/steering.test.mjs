@@ -5,7 +5,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  withDashboard, waitFor, stats, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot,
+  withDashboard, waitFor, stats, clickRig, dragImage, rigToPx, distance, distanceToSegment, estimateOf, screenshot, pageSees,
 } from './harness.mjs';
 
 /** A point `dx, dy` um from the bead, kept well inside the view. */
@@ -74,8 +74,10 @@ test('waypoints drawn by clicking are followed', async (t) => {
     const extra = await nearBead(server, -100, -100);
     await clickRig(page, server, ...extra);
     await waitFor(async () => (await server.status()).waypoints_um.length === 5, { what: 'five waypoints' });
+    await pageSees(page, { waypoints: 5 });
     await clickRig(page, server, ...extra, { button: 'right' });
     await waitFor(async () => (await server.status()).waypoints_um.length === 4, { what: 'the fifth removed' });
+    await pageSees(page, { waypoints: 4 });
     // Drag the last one 40 um to the left.
     let s = await server.status();
     const T = s.calibration.transform;
