@@ -12,7 +12,8 @@ TEST_PACKAGES := chromium
 
 CARGO ?= cargo
 
-.PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean
+.PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean \
+	firmware firmware-deps hil hil-deps
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
 E2E_TESTS := $(sort $(wildcard tests/e2e/*.test.mjs))
@@ -58,6 +59,7 @@ run: build web-deps
 
 test: test-deps web-deps
 	$(CARGO) test --locked
+	$(MAKE) --no-print-directory hil
 	$(MAKE) --no-print-directory e2e
 
 # Browser tests only: screenshots and fps.json go to target/e2e/.
@@ -65,12 +67,83 @@ e2e: test-deps web-deps
 	$(CARGO) build --locked
 	node --test --test-concurrency=1 --test-timeout=180000 $(E2E_TESTS)
 
+# ---- the coil firmware (firmware/microsteer_coils) for an Arduino Uno: ATmega328P, 16 MHz -------
+# Debian's avr-gcc, avr-libc and Arduino AVR core; the sketch is compiled with -Wall -Wextra
+# -Werror, the core's own sources with its own (IDE default) flags, warnings not shown (-w),
+# so warnings in the core's sources are tolerated, never in the sketch. Debian's gcc-avr 5.4
+# defines DECIMAL_DIG for C99 only, which WString.cpp needs in C++ too: given on the command line.
+FIRMWARE_PACKAGES := gcc-avr avr-libc arduino-core-avr
+FW_DIR := target/firmware
+FW_OBJ := $(FW_DIR)/obj
+FW_SKETCH := firmware/microsteer_coils/microsteer_coils.ino
+ARDUINO_AVR := /usr/share/arduino/hardware/arduino/avr
+ARDUINO_CORE := $(ARDUINO_AVR)/cores/arduino
+ARDUINO_WIRE := $(ARDUINO_AVR)/libraries/Wire/src
+FW_MCU := atmega328p
+FW_F_CPU := 16000000L
+FW_DEFS := -mmcu=$(FW_MCU) -DF_CPU=$(FW_F_CPU) -DARDUINO=10807 -DARDUINO_AVR_UNO -DARDUINO_ARCH_AVR
+FW_INCLUDES := -I$(ARDUINO_CORE) -I$(ARDUINO_AVR)/variants/standard \
+	-I$(ARDUINO_WIRE) -I$(ARDUINO_WIRE)/utility
+FW_CFLAGS := -g -Os -ffunction-sections -fdata-sections $(FW_DEFS) $(FW_INCLUDES)
+FW_CXXFLAGS := $(FW_CFLAGS) -std=gnu++11 -fno-exceptions -fno-threadsafe-statics
+# The core and Wire, as the IDE builds them (file lists taken when the target runs, so a fresh
+# machine installs the packages first).
+FW_CORE_SRC = $(wildcard $(ARDUINO_CORE)/*.c $(ARDUINO_CORE)/*.cpp $(ARDUINO_CORE)/*.S) \
+	$(ARDUINO_WIRE)/Wire.cpp $(ARDUINO_WIRE)/utility/twi.c
+
+firmware-deps:
+	$(call apt_install,$(FIRMWARE_PACKAGES))
+
+# target/firmware/microsteer_coils.elf (run by the HIL tests) and .hex (for avrdude).
+firmware: firmware-deps
+	@$(MAKE) --no-print-directory $(FW_DIR)/microsteer_coils.hex
+
+$(FW_DIR)/microsteer_coils.hex: $(FW_DIR)/microsteer_coils.elf
+	avr-objcopy -O ihex -R .eeprom $< $@
+	@avr-size -C --mcu=$(FW_MCU) $< | grep -E 'Program|Data'
+
+$(FW_DIR)/microsteer_coils.elf: $(FW_SKETCH) Makefile
+	@mkdir -p $(FW_OBJ)
+	@set -e; objs=""; for src in $(FW_CORE_SRC); do \
+		obj=$(FW_OBJ)/core_$$(basename $$src).o; objs="$$objs $$obj"; \
+		if [ ! -f $$obj ] || [ $$src -nt $$obj ]; then \
+			case $$src in \
+				*.c) avr-gcc -c -w -std=gnu11 $(FW_CFLAGS) $$src -o $$obj ;; \
+				*.cpp) avr-g++ -c -w $(FW_CXXFLAGS) -DDECIMAL_DIG=__DECIMAL_DIG__ $$src -o $$obj ;; \
+				*.S) avr-gcc -c -x assembler-with-cpp $(FW_DEFS) $(FW_INCLUDES) $$src -o $$obj ;; \
+			esac; \
+		fi; \
+	done; \
+	rm -f $(FW_OBJ)/core.a; avr-ar rcs $(FW_OBJ)/core.a $$objs
+	avr-g++ -c -Wall -Wextra -Werror $(FW_CXXFLAGS) -x c++ -include Arduino.h $(FW_SKETCH) \
+		-o $(FW_OBJ)/microsteer_coils.o
+	avr-gcc -Wall -Wextra -Werror -Os -mmcu=$(FW_MCU) -Wl,--gc-sections -o $@ \
+		$(FW_OBJ)/microsteer_coils.o $(FW_OBJ)/core.a -lm
+
+# ---- hardware in the loop: the firmware's ELF on a simulated Uno (simavr), tests/hil/ ----------
+HIL_PACKAGES := simavr libsimavr-dev
+HIL_HARNESS := target/hil/microsteer-hil
+
+hil-deps: firmware-deps
+	$(call apt_install,$(HIL_PACKAGES))
+
+$(HIL_HARNESS): tests/hil/harness.c Makefile
+	@mkdir -p $(dir $@)
+	$(CC) -O2 -Wall -Wextra -Werror -I/usr/include/simavr $< -o $@ -lsimavr
+
+# The HIL tests (tests/hil/main.rs) against the real firmware; also writes target/hil/bench.json.
+hil: deps hil-deps firmware
+	@$(MAKE) --no-print-directory $(HIL_HARNESS)
+	HIL_HARNESS=$(CURDIR)/$(HIL_HARNESS) HIL_FIRMWARE=$(CURDIR)/$(FW_DIR)/microsteer_coils.elf \
+		$(CARGO) test --locked --test hil
+
 bench: deps
 	$(CARGO) bench --locked
 
 lint:
 	$(CARGO) fmt --check
 	$(CARGO) clippy --all-targets --locked -- -D warnings
+	$(CARGO) clippy --test hil --locked -- -D warnings
 
 fmt:
 	$(CARGO) fmt

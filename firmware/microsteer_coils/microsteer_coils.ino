@@ -75,6 +75,9 @@ uint8_t resetCause = 0;             // MCUSR at boot
 char line[MAX_LINE + 1];
 uint8_t lineLen = 0;
 bool lineTooLong = false;
+// The first byte of this line that is not printable ASCII, or -1. Such a line is refused as a
+// whole: a NUL in it would end the C string early and hide the "*crc" behind it.
+int lineBadByte = -1;
 
 // ---------------------------------------------------------------------------------------------
 // CRC-16/CCITT-FALSE (polynomial 0x1021, initial 0xFFFF): "123456789" gives 29B1.
@@ -108,9 +111,18 @@ void out(const char *s) {
   while (*s) { outCrc = crcUpdate(outCrc, (uint8_t)*s); Serial.write(*s++); }
 }
 
+// Floats this sketch prints: currents parsed from at most 12 characters (so |v| < 1e12) and
+// constants, with at most 8 decimals. dtostrf writes every digit before the point, so the
+// buffer holds sign, 12 digits, point, 8 decimals and the NUL; anything larger or not finite
+// is printed as a word instead of overrunning it.
+#define OUT_FLOAT_MAX 1e12
+#define OUT_FLOAT_DECIMALS 8
+
 void outFloat(float v, uint8_t decimals) {
-  char buf[16];
+  char buf[1 + 12 + 1 + OUT_FLOAT_DECIMALS + 1];
   if (v == 0) v = 0;                // no "-0.0000"
+  if (!(fabs(v) < OUT_FLOAT_MAX)) { out(v > 0 ? "huge" : "-huge"); return; }
+  if (decimals > OUT_FLOAT_DECIMALS) decimals = OUT_FLOAT_DECIMALS;
   dtostrf(v, 1, decimals, buf);
   out(buf);
 }
@@ -353,9 +365,9 @@ void setup() {
 
   Wire.begin();
   Wire.setClock(400000);
-#if defined(WIRE_HAS_TIMEOUT)
-  Wire.setWireTimeout(3000, true);  // a stuck I2C bus must not hang the sketch [us]
-#endif
+  // A stuck I2C bus must not hang the sketch [us]. Not behind WIRE_HAS_TIMEOUT: Debian's AVR
+  // core 1.8.7 has setWireTimeout but not that macro, which silently left the timeout off.
+  Wire.setWireTimeout(3000, true);
   bool dacOk = dacSetup() && zeroCoils();
 
   Serial.begin(BAUD);
@@ -385,14 +397,22 @@ void loop() {
         char seq[6];
         leadingSeq(line, seq);
         replyError(seq, "LONG", "");
+      } else if (lineBadByte >= 0) {
+        char seq[6];
+        char detail[10];
+        leadingSeq(line, seq);
+        snprintf(detail, sizeof detail, "byte 0x%02X", lineBadByte);
+        replyError(seq, "PARSE", detail);
       } else {
         handleLine(line);
       }
       lineLen = 0;
       lineTooLong = false;
+      lineBadByte = -1;
     } else if (c == '\r') {
       // ignored: serial monitors may send CR LF
     } else if (lineLen < MAX_LINE) {
+      if ((c < ' ' || c > '~') && lineBadByte < 0) lineBadByte = c;
       line[lineLen++] = (char)c;
     } else {
       lineTooLong = true;

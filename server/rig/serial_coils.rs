@@ -3,47 +3,16 @@
 //! four current amplifiers (the thesis used Elmo 'Whistle' servo controllers as current sources).
 //!
 //! Owns the wire protocol (encoder, line parser, identity) and the driver. Imports `serialport`;
-//! nothing here is pure. The same protocol is described for people in `firmware/README.md`.
+//! nothing here is pure.
 //!
 //! # The protocol (version 1)
 //!
-//! Line based, printable ASCII, so a person can type it in a serial monitor (115200 baud,
-//! "Newline" line ending). A line ends with `\n`; a `\r` before it is ignored.
-//!
-//! ```text
-//! command = [seq " "] VERB *(" " arg) ["*" crc] "\n"       host -> firmware
-//! reply   = seq " OK " VERB *(" " value)  "*" crc "\r\n"    firmware -> host
-//!         / seq " ERR " CODE *(" " word)  "*" crc "\r\n"    (the NAK)
-//! event   = "! " WHAT *(" " value)        "*" crc "\r\n"    firmware -> host, unasked
-//! ```
-//!
-//! - `seq`: a decimal sequence number 0..=65535 chosen by the host; the reply repeats it, so a
-//!   late reply to an earlier command is recognised and skipped. A command without one gets `-`.
-//! - `crc`: four upper-case hex digits, CRC-16/CCITT-FALSE (polynomial 0x1021, initial value
-//!   0xFFFF, no reflection, no final xor; `"123456789"` gives `29B1`) of every byte before the `*`.
-//!   Replies and events always carry one and the host refuses a line without one. Commands may
-//!   leave it out so that a person can type them; this driver always sends it, and a command with
-//!   a wrong one is refused with `ERR CRC`. (The host also checks the echo of every `SET`, so a
-//!   command corrupted in a way the firmware cannot see is still caught by the next reply.)
-//! - Currents are amps with up to four decimals, in the order `+x -x +y -y`.
-//!
-//! | command | reply | meaning |
-//! | --- | --- | --- |
-//! | `ID` | `OK ID name=microsteer-coils version=1.0.0 protocol=1 limit_a=0.8000 step_a=0.00048828 watchdog_ms=1000` | identity, current limit [A], DAC step [A], watchdog period [ms] |
-//! | `PING` | `OK PING i1 i2 i3 i4` | heartbeat; replies with the currents applied now |
-//! | `SET i1 i2 i3 i4` | `OK SET a1 a2 a3 a4` | set four currents [A]; the reply is what was applied (after DAC rounding) |
-//! | `ZERO` | `OK ZERO` | all four currents to zero |
-//! | `WDOG ms` | `OK WDOG ms` | set the watchdog period, 20..=60000 ms (1000 after a reset) |
-//!
-//! Errors: `ERR CRC` (wrong checksum), `ERR PARSE <what>` (malformed), `ERR UNKNOWN <verb>`,
-//! `ERR LIMIT <coil> <value> limit <limit>` (beyond the firmware's limit: nothing changes,
-//! nothing is clipped), `ERR RANGE <value>` (watchdog period), `ERR LONG` (line over 63
-//! characters), `ERR DAC` (the DAC did not answer; the firmware disables the amplifiers).
-//!
-//! Events: `! BOOT name=microsteer-coils version=1.0.0 reset=<cause>` after every reset (with
-//! `dac=missing` when the DAC did not answer); `! WDOG ms` when no valid command arrived for the
-//! watchdog period while a coil was on: the firmware has zeroed the coils. Every valid command
-//! (any verb) feeds the watchdog; refused ones do not.
+//! Written down once, for people and for this code: `firmware/README.md`, section "Protocol"
+//! (line format, sequence numbers, the CRC-16/CCITT-FALSE checksum, the commands, the `ERR`
+//! codes and the `!` events). What this side adds: it always sends a sequence number and a
+//! checksum, refuses any reply without a valid checksum, skips replies whose sequence number is
+//! not the one it waits for, and checks the echo of every `SET`, so a command corrupted in a way
+//! the firmware cannot see is still caught by the next reply.
 //!
 //! # The driver
 //!
