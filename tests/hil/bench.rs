@@ -10,6 +10,8 @@
 
 use std::time::Instant;
 
+use microsteer::rig::serial_coils::DeviceLine;
+
 use super::board::{ok, Board, Kind, Raw, Speed};
 
 fn median(v: &mut [f64]) -> f64 {
@@ -65,15 +67,24 @@ fn sustained(
     b.refresh();
     let mark = b.events.len();
     let (mut sent, mut answered) = (0, 0);
-    let mut verbs = std::collections::VecDeque::new();
+    let mut expected = std::collections::VecDeque::new();
     while answered < n {
         while sent < n && sent - answered < window {
             let (line, verb) = body(sent);
             raw.send_framed(&line);
-            verbs.push_back(verb);
+            let seq: u16 = line.split(' ').next().unwrap().parse().unwrap();
+            expected.push_back((seq, verb));
             sent += 1;
         }
-        ok(raw.reply(), verbs.pop_front().unwrap());
+        let (seq, verb) = expected.pop_front().unwrap();
+        match raw.reply() {
+            DeviceLine::Ok {
+                seq: Some(s),
+                verb: v,
+                ..
+            } if s == seq && v == verb => {}
+            other => panic!("command {answered}: expected {seq} OK {verb}, got {other:?}"),
+        }
         answered += 1;
     }
     let (first, last) = b.wait_for("every reply in the log", mark, |ev| {
@@ -114,9 +125,11 @@ fn bench_round_trip_and_throughput_in_simulated_time() {
 
     let mut ping = round_trips(&mut b, &mut raw, 300, ping_body);
     let mut set = round_trips(&mut b, &mut raw, 300, set_body);
-    let lockstep_set = sustained(&mut b, &mut raw, 1000, 1, set_body);
-    let pipelined_set = sustained(&mut b, &mut raw, 1000, 2, set_body);
-    let pipelined_ping = sustained(&mut b, &mut raw, 1000, 3, ping_body);
+    // Four commands queued ahead, so the host's own pace (this machine's, which lets simulated
+    // time pass between a reply and the next command) never limits the firmware. Each reply is
+    // checked; a byte lost to the 64-byte receive buffer would fail it.
+    let set_rate = sustained(&mut b, &mut raw, 1000, 4, set_body);
+    let ping_rate = sustained(&mut b, &mut raw, 1000, 4, ping_body);
     ok(raw.command("2 ZERO"), "ZERO");
 
     b.refresh();
@@ -136,9 +149,9 @@ fn bench_round_trip_and_throughput_in_simulated_time() {
             "p90": percentile(&mut set, 0.9), "n": set.len(),
             "command_bytes": set_body(100).0.len() + 6,
         },
-        "set_per_s_lockstep": lockstep_set,
-        "set_per_s_two_in_flight": pipelined_set,
-        "ping_per_s_three_in_flight": pipelined_ping,
+        "set_per_s_one_at_a_time_from_round_trip": 1e3 / median(&mut set.clone()),
+        "set_per_s_four_queued": set_rate,
+        "ping_per_s_four_queued": ping_rate,
         "simulation_speed_vs_real_time": speed,
     });
     let path = std::env::var_os("HIL_BENCH_OUT").map_or_else(

@@ -19,6 +19,9 @@
 //                          TEXT is the line without "\r\n", other bytes outside ' '..'~' as \xNN
 //   t_ns crash STATE       the simulated CPU stopped (the harness then exits with status 3)
 //
+// Timing is simavr's: a UART frame is 11 bit times (it counts a parity slot even without
+// parity), and an I2C byte 9 us whatever the bus clock (22.5 us at the sketch's 400 kHz).
+//
 // The DAC starts with the MCP4728's factory EEPROM content: every channel code 0, VREF = VDD,
 // gain x1, powered on; the enable line starts released (pulled to "disabled").
 //
