@@ -321,6 +321,9 @@ fn heartbeats_hold_the_currents_and_only_valid_commands_feed_the_watchdog() {
 
 // ---- corrupted input ---------------------------------------------------------------------
 
+/// What `holding_board` holds, as `PING` reports it [A].
+const HELD: [&str; 4] = ["0.1001", "-0.2002", "0.2998", "0.0000"];
+
 /// A board holding known currents with the watchdog at its longest, and the log position.
 fn holding_board() -> (Board, Raw, usize) {
     let mut b = Board::start(Speed::Max);
@@ -335,10 +338,7 @@ fn holding_board() -> (Board, Raw, usize) {
 
 /// Nothing reset, nothing changed since `mark`, and the firmware still holds what it held.
 fn assert_untouched(b: &mut Board, raw: &mut Raw, mark: usize) {
-    assert_eq!(
-        ok(raw.command("9 PING"), "PING"),
-        ["0.1001", "-0.2002", "0.2998", "0.0000"]
-    );
+    assert_eq!(ok(raw.command("9 PING"), "PING"), HELD);
     b.refresh();
     assert_eq!(boots(&b.events), 1, "the firmware restarted");
     let changes: Vec<_> = b.events[mark..]
@@ -530,10 +530,15 @@ fn random_line(rng: &mut impl Rng) -> Vec<u8> {
 }
 
 /// 100 000 random lines (NUL and other control bytes, bytes above 0x7F, stray `*`, verbs and
-/// numbers, overlong ones), each answered with one clear ERR, no reset, no output change.
+/// numbers, overlong ones), each answered with one clear ERR, no reset, no output change. At
+/// 115200 baud that is several minutes of simulated time (every line gets a reply of 16 to 80
+/// bytes); HIL_RANDOM_LINES sets another count for a quick run by hand.
 #[test]
 fn a_hundred_thousand_random_lines_get_clear_errors_and_change_nothing() {
-    const LINES: usize = 100_000;
+    let lines: usize = std::env::var("HIL_RANDOM_lines")
+        .ok()
+        .map(|v| v.parse().expect("HIL_RANDOM_lines is a count"))
+        .unwrap_or(100_000);
     let (mut b, mut raw, mark) = holding_board();
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(12);
     // Lines in flight (sent, not yet answered): (bytes, expected codes or None when blank).
@@ -544,11 +549,25 @@ fn a_hundred_thousand_random_lines_get_clear_errors_and_change_nothing() {
     let mut next = random_line(&mut rng);
     let started = Instant::now();
     let mut batch = Vec::new();
-    while answered < LINES {
+    let mut heartbeat_due = false;
+    while answered < lines {
+        // A valid PING every 1000 lines, alone on the wire: the firmware still holds the currents,
+        // and its watchdog (which random lines never feed) is fed.
+        if heartbeat_due && in_flight.is_empty() {
+            heartbeat_due = false;
+            let values = ok(raw.command("8 PING"), "PING");
+            assert_eq!(values, HELD, "after {answered} random lines");
+            if answered % 20_000 == 0 {
+                eprintln!(
+                    "{answered} random lines, {:.0} s",
+                    started.elapsed().as_secs_f64()
+                );
+            }
+        }
         // Keep at most the firmware's 63-byte receive buffer unanswered, as a host waiting for
         // replies does (an overlong line goes alone); the UART has no flow control.
         batch.clear();
-        while sent < LINES {
+        while sent < lines && !heartbeat_due {
             let n = next.len() + 1;
             if bytes_in_flight != 0 && bytes_in_flight + n > 63 {
                 break;
@@ -564,21 +583,19 @@ fn a_hundred_thousand_random_lines_get_clear_errors_and_change_nothing() {
         if !batch.is_empty() {
             raw.send(&batch);
         }
-        // Blank lines are answered by nothing: done once a later line's reply arrives.
-        while in_flight.front().is_some_and(|(_, _, c)| c.is_none()) && in_flight.len() > 1 {
+        // Blank lines are answered by nothing: the firmware drops them at once.
+        while in_flight.front().is_some_and(|(_, _, c)| c.is_none()) {
             let (n, _, _) = in_flight.pop_front().unwrap();
             bytes_in_flight -= n;
             answered += 1;
-        }
-        if in_flight.front().is_some_and(|(_, _, c)| c.is_none()) {
-            // Only blank lines are out: they are done when the line after them is answered.
-            continue;
+            heartbeat_due |= answered % 1000 == 0;
         }
         let Some((n, line, codes)) = in_flight.pop_front() else {
             continue;
         };
         bytes_in_flight -= n;
         answered += 1;
+        heartbeat_due |= answered % 1000 == 0;
         let reply = raw
             .line_until(Instant::now() + board::DEADLINE)
             .unwrap_or_else(|| {
@@ -608,7 +625,7 @@ fn a_hundred_thousand_random_lines_get_clear_errors_and_change_nothing() {
     b.refresh();
     let sim_ns = b.events.last().unwrap().t_ns - b.events[mark].t_ns;
     eprintln!(
-        "{LINES} random lines: {:.1} s simulated, {:.1} s wall",
+        "{lines} random lines: {:.1} s simulated, {:.1} s wall",
         sim_ns as f64 / 1e9,
         wall.as_secs_f64()
     );
