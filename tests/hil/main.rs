@@ -503,6 +503,10 @@ fn might_be_valid(line: &[u8]) -> bool {
     matches!(first, Some("ID" | "PING" | "SET" | "ZERO" | "WDOG"))
 }
 
+/// A random line sent and not yet answered: its bytes on the wire, the line, the ERR codes
+/// it may get (`None`: blank, no reply).
+type InFlight = (usize, Vec<u8>, Option<&'static [&'static str]>);
+
 fn random_line(rng: &mut impl Rng) -> Vec<u8> {
     const PIECES: [&[u8]; 12] = [
         b"SET", b"set", b"PING", b"ID", b"WDOG", b"ZERO", b"*", b" ", b"0.5", b"-", b"65535", b"\r",
@@ -542,8 +546,7 @@ fn a_hundred_thousand_random_lines_get_clear_errors_and_change_nothing() {
     let (mut b, mut raw, mark) = holding_board();
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(12);
     // Lines in flight (sent, not yet answered): (bytes, expected codes or None when blank).
-    let mut in_flight: std::collections::VecDeque<(usize, Vec<u8>, Option<&[&str]>)> =
-        Default::default();
+    let mut in_flight: std::collections::VecDeque<InFlight> = Default::default();
     let mut bytes_in_flight = 0usize;
     let (mut sent, mut answered) = (0usize, 0usize);
     let mut next = random_line(&mut rng);
