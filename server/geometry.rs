@@ -1,4 +1,5 @@
-//! The two frames everything is measured in, and the map between them.
+//! The two frames everything is measured in, the map between them, and the one check that a
+//! point lies in the reservoir.
 //!
 //! - **Rig frame**: origin at the reservoir centre, x right, y up (as seen in the camera after
 //!   calibration), in micrometres at every edge (metres inside `physics`).
@@ -76,9 +77,88 @@ impl PixelTransform {
     }
 }
 
+/// Why a point was refused by [`check_in_reservoir`].
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PointError {
+    /// A coordinate is NaN or infinite; `axis` is `"x_um"` or `"y_um"`.
+    #[error("{field}: {axis} is {value}, not a finite number")]
+    NotFinite {
+        field: String,
+        axis: &'static str,
+        value: f64,
+    },
+    /// The point lies outside the square reservoir centred on the rig origin.
+    #[error(
+        "{field} ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half_width_um} um)"
+    )]
+    OutsideReservoir {
+        field: String,
+        x_um: f64,
+        y_um: f64,
+        half_width_um: f64,
+    },
+}
+
+impl PointError {
+    /// What the refused point was (the `field` given to [`check_in_reservoir`]).
+    pub fn field(&self) -> &str {
+        match self {
+            PointError::NotFinite { field, .. } | PointError::OutsideReservoir { field, .. } => {
+                field
+            }
+        }
+    }
+}
+
+/// The one check that a rig-frame point [um] is finite and inside the square reservoir of side
+/// `reservoir_width_um` centred on the origin (`|x|, |y| <= width / 2`; the edge is inside).
+/// `field` names the point in the error (e.g. `"target"`, `"point"`).
+pub fn check_in_reservoir(
+    field: &str,
+    x_um: f64,
+    y_um: f64,
+    reservoir_width_um: f64,
+) -> Result<(), PointError> {
+    for (axis, value) in [("x_um", x_um), ("y_um", y_um)] {
+        if !value.is_finite() {
+            return Err(PointError::NotFinite {
+                field: field.to_string(),
+                axis,
+                value,
+            });
+        }
+    }
+    let half_width_um = reservoir_width_um * 0.5;
+    if x_um.abs() > half_width_um || y_um.abs() > half_width_um {
+        return Err(PointError::OutsideReservoir {
+            field: field.to_string(),
+            x_um,
+            y_um,
+            half_width_um,
+        });
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reservoir_check_names_the_point_and_the_bound() {
+        assert_eq!(
+            check_in_reservoir("target", 5000.0, -5000.0, 10_000.0),
+            Ok(())
+        );
+        let e = check_in_reservoir("target", 5000.5, 0.0, 10_000.0).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "target (5000.5, 0) um is outside the reservoir (|x|, |y| <= 5000 um)"
+        );
+        let e = check_in_reservoir("point", 0.0, f64::NAN, 10_000.0).unwrap_err();
+        assert_eq!(e.to_string(), "point: y_um is NaN, not a finite number");
+        assert_eq!(e.field(), "point");
+    }
 
     #[test]
     fn round_trip_and_axes() {

@@ -10,9 +10,8 @@ use futures_util::{SinkExt, StreamExt};
 use microsteer::api::openapi::ENDPOINTS;
 use microsteer::api::{app, AppState};
 use microsteer::config::Config;
-use microsteer::rig::sim::{SimHandle, SimRig};
-use microsteer::rig::WallClock;
-use microsteer::runtime::{spawn, LoopHandle, Rig};
+use microsteer::rig::sim::SimHandle;
+use microsteer::runtime::{spawn, LoopHandle};
 use serde_json::{json, Value};
 use tower::ServiceExt;
 
@@ -36,13 +35,8 @@ fn test_config() -> Config {
 }
 
 async fn start(config: Config) -> Server {
-    let twin = SimRig::new(&config).unwrap();
-    let sim = twin.handle();
-    let rig = Rig {
-        camera: Box::new(twin.camera(Box::new(WallClock::new()))),
-        coils: Box::new(twin.coils()),
-        sim: Some(sim.clone()),
-    };
+    let rig = microsteer::rig::build(&config).unwrap();
+    let sim = rig.sim.clone().expect("the twin");
     let handle = spawn(config.clone(), rig).unwrap();
     let state = AppState::new(config, handle.clone(), TOKEN.into()).unwrap();
     // Wait for the first frames and the bead.

@@ -2,19 +2,14 @@
 //! controller -> allocator -> coils, and the safety layer. Simulated.
 
 use microsteer::config::Config;
-use microsteer::rig::sim::{SimFaults, SimHandle, SimRig};
+use microsteer::rig::sim::{SimFaults, SimHandle};
 use microsteer::rig::{RigError, VirtualClock};
-use microsteer::runtime::{Event, FaultKind, LoopCore, Mode, Rig};
+use microsteer::runtime::{Event, FaultKind, LoopCore, Mode};
 use nalgebra::Vector2;
 
 fn core(config: Config) -> (LoopCore, SimHandle) {
-    let twin = SimRig::new(&config).unwrap();
-    let sim = twin.handle();
-    let rig = Rig {
-        camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
-        coils: Box::new(twin.coils()),
-        sim: Some(sim.clone()),
-    };
+    let rig = microsteer::rig::build_with_clock(&config, Box::new(VirtualClock::new())).unwrap();
+    let sim = rig.sim.clone().expect("the twin");
     let mut c = config;
     // Tests never read or write a calibration file.
     c.calibration.file = "/nonexistent/microsteer-test-calibration.toml".into();

@@ -6,7 +6,6 @@ use axum::extract::{FromRequest, Path, Query, Request, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use nalgebra::Vector2;
 use serde::de::DeserializeOwned;
 use serde::Deserialize;
 use serde_json::{json, Value};
@@ -341,24 +340,18 @@ pub struct FieldQuery {
 pub async fn field(
     State(s): State<AppState>,
     query: Result<Query<FieldQuery>, axum::extract::rejection::QueryRejection>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<crate::physics::FieldReport>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let config = &s.config;
-    for (f, v) in [("x_um", q.x_um), ("y_um", q.y_um)] {
-        if !v.is_finite() {
-            return Err(ApiError::invalid(f, format!("{v} is not a finite number")));
-        }
-    }
-    let half = config.rig.reservoir_width_um * 0.5;
-    if q.x_um.abs() > half || q.y_um.abs() > half {
-        return Err(ApiError::invalid(
-            "x_um",
-            format!(
-                "({}, {}) um is outside the reservoir (|x|, |y| <= {half} um)",
-                q.x_um, q.y_um
-            ),
-        ));
-    }
+    crate::geometry::check_in_reservoir("point", q.x_um, q.y_um, config.rig.reservoir_width_um)
+        .map_err(|e| match &e {
+            crate::geometry::PointError::NotFinite { axis, .. } => {
+                ApiError::invalid(*axis, e.to_string())
+            }
+            crate::geometry::PointError::OutsideReservoir { .. } => {
+                ApiError::invalid("x_um", e.to_string())
+            }
+        })?;
     let parts: Vec<&str> = q.currents.split(',').map(str::trim).collect();
     if parts.len() != 4 {
         return Err(ApiError::invalid(
@@ -380,13 +373,9 @@ pub async fn field(
             })?;
     }
     let currents = Currents(currents);
-    let limit = config.coils.max_current_a;
-    if let Some((coil, i)) = currents.first_out_of_range(limit) {
-        return Err(ApiError::invalid(
-            "currents",
-            format!("current of coil {coil} is {i} A, beyond the limit of ±{limit} A"),
-        ));
-    }
+    currents
+        .check_limit(config.coils.max_current_a)
+        .map_err(|e| ApiError::invalid("currents", e.to_string()))?;
     let d_um = q.diameter_um.unwrap_or(config.particle.diameter_um);
     if !(d_um.is_finite() && d_um > 0.0) {
         return Err(ApiError::invalid(
@@ -395,18 +384,14 @@ pub async fn field(
         ));
     }
     let bead = crate::physics::BeadModel::new(&config.particle, &config.water, d_um);
-    let fields = s.field.coil_fields(Vector2::new(q.x_um, q.y_um) * 1e-6);
-    let sample = crate::physics::superpose(&fields, &currents);
-    let force = bead.magnetic_force(&sample);
-    let b = sample.b_t * 1e3;
-    let g = sample.grad_b_squared() * 1e3;
-    let v = bead.terminal_velocity(force) * 1e6;
-    Ok(Json(json!({
-        "x_um": q.x_um, "y_um": q.y_um, "currents_a": currents.0, "diameter_um": d_um,
-        "b_mt": [b.x, b.y], "grad_b2_mt2_per_mm": [g.x, g.y],
-        "force_n": [force.x, force.y], "velocity_um_s": [v.x, v.y],
-        "model": s.field.describe(),
-    })))
+    Ok(Json(crate::physics::FieldReport::at(
+        s.field.as_ref(),
+        &bead,
+        d_um,
+        q.x_um,
+        q.y_um,
+        &currents,
+    )))
 }
 
 pub async fn get_calibration(State(s): State<AppState>) -> Json<Value> {

@@ -83,6 +83,49 @@ impl Currents {
             .map(|c| (c, self.get(c)))
             .find(|(_, i)| !(i.is_finite() && i.abs() <= limit_a))
     }
+
+    /// The one current-limit check: every coil's current a finite number within `±limit_a`
+    /// [A] (`coils.max_current_a`). The first coil that is not is named in the error.
+    pub fn check_limit(&self, limit_a: f64) -> Result<(), CurrentLimitError> {
+        match self.first_out_of_range(limit_a) {
+            None => Ok(()),
+            Some((coil, current_a)) => Err(CurrentLimitError {
+                coil,
+                current_a,
+                limit_a,
+            }),
+        }
+    }
+}
+
+/// A coil current [A] that is not finite, or beyond the limit `±limit_a` [A]. Its text is the
+/// one message every edge (CLI, REST, drivers) shows for it.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub struct CurrentLimitError {
+    pub coil: CoilId,
+    pub current_a: f64,
+    pub limit_a: f64,
+}
+
+impl std::fmt::Display for CurrentLimitError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let CurrentLimitError {
+            coil,
+            current_a,
+            limit_a,
+        } = self;
+        if current_a.is_finite() {
+            write!(
+                f,
+                "current of coil {coil} is {current_a} A, beyond coils.max_current_a of ±{limit_a} A"
+            )
+        } else {
+            write!(
+                f,
+                "current of coil {coil} is {current_a}, not a finite number"
+            )
+        }
+    }
 }
 
 /// Geometry of one coil in SI units, shared by all four (they are equal and placed with
@@ -120,5 +163,28 @@ impl CoilGeometry {
 impl Default for CoilGeometry {
     fn default() -> Self {
         CoilGeometry::from_config(&CoilConfig::default())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_limit_check_names_the_coil_and_the_limit() {
+        assert_eq!(Currents([0.8, -0.8, 0.0, 0.1]).check_limit(0.8), Ok(()));
+        let e = Currents([0.0, 0.0, 0.9, 0.0]).check_limit(0.8).unwrap_err();
+        assert_eq!(e.coil, CoilId::PlusY);
+        assert_eq!(
+            e.to_string(),
+            "current of coil +y is 0.9 A, beyond coils.max_current_a of ±0.8 A"
+        );
+        let e = Currents([0.0, f64::NAN, 0.0, 0.0])
+            .check_limit(0.8)
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "current of coil -x is NaN, not a finite number"
+        );
     }
 }

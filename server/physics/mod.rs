@@ -8,6 +8,7 @@ pub mod coils;
 pub mod current_loop;
 pub mod elliptic;
 pub mod field_model;
+pub mod field_report;
 pub mod gauss_legendre;
 pub mod grid_field;
 pub mod particle;
@@ -16,8 +17,9 @@ pub mod solenoid_field;
 
 use std::sync::Arc;
 
-pub use coils::{CoilGeometry, CoilId, Currents};
+pub use coils::{CoilGeometry, CoilId, CurrentLimitError, Currents};
 pub use field_model::{superpose, CoilFields, FieldModel, FieldSample, UnitField};
+pub use field_report::FieldReport;
 pub use grid_field::GridField;
 pub use particle::BeadModel;
 pub use poly55::Poly55Field;

@@ -162,14 +162,11 @@ pub enum ObstacleError {
     RadiusNotPositive { index: usize, radius_um: f64 },
     #[error("obstacle {index}: boundary_um must be zero or positive, got {boundary_um}")]
     BoundaryNegative { index: usize, boundary_um: f64 },
-    #[error(
-        "obstacle {index}: centre ({x_um}, {y_um}) um lies outside the reservoir (|x_um|, |y_um| <= {half_width_um})"
-    )]
+    /// The centre is outside the reservoir ([`crate::geometry::check_in_reservoir`]).
+    #[error("obstacle {index}: {source}")]
     CentreOutsideReservoir {
         index: usize,
-        x_um: f64,
-        y_um: f64,
-        half_width_um: f64,
+        source: crate::geometry::PointError,
     },
     #[error("obstacle {index}: motion period_s must be positive, got {period_s}")]
     PeriodNotPositive { index: usize, period_s: f64 },
@@ -222,14 +219,8 @@ impl Obstacle {
                 boundary_um: self.boundary_um,
             });
         }
-        if self.x_um.abs() > half_width_um || self.y_um.abs() > half_width_um {
-            return Err(ObstacleError::CentreOutsideReservoir {
-                index,
-                x_um: self.x_um,
-                y_um: self.y_um,
-                half_width_um,
-            });
-        }
+        crate::geometry::check_in_reservoir("centre", self.x_um, self.y_um, half_width_um * 2.0)
+            .map_err(|source| ObstacleError::CentreOutsideReservoir { index, source })?;
         if let ObstacleMotion::Sinusoidal { period_s, .. } = self.motion {
             if period_s <= 0.0 {
                 return Err(ObstacleError::PeriodNotPositive { index, period_s });

@@ -11,8 +11,11 @@
 //! Real coils are driven by [`serial_coils::SerialCoils`]: an Arduino firmware (`firmware/`) on a
 //! serial port.
 //!
+//! [`build()`] makes the rig `[hardware]` asks for.
+//!
 //! Errors carry a [`RigErrorKind`] the loop can act on without knowing the backend.
 
+pub mod build;
 pub mod clock;
 pub mod image_file;
 pub mod image_folder_camera;
@@ -20,10 +23,11 @@ pub mod opencv_camera;
 pub mod serial_coils;
 pub mod sim;
 
+pub use build::{build, build_with_clock, BuildError, RigKind};
 pub use clock::{Clock, VirtualClock, WallClock};
 
 use crate::frame::Frame;
-use crate::physics::{CoilId, Currents};
+use crate::physics::{CurrentLimitError, Currents};
 
 /// What kind of failure, for the loop's fault handling.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -47,12 +51,9 @@ pub enum RigError {
     Disconnected { device: String, reason: String },
     #[error("{device}: protocol error: {message}")]
     Protocol { device: String, message: String },
-    #[error("coil {coil}: current {current_a} A is outside the limit of ±{limit_a} A")]
-    CurrentLimit {
-        coil: CoilId,
-        current_a: f64,
-        limit_a: f64,
-    },
+    /// A current that is not finite or beyond the limit ([`Currents::check_limit`]).
+    #[error(transparent)]
+    CurrentLimit(#[from] CurrentLimitError),
     #[error("{device}: the firmware's current limit {firmware_limit_a} A exceeds the configured coils.max_current_a of {configured_limit_a} A")]
     FirmwareLimit {
         device: String,
@@ -99,12 +100,5 @@ pub trait CoilDriver: Send {
 
 /// Refuse currents that are not finite or exceed `limit_a` (shared by every driver).
 pub fn check_currents(currents: &Currents, limit_a: f64) -> Result<(), RigError> {
-    match currents.first_out_of_range(limit_a) {
-        None => Ok(()),
-        Some((coil, current_a)) => Err(RigError::CurrentLimit {
-            coil,
-            current_a,
-            limit_a,
-        }),
-    }
+    Ok(currents.check_limit(limit_a)?)
 }

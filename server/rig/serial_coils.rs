@@ -72,7 +72,7 @@ use std::time::{Duration, Instant};
 use serialport::SerialPort;
 
 use crate::config::{Config, SerialConfig};
-use crate::physics::{CoilId, Currents};
+use crate::physics::{CoilId, CurrentLimitError, Currents};
 use crate::rig::{check_currents, CoilDriver, RigError};
 
 /// The `name=` the firmware must report.
@@ -411,11 +411,11 @@ impl SerialCoils {
         limit_a: f64,
     ) -> Result<SerialCoils, RigError> {
         if !(limit_a.is_finite() && limit_a > 0.0) {
-            return Err(RigError::CurrentLimit {
+            return Err(RigError::CurrentLimit(CurrentLimitError {
                 coil: CoilId::PlusX,
                 current_a: limit_a,
                 limit_a,
-            });
+            }));
         }
         let mut coils = SerialCoils {
             port,

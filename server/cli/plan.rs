@@ -1,0 +1,127 @@
+//! `microsteer plan`: a path around circular obstacles (A* on the camera view's grid, thesis
+//! Part II section III), optionally timed over repeats.
+
+use std::path::{Path, PathBuf};
+
+use microsteer::planning::{
+    limits_from_config, GridBounds, GridSpec, Heuristic, Obstacle, PathPlanner, Plan, PlanOptions,
+    Smoothing,
+};
+use nalgebra::Vector2;
+
+use super::{load_config, parse, usage};
+
+#[derive(clap::Args)]
+pub struct PlanArgs {
+    /// JSON list of obstacles: [{"x_um", "y_um", "radius_um", "boundary_um"}, ...].
+    #[arg(long)]
+    obstacles: PathBuf,
+    /// Start X,Y in the rig frame [um].
+    #[arg(long, allow_hyphen_values = true, value_parser = parse::point_um)]
+    from: [f64; 2],
+    /// Goal X,Y in the rig frame [um].
+    #[arg(long, allow_hyphen_values = true, value_parser = parse::point_um)]
+    to: [f64; 2],
+    /// Grid WxH in cells (default planning.grid_width_cells x planning.grid_height_cells).
+    #[arg(long, value_parser = parse::grid)]
+    grid: Option<(u32, u32)>,
+    /// manhattan, chebyshev, euclidean or octile (default planning.heuristic).
+    #[arg(long)]
+    heuristic: Option<Heuristic>,
+    /// none, los or any-angle (default planning.smoothing).
+    #[arg(long)]
+    smooth: Option<Smoothing>,
+    /// Plan N times (weight map and search) and report the median time as median_ms.
+    #[arg(long)]
+    repeat: Option<u32>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: PlanArgs, config: &Path) -> anyhow::Result<()> {
+    let config = load_config(config)?;
+    let file = args.obstacles.display();
+    let text = std::fs::read_to_string(&args.obstacles)
+        .map_err(|e| usage(format!("cannot read {file}: {e}")))?;
+    let obstacles: Vec<Obstacle> = serde_json::from_str(&text).map_err(|e| {
+        usage(format!(
+            "{file}: {e} (expected a list of {{\"x_um\", \"y_um\", \"radius_um\", \"boundary_um\"}})"
+        ))
+    })?;
+    let (w, h) = args.grid.unwrap_or((
+        config.planning.grid_width_cells,
+        config.planning.grid_height_cells,
+    ));
+    let grid = GridSpec::new(GridBounds::camera_view(&config.camera), w, h)
+        .map_err(|e| usage(format!("--grid: {e}")))?;
+    let max_weight = config.planning.max_weight.clamp(1, 255) as u8;
+    let mut planner = PathPlanner::new(grid, max_weight, limits_from_config(&config));
+    let options = PlanOptions {
+        heuristic: args.heuristic.unwrap_or(config.planning.heuristic),
+        smoothing: args.smooth.unwrap_or(config.planning.smoothing),
+    };
+    let (from, to) = (Vector2::from(args.from), Vector2::from(args.to));
+    let run_once = |planner: &mut PathPlanner| -> anyhow::Result<Plan> {
+        planner
+            .set_obstacles(&obstacles, 0.0)
+            .map_err(|e| usage(format!("{file}: {e}")))?;
+        planner
+            .plan(from, to, options)
+            .map_err(|e| usage(e.to_string()))
+    };
+    let result = run_once(&mut planner)?;
+    let median_ms = match args.repeat {
+        None => None,
+        Some(0) => return Err(usage("--repeat must be at least 1")),
+        Some(n) => {
+            let mut times: Vec<f64> = Vec::with_capacity(n as usize);
+            for _ in 0..n {
+                let t0 = std::time::Instant::now();
+                std::hint::black_box(run_once(&mut planner)?);
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            times.sort_by(f64::total_cmp);
+            Some(times[times.len() / 2])
+        }
+    };
+    let path: Vec<[f64; 2]> = result.waypoints_um.iter().map(|p| [p.x, p.y]).collect();
+    if args.json {
+        let mut out = serde_json::json!({
+            "path_um": path,
+            "cost": result.cost,
+            "expanded": result.expanded,
+            "grid_cost": result.grid_cost,
+            "start_moved": result.start_moved,
+            "grid": [w, h],
+            "heuristic": options.heuristic.name(),
+            "smooth": options.smoothing.name(),
+        });
+        if let Some(ms) = median_ms {
+            out["median_ms"] = serde_json::json!(ms);
+        }
+        println!("{out}");
+        return Ok(());
+    }
+    let points: Vec<String> = path
+        .iter()
+        .map(|p| format!("[{:.1}, {:.1}]", p[0], p[1]))
+        .collect();
+    println!("path_um        [{}]", points.join(", "));
+    println!("cost           {}", result.cost);
+    println!("expanded       {}", result.expanded);
+    println!(
+        "grid           {w} x {h} cells, heuristic {}, smoothing {}{}",
+        options.heuristic,
+        options.smoothing,
+        if result.start_moved {
+            ", start moved out of an obstacle"
+        } else {
+            ""
+        }
+    );
+    if let Some(ms) = median_ms {
+        println!("median_ms      {ms:.4}");
+    }
+    Ok(())
+}

@@ -1,0 +1,124 @@
+//! The rig `[hardware]` asks for, built in one place for `serve`, the tests and the experiments:
+//! the digital twin (default), a camera through OpenCV with the coil firmware on a serial port,
+//! or a dry run (a real camera with the twin's coils: tracking a live feed, nothing driven).
+
+use crate::config::{CoilBackend, Config};
+use crate::physics::FieldModelError;
+use crate::rig::opencv_camera::{OpencvCamera, VideoSource};
+use crate::rig::serial_coils::SerialCoils;
+use crate::rig::sim::SimRig;
+use crate::rig::{Clock, CoilDriver, RigError, WallClock};
+use crate::runtime::Rig;
+
+/// Which rig [`build`] makes of a configuration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RigKind {
+    /// The digital twin: simulated camera and coils.
+    Twin,
+    /// A real camera and the coil firmware.
+    Real,
+    /// A real camera with the twin's coils: nothing is driven.
+    DryRun,
+}
+
+impl RigKind {
+    /// The rig `hardware` asks for; the twin's camera with real coils is refused (it cannot see
+    /// a real bead).
+    pub fn of(hardware: &crate::config::HardwareConfig) -> Result<RigKind, BuildError> {
+        match (hardware.camera.trim() != "sim", hardware.coils) {
+            (false, CoilBackend::Sim) => Ok(RigKind::Twin),
+            (false, CoilBackend::Serial) => Err(BuildError::SerialCoilsNeedCamera),
+            (true, CoilBackend::Serial) => Ok(RigKind::Real),
+            (true, CoilBackend::Sim) => Ok(RigKind::DryRun),
+        }
+    }
+}
+
+impl std::fmt::Display for RigKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RigKind::Twin => "the digital twin (simulated rig)",
+            RigKind::Real => "the real rig (camera and coils)",
+            RigKind::DryRun => "a live camera with simulated coils (dry run: nothing is driven)",
+        })
+    }
+}
+
+/// Why the rig could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error("hardware.coils = \"serial\" needs a real camera: set hardware.camera to a device index, video file or URL")]
+    SerialCoilsNeedCamera,
+    /// The twin's field model could not be built (e.g. a missing `field.poly55_file`).
+    #[error("{0}")]
+    Twin(#[from] FieldModelError),
+    #[error("hardware.camera: {0}")]
+    Camera(RigError),
+    #[error("serial coils: {0}")]
+    SerialCoils(RigError),
+}
+
+impl BuildError {
+    /// Whether the configuration itself is at fault (as opposed to a device that is absent or
+    /// does not answer): the CLI exits with status 2 for these.
+    pub fn is_config_error(&self) -> bool {
+        matches!(
+            self,
+            BuildError::SerialCoilsNeedCamera | BuildError::Twin(_)
+        )
+    }
+}
+
+/// The rig `config.hardware` asks for; the twin's camera paces itself by the wall clock.
+pub fn build(config: &Config) -> Result<Rig, BuildError> {
+    build_with_clock(config, Box::new(WallClock::new()))
+}
+
+/// As [`build`], with the clock the twin's camera waits on (a [`crate::rig::VirtualClock`] runs
+/// as fast as the loop can; a real camera keeps its own time and ignores it).
+pub fn build_with_clock(config: &Config, clock: Box<dyn Clock>) -> Result<Rig, BuildError> {
+    let kind = RigKind::of(&config.hardware)?;
+    if kind == RigKind::Twin {
+        let twin = SimRig::new(config)?;
+        return Ok(Rig {
+            camera: Box::new(twin.camera(clock)),
+            coils: Box::new(twin.coils()),
+            sim: Some(twin.handle()),
+        });
+    }
+    let source = VideoSource::parse(&config.hardware.camera);
+    let camera = OpencvCamera::open(source, Default::default()).map_err(BuildError::Camera)?;
+    let coils: Box<dyn CoilDriver> = match kind {
+        RigKind::Real => {
+            Box::new(SerialCoils::from_config(config).map_err(BuildError::SerialCoils)?)
+        }
+        _ => Box::new(SimRig::new(config)?.coils()),
+    };
+    Ok(Rig {
+        camera: Box::new(camera),
+        coils,
+        sim: None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_config_builds_the_twin() {
+        let config = Config::default();
+        assert_eq!(RigKind::of(&config.hardware).unwrap(), RigKind::Twin);
+        let rig = build_with_clock(&config, Box::new(crate::rig::VirtualClock::new())).unwrap();
+        assert!(rig.sim.is_some());
+    }
+
+    #[test]
+    fn real_coils_behind_the_twins_camera_are_refused_by_name() {
+        let mut config = Config::default();
+        config.hardware.coils = CoilBackend::Serial;
+        let e = build(&config).err().expect("refused");
+        assert!(e.is_config_error());
+        assert!(e.to_string().contains("hardware.camera"), "{e}");
+    }
+}
