@@ -117,7 +117,7 @@ impl std::fmt::Display for CurrentLimitError {
         if current_a.is_finite() {
             write!(
                 f,
-                "current of coil {coil} is {current_a} A, beyond coils.max_current_a of ±{limit_a} A"
+                "current of coil {coil} is {current_a} A, beyond the limit coils.max_current_a of ±{limit_a} A"
             )
         } else {
             write!(
@@ -177,7 +177,7 @@ mod tests {
         assert_eq!(e.coil, CoilId::PlusY);
         assert_eq!(
             e.to_string(),
-            "current of coil +y is 0.9 A, beyond coils.max_current_a of ±0.8 A"
+            "current of coil +y is 0.9 A, beyond the limit coils.max_current_a of ±0.8 A"
         );
         let e = Currents([0.0, f64::NAN, 0.0, 0.0])
             .check_limit(0.8)
