@@ -13,9 +13,9 @@ use futures_util::{SinkExt, StreamExt};
 use microsteer::api::openapi::ENDPOINTS;
 use microsteer::api::{app, AppState};
 use microsteer::config::Config;
-use microsteer::rig::sim::{SimHandle, SimRig};
+use microsteer::rig::sim::SimHandle;
 use microsteer::rig::VirtualClock;
-use microsteer::runtime::{spawn, LoopHandle, Rig};
+use microsteer::runtime::{spawn, LoopHandle};
 use serde_json::{json, Value};
 use tower::ServiceExt;
 
@@ -42,13 +42,7 @@ fn test_config() -> Config {
 }
 
 async fn start(config: Config) -> Server {
-    let twin = SimRig::new(&config).unwrap();
-    let sim = twin.handle();
-    let rig = Rig {
-        camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
-        coils: Box::new(twin.coils()),
-        sim: Some(Box::new(sim.clone())),
-    };
+    let (rig, sim) = microsteer::rig::build_twin(&config, Box::new(VirtualClock::new())).unwrap();
     let handle = spawn(config.clone(), rig).unwrap();
     let state = AppState::new(config, handle.clone(), TOKEN.into()).unwrap();
     // Wait for the first frames and the bead.

@@ -3,21 +3,13 @@
 //! itself, so time moves one tick per call whatever the machine's speed.
 
 use microsteer::config::Config;
-use microsteer::rig::sim::{SimFaults, SimHandle, SimRig};
+use microsteer::rig::sim::{SimFaults, SimHandle};
 use microsteer::rig::{RigError, VirtualClock};
-use microsteer::runtime::{Event, FaultKind, LoopCore, Mode, Rig};
+use microsteer::runtime::{Event, FaultKind, LoopCore, Mode};
 use nalgebra::Vector2;
 
-use crate::support::tolerate_overruns;
-
 fn core(config: Config) -> (LoopCore, SimHandle) {
-    let twin = SimRig::new(&config).unwrap();
-    let sim = twin.handle();
-    let rig = Rig {
-        camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
-        coils: Box::new(twin.coils()),
-        sim: Some(Box::new(sim.clone())),
-    };
+    let (rig, sim) = microsteer::rig::build_twin(&config, Box::new(VirtualClock::new())).unwrap();
     let mut c = config;
     // Tests never read or write a calibration file.
     c.calibration.file = "/nonexistent/microsteer-test-calibration.toml".into();
@@ -28,7 +20,6 @@ fn one_bead() -> Config {
     let mut c = Config::default();
     c.sim.extra_particles = 0;
     c.control_loop.rate_hz = 60.0;
-    tolerate_overruns(&mut c);
     c
 }
 

@@ -21,9 +21,9 @@ use crate::config::{Config, TrackerMode};
 use crate::control::path::presets;
 use crate::control::{AllocatorKind, ControllerKind, Path, SwitchRule};
 use crate::planning::Obstacle;
-use crate::rig::sim::{SimHandle, SimRig};
+use crate::rig::sim::SimHandle;
 use crate::rig::VirtualClock;
-use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice, Rig};
+use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice};
 
 /// How a run is controlled.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -369,6 +369,8 @@ pub struct RunResult {
 pub enum SuiteError {
     #[error("twin: {0}")]
     Twin(#[from] crate::physics::FieldModelError),
+    #[error("twin: {0}")]
+    Rig(#[from] crate::rig::BuildError),
     #[error("loop: {0}")]
     Loop(#[from] crate::runtime::LoopError),
     #[error("{experiment}/{setup}: {message}")]
@@ -433,14 +435,8 @@ pub fn run(
         message,
     };
     let config = base_config(setup, seed);
-    let twin = SimRig::new(&config)?;
-    let sim = twin.handle();
+    let (rig, sim) = crate::rig::build_twin(&config, Box::new(VirtualClock::new()))?;
     sim.place_bead(0, experiment.start_um.x, experiment.start_um.y);
-    let rig = Rig {
-        camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
-        coils: Box::new(twin.coils()),
-        sim: Some(Box::new(sim.clone())),
-    };
     let mut core = LoopCore::new(config, rig)?;
     calibrate(&mut core, &sim).map_err(fail)?;
     let settle = (0.5 * setup.rate_hz).ceil() as usize;

@@ -36,14 +36,7 @@ use crate::rig::{Camera, CoilDriver, RigError, TwinExtras};
 use crate::vision::marker_calibration::{self, TransformSource};
 use crate::vision::{KalmanEstimator, MultiTracker, Tracker};
 
-/// The hardware the loop owns.
-pub struct Rig {
-    pub camera: Box<dyn Camera>,
-    pub coils: Box<dyn CoilDriver>,
-    /// What only the twin can do (the marker-plate scene, fault injection, ground truth);
-    /// `None` on a real rig.
-    pub sim: Option<Box<dyn TwinExtras>>,
-}
+pub use crate::rig::Rig;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LoopError {
