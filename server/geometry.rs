@@ -20,7 +20,7 @@ pub type PixelPoint = Vector2<f64>;
 /// `u = u0 + ( cos t * x - sin t * y) / s`, `v = v0 - (sin t * x + cos t * y) / s`, with
 /// `(u0, v0)` = [`origin_px`](Self::origin_px), `t` = [`rotation_rad`](Self::rotation_rad)
 /// (counter-clockwise as displayed) and `s` = [`um_per_px`](Self::um_per_px).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct PixelTransform {
     /// Where the rig origin appears in the image [px].
     pub origin_px: [f64; 2],

@@ -7,7 +7,7 @@ use std::time::Duration;
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use futures_util::{SinkExt, StreamExt};
-use microsteer::api::openapi::ENDPOINTS;
+use microsteer::api::openapi::document;
 use microsteer::api::{app, AppState};
 use microsteer::config::Config;
 use microsteer::rig::sim::{SimHandle, SimRig};
@@ -16,15 +16,15 @@ use microsteer::runtime::{spawn, LoopHandle, Rig};
 use serde_json::{json, Value};
 use tower::ServiceExt;
 
-const TOKEN: &str = "test-operator-token";
+pub(crate) const TOKEN: &str = "test-operator-token";
 
-struct Server {
-    state: AppState,
-    handle: LoopHandle,
+pub(crate) struct Server {
+    pub(crate) state: AppState,
+    pub(crate) handle: LoopHandle,
     sim: SimHandle,
 }
 
-fn test_config() -> Config {
+pub(crate) fn test_config() -> Config {
     let mut c = Config::default();
     c.control_loop.rate_hz = 50.0;
     c.server.lease_timeout_s = 60.0;
@@ -35,7 +35,7 @@ fn test_config() -> Config {
     c
 }
 
-async fn start(config: Config) -> Server {
+pub(crate) async fn start(config: Config) -> Server {
     let twin = SimRig::new(&config).unwrap();
     let sim = twin.handle();
     let rig = Rig {
@@ -68,13 +68,13 @@ async fn wait_for(
     );
 }
 
-enum Who {
+pub(crate) enum Who {
     Viewer,
     Operator(&'static str),
     WrongToken,
 }
 
-async fn call(
+pub(crate) async fn call(
     s: &Server,
     method: &str,
     path: &str,
@@ -124,43 +124,50 @@ fn concrete(path: &str) -> String {
 #[tokio::test(flavor = "multi_thread")]
 async fn every_endpoint_is_routed_and_guarded_by_its_role() {
     let s = start(test_config()).await;
-    for e in ENDPOINTS {
-        let path = concrete(e.path);
-        let method = e.method.to_uppercase();
-        if e.role == "viewer" {
-            let (status, body) = call(&s, &method, &path, Who::Viewer, None).await;
-            assert_ne!(body["error"], "not_found", "{method} {path} is not routed");
-            if path.ends_with("/field") {
-                assert_eq!(
-                    status,
-                    StatusCode::BAD_REQUEST,
-                    "{method} {path} without a query"
-                );
-            } else if path.ends_with("/docs") || path.ends_with("/frame.jpg") {
-                assert!(
-                    status.is_success() || status == StatusCode::SERVICE_UNAVAILABLE,
-                    "{method} {path}: {status}"
-                );
-            } else {
-                assert_eq!(status, StatusCode::OK, "{method} {path}: {body}");
+    let doc = document();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            let method = method.to_uppercase();
+            let path = path.replace("{index}", "0");
+            if path.ends_with("/ws") {
+                continue; // an upgrade: tested with a WebSocket client below
             }
-        } else {
-            let body = e.body.map(|_| json!({}));
-            let (status, answer) = call(&s, &method, &path, Who::Viewer, body.clone()).await;
-            assert_ne!(
-                answer["error"], "not_found",
-                "{method} {path} is not routed"
-            );
-            // Viewers are refused before anything else (or the body is refused unparsed).
-            assert!(
-                status == StatusCode::UNAUTHORIZED || status == StatusCode::BAD_REQUEST,
-                "{method} {path} as a viewer: {status} {answer}"
-            );
-            let (status, _) = call(&s, &method, &path, Who::WrongToken, body).await;
-            assert!(
-                status == StatusCode::FORBIDDEN || status == StatusCode::BAD_REQUEST,
-                "{method} {path} with a wrong token: {status}"
-            );
+            if op["x-role"] == "viewer" {
+                let (status, body) = call(&s, &method, &path, Who::Viewer, None).await;
+                assert_ne!(body["error"], "not_found", "{method} {path} is not routed");
+                if path.ends_with("/field") {
+                    assert_eq!(
+                        status,
+                        StatusCode::BAD_REQUEST,
+                        "{method} {path} without a query"
+                    );
+                } else if path.ends_with("/docs") || path.ends_with("/frame.jpg") {
+                    assert!(
+                        status.is_success() || status == StatusCode::SERVICE_UNAVAILABLE,
+                        "{method} {path}: {status}"
+                    );
+                } else {
+                    assert_eq!(status, StatusCode::OK, "{method} {path}: {body}");
+                }
+            } else {
+                assert_eq!(op["x-role"], "operator", "{method} {path}");
+                let body = op["requestBody"].is_object().then(|| json!({}));
+                let (status, answer) = call(&s, &method, &path, Who::Viewer, body.clone()).await;
+                assert_ne!(
+                    answer["error"], "not_found",
+                    "{method} {path} is not routed"
+                );
+                // Viewers are refused before anything else (or the body is refused unparsed).
+                assert!(
+                    status == StatusCode::UNAUTHORIZED || status == StatusCode::BAD_REQUEST,
+                    "{method} {path} as a viewer: {status} {answer}"
+                );
+                let (status, _) = call(&s, &method, &path, Who::WrongToken, body).await;
+                assert!(
+                    status == StatusCode::FORBIDDEN || status == StatusCode::BAD_REQUEST,
+                    "{method} {path} with a wrong token: {status}"
+                );
+            }
         }
     }
     // The spec lists them all, and an unknown path is a JSON 404.

@@ -8,6 +8,7 @@ mod config;
 mod control;
 mod experiments;
 mod field;
+mod openapi;
 mod planning;
 mod runtime;
 mod serial;

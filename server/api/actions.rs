@@ -3,19 +3,20 @@
 //! lease, values) and the same answers.
 
 use nalgebra::Vector2;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use super::auth::{Actor, Role};
 use super::error::ApiError;
 use super::AppState;
+use crate::control::path::presets::PresetName;
 use crate::planning::Obstacle;
 use crate::rig::sim::SimFaults;
 use crate::rig::RigError;
 use crate::runtime::{Command, ListEdit, Mode, PlannerChoice};
 
 /// A point of the rig frame [um].
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PointBody {
     pub x_um: f64,
@@ -29,14 +30,14 @@ impl PointBody {
 }
 
 /// A point of the pixel frame [px].
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PixelBody {
     pub x_px: f64,
     pub y_px: f64,
 }
 
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct WaypointsBody {
     pub waypoints: Vec<PointBody>,
@@ -45,7 +46,7 @@ pub struct WaypointsBody {
     pub closed: bool,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct InsertWaypointBody {
     pub x_um: f64,
@@ -55,14 +56,45 @@ pub struct InsertWaypointBody {
     pub index: Option<usize>,
 }
 
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ObstaclesBody {
     pub obstacles: Vec<Obstacle>,
 }
 
+/// A waypoint preset (`control::path::presets`): the waypoints are replaced by the shape, closed.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PresetBody {
+    pub name: PresetName,
+    /// Size [um]: the circle's diameter, the figure-eight's width and height, the square's side;
+    /// positive, at most the reservoir's width.
+    pub size_um: f64,
+    /// Centre [um]; when left out, the target, else the bead, else the middle of the view. The
+    /// shape is moved until all of it is at least 40 px inside the camera's view.
+    #[serde(default)]
+    pub centre_um: Option<[f64; 2]>,
+}
+
+/// Any subset of the controller resource (`{controller, allocator, pi, line, follower}`), merged
+/// into the current one; its schema is the controller's ([`crate::config::ControlConfig`]).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(transparent)]
+pub struct ControllerPatch(pub Value);
+
+impl utoipa::PartialSchema for ControllerPatch {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::Schema> {
+        <crate::config::ControlConfig as utoipa::PartialSchema>::schema()
+    }
+}
+
+impl utoipa::ToSchema for ControllerPatch {}
+
+/// How far inside the camera's view a preset's waypoints are kept [px].
+pub const PRESET_MARGIN_PX: f64 = 40.0;
+
 /// A fault to inject into the twin.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum InjectedFault {
     Timeout,
@@ -70,7 +102,7 @@ pub enum InjectedFault {
     Protocol,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SimFaultsBody {
     #[serde(default)]
@@ -106,7 +138,7 @@ impl SimFaultsBody {
 
 /// Every command, as sent over the WebSocket: `{"type": "command", "id": 1, "action":
 /// "set_target", "body": {"x_um": 100, "y_um": 0}}`. Each has a REST twin (see the docs page).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(
     tag = "action",
     content = "body",
@@ -127,6 +159,7 @@ pub enum Action {
         index: usize,
     },
     ClearWaypoints,
+    WaypointPreset(PresetBody),
     SetObstacles(ObstaclesBody),
     AddObstacle(Obstacle),
     MoveObstacle {
@@ -141,7 +174,7 @@ pub enum Action {
         planner: PlannerChoice,
     },
     /// Any subset of `{controller, allocator, pi, line, follower}`; the rest stays.
-    SetController(Value),
+    SetController(ControllerPatch),
     SetMode {
         mode: Mode,
     },
@@ -180,6 +213,7 @@ impl Action {
             | Action::MoveWaypoint { .. }
             | Action::DeleteWaypoint { .. }
             | Action::ClearWaypoints
+            | Action::WaypointPreset(_)
             | Action::Plan { .. } => "waypoints",
             Action::SetObstacles(_)
             | Action::AddObstacle(_)
@@ -204,6 +238,7 @@ impl Action {
             Action::MoveWaypoint { .. } => "move_waypoint",
             Action::DeleteWaypoint { .. } => "delete_waypoint",
             Action::ClearWaypoints => "clear_waypoints",
+            Action::WaypointPreset(_) => "waypoint_preset",
             Action::SetObstacles(_) => "set_obstacles",
             Action::AddObstacle(_) => "add_obstacle",
             Action::MoveObstacle { .. } => "move_obstacle",
@@ -377,6 +412,7 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
             edit_waypoints(state, ListEdit::Delete { index }, None).await
         }
         Action::ClearWaypoints => edit_waypoints(state, ListEdit::Clear, None).await,
+        Action::WaypointPreset(body) => waypoint_preset(state, body).await,
         Action::SetObstacles(body) => {
             edit_obstacles(state, ListEdit::Replace(body.obstacles)).await
         }
@@ -408,7 +444,7 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
                 .await?;
             Ok(serde_json::to_value(preview).unwrap_or(Value::Null))
         }
-        Action::SetController(patch) => {
+        Action::SetController(ControllerPatch(patch)) => {
             if !patch.is_object() {
                 return Err(ApiError::invalid("controller", "expected a JSON object"));
             }
@@ -535,6 +571,82 @@ async fn edit_waypoints(
         })
         .await?;
     Ok(json!({ "revision": r }))
+}
+
+/// Set the preset's waypoints, closed, moved so that the whole shape is in the camera's view.
+async fn waypoint_preset(state: &AppState, body: PresetBody) -> Result<Value, ApiError> {
+    let width_um = state.config.rig.reservoir_width_um;
+    if !(body.size_um.is_finite() && body.size_um > 0.0 && body.size_um <= width_um) {
+        return Err(ApiError::invalid(
+            "size_um",
+            format!(
+                "must be positive and at most the reservoir's width of {width_um} um, got {}",
+                body.size_um
+            ),
+        ));
+    }
+    let t = state.loop_handle.telemetry();
+    let transform = t.calibration.transform;
+    let (w, h) = (
+        state.config.camera.width_px as f64,
+        state.config.camera.height_px as f64,
+    );
+    let centre = match body.centre_um {
+        Some(c) => point(
+            "centre_um",
+            PointBody {
+                x_um: c[0],
+                y_um: c[1],
+            },
+        )?,
+        None => t
+            .target_um
+            .map(Vector2::from)
+            .or(t.estimate.map(|e| Vector2::new(e.x_um, e.y_um)))
+            .unwrap_or_else(|| transform.px_to_rig(Vector2::new(0.5 * w, 0.5 * h))),
+    };
+    let shape = body.name.path(centre, body.size_um).waypoints_um;
+    // The transform is a similarity: moving the centre by a pixel offset moves every point by
+    // it, so one shift per axis puts the shape inside [m, w - m] x [m, h - m] (or centres it
+    // there when it is larger).
+    let px: Vec<Vector2<f64>> = shape.iter().map(|p| transform.rig_to_px(*p)).collect();
+    let m = PRESET_MARGIN_PX;
+    let shift = |lo: f64, hi: f64, size: f64| {
+        let (room_lo, room_hi) = (m - lo, size - m - hi);
+        if room_lo > 0.0 && room_hi < 0.0 || hi - lo > size - 2.0 * m {
+            0.5 * (room_lo + room_hi)
+        } else if room_lo > 0.0 {
+            room_lo
+        } else if room_hi < 0.0 {
+            room_hi
+        } else {
+            0.0
+        }
+    };
+    let (u_lo, u_hi) = px
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| {
+            (a.min(q.x), b.max(q.x))
+        });
+    let (v_lo, v_hi) = px
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| {
+            (a.min(q.y), b.max(q.y))
+        });
+    let offset = Vector2::new(shift(u_lo, u_hi, w), shift(v_lo, v_hi, h));
+    let moved = transform.px_to_rig(transform.rig_to_px(centre) + offset) - centre;
+    let points: Vec<Vector2<f64>> = shape.iter().map(|p| p + moved).collect();
+    let count = points.len();
+    let centre = centre + moved;
+    let r = state
+        .loop_handle
+        .request(|reply| Command::EditWaypoints {
+            edit: ListEdit::Replace(points),
+            closed: Some(true),
+            reply,
+        })
+        .await?;
+    Ok(json!({ "revision": r, "count": count, "centre_um": [centre.x, centre.y] }))
 }
 
 async fn edit_obstacles(state: &AppState, edit: ListEdit<Obstacle>) -> Result<Value, ApiError> {

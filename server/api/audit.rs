@@ -10,7 +10,7 @@ use serde_json::Value;
 use super::auth::Actor;
 use super::error::ApiError;
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
 pub struct AuditEntry {
     /// Seconds since the Unix epoch.
     pub unix_time_s: f64,

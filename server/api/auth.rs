@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use super::error::ApiError;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
     Viewer,
@@ -74,7 +74,7 @@ pub fn actor_from_headers(headers: &HeaderMap, token: &str) -> Result<Actor, Api
 }
 
 /// The lease holder, as every client sees it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct LeaseInfo {
     pub holder: Option<String>,
     /// Seconds since it was taken.

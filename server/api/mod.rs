@@ -10,6 +10,7 @@ pub mod audit;
 pub mod auth;
 pub mod error;
 pub mod openapi;
+pub mod replies;
 pub mod rest;
 pub mod ws;
 
@@ -21,7 +22,6 @@ use std::time::Duration;
 use axum::extract::{DefaultBodyLimit, State, WebSocketUpgrade};
 use axum::http::{header, HeaderMap};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post, put};
 use axum::Router;
 use bytes::Bytes;
 use serde_json::{json, Value};
@@ -34,6 +34,8 @@ use crate::runtime::{Command, LoopHandle};
 use audit::AuditLog;
 use auth::{token_matches, Actor, Lease, Role};
 use error::ApiError;
+#[allow(unused_imports)]
+use ws::ServerMessage;
 
 /// What every handler shares. Cheap to clone.
 #[derive(Clone)]
@@ -134,73 +136,73 @@ impl AppState {
     }
 }
 
+/// The API's routes (paths without the `/api/v1` prefix) and the OpenAPI document, both from
+/// the handlers' `#[utoipa::path]` annotations: a handler is routed exactly where, and with the
+/// methods, its document entry says.
+pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
+    use utoipa::OpenApi;
+    use utoipa_axum::router::OpenApiRouter;
+    use utoipa_axum::routes;
+    OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+        .routes(routes!(rest::status))
+        .routes(routes!(rest::particles))
+        .routes(routes!(rest::select_particle))
+        .routes(routes!(
+            rest::get_target,
+            rest::put_target,
+            rest::delete_target
+        ))
+        .routes(routes!(
+            rest::get_waypoints,
+            rest::put_waypoints,
+            rest::post_waypoint,
+            rest::delete_waypoints
+        ))
+        .routes(routes!(rest::waypoint_preset))
+        .routes(routes!(rest::put_waypoint, rest::delete_waypoint))
+        .routes(routes!(
+            rest::get_obstacles,
+            rest::put_obstacles,
+            rest::post_obstacle,
+            rest::delete_obstacles
+        ))
+        .routes(routes!(rest::put_obstacle, rest::delete_obstacle))
+        .routes(routes!(rest::plan))
+        .routes(routes!(rest::cost_map))
+        .routes(routes!(rest::get_controller, rest::put_controller))
+        .routes(routes!(rest::controller_spec))
+        .routes(routes!(rest::get_mode, rest::put_mode))
+        .routes(routes!(rest::hold))
+        .routes(routes!(rest::estop))
+        .routes(routes!(rest::reset))
+        .routes(routes!(rest::field))
+        .routes(routes!(rest::get_calibration))
+        .routes(routes!(rest::calibration_start))
+        .routes(routes!(rest::calibration_clicks))
+        .routes(routes!(rest::calibration_accept))
+        .routes(routes!(rest::calibration_cancel))
+        .routes(routes!(
+            rest::get_lease,
+            rest::post_lease,
+            rest::delete_lease
+        ))
+        .routes(routes!(rest::lease_heartbeat))
+        .routes(routes!(rest::frame_jpeg))
+        .routes(routes!(rest::audit))
+        .routes(routes!(rest::sim_faults))
+        .routes(routes!(rest::sim_truth))
+        .routes(routes!(openapi::spec_handler))
+        .routes(routes!(openapi::docs_handler))
+        .routes(routes!(ws::schema_handler))
+        .routes(routes!(ws_upgrade))
+        .split_for_parts()
+}
+
 /// The router: API, WebSocket, docs, and the dashboard's files.
 pub fn app(state: AppState) -> Router {
     let web = state.resolve(&state.config.server.web_dir);
     let static_dir = state.resolve(&state.config.server.static_dir);
-    let api = Router::new()
-        .route("/status", get(rest::status))
-        .route("/particles", get(rest::particles))
-        .route("/particles/selected", put(rest::select_particle))
-        .route(
-            "/target",
-            get(rest::get_target)
-                .put(rest::put_target)
-                .delete(rest::delete_target),
-        )
-        .route(
-            "/waypoints",
-            get(rest::get_waypoints)
-                .put(rest::put_waypoints)
-                .post(rest::post_waypoint)
-                .delete(rest::delete_waypoints),
-        )
-        .route(
-            "/waypoints/{index}",
-            put(rest::put_waypoint).delete(rest::delete_waypoint),
-        )
-        .route(
-            "/obstacles",
-            get(rest::get_obstacles)
-                .put(rest::put_obstacles)
-                .post(rest::post_obstacle)
-                .delete(rest::delete_obstacles),
-        )
-        .route(
-            "/obstacles/{index}",
-            put(rest::put_obstacle).delete(rest::delete_obstacle),
-        )
-        .route("/plan", post(rest::plan))
-        .route("/costmap", get(rest::cost_map))
-        .route(
-            "/controller",
-            get(rest::get_controller).put(rest::put_controller),
-        )
-        .route("/mode", get(rest::get_mode).put(rest::put_mode))
-        .route("/hold", post(rest::hold))
-        .route("/estop", post(rest::estop))
-        .route("/reset", post(rest::reset))
-        .route("/field", get(rest::field))
-        .route("/calibration", get(rest::get_calibration))
-        .route("/calibration/start", post(rest::calibration_start))
-        .route("/calibration/clicks", post(rest::calibration_clicks))
-        .route("/calibration/accept", post(rest::calibration_accept))
-        .route("/calibration/cancel", post(rest::calibration_cancel))
-        .route(
-            "/lease",
-            get(rest::get_lease)
-                .post(rest::post_lease)
-                .delete(rest::delete_lease),
-        )
-        .route("/lease/heartbeat", post(rest::lease_heartbeat))
-        .route("/frame.jpg", get(rest::frame_jpeg))
-        .route("/audit", get(rest::audit))
-        .route("/sim/faults", post(rest::sim_faults))
-        .route("/sim/truth", get(rest::sim_truth))
-        .route("/openapi.json", get(openapi::spec_handler))
-        .route("/docs", get(openapi::docs_handler))
-        .route("/ws", get(ws_upgrade))
-        .fallback(rest::not_found);
+    let api = api_router().0.fallback(rest::not_found);
     let max_body = state.config.server.max_body_bytes;
     Router::new()
         .nest("/api/v1", api)
@@ -213,7 +215,17 @@ pub fn app(state: AppState) -> Router {
 }
 
 /// Upgrade to the WebSocket; the subprotocol `bearer.<token>` makes the client an operator.
-async fn ws_upgrade(
+#[utoipa::path(
+    get,
+    path = "/ws",
+    tag = "docs",
+    summary = "The WebSocket (subprotocols microsteer.v1, and bearer.<token> for an operator): messages as /api/v1/ws/schema.json",
+    responses(
+        (status = 101, description = "Switching protocols; then the server sends ServerMessage and the client ClientMessage", body = ServerMessage),
+        (status = 403, description = "The operator token in the subprotocol is wrong", body = ApiError),
+    )
+)]
+pub async fn ws_upgrade(
     State(state): State<AppState>,
     headers: HeaderMap,
     ws: WebSocketUpgrade,

@@ -12,15 +12,19 @@ use serde::Deserialize;
 use serde_json::{json, Value};
 
 use super::actions::{
-    perform, Action, InsertWaypointBody, ObstaclesBody, PixelBody, PointBody, SimFaultsBody,
-    WaypointsBody,
+    perform, Action, InsertWaypointBody, ObstaclesBody, PixelBody, PointBody, PresetBody,
+    SimFaultsBody, WaypointsBody,
 };
 use super::auth::{actor_from_headers, Actor, Role};
 use super::error::ApiError;
+use super::replies::*;
 use super::AppState;
+use crate::config::ControlConfig;
+use crate::control::ControlSpec;
 use crate::physics::{CoilId, Currents};
 use crate::planning::Obstacle;
-use crate::runtime::{Mode, PlannerChoice};
+use crate::runtime::commands::CostMap;
+use crate::runtime::{Mode, PlanPreview, PlannerChoice};
 
 /// A JSON body whose errors name the field: `{"error": "bad_request", "field": "waypoints[2].x_um"}`.
 pub struct ValidJson<T>(pub T);
@@ -73,6 +77,13 @@ async fn created(
         .map(|body| (StatusCode::CREATED, body).into_response())
 }
 
+#[utoipa::path(
+    get,
+    path = "/status",
+    tag = "status",
+    summary = "Everything at once: mode, bead and estimate, target, path and segment, currents_a (+x, -x, +y, -y), faults, lease, loop timing, revisions",
+    responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError))
+)]
 pub async fn status(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -87,6 +98,13 @@ pub async fn status(
     Ok(Json(v))
 }
 
+#[utoipa::path(
+    get,
+    path = "/particles",
+    tag = "particles",
+    summary = "Every tracked bead with its stable id; which one is steered",
+    responses((status = 200, description = "OK", body = ParticlesReply))
+)]
 pub async fn particles(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({
@@ -96,12 +114,22 @@ pub async fn particles(State(s): State<AppState>) -> Json<Value> {
     }))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SelectBody {
     pub id: u32,
 }
 
+#[utoipa::path(
+    put,
+    path = "/particles/selected",
+    tag = "particles",
+    summary = "Steer the bead with this id",
+    request_body = SelectBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("select_particle")))
+)]
 pub async fn select_particle(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -110,6 +138,13 @@ pub async fn select_particle(
     act(&s, &headers, Action::SelectParticle { id: b.id }).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/target",
+    tag = "target",
+    summary = "The target [um]",
+    responses((status = 200, description = "OK", body = TargetReply))
+)]
 pub async fn get_target(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({
@@ -118,6 +153,16 @@ pub async fn get_target(State(s): State<AppState>) -> Json<Value> {
     }))
 }
 
+#[utoipa::path(
+    put,
+    path = "/target",
+    tag = "target",
+    summary = "Set the target [um]",
+    request_body = PointBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_target")))
+)]
 pub async fn put_target(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -126,6 +171,15 @@ pub async fn put_target(
     act(&s, &headers, Action::SetTarget(b)).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/target",
+    tag = "target",
+    summary = "Clear the target",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("clear_target")))
+)]
 pub async fn delete_target(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -133,6 +187,13 @@ pub async fn delete_target(
     act(&s, &headers, Action::ClearTarget).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/waypoints",
+    tag = "waypoints",
+    summary = "The waypoints [um] and whether the path is closed",
+    responses((status = 200, description = "OK", body = WaypointsReply))
+)]
 pub async fn get_waypoints(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({
@@ -142,6 +203,16 @@ pub async fn get_waypoints(State(s): State<AppState>) -> Json<Value> {
     }))
 }
 
+#[utoipa::path(
+    put,
+    path = "/waypoints",
+    tag = "waypoints",
+    summary = "Replace all waypoints",
+    request_body = WaypointsBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_waypoints")))
+)]
 pub async fn put_waypoints(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -150,6 +221,16 @@ pub async fn put_waypoints(
     act(&s, &headers, Action::SetWaypoints(b)).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/waypoints",
+    tag = "waypoints",
+    summary = "Append (or insert before index) one waypoint",
+    request_body = InsertWaypointBody,
+    responses((status = 201, description = "Created", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("add_waypoint")))
+)]
 pub async fn post_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -158,6 +239,17 @@ pub async fn post_waypoint(
     created(&s, &headers, Action::AddWaypoint(b)).await
 }
 
+#[utoipa::path(
+    put,
+    path = "/waypoints/{index}",
+    tag = "waypoints",
+    summary = "Move one waypoint",
+    params(("index" = usize, Path, description = "Position in the list, from 0")),
+    request_body = PointBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("move_waypoint")))
+)]
 pub async fn put_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -176,6 +268,16 @@ pub async fn put_waypoint(
     .await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/waypoints/{index}",
+    tag = "waypoints",
+    summary = "Remove one waypoint",
+    params(("index" = usize, Path, description = "Position in the list, from 0")),
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("delete_waypoint")))
+)]
 pub async fn delete_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -184,6 +286,15 @@ pub async fn delete_waypoint(
     act(&s, &headers, Action::DeleteWaypoint { index }).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/waypoints",
+    tag = "waypoints",
+    summary = "Clear the waypoints",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("clear_waypoints")))
+)]
 pub async fn delete_waypoints(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -191,11 +302,46 @@ pub async fn delete_waypoints(
     act(&s, &headers, Action::ClearWaypoints).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/waypoints/preset",
+    tag = "waypoints",
+    summary = "Replace the waypoints with a preset shape from control::path::presets (closed), moved so that all of it is in view",
+    request_body = PresetBody,
+    responses((status = 200, description = "OK", body = PresetReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("waypoint_preset")))
+)]
+pub async fn waypoint_preset(
+    State(s): State<AppState>,
+    headers: HeaderMap,
+    ValidJson(b): ValidJson<PresetBody>,
+) -> Result<Json<Value>, ApiError> {
+    act(&s, &headers, Action::WaypointPreset(b)).await
+}
+
+#[utoipa::path(
+    get,
+    path = "/obstacles",
+    tag = "obstacles",
+    summary = "The virtual obstacles, where they are now",
+    responses((status = 200, description = "OK", body = ObstaclesReply))
+)]
 pub async fn get_obstacles(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({ "obstacles": t.obstacles, "revision": t.revisions.obstacles }))
 }
 
+#[utoipa::path(
+    put,
+    path = "/obstacles",
+    tag = "obstacles",
+    summary = "Replace all obstacles",
+    request_body = ObstaclesBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_obstacles")))
+)]
 pub async fn put_obstacles(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -204,6 +350,16 @@ pub async fn put_obstacles(
     act(&s, &headers, Action::SetObstacles(b)).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/obstacles",
+    tag = "obstacles",
+    summary = "Add one obstacle",
+    request_body = Obstacle,
+    responses((status = 201, description = "Created", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("add_obstacle")))
+)]
 pub async fn post_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -212,6 +368,17 @@ pub async fn post_obstacle(
     created(&s, &headers, Action::AddObstacle(b)).await
 }
 
+#[utoipa::path(
+    put,
+    path = "/obstacles/{index}",
+    tag = "obstacles",
+    summary = "Replace one obstacle",
+    params(("index" = usize, Path, description = "Position in the list, from 0")),
+    request_body = Obstacle,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("move_obstacle")))
+)]
 pub async fn put_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -221,6 +388,16 @@ pub async fn put_obstacle(
     act(&s, &headers, Action::MoveObstacle { index, obstacle: b }).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/obstacles/{index}",
+    tag = "obstacles",
+    summary = "Remove one obstacle",
+    params(("index" = usize, Path, description = "Position in the list, from 0")),
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("delete_obstacle")))
+)]
 pub async fn delete_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -229,6 +406,15 @@ pub async fn delete_obstacle(
     act(&s, &headers, Action::DeleteObstacle { index }).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/obstacles",
+    tag = "obstacles",
+    summary = "Clear the obstacles",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("clear_obstacles")))
+)]
 pub async fn delete_obstacles(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -236,12 +422,22 @@ pub async fn delete_obstacles(
     act(&s, &headers, Action::ClearObstacles).await
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlanBody {
     pub planner: PlannerChoice,
 }
 
+#[utoipa::path(
+    post,
+    path = "/plan",
+    tag = "planning",
+    summary = "Run a planner from the bead to the target and return its path (A* also replaces the waypoints)",
+    request_body = PlanBody,
+    responses((status = 200, description = "OK", body = PlanPreview), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("plan")))
+)]
 pub async fn plan(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -250,6 +446,13 @@ pub async fn plan(
     act(&s, &headers, Action::Plan { planner: b.planner }).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/costmap",
+    tag = "planning",
+    summary = "The A* weight map (Algorithm 1) for the obstacles where they are now: weights row by row from y_min, -1 inside an obstacle",
+    responses((status = 200, description = "OK", body = CostMap), (status = 503, description = "The control loop has stopped", body = ApiError))
+)]
 /// The A* weight map for the obstacles now (viewers may see it).
 pub async fn cost_map(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
     let map = s
@@ -259,6 +462,13 @@ pub async fn cost_map(State(s): State<AppState>) -> Result<Json<Value>, ApiError
     Ok(Json(serde_json::to_value(map).unwrap_or(Value::Null)))
 }
 
+#[utoipa::path(
+    get,
+    path = "/controller",
+    tag = "controller",
+    summary = "Controller kind, allocator and every gain",
+    responses((status = 200, description = "OK", body = ControllerReply))
+)]
 pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     let mut v = serde_json::to_value(&t.control).unwrap_or(Value::Null);
@@ -268,25 +478,68 @@ pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
     Json(v)
 }
 
+#[utoipa::path(
+    put,
+    path = "/controller",
+    tag = "controller",
+    summary = "Change any subset of controller, allocator and gains (ranges: GET /controller/spec)",
+    request_body = ControlConfig,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_controller")))
+)]
 pub async fn put_controller(
     State(s): State<AppState>,
     headers: HeaderMap,
     ValidJson(b): ValidJson<Value>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::SetController(b)).await
+    act(
+        &s,
+        &headers,
+        Action::SetController(super::actions::ControllerPatch(b)),
+    )
+    .await
 }
 
+#[utoipa::path(
+    get,
+    path = "/controller/spec",
+    tag = "controller",
+    summary = "Every controller's gains and settings (label, unit, range, default, meaning: what the configuration's validation checks) and the allocators",
+    responses((status = 200, description = "OK", body = ControlSpec))
+)]
+pub async fn controller_spec() -> Json<ControlSpec> {
+    Json(crate::control::control_spec())
+}
+
+#[utoipa::path(
+    get,
+    path = "/mode",
+    tag = "mode",
+    summary = "The mode",
+    responses((status = 200, description = "OK", body = ModeReply))
+)]
 pub async fn get_mode(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({ "mode": t.mode, "revision": t.revisions.mode }))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ModeBody {
     pub mode: Mode,
 }
 
+#[utoipa::path(
+    put,
+    path = "/mode",
+    tag = "mode",
+    summary = "Set the mode: idle, hold, follow, potential, combined",
+    request_body = ModeBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_mode")))
+)]
 pub async fn put_mode(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -295,13 +548,23 @@ pub async fn put_mode(
     act(&s, &headers, Action::SetMode { mode: b.mode }).await
 }
 
-#[derive(Deserialize, Default)]
+#[derive(Deserialize, Default, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EstopBody {
     #[serde(default)]
     pub reason: String,
 }
 
+#[utoipa::path(
+    post,
+    path = "/estop",
+    tag = "safety",
+    summary = "Emergency stop: currents to zero now, latched until reset (any operator, lease or not; the body may be empty)",
+    request_body = inline(Option<EstopBody>),
+    responses((status = 200, description = "OK", body = StoppedReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop has stopped", body = ApiError)),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("estop")))
+)]
 pub async fn estop(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -318,25 +581,55 @@ pub async fn estop(
     act(&s, &headers, Action::Estop { reason }).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/hold",
+    tag = "mode",
+    summary = "Stop moving: hold the bead where it is now (mode hold; target, waypoints and obstacles stay)",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("hold")))
+)]
 pub async fn hold(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::Hold).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/reset",
+    tag = "safety",
+    summary = "Clear latched faults (mode idle)",
+    responses((status = 200, description = "OK", body = ResetReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("reset")))
+)]
 pub async fn reset(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::Reset).await
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct FieldQuery {
+    /// Rig frame x [um].
     pub x_um: f64,
+    /// Rig frame y [um].
     pub y_um: f64,
     /// Four currents "I1,I2,I3,I4" [A], order +x, -x, +y, -y.
     pub currents: String,
+    /// Bead diameter [um]; `particle.diameter_um` when left out.
     #[serde(default)]
     pub diameter_um: Option<f64>,
 }
 
+#[utoipa::path(
+    get,
+    path = "/field",
+    tag = "field",
+    summary = "Field, grad(B^2), force and velocity at a point: ?x_um=&y_um=&currents=I1,I2,I3,I4[&diameter_um=]",
+    params(FieldQuery),
+    responses((status = 200, description = "OK", body = FieldReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+)]
 /// Field, grad(B^2), force and velocity at a point, as `microsteer field --json`.
 pub async fn field(
     State(s): State<AppState>,
@@ -409,6 +702,13 @@ pub async fn field(
     })))
 }
 
+#[utoipa::path(
+    get,
+    path = "/calibration",
+    tag = "calibration",
+    summary = "The camera-to-rig transform in use, and a pending result",
+    responses((status = 200, description = "OK", body = CalibrationReply))
+)]
 pub async fn get_calibration(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     let mut v = serde_json::to_value(&t.calibration).unwrap_or(Value::Null);
@@ -422,6 +722,15 @@ pub async fn get_calibration(State(s): State<AppState>) -> Json<Value> {
     Json(v)
 }
 
+#[utoipa::path(
+    post,
+    path = "/calibration/start",
+    tag = "calibration",
+    summary = "Show the marker plate (the twin switches scenes); coils off",
+    responses((status = 200, description = "OK", body = CalibratingReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("calibration_start")))
+)]
 pub async fn calibration_start(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -429,13 +738,23 @@ pub async fn calibration_start(
     act(&s, &headers, Action::CalibrationStart).await
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ClicksBody {
     pub centre_px: PixelBody,
     pub right_px: PixelBody,
 }
 
+#[utoipa::path(
+    post,
+    path = "/calibration/clicks",
+    tag = "calibration",
+    summary = "Submit the clicks on the centre dot and the dot to its right [px]",
+    request_body = ClicksBody,
+    responses((status = 200, description = "OK", body = ClicksReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("calibration_clicks")))
+)]
 pub async fn calibration_clicks(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -452,6 +771,15 @@ pub async fn calibration_clicks(
     .await
 }
 
+#[utoipa::path(
+    post,
+    path = "/calibration/accept",
+    tag = "calibration",
+    summary = "Accept the result: saved, and used everywhere pixels meet micrometres",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("calibration_accept")))
+)]
 pub async fn calibration_accept(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -459,6 +787,15 @@ pub async fn calibration_accept(
     act(&s, &headers, Action::CalibrationAccept).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/calibration/cancel",
+    tag = "calibration",
+    summary = "Leave the calibration without changing it",
+    responses((status = 200, description = "OK", body = CalibratingReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("calibration_cancel")))
+)]
 pub async fn calibration_cancel(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -466,17 +803,34 @@ pub async fn calibration_cancel(
     act(&s, &headers, Action::CalibrationCancel).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/lease",
+    tag = "lease",
+    summary = "Who holds the control lease",
+    responses((status = 200, description = "OK", body = LeaseReply))
+)]
 pub async fn get_lease(State(s): State<AppState>) -> Json<Value> {
     Json(json!({ "lease": s.lease.info() }))
 }
 
-#[derive(Deserialize, Default)]
+#[derive(Deserialize, Default, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LeaseBody {
     #[serde(default)]
     pub take_over: bool,
 }
 
+#[utoipa::path(
+    post,
+    path = "/lease",
+    tag = "lease",
+    summary = "Take the control lease (take_over: true to take it from another operator; the body may be empty)",
+    request_body = inline(Option<LeaseBody>),
+    responses((status = 200, description = "OK", body = LeaseTakenReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease (lease_held)", body = ApiError)),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("lease_acquire")))
+)]
 pub async fn post_lease(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -492,6 +846,15 @@ pub async fn post_lease(
     act(&s, &headers, Action::LeaseAcquire { take_over }).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/lease",
+    tag = "lease",
+    summary = "Release the control lease",
+    responses((status = 200, description = "OK", body = LeaseReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("lease_release")))
+)]
 pub async fn delete_lease(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -499,6 +862,14 @@ pub async fn delete_lease(
     act(&s, &headers, Action::LeaseRelease).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/lease/heartbeat",
+    tag = "lease",
+    summary = "Keep the lease alive (any operator request does too)",
+    responses((status = 200, description = "OK", body = HeartbeatReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
+    security(("operator" = []))
+)]
 pub async fn lease_heartbeat(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -512,6 +883,14 @@ pub async fn lease_heartbeat(
     ))
 }
 
+#[utoipa::path(
+    get,
+    path = "/audit",
+    tag = "audit",
+    summary = "The audit log: who did what, when, with what outcome",
+    responses((status = 200, description = "OK", body = AuditReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
+    security(("operator" = []))
+)]
 pub async fn audit(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     if actor(&s, &headers)?.role != Role::Operator {
         return Err(ApiError::unauthorized());
@@ -519,6 +898,16 @@ pub async fn audit(State(s): State<AppState>, headers: HeaderMap) -> Result<Json
     Ok(Json(json!({ "entries": s.audit.recent() })))
 }
 
+#[utoipa::path(
+    post,
+    path = "/sim/faults",
+    tag = "sim",
+    summary = "Twin only: inject camera or coil faults (timeout, disconnected, protocol; null clears)",
+    request_body = SimFaultsBody,
+    responses((status = 200, description = "OK", body = InjectedReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("sim_faults")))
+)]
 pub async fn sim_faults(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -527,6 +916,13 @@ pub async fn sim_faults(
     act(&s, &headers, Action::SimFaults(b)).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/sim/truth",
+    tag = "sim",
+    summary = "Twin only: the simulated beads' true positions",
+    responses((status = 200, description = "OK", body = TruthReply), (status = 404, description = "A real rig: no ground truth", body = ApiError))
+)]
 /// The twin's ground truth (simulated).
 pub async fn sim_truth(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
     let t = s.loop_handle.telemetry();
@@ -538,6 +934,13 @@ pub async fn sim_truth(State(s): State<AppState>) -> Result<Json<Value>, ApiErro
     }
 }
 
+#[utoipa::path(
+    get,
+    path = "/frame.jpg",
+    tag = "camera",
+    summary = "The newest camera frame as JPEG (header x-frame-seq: its sequence number)",
+    responses((status = 200, description = "OK", body = [u8], content_type = "image/jpeg"), (status = 503, description = "No frame yet", body = ApiError))
+)]
 /// The newest camera frame as JPEG.
 pub async fn frame_jpeg(State(s): State<AppState>) -> Result<Response, ApiError> {
     let frame = s.loop_handle.latest_frame().ok_or_else(|| {

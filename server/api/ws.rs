@@ -18,6 +18,8 @@
 //!   server answers with `microsteer.v1`.
 //!
 //! The session is written over any `Sink` + `Stream` of messages so a test can drive it.
+//! Every text message's JSON Schema, generated from [`ServerMessage`] and [`ClientMessage`], is
+//! served at `/api/v1/ws/schema.json`.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -25,14 +27,18 @@ use std::time::Duration;
 use axum::extract::ws::{Message, Utf8Bytes};
 use bytes::Bytes;
 use futures_util::{Sink, SinkExt, Stream, StreamExt};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use tokio::sync::broadcast::error::RecvError;
+use utoipa::{OpenApi, ToSchema};
 
 use super::actions::{perform, Action};
-use super::auth::{Actor, Role};
+use super::auth::{Actor, LeaseInfo, Role};
 use super::error::ApiError;
 use super::AppState;
+use crate::control::gain_spec::{ALLOCATORS, CONTROLLERS};
+use crate::runtime::telemetry::CalibrationInfo;
+use crate::runtime::{Event, Mode, PlannerChoice, Telemetry};
 
 /// Opcode of a frame message.
 pub const OPCODE_FRAME: u8 = 1;
@@ -49,48 +55,216 @@ pub fn frame_message(timestamp_ns: u64, jpeg: &[u8]) -> Bytes {
     Bytes::from(out)
 }
 
-#[derive(Deserialize)]
+/// What a client sends (text messages).
+#[derive(Deserialize, ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
-enum ClientMessage {
+pub enum ClientMessage {
+    /// Keeps an operator's lease (send one at least every few seconds while holding it).
     Heartbeat,
+    /// A command: the REST endpoints' actions, with their checks; answered by a `reply` with the
+    /// same `id`.
     Command {
+        /// Any JSON value; the reply carries it back.
+        #[schema(value_type = Object)]
         id: Value,
         #[serde(flatten)]
+        #[schema(value_type = Action)]
         action: Value,
     },
+}
+
+/// What the server sends as text; frames are binary (see the module doc).
+#[derive(Serialize, ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// First, once.
+    Hello(Hello),
+    /// The latest state, newest wins, at most `server.telemetry_hz` per second.
+    Telemetry(TelemetryMessage),
+    /// Something happened.
+    Event(Event),
+    /// Every second.
+    Heartbeat(HeartbeatMessage),
+    /// The answer to a command.
+    Reply(ReplyMessage),
+}
+
+/// The first message of a session.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct Hello {
+    /// The protocol version, 1.
+    pub protocol: u32,
+    /// This session's client name (for the lease and the audit log).
+    pub session: String,
+    pub role: Role,
+    pub capabilities: Capabilities,
+    pub rig: RigInfo,
+    pub calibration: CalibrationInfo,
+    pub simulated: bool,
+    pub lease: LeaseInfo,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct Capabilities {
+    pub frames: FrameCapability,
+    /// This session may send commands (an operator).
+    pub commands: bool,
+    pub planners: Vec<PlannerChoice>,
+    pub modes: Vec<Mode>,
+    pub controllers: Vec<&'static str>,
+    pub allocators: Vec<&'static str>,
+    /// `sim_faults` works (the twin).
+    pub fault_injection: bool,
+}
+
+/// How frames arrive.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FrameCapability {
+    pub opcode: u8,
+    pub channel: u32,
+    pub encoding: &'static str,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct RigInfo {
+    pub reservoir_width_um: f64,
+    pub camera: CameraSize,
+    pub max_current_a: f64,
+    /// Always `["+x", "-x", "+y", "-y"]`.
+    pub coil_order: [&'static str; 4],
+    pub loop_rate_hz: f64,
+    pub max_waypoints: usize,
+    pub max_obstacles: usize,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct CameraSize {
+    pub width_px: u32,
+    pub height_px: u32,
+}
+
+/// The telemetry (as `GET /api/v1/status` without `role` and `client`) and the lease.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct TelemetryMessage {
+    #[serde(flatten)]
+    pub telemetry: Telemetry,
+    pub lease: LeaseInfo,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct HeartbeatMessage {
+    /// Loop time [s].
+    pub time_s: f64,
+    pub lease: LeaseInfo,
+}
+
+/// `ok` with the REST answer as `result`, or not `ok` with the REST refusal as `error`.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ReplyMessage {
+    /// The command's `id` (null when the message could not be read).
+    #[schema(value_type = Object)]
+    pub id: Value,
+    pub ok: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Object)]
+    pub result: Option<Value>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<ApiError>,
+}
+
+#[derive(OpenApi)]
+#[openapi(components(schemas(ServerMessage, ClientMessage)))]
+struct WsDoc;
+
+/// The WebSocket messages' JSON Schema (2020-12): `ServerMessage` and `ClientMessage` and
+/// everything they use under `$defs`.
+pub fn schema() -> Value {
+    fn rewrite(v: &mut Value) {
+        match v {
+            Value::Object(m) => {
+                if let Some(Value::String(r)) = m.get_mut("$ref") {
+                    *r = r.replace("#/components/schemas/", "#/$defs/");
+                }
+                m.values_mut().for_each(rewrite);
+            }
+            Value::Array(a) => a.iter_mut().for_each(rewrite),
+            _ => {}
+        }
+    }
+    let doc = serde_json::to_value(WsDoc::openapi()).unwrap_or(Value::Null);
+    let mut defs = doc["components"]["schemas"].clone();
+    rewrite(&mut defs);
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": "/api/v1/ws/schema.json",
+        "title": "microsteer WebSocket protocol 1 (/api/v1/ws)",
+        "description": "Text messages: the server sends ServerMessage, the client ClientMessage. \
+            Frames are binary: [opcode u8 = 1][channel u32 LE = 1][timestamp_ns u64 LE][JPEG].",
+        "anyOf": [{"$ref": "#/$defs/ServerMessage"}, {"$ref": "#/$defs/ClientMessage"}],
+        "$defs": defs,
+    })
+}
+
+#[utoipa::path(
+    get,
+    path = "/ws/schema.json",
+    tag = "docs",
+    summary = "The WebSocket messages' JSON Schema (2020-12), generated from their types",
+    responses((status = 200, description = "The JSON Schema", body = Object))
+)]
+pub async fn schema_handler() -> axum::Json<Value> {
+    static SCHEMA: std::sync::OnceLock<Value> = std::sync::OnceLock::new();
+    axum::Json(SCHEMA.get_or_init(schema).clone())
 }
 
 /// The hello message for this session.
 pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
     let c = &state.config;
     let t = state.loop_handle.telemetry();
-    json!({
-        "type": "hello",
-        "protocol": 1,
-        "session": session,
-        "role": role,
-        "capabilities": {
-            "frames": {"opcode": OPCODE_FRAME, "channel": CHANNEL_CAMERA, "encoding": "jpeg"},
-            "commands": role == Role::Operator,
-            "planners": ["astar", "potential", "combined"],
-            "modes": ["idle", "hold", "follow", "potential", "combined"],
-            "controllers": ["follower", "line", "pi"],
-            "allocators": ["optimal", "axis", "thesis-lm"],
-            "fault_injection": t.simulated,
+    let hello = Hello {
+        protocol: 1,
+        session: session.to_string(),
+        role,
+        capabilities: Capabilities {
+            frames: FrameCapability {
+                opcode: OPCODE_FRAME,
+                channel: CHANNEL_CAMERA,
+                encoding: "jpeg",
+            },
+            commands: role == Role::Operator,
+            planners: vec![
+                PlannerChoice::Astar,
+                PlannerChoice::Potential,
+                PlannerChoice::Combined,
+            ],
+            modes: vec![
+                Mode::Idle,
+                Mode::Hold,
+                Mode::Follow,
+                Mode::Potential,
+                Mode::Combined,
+            ],
+            controllers: CONTROLLERS.iter().map(|c| c.1).collect(),
+            allocators: ALLOCATORS.iter().map(|a| a.1).collect(),
+            fault_injection: t.simulated,
         },
-        "rig": {
-            "reservoir_width_um": c.rig.reservoir_width_um,
-            "camera": {"width_px": c.camera.width_px, "height_px": c.camera.height_px},
-            "max_current_a": c.coils.max_current_a,
-            "coil_order": ["+x", "-x", "+y", "-y"],
-            "loop_rate_hz": c.control_loop.rate_hz,
-            "max_waypoints": c.server.max_waypoints,
-            "max_obstacles": c.planning.max_obstacles,
+        rig: RigInfo {
+            reservoir_width_um: c.rig.reservoir_width_um,
+            camera: CameraSize {
+                width_px: c.camera.width_px,
+                height_px: c.camera.height_px,
+            },
+            max_current_a: c.coils.max_current_a,
+            coil_order: ["+x", "-x", "+y", "-y"],
+            loop_rate_hz: c.control_loop.rate_hz,
+            max_waypoints: c.server.max_waypoints,
+            max_obstacles: c.planning.max_obstacles,
         },
-        "calibration": t.calibration,
-        "simulated": t.simulated,
-        "lease": state.lease.info(),
-    })
+        calibration: t.calibration.clone(),
+        simulated: t.simulated,
+        lease: state.lease.info(),
+    };
+    serde_json::to_value(ServerMessage::Hello(hello)).unwrap_or(Value::Null)
 }
 
 /// Run one client session until it closes.

@@ -80,7 +80,7 @@ pub trait Allocator: Send {
 }
 
 /// Which allocator, as named in config, API and CLI.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum AllocatorKind {
     Axis,

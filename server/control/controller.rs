@@ -11,16 +11,20 @@ use serde::Serialize;
 use super::path::Path;
 
 /// What a controller asks the coils for.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Demand {
     /// No force: currents to zero.
     Off,
     /// Move through the water at this velocity [um/s]: force = drag x velocity.
-    Velocity { through_water_um_s: Vector2<f64> },
+    Velocity {
+        #[schema(value_type = [f64; 2])]
+        through_water_um_s: Vector2<f64>,
+    },
     /// The largest force along `direction` (a unit vector), scaled by `fraction` in [0, 1]
     /// (thesis Part II: "all available force").
     Direction {
+        #[schema(value_type = [f64; 2])]
         direction: Vector2<f64>,
         fraction: f64,
     },
@@ -119,7 +123,18 @@ pub fn heading(a: f64) -> Vector2<f64> {
 }
 
 /// Which controller, as named in config, API and CLI.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    serde::Deserialize,
+    utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum ControllerKind {
     /// Thesis Part I: PI per axis.

@@ -31,7 +31,7 @@ use super::controller::{
 };
 use super::path::SegmentFrame;
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SwitchRule {
     Progress,
@@ -69,12 +69,9 @@ impl Default for LineParams {
 }
 
 impl LineParams {
+    /// Every setting within its range in [`super::gain_spec::LINE`].
     pub fn validate(&self) -> Result<(), super::controller::ParamError> {
-        use super::controller::check_param;
-        check_param("boundary_um", self.boundary_um, 0.1, 1e4)?;
-        check_param("exponent", self.exponent, 0.05, 20.0)?;
-        check_param("ki_rad_per_um_s", self.ki_rad_per_um_s, 0.0, 1.0)?;
-        check_param("force_fraction", self.force_fraction, 0.0, 1.0)
+        super::gain_spec::check_all(super::gain_spec::LINE, self)
     }
 }
 

@@ -13,6 +13,7 @@ pub mod allocator;
 pub mod axis_allocator;
 pub mod controller;
 pub mod force_map;
+pub mod gain_spec;
 pub mod line_tracker;
 pub mod optimal_allocator;
 pub mod path;
@@ -26,6 +27,7 @@ pub use controller::{
     ControlInput, ControlOutput, Controller, ControllerKind, Demand, ForceReach, Goal,
 };
 pub use force_map::ForceMap;
+pub use gain_spec::{control_spec, ControlSpec, GainSpec};
 pub use line_tracker::{LineParams, LineTracker, SwitchRule};
 pub use optimal_allocator::OptimalAllocator;
 pub use path::Path;

@@ -122,6 +122,32 @@ pub mod presets {
     use super::*;
     use std::f64::consts::TAU;
 
+    /// The presets by name, as the API and the page offer them (`POST /api/v1/waypoints/preset`).
+    #[derive(
+        Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, utoipa::ToSchema,
+    )]
+    #[serde(rename_all = "kebab-case")]
+    pub enum PresetName {
+        /// [`circle`] of diameter `size_um`, 24 waypoints.
+        Circle,
+        /// [`figure_eight`] `size_um` wide and tall, 32 waypoints.
+        FigureEight,
+        /// [`square`] of side `size_um`.
+        Square,
+    }
+
+    impl PresetName {
+        /// The preset around `centre` [um], of size `size_um` [um] (diameter, width and height, or
+        /// side), closed.
+        pub fn path(self, centre: Vector2<f64>, size_um: f64) -> Path {
+            match self {
+                PresetName::Circle => circle(centre, 0.5 * size_um, 24),
+                PresetName::FigureEight => figure_eight(centre, size_um, size_um, 32),
+                PresetName::Square => square(centre, size_um),
+            }
+        }
+    }
+
     /// A circle of `radius_um` with `points` waypoints, counter-clockwise, closed.
     pub fn circle(centre: Vector2<f64>, radius_um: f64, points: usize) -> Path {
         let points = points.max(3);

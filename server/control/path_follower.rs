@@ -58,18 +58,9 @@ pub struct FollowerParams {
 }
 
 impl FollowerParams {
+    /// Every setting within its range in [`super::gain_spec::FOLLOWER`].
     pub fn validate(&self) -> Result<(), super::controller::ParamError> {
-        use super::controller::check_param;
-        check_param("cruise_um_s", self.cruise_um_s, 0.0, 1e5)?;
-        check_param("speed_margin", self.speed_margin, 0.05, 1.0)?;
-        check_param("cross_gain_per_s", self.cross_gain_per_s, 0.0, 1e4)?;
-        check_param("cross_ki_per_s2", self.cross_ki_per_s2, 0.0, 1e5)?;
-        check_param("cross_max_um_s", self.cross_max_um_s, 0.0, 1e5)?;
-        check_param("hold_gain_per_s", self.hold_gain_per_s, 0.0, 1e4)?;
-        check_param("hold_ki_per_s2", self.hold_ki_per_s2, 0.0, 1e5)?;
-        check_param("reaction_s", self.reaction_s, 1e-4, 10.0)?;
-        check_param("corner_overshoot_um", self.corner_overshoot_um, 0.01, 1e4)?;
-        check_param("arrive_um", self.arrive_um, 0.01, 1e4)
+        super::gain_spec::check_all(super::gain_spec::FOLLOWER, self)
     }
 }
 

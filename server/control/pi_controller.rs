@@ -45,12 +45,9 @@ impl Default for PiParams {
 }
 
 impl PiParams {
+    /// Every setting within its range in [`super::gain_spec::PI`].
     pub fn validate(&self) -> Result<(), super::controller::ParamError> {
-        use super::controller::check_param;
-        check_param("kp_per_s", self.kp_per_s, 0.0, 1e4)?;
-        check_param("ki_per_s2", self.ki_per_s2, 0.0, 1e4)?;
-        check_param("switch_radius_um", self.switch_radius_um, 0.1, 1e4)?;
-        check_param("saturation_um_s", self.saturation_um_s, 0.0, 1e5)
+        super::gain_spec::check_all(super::gain_spec::PI, self)
     }
 }
 

@@ -40,7 +40,7 @@ pub enum PlannerMode {
 }
 
 /// What the planner is doing this tick.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum StepStatus {
     /// No goal set: the request is zero.

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::geometry::RigPointUm;
 
 /// How an obstacle moves. Positions are evaluated at an explicit time, never from a clock.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum ObstacleMotion {
     /// Stays where it is.
@@ -42,7 +42,7 @@ pub enum ObstacleMotion {
 }
 
 /// A circular virtual obstacle: base centre, radius `O_r`, influence boundary `O_b`, motion.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Obstacle {
     /// Centre x at t = 0, rig frame [um].

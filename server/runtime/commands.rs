@@ -12,7 +12,7 @@ use crate::planning::Obstacle;
 use crate::vision::MarkerCalibration;
 
 /// How the loop drives the bead.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
     /// Coils off.
@@ -35,7 +35,7 @@ impl Mode {
 }
 
 /// Which planner `POST plan` runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PlannerChoice {
     /// A* on the weight map, smoothed: the path becomes the waypoints.
@@ -48,7 +48,7 @@ pub enum PlannerChoice {
 }
 
 /// A planner's answer, shown before Go.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct PlanPreview {
     pub planner: PlannerChoice,
     pub path_um: Vec<[f64; 2]>,
@@ -65,7 +65,7 @@ pub struct PlanPreview {
 }
 
 /// The A* weight map (thesis Algorithm 1) for display.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CostMap {
     pub width_cells: u32,
     pub height_cells: u32,

@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::physics::Currents;
 use crate::rig::{check_currents, CoilDriver, RigError};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultKind {
     /// An operator pressed the emergency stop.
@@ -28,7 +28,7 @@ pub enum FaultKind {
 }
 
 /// A latched fault and why.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Fault {
     pub kind: FaultKind,
     pub message: String,

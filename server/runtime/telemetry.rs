@@ -12,7 +12,7 @@ use crate::rig::sim::BeadTruth;
 use crate::vision::MarkerCalibration;
 
 /// Revisions per resource: a client refetches only what changed.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct Revisions {
     pub target: u64,
     pub waypoints: u64,
@@ -23,7 +23,7 @@ pub struct Revisions {
     pub particles: u64,
 }
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct FrameInfo {
     pub seq: u64,
     /// Exposure time on the rig's clock (simulated time on the twin) [s].
@@ -35,7 +35,7 @@ pub struct FrameInfo {
     pub height: u32,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TrackState {
     /// Not started: no bead selected yet.
@@ -46,7 +46,7 @@ pub enum TrackState {
     Calibrating,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct TrackingInfo {
     pub state: TrackState,
     /// Last detection [px].
@@ -60,7 +60,7 @@ pub struct TrackingInfo {
     pub message: Option<String>,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct EstimateInfo {
     pub x_um: f64,
     pub y_um: f64,
@@ -73,7 +73,7 @@ pub struct EstimateInfo {
     pub drift_y_um_s: f64,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ParticleInfo {
     pub id: u32,
     pub x_px: f64,
@@ -86,7 +86,7 @@ pub struct ParticleInfo {
     pub steered: bool,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ObstacleInfo {
     /// Centre now [um].
     pub x_um: f64,
@@ -101,7 +101,7 @@ pub struct ObstacleInfo {
     pub motion: crate::planning::ObstacleMotion,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct PlannerInfo {
     pub status: crate::planning::StepStatus,
     pub sub_target_um: Option<[f64; 2]>,
@@ -112,7 +112,7 @@ pub struct PlannerInfo {
 }
 
 /// Milliseconds per stage of the last tick, and the loop's period statistics.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Timing {
     /// Waiting for and receiving the frame.
     pub capture_ms: f64,
@@ -137,7 +137,7 @@ pub struct Timing {
     pub fps: f64,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CalibrationInfo {
     /// The transform in use.
     pub transform: PixelTransform,
@@ -150,7 +150,7 @@ pub struct CalibrationInfo {
 }
 
 /// The whole state after one tick.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Telemetry {
     /// Ticks since start.
     pub tick: u64,
@@ -190,7 +190,7 @@ pub struct Telemetry {
 }
 
 /// Something that happened, for every client.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum Event {
     Fault {

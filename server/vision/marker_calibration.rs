@@ -39,7 +39,7 @@ use crate::frame::Frame;
 use crate::geometry::PixelTransform;
 
 /// A calibration: the transform and how it was measured.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MarkerCalibration {
     pub transform: PixelTransform,

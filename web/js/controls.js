@@ -3,7 +3,6 @@
 // cost map toggle, the emergency stop and Reset after a fault (with its reason). Everything
 // that commands is disabled, with a line saying why, while this page may not command.
 
-import { presetWaypoints } from './presets.js';
 import { fetchCostMap } from './costmap.js';
 
 const GO_MODES = { follow: 'follow', target: 'hold', potential: 'potential', combined: 'combined' };
@@ -110,18 +109,19 @@ export class Controls {
     return r;
   }
 
+  /** A preset shape from the server (control::path::presets), around the target or the bead. */
   async preset(name) {
     const s = this.store;
     const t = s.telemetry;
-    if (!t || !s.transform) return;
+    if (!t) return;
     const size = Number(this.$('preset-size').value) || 400;
-    const cam = s.hello?.rig?.camera ?? { width_px: 1024, height_px: 768 };
-    const centre = t.target_um ?? (t.estimate ? [t.estimate.x_um, t.estimate.y_um] : s.transform.pxToRig(cam.width_px / 2, cam.height_px / 2));
-    const waypoints = presetWaypoints(name, size, centre, s.transform, cam.width_px, cam.height_px);
-    const r = await this.commands.send('set_waypoints', { waypoints, closed: true });
+    const body = { name, size_um: size };
+    const centre = t.target_um ?? (t.estimate ? [t.estimate.x_um, t.estimate.y_um] : null);
+    if (centre) body.centre_um = centre;
+    const r = await this.commands.send('waypoint_preset', body);
     if (r) {
       this.goWith.value = 'follow';
-      this.notices.info(`${name} of ${size} um: ${waypoints.length} waypoints, closed. Press Go to follow.`);
+      this.notices.info(`${name} of ${size} um: ${r.count} waypoints, closed. Press Go to follow.`);
     }
   }
 

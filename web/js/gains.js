@@ -1,52 +1,15 @@
-// The controller picker and its gains, each with its unit and its allowed range. The ranges
-// are the server's checks (server/control/{path_follower,line_tracker,pi_controller}.rs
-// `validate`), shown so the operator knows them; the server still checks every value and
-// its refusal is shown. The form follows the server's values until the operator edits it.
+// The controller picker and its gains, each with its unit and its allowed range, built from
+// the server's gain tables (GET /api/v1/controller/spec: server/control/gain_spec.rs, the same
+// tables the configuration's validation checks), so the page cannot disagree with the server.
+// The server still checks every value and its refusal is shown. The form follows the server's
+// values until the operator edits it.
 
-export const CONTROLLERS = {
-  follower: {
-    label: 'Path follower (ours)',
-    params: [
-      ['cruise_um_s', 'Cruise speed', 'um/s', 0, 1e5],
-      ['speed_margin', 'Speed margin', '', 0.05, 1],
-      ['cross_gain_per_s', 'Cross-track gain', '1/s', 0, 1e4],
-      ['cross_ki_per_s2', 'Cross-track integral', '1/s²', 0, 1e5],
-      ['cross_max_um_s', 'Max cross correction', 'um/s', 0, 1e5],
-      ['hold_gain_per_s', 'Hold gain', '1/s', 0, 1e4],
-      ['hold_ki_per_s2', 'Hold integral', '1/s²', 0, 1e5],
-      ['reaction_s', 'Reaction time', 's', 1e-4, 10],
-      ['corner_overshoot_um', 'Corner overshoot', 'um', 0.01, 1e4],
-      ['arrive_um', 'Arrival radius', 'um', 0.01, 1e4],
-      ['drift_compensation', 'Drift compensation', 'bool'],
-    ],
-  },
-  line: {
-    label: 'Line tracking (thesis Part II)',
-    params: [
-      ['boundary_um', 'Boundary b', 'um', 0.1, 1e4],
-      ['exponent', 'Exponent n', '', 0.05, 20],
-      ['ki_rad_per_um_s', 'Integral gain Ki', 'rad/(um s)', 0, 1],
-      ['force_fraction', 'Force fraction', '', 0, 1],
-      ['switching', 'Waypoint switching', ['progress', 'distance', 'smooth']],
-    ],
-  },
-  pi: {
-    label: 'PI per axis (thesis Part I)',
-    params: [
-      ['kp_per_s', 'Kp', '1/s', 0, 1e4],
-      ['ki_per_s2', 'Ki', '1/s²', 0, 1e4],
-      ['switch_radius_um', 'Switch radius', 'um', 0.1, 1e4],
-      ['anti_windup', 'Anti-windup', 'bool'],
-      ['saturation_um_s', 'Saturation speed', 'um/s', 0, 1e5],
-    ],
-  },
-};
-
-export const ALLOCATORS = {
-  optimal: 'Optimal (least current)',
-  axis: 'Per axis (thesis Part I)',
-  'thesis-lm': 'Levenberg–Marquardt (thesis Part II)',
-};
+/** The controller spec from the server: `{controllers: [{name, label, params}], allocators}`. */
+export async function fetchControlSpec() {
+  const res = await fetch('/api/v1/controller/spec', { cache: 'no-store' });
+  if (!res.ok) throw new Error(`GET /api/v1/controller/spec: ${res.status}`);
+  return res.json();
+}
 
 function fmtLimit(v) {
   return Math.abs(v) >= 1e4 ? v.toExponential(0).replace('+', '') : String(v);
@@ -65,8 +28,18 @@ export class GainsForm {
     this.revertButton = root.querySelector('#gains-revert');
     this.dirty = false;
     this.shownRevision = -1;
-    for (const [k, c] of Object.entries(CONTROLLERS)) this.kind.add(new Option(c.label, k));
-    for (const [k, label] of Object.entries(ALLOCATORS)) this.allocator.add(new Option(label, k));
+    /** Controller name -> {label, params}, from the server. */
+    this.controllers = {};
+    this.ready = fetchControlSpec()
+      .then((spec) => {
+        for (const c of spec.controllers) {
+          this.controllers[c.name] = c;
+          this.kind.add(new Option(c.label, c.name));
+        }
+        for (const a of spec.allocators) this.allocator.add(new Option(a.label, a.name));
+        this.refresh(true);
+      })
+      .catch((e) => notices.error(`The controller form is unavailable: ${e.message}`));
     this.kind.addEventListener('change', () => {
       this.dirty = true;
       this.build(this.kind.value, this.store.telemetry?.control);
@@ -86,7 +59,7 @@ export class GainsForm {
 
   refresh(force) {
     const t = this.store.telemetry;
-    if (!t) return;
+    if (!t || !this.controllers[t.control.controller]) return;
     if (!force && (this.dirty || t.revisions.controller === this.shownRevision)) return;
     this.shownRevision = t.revisions.controller;
     this.kind.value = t.control.controller;
@@ -97,25 +70,26 @@ export class GainsForm {
   build(kind, control) {
     const values = control?.[kind] || {};
     this.table.replaceChildren();
-    for (const [key, label, unit, lo, hi] of CONTROLLERS[kind].params) {
+    for (const p of this.controllers[kind]?.params ?? []) {
+      const { name: key, label, unit } = p;
       const id = `gain-${kind}-${key}`;
       const row = document.createElement('div');
       row.className = 'gain';
+      row.title = p.description;
       const l = document.createElement('label');
       l.htmlFor = id;
       let input;
-      if (unit === 'bool') {
+      if (p.kind === 'flag') {
         l.textContent = label;
         input = document.createElement('input');
         input.type = 'checkbox';
-        input.checked = Boolean(values[key]);
-      } else if (Array.isArray(unit)) {
+        input.checked = Boolean(values[key] ?? p.default);
+      } else if (p.kind === 'choice') {
         l.textContent = label;
         input = document.createElement('select');
-        for (const opt of unit) input.add(new Option(opt, opt));
-        input.value = values[key] ?? unit[0];
+        for (const opt of p.options) input.add(new Option(opt, opt));
+        input.value = values[key] ?? p.default;
       } else {
-        l.innerHTML = '';
         l.append(label, ' ');
         if (unit) {
           const u = document.createElement('span');
@@ -125,22 +99,22 @@ export class GainsForm {
         }
         input = document.createElement('input');
         input.type = 'number';
-        input.min = String(lo);
-        input.max = String(hi);
+        input.min = String(p.min);
+        input.max = String(p.max);
         input.step = 'any';
         input.required = true;
         input.value = values[key] ?? '';
-        input.title = `${fmtLimit(lo)} to ${fmtLimit(hi)}${unit ? ` ${unit}` : ''}`;
+        input.title = `${fmtLimit(p.min)} to ${fmtLimit(p.max)}${unit ? ` ${unit}` : ''}; default ${p.default}`;
       }
       input.id = id;
       input.name = key;
       input.dataset.command = '';
       input.dataset.key = key;
       row.append(l, input);
-      if (lo !== undefined && typeof unit === 'string' && unit !== 'bool') {
+      if (p.kind === 'number') {
         const range = document.createElement('span');
         range.className = 'range';
-        range.textContent = `${fmtLimit(lo)}–${fmtLimit(hi)}`;
+        range.textContent = `${fmtLimit(p.min)}–${fmtLimit(p.max)}`;
         row.append(range);
       }
       this.table.append(row);
@@ -167,7 +141,7 @@ export class GainsForm {
     const r = await this.commands.send('set_controller', body);
     if (r) {
       this.dirty = false;
-      this.notices.info(`Controller: ${CONTROLLERS[kind].label}, gains applied`);
+      this.notices.info(`Controller: ${this.controllers[kind].label}, gains applied`);
     }
   }
 }

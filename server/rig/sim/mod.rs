@@ -229,7 +229,7 @@ pub struct SimHandle {
 }
 
 /// A bead's true state, in the units of the wire.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, utoipa::ToSchema)]
 pub struct BeadTruth {
     pub x_um: f64,
     pub y_um: f64,

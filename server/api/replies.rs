@@ -1,0 +1,229 @@
+//! The shapes of the REST answers and of the refusals, as types: the OpenAPI document's
+//! response schemas are generated from them, and `tests/openapi.rs` checks real answers
+//! against those schemas.
+
+use serde::Serialize;
+use utoipa::{IntoResponses, ToSchema};
+
+use super::actions::PointBody;
+use super::audit::AuditEntry;
+use super::auth::{LeaseInfo, Role};
+use super::error::ApiError;
+use crate::config::ControlConfig;
+use crate::geometry::PixelTransform;
+use crate::rig::sim::BeadTruth;
+use crate::runtime::telemetry::{CalibrationInfo, ObstacleInfo, ParticleInfo};
+use crate::runtime::{Mode, Telemetry};
+
+/// The changed resource's revision: the state published now carries the change.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct RevisionReply {
+    pub revision: u64,
+}
+
+/// Everything at once: the latest telemetry, with the lease and who is asking.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct StatusReply {
+    #[serde(flatten)]
+    pub telemetry: Telemetry,
+    pub lease: LeaseInfo,
+    pub role: Role,
+    pub client: String,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ParticlesReply {
+    pub particles: Vec<ParticleInfo>,
+    /// Id of the steered bead.
+    pub selected: Option<u32>,
+    pub revision: u64,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct TargetReply {
+    /// The target [um], null when there is none.
+    pub target: Option<PointBody>,
+    pub revision: u64,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct WaypointsReply {
+    /// The waypoints [um].
+    pub waypoints: Vec<PointBody>,
+    /// The last waypoint joins back to the first.
+    pub closed: bool,
+    pub revision: u64,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ObstaclesReply {
+    pub obstacles: Vec<ObstacleInfo>,
+    pub revision: u64,
+}
+
+/// The controller, allocator and every gain, with the controller's revision.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ControllerReply {
+    #[serde(flatten)]
+    pub control: ControlConfig,
+    pub revision: u64,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ModeReply {
+    pub mode: Mode,
+    pub revision: u64,
+}
+
+/// The emergency stop is latched.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct StoppedReply {
+    pub stopped: bool,
+}
+
+/// The latched faults are cleared.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ResetReply {
+    pub reset: bool,
+}
+
+/// Whether the marker-plate view is up now.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct CalibratingReply {
+    pub calibrating: bool,
+}
+
+/// The faults are injected into the twin.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct InjectedReply {
+    pub injected: bool,
+}
+
+/// Field, grad(B^2), force and velocity at a point, as `microsteer field --json`.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FieldReply {
+    pub x_um: f64,
+    pub y_um: f64,
+    /// [A], +x, -x, +y, -y.
+    pub currents_a: [f64; 4],
+    pub diameter_um: f64,
+    pub b_mt: [f64; 2],
+    pub grad_b2_mt2_per_mm: [f64; 2],
+    pub force_n: [f64; 2],
+    pub velocity_um_s: [f64; 2],
+    /// The field model in use.
+    pub model: String,
+}
+
+/// The transform in use, a pending result, and the calibration's revision.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct CalibrationReply {
+    #[serde(flatten)]
+    pub calibration: CalibrationInfo,
+    pub rotation_deg: f64,
+    pub revision: u64,
+}
+
+/// The calibration the clicks give, waiting to be accepted.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ClicksReply {
+    pub transform: PixelTransform,
+    pub rotation_deg: f64,
+    pub centre_dot_px: [f64; 2],
+    pub right_dot_px: [f64; 2],
+    pub dots_used: usize,
+    pub residual_rms_px: f64,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct LeaseReply {
+    pub lease: LeaseInfo,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct LeaseTakenReply {
+    pub lease: LeaseInfo,
+    /// The operator it was taken from, when taken over.
+    pub taken_from: Option<String>,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct HeartbeatReply {
+    pub lease: LeaseInfo,
+    /// This client holds the lease.
+    pub holder: bool,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct AuditReply {
+    pub entries: Vec<AuditEntry>,
+}
+
+/// The twin's ground truth.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct TruthReply {
+    pub simulated: bool,
+    pub time_s: f64,
+    pub beads: Vec<BeadTruth>,
+}
+
+/// The preset's waypoints are set (closed).
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct PresetReply {
+    pub revision: u64,
+    /// How many waypoints.
+    pub count: usize,
+    /// The centre used [um]: the one asked for, moved so that the whole shape is in view.
+    pub centre_um: [f64; 2],
+}
+
+/// How an operator command may be refused; nothing changed. The body is always the error.
+#[allow(dead_code)]
+#[derive(IntoResponses)]
+pub enum CommandRefusals {
+    /// The body is not JSON of this shape; `field` names where.
+    #[response(status = 400)]
+    BadRequest(ApiError),
+    /// No operator token: viewers may only watch.
+    #[response(status = 401)]
+    Unauthorized(ApiError),
+    /// The operator token is wrong.
+    #[response(status = 403)]
+    Forbidden(ApiError),
+    /// The index or id names nothing.
+    #[response(status = 404)]
+    NotFound(ApiError),
+    /// Another operator holds the lease (`lease_held`), or the rig's state does not allow it now.
+    #[response(status = 409)]
+    Conflict(ApiError),
+    /// The body is larger than `server.max_body_bytes`.
+    #[response(status = 413)]
+    TooLarge(ApiError),
+    /// A value is out of range; `field` names it.
+    #[response(status = 422)]
+    Invalid(ApiError),
+    /// The control loop has stopped, or this rig cannot do it.
+    #[response(status = 503)]
+    Unavailable(ApiError),
+}
+
+/// How an operator command without a body may be refused; nothing changed.
+#[allow(dead_code)]
+#[derive(IntoResponses)]
+pub enum BodylessRefusals {
+    /// No operator token: viewers may only watch.
+    #[response(status = 401)]
+    Unauthorized(ApiError),
+    /// The operator token is wrong.
+    #[response(status = 403)]
+    Forbidden(ApiError),
+    /// The index names nothing.
+    #[response(status = 404)]
+    NotFound(ApiError),
+    /// Another operator holds the lease (`lease_held`), or the rig's state does not allow it now.
+    #[response(status = 409)]
+    Conflict(ApiError),
+    /// The control loop has stopped, or this rig cannot do it.
+    #[response(status = 503)]
+    Unavailable(ApiError),
+}

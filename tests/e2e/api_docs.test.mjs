@@ -1,0 +1,56 @@
+// The API docs page (/api/v1/docs): Swagger UI from npm on the generated OpenAPI document lists
+// every operation and the WebSocket schema, takes the operator token under "Authorize", and a
+// call tried there reaches the rig. Nothing is fetched from anywhere but this server.
+
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { startServer, launchBrowser, waitFor, screenshot, TOKEN } from './harness.mjs';
+
+test('the docs page lists every operation, and a call tried with the token works', async () => {
+  const server = await startServer();
+  const context = await launchBrowser({ viewport: { width: 1280, height: 900 } });
+  try {
+    const page = await context.newPage();
+    const errors = [];
+    const requests = [];
+    page.on('pageerror', (e) => errors.push(e.message));
+    page.on('request', (r) => requests.push(r.url()));
+    await page.goto(`${server.url}api/v1/docs`);
+
+    const doc = (await server.rest('GET', '/openapi.json')).body;
+    let operations = 0;
+    for (const item of Object.values(doc.paths)) operations += Object.keys(item).filter((m) => ['get', 'put', 'post', 'delete'].includes(m)).length;
+    await waitFor(async () => (await page.locator('.opblock').count()) === operations, { what: `${operations} operations on the page` });
+    // The WebSocket schema is linked, and its messages are among the page's schemas.
+    assert.equal(await page.getByRole('link', { name: /WebSocket messages' JSON Schema/ }).getAttribute('href'), '/api/v1/ws/schema.json');
+    await page.locator('.models').getByText('ServerMessage', { exact: true }).waitFor();
+    await page.locator('.models').getByText('ClientMessage', { exact: true }).waitFor();
+
+    // Authorize with the operator token.
+    await page.getByRole('button', { name: /Authorize/ }).first().click();
+    await page.locator('.modal-ux input[type=text], .modal-ux input[type=password]').first().fill(TOKEN);
+    await page.locator('.modal-ux').getByRole('button', { name: 'Authorize', exact: true }).click();
+    await page.locator('.modal-ux').getByRole('button', { name: 'Close' }).click();
+
+    // Try PUT /api/v1/target from the page.
+    const op = page.locator('#operations-target-put_target');
+    await op.locator('.opblock-summary').click();
+    const body = op.locator('textarea.body-param__text');
+    await body.fill(JSON.stringify({ x_um: 120, y_um: -80 }));
+    await op.getByRole('button', { name: 'Execute' }).click();
+    await waitFor(async () => {
+      const t = (await server.status()).target_um;
+      return t && t[0] === 120 && t[1] === -80;
+    }, { what: 'the target set from the docs page' });
+    await op.locator('.live-responses-table .response-col_status').getByText('200').first().waitFor();
+    await screenshot(page, 'api-docs');
+
+    const origin = new URL(server.url).origin;
+    const foreign = requests.filter((u) => !u.startsWith(origin) && !u.startsWith('data:'));
+    assert.deepEqual(foreign, [], 'nothing fetched from elsewhere');
+    assert.deepEqual(errors, [], 'no page errors');
+  } finally {
+    await context.close();
+    await server.stop();
+  }
+});

@@ -1,0 +1,635 @@
+//! The generated OpenAPI document and WebSocket schema: the router's routes and the document's
+//! operations are the same set (both ways), every operation documents its answers with schemas,
+//! real REST answers and real WebSocket messages validate against the schemas, the gain spec is
+//! the one validation uses, and the preset endpoint gives `control::path::presets`' shapes.
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use axum::http::StatusCode;
+use futures_util::{SinkExt, StreamExt};
+use microsteer::api::openapi::{document, PREFIX};
+use microsteer::api::{api_router, app};
+use microsteer::control::path::presets;
+use nalgebra::Vector2;
+use serde_json::{json, Value};
+
+use super::api::{call, start, test_config, Who, TOKEN};
+
+const METHODS: [&str; 8] = [
+    "get", "put", "post", "delete", "patch", "options", "trace", "connect",
+];
+
+/// (METHOD, path) of every operation in an OpenAPI document's `paths`.
+fn operations(doc: &Value) -> BTreeSet<(String, String)> {
+    let mut out = BTreeSet::new();
+    for (path, item) in doc["paths"].as_object().expect("paths") {
+        for m in METHODS {
+            if item.get(m).is_some() {
+                out.insert((m.to_uppercase(), path.clone()));
+            }
+        }
+    }
+    out
+}
+
+/// (METHOD, path) of every route of an axum router, read from its `Debug` output (axum has no
+/// other way to list routes): `routes: {RouteId(n): MethodRouter(MethodRouter { get: ..,
+/// head: .., ..})}` and `node: Node { paths: {RouteId(n): "/path"} }`.
+fn routes<S>(router: &axum::Router<S>) -> BTreeSet<(String, String)> {
+    let text = format!("{router:?}");
+    let mut methods_of = std::collections::HashMap::new();
+    let mut paths_of = std::collections::HashMap::new();
+    let mut rest = text.as_str();
+    while let Some(i) = rest.find("RouteId(") {
+        rest = &rest[i + "RouteId(".len()..];
+        let close = rest.find(')').expect("RouteId(n)");
+        let id: usize = rest[..close].parse().expect("a route id");
+        let after = rest[close + 1..].trim_start_matches(": ");
+        if let Some(body) = after.strip_prefix("MethodRouter(MethodRouter {") {
+            let end = body.find("fallback:").expect("a MethodRouter's fields");
+            let fields = &body[..end];
+            let set: Vec<String> = fields
+                .split(", ")
+                .filter_map(|f| f.trim().split_once(": "))
+                .filter(|(name, value)| *name != "head" && *value != "None")
+                .map(|(name, _)| name.to_uppercase())
+                .collect();
+            methods_of.insert(id, set);
+        } else if let Some(quoted) = after.strip_prefix('"') {
+            paths_of.insert(id, quoted[..quoted.find('"').unwrap()].to_string());
+        }
+    }
+    assert!(
+        !paths_of.is_empty() && paths_of.len() == methods_of.len(),
+        "could not read the routes from the router's Debug output (axum changed it?): {text}"
+    );
+    let mut out = BTreeSet::new();
+    for (id, path) in paths_of {
+        for m in &methods_of[&id] {
+            out.insert((m.clone(), format!("{PREFIX}{path}")));
+        }
+    }
+    out
+}
+
+/// Both directions: what is routed but undocumented, and what is documented but not routed.
+fn differences(
+    routed: &BTreeSet<(String, String)>,
+    documented: &BTreeSet<(String, String)>,
+) -> Result<(), String> {
+    let undocumented: Vec<_> = routed.difference(documented).collect();
+    let unrouted: Vec<_> = documented.difference(routed).collect();
+    if undocumented.is_empty() && unrouted.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "routed but not in the document: {undocumented:?}; in the document but not routed: {unrouted:?}"
+        ))
+    }
+}
+
+#[test]
+fn the_routes_and_the_documented_operations_are_the_same_set() {
+    let (router, _) = api_router();
+    let routed = routes(&router);
+    let documented = operations(document());
+    assert!(routed.len() > 40, "{routed:?}");
+    differences(&routed, &documented).unwrap();
+
+    // The check sees both kinds of drift: a route added beside the annotations...
+    let extra = router.route("/extra", axum::routing::get(|| async { "x" }));
+    let err = differences(&routes(&extra), &documented).unwrap_err();
+    assert!(
+        err.contains("/api/v1/extra") && err.starts_with("routed but not in the document: [("),
+        "{err}"
+    );
+    // ...and an operation with no route.
+    let mut doc = document().clone();
+    doc["paths"]["/api/v1/ghost"] = json!({"delete": {"responses": {}}});
+    let err = differences(&routed, &operations(&doc)).unwrap_err();
+    assert!(
+        err.contains("in the document but not routed: [(\"DELETE\", \"/api/v1/ghost\")]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn every_operation_documents_its_answers_and_refusals_with_schemas() {
+    let doc = document();
+    let schemas = doc["components"]["schemas"].as_object().unwrap();
+    for name in [
+        "ApiError",
+        "Telemetry",
+        "ControlConfig",
+        "ServerMessage",
+        "ClientMessage",
+    ] {
+        assert!(schemas.contains_key(name), "schema {name}");
+    }
+    let mut count = 0;
+    for (method, path) in operations(doc) {
+        count += 1;
+        let op = &doc["paths"][&path][method.to_lowercase()];
+        let what = format!("{method} {path}");
+        let responses = op["responses"]
+            .as_object()
+            .unwrap_or_else(|| panic!("{what}"));
+        assert!(!responses.is_empty(), "{what} has responses");
+        for (status, r) in responses {
+            let content = r["content"]
+                .as_object()
+                .unwrap_or_else(|| panic!("{what} {status} has content"));
+            for (media, c) in content {
+                assert!(
+                    c["schema"].is_object(),
+                    "{what} {status} {media} has a schema"
+                );
+            }
+            if status.starts_with('4') {
+                assert_eq!(
+                    content["application/json"]["schema"]["$ref"], "#/components/schemas/ApiError",
+                    "{what} {status} is an ApiError"
+                );
+            }
+        }
+        let success: Vec<&String> = responses
+            .keys()
+            .filter(|s| s.starts_with('2') || *s == "101")
+            .collect();
+        assert_eq!(success.len(), 1, "{what}: one success status");
+        let role = op["x-role"].as_str().unwrap();
+        if role == "operator" {
+            for s in ["401", "403"] {
+                assert!(responses.contains_key(s), "{what} documents {s}");
+            }
+            if op["requestBody"].is_object() {
+                assert!(
+                    op["requestBody"]["content"]["application/json"]["schema"].is_object(),
+                    "{what} body schema"
+                );
+            }
+        }
+    }
+    assert!(count > 40);
+    // The additions answer 201, everything else keeps its status.
+    for path in ["/api/v1/waypoints", "/api/v1/obstacles"] {
+        assert!(
+            doc["paths"][path]["post"]["responses"]["201"].is_object(),
+            "{path}"
+        );
+    }
+    assert_eq!(
+        doc["paths"]["/api/v1/target"]["put"]["x-websocket-action"],
+        "set_target"
+    );
+    assert_eq!(
+        doc["components"]["securitySchemes"]["operator"]["scheme"],
+        "bearer"
+    );
+}
+
+/// A validator for `schema`, whose `$ref`s point into `root` (`#/components/...` or `#/$defs/...`).
+fn validator(root: &Value, schema: &Value) -> jsonschema::Validator {
+    let mut whole = root.clone();
+    whole["$schema"] = json!("https://json-schema.org/draft/2020-12/schema");
+    whole["allOf"] = json!([schema]);
+    jsonschema::validator_for(&whole).unwrap_or_else(|e| panic!("schema {schema}: {e}"))
+}
+
+fn check_answer(method: &str, path: &str, status: StatusCode, body: &Value) {
+    let doc = document();
+    let template = path
+        .split('?')
+        .next()
+        .unwrap()
+        .replace("/0", "/{index}")
+        .replace("/1", "/{index}");
+    let op = &doc["paths"][&template][method.to_lowercase()];
+    assert!(op.is_object(), "{method} {template} is documented");
+    let r = &op["responses"][status.as_str()];
+    assert!(
+        r.is_object(),
+        "{method} {path} answered {status}, which is not documented: {body}"
+    );
+    let schema = &r["content"]["application/json"]["schema"];
+    let v = validator(&json!({"components": doc["components"]}), schema);
+    let errors: Vec<String> = v
+        .iter_errors(body)
+        .map(|e| format!("{e} at {}", e.instance_path))
+        .collect();
+    assert!(
+        errors.is_empty(),
+        "{method} {path} {status} does not match its schema: {errors:?}\n{body}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn real_answers_match_the_documented_schemas() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    let cases: Vec<(&str, &str, Option<Value>, bool)> = vec![
+        ("GET", "/api/v1/status", None, false),
+        ("GET", "/api/v1/particles", None, false),
+        ("GET", "/api/v1/target", None, false),
+        (
+            "PUT",
+            "/api/v1/target",
+            Some(json!({"x_um": 100, "y_um": 50})),
+            true,
+        ),
+        ("GET", "/api/v1/target", None, false),
+        (
+            "PUT",
+            "/api/v1/waypoints",
+            Some(
+                json!({"waypoints": [{"x_um": 0, "y_um": 0}, {"x_um": 100, "y_um": 0}], "closed": false}),
+            ),
+            true,
+        ),
+        (
+            "POST",
+            "/api/v1/waypoints",
+            Some(json!({"x_um": 50, "y_um": 50})),
+            true,
+        ),
+        (
+            "PUT",
+            "/api/v1/waypoints/0",
+            Some(json!({"x_um": 10, "y_um": 0})),
+            true,
+        ),
+        ("DELETE", "/api/v1/waypoints/1", None, true),
+        ("GET", "/api/v1/waypoints", None, false),
+        (
+            "POST",
+            "/api/v1/waypoints/preset",
+            Some(json!({"name": "circle", "size_um": 200})),
+            true,
+        ),
+        (
+            "POST",
+            "/api/v1/obstacles",
+            Some(json!({"x_um": 200, "y_um": 200, "radius_um": 30, "boundary_um": 20})),
+            true,
+        ),
+        (
+            "PUT",
+            "/api/v1/obstacles/0",
+            Some(
+                json!({"x_um": 210, "y_um": 200, "radius_um": 30, "boundary_um": 20, "motion": {"linear": {"vx_um_s": 1, "vy_um_s": 0}}}),
+            ),
+            true,
+        ),
+        ("GET", "/api/v1/obstacles", None, false),
+        ("GET", "/api/v1/costmap", None, false),
+        (
+            "POST",
+            "/api/v1/plan",
+            Some(json!({"planner": "potential"})),
+            true,
+        ),
+        ("DELETE", "/api/v1/obstacles/0", None, true),
+        ("GET", "/api/v1/controller", None, false),
+        ("GET", "/api/v1/controller/spec", None, false),
+        (
+            "PUT",
+            "/api/v1/controller",
+            Some(json!({"follower": {"hold_gain_per_s": 12}})),
+            true,
+        ),
+        (
+            "PUT",
+            "/api/v1/controller",
+            Some(json!({"pi": {"kp_per_s": 1e9}})),
+            true,
+        ),
+        ("GET", "/api/v1/mode", None, false),
+        ("PUT", "/api/v1/mode", Some(json!({"mode": "hold"})), true),
+        ("POST", "/api/v1/hold", None, true),
+        ("PUT", "/api/v1/mode", Some(json!({"mode": "launch"})), true),
+        (
+            "GET",
+            "/api/v1/field?x_um=0&y_um=0&currents=1,0,0,0",
+            None,
+            false,
+        ),
+        (
+            "GET",
+            "/api/v1/field?x_um=0&y_um=0&currents=99,0,0,0",
+            None,
+            false,
+        ),
+        ("GET", "/api/v1/calibration", None, false),
+        ("GET", "/api/v1/lease", None, false),
+        ("POST", "/api/v1/lease/heartbeat", None, true),
+        ("GET", "/api/v1/audit", None, true),
+        ("GET", "/api/v1/sim/truth", None, false),
+        (
+            "POST",
+            "/api/v1/estop",
+            Some(json!({"reason": "schema test"})),
+            true,
+        ),
+        ("PUT", "/api/v1/target", Some(json!({"x_um": 1})), true),
+        ("POST", "/api/v1/reset", None, true),
+        ("POST", "/api/v1/calibration/start", None, true),
+        ("POST", "/api/v1/calibration/cancel", None, true),
+        ("POST", "/api/v1/calibration/accept", None, true),
+        (
+            "POST",
+            "/api/v1/sim/faults",
+            Some(json!({"camera": null})),
+            true,
+        ),
+        ("DELETE", "/api/v1/target", None, true),
+        ("DELETE", "/api/v1/waypoints", None, true),
+        ("DELETE", "/api/v1/obstacles", None, true),
+        ("DELETE", "/api/v1/lease", None, true),
+        ("POST", "/api/v1/lease", None, true),
+        (
+            "PUT",
+            "/api/v1/target",
+            Some(json!({"x_um": 1, "y_um": 1})),
+            false,
+        ),
+        (
+            "PUT",
+            "/api/v1/target",
+            Some(json!({"x_um": 1, "y_um": 1})),
+            true,
+        ),
+    ];
+    let mut seen = BTreeSet::new();
+    for (method, path, body, as_operator) in cases {
+        let who = if as_operator { op() } else { Who::Viewer };
+        let (status, answer) = call(&s, method, path, who, body).await;
+        check_answer(method, path, status, &answer);
+        seen.insert(status.as_u16());
+    }
+    // A wrong token, an unknown index, another operator holding the lease.
+    let (status, answer) = call(&s, "GET", "/api/v1/status", Who::WrongToken, None).await;
+    check_answer("GET", "/api/v1/status", status, &answer);
+    let (status, answer) = call(&s, "DELETE", "/api/v1/waypoints/1", op(), None).await;
+    check_answer("DELETE", "/api/v1/waypoints/1", status, &answer);
+    let (status, answer) = call(&s, "DELETE", "/api/v1/target", Who::Operator("bob"), None).await;
+    check_answer("DELETE", "/api/v1/target", status, &answer);
+    seen.insert(status.as_u16());
+    assert!(
+        seen.is_superset(&BTreeSet::from([200, 201, 400, 401, 409, 422])),
+        "{seen:?}"
+    );
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_preset_endpoint_sets_the_rust_presets_in_view() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    // Shapes and order as control::path::presets, around the given centre.
+    for (name, want) in [
+        ("square", presets::square(Vector2::new(100.0, -50.0), 300.0)),
+        (
+            "circle",
+            presets::circle(Vector2::new(100.0, -50.0), 150.0, 24),
+        ),
+        (
+            "figure-eight",
+            presets::figure_eight(Vector2::new(100.0, -50.0), 300.0, 300.0, 32),
+        ),
+    ] {
+        let (status, r) = call(
+            &s,
+            "POST",
+            "/api/v1/waypoints/preset",
+            op(),
+            Some(json!({"name": name, "size_um": 300, "centre_um": [100, -50]})),
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK, "{name}: {r}");
+        assert_eq!(r["centre_um"], json!([100.0, -50.0]), "{name} fits in view");
+        let t = s.handle.telemetry();
+        let got: Vec<[f64; 2]> = t.waypoints_um.clone();
+        let want: Vec<[f64; 2]> = want.waypoints_um.iter().map(|p| [p.x, p.y]).collect();
+        assert_eq!(got.len(), want.len(), "{name}");
+        for (g, w) in got.iter().zip(&want) {
+            assert!(
+                (g[0] - w[0]).abs() < 1e-9 && (g[1] - w[1]).abs() < 1e-9,
+                "{name}: {g:?} {w:?}"
+            );
+        }
+        assert!(t.waypoints_closed);
+        assert_eq!(r["count"], want.len());
+    }
+    // Near the edge of the view, the shape moves inside it (40 px margin).
+    let (status, r) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        op(),
+        Some(json!({"name": "square", "size_um": 400, "centre_um": [100000, 0]})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{r}");
+    let t = s.handle.telemetry();
+    let (w, h) = (
+        s.state.config.camera.width_px as f64,
+        s.state.config.camera.height_px as f64,
+    );
+    for p in &t.waypoints_um {
+        let q = t.calibration.transform.rig_to_px(Vector2::new(p[0], p[1]));
+        assert!(
+            q.x >= 40.0 - 1e-6
+                && q.x <= w - 40.0 + 1e-6
+                && q.y >= 40.0 - 1e-6
+                && q.y <= h - 40.0 + 1e-6,
+            "{q:?} in view"
+        );
+    }
+    // Refusals: unknown shape, bad size, viewers.
+    for (body, status_want, field) in [
+        (
+            json!({"name": "hexagon", "size_um": 100}),
+            StatusCode::BAD_REQUEST,
+            "name",
+        ),
+        (
+            json!({"name": "circle", "size_um": -1}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "size_um",
+        ),
+        (
+            json!({"name": "circle", "size_um": 100, "centre_um": [1, 2], "spin": 1}),
+            StatusCode::BAD_REQUEST,
+            "spin",
+        ),
+    ] {
+        let (status, r) = call(
+            &s,
+            "POST",
+            "/api/v1/waypoints/preset",
+            op(),
+            Some(body.clone()),
+        )
+        .await;
+        assert_eq!(
+            (status, r["field"].as_str()),
+            (status_want, Some(field)),
+            "{body}: {r}"
+        );
+    }
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        Who::Viewer,
+        Some(json!({"name": "circle", "size_um": 100})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_gain_spec_is_what_validation_checks() {
+    let s = start(test_config()).await;
+    let (status, spec) = call(&s, "GET", "/api/v1/controller/spec", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::OK);
+    let (_, current) = call(&s, "GET", "/api/v1/controller", Who::Viewer, None).await;
+    for c in spec["controllers"].as_array().unwrap() {
+        let name = c["name"].as_str().unwrap();
+        let params = c["params"].as_array().unwrap();
+        // Every key of the controller resource is in the spec, and nothing else.
+        let mut keys: Vec<&str> = current[name]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(|k| k.as_str())
+            .collect();
+        let mut names: Vec<&str> = params.iter().map(|p| p["name"].as_str().unwrap()).collect();
+        keys.sort_unstable();
+        names.sort_unstable();
+        assert_eq!(keys, names, "{name}");
+        for p in params.iter().filter(|p| p["kind"] == "number") {
+            let key = p["name"].as_str().unwrap();
+            let (min, max) = (p["min"].as_f64().unwrap(), p["max"].as_f64().unwrap());
+            // The ends pass, just beyond them is refused, naming the key.
+            for (v, ok) in [
+                (min, true),
+                (max, true),
+                (max + max.abs() * 0.01 + 1e-3, false),
+                (min - min.abs() * 0.01 - 1e-3, false),
+            ] {
+                let mut c = microsteer::config::Config::default();
+                let mut gains = serde_json::to_value(&c.control).unwrap();
+                gains[name][key] = json!(v);
+                c.control = serde_json::from_value(gains).unwrap();
+                let r = c.control.validate();
+                assert_eq!(r.is_ok(), ok, "{name}.{key} = {v}: {r:?}");
+                if let Err((field, _)) = r {
+                    assert_eq!(field, format!("{name}.{key}"));
+                }
+            }
+        }
+    }
+    // The OpenAPI schema of the controller carries the same ranges.
+    let kp = &document()["components"]["schemas"]["ControlConfig"]["properties"]["pi"]
+        ["properties"]["kp_per_s"];
+    assert_eq!(
+        (kp["minimum"].as_f64(), kp["maximum"].as_f64()),
+        (Some(0.0), Some(1e4))
+    );
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn websocket_messages_match_their_schema() {
+    let s = start(test_config()).await;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let router = app(s.state.clone());
+    tokio::spawn(async move { axum::serve(listener, router).await });
+
+    // The schema is served, and every message type is in it.
+    let (status, schema) = call(&s, "GET", "/api/v1/ws/schema.json", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::OK);
+    let text = schema.to_string();
+    for t in [
+        "hello",
+        "telemetry",
+        "event",
+        "heartbeat",
+        "reply",
+        "command",
+    ] {
+        assert!(
+            text.contains(&format!("\"{t}\"")),
+            "message type {t} in the schema"
+        );
+    }
+    let server_msg = validator(&schema, &json!({"$ref": "#/$defs/ServerMessage"}));
+    let client_msg = validator(&schema, &json!({"$ref": "#/$defs/ClientMessage"}));
+    for m in [
+        json!({"type": "heartbeat"}),
+        json!({"type": "command", "id": 7, "action": "set_target", "body": {"x_um": 1, "y_um": 2}}),
+        json!({"type": "command", "id": "a", "action": "reset"}),
+        json!({"type": "command", "id": 8, "action": "waypoint_preset", "body": {"name": "square", "size_um": 100}}),
+    ] {
+        assert!(client_msg.is_valid(&m), "{m}");
+    }
+    for m in [
+        json!({"type": "command", "id": 7, "action": "launch"}),
+        json!({"type": "shout"}),
+    ] {
+        assert!(!client_msg.is_valid(&m), "{m} is refused");
+    }
+
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    use tokio_tungstenite::tungstenite::Message;
+    let mut request = format!("ws://{addr}/api/v1/ws")
+        .into_client_request()
+        .unwrap();
+    request.headers_mut().insert(
+        "sec-websocket-protocol",
+        format!("microsteer.v1, bearer.{TOKEN}").parse().unwrap(),
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    ws.send(Message::Text(
+        json!({"type": "command", "id": 1, "action": "set_target", "body": {"x_um": 50, "y_um": 0}}).to_string().into(),
+    ))
+    .await
+    .unwrap();
+    ws.send(Message::Text(
+        json!({"type": "command", "id": 2, "action": "set_mode", "body": {"mode": "launch"}})
+            .to_string()
+            .into(),
+    ))
+    .await
+    .unwrap();
+    let mut types = BTreeSet::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    while types.len() < 5 && tokio::time::Instant::now() < deadline {
+        let Ok(Some(Ok(msg))) = tokio::time::timeout(Duration::from_secs(2), ws.next()).await
+        else {
+            continue;
+        };
+        if let Message::Text(t) = msg {
+            let v: Value = serde_json::from_str(&t).unwrap();
+            let errors: Vec<String> = server_msg
+                .iter_errors(&v)
+                .map(|e| format!("{e} at {}", e.instance_path))
+                .collect();
+            assert!(
+                errors.is_empty(),
+                "{} message does not match: {errors:?}\n{v}",
+                v["type"]
+            );
+            types.insert(v["type"].as_str().unwrap().to_string());
+        }
+    }
+    assert_eq!(
+        types,
+        BTreeSet::from(["event", "heartbeat", "hello", "reply", "telemetry"].map(String::from))
+    );
+    s.handle.shutdown().await;
+}
