@@ -216,7 +216,7 @@ fn check_answer(method: &str, path: &str, status: StatusCode, body: &Value) {
     let v = validator(&json!({"components": doc["components"]}), schema);
     let errors: Vec<String> = v
         .iter_errors(body)
-        .map(|e| format!("{e} at {}", e.instance_path))
+        .map(|e| format!("{e} at {}", e.instance_path()))
         .collect();
     assert!(
         errors.is_empty(),
@@ -617,7 +617,7 @@ async fn websocket_messages_match_their_schema() {
             let v: Value = serde_json::from_str(&t).unwrap();
             let errors: Vec<String> = server_msg
                 .iter_errors(&v)
-                .map(|e| format!("{e} at {}", e.instance_path))
+                .map(|e| format!("{e} at {}", e.instance_path()))
                 .collect();
             assert!(
                 errors.is_empty(),
