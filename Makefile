@@ -62,9 +62,11 @@ test: test-deps web-deps
 	$(MAKE) --no-print-directory hil
 	$(MAKE) --no-print-directory e2e
 
-# Browser tests only: screenshots and fps.json go to target/e2e/.
+# Browser tests only: screenshots and fps.json go to target/e2e/. The binary is the one
+# `cargo test` builds (same features as the test build), so after `cargo test` nothing is
+# rebuilt; a plain `cargo build` would recompile every dependency without the dev features.
 e2e: test-deps web-deps
-	$(CARGO) build --locked
+	$(CARGO) test --locked --no-run
 	node --test --test-concurrency=1 --test-timeout=600000 $(E2E_TESTS)
 
 # ---- the coil firmware (firmware/microsteer_coils) for an Arduino Uno: ATmega328P, 16 MHz -------

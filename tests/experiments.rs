@@ -109,3 +109,21 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// Regression (issue 10): the tick read the wall clock (overruns) and the combined planner timed
+/// its replans, so a run depended on the machine's speed and the suite had to switch the overrun
+/// fault off. Now time is an argument: the same seed gives the same run, bit for bit, with the
+/// loop's limits as configured.
+#[test]
+fn the_same_seed_gives_the_same_run_bit_for_bit() {
+    let e = experiment("combined");
+    let a = run(&e, &Setup::best(), 4.0, 7).unwrap();
+    let b = run(&e, &Setup::best(), 4.0, 7).unwrap();
+    assert!(a.fault.is_none(), "{:?}", a.fault);
+    assert_eq!(a.samples.len(), b.samples.len());
+    for (x, y) in a.samples.iter().zip(&b.samples) {
+        assert_eq!(x, y, "the runs part at t = {} s", x.t_s);
+    }
+    assert_eq!(a.metrics, b.metrics);
+    assert_eq!(a.planned_um, b.planned_um);
+}

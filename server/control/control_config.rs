@@ -20,14 +20,9 @@ pub struct ControlConfig {
 impl ControlConfig {
     /// Check every gain; errors name the key below `control.`.
     pub fn validate(&self) -> Result<(), crate::params::ParamError> {
-        fn prefix(section: &'static str) -> impl Fn((String, String)) -> crate::params::ParamError {
-            move |(key, message)| {
-                crate::params::ParamError::new(format!("{section}.{key}"), message)
-            }
-        }
-        self.pi.validate().map_err(prefix("pi"))?;
-        self.line.validate().map_err(prefix("line"))?;
-        self.follower.validate().map_err(prefix("follower"))
+        self.pi.validate().map_err(|e| e.within("pi"))?;
+        self.line.validate().map_err(|e| e.within("line"))?;
+        self.follower.validate().map_err(|e| e.within("follower"))
     }
 
     /// The configured controller, with its goal idle.

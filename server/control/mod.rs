@@ -14,6 +14,7 @@ pub mod axis_allocator;
 pub mod control_config;
 pub mod controller;
 pub mod force_map;
+pub mod gain_spec;
 pub mod line_tracker;
 pub mod optimal_allocator;
 pub mod path;
@@ -29,6 +30,7 @@ pub use controller::{
     ControlInput, ControlOutput, Controller, ControllerKind, Demand, ForceReach, Goal,
 };
 pub use force_map::ForceMap;
+pub use gain_spec::{control_spec, ControlSpec, GainSpec};
 pub use line_tracker::{LineParams, LineTracker, SwitchRule};
 pub use optimal_allocator::OptimalAllocator;
 pub use path::Path;

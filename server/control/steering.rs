@@ -21,7 +21,7 @@ use crate::physics::ForceModel;
 use crate::planning::{CombinedPlanner, Obstacle, PlanError, PlanStep, StepStatus};
 
 /// How the loop drives the bead.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
     /// Coils off.

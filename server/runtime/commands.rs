@@ -14,7 +14,7 @@ use crate::vision::MarkerCalibration;
 pub use crate::control::Mode;
 
 /// Which planner `POST plan` runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PlannerChoice {
     /// A* on the weight map, smoothed: the path becomes the waypoints.
@@ -27,7 +27,7 @@ pub enum PlannerChoice {
 }
 
 /// A planner's answer, shown before Go.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct PlanPreview {
     pub planner: PlannerChoice,
     pub path_um: Vec<[f64; 2]>,
@@ -44,7 +44,7 @@ pub struct PlanPreview {
 }
 
 /// The A* weight map (thesis Algorithm 1) for display.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CostMap {
     pub width_cells: u32,
     pub height_cells: u32,
