@@ -122,8 +122,16 @@ fn the_same_seed_gives_the_same_run_bit_for_bit() {
     assert!(a.fault.is_none(), "{:?}", a.fault);
     assert_eq!(a.samples.len(), b.samples.len());
     for (x, y) in a.samples.iter().zip(&b.samples) {
-        assert_eq!(x, y, "the runs part at t = {} s", x.t_s);
+        // Debug prints every f64 exactly (the shortest text that reads back to the same bits),
+        // and NaN (no setpoint) as NaN, which == would call different.
+        assert_eq!(
+            format!("{x:?}"),
+            format!("{y:?}"),
+            "the runs part at t = {} s",
+            x.t_s
+        );
     }
-    assert_eq!(a.metrics, b.metrics);
+    // NaN metrics (never reached) compare by their text, like the samples.
+    assert_eq!(format!("{:?}", a.metrics), format!("{:?}", b.metrics));
     assert_eq!(a.planned_um, b.planned_um);
 }

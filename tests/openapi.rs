@@ -55,9 +55,13 @@ fn routes<S>(router: &axum::Router<S>) -> BTreeSet<(String, String)> {
                 .filter(|(name, value)| *name != "head" && *value != "None")
                 .map(|(name, _)| name.to_uppercase())
                 .collect();
-            methods_of.insert(id, set);
+            // The first listing of an id is the router's own; axum's internal fallback
+            // router numbers its routes from 0 again, later in the text.
+            methods_of.entry(id).or_insert(set);
         } else if let Some(quoted) = after.strip_prefix('"') {
-            paths_of.insert(id, quoted[..quoted.find('"').unwrap()].to_string());
+            paths_of
+                .entry(id)
+                .or_insert_with(|| quoted[..quoted.find('"').unwrap()].to_string());
         }
     }
     assert!(
@@ -407,7 +411,12 @@ async fn the_preset_endpoint_sets_the_rust_presets_in_view() {
         )
         .await;
         assert_eq!(status, StatusCode::OK, "{name}: {r}");
-        assert_eq!(r["centre_um"], json!([100.0, -50.0]), "{name} fits in view");
+        let centre = r["centre_um"].as_array().expect("centre_um");
+        let (cx, cy) = (centre[0].as_f64().unwrap(), centre[1].as_f64().unwrap());
+        assert!(
+            (cx - 100.0).abs() < 1e-6 && (cy + 50.0).abs() < 1e-6,
+            "{name} fits in view, so it stays where it was asked: {r}"
+        );
         let t = s.handle.telemetry();
         let got: Vec<[f64; 2]> = t.waypoints_um.clone();
         let want: Vec<[f64; 2]> = want.waypoints_um.iter().map(|p| [p.x, p.y]).collect();

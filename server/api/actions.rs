@@ -1,6 +1,9 @@
 //! Everything a client may ask the rig to do, in one place: REST handlers and WebSocket
 //! commands both build an [`Action`] and call [`perform`], so both get the same checks (role,
 //! lease, values) and the same answers.
+//!
+//! About 680 lines without its tests: one dispatch for every action, so REST and the socket
+//! cannot drift apart.
 
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};

@@ -78,6 +78,8 @@ pub fn from_serde(path: String, message: String) -> ApiError {
     let field = match (path.as_str(), named) {
         (".", None) => None,
         (".", Some(n)) => Some(n),
+        // An unknown field's path already ends with the field itself.
+        (p, Some(n)) if p == n || p.ends_with(&format!(".{n}")) => Some(p.to_string()),
         (p, Some(n)) if message.starts_with("missing") || message.starts_with("unknown") => {
             Some(format!("{p}.{n}"))
         }

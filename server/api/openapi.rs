@@ -125,11 +125,13 @@ impl PartialSchema for ControlConfig {
             p["description"] = json!(format!("Settings of the {label}"));
             properties.insert(name.to_string(), p);
         }
+        // No `additionalProperties: false` at this level: the GET answer adds `revision` to it
+        // (allOf), which that would forbid. A PUT with an unknown key is still refused (400).
         let v = json!({
             "type": "object",
-            "additionalProperties": false,
             "description": "Which controller and allocator drive, and every controller's gains \
-                (config/sim.toml [control]); ranges and defaults as GET /api/v1/controller/spec",
+                (config/sim.toml [control]); ranges and defaults as GET /api/v1/controller/spec; \
+                unknown keys are refused",
             "properties": properties,
         });
         // The JSON above is a plain object schema: it always parses.

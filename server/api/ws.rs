@@ -55,6 +55,13 @@ pub fn frame_message(timestamp_ns: u64, jpeg: &[u8]) -> Bytes {
     Bytes::from(out)
 }
 
+/// The schema of a field that may hold any JSON value (a number, a string, an object...).
+fn any_json() -> utoipa::openapi::Object {
+    utoipa::openapi::ObjectBuilder::new()
+        .schema_type(utoipa::openapi::schema::SchemaType::AnyValue)
+        .build()
+}
+
 /// What a client sends (text messages).
 #[derive(Deserialize, ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
@@ -65,7 +72,7 @@ pub enum ClientMessage {
     /// same `id`.
     Command {
         /// Any JSON value; the reply carries it back.
-        #[schema(value_type = Object)]
+        #[schema(schema_with = any_json)]
         id: Value,
         #[serde(flatten)]
         #[schema(value_type = Action)]
@@ -164,11 +171,11 @@ pub struct HeartbeatMessage {
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct ReplyMessage {
     /// The command's `id` (null when the message could not be read).
-    #[schema(value_type = Object)]
+    #[schema(schema_with = any_json)]
     pub id: Value,
     pub ok: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Object)]
+    #[schema(schema_with = any_json)]
     pub result: Option<Value>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<ApiError>,

@@ -181,8 +181,8 @@ pub struct GainInfo {
     pub max: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub options: Option<&'static [&'static str]>,
-    /// The struct's `Default`.
-    #[schema(value_type = Object)]
+    /// The struct's `Default` (a number, a flag or an option's name).
+    #[schema(schema_with = any_json)]
     pub default: Value,
     pub description: &'static str,
 }
@@ -284,6 +284,13 @@ pub fn control_spec() -> ControlSpec {
             .map(|&(_, name, label)| AllocatorSpec { name, label })
             .collect(),
     }
+}
+
+/// The schema of a value of any JSON type.
+fn any_json() -> utoipa::openapi::Object {
+    utoipa::openapi::ObjectBuilder::new()
+        .schema_type(utoipa::openapi::schema::SchemaType::AnyValue)
+        .build()
 }
 
 #[cfg(test)]

@@ -10,6 +10,9 @@
 //!
 //! Every run calibrates the camera from the marker plate first (clicks 2 px off the dots, as an
 //! operator would), then lets the tracker and the estimator settle for half a second.
+//!
+//! About 800 lines: most of it is the table of the thesis's experiments and setups (what each
+//! run does, with its source), kept in one place so the report and the tests read one list.
 
 use std::collections::BTreeMap;
 

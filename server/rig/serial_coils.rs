@@ -34,6 +34,10 @@
 //! `Protocol`; a current beyond the limit, or a firmware limit above the configured one ->
 //! `Limit`. A `! WDOG` event is returned once as [`RigError::WatchdogTripped`] (kind `Timeout`)
 //! and a `! BOOT` as [`RigError::FirmwareRestarted`] (kind `Disconnected`).
+//!
+//! About 880 lines without its tests: the protocol (framing, CRC, sequence numbers), the
+//! handshake, the watchdog feed and reconnect-with-safe-off belong together; splitting them
+//! would spread one state machine over files.
 
 use std::io::{ErrorKind, Read, Write};
 use std::time::{Duration, Instant};

@@ -102,24 +102,11 @@ impl LoopCore {
         }
     }
 
+    /// A point of a command must be finite and inside the reservoir (the one check,
+    /// `geometry::check_in_reservoir`).
     fn check_point(&self, field: &str, p: Vector2<f64>) -> Result<(), CommandError> {
-        let half = self.config.rig.reservoir_width_um * 0.5;
-        if !(p.x.is_finite() && p.y.is_finite()) {
-            return Err(CommandError::invalid(
-                field,
-                format!("({}, {}) um is not a finite point", p.x, p.y),
-            ));
-        }
-        if p.x.abs() > half || p.y.abs() > half {
-            return Err(CommandError::invalid(
-                field,
-                format!(
-                    "({}, {}) um is outside the reservoir (|x|, |y| <= {half} um)",
-                    p.x, p.y
-                ),
-            ));
-        }
-        Ok(())
+        crate::geometry::check_in_reservoir(field, p.x, p.y, self.config.rig.reservoir_width_um)
+            .map_err(|e| CommandError::invalid(field, e.to_string()))
     }
 
     pub fn set_target(&mut self, target_um: Option<Vector2<f64>>) -> Result<u64, CommandError> {

@@ -27,6 +27,9 @@
 //! variance, so it grows honestly with noise, with a partial annulus and with a poor model.
 //!
 //! Pure: plain Rust on the frame's bytes; imports nothing from tokio, axum, serialport or wgpu.
+//!
+//! About 620 lines without its tests: the Gauss–Newton edge fit and its area-sampled model are
+//! one algorithm.
 
 use nalgebra::{SMatrix, SVector, Vector2};
 
