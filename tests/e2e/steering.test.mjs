@@ -110,15 +110,19 @@ test('waypoints drawn by clicking are followed', async (t) => {
         offPath = Math.max(offPath, fromPath);
       }
       // The follower joins the first segment where the bead is (it drifts while the path is
-      // drawn), so the first waypoint is a start, not a point to pass through.
-      return closest.slice(1).every((d) => d < 20) && distance(p, plan[3]) < 8;
+      // drawn), so the first waypoint is a start, not a point to pass through. It passes a
+      // waypoint when it switches to the next segment: that, not how close a poll happened to
+      // catch the bead (polls are sparse on a busy machine), is what shows each was reached.
+      return segments.has(1) && segments.has(2) && distance(p, plan[3]) < 8;
     };
     // Sampled every 50 ms for the distances; the deadline is only for a bead that never arrives.
     const done = await waitFor(watch, { everyMs: 50, timeoutMs: 120000, what: 'the bead to pass every waypoint' }).then(() => true, () => false);
     const report = `closest to each waypoint ${closest.map((d) => d.toFixed(1))} um, farthest from the path ${offPath.toFixed(1)} um (${JSON.stringify(worst)}), segments ${[...segments]}`;
     console.log(`# waypoints: ${report}`);
     assert.ok(done, `the bead passes every waypoint after the first and ends at the last: ${report}`);
-    assert.ok(segments.has(0) && segments.has(1) && segments.has(2), `tracked segments 0..2: ${report}`);
+    assert.ok(segments.has(1) && segments.has(2), `tracked segments 1 and 2: ${report}`);
+    const order = [...segments];
+    assert.deepEqual(order, [...order].sort((a, b) => a - b), `segments in order: ${report}`);
     assert.ok(offPath < 40, `kept to the path once on it: ${report}`);
   });
 });

@@ -125,11 +125,13 @@ fn bench_round_trip_and_throughput_in_simulated_time() {
 
     let mut ping = round_trips(&mut b, &mut raw, 300, ping_body);
     let mut set = round_trips(&mut b, &mut raw, 300, set_body);
-    // Four commands queued ahead, so the host's own pace (this machine's, which lets simulated
-    // time pass between a reply and the next command) never limits the firmware. Each reply is
-    // checked; a byte lost to the 64-byte receive buffer would fail it.
-    let set_rate = sustained(&mut b, &mut raw, 1000, 4, set_body);
-    let ping_rate = sustained(&mut b, &mut raw, 1000, 4, ping_body);
+    // Two commands in flight, so the host's own pace (this machine's, which lets simulated time
+    // pass between a reply and the next command) never limits the firmware. Not four: four
+    // 42-byte SETs (168 bytes) queued at once can overflow the firmware's 64-byte receive
+    // buffer while it answers the first (seen on a quiet machine: a CRC refusal), which the
+    // driver never risks (one command in flight). Each reply is checked; a lost byte fails it.
+    let set_rate = sustained(&mut b, &mut raw, 1000, 2, set_body);
+    let ping_rate = sustained(&mut b, &mut raw, 1000, 2, ping_body);
     ok(raw.command("2 ZERO"), "ZERO");
 
     b.refresh();
@@ -150,8 +152,8 @@ fn bench_round_trip_and_throughput_in_simulated_time() {
             "command_bytes": set_body(100).0.len() + 6,
         },
         "set_per_s_one_at_a_time_from_round_trip": 1e3 / median(&mut set.clone()),
-        "set_per_s_four_queued": set_rate,
-        "ping_per_s_four_queued": ping_rate,
+        "set_per_s_two_in_flight": set_rate,
+        "ping_per_s_two_in_flight": ping_rate,
         "simulation_speed_vs_real_time": speed,
     });
     let path = std::env::var_os("HIL_BENCH_OUT").map_or_else(
