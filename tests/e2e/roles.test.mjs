@@ -58,11 +58,11 @@ test('a second operator sees the lease holder and takes the lease over', async (
       await p2.getByRole('button', { name: 'Take over the lease' }).click();
       const me = (await stats(p2)).session;
       await waitFor(async () => (await server.status()).lease.holder === me, { what: 'the lease to change hands' });
-      await p2.getByRole('button', { name: 'Go', exact: true }).waitFor({ state: 'visible' });
-      assert.ok(!(await p2.getByRole('button', { name: 'Go', exact: true }).isDisabled()));
+      // The page learns it holds the lease from the server's next lease message: wait for it.
+      await waitFor(async () => !(await p2.getByRole('button', { name: 'Go', exact: true }).isDisabled()), { what: "the new holder's Go enabled" });
       // The first page now says who holds it and disables its controls.
       await page.getByRole('note').getByText(`${me} holds the control lease`).waitFor();
-      assert.ok(await page.getByRole('button', { name: 'Go', exact: true }).isDisabled());
+      await waitFor(async () => page.getByRole('button', { name: 'Go', exact: true }).isDisabled(), { what: "the first page's Go disabled" });
       second.assertNoErrors();
     } finally {
       await second.page.close();
