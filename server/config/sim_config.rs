@@ -218,17 +218,11 @@ impl SimCameraConfig {
 
 impl MarkerPlateConfig {
     pub fn validate(&self) -> ParamResult {
-        positive("dot_spacing_um", self.dot_spacing_um)?;
-        positive("dot_diameter_um", self.dot_diameter_um)?;
-        if self.dot_diameter_um >= self.dot_spacing_um {
-            return Err(ParamError::new(
-                "dot_diameter_um",
-                format!(
-                    "dots would touch: must be less than sim.marker_plate.dot_spacing_um ({}), got {}",
-                    self.dot_spacing_um, self.dot_diameter_um
-                ),
-            ));
-        }
+        crate::vision::vision_config::check_marker_dots(
+            "sim.marker_plate",
+            self.dot_spacing_um,
+            self.dot_diameter_um,
+        )?;
         in_range("dot_contrast", self.dot_contrast, 0.0, 1.0)
     }
 }

@@ -155,6 +155,23 @@ impl Default for CalibrationConfig {
     }
 }
 
+/// The marker plate's dots (thesis appendix "Markers"): a positive spacing and diameter, and dots
+/// that do not touch. `section` names the spacing's section in the message (`calibration` for
+/// the plate the tracker expects, `sim.marker_plate` for the one the twin renders).
+pub fn check_marker_dots(section: &str, spacing_um: f64, diameter_um: f64) -> ParamResult {
+    positive("dot_spacing_um", spacing_um)?;
+    positive("dot_diameter_um", diameter_um)?;
+    if diameter_um >= spacing_um {
+        return Err(ParamError::new(
+            "dot_diameter_um",
+            format!(
+                "dots would touch: must be less than {section}.dot_spacing_um ({spacing_um}), got {diameter_um}"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl TrackerConfig {
     pub fn validate(&self) -> ParamResult {
         count_in("roi_half_width_px", self.roi_half_width_px as usize, 8, 512)?;
@@ -222,17 +239,7 @@ impl CalibrationConfig {
                 "must name a file (the calibration is saved there and reloaded at start)",
             ));
         }
-        positive("dot_spacing_um", self.dot_spacing_um)?;
-        positive("dot_diameter_um", self.dot_diameter_um)?;
-        if self.dot_diameter_um >= self.dot_spacing_um {
-            return Err(ParamError::new(
-                "dot_diameter_um",
-                format!(
-                    "dots would touch: must be less than calibration.dot_spacing_um ({}), got {}",
-                    self.dot_spacing_um, self.dot_diameter_um
-                ),
-            ));
-        }
+        check_marker_dots("calibration", self.dot_spacing_um, self.dot_diameter_um)?;
         positive("click_tolerance_px", self.click_tolerance_px)
     }
 }
