@@ -1,4 +1,5 @@
-//! The two frames everything is measured in, and the map between them.
+//! The two frames everything is measured in, the map between them, and the one check that a
+//! point lies in the reservoir.
 //!
 //! - **Rig frame**: origin at the reservoir centre, x right, y up (as seen in the camera after
 //!   calibration), in micrometres at every edge (metres inside `physics`).
@@ -20,7 +21,7 @@ pub type PixelPoint = Vector2<f64>;
 /// `u = u0 + ( cos t * x - sin t * y) / s`, `v = v0 - (sin t * x + cos t * y) / s`, with
 /// `(u0, v0)` = [`origin_px`](Self::origin_px), `t` = [`rotation_rad`](Self::rotation_rad)
 /// (counter-clockwise as displayed) and `s` = [`um_per_px`](Self::um_per_px).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct PixelTransform {
     /// Where the rig origin appears in the image [px].
     pub origin_px: [f64; 2],
@@ -76,9 +77,88 @@ impl PixelTransform {
     }
 }
 
+/// Why a point was refused by [`check_in_reservoir`].
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PointError {
+    /// A coordinate is NaN or infinite; `axis` is `"x_um"` or `"y_um"`.
+    #[error("{field}: {axis} is {value}, not a finite number")]
+    NotFinite {
+        field: String,
+        axis: &'static str,
+        value: f64,
+    },
+    /// The point lies outside the square reservoir centred on the rig origin.
+    #[error(
+        "{field} ({x_um}, {y_um}) um is outside the reservoir (|x|, |y| <= {half_width_um} um)"
+    )]
+    OutsideReservoir {
+        field: String,
+        x_um: f64,
+        y_um: f64,
+        half_width_um: f64,
+    },
+}
+
+impl PointError {
+    /// What the refused point was (the `field` given to [`check_in_reservoir`]).
+    pub fn field(&self) -> &str {
+        match self {
+            PointError::NotFinite { field, .. } | PointError::OutsideReservoir { field, .. } => {
+                field
+            }
+        }
+    }
+}
+
+/// The one check that a rig-frame point [um] is finite and inside the square reservoir of side
+/// `reservoir_width_um` centred on the origin (`|x|, |y| <= width / 2`; the edge is inside).
+/// `field` names the point in the error (e.g. `"target"`, `"point"`).
+pub fn check_in_reservoir(
+    field: &str,
+    x_um: f64,
+    y_um: f64,
+    reservoir_width_um: f64,
+) -> Result<(), PointError> {
+    for (axis, value) in [("x_um", x_um), ("y_um", y_um)] {
+        if !value.is_finite() {
+            return Err(PointError::NotFinite {
+                field: field.to_string(),
+                axis,
+                value,
+            });
+        }
+    }
+    let half_width_um = reservoir_width_um * 0.5;
+    if x_um.abs() > half_width_um || y_um.abs() > half_width_um {
+        return Err(PointError::OutsideReservoir {
+            field: field.to_string(),
+            x_um,
+            y_um,
+            half_width_um,
+        });
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reservoir_check_names_the_point_and_the_bound() {
+        assert_eq!(
+            check_in_reservoir("target", 5000.0, -5000.0, 10_000.0),
+            Ok(())
+        );
+        let e = check_in_reservoir("target", 5000.5, 0.0, 10_000.0).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "target (5000.5, 0) um is outside the reservoir (|x|, |y| <= 5000 um)"
+        );
+        let e = check_in_reservoir("point", 0.0, f64::NAN, 10_000.0).unwrap_err();
+        assert_eq!(e.to_string(), "point: y_um is NaN, not a finite number");
+        assert_eq!(e.field(), "point");
+    }
 
     #[test]
     fn round_trip_and_axes() {
@@ -108,5 +188,69 @@ mod tests {
         // The rig x axis, turned a quarter counter-clockwise on screen, points up (v < 0).
         let q = t.rig_to_px(Vector2::new(1.0, 0.0));
         assert!(q.x.abs() < 1e-12 && (q.y + 1.0).abs() < 1e-12);
+    }
+}
+
+// ---- settings: the reservoir and the camera image ------------------------------------------
+
+/// Reservoir geometry (rig frame: origin at the reservoir centre, x right, y up).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigConfig {
+    /// Side of the square reservoir [um]. Default 10000.
+    pub reservoir_width_um: f64,
+    /// Depth of the reservoir [um]. Default 5000 (documentation only: beads float at z = 0).
+    pub reservoir_depth_um: f64,
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        RigConfig {
+            reservoir_width_um: 10_000.0,
+            reservoir_depth_um: 5_000.0,
+        }
+    }
+}
+
+/// What the camera is (the same for the real and the simulated rig).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Frame width [px]. Default 1024.
+    pub width_px: u32,
+    /// Frame height [px]. Default 768.
+    pub height_px: u32,
+    /// Nominal scale before calibration [um/px]. Default 2.34.
+    pub nominal_um_per_px: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig {
+            width_px: 1024,
+            height_px: 768,
+            nominal_um_per_px: 2.34,
+        }
+    }
+}
+
+impl RigConfig {
+    pub fn validate(&self) -> crate::params::ParamResult {
+        crate::params::positive("reservoir_width_um", self.reservoir_width_um)?;
+        crate::params::positive("reservoir_depth_um", self.reservoir_depth_um)
+    }
+
+    /// Half the reservoir side [um].
+    pub fn half_width_um(&self) -> f64 {
+        self.reservoir_width_um * 0.5
+    }
+}
+
+impl CameraConfig {
+    pub fn validate(&self) -> crate::params::ParamResult {
+        use crate::params::{count_in, positive};
+        count_in("width_px", self.width_px as usize, 16, 16384)?;
+        count_in("height_px", self.height_px as usize, 16, 16384)?;
+        positive("nominal_um_per_px", self.nominal_um_per_px)
     }
 }

@@ -1,20 +1,15 @@
 //! The whole loop on the twin in virtual time: rendered frames -> tracker -> estimator ->
-//! controller -> allocator -> coils, and the safety layer. Simulated.
+//! controller -> allocator -> coils, and the safety layer. Simulated; the test calls `tick`
+//! itself, so time moves one tick per call whatever the machine's speed.
 
 use microsteer::config::Config;
-use microsteer::rig::sim::{SimFaults, SimHandle, SimRig};
+use microsteer::rig::sim::{SimFaults, SimHandle};
 use microsteer::rig::{RigError, VirtualClock};
-use microsteer::runtime::{Event, FaultKind, LoopCore, Mode, Rig};
+use microsteer::runtime::{Event, FaultKind, LoopCore, Mode};
 use nalgebra::Vector2;
 
 fn core(config: Config) -> (LoopCore, SimHandle) {
-    let twin = SimRig::new(&config).unwrap();
-    let sim = twin.handle();
-    let rig = Rig {
-        camera: Box::new(twin.camera(Box::new(VirtualClock::new()))),
-        coils: Box::new(twin.coils()),
-        sim: Some(sim.clone()),
-    };
+    let (rig, sim) = microsteer::rig::build_twin(&config, Box::new(VirtualClock::new())).unwrap();
     let mut c = config;
     // Tests never read or write a calibration file.
     c.calibration.file = "/nonexistent/microsteer-test-calibration.toml".into();
@@ -63,7 +58,6 @@ fn the_loop_tracks_the_bead_and_holds_it_at_a_target() {
     assert!(t.currents_a.iter().all(|i| i.abs() <= 0.8));
     assert_eq!(t.mode, Mode::Hold);
     assert!(t.faults.is_empty());
-    assert!(t.timing.processing_ms > 0.0);
 }
 
 #[test]

@@ -1,26 +1,32 @@
 //! REST handlers under `/api/v1`: reads answer from the latest telemetry; writes build an
 //! [`Action`] and go through [`perform`], exactly as the WebSocket's commands do.
+//!
+//! Longer than most files (about 950 lines) on purpose: each of the ~45 handlers carries the
+//! `utoipa` annotation the OpenAPI document is generated from, next to the code it describes.
 
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Path, Query, Request, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use nalgebra::Vector2;
 use serde::de::DeserializeOwned;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
 use super::actions::{
-    perform, Action, InsertWaypointBody, ObstaclesBody, PixelBody, PointBody, SimFaultsBody,
-    WaypointsBody,
+    perform, Action, InsertWaypointBody, ObstaclesBody, PixelBody, PointBody, PresetBody,
+    SimFaultsBody, WaypointsBody,
 };
 use super::auth::{actor_from_headers, Actor, Role};
 use super::error::ApiError;
+use super::replies::*;
 use super::AppState;
+use crate::config::ControlConfig;
+use crate::control::ControlSpec;
 use crate::physics::{CoilId, Currents};
 use crate::planning::Obstacle;
-use crate::runtime::{Mode, PlannerChoice};
+use crate::runtime::commands::CostMap;
+use crate::runtime::{Mode, PlanPreview, PlannerChoice};
 
 /// A JSON body whose errors name the field: `{"error": "bad_request", "field": "waypoints[2].x_um"}`.
 pub struct ValidJson<T>(pub T);
@@ -73,6 +79,13 @@ async fn created(
         .map(|body| (StatusCode::CREATED, body).into_response())
 }
 
+#[utoipa::path(
+    get,
+    path = "/status",
+    tag = "status",
+    summary = "Everything at once: mode, bead and estimate, target, path and segment, currents_a (+x, -x, +y, -y), faults, lease, loop timing, revisions",
+    responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError))
+)]
 pub async fn status(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -87,6 +100,13 @@ pub async fn status(
     Ok(Json(v))
 }
 
+#[utoipa::path(
+    get,
+    path = "/particles",
+    tag = "particles",
+    summary = "Every tracked bead with its stable id; which one is steered",
+    responses((status = 200, description = "OK", body = ParticlesReply))
+)]
 pub async fn particles(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({
@@ -96,12 +116,22 @@ pub async fn particles(State(s): State<AppState>) -> Json<Value> {
     }))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SelectBody {
     pub id: u32,
 }
 
+#[utoipa::path(
+    put,
+    path = "/particles/selected",
+    tag = "particles",
+    summary = "Steer the bead with this id",
+    request_body = SelectBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("select_particle")))
+)]
 pub async fn select_particle(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -110,6 +140,13 @@ pub async fn select_particle(
     act(&s, &headers, Action::SelectParticle { id: b.id }).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/target",
+    tag = "target",
+    summary = "The target [um]",
+    responses((status = 200, description = "OK", body = TargetReply))
+)]
 pub async fn get_target(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({
@@ -118,6 +155,16 @@ pub async fn get_target(State(s): State<AppState>) -> Json<Value> {
     }))
 }
 
+#[utoipa::path(
+    put,
+    path = "/target",
+    tag = "target",
+    summary = "Set the target [um]",
+    request_body = PointBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_target")))
+)]
 pub async fn put_target(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -126,6 +173,15 @@ pub async fn put_target(
     act(&s, &headers, Action::SetTarget(b)).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/target",
+    tag = "target",
+    summary = "Clear the target",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("clear_target")))
+)]
 pub async fn delete_target(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -133,6 +189,13 @@ pub async fn delete_target(
     act(&s, &headers, Action::ClearTarget).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/waypoints",
+    tag = "waypoints",
+    summary = "The waypoints [um] and whether the path is closed",
+    responses((status = 200, description = "OK", body = WaypointsReply))
+)]
 pub async fn get_waypoints(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({
@@ -142,6 +205,16 @@ pub async fn get_waypoints(State(s): State<AppState>) -> Json<Value> {
     }))
 }
 
+#[utoipa::path(
+    put,
+    path = "/waypoints",
+    tag = "waypoints",
+    summary = "Replace all waypoints",
+    request_body = WaypointsBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_waypoints")))
+)]
 pub async fn put_waypoints(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -150,6 +223,16 @@ pub async fn put_waypoints(
     act(&s, &headers, Action::SetWaypoints(b)).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/waypoints",
+    tag = "waypoints",
+    summary = "Append (or insert before index) one waypoint",
+    request_body = InsertWaypointBody,
+    responses((status = 201, description = "Created", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("add_waypoint")))
+)]
 pub async fn post_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -158,6 +241,17 @@ pub async fn post_waypoint(
     created(&s, &headers, Action::AddWaypoint(b)).await
 }
 
+#[utoipa::path(
+    put,
+    path = "/waypoints/{index}",
+    tag = "waypoints",
+    summary = "Move one waypoint",
+    params(("index" = usize, Path, description = "Position in the list, from 0")),
+    request_body = PointBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("move_waypoint")))
+)]
 pub async fn put_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -176,6 +270,16 @@ pub async fn put_waypoint(
     .await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/waypoints/{index}",
+    tag = "waypoints",
+    summary = "Remove one waypoint",
+    params(("index" = usize, Path, description = "Position in the list, from 0")),
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("delete_waypoint")))
+)]
 pub async fn delete_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -184,6 +288,15 @@ pub async fn delete_waypoint(
     act(&s, &headers, Action::DeleteWaypoint { index }).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/waypoints",
+    tag = "waypoints",
+    summary = "Clear the waypoints",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("clear_waypoints")))
+)]
 pub async fn delete_waypoints(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -191,11 +304,46 @@ pub async fn delete_waypoints(
     act(&s, &headers, Action::ClearWaypoints).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/waypoints/preset",
+    tag = "waypoints",
+    summary = "Replace the waypoints with a preset shape from control::path::presets (closed), moved so that all of it is in view",
+    request_body = PresetBody,
+    responses((status = 200, description = "OK", body = PresetReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("waypoint_preset")))
+)]
+pub async fn waypoint_preset(
+    State(s): State<AppState>,
+    headers: HeaderMap,
+    ValidJson(b): ValidJson<PresetBody>,
+) -> Result<Json<Value>, ApiError> {
+    act(&s, &headers, Action::WaypointPreset(b)).await
+}
+
+#[utoipa::path(
+    get,
+    path = "/obstacles",
+    tag = "obstacles",
+    summary = "The virtual obstacles, where they are now",
+    responses((status = 200, description = "OK", body = ObstaclesReply))
+)]
 pub async fn get_obstacles(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({ "obstacles": t.obstacles, "revision": t.revisions.obstacles }))
 }
 
+#[utoipa::path(
+    put,
+    path = "/obstacles",
+    tag = "obstacles",
+    summary = "Replace all obstacles",
+    request_body = ObstaclesBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_obstacles")))
+)]
 pub async fn put_obstacles(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -204,6 +352,16 @@ pub async fn put_obstacles(
     act(&s, &headers, Action::SetObstacles(b)).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/obstacles",
+    tag = "obstacles",
+    summary = "Add one obstacle",
+    request_body = Obstacle,
+    responses((status = 201, description = "Created", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("add_obstacle")))
+)]
 pub async fn post_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -212,6 +370,17 @@ pub async fn post_obstacle(
     created(&s, &headers, Action::AddObstacle(b)).await
 }
 
+#[utoipa::path(
+    put,
+    path = "/obstacles/{index}",
+    tag = "obstacles",
+    summary = "Replace one obstacle",
+    params(("index" = usize, Path, description = "Position in the list, from 0")),
+    request_body = Obstacle,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("move_obstacle")))
+)]
 pub async fn put_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -221,6 +390,16 @@ pub async fn put_obstacle(
     act(&s, &headers, Action::MoveObstacle { index, obstacle: b }).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/obstacles/{index}",
+    tag = "obstacles",
+    summary = "Remove one obstacle",
+    params(("index" = usize, Path, description = "Position in the list, from 0")),
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("delete_obstacle")))
+)]
 pub async fn delete_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -229,6 +408,15 @@ pub async fn delete_obstacle(
     act(&s, &headers, Action::DeleteObstacle { index }).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/obstacles",
+    tag = "obstacles",
+    summary = "Clear the obstacles",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("clear_obstacles")))
+)]
 pub async fn delete_obstacles(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -236,12 +424,22 @@ pub async fn delete_obstacles(
     act(&s, &headers, Action::ClearObstacles).await
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlanBody {
     pub planner: PlannerChoice,
 }
 
+#[utoipa::path(
+    post,
+    path = "/plan",
+    tag = "planning",
+    summary = "Run a planner from the bead to the target and return its path (A* also replaces the waypoints)",
+    request_body = PlanBody,
+    responses((status = 200, description = "OK", body = PlanPreview), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("plan")))
+)]
 pub async fn plan(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -250,6 +448,13 @@ pub async fn plan(
     act(&s, &headers, Action::Plan { planner: b.planner }).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/costmap",
+    tag = "planning",
+    summary = "The A* weight map (Algorithm 1) for the obstacles where they are now: weights row by row from y_min, -1 inside an obstacle",
+    responses((status = 200, description = "OK", body = CostMap), (status = 503, description = "The control loop has stopped", body = ApiError))
+)]
 /// The A* weight map for the obstacles now (viewers may see it).
 pub async fn cost_map(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
     let map = s
@@ -259,6 +464,13 @@ pub async fn cost_map(State(s): State<AppState>) -> Result<Json<Value>, ApiError
     Ok(Json(serde_json::to_value(map).unwrap_or(Value::Null)))
 }
 
+#[utoipa::path(
+    get,
+    path = "/controller",
+    tag = "controller",
+    summary = "Controller kind, allocator and every gain",
+    responses((status = 200, description = "OK", body = ControllerReply))
+)]
 pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     let mut v = serde_json::to_value(&t.control).unwrap_or(Value::Null);
@@ -268,25 +480,68 @@ pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
     Json(v)
 }
 
+#[utoipa::path(
+    put,
+    path = "/controller",
+    tag = "controller",
+    summary = "Change any subset of controller, allocator and gains (ranges: GET /controller/spec)",
+    request_body = ControlConfig,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_controller")))
+)]
 pub async fn put_controller(
     State(s): State<AppState>,
     headers: HeaderMap,
     ValidJson(b): ValidJson<Value>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::SetController(b)).await
+    act(
+        &s,
+        &headers,
+        Action::SetController(super::actions::ControllerPatch(b)),
+    )
+    .await
 }
 
+#[utoipa::path(
+    get,
+    path = "/controller/spec",
+    tag = "controller",
+    summary = "Every controller's gains and settings (label, unit, range, default, meaning: what the configuration's validation checks) and the allocators",
+    responses((status = 200, description = "OK", body = ControlSpec))
+)]
+pub async fn controller_spec() -> Json<ControlSpec> {
+    Json(crate::control::control_spec())
+}
+
+#[utoipa::path(
+    get,
+    path = "/mode",
+    tag = "mode",
+    summary = "The mode",
+    responses((status = 200, description = "OK", body = ModeReply))
+)]
 pub async fn get_mode(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     Json(json!({ "mode": t.mode, "revision": t.revisions.mode }))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ModeBody {
     pub mode: Mode,
 }
 
+#[utoipa::path(
+    put,
+    path = "/mode",
+    tag = "mode",
+    summary = "Set the mode: idle, hold, follow, potential, combined",
+    request_body = ModeBody,
+    responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("set_mode")))
+)]
 pub async fn put_mode(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -295,13 +550,23 @@ pub async fn put_mode(
     act(&s, &headers, Action::SetMode { mode: b.mode }).await
 }
 
-#[derive(Deserialize, Default)]
+#[derive(Deserialize, Default, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EstopBody {
     #[serde(default)]
     pub reason: String,
 }
 
+#[utoipa::path(
+    post,
+    path = "/estop",
+    tag = "safety",
+    summary = "Emergency stop: currents to zero now, latched until reset (any operator, lease or not; the body may be empty)",
+    request_body = inline(Option<EstopBody>),
+    responses((status = 200, description = "OK", body = StoppedReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop has stopped", body = ApiError)),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("estop")))
+)]
 pub async fn estop(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -318,47 +583,71 @@ pub async fn estop(
     act(&s, &headers, Action::Estop { reason }).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/hold",
+    tag = "mode",
+    summary = "Stop moving: hold the bead where it is now (mode hold; target, waypoints and obstacles stay)",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("hold")))
+)]
 pub async fn hold(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::Hold).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/reset",
+    tag = "safety",
+    summary = "Clear latched faults (mode idle)",
+    responses((status = 200, description = "OK", body = ResetReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("reset")))
+)]
 pub async fn reset(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::Reset).await
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct FieldQuery {
+    /// Rig frame x [um].
     pub x_um: f64,
+    /// Rig frame y [um].
     pub y_um: f64,
     /// Four currents "I1,I2,I3,I4" [A], order +x, -x, +y, -y.
     pub currents: String,
+    /// Bead diameter [um]; `particle.diameter_um` when left out.
     #[serde(default)]
     pub diameter_um: Option<f64>,
 }
 
+#[utoipa::path(
+    get,
+    path = "/field",
+    tag = "field",
+    summary = "Field, grad(B^2), force and velocity at a point: ?x_um=&y_um=&currents=I1,I2,I3,I4[&diameter_um=]",
+    params(FieldQuery),
+    responses((status = 200, description = "OK", body = FieldReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+)]
 /// Field, grad(B^2), force and velocity at a point, as `microsteer field --json`.
 pub async fn field(
     State(s): State<AppState>,
     query: Result<Query<FieldQuery>, axum::extract::rejection::QueryRejection>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<crate::physics::FieldReport>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let config = &s.config;
-    for (f, v) in [("x_um", q.x_um), ("y_um", q.y_um)] {
-        if !v.is_finite() {
-            return Err(ApiError::invalid(f, format!("{v} is not a finite number")));
-        }
-    }
-    let half = config.rig.reservoir_width_um * 0.5;
-    if q.x_um.abs() > half || q.y_um.abs() > half {
-        return Err(ApiError::invalid(
-            "x_um",
-            format!(
-                "({}, {}) um is outside the reservoir (|x|, |y| <= {half} um)",
-                q.x_um, q.y_um
-            ),
-        ));
-    }
+    crate::geometry::check_in_reservoir("point", q.x_um, q.y_um, config.rig.reservoir_width_um)
+        .map_err(|e| match &e {
+            crate::geometry::PointError::NotFinite { axis, .. } => {
+                ApiError::invalid(*axis, e.to_string())
+            }
+            crate::geometry::PointError::OutsideReservoir { .. } => {
+                ApiError::invalid("x_um", e.to_string())
+            }
+        })?;
     let parts: Vec<&str> = q.currents.split(',').map(str::trim).collect();
     if parts.len() != 4 {
         return Err(ApiError::invalid(
@@ -380,13 +669,9 @@ pub async fn field(
             })?;
     }
     let currents = Currents(currents);
-    let limit = config.coils.max_current_a;
-    if let Some((coil, i)) = currents.first_out_of_range(limit) {
-        return Err(ApiError::invalid(
-            "currents",
-            format!("current of coil {coil} is {i} A, beyond the limit of ±{limit} A"),
-        ));
-    }
+    currents
+        .check_limit(config.coils.max_current_a)
+        .map_err(|e| ApiError::invalid("currents", e.to_string()))?;
     let d_um = q.diameter_um.unwrap_or(config.particle.diameter_um);
     if !(d_um.is_finite() && d_um > 0.0) {
         return Err(ApiError::invalid(
@@ -395,20 +680,23 @@ pub async fn field(
         ));
     }
     let bead = crate::physics::BeadModel::new(&config.particle, &config.water, d_um);
-    let fields = s.field.coil_fields(Vector2::new(q.x_um, q.y_um) * 1e-6);
-    let sample = crate::physics::superpose(&fields, &currents);
-    let force = bead.magnetic_force(&sample);
-    let b = sample.b_t * 1e3;
-    let g = sample.grad_b_squared() * 1e3;
-    let v = bead.terminal_velocity(force) * 1e6;
-    Ok(Json(json!({
-        "x_um": q.x_um, "y_um": q.y_um, "currents_a": currents.0, "diameter_um": d_um,
-        "b_mt": [b.x, b.y], "grad_b2_mt2_per_mm": [g.x, g.y],
-        "force_n": [force.x, force.y], "velocity_um_s": [v.x, v.y],
-        "model": s.field.describe(),
-    })))
+    Ok(Json(crate::physics::FieldReport::at(
+        s.field.as_ref(),
+        &bead,
+        d_um,
+        q.x_um,
+        q.y_um,
+        &currents,
+    )))
 }
 
+#[utoipa::path(
+    get,
+    path = "/calibration",
+    tag = "calibration",
+    summary = "The camera-to-rig transform in use, and a pending result",
+    responses((status = 200, description = "OK", body = CalibrationReply))
+)]
 pub async fn get_calibration(State(s): State<AppState>) -> Json<Value> {
     let t = s.loop_handle.telemetry();
     let mut v = serde_json::to_value(&t.calibration).unwrap_or(Value::Null);
@@ -422,6 +710,15 @@ pub async fn get_calibration(State(s): State<AppState>) -> Json<Value> {
     Json(v)
 }
 
+#[utoipa::path(
+    post,
+    path = "/calibration/start",
+    tag = "calibration",
+    summary = "Show the marker plate (the twin switches scenes); coils off",
+    responses((status = 200, description = "OK", body = CalibratingReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("calibration_start")))
+)]
 pub async fn calibration_start(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -429,13 +726,23 @@ pub async fn calibration_start(
     act(&s, &headers, Action::CalibrationStart).await
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ClicksBody {
     pub centre_px: PixelBody,
     pub right_px: PixelBody,
 }
 
+#[utoipa::path(
+    post,
+    path = "/calibration/clicks",
+    tag = "calibration",
+    summary = "Submit the clicks on the centre dot and the dot to its right [px]",
+    request_body = ClicksBody,
+    responses((status = 200, description = "OK", body = ClicksReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("calibration_clicks")))
+)]
 pub async fn calibration_clicks(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -452,6 +759,15 @@ pub async fn calibration_clicks(
     .await
 }
 
+#[utoipa::path(
+    post,
+    path = "/calibration/accept",
+    tag = "calibration",
+    summary = "Accept the result: saved, and used everywhere pixels meet micrometres",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("calibration_accept")))
+)]
 pub async fn calibration_accept(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -459,6 +775,15 @@ pub async fn calibration_accept(
     act(&s, &headers, Action::CalibrationAccept).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/calibration/cancel",
+    tag = "calibration",
+    summary = "Leave the calibration without changing it",
+    responses((status = 200, description = "OK", body = CalibratingReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("calibration_cancel")))
+)]
 pub async fn calibration_cancel(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -466,17 +791,34 @@ pub async fn calibration_cancel(
     act(&s, &headers, Action::CalibrationCancel).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/lease",
+    tag = "lease",
+    summary = "Who holds the control lease",
+    responses((status = 200, description = "OK", body = LeaseReply))
+)]
 pub async fn get_lease(State(s): State<AppState>) -> Json<Value> {
     Json(json!({ "lease": s.lease.info() }))
 }
 
-#[derive(Deserialize, Default)]
+#[derive(Deserialize, Default, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LeaseBody {
     #[serde(default)]
     pub take_over: bool,
 }
 
+#[utoipa::path(
+    post,
+    path = "/lease",
+    tag = "lease",
+    summary = "Take the control lease (take_over: true to take it from another operator; the body may be empty)",
+    request_body = inline(Option<LeaseBody>),
+    responses((status = 200, description = "OK", body = LeaseTakenReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease (lease_held)", body = ApiError)),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("lease_acquire")))
+)]
 pub async fn post_lease(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -492,6 +834,15 @@ pub async fn post_lease(
     act(&s, &headers, Action::LeaseAcquire { take_over }).await
 }
 
+#[utoipa::path(
+    delete,
+    path = "/lease",
+    tag = "lease",
+    summary = "Release the control lease",
+    responses((status = 200, description = "OK", body = LeaseReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("lease_release")))
+)]
 pub async fn delete_lease(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -499,6 +850,14 @@ pub async fn delete_lease(
     act(&s, &headers, Action::LeaseRelease).await
 }
 
+#[utoipa::path(
+    post,
+    path = "/lease/heartbeat",
+    tag = "lease",
+    summary = "Keep the lease alive (any operator request does too)",
+    responses((status = 200, description = "OK", body = HeartbeatReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
+    security(("operator" = []))
+)]
 pub async fn lease_heartbeat(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -512,6 +871,14 @@ pub async fn lease_heartbeat(
     ))
 }
 
+#[utoipa::path(
+    get,
+    path = "/audit",
+    tag = "audit",
+    summary = "The audit log: who did what, when, with what outcome",
+    responses((status = 200, description = "OK", body = AuditReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
+    security(("operator" = []))
+)]
 pub async fn audit(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     if actor(&s, &headers)?.role != Role::Operator {
         return Err(ApiError::unauthorized());
@@ -519,6 +886,16 @@ pub async fn audit(State(s): State<AppState>, headers: HeaderMap) -> Result<Json
     Ok(Json(json!({ "entries": s.audit.recent() })))
 }
 
+#[utoipa::path(
+    post,
+    path = "/sim/faults",
+    tag = "sim",
+    summary = "Twin only: inject camera or coil faults (timeout, disconnected, protocol; null clears)",
+    request_body = SimFaultsBody,
+    responses((status = 200, description = "OK", body = InjectedReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("sim_faults")))
+)]
 pub async fn sim_faults(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -527,6 +904,13 @@ pub async fn sim_faults(
     act(&s, &headers, Action::SimFaults(b)).await
 }
 
+#[utoipa::path(
+    get,
+    path = "/sim/truth",
+    tag = "sim",
+    summary = "Twin only: the simulated beads' true positions",
+    responses((status = 200, description = "OK", body = TruthReply), (status = 404, description = "A real rig: no ground truth", body = ApiError))
+)]
 /// The twin's ground truth (simulated).
 pub async fn sim_truth(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
     let t = s.loop_handle.telemetry();
@@ -538,6 +922,13 @@ pub async fn sim_truth(State(s): State<AppState>) -> Result<Json<Value>, ApiErro
     }
 }
 
+#[utoipa::path(
+    get,
+    path = "/frame.jpg",
+    tag = "camera",
+    summary = "The newest camera frame as JPEG (header x-frame-seq: its sequence number)",
+    responses((status = 200, description = "OK", body = [u8], content_type = "image/jpeg"), (status = 503, description = "No frame yet", body = ApiError))
+)]
 /// The newest camera frame as JPEG.
 pub async fn frame_jpeg(State(s): State<AppState>) -> Result<Response, ApiError> {
     let frame = s.loop_handle.latest_frame().ok_or_else(|| {

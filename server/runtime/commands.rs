@@ -11,31 +11,10 @@ use crate::config::ControlConfig;
 use crate::planning::Obstacle;
 use crate::vision::MarkerCalibration;
 
-/// How the loop drives the bead.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Coils off.
-    #[default]
-    Idle,
-    /// Go to the target and hold it (the controller).
-    Hold,
-    /// Follow the waypoints (the controller).
-    Follow,
-    /// The potential field towards the target (thesis Part II III-A).
-    Potential,
-    /// A* waypoints as sub-targets of the potential field (thesis Part II III-C).
-    Combined,
-}
-
-impl Mode {
-    pub fn drives(self) -> bool {
-        self != Mode::Idle
-    }
-}
+pub use crate::control::Mode;
 
 /// Which planner `POST plan` runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PlannerChoice {
     /// A* on the weight map, smoothed: the path becomes the waypoints.
@@ -48,7 +27,7 @@ pub enum PlannerChoice {
 }
 
 /// A planner's answer, shown before Go.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct PlanPreview {
     pub planner: PlannerChoice,
     pub path_um: Vec<[f64; 2]>,
@@ -65,7 +44,7 @@ pub struct PlanPreview {
 }
 
 /// The A* weight map (thesis Algorithm 1) for display.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CostMap {
     pub width_cells: u32,
     pub height_cells: u32,
@@ -234,7 +213,14 @@ pub enum Command {
         right_click_px: Vector2<f64>,
         reply: Reply<MarkerCalibration>,
     },
-    AcceptCalibration {
+    /// The result waiting to be accepted (the handler saves it, then applies it).
+    PendingCalibration {
+        reply: Reply<MarkerCalibration>,
+    },
+    /// Use this calibration from now on (`saved_to`: the file it was saved in).
+    ApplyCalibration {
+        calibration: MarkerCalibration,
+        saved_to: Option<std::path::PathBuf>,
         reply: Reply<u64>,
     },
     CancelCalibration {

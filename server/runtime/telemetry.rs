@@ -3,16 +3,16 @@
 
 use serde::Serialize;
 
-use super::commands::Mode;
 use super::safety::Fault;
 use crate::config::ControlConfig;
 use crate::control::Demand;
+use crate::control::Mode;
 use crate::geometry::PixelTransform;
 use crate::rig::sim::BeadTruth;
 use crate::vision::MarkerCalibration;
 
 /// Revisions per resource: a client refetches only what changed.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct Revisions {
     pub target: u64,
     pub waypoints: u64,
@@ -23,7 +23,37 @@ pub struct Revisions {
     pub particles: u64,
 }
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+/// A resource with a revision (the keys of [`Revisions`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Resource {
+    Target,
+    Waypoints,
+    Obstacles,
+    Controller,
+    Mode,
+    Calibration,
+    Particles,
+}
+
+impl Revisions {
+    /// Count a change of `resource`; its new revision.
+    pub fn bump(&mut self, resource: Resource) -> u64 {
+        let r = match resource {
+            Resource::Target => &mut self.target,
+            Resource::Waypoints => &mut self.waypoints,
+            Resource::Obstacles => &mut self.obstacles,
+            Resource::Controller => &mut self.controller,
+            Resource::Mode => &mut self.mode,
+            Resource::Calibration => &mut self.calibration,
+            Resource::Particles => &mut self.particles,
+        };
+        *r += 1;
+        *r
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct FrameInfo {
     pub seq: u64,
     /// Exposure time on the rig's clock (simulated time on the twin) [s].
@@ -35,7 +65,7 @@ pub struct FrameInfo {
     pub height: u32,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TrackState {
     /// Not started: no bead selected yet.
@@ -46,7 +76,7 @@ pub enum TrackState {
     Calibrating,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct TrackingInfo {
     pub state: TrackState,
     /// Last detection [px].
@@ -60,7 +90,7 @@ pub struct TrackingInfo {
     pub message: Option<String>,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct EstimateInfo {
     pub x_um: f64,
     pub y_um: f64,
@@ -73,7 +103,7 @@ pub struct EstimateInfo {
     pub drift_y_um_s: f64,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ParticleInfo {
     pub id: u32,
     pub x_px: f64,
@@ -86,7 +116,7 @@ pub struct ParticleInfo {
     pub steered: bool,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ObstacleInfo {
     /// Centre now [um].
     pub x_um: f64,
@@ -101,7 +131,7 @@ pub struct ObstacleInfo {
     pub motion: crate::planning::ObstacleMotion,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct PlannerInfo {
     pub status: crate::planning::StepStatus,
     pub sub_target_um: Option<[f64; 2]>,
@@ -112,7 +142,7 @@ pub struct PlannerInfo {
 }
 
 /// Milliseconds per stage of the last tick, and the loop's period statistics.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Timing {
     /// Waiting for and receiving the frame.
     pub capture_ms: f64,
@@ -137,7 +167,7 @@ pub struct Timing {
     pub fps: f64,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CalibrationInfo {
     /// The transform in use.
     pub transform: PixelTransform,
@@ -150,7 +180,7 @@ pub struct CalibrationInfo {
 }
 
 /// The whole state after one tick.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Telemetry {
     /// Ticks since start.
     pub tick: u64,
@@ -190,7 +220,7 @@ pub struct Telemetry {
 }
 
 /// Something that happened, for every client.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum Event {
     Fault {
@@ -213,7 +243,7 @@ pub enum Event {
     },
     /// A resource changed: refetch it.
     Changed {
-        resource: &'static str,
+        resource: Resource,
         revision: u64,
     },
 }

@@ -4,7 +4,7 @@
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { withDashboard, openPage, waitFor, clickRig, estimateOf, screenshot, sleep, stats, assertFits } from './harness.mjs';
+import { withDashboard, openPage, waitFor, clickRig, estimateOf, screenshot, stats, assertFits, nextPaint } from './harness.mjs';
 
 test('a viewer page cannot command', async (t) => {
   await withDashboard(t, 'viewer-readonly', { viewer: true }, async ({ page, server }) => {
@@ -25,17 +25,19 @@ test('a viewer page cannot command', async (t) => {
     await page.locator('#camera').focus();
     for (const key of ['t', 'g', 'a', 'Shift+Space']) await page.keyboard.press(key);
     await clickRig(page, server, x + 200, y);
-    await sleep(500);
+    // Whatever those clicks and keys sent went over this page's socket before the command
+    // below, and the server answers a socket's messages in order: once this (hand-sent,
+    // bypassing the page's own checks) command is refused, anything sent before it has been
+    // handled, so the status that follows shows its effect if it had any.
+    await nextPaint(page);
+    const reply = await page.evaluate(() =>
+      window.microsteer.connection.command('set_target', { x_um: 0, y_um: 0 }).then(() => 'accepted', (e) => e.code),
+    );
+    assert.equal(reply, 'unauthorized', 'the server refuses a viewer\'s command');
     const after = await server.status();
     assert.equal(after.target_um, null, 'no target was set');
     assert.equal(after.faults.length, 0, 'no emergency stop either');
     assert.equal(after.mode, 'idle');
-    // Even a command sent over the viewer's socket by hand is refused by the server.
-    const reply = await page.evaluate(() =>
-      window.microsteer.connection.command('set_target', { x_um: 0, y_um: 0 }).then(() => 'accepted', (e) => e.code),
-    );
-    assert.equal(reply, 'unauthorized');
-    assert.equal((await server.status()).target_um, null);
   });
 });
 
@@ -56,11 +58,11 @@ test('a second operator sees the lease holder and takes the lease over', async (
       await p2.getByRole('button', { name: 'Take over the lease' }).click();
       const me = (await stats(p2)).session;
       await waitFor(async () => (await server.status()).lease.holder === me, { what: 'the lease to change hands' });
-      await p2.getByRole('button', { name: 'Go', exact: true }).waitFor({ state: 'visible' });
-      assert.ok(!(await p2.getByRole('button', { name: 'Go', exact: true }).isDisabled()));
+      // The page learns it holds the lease from the server's next lease message: wait for it.
+      await waitFor(async () => !(await p2.getByRole('button', { name: 'Go', exact: true }).isDisabled()), { what: "the new holder's Go enabled" });
       // The first page now says who holds it and disables its controls.
       await page.getByRole('note').getByText(`${me} holds the control lease`).waitFor();
-      assert.ok(await page.getByRole('button', { name: 'Go', exact: true }).isDisabled());
+      await waitFor(async () => page.getByRole('button', { name: 'Go', exact: true }).isDisabled(), { what: "the first page's Go disabled" });
       second.assertNoErrors();
     } finally {
       await second.page.close();
