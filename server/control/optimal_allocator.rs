@@ -314,14 +314,46 @@ impl Poly {
     }
 }
 
+/// Up to 12 real numbers on the stack (roots, critical points): no heap in the query.
+#[derive(Clone, Copy, Debug)]
+struct Roots {
+    v: [f64; 12],
+    n: usize,
+}
+
+impl Roots {
+    const EMPTY: Roots = Roots { v: [0.0; 12], n: 0 };
+
+    fn push(&mut self, x: f64) {
+        // A degree-6 polynomial gives at most 6 bracketed roots and 5 touching ones.
+        if self.n < self.v.len() {
+            self.v[self.n] = x;
+            self.n += 1;
+        }
+    }
+
+    fn as_slice(&self) -> &[f64] {
+        &self.v[..self.n]
+    }
+}
+
+/// Stopping test of the root polish: the bracket or the step is below an absolute tolerance
+/// (roots near 0, where a relative test never stops) plus a relative one (large roots).
+/// Multipliers are O(1) in the scaled problem, so 1e-14 absolute is far below what the
+/// feasibility test of a candidate (1e-9) can see.
+const ROOT_ABS_TOL: f64 = 1e-14;
+const ROOT_REL_TOL: f64 = 4.0 * f64::EPSILON;
+const ROOT_MAX_STEPS: usize = 60;
+
 /// Real roots of `p` (degree <= 6), each once, to rounding.
 ///
 /// Between two neighbouring real roots of p' the polynomial is monotone, so each such interval
 /// (and the two outer ones, bounded by Cauchy's bound 1 + max |a_k / a_n|) holds at most one
 /// root, found by Newton's method safeguarded by bisection. Roots of p' where p touches zero
 /// without a sign change (double roots) are kept too.
-fn real_roots(p: &Poly, out: &mut Vec<f64>) {
+fn real_roots(p: &Poly) -> Roots {
     let p = p.trimmed();
+    let mut out = Roots::EMPTY;
     match p.len {
         0 | 1 => {}
         2 => out.push(-p.c[0] / p.c[1]),
@@ -345,10 +377,14 @@ fn real_roots(p: &Poly, out: &mut Vec<f64>) {
                     .iter()
                     .fold(0.0f64, |m, v| m.max((v / lead).abs()));
             let dp = p.derivative();
-            let mut critical = Vec::with_capacity(6);
-            real_roots(&dp, &mut critical);
-            critical.retain(|v| v.abs() < bound);
-            critical.sort_by(f64::total_cmp);
+            let mut critical = Roots::EMPTY;
+            for &c in real_roots(&dp).as_slice() {
+                if c.abs() < bound {
+                    critical.push(c);
+                }
+            }
+            critical.v[..critical.n].sort_unstable_by(f64::total_cmp);
+            let critical = critical.as_slice();
             let scale = p.c[..p.len].iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let mut lo = -bound;
             let mut f_lo = p.eval(lo);
@@ -372,13 +408,14 @@ fn real_roots(p: &Poly, out: &mut Vec<f64>) {
             }
         }
     }
+    out
 }
 
 /// The root of `p` in [lo, hi], where p changes sign (p(lo) = f_lo).
 fn bracketed_newton(p: &Poly, dp: &Poly, mut lo: f64, mut hi: f64, f_lo: f64) -> f64 {
     let rising = f_lo < 0.0;
     let mut x = 0.5 * (lo + hi);
-    for _ in 0..100 {
+    for _ in 0..ROOT_MAX_STEPS {
         let f = p.eval(x);
         if f == 0.0 {
             return x;
@@ -395,7 +432,8 @@ fn bracketed_newton(p: &Poly, dp: &Poly, mut lo: f64, mut hi: f64, f_lo: f64) ->
         } else {
             0.5 * (lo + hi)
         };
-        if (next - x).abs() <= 4.0 * f64::EPSILON * x.abs().max(1e-300) || hi - lo <= 0.0 {
+        let tol = ROOT_ABS_TOL + ROOT_REL_TOL * next.abs();
+        if (next - x).abs() <= tol || hi - lo <= tol {
             return next;
         }
         x = next;
@@ -508,18 +546,20 @@ fn adjugate_solve(
     }
 }
 
-/// The best candidate so far, and how to break ties.
+/// The best candidate so far, its multiplier, and how to break ties.
 struct Best<'a> {
     a: &'a Matrix4<f64>,
     b: &'a Matrix4<f64>,
     prefer: Option<Vector4<f64>>,
     found: Option<(Vector4<f64>, f64)>,
+    /// The Lagrange multiplier of the best candidate, if known: A + mu B bounds every face.
+    mu: Option<f64>,
 }
 
 impl Best<'_> {
     /// Keep `x` if it is in the box, on the ray (x^T B x = 0 to rounding) and gives more force.
     /// Between equal forces, the one nearer the previous answer (either sign) wins.
-    fn consider(&mut self, x: Vector4<f64>) {
+    fn consider(&mut self, x: Vector4<f64>, mu: Option<f64>) {
         if !(x.amax() <= 1.0 + 1e-9) {
             return;
         }
@@ -541,7 +581,115 @@ impl Best<'_> {
         };
         if better {
             self.found = Some((x, r));
+            self.mu = mu.filter(|m| m.is_finite());
         }
+    }
+
+    /// A face whose bound is below this cannot hold a better answer, nor an exact tie.
+    fn prune_below(&self) -> f64 {
+        self.found
+            .map_or(f64::NEG_INFINITY, |(_, r)| r * (1.0 - 1e-9))
+    }
+}
+
+/// An upper bound of x^T M x over a face (pinned coils at `face.sign`, free ones in [-1, 1]):
+/// s^T M s + 2 sum_f |(M s)_f| + sum_f max(M_ff, 0) + sum_{f != g} |M_fg|, term by term the
+/// largest each part of x^T M x = s^T M s + 2 t^T (M s)_f + t^T M_ff t can be for |t_f| <= 1.
+fn face_bound(m: &Matrix4<f64>, face: &Face) -> f64 {
+    let sign = Vector4::from(face.sign);
+    let ms = m * sign;
+    let free = &face.free[..face.m];
+    let mut bound = sign.dot(&ms);
+    for (k, &f) in free.iter().enumerate() {
+        bound += 2.0 * ms[f].abs() + m[(f, f)].max(0.0);
+        for &g in &free[k + 1..] {
+            bound += 2.0 * m[(f, g)].abs();
+        }
+    }
+    bound
+}
+
+/// The face of `FACES` that holds `x` (scaled currents) in its relative interior, if any.
+fn face_of(x: &Vector4<f64>) -> Option<usize> {
+    let pinned: [bool; 4] = std::array::from_fn(|i| x[i].abs() >= 1.0 - 1e-7);
+    let first = pinned.iter().position(|&p| p)?;
+    let flip = x[first].signum();
+    FACES.iter().position(|face| {
+        (0..4).all(|i| {
+            if pinned[i] {
+                face.sign[i] == x[i].signum() * flip
+            } else {
+                face.sign[i] == 0.0
+            }
+        })
+    })
+}
+
+/// Every candidate of one face into `best` (see [`max_force_exact`]).
+fn search_face(face: &Face, a: &Matrix4<f64>, b: &Matrix4<f64>, best: &mut Best) {
+    let sign = Vector4::from(face.sign);
+    let (a_s, b_s) = (a * sign, b * sign);
+    let free = &face.free[..face.m];
+    if face.m == 1 {
+        let f = free[0];
+        let (qa, qb, qc) = (b[(f, f)], 2.0 * b_s[f], sign.dot(&b_s));
+        let roots = real_roots(&Poly {
+            c: [qc, qb, qa, 0.0, 0.0, 0.0, 0.0],
+            len: 3,
+        });
+        for &t in roots.as_slice() {
+            let mut x = sign;
+            x[f] = t;
+            // Stationary on the edge: (A x)_f + mu (B x)_f = 0.
+            let (ax, bx) = ((a * x)[f], (b * x)[f]);
+            best.consider(x, (bx != 0.0).then(|| -ax / bx));
+        }
+        return;
+    }
+    let place = |t: &[f64]| {
+        let mut x = sign;
+        for (k, &i) in free.iter().enumerate() {
+            x[i] = t[k];
+        }
+        x
+    };
+    // Lagrange points.
+    let (n, d) = adjugate_solve(
+        face.m,
+        |r, c| Poly::linear(a[(free[r], free[c])], b[(free[r], free[c])]),
+        |r| Poly::linear(-a_s[free[r]], -b_s[free[r]]),
+    );
+    let mut x_poly = [Poly::ZERO; 4];
+    for (i, xp) in x_poly.iter_mut().enumerate() {
+        *xp = d.scale(face.sign[i]);
+    }
+    for (k, &i) in free.iter().enumerate() {
+        x_poly[i] = n[k];
+    }
+    let mut g = Poly::ZERO;
+    for r in 0..4 {
+        g = g.add(&x_poly[r].mul(&x_poly[r]).scale(b[(r, r)]));
+        for c in r + 1..4 {
+            g = g.add(&x_poly[r].mul(&x_poly[c]).scale(2.0 * b[(r, c)]));
+        }
+    }
+    for &mu in real_roots(&g).as_slice() {
+        let dv = d.eval(mu);
+        let t: [f64; 3] = std::array::from_fn(|k| n[k].eval(mu) / dv);
+        if dv != 0.0 && t[..face.m].iter().all(|v| v.is_finite()) {
+            best.consider(place(&t[..face.m]), Some(mu));
+        }
+    }
+    // Points where the constraint is singular on the face.
+    let (n, d) = adjugate_solve(
+        face.m,
+        |r, c| Poly::linear(b[(free[r], free[c])], 0.0),
+        |r| Poly::linear(-b_s[free[r]], 0.0),
+    );
+    let dv = d.eval(0.0);
+    if dv != 0.0 {
+        let t: [f64; 3] = std::array::from_fn(|k| n[k].eval(0.0) / dv);
+        best.consider(place(&t[..face.m]), None);
     }
 }
 
@@ -566,6 +714,12 @@ impl Best<'_> {
 /// Edges of a face belong to smaller faces, and the interior of the box holds no maximum, so
 /// the best of these candidates is the global maximum. Mirror images (F(-x) = F(x)) are
 /// searched once.
+///
+/// Branch and bound, still exact: on the ray x^T B x = 0, so r = x^T (A + mu B) x for every mu,
+/// and [`face_bound`] of A and of A + mu_best B (the multiplier of the best point so far) bound
+/// what a face can give. Faces are searched by decreasing bound, the face of `prefer` (the
+/// previous answer) first, and a face whose bound is below the best found is skipped: it can
+/// hold neither a better point nor a tie.
 fn max_force_exact(
     s: &Scaled,
     u: Vector2<f64>,
@@ -579,77 +733,25 @@ fn max_force_exact(
         b: &b,
         prefer,
         found: None,
+        mu: None,
     };
-    let mut roots = Vec::with_capacity(8);
-    for face in &FACES {
-        let sign = Vector4::from(face.sign);
-        let (a_s, b_s) = (a * sign, b * sign);
-        let free = &face.free[..face.m];
-        if face.m == 1 {
-            let f = free[0];
-            let (qa, qb, qc) = (b[(f, f)], 2.0 * b_s[f], sign.dot(&b_s));
-            roots.clear();
-            real_roots(
-                &Poly {
-                    c: [qc, qb, qa, 0.0, 0.0, 0.0, 0.0],
-                    len: 3,
-                },
-                &mut roots,
-            );
-            for &t in &roots {
-                let mut x = sign;
-                x[f] = t;
-                best.consider(x);
-            }
-            continue;
+    let mut order: [(f64, u8); FACES.len()] =
+        std::array::from_fn(|k| (face_bound(&a, &FACES[k]), k as u8));
+    if let Some(k) = prefer.as_ref().and_then(face_of) {
+        order[k].0 = f64::INFINITY;
+    }
+    order.sort_unstable_by(|p, q| q.0.total_cmp(&p.0));
+    for &(bound, k) in &order {
+        if bound < best.prune_below() {
+            break;
         }
-        let place = |t: &[f64]| {
-            let mut x = sign;
-            for (k, &i) in free.iter().enumerate() {
-                x[i] = t[k];
-            }
-            x
-        };
-        // Lagrange points.
-        let (n, d) = adjugate_solve(
-            face.m,
-            |r, c| Poly::linear(a[(free[r], free[c])], b[(free[r], free[c])]),
-            |r| Poly::linear(-a_s[free[r]], -b_s[free[r]]),
-        );
-        let mut x_poly = [Poly::ZERO; 4];
-        for (i, xp) in x_poly.iter_mut().enumerate() {
-            *xp = d.scale(face.sign[i]);
-        }
-        for (k, &i) in free.iter().enumerate() {
-            x_poly[i] = n[k];
-        }
-        let mut g = Poly::ZERO;
-        for r in 0..4 {
-            g = g.add(&x_poly[r].mul(&x_poly[r]).scale(b[(r, r)]));
-            for c in r + 1..4 {
-                g = g.add(&x_poly[r].mul(&x_poly[c]).scale(2.0 * b[(r, c)]));
+        let face = &FACES[k as usize];
+        if let Some(mu) = best.mu {
+            if face_bound(&(a + b * mu), face) < best.prune_below() {
+                continue;
             }
         }
-        roots.clear();
-        real_roots(&g, &mut roots);
-        for &mu in &roots {
-            let dv = d.eval(mu);
-            let t: [f64; 3] = std::array::from_fn(|k| n[k].eval(mu) / dv);
-            if dv != 0.0 && t[..face.m].iter().all(|v| v.is_finite()) {
-                best.consider(place(&t[..face.m]));
-            }
-        }
-        // Points where the constraint is singular on the face.
-        let (n, d) = adjugate_solve(
-            face.m,
-            |r, c| Poly::linear(b[(free[r], free[c])], 0.0),
-            |r| Poly::linear(-b_s[free[r]], 0.0),
-        );
-        let dv = d.eval(0.0);
-        if dv != 0.0 {
-            let t: [f64; 3] = std::array::from_fn(|k| n[k].eval(0.0) / dv);
-            best.consider(place(&t[..face.m]));
-        }
+        search_face(face, &a, &b, &mut best);
     }
     best.found
 }
@@ -776,8 +878,7 @@ mod tests {
             &[0.25, -0.25, 7.0, -7.0, 0.0, 1.0],
         ];
         for want in cases {
-            let mut got = Vec::new();
-            real_roots(&from_roots(want), &mut got);
+            let mut got = real_roots(&from_roots(want)).as_slice().to_vec();
             got.sort_by(f64::total_cmp);
             got.dedup_by(|a, b| (*a - *b).abs() < 1e-7);
             let mut want = want.to_vec();
@@ -792,9 +893,9 @@ mod tests {
             }
         }
         // x^2 + 1 and (x^2 + 1)(x^2 + 4): none.
-        let mut got = Vec::new();
         let p = Poly::linear(1.0, 0.0).add(&Poly::linear(0.0, 1.0).mul(&Poly::linear(0.0, 1.0)));
-        real_roots(&p.mul(&p.add(&Poly::linear(3.0, 0.0))), &mut got);
+        let got = real_roots(&p.mul(&p.add(&Poly::linear(3.0, 0.0))));
+        let got = got.as_slice();
         assert!(got.is_empty(), "{got:?}");
     }
 
