@@ -71,6 +71,7 @@ fn a_disc_is_drawn_where_it_is_to_a_hundredth_of_a_pixel() {
             radius_px: 18.0 + k as f64 * 2.3,
             contrast: 0.55,
             lens: None,
+            smear_px: Vector2::zeros(),
         };
         let img = render(&cam, &[disc], None);
         let c = dark_centroid(&img, &empty, disc.centre_px, 30);
@@ -86,6 +87,7 @@ fn a_disc_is_drawn_where_it_is_to_a_hundredth_of_a_pixel() {
         radius_px: 3.0,
         contrast: 0.9,
         lens: None,
+        smear_px: Vector2::zeros(),
     };
     let img = render(&cam, &[disc], None);
     let darkest = (95..106)
@@ -269,4 +271,29 @@ fn frames_round_trip_through_png() {
     assert!(back.data == frame.data);
     let err = read_image(dir.path().join("missing.png").to_str().unwrap()).unwrap_err();
     assert!(err.to_string().contains("missing.png"));
+}
+
+/// Issue 15, harder twin: motion blur smears a moving bead along its travel during the
+/// exposure; its dark centroid lies half way along.
+#[test]
+fn a_smeared_disc_is_centred_half_way_along_its_travel() {
+    let cam = camera(&flat());
+    let empty = render(&cam, &[], None);
+    let still = Disc {
+        centre_px: Vector2::new(300.5, 200.5),
+        radius_px: 20.0,
+        contrast: 0.55,
+        lens: None,
+        smear_px: Vector2::zeros(),
+    };
+    let moving = Disc {
+        smear_px: Vector2::new(8.0, 0.0),
+        ..still
+    };
+    let img = render(&cam, &[moving], None);
+    let c = dark_centroid(&img, &empty, still.centre_px, 40);
+    assert!((c - Vector2::new(296.5, 200.5)).norm() < 0.05, "{c:?}");
+    // Wider along the travel than the still disc.
+    let row = |img: &Frame| (250..350).filter(|&u| img.at(u, 200) < 150).count();
+    assert!(row(&img) > row(&render(&cam, &[still], None)) + 4);
 }

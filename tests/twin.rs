@@ -315,3 +315,53 @@ fn injected_faults_reach_the_loop_and_safe_off_still_zeroes() {
     handle.set_faults(SimFaults::default());
     assert!(camera.next_frame().is_ok());
 }
+
+/// Issue 15, harder twin: a command acts `sim.timing`'s delay after it is sent, and the safe
+/// stop acts at once.
+#[test]
+fn commands_act_after_the_actuation_delay_and_safe_off_at_once() {
+    let mut c = quiet();
+    c.control_loop.rate_hz = 100.0;
+    c.sim.timing.actuation_delay_frames = 1.0;
+    c.sim.timing.processing_delay_s = 0.005;
+    let mut w = world(&c);
+    w.command(plus_x(0.5));
+    w.step(0.0149);
+    assert_eq!(w.actual_currents().get(CoilId::PlusX), 0.0, "acted early");
+    w.step(0.0102);
+    assert!(w.actual_currents().get(CoilId::PlusX) > 0.0, "never acted");
+    w.command(plus_x(0.2));
+    w.command_off_now();
+    w.step(0.03);
+    assert_eq!(w.commanded_currents(), Currents::ZERO);
+}
+
+/// Issue 15, harder twin: the plant's bead and field differ from the controller's model by
+/// `[sim.plant]`: with alpha -15 % and the field -5 % one coil moves the bead about
+/// 0.85 * 0.95^2 = 0.77 as fast as the model predicts.
+#[test]
+fn the_plant_differs_from_the_model_by_the_configured_errors() {
+    let mut c = quiet();
+    c.sim.plant.alpha_error = -0.15;
+    c.sim.plant.field_scale_error = -0.05;
+    c.sim.plant.diameter_error = 0.05;
+    let (plant, field) = microsteer::config::plant(&c).unwrap();
+    assert!((plant.particle.diameter_um - 105.0).abs() < 1e-9);
+    let fov = (Vector2::new(-1.2e-3, -0.9e-3), Vector2::new(1.2e-3, 0.9e-3));
+    let speed = |config: &Config, field| {
+        let mut w = SimWorld::new(config, field, fov);
+        w.place_bead(0, Vector2::zeros());
+        w.command(plus_x(0.8));
+        w.step(0.05);
+        let x0 = w.beads()[0].position_m.x;
+        w.step(0.1);
+        (w.beads()[0].position_m.x - x0) / 0.1
+    };
+    let mut no_diameter = c.clone();
+    no_diameter.sim.plant.diameter_error = 0.0;
+    let (p2, f2) = microsteer::config::plant(&no_diameter).unwrap();
+    let ratio = speed(&p2, f2) / speed(&c, microsteer::config::field_model(&c).unwrap());
+    assert!((ratio - 0.85 * 0.95 * 0.95).abs() < 0.01, "{ratio}");
+    // The bigger bead is faster (force ~ d^3, drag ~ d), so the errors partly cancel.
+    assert!(speed(&plant, field) > speed(&p2, microsteer::config::plant(&no_diameter).unwrap().1));
+}

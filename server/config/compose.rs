@@ -36,3 +36,33 @@ pub fn force_model(config: &Config) -> Result<ForceModel, FieldModelError> {
         &config.water,
     ))
 }
+
+/// The twin's plant: the configuration with `[sim.plant]`'s errors applied to the bead
+/// (alpha, diameter) and its field model (each coil moved by `coil_offset_um` in a direction
+/// drawn from the seed, every field scaled by 1 + `field_scale_error`). With no errors, the
+/// configuration and field model themselves. The controller keeps `config` (issue 15).
+pub fn plant(config: &Config) -> Result<(Config, Arc<dyn FieldModel>), FieldModelError> {
+    use rand::{Rng, SeedableRng};
+    let m = &config.sim.plant;
+    let mut plant = config.clone();
+    plant.particle.alpha_a2_per_n *= 1.0 + m.alpha_error;
+    plant.particle.diameter_um *= 1.0 + m.diameter_error;
+    let field = field_model(config)?;
+    if m.coil_offset_um == 0.0 && m.field_scale_error == 0.0 {
+        return Ok((plant, field));
+    }
+    // Its own stream of the seed, so the other random sources are unchanged.
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(
+        config.sim.seed ^ 0x5EED_0F_C011_u64.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+    );
+    let offsets_m = std::array::from_fn(|_| {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        nalgebra::Vector2::new(a.cos(), a.sin()) * m.coil_offset_um * 1e-6
+    });
+    let mismatched = crate::physics::mismatch::MismatchedField {
+        inner: field,
+        scale: 1.0 + m.field_scale_error,
+        offsets_m,
+    };
+    Ok((plant, Arc::new(mismatched)))
+}

@@ -31,11 +31,14 @@ pub use crate::geometry::{CameraConfig, RigConfig};
 pub use crate::physics::{CoilConfig, FieldConfig, FieldModelKind, ParticleConfig, WaterConfig};
 pub use crate::planning::PlanningConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
-pub use compose::{field_model, force_model};
+pub use compose::{field_model, force_model, plant};
 pub use hardware_config::{CoilBackend, HardwareConfig, SerialConfig};
 pub use loop_config::LoopConfig;
 pub use server_config::ServerConfig;
-pub use sim_config::{DisturbanceConfig, MarkerPlateConfig, SimCameraConfig, SimConfig};
+pub use sim_config::{
+    DisturbanceConfig, MarkerPlateConfig, PlantMismatchConfig, SimCameraConfig, SimConfig,
+    SimTimingConfig,
+};
 
 /// Why a configuration was refused. Messages name the offending key.
 #[derive(Debug, thiserror::Error)]

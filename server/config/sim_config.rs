@@ -29,6 +29,85 @@ pub struct SimConfig {
     pub disturbances: DisturbanceConfig,
     pub camera: SimCameraConfig,
     pub marker_plate: MarkerPlateConfig,
+    pub plant: PlantMismatchConfig,
+    pub timing: SimTimingConfig,
+}
+
+/// How the twin's plant differs from the model the controller holds (`[particle]`, `[coils]`,
+/// `[field]`): the real rig never matches its model. Default: no difference. `reproduce`'s
+/// harder twin uses alpha -15 %, diameter +5 %, coils 300 um off, field -5 %.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantMismatchConfig {
+    /// Relative error of the plant's effective alpha: alpha_plant = (1 + e) particle.alpha.
+    /// Default 0.
+    pub alpha_error: f64,
+    /// Relative error of the steered bead's diameter: d_plant = (1 + e) particle.diameter_um.
+    /// Default 0.
+    pub diameter_error: f64,
+    /// Each coil moved this far in the plane, in a direction drawn from the seed [um]. Default 0.
+    pub coil_offset_um: f64,
+    /// Relative error of every coil's field: B_plant = (1 + e) B_model. Default 0.
+    pub field_scale_error: f64,
+}
+
+impl Default for PlantMismatchConfig {
+    fn default() -> Self {
+        PlantMismatchConfig {
+            alpha_error: 0.0,
+            diameter_error: 0.0,
+            coil_offset_um: 0.0,
+            field_scale_error: 0.0,
+        }
+    }
+}
+
+impl PlantMismatchConfig {
+    pub fn validate(&self) -> ParamResult {
+        in_range("alpha_error", self.alpha_error, -0.9, 10.0)?;
+        in_range("diameter_error", self.diameter_error, -0.5, 1.0)?;
+        in_range("coil_offset_um", self.coil_offset_um, 0.0, 5000.0)?;
+        in_range("field_scale_error", self.field_scale_error, -0.9, 10.0)
+    }
+}
+
+/// Time between what the camera sees and what the coils do, and the exposure.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimTimingConfig {
+    /// Commands take effect this many loop periods after they are sent, on top of
+    /// `processing_delay_s` (the exposure-to-actuation delay of a real camera: readout of one
+    /// frame). Default 0; `reproduce`'s harder twin: 1.
+    pub actuation_delay_frames: f64,
+    /// Further delay of every command [s] (processing, the serial line). Default 0;
+    /// `reproduce`'s harder twin: 0.005.
+    pub processing_delay_s: f64,
+    /// Exposure time: a moving bead is smeared over the distance it covers in it [s]. Default
+    /// 0 (a sharp snapshot); `reproduce`'s harder twin: 0.01.
+    pub exposure_s: f64,
+}
+
+impl Default for SimTimingConfig {
+    fn default() -> Self {
+        SimTimingConfig {
+            actuation_delay_frames: 0.0,
+            processing_delay_s: 0.0,
+            exposure_s: 0.0,
+        }
+    }
+}
+
+impl SimTimingConfig {
+    pub fn validate(&self) -> ParamResult {
+        in_range(
+            "actuation_delay_frames",
+            self.actuation_delay_frames,
+            0.0,
+            10.0,
+        )?;
+        in_range("processing_delay_s", self.processing_delay_s, 0.0, 1.0)?;
+        in_range("exposure_s", self.exposure_s, 0.0, 1.0)
+    }
 }
 
 impl Default for SimConfig {
@@ -45,6 +124,8 @@ impl Default for SimConfig {
             disturbances: DisturbanceConfig::default(),
             camera: SimCameraConfig::default(),
             marker_plate: MarkerPlateConfig::default(),
+            plant: PlantMismatchConfig::default(),
+            timing: SimTimingConfig::default(),
         }
     }
 }
@@ -181,7 +262,9 @@ impl SimConfig {
         self.camera.validate().map_err(|e| e.within("camera"))?;
         self.marker_plate
             .validate()
-            .map_err(|e| e.within("marker_plate"))
+            .map_err(|e| e.within("marker_plate"))?;
+        self.plant.validate().map_err(|e| e.within("plant"))?;
+        self.timing.validate().map_err(|e| e.within("timing"))
     }
 }
 

@@ -11,6 +11,7 @@ pub mod field_model;
 pub mod field_report;
 pub mod gauss_legendre;
 pub mod grid_field;
+pub mod mismatch;
 pub mod particle;
 pub mod physics_config;
 pub mod poly55;

@@ -70,6 +70,7 @@ pub struct SimRig {
     period_s: f64,
     max_current_a: f64,
     seed: u64,
+    exposure_s: f64,
 }
 
 fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -79,12 +80,13 @@ fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 
 impl SimRig {
     pub fn new(config: &Config) -> Result<SimRig, FieldModelError> {
-        let field = crate::config::field_model(config)?;
+        // The plant may differ from the controller's model (`[sim.plant]`).
+        let (plant, field) = crate::config::plant(config)?;
         let renderer = SyntheticCamera::new(&config.camera, &config.sim.camera);
         let (lo, hi) = renderer
             .transform()
             .field_of_view_um(config.camera.width_px, config.camera.height_px);
-        let world = SimWorld::new(config, field, (lo * 1e-6, hi * 1e-6));
+        let world = SimWorld::new(&plant, field, (lo * 1e-6, hi * 1e-6));
         Ok(SimRig {
             shared: Arc::new(Mutex::new(Shared {
                 world,
@@ -96,6 +98,7 @@ impl SimRig {
             period_s: 1.0 / config.control_loop.rate_hz,
             max_current_a: config.coils.max_current_a,
             seed: config.sim.seed,
+            exposure_s: config.sim.timing.exposure_s,
         })
     }
 
@@ -110,6 +113,8 @@ impl SimRig {
             frames: 0,
             rng: world::stream_rng(self.seed, world::Stream::Camera),
             discs: Vec::new(),
+            exposure_s: self.exposure_s,
+            opened_um: Vec::new(),
         }
     }
 
@@ -143,6 +148,10 @@ pub struct SimCamera {
     frames: u64,
     rng: Xoshiro256PlusPlus,
     discs: Vec<Disc>,
+    /// Exposure time (`sim.timing.exposure_s`) [s].
+    exposure_s: f64,
+    /// Bead positions when the exposure opened [um].
+    opened_um: Vec<Vector2<f64>>,
 }
 
 impl Camera for SimCamera {
@@ -166,20 +175,30 @@ impl SimCamera {
     fn expose(&mut self, time_s: f64) -> Result<Frame, RigError> {
         let timestamp_s = {
             let mut shared = lock(&self.shared);
-            // The world keeps moving whether or not the camera works.
-            let dt = time_s - shared.world.time_s();
-            shared.world.step(dt);
+            // The world keeps moving whether or not the camera works. With an exposure time,
+            // where each bead was when it opened is kept for its motion blur.
+            let opens_s = (time_s - self.exposure_s).max(shared.world.time_s());
+            let now = shared.world.time_s();
+            shared.world.step(opens_s - now);
+            self.opened_um.clear();
+            self.opened_um
+                .extend(shared.world.beads().iter().map(|b| b.position_m * 1e6));
+            let now = shared.world.time_s();
+            shared.world.step(time_s - now);
             if let Some(fault) = shared.faults.camera.clone() {
                 return Err(fault);
             }
             self.discs.clear();
             match shared.scene {
                 Scene::Particles => {
-                    for bead in shared.world.beads() {
-                        self.discs.push(
-                            self.renderer
-                                .bead_disc(bead.position_m * 1e6, bead.model.radius_m * 1e6),
-                        );
+                    for (k, bead) in shared.world.beads().iter().enumerate() {
+                        let p_um = bead.position_m * 1e6;
+                        let mut disc = self.renderer.bead_disc(p_um, bead.model.radius_m * 1e6);
+                        if let Some(&opened) = self.opened_um.get(k) {
+                            disc.smear_px =
+                                disc.centre_px - self.renderer.transform().rig_to_px(opened);
+                        }
+                        self.discs.push(disc);
                     }
                 }
                 Scene::MarkerPlate => {
@@ -215,8 +234,9 @@ impl CoilDriver for SimCoils {
     }
 
     fn safe_off(&mut self) -> Result<(), RigError> {
-        // Zeroing always reaches the simulated amplifiers, even under an injected fault.
-        lock(&self.shared).world.command(Currents::ZERO);
+        // Zeroing always reaches the simulated amplifiers, even under an injected fault, and
+        // at once (no simulated actuation delay on the safe stop).
+        lock(&self.shared).world.command_off_now();
         Ok(())
     }
 }

@@ -39,6 +39,9 @@ pub struct Disc {
     pub contrast: f64,
     /// Bright lensing centre: (Gaussian width [px], brightness relative to background).
     pub lens: Option<(f64, f64)>,
+    /// How far the disc moved during the exposure, ending at `centre_px` [px]: motion blur
+    /// (the image is the mean over the exposure). Zero for a still disc.
+    pub smear_px: Vector2<f64>,
 }
 
 /// The renderer: fixed illumination and noise tables, built once.
@@ -135,6 +138,7 @@ impl SyntheticCamera {
             lens: p
                 .lensing
                 .then_some((p.lens_radius_fraction * radius_px, p.lens_peak)),
+            smear_px: Vector2::zeros(),
         }
     }
 
@@ -149,6 +153,7 @@ impl SyntheticCamera {
                 radius_px: plate.dot_diameter_um * 0.5 / self.transform.um_per_px,
                 contrast: plate.dot_contrast,
                 lens: None,
+                smear_px: Vector2::zeros(),
             })
             .collect()
     }
@@ -190,17 +195,33 @@ impl SyntheticCamera {
             let yc = v as f64 + 0.5;
             let (mut lo, mut hi) = (w, 0);
             for disc in discs {
-                let dy = yc - disc.centre_px.y;
-                let r = disc.radius_px + reach;
+                // A smeared disc: the circle about the middle of its travel that holds it.
+                let mid = disc.centre_px - 0.5 * disc.smear_px;
+                let dy = yc - mid.y;
+                let r = disc.radius_px + reach + 0.5 * disc.smear_px.norm();
                 if dy.abs() >= r {
                     continue;
                 }
                 let half = (r * r - dy * dy).sqrt();
-                let u0 = (disc.centre_px.x - half).floor().max(0.0) as usize;
-                let u1 = ((disc.centre_px.x + half).ceil().max(0.0) as usize).min(w);
+                let u0 = (mid.x - half).floor().max(0.0) as usize;
+                let u1 = ((mid.x + half).ceil().max(0.0) as usize).min(w);
+                // Samples along the travel, about two per pixel moved.
+                let samples = (2.0 * disc.smear_px.norm()).ceil().clamp(1.0, 32.0) as usize;
                 for (u, t) in transmission.iter_mut().enumerate().take(u1).skip(u0) {
-                    let dx = u as f64 + 0.5 - disc.centre_px.x;
-                    *t *= self.disc_transmission(disc, (dx * dx + dy * dy).sqrt()) as f32;
+                    let pixel = Vector2::new(u as f64 + 0.5, yc);
+                    let mean = if samples == 1 {
+                        self.disc_transmission(disc, (pixel - disc.centre_px).norm())
+                    } else {
+                        (0..samples)
+                            .map(|k| {
+                                let back = 1.0 - (k as f64 + 0.5) / samples as f64;
+                                let c = disc.centre_px - disc.smear_px * back;
+                                self.disc_transmission(disc, (pixel - c).norm())
+                            })
+                            .sum::<f64>()
+                            / samples as f64
+                    };
+                    *t *= mean as f32;
                 }
                 lo = lo.min(u0);
                 hi = hi.max(u1);

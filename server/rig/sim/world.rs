@@ -73,6 +73,9 @@ pub struct SimWorld {
     field: Arc<dyn FieldModel>,
     beads: Vec<SimBead>,
     commanded_a: Currents,
+    /// Commands sent but not yet acting, with the time they act (`sim.timing`) [s].
+    pending: std::collections::VecDeque<(f64, Currents)>,
+    actuation_delay_s: f64,
     actual_a: Currents,
     coil_time_constant_s: f64,
     amplifier_limit_a: f64,
@@ -119,6 +122,9 @@ impl SimWorld {
             field,
             beads,
             commanded_a: Currents::ZERO,
+            pending: std::collections::VecDeque::new(),
+            actuation_delay_s: sim.timing.actuation_delay_frames / config.control_loop.rate_hz
+                + sim.timing.processing_delay_s,
             actual_a: Currents::ZERO,
             coil_time_constant_s: config.coils.time_constant_s(),
             amplifier_limit_a: config.coils.max_current_a,
@@ -153,16 +159,29 @@ impl SimWorld {
         self.beads = beads;
     }
 
-    /// Current the amplifiers are told to drive; each saturates at the amplifier limit.
+    /// Current the amplifiers are told to drive; each saturates at the amplifier limit. It acts
+    /// `sim.timing`'s delay later (at once by default).
     pub fn command(&mut self, currents: Currents) {
         let limit = self.amplifier_limit_a;
-        self.commanded_a = Currents(currents.0.map(|i| {
+        let currents = Currents(currents.0.map(|i| {
             if i.is_finite() {
                 i.clamp(-limit, limit)
             } else {
                 0.0
             }
         }));
+        if self.actuation_delay_s > 0.0 {
+            self.pending
+                .push_back((self.time_s + self.actuation_delay_s, currents));
+        } else {
+            self.commanded_a = currents;
+        }
+    }
+
+    /// Zero the commands at once, dropping any still delayed (the safe stop of every exit path).
+    pub fn command_off_now(&mut self) {
+        self.pending.clear();
+        self.commanded_a = Currents::ZERO;
     }
 
     pub fn commanded_currents(&self) -> Currents {
@@ -196,6 +215,14 @@ impl SimWorld {
     }
 
     fn substep(&mut self, h: f64) {
+        // 0. Delayed commands whose time has come (to within rounding of the sub-steps).
+        while let Some(&(due, c)) = self.pending.front() {
+            if due > self.time_s + 1e-9 {
+                break;
+            }
+            self.commanded_a = c;
+            self.pending.pop_front();
+        }
         // 1. Currents: exact first-order lag; mid-step value drives the force.
         let tau = self.coil_time_constant_s;
         let (half, full) = ((-0.5 * h / tau).exp(), (-h / tau).exp());
