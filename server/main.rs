@@ -81,7 +81,7 @@ fn main() -> ExitCode {
         Command::Calibrate(args) => cli::calibrate::run(args, config),
         Command::Serve(args) => cli::serve::run(args, config),
         Command::Coils(args) => cli::coils::run(args, config),
-        Command::Reproduce(args) => cli::reproduce::run(args),
+        Command::Reproduce(args) => cli::reproduce::run(args, config),
         Command::Simulate(args) => cli::simulate::run(args, config),
     };
     match result {

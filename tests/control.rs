@@ -60,7 +60,7 @@ fn follower_runs_the_circle_fast_and_close() {
         12.0,
         Vector2::new(600.0, 0.0),
     );
-    let speed = mean_speed_um_s(&s, 3.0, 12.0);
+    let speed = mean_speed_um_s(&s, &presets::circle(Vector2::zeros(), 600.0, 36), 3.0, 12.0);
     let rms = rms_distance_um(&s, &|p: Vector2<f64>| (p.norm() - 600.0).abs(), 3.0, 12.0);
     assert!(speed > 350.0, "{speed} um/s");
     assert!(rms < 5.0, "{rms} um");

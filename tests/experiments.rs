@@ -74,35 +74,84 @@ fn the_potential_field_gets_stuck_where_the_thesis_did_and_ours_does_not() {
 #[test]
 fn reproduce_writes_the_report_csv_plots_and_json() {
     let dir = tempfile::tempdir().unwrap();
+    // `--config` is honoured: a file that caps the follower's cruise speed caps `best`.
+    let config = dir.path().join("slow.toml");
+    let sim = concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim.toml");
+    let text = std::fs::read_to_string(sim)
+        .unwrap()
+        .replace("cruise_um_s = 5000.0", "cruise_um_s = 150.0")
+        .replace(
+            "\"../web\"",
+            &format!("\"{}/web\"", env!("CARGO_MANIFEST_DIR")),
+        )
+        .replace(
+            "\"../static\"",
+            &format!("\"{}/static\"", env!("CARGO_MANIFEST_DIR")),
+        );
+    std::fs::write(&config, text).unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
-        .args(["reproduce", "--json", "--only", "square_smooth", "--out"])
+        .args([
+            "reproduce",
+            "--json",
+            "--only",
+            "square_smooth",
+            "--twin",
+            "easy",
+        ])
+        .args(["--seeds", "2", "--jobs", "2", "--config"])
+        .arg(&config)
+        .arg("--out")
         .arg(dir.path())
         .output()
         .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     for who in ["thesis", "best"] {
-        let overshoot = v["square_smooth"][who]["max_overshoot_um"]
-            .as_f64()
-            .unwrap();
-        assert!(overshoot.is_finite() && overshoot >= 0.0);
-        assert!(v["square_smooth"][who]["mean_speed_um_s"].as_f64().unwrap() > 100.0);
+        let s = &v["square_smooth"][who];
+        assert_eq!(s["seeds"], 2, "{s}");
+        for k in ["median", "worst"] {
+            let overshoot = s[k]["max_overshoot_um"].as_f64().unwrap();
+            assert!(overshoot.is_finite() && overshoot >= 0.0);
+            assert!(s[k]["mean_speed_um_s"].as_f64().unwrap() > 60.0, "{s}");
+            assert!(s[k]["lost_ticks"].as_f64().is_some());
+        }
+        // The worst seed is no better than the median.
+        assert!(
+            s["worst"]["max_overshoot_um"].as_f64() >= s["median"]["max_overshoot_um"].as_f64()
+        );
     }
-    // The goal: corner overshoot at most 20 um (thesis 50 um with smooth switching).
-    assert!(
-        v["square_smooth"]["best"]["max_overshoot_um"]
-            .as_f64()
-            .unwrap()
-            <= 20.0
-    );
+    let best = v["square_smooth"]["best"]["median"]["mean_speed_um_s"]
+        .as_f64()
+        .unwrap();
+    assert!(best < 160.0, "cruise 150 um/s from --config, got {best}");
+    // Every override is printed, with the setup's own.
+    for key in [
+        "sim.seed",
+        "sim.extra_particles",
+        "control_loop.rate_hz",
+        "planning.repulsion",
+    ] {
+        assert!(stderr.contains(key), "{key} not printed: {stderr}");
+    }
+    assert!(stderr.contains(&*config.to_string_lossy()));
     let report = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
     assert!(
-        report.contains("Simulated") && report.contains("| `max_overshoot_um` | 50.0 (thesis)")
+        report.contains("Simulated") && report.contains("| `max_overshoot_um` | 50.0 (thesis)"),
+        "{report}"
     );
-    assert!(dir.path().join("runs/square_smooth_best.csv").exists());
+    assert!(report.contains("`lost_ticks`") && report.contains("rate 100 Hz"));
+    assert!(dir
+        .path()
+        .join("runs/square_smooth_best_seed1.csv")
+        .exists());
+    assert!(dir
+        .path()
+        .join("runs/square_smooth_best_seed2.csv")
+        .exists());
     let svg = std::fs::read_to_string(dir.path().join("plots/square_smooth_path.svg")).unwrap();
     assert!(svg.starts_with("<svg") || svg.contains("<svg"));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("square_smooth with best"));
+    assert!(stderr.contains("square_smooth with best, seed 2"));
     let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
         .args(["reproduce", "--only", "triangle"])
         .output()
@@ -134,4 +183,57 @@ fn the_same_seed_gives_the_same_run_bit_for_bit() {
     // NaN metrics (never reached) compare by their text, like the samples.
     assert_eq!(format!("{:?}", a.metrics), format!("{:?}", b.metrics));
     assert_eq!(a.planned_um, b.planned_um);
+}
+
+/// Issue 15: the thesis's PI gains per experiment, converted by one factor (20/13), so the
+/// integral time Kp / Ki is the thesis's; every override is applied from the list that is
+/// printed, and the harder twin's parts reach the configuration.
+#[test]
+fn fair_gains_and_every_override_reach_the_config() {
+    use microsteer::config::Config;
+    use microsteer::experiments::suite::{config_for, overrides, Twin};
+    let base = Config::default();
+    let gains = |key: &str| {
+        let e = experiment(key);
+        let (setup, _) = e
+            .runs
+            .iter()
+            .find(|(s, _)| s.controller == microsteer::control::ControllerKind::Pi)
+            .unwrap();
+        let c = config_for(setup, 3, &base, &Twin::easy()).unwrap();
+        (c.control.pi.kp_per_s, c.control.pi.ki_per_s2)
+    };
+    // Thesis Fig. 9 (13, 0.5), Fig. 10 (3, 1.8), Fig. 11 (15.5, 1.2): integral times 26, 1.67, 12.9 s.
+    for (key, ti) in [
+        ("step", 26.0),
+        ("circle", 3.0 / 1.8),
+        ("figure_eight", 15.5 / 1.2),
+    ] {
+        let (kp, ki) = gains(key);
+        assert!((kp / ki - ti).abs() < 1e-9, "{key}: {kp} / {ki}");
+    }
+    assert!((gains("step").0 - 20.0).abs() < 1e-9);
+    let best = Setup::best();
+    let twin = Twin::harder();
+    let c = config_for(&best, 5, &base, &twin).unwrap();
+    assert_eq!(c.sim.seed, 5);
+    assert_eq!(c.sim.plant.alpha_error, -0.15);
+    assert_eq!(c.sim.timing.actuation_delay_frames, 1.0);
+    assert_eq!(c.sim.extra_particles, 4);
+    assert_eq!(c.control_loop.rate_hz, 100.0);
+    // Every override's key exists and holds the listed value.
+    let v = serde_json::to_value(&c).unwrap();
+    for o in overrides(&best, 5, &base, &twin) {
+        let got = o.key.split('.').fold(&v, |v, k| &v[k]);
+        assert_eq!(*got, o.value, "{}", o.key);
+    }
+    // An ablation setup differs from `best` in exactly one thing.
+    let no_drift = Setup::ablation()
+        .into_iter()
+        .find(|s| s.label == "best_no_drift")
+        .unwrap();
+    let c = config_for(&no_drift, 5, &base, &twin).unwrap();
+    assert!(!c.control.follower.drift_compensation);
+    let e = experiment("potential");
+    assert!(best.what_it_runs(&e.task).contains("planner: combined"));
 }

@@ -1,37 +1,105 @@
-//! `microsteer reproduce`: the thesis's experiments on the twin, as a markdown report, CSV
-//! samples and SVG plots (or one JSON object of every metric).
+//! `microsteer reproduce`: the thesis's experiments on the twin, over several seeds, as a
+//! markdown report, CSV samples and SVG plots (or one JSON object of every metric's median and
+//! worst seed).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use microsteer::experiments::{report, suite};
 
-use super::usage;
+use super::{load_config, usage};
 
 #[derive(clap::Args)]
 pub struct ReproduceArgs {
     /// Output folder.
     #[arg(long, default_value = "out/reproduce")]
     out: PathBuf,
-    /// Print one JSON object of every metric on stdout.
+    /// Print `{experiment: {setup: {"median": {..}, "worst": {..}, "seeds": N}}}` on stdout.
     #[arg(long)]
     json: bool,
-    /// Seed of the twin.
+    /// First seed of the twin; the runs use `seeds` seeds from it.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// How many seeds each setup runs with.
+    #[arg(long, default_value_t = 10)]
+    seeds: u64,
+    /// Runs at a time (default: every core).
+    #[arg(long)]
+    jobs: Option<usize>,
     /// Only these experiments (comma-separated keys: step, circle, figure_eight,
-    /// square_simple, square_smooth, allocation, potential, local_minimum, astar, combined).
+    /// square_simple, square_smooth, ablation, allocation, potential, local_minimum, astar,
+    /// combined).
     #[arg(long)]
     only: Option<String>,
+    /// The twin: `harder` (the plant differs from the controller's model, actuation one frame
+    /// plus 5 ms after exposure, motion blur, 4 other beads) or `easy` (none of these).
+    #[arg(long, default_value = "harder", value_parser = ["harder", "easy"])]
+    twin: String,
+    /// Plant alpha against the controller's, relative (harder: -0.15).
+    #[arg(long, allow_hyphen_values = true)]
+    alpha_error: Option<f64>,
+    /// Plant bead diameter against the controller's, relative (harder: 0.05).
+    #[arg(long, allow_hyphen_values = true)]
+    diameter_error: Option<f64>,
+    /// Each coil this far from where the model has it [um] (harder: 300).
+    #[arg(long)]
+    coil_offset_um: Option<f64>,
+    /// Plant field against the model's, relative (harder: -0.05).
+    #[arg(long, allow_hyphen_values = true)]
+    field_scale_error: Option<f64>,
+    /// Exposure-to-actuation delay in loop periods (harder: 1).
+    #[arg(long)]
+    delay_frames: Option<f64>,
+    /// Further actuation delay [s] (harder: 0.005).
+    #[arg(long)]
+    processing_delay_s: Option<f64>,
+    /// Exposure time, for motion blur [s] (harder: 0.01).
+    #[arg(long)]
+    exposure_s: Option<f64>,
+    /// Other beads in view (harder: 4).
+    #[arg(long)]
+    extra_beads: Option<usize>,
 }
 
-pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
+pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
     let ReproduceArgs {
         out,
         json,
         seed,
+        seeds,
+        jobs,
         only,
+        twin,
+        alpha_error,
+        diameter_error,
+        coil_offset_um,
+        field_scale_error,
+        delay_frames,
+        processing_delay_s,
+        exposure_s,
+        extra_beads,
     } = args;
+    let mut twin = if twin == "easy" {
+        suite::Twin::easy()
+    } else {
+        suite::Twin::harder()
+    };
+    let set = |slot: &mut f64, v: Option<f64>| {
+        if let Some(v) = v {
+            *slot = v;
+        }
+    };
+    set(&mut twin.alpha_error, alpha_error);
+    set(&mut twin.diameter_error, diameter_error);
+    set(&mut twin.coil_offset_um, coil_offset_um);
+    set(&mut twin.field_scale_error, field_scale_error);
+    set(&mut twin.delay_frames, delay_frames);
+    set(&mut twin.processing_delay_s, processing_delay_s);
+    set(&mut twin.exposure_s, exposure_s);
+    if let Some(n) = extra_beads {
+        twin.extra_beads = n;
+    }
+    let base = load_config(config_path)?;
     let keys: Vec<&str> = suite::experiments().iter().map(|e| e.key).collect();
     let wanted: Option<Vec<String>> = only
         .as_deref()
@@ -44,27 +112,85 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             )));
         }
     }
-    let started = std::time::Instant::now();
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(4);
+    if seeds == 0 {
+        return Err(usage("--seeds must be at least 1"));
+    }
+    if jobs == Some(0) {
+        return Err(usage("--jobs must be at least 1"));
+    }
+    let seed_list: Vec<u64> = (seed..seed.saturating_add(seeds)).collect();
+    let threads =
+        jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     eprintln!(
-        "reproducing the thesis's experiments on the digital twin (simulated), {threads} at a time"
+        "reproducing the thesis's experiments on the digital twin (simulated) from {}, {} seeds, {threads} runs at a time",
+        config_path.display(),
+        seed_list.len()
     );
-    let results = suite::run_all(seed, threads, wanted.as_deref(), &|line| {
-        eprintln!("{line}")
-    })?;
-    let wall = started.elapsed().as_secs_f64();
-    report::write_all(&out, &results, seed, wall)
+    // Every setting the suite changes, as applied: the common ones once, then each setup's.
+    let mut common: Option<Vec<suite::Override>> = None;
+    let mut per_setup = Vec::new();
+    for e in suite::experiments()
+        .iter()
+        .filter(|e| wanted.as_ref().is_none_or(|w| w.iter().any(|k| k == e.key)))
+    {
+        for (setup, _) in &e.runs {
+            let o = suite::overrides(setup, seed, &base, &twin);
+            per_setup.push((e.key, setup.label, o.clone()));
+            common = Some(match common {
+                None => o,
+                Some(c) => c.into_iter().filter(|x| o.contains(x)).collect(),
+            });
+        }
+    }
+    let common = common.unwrap_or_default();
+    let line = |o: &suite::Override| format!("`{} = {}`: {}", o.key, o.value, o.why);
+    eprintln!("overrides on top of {} (every run):", config_path.display());
+    for o in &common {
+        eprintln!("  {}", line(o));
+    }
+    for (experiment, label, o) in &per_setup {
+        let own: Vec<String> = o
+            .iter()
+            .filter(|x| !common.contains(x))
+            .map(|x| format!("{} = {}", x.key, x.value))
+            .collect();
+        eprintln!("  {experiment}/{label}: {}", own.join(", "));
+    }
+    let started = std::time::Instant::now();
+    let results = suite::run_all(
+        &base,
+        &twin,
+        &seed_list,
+        threads,
+        wanted.as_deref(),
+        &|line| eprintln!("{line}"),
+    )?;
+    let info = report::ReportInfo {
+        seeds: seed_list,
+        wall_s: started.elapsed().as_secs_f64(),
+        config: config_path.display().to_string(),
+        overrides: common
+            .iter()
+            .map(|o| {
+                if o.key == "sim.seed" {
+                    format!("`sim.seed` = each of the seeds: {}", o.why)
+                } else {
+                    line(o)
+                }
+            })
+            .collect(),
+    };
+    report::write_all(&out, &results, &info)
         .with_context(|| format!("writing {}", out.display()))?;
     if json {
         println!("{}", report::metrics_json(&results));
     } else {
-        println!("{}", report::markdown(&results, seed, wall));
+        println!("{}", report::markdown(&results, &info));
     }
     eprintln!(
-        "wrote {}/report.md, runs/*.csv, plots/*.svg in {wall:.0} s",
-        out.display()
+        "wrote {}/report.md, runs/*.csv, plots/*.svg in {:.0} s",
+        out.display(),
+        info.wall_s
     );
     Ok(())
 }

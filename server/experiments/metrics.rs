@@ -42,21 +42,51 @@ impl Sample {
     }
 }
 
-/// Mean speed over ground between `from_s` and `to_s`: length of the true trajectory over the
-/// time [um/s] (thesis: "average velocity").
-pub fn mean_speed_um_s(samples: &[Sample], from_s: f64, to_s: f64) -> f64 {
+/// The nearest point of `path` to `p`: its arc length from the first waypoint [um] and the
+/// unit tangent of its segment.
+pub fn nearest_on(path: &Path, p: Vector2<f64>) -> Option<(f64, Vector2<f64>)> {
+    let mut at = 0.0;
+    let mut best: Option<(f64, f64, Vector2<f64>)> = None;
+    for k in 0..path.segment_count() {
+        let Some(f) = path.frame(k, p) else { continue };
+        let s = f.progress.clamp(0.0, 1.0);
+        let d = (f.from + f.tangent * (s * f.length_um) - p).norm();
+        if best.is_none_or(|(bd, _, _)| d < bd) {
+            best = Some((d, at + s * f.length_um, f.tangent));
+        }
+        at += f.length_um;
+    }
+    best.map(|(_, arc, tangent)| (arc, tangent))
+}
+
+/// Mean speed along the commanded path between `from_s` and `to_s`: the arc length the bead's
+/// nearest point on the path advanced, over the time [um/s] (thesis: "average velocity"; path
+/// length over time). Brownian jitter across the path adds nothing, unlike the length of the
+/// trajectory; on a closed path the arc wraps, so laps add up.
+pub fn mean_speed_um_s(samples: &[Sample], path: &Path, from_s: f64, to_s: f64) -> f64 {
     let window: Vec<&Sample> = samples
         .iter()
         .filter(|s| s.t_s >= from_s && s.t_s <= to_s)
         .collect();
     if window.len() < 2 {
-        return 0.0;
+        return f64::NAN;
     }
-    let length: f64 = window
-        .windows(2)
-        .map(|w| (w[1].truth() - w[0].truth()).norm())
-        .sum();
-    length / (window[window.len() - 1].t_s - window[0].t_s)
+    let total = path.length_um();
+    let mut arcs = window.iter().filter_map(|s| nearest_on(path, s.truth()));
+    let Some((mut last, _)) = arcs.next() else {
+        return f64::NAN;
+    };
+    let mut progress = 0.0;
+    for (arc, _) in arcs {
+        let mut d = arc - last;
+        if path.closed && total > 0.0 {
+            // The shorter way round: a wrap past the first waypoint is progress, not a lap back.
+            d -= total * (d / total).round();
+        }
+        progress += d;
+        last = arc;
+    }
+    progress / (window[window.len() - 1].t_s - window[0].t_s)
 }
 
 /// RMS distance of the true trajectory from `reference` over the window [um].
@@ -120,8 +150,11 @@ pub struct StepMetrics {
     /// Speed during the approach per axis: largest speed over 0.5 s [um/s].
     pub speed_x_um_s: f64,
     pub speed_y_um_s: f64,
+    /// Mean speed of the approach: the distance from start to target over the time until the
+    /// bead first comes within `band_um` of the target [um/s]; NaN if it never does.
     pub speed_um_s: f64,
-    /// Time after which the error stays within `band_um` of the target [s].
+    /// Time after which the error stays within `band_um` of the target [s]; NaN when the bead
+    /// is outside the band at the end of the run (it never settled).
     pub settling_time_s: f64,
     /// Steady state (after settling, or after `steady_from_s`): standard deviation and
     /// largest absolute error per axis [um].
@@ -148,16 +181,18 @@ pub fn step_metrics(
             let d = (b.truth() - a.truth()) / (b.t_s - a.t_s);
             m.speed_x_um_s = m.speed_x_um_s.max(d.x.abs());
             m.speed_y_um_s = m.speed_y_um_s.max(d.y.abs());
-            m.speed_um_s = m.speed_um_s.max(d.norm());
         }
     }
-    let last_out = samples
+    m.speed_um_s = samples
         .iter()
-        .rev()
-        .find(|s| (s.truth() - target).norm() > band_um)
-        .map(|s| s.t_s)
-        .unwrap_or(0.0);
-    m.settling_time_s = last_out;
+        .find(|s| (s.truth() - target).norm() <= band_um)
+        .map_or(f64::NAN, |s| (target - start).norm() / s.t_s.max(1e-9));
+    let out = |s: &&Sample| (s.truth() - target).norm() > band_um;
+    m.settling_time_s = match samples.last() {
+        None => f64::NAN,
+        Some(last) if out(&last) => f64::NAN,
+        Some(_) => samples.iter().rev().find(out).map_or(0.0, |s| s.t_s),
+    };
     let approach = (target - start).normalize();
     m.max_overshoot_um = samples
         .iter()
@@ -182,4 +217,65 @@ pub fn step_metrics(
         m.max_error_y_um = steady.iter().map(|e| e.y.abs()).fold(0.0, f64::max);
     }
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::path::presets;
+
+    fn at(t_s: f64, p: Vector2<f64>) -> Sample {
+        Sample {
+            t_s,
+            x_um: p.x,
+            y_um: p.y,
+            true_x_um: p.x,
+            true_y_um: p.y,
+            setpoint_x_um: f64::NAN,
+            setpoint_y_um: f64::NAN,
+            cross_track_um: f64::NAN,
+            segment: -1,
+            request_fx_n: 0.0,
+            request_fy_n: 0.0,
+            force_x_n: 0.0,
+            force_y_n: 0.0,
+            i_px_a: 0.0,
+            i_mx_a: 0.0,
+            i_py_a: 0.0,
+            i_my_a: 0.0,
+            lost: false,
+        }
+    }
+
+    #[test]
+    fn mean_speed_is_progress_along_the_path_over_time_laps_included() {
+        // 1.5 laps of a 400 um square in 6 s, with +-5 um jitter across the path.
+        let square = presets::square(Vector2::zeros(), 100.0);
+        let samples: Vec<Sample> = (0..=600)
+            .map(|k| {
+                let arc = k as f64; // 1 um per sample, 100 samples per s
+                let (a, b) = square.segment((arc / 100.0) as usize).unwrap();
+                let along = (b - a).normalize();
+                let jitter = if k % 2 == 0 { 5.0 } else { -5.0 };
+                let p = a + along * (arc % 100.0) + Vector2::new(-along.y, along.x) * jitter;
+                at(k as f64 / 100.0, p)
+            })
+            .collect();
+        let v = mean_speed_um_s(&samples, &square, 0.0, 6.0);
+        assert!((v - 100.0).abs() < 1.0, "{v}");
+    }
+
+    #[test]
+    fn settling_time_is_nan_when_the_bead_ends_outside_the_band() {
+        let target = Vector2::new(100.0, 0.0);
+        let approach: Vec<Sample> = (0..=100)
+            .map(|k| at(k as f64 * 0.1, Vector2::new(k as f64 * 0.95, 0.0)))
+            .collect();
+        let m = step_metrics(&approach, Vector2::zeros(), target, 3.0, 5.0);
+        assert!(m.settling_time_s.is_nan(), "{m:?}");
+        // Arrives within 10 um at 9.5 s... and settles there when the band is 10 um.
+        let m = step_metrics(&approach, Vector2::zeros(), target, 10.0, 5.0);
+        assert!((m.settling_time_s - 9.4).abs() < 1e-9, "{m:?}");
+        assert!((m.speed_um_s - 100.0 / 9.5).abs() < 1e-9, "{m:?}");
+    }
 }

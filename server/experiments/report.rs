@@ -11,22 +11,110 @@ use serde_json::{json, Value};
 use super::suite::{experiments, Experiment, RunResult, Task};
 use crate::planning::Obstacle;
 
-/// Every metric as `{experiment: {setup: {metric: value}}}` (NaN as null).
+/// Is a larger value of `metric` better? (Speeds, reaching, clearance, efficiency.) Every
+/// other metric is an error, a time, a count or a jump: smaller is better.
+pub fn higher_is_better(metric: &str) -> bool {
+    metric.contains("speed")
+        || metric == "reached"
+        || metric == "min_clearance_um"
+        || metric == "mean_force_efficiency"
+}
+
+/// One setup of one experiment over its seeds.
+#[derive(Clone, Debug, Default)]
+pub struct Summary {
+    /// Per metric: the median over seeds (NaN if the middle seeds have none).
+    pub median: BTreeMap<String, f64>,
+    /// Per metric: the worst seed's value; NaN (null) counts as worst (never settled, never
+    /// reached).
+    pub worst: BTreeMap<String, f64>,
+    pub seeds: usize,
+    /// Faults that ended a run early, with their seed.
+    pub faults: Vec<String>,
+}
+
+/// Sort key from best to worst, NaN last.
+fn rank(metric: &str, v: f64) -> f64 {
+    if v.is_nan() {
+        f64::INFINITY
+    } else if higher_is_better(metric) {
+        -v
+    } else {
+        v
+    }
+}
+
+fn summary_of(runs: &[&RunResult]) -> Summary {
+    let mut out = Summary {
+        seeds: runs.len(),
+        ..Summary::default()
+    };
+    let names: std::collections::BTreeSet<&String> =
+        runs.iter().flat_map(|r| r.metrics.keys()).collect();
+    for name in names {
+        let mut v: Vec<f64> = runs
+            .iter()
+            .map(|r| r.metrics.get(name).copied().unwrap_or(f64::NAN))
+            .collect();
+        v.sort_by(|a, b| rank(name, *a).total_cmp(&rank(name, *b)));
+        let n = v.len();
+        let median = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        };
+        out.median.insert(name.clone(), median);
+        out.worst.insert(name.clone(), v[n - 1]);
+    }
+    for r in runs {
+        if let Some(f) = &r.fault {
+            out.faults.push(format!("seed {}: {f}", r.seed));
+        }
+    }
+    out
+}
+
+/// Every (experiment, setup label) with its runs' summary, in the suite's order.
+pub fn summarise(results: &[RunResult]) -> Vec<(&'static str, &'static str, Summary)> {
+    let mut out = Vec::new();
+    for e in experiments() {
+        for (setup, _) in &e.runs {
+            let runs: Vec<&RunResult> = results
+                .iter()
+                .filter(|r| r.experiment == e.key && r.setup.label == setup.label)
+                .collect();
+            if !runs.is_empty() {
+                out.push((e.key, setup.label, summary_of(&runs)));
+            }
+        }
+    }
+    out
+}
+
+fn json_metrics(m: &BTreeMap<String, f64>) -> Value {
+    Value::Object(
+        m.iter()
+            .map(|(k, v)| {
+                (
+                    k.clone(),
+                    if v.is_finite() { json!(v) } else { Value::Null },
+                )
+            })
+            .collect(),
+    )
+}
+
+/// Every metric as `{experiment: {setup: {"median": {metric: v}, "worst": {metric: v},
+/// "seeds": N}}}` (NaN as null).
 pub fn metrics_json(results: &[RunResult]) -> Value {
     let mut out = serde_json::Map::new();
-    for r in results {
-        let mut metrics = serde_json::Map::new();
-        for (k, v) in &r.metrics {
-            metrics.insert(
-                k.clone(),
-                if v.is_finite() { json!(v) } else { Value::Null },
-            );
-        }
-        if let Some(f) = &r.fault {
-            metrics.insert("fault".into(), json!(f));
-        }
-        out.entry(r.experiment.to_string())
-            .or_insert_with(|| json!({}))[r.setup.label] = Value::Object(metrics);
+    for (experiment, label, s) in summarise(results) {
+        out.entry(experiment.to_string())
+            .or_insert_with(|| json!({}))[label] = json!({
+            "median": json_metrics(&s.median),
+            "worst": json_metrics(&s.worst),
+            "seeds": s.seeds,
+        });
     }
     Value::Object(out)
 }
@@ -43,6 +131,16 @@ fn fmt(v: Option<f64>) -> String {
 
 /// The metrics shown per experiment, in order.
 fn shown(key: &str) -> &'static [&'static str] {
+    const FOLLOW: &[&str] = &[
+        "mean_speed_um_s",
+        "speed_to_limit",
+        "mean_limit_speed_um_s",
+        "rms_cross_track_um",
+        "max_cross_track_um",
+        "rms_shape_error_um",
+        "max_shape_error_um",
+        "lost_ticks",
+    ];
     match key {
         "step" => &[
             "mean_speed_um_s",
@@ -53,22 +151,27 @@ fn shown(key: &str) -> &'static [&'static str] {
             "std_error_y_um",
             "max_error_x_um",
             "max_error_y_um",
+            "max_error_um",
             "max_overshoot_um",
+            "lost_ticks",
         ],
-        "circle" | "figure_eight" => &[
+        "circle" | "figure_eight" | "ablation" => FOLLOW,
+        "square_simple" | "square_smooth" => &[
+            "max_overshoot_um",
             "mean_speed_um_s",
+            "speed_to_limit",
             "rms_cross_track_um",
             "max_cross_track_um",
+            "lost_ticks",
         ],
-        "square_simple" | "square_smooth" => {
-            &["max_overshoot_um", "mean_speed_um_s", "rms_cross_track_um"]
-        }
         "allocation" => &[
             "current_jump_rms_a",
             "wasted_current_fraction",
             "mean_force_efficiency",
             "rms_cross_track_um",
             "mean_speed_um_s",
+            "speed_to_limit",
+            "lost_ticks",
         ],
         _ => &[
             "reached",
@@ -77,40 +180,76 @@ fn shown(key: &str) -> &'static [&'static str] {
             "collisions",
             "min_clearance_um",
             "path_length_um",
+            "lost_ticks",
         ],
     }
 }
 
+/// What the report says about how it was made.
+#[derive(Clone, Debug)]
+pub struct ReportInfo {
+    pub seeds: Vec<u64>,
+    pub wall_s: f64,
+    /// The configuration file the runs start from.
+    pub config: String,
+    /// The suite's overrides common to every setup (key = value: why).
+    pub overrides: Vec<String>,
+}
+
 /// The markdown report.
-pub fn markdown(results: &[RunResult], seed: u64, wall_s: f64) -> String {
+pub fn markdown(results: &[RunResult], info: &ReportInfo) -> String {
     let mut md = String::new();
+    let seeds = info
+        .seeds
+        .iter()
+        .map(u64::to_string)
+        .collect::<Vec<_>>()
+        .join(", ");
     let _ = writeln!(
         md,
         "# microsteer: the thesis's experiments on the digital twin\n\n\
-         **Simulated.** Every number in the twin columns comes from the digital twin (the default\n\
-         `config/sim.toml`: 100 um bead, effective alpha 3.7e5 A^2/N, Ornstein-Uhlenbeck drift 15 um/s\n\
-         with 3 s correlation, Brownian motion, camera noise at contrast-to-noise 12), run in virtual\n\
-         time through the whole loop: rendered frames, the tracker, the estimator, the controller, the\n\
-         allocator. Seed {seed}. The thesis column is Keuning's measurement on the real rig.\n\
-         The suite took {wall_s:.0} s.\n"
+         **Simulated.** Every number in the twin columns comes from the digital twin (configuration\n\
+         `{}`), run in virtual time through the whole loop: rendered frames, the tracker, the\n\
+         estimator, the controller, the allocator. Each cell is the median over {} seeds ({seeds}),\n\
+         the worst seed in brackets (a dash in brackets: some seed has no value, e.g. never settled).\n\
+         The thesis column is Keuning's measurement on the real rig. The suite took {:.0} s.\n",
+        info.config,
+        info.seeds.len(),
+        info.wall_s
     );
-    let _ = writeln!(md, "## Setups\n");
-    let mut seen = std::collections::BTreeSet::new();
-    for r in results {
-        if seen.insert(r.setup.label) {
-            let _ = writeln!(md, "- `{}`: {}", r.setup.label, r.setup.description);
-        }
+    let _ = writeln!(
+        md,
+        "## Settings the suite changes\n\nOn top of the configuration file, for every run:\n"
+    );
+    for o in &info.overrides {
+        let _ = writeln!(md, "- {o}");
     }
-    let by_key: BTreeMap<(&str, &str), &RunResult> = results
-        .iter()
-        .map(|r| ((r.experiment, r.setup.label), r))
-        .collect();
+    let summaries = summarise(results);
+    let by_key: BTreeMap<(&str, &str), &Summary> =
+        summaries.iter().map(|(e, l, s)| ((*e, *l), s)).collect();
     for e in experiments() {
-        let labels: Vec<&str> = e.runs.iter().map(|(s, _)| s.label).collect();
-        if !labels.iter().any(|l| by_key.contains_key(&(e.key, *l))) {
+        let labels: Vec<&str> = e
+            .runs
+            .iter()
+            .map(|(s, _)| s.label)
+            .filter(|l| by_key.contains_key(&(e.key, *l)))
+            .collect();
+        if labels.is_empty() {
             continue;
         }
         let _ = writeln!(md, "\n## {} (`{}`; {})\n", e.title, e.key, e.source);
+        for (setup, duration) in &e.runs {
+            if labels.contains(&setup.label) {
+                let _ = writeln!(
+                    md,
+                    "- `{}` ({duration:.0} s): {}. Runs: {}.",
+                    setup.label,
+                    setup.description,
+                    setup.what_it_runs(&e.task)
+                );
+            }
+        }
+        let _ = writeln!(md);
         let mut header = String::from("| metric | thesis, real rig |");
         let mut rule = String::from("| --- | --- |");
         for l in &labels {
@@ -134,18 +273,21 @@ pub fn markdown(results: &[RunResult], seed: u64, wall_s: f64) -> String {
                 }
             );
             for l in &labels {
-                let v = by_key
-                    .get(&(e.key, *l))
-                    .and_then(|r| r.metrics.get(*metric).copied());
-                let _ = write!(row, " {} |", fmt(v));
+                let s = by_key[&(e.key, *l)];
+                let _ = write!(
+                    row,
+                    " {} ({}) |",
+                    fmt(s.median.get(*metric).copied()),
+                    fmt(s.worst.get(*metric).copied())
+                );
             }
             let _ = writeln!(md, "{row}");
         }
         for l in &labels {
-            if let Some(f) = by_key.get(&(e.key, *l)).and_then(|r| r.fault.as_ref()) {
+            for f in &by_key[&(e.key, *l)].faults {
                 let _ = writeln!(
                     md,
-                    "\n`{l}` ended early: the loop latched a fault ({f}) and zeroed the coils."
+                    "\n`{l}` ended early, {f}: the loop latched the fault and zeroed the coils."
                 );
             }
         }
@@ -155,27 +297,50 @@ pub fn markdown(results: &[RunResult], seed: u64, wall_s: f64) -> String {
             e.key, e.key, e.key, e.key
         );
     }
-    let _ = writeln!(
-        md,
-        "\n## Notes\n\n\
-         - The thesis's PI gains were in its own units; the PI here uses gains that give its\n\
-         behaviour on the twin (config `[control.pi]`). With one coil per axis, both positive, the two\n\
-         active coils weaken each other (0.71 of one coil's force), which slows the PI near the target.\n\
-         - The thesis's line tracker asks for the largest force in a direction; its own Levenberg-Marquardt\n\
-         allocation was unstable (its appendix \"Solver issues\"), so the `thesis` runs take the direction's\n\
-         largest force from our allocator and the `allocation` experiment shows the LM solver against it.\n\
-         - Cross-track errors and overshoots are measured on the twin's true bead position against the\n\
-         shape (the circle itself, the square's edges), not the controller's own estimate.\n\
-         - The planning scenes use a repulsion of twice the attraction (80 against 40): with equal\n\
-         gains the field's equilibrium lies on the obstacle's surface and the bead touches it.\n\
-         - `wasted_current_fraction` counts ticks whose currents give less than a fifth of the force\n\
-         one coil would give for the same current (opposing coils cancelling).\n\
-         - `reached` means the true bead came within 30 um of the target; `collisions` that its edge\n\
-         touched an obstacle; `stuck` that it moved less than 50 um in the last third of the run\n\
-         without reaching the target.\n"
-    );
+    md.push_str(NOTES);
     md
 }
+
+/// The notes under the tables: the fair gains and where the twin differs from the thesis's rig.
+const NOTES: &str = "\n## Notes\n\n\
+- **The thesis's PI gains, converted.** The thesis gives Kp and Ki per experiment in its own\n\
+  units (its output set the coil current, its input was the tracker's error) and does not state\n\
+  them. Both gains share that unit, so the integral time Kp / Ki carries over exactly (26 s for\n\
+  the step, 1.7 s for the circle, 12.9 s for the figure-eight) and one factor converts both:\n\
+  kp = 20/13 Kp [1/s], ki = 20/13 Ki [1/s^2], chosen once so that the step's Kp = 13 gives\n\
+  kp = 20 /s, at which the twin's step approach saturates as the thesis's Fig. 9 does. So: step\n\
+  kp 20, ki 0.77; circle (Kp 3, Ki 1.8) kp 4.6, ki 2.8; figure-eight (Kp 15.5, Ki 1.2) kp 23.8,\n\
+  ki 1.8. Ki is taken per second; if the thesis summed errors per 0.1 s frame, its Ki would be\n\
+  ten times larger here.\n\
+- **Where the twin differs from the thesis's rig.** The twin's field comes from the coil model\n\
+  fitted to the thesis's FEM figures, not from a measurement of its rig; its drift is a random\n\
+  process (15 um/s, 3 s correlation) standing in for the heat- and air-driven flow the thesis\n\
+  describes; its bead is a sphere floating freely (the thesis picked beads in the water-air\n\
+  boundary layer, away from the floor's friction); its camera is a synthetic image with a known\n\
+  noise level; the thesis's current sources (Elmo Whistle) are modelled as a 2.1 ms lag. The\n\
+  thesis's figures are its tracker's output, the twin's are the bead's true position.\n\
+- The thesis's line tracker asks for the largest force in a direction; its own Levenberg-Marquardt\n\
+  allocation was unstable (its appendix \"Solver issues\"), so the `thesis` runs take the direction's\n\
+  largest force from our allocator and the `allocation` experiment shows the LM solver against it.\n\
+- **Metrics.** `rms_cross_track_um` / `max_cross_track_um`: the true bead's distance from the\n\
+  commanded path (the waypoint polygon); `rms_shape_error_um` / `max_shape_error_um`: from the\n\
+  ideal shape the waypoints stand for (the circle itself, the figure-eight's curve). The 36-gon\n\
+  lies up to 2.3 um inside its circle, so a perfect follower shows about 1.6 um RMS shape error.\n\
+  `mean_speed_um_s` of a path run: the arc length its nearest point on the path advanced, over\n\
+  the time (after the first 2 s); of the step: start-to-target distance over the time to first\n\
+  come within 10 um. `speed_to_limit`: that mean speed over the mean largest speed along the\n\
+  path's direction at the bead (`mean_limit_speed_um_s`: the allocator's largest-force query on\n\
+  the plant, the twin's true bead and field, so on the harder twin what physics allows, not what\n\
+  the controller's model believes).\n\
+  `settling_time_s`: last time outside 10 um of the target, empty when the bead ends outside.\n\
+  `lost_ticks`: ticks the tracker reported the bead lost.\n\
+- The planning scenes use a repulsion of twice the attraction (80 against 40): with equal\n\
+  gains the field's equilibrium lies on the obstacle's surface and the bead touches it.\n\
+- `wasted_current_fraction` counts ticks whose currents give less than a fifth of the force\n\
+  one coil would give for the same current (opposing coils cancelling).\n\
+- `reached` means the true bead came within 30 um of the target; `collisions` that its edge\n\
+  touched an obstacle; `stuck` that it moved less than 50 um in the last third of the run\n\
+  without reaching the target.\n";
 
 /// Write CSV samples of one run.
 pub fn write_csv(path: &FsPath, r: &RunResult) -> std::io::Result<()> {
@@ -341,7 +506,7 @@ pub fn write_error_plot(path: &FsPath, e: &Experiment, runs: &[&RunResult]) -> s
         match &e.task {
             Task::Step { target } => (p - target).norm(),
             Task::Follow { path } => {
-                if e.key == "circle" || e.key == "allocation" {
+                if matches!(e.key, "circle" | "allocation" | "ablation") {
                     p.norm() - 600.0
                 } else {
                     path.distance_um(p)
@@ -408,23 +573,25 @@ pub fn write_error_plot(path: &FsPath, e: &Experiment, runs: &[&RunResult]) -> s
 }
 
 /// Write the report, the CSVs and the plots into `dir`.
-pub fn write_all(
-    dir: &FsPath,
-    results: &[RunResult],
-    seed: u64,
-    wall_s: f64,
-) -> std::io::Result<()> {
+pub fn write_all(dir: &FsPath, results: &[RunResult], info: &ReportInfo) -> std::io::Result<()> {
     std::fs::create_dir_all(dir.join("plots"))?;
     std::fs::create_dir_all(dir.join("runs"))?;
     for r in results {
         write_csv(
-            &dir.join("runs")
-                .join(format!("{}_{}.csv", r.experiment, r.setup.label)),
+            &dir.join("runs").join(format!(
+                "{}_{}_seed{}.csv",
+                r.experiment, r.setup.label, r.seed
+            )),
             r,
         )?;
     }
     for e in experiments() {
-        let runs: Vec<&RunResult> = results.iter().filter(|r| r.experiment == e.key).collect();
+        // The plots show the first seed of every setup.
+        let first = results.iter().map(|r| r.seed).min();
+        let runs: Vec<&RunResult> = results
+            .iter()
+            .filter(|r| r.experiment == e.key && Some(r.seed) == first)
+            .collect();
         if runs.is_empty() {
             continue;
         }
@@ -439,7 +606,7 @@ pub fn write_all(
             &runs,
         )?;
     }
-    std::fs::write(dir.join("report.md"), markdown(results, seed, wall_s))?;
+    std::fs::write(dir.join("report.md"), markdown(results, info))?;
     std::fs::write(
         dir.join("metrics.json"),
         serde_json::to_string_pretty(&metrics_json(results)).unwrap_or_default(),

@@ -19,7 +19,9 @@ use std::collections::BTreeMap;
 use nalgebra::Vector2;
 use serde::Serialize;
 
-use super::metrics::{max_outside_um, mean_speed_um_s, rms_distance_um, step_metrics, Sample};
+use super::metrics::{
+    max_outside_um, mean_speed_um_s, nearest_on, rms_distance_um, step_metrics, Sample,
+};
 use crate::config::{Config, TrackerMode};
 use crate::control::path::presets;
 use crate::control::{AllocatorKind, ControllerKind, Path, SwitchRule};
@@ -31,7 +33,7 @@ use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice};
 /// How a run is controlled.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Setup {
-    /// `thesis`, `thesis_pi`, `thesis_lm` or `best`.
+    /// `thesis`, `thesis_pi`, `thesis_lm`, `best`, or an ablation of `best` (`best_10hz`, ...).
     pub label: &'static str,
     pub description: &'static str,
     pub rate_hz: f64,
@@ -41,21 +43,43 @@ pub struct Setup {
     pub switching: SwitchRule,
     /// The combined planner replans when obstacles move (ours) or keeps its first plan (thesis).
     pub replan_online: bool,
+    /// Further config settings of this setup (dotted key, value): the thesis's PI gains per
+    /// experiment, drift compensation off, ... Applied after the suite's own overrides.
+    pub changes: Vec<(&'static str, serde_json::Value)>,
 }
 
+/// The thesis's PI gains are in its own units, which it does not state: its output set the
+/// coil current, its input was the tracker's position error. Both gains share that unknown
+/// unit, so Kp / Ki (the integral time, in seconds) carries over exactly, and one factor
+/// converts both: PI_UNIT = 20/13 (um/s per um) per thesis unit, chosen once so that the
+/// step's Kp = 13 gives kp = 20 /s, the gain at which the twin's step saturates its approach
+/// as the thesis's Fig. 9 does. Ki is taken per second (its integral over time in seconds).
+pub const PI_UNIT: f64 = 20.0 / 13.0;
+
 impl Setup {
-    /// Thesis Part I: PI per axis, one coil per axis, 10 Hz, the thesis tracker.
-    pub fn thesis_pi() -> Setup {
+    /// Thesis Part I: PI per axis, one coil per axis, 10 Hz, the thesis tracker, with the
+    /// thesis's gains `kp`, `ki` for this experiment (thesis units, see [`PI_UNIT`]):
+    /// kp_per_s = PI_UNIT Kp, ki_per_s2 = PI_UNIT Ki.
+    pub fn thesis_pi_with(kp: f64, ki: f64) -> Setup {
         Setup {
             label: "thesis_pi",
-            description: "thesis Part I: PI per axis + one coil per axis (axis allocator), thesis tracker, 10 Hz",
+            description: "thesis Part I: PI per axis + one coil per axis (axis allocator), thesis tracker, 10 Hz, the thesis's gains for this experiment",
             rate_hz: 10.0,
             tracker: TrackerMode::Thesis,
             controller: ControllerKind::Pi,
             allocator: AllocatorKind::Axis,
             switching: SwitchRule::Progress,
             replan_online: false,
+            changes: vec![
+                ("control.pi.kp_per_s", serde_json::json!(PI_UNIT * kp)),
+                ("control.pi.ki_per_s2", serde_json::json!(PI_UNIT * ki)),
+            ],
         }
+    }
+
+    /// [`Setup::thesis_pi_with`] the step's gains (thesis Fig. 9: Kp = 13, Ki = 0.5).
+    pub fn thesis_pi() -> Setup {
+        Setup::thesis_pi_with(13.0, 0.5)
     }
 
     /// Thesis Part II: line tracking with smooth switching, all force in the wanted direction,
@@ -71,6 +95,7 @@ impl Setup {
             allocator: AllocatorKind::Optimal,
             switching,
             replan_online: false,
+            changes: Vec::new(),
         }
     }
 
@@ -96,7 +121,115 @@ impl Setup {
             allocator: AllocatorKind::Optimal,
             switching: SwitchRule::Smooth,
             replan_online: true,
+            changes: Vec::new(),
         }
+    }
+
+    /// The ablation of `best` (issue 15): each of its changes alone on top of the thesis's
+    /// line tracker, then `best` at 10 Hz and 30 Hz, with the thesis's tracker, and without
+    /// drift compensation.
+    pub fn ablation() -> Vec<Setup> {
+        let thesis = Setup::thesis_line(SwitchRule::Smooth);
+        vec![
+            Setup {
+                label: "thesis+100hz",
+                description: "the thesis's line tracker at 100 Hz (only the rate changed)",
+                rate_hz: 100.0,
+                ..thesis.clone()
+            },
+            Setup {
+                label: "thesis+refined",
+                description: "the thesis's line tracker with the refined tracker + Kalman (only the tracker changed)",
+                tracker: TrackerMode::Refined,
+                ..thesis.clone()
+            },
+            Setup {
+                label: "thesis+follower",
+                description: "the path follower at 10 Hz with the thesis tracker (only the controller changed)",
+                controller: ControllerKind::Follower,
+                ..thesis.clone()
+            },
+            Setup {
+                label: "best_10hz",
+                description: "best at 10 Hz",
+                rate_hz: 10.0,
+                ..Setup::best()
+            },
+            Setup {
+                label: "best_30hz",
+                description: "best at 30 Hz",
+                rate_hz: 30.0,
+                ..Setup::best()
+            },
+            Setup {
+                label: "best_thesis_tracker",
+                description: "best with the thesis's tracker (thresholded centroid, no Kalman)",
+                tracker: TrackerMode::Thesis,
+                ..Setup::best()
+            },
+            Setup {
+                label: "best_no_drift",
+                description: "best without drift compensation",
+                changes: vec![(
+                    "control.follower.drift_compensation",
+                    serde_json::json!(false),
+                )],
+                ..Setup::best()
+            },
+        ]
+    }
+
+    /// Exactly what this setup runs, item by item (rate, tracker, controller, allocator,
+    /// switching, planner, drift compensation, other settings), for `task`.
+    pub fn what_it_runs(&self, task: &Task) -> String {
+        let controller = match self.controller {
+            ControllerKind::Pi => "PI per axis",
+            ControllerKind::Line => "line tracker (thesis Part II eq. 1-5)",
+            ControllerKind::Follower => "path follower",
+        };
+        let allocator = match self.allocator {
+            AllocatorKind::Axis => "axis (one coil per axis)",
+            AllocatorKind::ThesisLm => "thesis LM",
+            AllocatorKind::Optimal => "optimal",
+        };
+        let tracker = match self.tracker {
+            TrackerMode::Thesis => "thesis (thresholded centroid)",
+            _ => "refined + Kalman",
+        };
+        let mut items = vec![
+            format!("rate {} Hz", self.rate_hz),
+            format!("tracker {tracker}"),
+            format!("controller {controller}"),
+            format!("allocator {allocator}"),
+        ];
+        if !matches!(self.controller, ControllerKind::Pi) {
+            items.push(format!("switching {:?}", self.switching).to_lowercase());
+        }
+        let drift = self.controller == ControllerKind::Follower
+            && !self
+                .changes
+                .iter()
+                .any(|(k, v)| *k == "control.follower.drift_compensation" && *v == false);
+        items.push(format!(
+            "drift compensation {}",
+            if drift { "on" } else { "off" }
+        ));
+        match task {
+            Task::Potential { .. } if self.label.starts_with("best") => items.push(
+                "planner: combined (A* sub-targets for the field, replanning, stuck detection) instead of the field alone".into(),
+            ),
+            Task::Potential { .. } => items.push("planner: the potential field alone".into()),
+            Task::Astar { .. } | Task::Combined { .. } => items.push(if self.replan_online {
+                "planner: replans when obstacles move, stuck detection".into()
+            } else {
+                "planner: plans once (thesis)".into()
+            }),
+            _ => {}
+        }
+        for (k, v) in &self.changes {
+            items.push(format!("{k} = {v}"));
+        }
+        items.join("; ")
     }
 }
 
@@ -219,7 +352,8 @@ pub fn experiments() -> Vec<Experiment> {
                 path: presets::circle(centre, 600.0, 36),
             },
             runs: vec![
-                (Setup::thesis_pi(), 40.0),
+                // Thesis Fig. 10: Kp = 3, Ki = 1.8.
+                (Setup::thesis_pi_with(3.0, 1.8), 40.0),
                 (Setup::thesis_line(SwitchRule::Smooth), 20.0),
                 (Setup::best(), 12.0),
             ],
@@ -237,7 +371,8 @@ pub fn experiments() -> Vec<Experiment> {
                 path: presets::figure_eight(centre, 1600.0, 1000.0, 48),
             },
             runs: vec![
-                (Setup::thesis_pi(), 40.0),
+                // Thesis Fig. 11: Kp = 15.5, Ki = 1.2.
+                (Setup::thesis_pi_with(15.5, 1.2), 40.0),
                 (Setup::thesis_line(SwitchRule::Smooth), 25.0),
                 (Setup::best(), 15.0),
             ],
@@ -271,6 +406,19 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 12.0),
             ],
             thesis: vec![("max_overshoot_um", "thesis", 50.0)],
+        },
+        Experiment {
+            key: "ablation",
+            title: "Ablation of `best` on the circle, radius 600 um",
+            source: "ours (issue 15); the thesis's circle, Part II Fig. 11",
+            start_um: Vector2::new(600.0, 0.0),
+            task: Task::Follow {
+                path: presets::circle(centre, 600.0, 36),
+            },
+            runs: std::iter::once((Setup::best(), 12.0))
+                .chain(Setup::ablation().into_iter().map(|s| (s, 12.0)))
+                .collect(),
+            thesis: vec![],
         },
         Experiment {
             key: "allocation",
@@ -355,6 +503,7 @@ pub fn experiments() -> Vec<Experiment> {
 #[derive(Clone, Debug, Serialize)]
 pub struct RunResult {
     pub experiment: &'static str,
+    pub seed: u64,
     pub setup: Setup,
     pub duration_s: f64,
     #[serde(skip)]
@@ -370,6 +519,8 @@ pub struct RunResult {
 
 #[derive(Debug, thiserror::Error)]
 pub enum SuiteError {
+    #[error("config: {0}")]
+    Config(String),
     #[error("twin: {0}")]
     Twin(#[from] crate::physics::FieldModelError),
     #[error("twin: {0}")]
@@ -384,28 +535,192 @@ pub enum SuiteError {
     },
 }
 
-fn base_config(setup: &Setup, seed: u64) -> Config {
-    let mut c = Config::default();
-    c.sim.seed = seed;
-    c.sim.extra_particles = 0;
-    c.control_loop.rate_hz = setup.rate_hz;
-    // Only the steered bead is in view; full-frame detection once a second is plenty.
-    c.control_loop.detect_all_every = setup.rate_hz.round().max(1.0) as u32;
-    c.tracker.mode = setup.tracker;
-    c.control.controller = setup.controller;
-    c.control.allocator = setup.allocator;
-    c.control.line.switching = setup.switching;
-    c.control.follower.reaction_s = 2.0 / setup.rate_hz;
-    if !setup.replan_online {
-        // The thesis planned once, and its potential field had no escape from a local minimum.
-        c.planning.replan_distance_um = 1e9;
-        c.planning.stuck_time_s = 1e9;
+/// How hard the twin is: how the plant differs from the controller's model, the delays, the
+/// blur and the other beads (issue 15). `reproduce` uses [`Twin::harder`] unless told
+/// otherwise; the tests use [`Twin::easy`] (the plant is the model, no delay, one bead).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Twin {
+    /// `sim.plant.alpha_error`: plant alpha relative to the model's, minus 1.
+    pub alpha_error: f64,
+    /// `sim.plant.diameter_error`.
+    pub diameter_error: f64,
+    /// `sim.plant.coil_offset_um` [um].
+    pub coil_offset_um: f64,
+    /// `sim.plant.field_scale_error`.
+    pub field_scale_error: f64,
+    /// `sim.timing.actuation_delay_frames` [loop periods].
+    pub delay_frames: f64,
+    /// `sim.timing.processing_delay_s` [s].
+    pub processing_delay_s: f64,
+    /// `sim.timing.exposure_s` [s].
+    pub exposure_s: f64,
+    /// `sim.extra_particles`: other beads in view.
+    pub extra_beads: usize,
+}
+
+impl Twin {
+    /// The harder twin's defaults: alpha -15 %, bead diameter +5 %, coils 300 um off, field
+    /// -5 %, actuation one frame plus 5 ms after exposure, 10 ms exposure, 4 other beads.
+    pub fn harder() -> Twin {
+        Twin {
+            alpha_error: -0.15,
+            diameter_error: 0.05,
+            coil_offset_um: 300.0,
+            field_scale_error: -0.05,
+            delay_frames: 1.0,
+            processing_delay_s: 0.005,
+            exposure_s: 0.01,
+            extra_beads: 4,
+        }
     }
-    // Repulsion twice the attraction: the field's equilibrium then lies inside an obstacle's
-    // boundary (half way), not on its surface, so the bead stops short of it as in the thesis's
-    // figures. The thesis does not give its gains for Figs. 13-15.
-    c.planning.repulsion = 2.0 * c.planning.attraction;
-    c
+
+    /// The plant is the controller's model, no delay, no blur, the steered bead alone.
+    pub fn easy() -> Twin {
+        Twin {
+            alpha_error: 0.0,
+            diameter_error: 0.0,
+            coil_offset_um: 0.0,
+            field_scale_error: 0.0,
+            delay_frames: 0.0,
+            processing_delay_s: 0.0,
+            exposure_s: 0.0,
+            extra_beads: 0,
+        }
+    }
+}
+
+/// One setting the suite changes in the configuration it is given, and why.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Override {
+    /// Dotted key as in the TOML file (`control.pi.kp_per_s`).
+    pub key: String,
+    pub value: serde_json::Value,
+    pub why: &'static str,
+}
+
+/// Every setting the suite changes for `setup` and `seed` on top of `base` (the `--config`
+/// file): the same list is applied ([`config_for`]) and printed by `reproduce`.
+pub fn overrides(setup: &Setup, seed: u64, base: &Config, twin: &Twin) -> Vec<Override> {
+    let mut o = vec![
+        ("sim.seed", serde_json::json!(seed), "the run's seed"),
+        (
+            "sim.extra_particles",
+            serde_json::json!(twin.extra_beads),
+            "twin: other beads in view",
+        ),
+        (
+            "sim.plant.alpha_error",
+            serde_json::json!(twin.alpha_error),
+            "twin: the plant's alpha against the controller's",
+        ),
+        (
+            "sim.plant.diameter_error",
+            serde_json::json!(twin.diameter_error),
+            "twin: the plant's bead diameter against the controller's",
+        ),
+        (
+            "sim.plant.coil_offset_um",
+            serde_json::json!(twin.coil_offset_um),
+            "twin: each coil this far from where the model has it (seeded direction)",
+        ),
+        (
+            "sim.plant.field_scale_error",
+            serde_json::json!(twin.field_scale_error),
+            "twin: the plant's field against the model's",
+        ),
+        (
+            "sim.timing.actuation_delay_frames",
+            serde_json::json!(twin.delay_frames),
+            "twin: exposure to actuation, in frames",
+        ),
+        (
+            "sim.timing.processing_delay_s",
+            serde_json::json!(twin.processing_delay_s),
+            "twin: plus processing",
+        ),
+        (
+            "sim.timing.exposure_s",
+            serde_json::json!(twin.exposure_s),
+            "twin: exposure (motion blur)",
+        ),
+        ("control_loop.rate_hz", serde_json::json!(setup.rate_hz), "the setup's rate"),
+        (
+            "control_loop.detect_all_every",
+            serde_json::json!(setup.rate_hz.round().max(1.0) as u32),
+            "full-frame detection once a second (one bead in view)",
+        ),
+        ("tracker.mode", json_of(&setup.tracker), "the setup's tracker"),
+        ("control.controller", json_of(&setup.controller), "the setup's controller"),
+        ("control.allocator", json_of(&setup.allocator), "the setup's allocator"),
+        ("control.line.switching", json_of(&setup.switching), "the setup's switching"),
+        (
+            "control.follower.reaction_s",
+            serde_json::json!(2.0 / setup.rate_hz + twin.delay_frames / setup.rate_hz + twin.processing_delay_s),
+            "reaction time: two loop periods plus the twin's actuation delay",
+        ),
+        (
+            "planning.repulsion",
+            serde_json::json!(2.0 * base.planning.attraction),
+            "twice the attraction: the field's equilibrium lies inside an obstacle's boundary, not on its surface (the thesis gives no gains for Figs. 13-15)",
+        ),
+    ];
+    if !setup.replan_online {
+        o.push((
+            "planning.replan_distance_um",
+            serde_json::json!(1e9),
+            "the thesis planned once",
+        ));
+        o.push((
+            "planning.stuck_time_s",
+            serde_json::json!(1e9),
+            "the thesis's field had no escape from a local minimum",
+        ));
+    }
+    let mut out: Vec<Override> = o
+        .into_iter()
+        .map(|(key, value, why)| Override {
+            key: key.into(),
+            value,
+            why,
+        })
+        .collect();
+    for (key, value) in &setup.changes {
+        out.push(Override {
+            key: (*key).into(),
+            value: value.clone(),
+            why: "the setup's own setting",
+        });
+    }
+    out
+}
+
+/// A config value (an enum) in its TOML spelling.
+fn json_of<T: Serialize>(v: &T) -> serde_json::Value {
+    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
+}
+
+/// `base` with every [`Override`] of `setup` and `seed` applied; an override the config does
+/// not know, or a value it refuses, is an error naming the key.
+pub fn config_for(
+    setup: &Setup,
+    seed: u64,
+    base: &Config,
+    twin: &Twin,
+) -> Result<Config, SuiteError> {
+    let mut v = serde_json::to_value(base).map_err(|e| SuiteError::Config(e.to_string()))?;
+    for o in overrides(setup, seed, base, twin) {
+        let mut at = &mut v;
+        for part in o.key.split('.') {
+            at = at
+                .get_mut(part)
+                .ok_or_else(|| SuiteError::Config(format!("no setting `{}`", o.key)))?;
+        }
+        *at = o.value;
+    }
+    let c: Config = serde_json::from_value(v).map_err(|e| SuiteError::Config(e.to_string()))?;
+    c.validate()
+        .map_err(|e| SuiteError::Config(e.to_string()))?;
+    Ok(c)
 }
 
 /// Calibrate from the marker plate as an operator would: click near the centre dot and the
@@ -425,19 +740,38 @@ fn calibrate(core: &mut LoopCore, sim: &SimHandle) -> Result<(), String> {
     Ok(())
 }
 
-/// Run one experiment with one setup.
+/// Run one experiment with one setup on the default configuration.
 pub fn run(
     experiment: &Experiment,
     setup: &Setup,
     duration_s: f64,
     seed: u64,
 ) -> Result<RunResult, SuiteError> {
+    run_with(
+        experiment,
+        setup,
+        duration_s,
+        seed,
+        &Config::default(),
+        &Twin::easy(),
+    )
+}
+
+/// Run one experiment with one setup on `base` and `twin` (with the suite's [`overrides`]).
+pub fn run_with(
+    experiment: &Experiment,
+    setup: &Setup,
+    duration_s: f64,
+    seed: u64,
+    base: &Config,
+    twin: &Twin,
+) -> Result<RunResult, SuiteError> {
     let fail = |message: String| SuiteError::Run {
         experiment: experiment.key,
         setup: setup.label,
         message,
     };
-    let config = base_config(setup, seed);
+    let config = config_for(setup, seed, base, twin)?;
     let (rig, sim) = crate::rig::build_twin(&config, Box::new(VirtualClock::new()))?;
     sim.place_bead(0, experiment.start_um.x, experiment.start_um.y);
     let mut core = LoopCore::new(config, rig)?;
@@ -572,15 +906,22 @@ pub fn run(
     let map =
         crate::control::ForceMap::at(&model, Vector2::zeros(), core.config().coils.max_current_a);
     let one_coil_n_per_a2 = map.one_coil_force_n() / map.limit_a.powi(2);
-    let metrics = metrics_for(
+    // The physical limit is the plant's (the twin's true bead and field), which the harder twin
+    // makes differ from the controller's model.
+    let (plant, plant_field) = crate::config::plant(core.config())?;
+    let plant_model = crate::physics::ForceModel::new(plant_field, &plant.particle, &plant.water);
+    let mut metrics = metrics_for(
         experiment,
         &samples,
         duration_s,
         &all_obstacles,
         min_clearance,
         one_coil_n_per_a2,
+        &limit_speeds(&experiment.task, &samples, &plant_model, map.limit_a),
     );
+    metrics.insert("faulted".into(), if fault.is_some() { 1.0 } else { 0.0 });
     Ok(RunResult {
+        seed,
         experiment: experiment.key,
         setup: setup.clone(),
         duration_s,
@@ -589,6 +930,52 @@ pub fn run(
         planned_um,
         fault,
     })
+}
+
+/// The largest speed along the path at each sample of a path-following run [um/s] (NaN for
+/// other tasks): at the bead's true position, along the tangent of the nearest segment, from
+/// the optimal allocator's largest-force query on `model` (the plant's: what physics allows,
+/// whatever the controller believes).
+fn limit_speeds(
+    task: &Task,
+    samples: &[Sample],
+    model: &crate::physics::ForceModel,
+    limit_a: f64,
+) -> Vec<f64> {
+    use crate::control::{Allocator, ForceMap, OptimalAllocator};
+    let Task::Follow { path } = task else {
+        return vec![f64::NAN; samples.len()];
+    };
+    let mut query = OptimalAllocator::default();
+    samples
+        .iter()
+        .map(|x| {
+            let Some((_, tangent)) = nearest_on(path, x.truth()) else {
+                return f64::NAN;
+            };
+            let map = ForceMap::at(model, x.truth(), limit_a);
+            let best = query.max_force(&map, tangent);
+            map.velocity_um_s(best.force_n).dot(&tangent)
+        })
+        .collect()
+}
+
+/// Distance from `p` to the ideal shape the waypoints stand for: the circle of radius 600 um
+/// itself, the figure-eight's curve (densely sampled), the square's edges.
+fn ideal_shape<'a>(
+    experiment: &Experiment,
+    path: &'a Path,
+) -> Box<dyn Fn(Vector2<f64>) -> f64 + 'a> {
+    match experiment.key {
+        "circle" | "allocation" | "ablation" => {
+            Box::new(|p: Vector2<f64>| (p.norm() - 600.0).abs())
+        }
+        "figure_eight" => {
+            let dense = presets::figure_eight(Vector2::zeros(), 1600.0, 1000.0, 4800);
+            Box::new(move |p| dense.distance_um(p))
+        }
+        _ => Box::new(path_distance(path)),
+    }
 }
 
 /// Distance from `p` to a dense polyline of `path` (the shape, not its waypoints only).
@@ -603,6 +990,7 @@ fn metrics_for(
     obstacles: &[Obstacle],
     min_clearance_um: f64,
     one_coil_n_per_a2: f64,
+    limit_um_s: &[f64],
 ) -> BTreeMap<String, f64> {
     let mut m = BTreeMap::new();
     let lost = s.iter().filter(|x| x.lost).count() as f64;
@@ -631,26 +1019,42 @@ fn metrics_for(
         }
         Task::Follow { path } => {
             let from = 2.0;
-            let reference: Box<dyn Fn(Vector2<f64>) -> f64> =
-                if experiment.key == "circle" || experiment.key == "allocation" {
-                    Box::new(|p: Vector2<f64>| (p.norm() - 600.0).abs())
-                } else {
-                    Box::new(path_distance(path))
-                };
-            m.insert(
-                "mean_speed_um_s".into(),
-                mean_speed_um_s(s, from, duration_s),
-            );
+            let commanded = path_distance(path);
+            let shape = ideal_shape(experiment, path);
+            let speed = mean_speed_um_s(s, path, from, duration_s);
+            m.insert("mean_speed_um_s".into(), speed);
             m.insert(
                 "rms_cross_track_um".into(),
-                rms_distance_um(s, reference.as_ref(), from, duration_s),
+                rms_distance_um(s, &commanded, from, duration_s),
             );
-            let worst = s
+            m.insert(
+                "rms_shape_error_um".into(),
+                rms_distance_um(s, shape.as_ref(), from, duration_s),
+            );
+            let worst = |d: &dyn Fn(Vector2<f64>) -> f64| {
+                s.iter()
+                    .filter(|x| x.t_s >= from)
+                    .map(|x| d(x.truth()))
+                    .fold(0.0, f64::max)
+            };
+            m.insert("max_cross_track_um".into(), worst(&commanded));
+            m.insert("max_shape_error_um".into(), worst(shape.as_ref()));
+            let limits: Vec<f64> = s
                 .iter()
-                .filter(|x| x.t_s >= from)
-                .map(|x| reference(x.truth()))
-                .fold(0.0, f64::max);
-            m.insert("max_cross_track_um".into(), worst);
+                .zip(limit_um_s)
+                .filter(|(x, l)| x.t_s >= from && l.is_finite())
+                .map(|(_, l)| *l)
+                .collect();
+            let mean_limit = limits.iter().sum::<f64>() / limits.len().max(1) as f64;
+            m.insert(
+                "mean_limit_speed_um_s".into(),
+                if limits.is_empty() {
+                    f64::NAN
+                } else {
+                    mean_limit
+                },
+            );
+            m.insert("speed_to_limit".into(), speed / mean_limit);
             if experiment.key.starts_with("square") {
                 m.insert(
                     "max_overshoot_um".into(),
@@ -745,9 +1149,12 @@ fn metrics_for(
     m
 }
 
-/// Run every experiment (or those in `only`), `threads` runs at a time, reporting progress.
+/// Run every experiment (or those in `only`) with every seed of `seeds` on `base`, `threads`
+/// runs at a time, reporting progress.
 pub fn run_all(
-    seed: u64,
+    base: &Config,
+    twin: &Twin,
+    seeds: &[u64],
     threads: usize,
     only: Option<&[String]>,
     progress: &(dyn Fn(&str) + Sync),
@@ -756,9 +1163,10 @@ pub fn run_all(
         .into_iter()
         .filter(|e| only.is_none_or(|keys| keys.iter().any(|k| k == e.key)))
         .collect();
-    let jobs: Vec<(&Experiment, &Setup, f64)> = experiments
+    let jobs: Vec<(&Experiment, &Setup, f64, u64)> = experiments
         .iter()
         .flat_map(|e| e.runs.iter().map(move |(s, d)| (e, s, *d)))
+        .flat_map(|(e, s, d)| seeds.iter().map(move |&seed| (e, s, d, seed)))
         .collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let results = std::sync::Mutex::new(Vec::new());
@@ -767,16 +1175,19 @@ pub fn run_all(
         for _ in 0..threads.max(1) {
             scope.spawn(|| loop {
                 let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some((e, s, d)) = jobs.get(k) else { break };
+                let Some((e, s, d, seed)) = jobs.get(k) else {
+                    break;
+                };
                 let started = std::time::Instant::now();
-                match run(e, s, *d, seed) {
+                match run_with(e, s, *d, *seed, base, twin) {
                     Ok(r) => {
                         progress(&format!(
-                            "[{}/{}] {} with {}: {:.0} s simulated in {:.1} s",
+                            "[{}/{}] {} with {}, seed {}: {:.0} s simulated in {:.1} s",
                             k + 1,
                             jobs.len(),
                             e.key,
                             s.label,
+                            seed,
                             d,
                             started.elapsed().as_secs_f64()
                         ));
@@ -787,11 +1198,12 @@ pub fn run_all(
                     }
                     Err(err) => {
                         progress(&format!(
-                            "[{}/{}] {} with {}: FAILED: {err}",
+                            "[{}/{}] {} with {}, seed {}: FAILED: {err}",
                             k + 1,
                             jobs.len(),
                             e.key,
-                            s.label
+                            s.label,
+                            seed
                         ));
                         first_error
                             .lock()
