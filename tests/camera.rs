@@ -164,6 +164,7 @@ fn shot_noise_makes_dark_areas_quieter() {
         radius_px: 120.0,
         contrast: 0.8,
         lens: None,
+        smear_px: Vector2::zeros(),
     };
     let img = render(&cam, &[dark], Some(4));
     let spread = |u0: u32, v0: u32| {
