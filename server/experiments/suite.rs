@@ -643,9 +643,9 @@ pub fn overrides(setup: &Setup, seed: u64, base: &Config, twin: &Twin) -> Vec<Ov
             serde_json::json!(twin.exposure_s),
             "twin: exposure (motion blur)",
         ),
-        ("control_loop.rate_hz", serde_json::json!(setup.rate_hz), "the setup's rate"),
+        ("loop.rate_hz", serde_json::json!(setup.rate_hz), "the setup's rate"),
         (
-            "control_loop.detect_all_every",
+            "loop.detect_all_every",
             serde_json::json!(setup.rate_hz.round().max(1.0) as u32),
             "full-frame detection once a second (one bead in view)",
         ),
