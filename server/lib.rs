@@ -17,6 +17,7 @@
 //! | [`planning`] | obstacles, the A* weight map and search, smoothing, potential fields, the combined planner — pure |
 //! | [`rig`] | the hardware seams (`Camera`, `CoilDriver`, `Clock`) and the digital twin |
 //! | [`vision`] | tracker, all-particle detection and ids, state estimation, marker calibration |
+//! | [`recording`] | recorded runs: MCAP files, the SQLite catalog, CSV export, the waits' event log |
 //!
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
 
@@ -29,6 +30,7 @@ pub mod geometry;
 pub mod params;
 pub mod physics;
 pub mod planning;
+pub mod recording;
 pub mod rig;
 pub mod runtime;
 pub mod vision;

@@ -119,7 +119,10 @@ async fn every_endpoint_is_routed_and_guarded_by_its_role() {
     for (path, item) in doc["paths"].as_object().unwrap() {
         for (method, op) in item.as_object().unwrap() {
             let method = method.to_uppercase();
-            let path = path.replace("{index}", "0");
+            let path = path
+                .replace("{index}", "0")
+                .replace("{id}", "1")
+                .replace("{n}", "0.jpg");
             if path.ends_with("/ws") {
                 continue; // an upgrade: tested with a WebSocket client below
             }
@@ -131,6 +134,13 @@ async fn every_endpoint_is_routed_and_guarded_by_its_role() {
                         status,
                         StatusCode::BAD_REQUEST,
                         "{method} {path} without a query"
+                    );
+                } else if path.contains("/runs/") {
+                    // This server records no runs (no data directory): tests/runs.rs has them.
+                    assert_eq!(
+                        (status, body["error"].as_str()),
+                        (StatusCode::SERVICE_UNAVAILABLE, Some("recording_off")),
+                        "{method} {path}"
                     );
                 } else if path.ends_with("/docs") || path.ends_with("/frame.jpg") {
                     assert!(

@@ -16,6 +16,7 @@ mod experiments;
 mod field;
 mod openapi;
 mod planning;
+mod runs;
 mod runtime;
 mod serial;
 mod support;

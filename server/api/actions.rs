@@ -204,6 +204,13 @@ pub enum Action {
     },
     LeaseRelease,
     SimFaults(SimFaultsBody),
+    /// Start recording a run (`POST /runs`).
+    StartRun(super::runs::StartRunBody),
+    /// Stop the run `id`, or the one recording (`POST /runs/{id}/stop`).
+    StopRun {
+        #[serde(default)]
+        id: Option<i64>,
+    },
 }
 
 impl Action {
@@ -261,6 +268,8 @@ impl Action {
             Action::LeaseAcquire { .. } => "lease_acquire",
             Action::LeaseRelease => "lease_release",
             Action::SimFaults(_) => "sim_faults",
+            Action::StartRun(_) => "start_run",
+            Action::StopRun { .. } => "stop_run",
         }
     }
 }
@@ -298,8 +307,20 @@ fn merge(base: &mut Value, patch: Value) {
 pub async fn perform(state: &AppState, actor: &Actor, action: Action) -> Result<Value, ApiError> {
     let name = action.name();
     let resource = action.resource();
+    let detail = state.recorder.as_ref().map(|_| format!("{action:?}"));
     let result = perform_inner(state, actor, action).await;
     state.audit.record(actor, name, &result);
+    if let (Some(recorder), Some(detail)) = (&state.recorder, detail) {
+        recorder.command(json!({
+            "client": actor.client,
+            "role": actor.role,
+            "action": name,
+            "detail": detail,
+            "ok": result.is_ok(),
+            "error": result.as_ref().err().map(|e| e.error),
+            "message": result.as_ref().err().map(|e| e.message.clone()),
+        }));
+    }
     // Read-your-writes: answer once the published state carries the change.
     if let (Ok(value), Some(resource)) = (&result, resource) {
         let revision = value
@@ -578,6 +599,8 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
                 .await?;
             Ok(json!({ "injected": true }))
         }
+        Action::StartRun(body) => super::runs::start(state, actor, body).await,
+        Action::StopRun { id } => super::runs::stop(state, id).await,
     }
 }
 

@@ -12,6 +12,7 @@ pub mod error;
 pub mod openapi;
 pub mod replies;
 pub mod rest;
+pub mod runs;
 pub mod ws;
 
 use std::path::PathBuf;
@@ -52,6 +53,10 @@ pub struct AppState {
     pub telemetry_json: watch::Receiver<Arc<str>>,
     /// The latest frame as one binary WebSocket message, built once for every client.
     pub frame_messages: watch::Receiver<Option<Bytes>>,
+    /// The run recorder, when the server has a data directory ([`AppState::with_recorder`]).
+    pub recorder: Option<Arc<crate::recording::Recorder>>,
+    /// What scripts wait for (`GET /events`).
+    pub events: Arc<crate::recording::EventLog>,
     sessions: Arc<AtomicU64>,
 }
 
@@ -118,6 +123,7 @@ impl AppState {
             }
         });
 
+        let events = crate::recording::EventLog::spawn(&loop_handle, config.recording.arrive_um);
         Ok(AppState {
             loop_handle,
             config: Arc::new(config),
@@ -127,8 +133,17 @@ impl AppState {
             field,
             telemetry_json: json_rx,
             frame_messages: frame_rx,
+            recorder: None,
+            events,
             sessions: Arc::new(AtomicU64::new(1)),
         })
+    }
+
+    /// Record runs with `recorder`: it takes the loop's ticks and events from now on.
+    pub fn with_recorder(mut self, recorder: Arc<crate::recording::Recorder>) -> AppState {
+        recorder.attach(&self.loop_handle);
+        self.recorder = Some(recorder);
+        self
     }
 
     fn resolve(&self, dir: &str) -> PathBuf {
@@ -191,6 +206,13 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::audit))
         .routes(routes!(rest::sim_faults))
         .routes(routes!(rest::sim_truth))
+        .routes(routes!(runs::post_run, runs::list_runs))
+        .routes(routes!(runs::get_run, runs::patch_run, runs::delete_run))
+        .routes(routes!(runs::stop_run))
+        .routes(routes!(runs::samples_csv))
+        .routes(routes!(runs::recording_mcap))
+        .routes(routes!(runs::frame))
+        .routes(routes!(runs::events))
         .routes(routes!(openapi::spec_handler))
         .routes(routes!(openapi::docs_handler))
         .routes(routes!(ws::schema_handler))

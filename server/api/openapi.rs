@@ -59,6 +59,7 @@ the schemas `ServerMessage` and `ClientMessage` below are the same.";
         (name = "safety", description = "Emergency stop and reset"),
         (name = "lease", description = "Who may command"),
         (name = "sim", description = "The digital twin only"),
+        (name = "runs", description = "Recorded runs (MCAP files and their catalog) and the events scripts wait for"),
         (name = "docs", description = "This document, its page and the WebSocket"),
     )
 )]

@@ -21,6 +21,10 @@ pub struct ServeArgs {
     /// Seed of the twin (default sim.seed).
     #[arg(long)]
     seed: Option<u64>,
+    /// Where runs are recorded: the catalog `runs.sqlite` and `runs/<id>.mcap` (default
+    /// recording.data_dir, else $XDG_DATA_HOME/microsteer or ~/.local/share/microsteer).
+    #[arg(long)]
+    data_dir: Option<std::path::PathBuf>,
 }
 
 pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
@@ -30,6 +34,11 @@ pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
     }
     if let Some(s) = args.seed {
         config.sim.seed = s;
+    }
+    if let Some(d) = args.data_dir {
+        // Relative to where the command runs, not to the config file.
+        let d = std::path::absolute(&d).unwrap_or(d);
+        config.recording.data_dir = d.display().to_string();
     }
     if let Some(t) = args.operator_token {
         config.server.operator_token = t;
@@ -78,11 +87,20 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
         let addr = listener.local_addr()?;
-        let state = microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone())?;
+        let data_dir = if config.recording.data_dir.is_empty() {
+            microsteer::recording::RecordingConfig::default_data_dir()
+        } else {
+            config.resolve(&config.recording.data_dir)
+        };
+        let recorder = microsteer::recording::Recorder::open(&data_dir, &config)
+            .with_context(|| format!("cannot record runs in {}", data_dir.display()))?;
+        let state = microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone())?
+            .with_recorder(recorder.clone());
         println!("microsteer on {what}, loop at {} Hz", config.control_loop.rate_hz);
         println!("  dashboard (viewers):   http://{addr}/");
         println!("  dashboard (operator):  http://{addr}/#token={token}");
         println!("  API docs:              http://{addr}/api/v1/docs");
+        println!("  runs recorded in:      {}", data_dir.display());
         if generated {
             println!("  operator token (new each start; set MICROSTEER_OPERATOR_TOKEN to fix it): {token}");
         }
@@ -103,8 +121,9 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         let served = axum::serve(listener, microsteer::api::app(state))
             .with_graceful_shutdown(shutdown)
             .await;
-        // Every exit path: stop the loop, which zeroes the coils.
+        // Every exit path: stop the loop, which zeroes the coils; finish a run recording.
         handle.shutdown().await;
+        let _ = tokio::task::spawn_blocking(move || recorder.shutdown()).await;
         println!("stopped; coils zeroed");
         served.map_err(anyhow::Error::from)
     })

@@ -30,6 +30,7 @@ pub use crate::control::ControlConfig;
 pub use crate::geometry::{CameraConfig, RigConfig};
 pub use crate::physics::{CoilConfig, FieldConfig, FieldModelKind, ParticleConfig, WaterConfig};
 pub use crate::planning::PlanningConfig;
+pub use crate::recording::RecordingConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
 pub use compose::{field_model, force_model};
 pub use hardware_config::{CoilBackend, HardwareConfig, SerialConfig};
@@ -79,6 +80,7 @@ pub struct Config {
     pub estimator: EstimatorConfig,
     pub calibration: CalibrationConfig,
     pub server: ServerConfig,
+    pub recording: RecordingConfig,
     pub hardware: HardwareConfig,
     pub serial: SerialConfig,
     /// Directory the config file was read from; relative paths inside it resolve against this.
@@ -172,6 +174,7 @@ impl Config {
         self.camera.validate().map_err(section("camera"))?;
         self.control_loop.validate().map_err(section("loop"))?;
         self.server.validate().map_err(section("server"))?;
+        self.recording.validate().map_err(section("recording"))?;
         self.control.validate().map_err(section("control"))?;
         self.sim.validate().map_err(section("sim"))?;
         let limit_um = self.rig.reservoir_width_um * 0.5 - self.particle.diameter_um * 0.5;

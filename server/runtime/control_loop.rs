@@ -17,7 +17,7 @@
 //! The coils are zeroed when the thread ends for any reason ([`super::safety::LimitedCoils`] is
 //! dropped with the loop state, and `shutdown` zeroes them first).
 
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
@@ -44,6 +44,15 @@ pub struct EncodedFrame {
     pub height: u32,
     pub jpeg: bytes::Bytes,
 }
+
+/// Takes every tick's telemetry and frame without blocking the loop: the run recorder
+/// (`crate::recording`) queues them for its own thread, or drops and counts them.
+pub trait TickSink: Send + Sync {
+    fn tick(&self, telemetry: &Arc<Telemetry>, frame: Option<&Arc<Frame>>);
+}
+
+/// The sink, attached once after the loop started.
+type SinkSlot = Arc<OnceLock<Arc<dyn TickSink>>>;
 
 /// A frame and the wall-clock time it reached the loop [ns].
 type CapturedFrame = (Arc<Frame>, u64);
@@ -90,6 +99,7 @@ pub struct LoopHandle {
     frames: watch::Receiver<Option<Arc<EncodedFrame>>>,
     events: broadcast::Sender<Event>,
     threads: Arc<Mutex<Vec<JoinHandle<()>>>>,
+    sink: SinkSlot,
 }
 
 impl LoopHandle {
@@ -149,6 +159,16 @@ impl LoopHandle {
 
     pub fn subscribe_events(&self) -> broadcast::Receiver<Event> {
         self.events.subscribe()
+    }
+
+    /// Tell every client of an event from outside the loop (a run stopped, the bead arrived).
+    pub fn publish(&self, event: Event) {
+        let _ = self.events.send(event);
+    }
+
+    /// Hand every tick to `sink` from now on (once; false when one is attached already).
+    pub fn attach_sink(&self, sink: Arc<dyn TickSink>) -> bool {
+        self.sink.set(sink).is_ok()
     }
 
     /// Ask the loop to stop, zero the coils and wait for its threads.
@@ -277,6 +297,8 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let realtime_priority = core.config().control_loop.realtime_priority;
     let loop_events = event_tx.clone();
     let loop_latest = latest.clone();
+    let sink: SinkSlot = Arc::new(OnceLock::new());
+    let loop_sink = sink.clone();
     let control = std::thread::Builder::new()
         .name("control-loop".into())
         .spawn(move || {
@@ -323,7 +345,11 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                 for event in outcome.events {
                     let _ = loop_events.send(event);
                 }
-                telemetry_tx.send_replace(Arc::new(outcome.telemetry));
+                let telemetry = Arc::new(outcome.telemetry);
+                if let Some(sink) = loop_sink.get() {
+                    sink.tick(&telemetry, outcome.frame.as_ref());
+                }
+                telemetry_tx.send_replace(telemetry);
                 if let Some(frame) = outcome.frame {
                     let since = last_streamed.map(|t: Instant| t.elapsed().as_secs_f64());
                     if stream_due(since, stream_period_s, loop_period_s) {
@@ -344,6 +370,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         frames: frame_rx,
         events: event_tx,
         threads: Arc::new(Mutex::new(vec![control, encoder])),
+        sink,
     })
 }
 

@@ -72,6 +72,7 @@ impl LoopCore {
                 .map(|p| pair(*p))
                 .collect(),
             segment: self.last.output.segment,
+            finished: self.last.output.finished,
             cross_track_um: self.last.output.cross_track_um,
             setpoint_um: self.last.output.setpoint_um.map(pair),
             obstacles: self

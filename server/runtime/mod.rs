@@ -15,7 +15,7 @@ pub mod telemetry;
 pub mod timing;
 
 pub use commands::{Command, CommandError, ListEdit, Mode, PlanPreview, PlannerChoice};
-pub use control_loop::{spawn, EncodedFrame, LoopHandle};
+pub use control_loop::{spawn, EncodedFrame, LoopHandle, TickSink};
 pub use loop_core::{LoopCore, LoopError, Rig, TickOutcome};
 pub use safety::{Fault, FaultKind, LimitedCoils};
 pub use telemetry::{Event, Resource, Telemetry};

@@ -200,6 +200,8 @@ pub struct Telemetry {
     /// The sub-targets the combined planner follows, or the last A* plan [um].
     pub planned_path_um: Vec<[f64; 2]>,
     pub segment: Option<usize>,
+    /// The controller says its goal is reached (an open path ended, or the target held).
+    pub finished: bool,
     pub cross_track_um: Option<f64>,
     pub setpoint_um: Option<[f64; 2]>,
     pub obstacles: Vec<ObstacleInfo>,
@@ -245,5 +247,27 @@ pub enum Event {
     Changed {
         resource: Resource,
         revision: u64,
+    },
+    /// The bead came within `recording.arrive_um` of the target while driving to it.
+    Arrived {
+        time_s: f64,
+        target_um: [f64; 2],
+        distance_um: f64,
+    },
+    /// Following an open path, the controller reached its end.
+    PathDone {
+        time_s: f64,
+    },
+    /// A recorded run started.
+    RunStarted {
+        run_id: i64,
+        name: String,
+    },
+    /// A recorded run stopped: `reason` is `requested`, `disk_limit`, `total_disk_limit`,
+    /// `write_error: ...` or `shutdown`.
+    RunStopped {
+        run_id: i64,
+        status: String,
+        reason: String,
     },
 }

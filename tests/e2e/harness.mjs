@@ -104,6 +104,9 @@ static_dir = ${JSON.stringify(path.join(ROOT, 'static'))}
 
 [calibration]
 file = ${JSON.stringify(path.join(dir, 'calibration.toml'))}
+
+[recording]
+data_dir = ${JSON.stringify(path.join(dir, 'data'))}
 ${extra}
 `,
   );

@@ -1,0 +1,613 @@
+//! The recorder: one run at a time written to `runs/<id>.mcap` on its own thread, fed by the
+//! loop through a bounded queue it never waits on (a full queue drops the tick and counts it),
+//! and listed in the catalog. A full disk (the per-run or total limit, or a failing write) stops
+//! the recording with a `run_stopped` event, never the loop or the coils.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+
+use super::catalog::{Catalog, CatalogError, NewRun, RunEnd, RunFilter, RunInfo};
+use super::mcap_file::{self, McapFileError, RunFile};
+use super::metrics::RunMetrics;
+use super::tick_record::{self, TickRecord};
+use super::RecordingConfig;
+use crate::frame::Frame;
+use crate::runtime::{Event, LoopHandle, Telemetry, TickSink};
+
+pub const SOFTWARE_VERSION: &str = concat!("microsteer ", env!("CARGO_PKG_VERSION"));
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error(transparent)]
+    Catalog(#[from] CatalogError),
+    #[error(transparent)]
+    File(#[from] McapFileError),
+    #[error("data directory {path}: {source}")]
+    DataDir {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("run {id} is recording; stop it first")]
+    Busy { id: i64 },
+    #[error("no run {id}")]
+    NoSuchRun { id: i64 },
+    #[error("no run is recording")]
+    NotRecording,
+    #[error("the recordings take {used_mb:.1} MB, the limit is recording.max_total_mb = {limit_mb} MB: delete runs first")]
+    DiskFull { used_mb: f64, limit_mb: f64 },
+    #[error("run {id} has no frame {n} (it recorded {frames})")]
+    NoSuchFrame { id: i64, n: u64, frames: u64 },
+}
+
+/// What `POST /runs` asks for.
+#[derive(Clone, Debug, Default)]
+pub struct StartRun {
+    pub name: String,
+    pub notes: String,
+    pub tags: Vec<String>,
+    /// Every Nth camera frame is recorded; 0 records none.
+    pub frame_decimation: u32,
+}
+
+enum Item {
+    Tick(Arc<Telemetry>, Option<Arc<Frame>>),
+    Event(Event),
+    Command(Value),
+}
+
+/// The run being written.
+struct ActiveRun {
+    id: i64,
+    file: RunFile,
+    frame_every: u32,
+    frames_seen: u64,
+    frames: u64,
+    ticks: u64,
+    last_flush: Instant,
+    last_scene: Option<Value>,
+    metrics: RunMetrics,
+    /// The other runs' size when this one started [bytes].
+    others_bytes: u64,
+}
+
+struct Shared {
+    dir: PathBuf,
+    config: RecordingConfig,
+    jpeg_quality: u32,
+    config_json: Value,
+    catalog: Mutex<Catalog>,
+    slot: Mutex<Option<ActiveRun>>,
+    active: AtomicBool,
+    dropped: AtomicU64,
+    loop_handle: OnceLock<LoopHandle>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn unix_now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+fn unix_now_ns() -> u64 {
+    (unix_now_s() * 1e9) as u64
+}
+
+/// The loop's side: hands ticks to the queue, never waits.
+struct Tap {
+    shared: Arc<Shared>,
+    tx: SyncSender<Item>,
+}
+
+impl TickSink for Tap {
+    fn tick(&self, telemetry: &Arc<Telemetry>, frame: Option<&Arc<Frame>>) {
+        if !self.shared.active.load(Ordering::Relaxed) {
+            return;
+        }
+        match self
+            .tx
+            .try_send(Item::Tick(telemetry.clone(), frame.cloned()))
+        {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+pub struct Recorder {
+    shared: Arc<Shared>,
+    tx: SyncSender<Item>,
+    /// The writer thread; it ends when the last sender (the loop's sink too) is gone.
+    _thread: JoinHandle<()>,
+}
+
+impl Recorder {
+    /// Open the data directory `dir` (created if missing): the catalog, and every run a crash
+    /// left `recording` marked `interrupted` and its file rewritten whole. Starts the writer
+    /// thread. `config` is the snapshot each run records.
+    pub fn open(
+        dir: &Path,
+        config: &crate::config::Config,
+    ) -> Result<Arc<Recorder>, RecordingError> {
+        let runs = dir.join("runs");
+        std::fs::create_dir_all(&runs).map_err(|source| RecordingError::DataDir {
+            path: runs.display().to_string(),
+            source,
+        })?;
+        let catalog = Catalog::open(&dir.join("runs.sqlite"))?;
+        for run in catalog.recording()? {
+            let path = runs.join(format!("{}.mcap", run.id));
+            let found = mcap_file::recover(&path, metadata_of(&run)).unwrap_or_else(|e| {
+                tracing::warn!(run = run.id, error = %e, "interrupted run not rewritten");
+                mcap_file::Recovered {
+                    size_bytes: std::fs::metadata(&path).map_or(0, |m| m.len()),
+                    ..Default::default()
+                }
+            });
+            tracing::warn!(
+                run = run.id,
+                ticks = found.ticks,
+                "run cut off by a crash: marked interrupted"
+            );
+            catalog.finish(
+                run.id,
+                &RunEnd {
+                    ended_unix_s: if found.last_log_time_ns > 0 {
+                        found.last_log_time_ns as f64 * 1e-9
+                    } else {
+                        run.started_unix_s
+                    },
+                    status: "interrupted",
+                    reason: "crash",
+                    metrics: &json!({}),
+                    size_bytes: found.size_bytes,
+                    ticks: found.ticks,
+                    frames: found.frames,
+                    dropped: 0,
+                },
+            )?;
+        }
+        let shared = Arc::new(Shared {
+            dir: dir.to_path_buf(),
+            config: config.recording.clone(),
+            jpeg_quality: config.control_loop.jpeg_quality,
+            config_json: serde_json::to_value(config).unwrap_or(Value::Null),
+            catalog: Mutex::new(catalog),
+            slot: Mutex::new(None),
+            active: AtomicBool::new(false),
+            dropped: AtomicU64::new(0),
+            loop_handle: OnceLock::new(),
+        });
+        let (tx, rx) = sync_channel(config.recording.queue_ticks);
+        let writer_shared = shared.clone();
+        let thread = std::thread::Builder::new()
+            .name("run-recorder".into())
+            .spawn(move || writer_thread(writer_shared, rx))
+            .map_err(|source| RecordingError::DataDir {
+                path: "<recorder thread>".into(),
+                source,
+            })?;
+        Ok(Arc::new(Recorder {
+            shared,
+            tx,
+            _thread: thread,
+        }))
+    }
+
+    pub fn data_dir(&self) -> &Path {
+        &self.shared.dir
+    }
+
+    /// Record what `loop_handle` does: its ticks (through the loop's sink) and its events.
+    /// Call once, on a tokio runtime.
+    pub fn attach(&self, loop_handle: &LoopHandle) {
+        let _ = self.shared.loop_handle.set(loop_handle.clone());
+        loop_handle.attach_sink(Arc::new(Tap {
+            shared: self.shared.clone(),
+            tx: self.tx.clone(),
+        }));
+        let mut events = loop_handle.subscribe_events();
+        let shared = self.shared.clone();
+        let tx = self.tx.clone();
+        tokio::spawn(async move {
+            use tokio::sync::broadcast::error::RecvError;
+            loop {
+                match events.recv().await {
+                    Ok(e) => {
+                        if shared.active.load(Ordering::Relaxed)
+                            && tx.try_send(Item::Event(e)).is_err()
+                        {
+                            shared.dropped.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    Err(RecvError::Lagged(_)) => continue,
+                    Err(RecvError::Closed) => break,
+                }
+            }
+        });
+    }
+
+    /// Record a command, who sent it and its answer (while a run records).
+    pub fn command(&self, record: Value) {
+        if self.shared.active.load(Ordering::Relaxed)
+            && self.tx.try_send(Item::Command(record)).is_err()
+        {
+            self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// The run recording now, if any.
+    pub fn active_id(&self) -> Option<i64> {
+        lock(&self.shared.slot).as_ref().map(|r| r.id)
+    }
+
+    /// Start a run (blocking: creates the file).
+    pub fn start(&self, req: StartRun, operator: &str) -> Result<RunInfo, RecordingError> {
+        let mut slot = lock(&self.shared.slot);
+        if let Some(r) = slot.as_ref() {
+            return Err(RecordingError::Busy { id: r.id });
+        }
+        let catalog = lock(&self.shared.catalog);
+        let others_bytes = catalog.total_bytes()?;
+        let limit_mb = self.shared.config.max_total_mb;
+        if others_bytes as f64 >= limit_mb * 1e6 {
+            return Err(RecordingError::DiskFull {
+                used_mb: others_bytes as f64 / 1e6,
+                limit_mb,
+            });
+        }
+        let name = if req.name.trim().is_empty() {
+            "run".to_string()
+        } else {
+            req.name.chars().take(200).collect()
+        };
+        let started = unix_now_s();
+        let id = catalog.insert(&NewRun {
+            name: &name,
+            operator,
+            started_unix_s: started,
+            config: &self.shared.config_json,
+            software_version: SOFTWARE_VERSION,
+            notes: &req.notes,
+            tags: &req.tags,
+            frame_every: req.frame_decimation,
+        })?;
+        let run = catalog.get(id)?.ok_or(RecordingError::NoSuchRun { id })?;
+        let file = match RunFile::create(&self.path(id), metadata_of(&run)) {
+            Ok(f) => f,
+            Err(e) => {
+                let _ = catalog.delete(id);
+                return Err(e.into());
+            }
+        };
+        *slot = Some(ActiveRun {
+            id,
+            file,
+            frame_every: req.frame_decimation,
+            frames_seen: 0,
+            frames: 0,
+            ticks: 0,
+            last_flush: Instant::now(),
+            last_scene: None,
+            metrics: RunMetrics::default(),
+            others_bytes,
+        });
+        self.shared.dropped.store(0, Ordering::Relaxed);
+        self.shared.active.store(true, Ordering::Relaxed);
+        drop(catalog);
+        drop(slot);
+        tracing::info!(run = id, %name, operator, "run recording");
+        self.shared.publish(Event::RunStarted { run_id: id, name });
+        Ok(run)
+    }
+
+    /// Stop the run `id` (or the one recording, when `None`); a run that already stopped
+    /// answers as it is.
+    pub fn stop(&self, id: Option<i64>, reason: &str) -> Result<RunInfo, RecordingError> {
+        match (id, self.active_id()) {
+            (None, None) => Err(RecordingError::NotRecording),
+            (Some(id), current) if current != Some(id) => self.get(id),
+            _ => self.shared.stop(reason),
+        }
+    }
+
+    /// Stop any run (the server is stopping) and the writer thread.
+    pub fn shutdown(&self) {
+        if self.active_id().is_some() {
+            let _ = self.shared.stop("shutdown");
+        }
+    }
+
+    pub fn path(&self, id: i64) -> PathBuf {
+        self.shared.dir.join("runs").join(format!("{id}.mcap"))
+    }
+
+    pub fn list(&self, filter: &RunFilter) -> Result<Vec<RunInfo>, RecordingError> {
+        let runs = lock(&self.shared.catalog).list(filter)?;
+        Ok(runs.into_iter().map(|r| self.shared.live(r)).collect())
+    }
+
+    pub fn get(&self, id: i64) -> Result<RunInfo, RecordingError> {
+        let run = lock(&self.shared.catalog)
+            .get(id)?
+            .ok_or(RecordingError::NoSuchRun { id })?;
+        Ok(self.shared.live(run))
+    }
+
+    pub fn patch(
+        &self,
+        id: i64,
+        notes: Option<&str>,
+        tags: Option<&[String]>,
+    ) -> Result<RunInfo, RecordingError> {
+        if !lock(&self.shared.catalog).patch(id, notes, tags)? {
+            return Err(RecordingError::NoSuchRun { id });
+        }
+        self.get(id)
+    }
+
+    /// Delete a run that is not recording: its catalog entry and its file.
+    pub fn delete(&self, id: i64) -> Result<(), RecordingError> {
+        if self.active_id() == Some(id) {
+            return Err(RecordingError::Busy { id });
+        }
+        if !lock(&self.shared.catalog).delete(id)? {
+            return Err(RecordingError::NoSuchRun { id });
+        }
+        let _ = std::fs::remove_file(self.path(id));
+        Ok(())
+    }
+
+    /// The run's ticks as CSV: a header naming every column with its unit, one row per tick.
+    pub fn samples_csv(&self, id: i64) -> Result<String, RecordingError> {
+        self.get(id)?;
+        let buf = self.read(id)?;
+        let mut out = tick_record::csv_header();
+        out.push('\n');
+        mcap_file::for_each_message(&buf, |m| {
+            if m.channel.topic == mcap_file::TICK {
+                if let Ok(v) = serde_json::from_slice::<Value>(&m.data) {
+                    out.push_str(&tick_record::csv_row(&v));
+                    out.push('\n');
+                }
+            }
+            true
+        });
+        Ok(out)
+    }
+
+    /// The run's `n`th recorded frame (from 0), a JPEG.
+    pub fn frame(&self, id: i64, n: u64) -> Result<Vec<u8>, RecordingError> {
+        self.get(id)?;
+        let buf = self.read(id)?;
+        let (mut k, mut found) = (0u64, None);
+        mcap_file::for_each_message(&buf, |m| {
+            if m.channel.topic == mcap_file::CAMERA {
+                if k == n {
+                    found = mcap_file::jpeg_of(&m.data);
+                    return false;
+                }
+                k += 1;
+            }
+            true
+        });
+        found.ok_or(RecordingError::NoSuchFrame { id, n, frames: k })
+    }
+
+    fn read(&self, id: i64) -> Result<Vec<u8>, RecordingError> {
+        let path = self.path(id);
+        std::fs::read(&path).map_err(|source| {
+            RecordingError::File(McapFileError::Io {
+                path: path.display().to_string(),
+                source,
+            })
+        })
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// The catalog's view of a run as MCAP metadata.
+fn metadata_of(run: &RunInfo) -> BTreeMap<String, String> {
+    BTreeMap::from([
+        ("id".into(), run.id.to_string()),
+        ("name".into(), run.name.clone()),
+        ("operator".into(), run.operator.clone()),
+        ("started_unix_s".into(), run.started_unix_s.to_string()),
+        ("software_version".into(), run.software_version.clone()),
+        ("notes".into(), run.notes.clone()),
+        ("frame_every".into(), run.frame_every.to_string()),
+        ("config".into(), run.config.to_string()),
+    ])
+}
+
+impl Shared {
+    fn publish(&self, event: Event) {
+        if let Some(h) = self.loop_handle.get() {
+            h.publish(event);
+        }
+    }
+
+    /// A run recording now shows its counts so far.
+    fn live(&self, mut run: RunInfo) -> RunInfo {
+        if let Some(a) = lock(&self.slot).as_ref().filter(|a| a.id == run.id) {
+            run.ticks = a.ticks;
+            run.frames = a.frames;
+            run.size_bytes = a.file.size_bytes();
+            run.dropped = self.dropped.load(Ordering::Relaxed);
+        }
+        run
+    }
+
+    /// Finish the active run: summary written, catalog updated, `run_stopped` sent.
+    fn stop(&self, reason: &str) -> Result<RunInfo, RecordingError> {
+        let run = lock(&self.slot)
+            .take()
+            .ok_or(RecordingError::NotRecording)?;
+        self.active.store(false, Ordering::Relaxed);
+        let id = run.id;
+        let metrics = run.metrics.summary();
+        let (ticks, frames) = (run.ticks, run.frames);
+        let (status, reason, size_bytes) = match run.file.finish() {
+            Ok(size) => ("completed", reason.to_string(), size),
+            Err(e) => {
+                // The chunks flushed before stay readable.
+                let size = std::fs::metadata(self.dir.join("runs").join(format!("{id}.mcap")))
+                    .map_or(0, |m| m.len());
+                ("interrupted", format!("{reason}; not finished: {e}"), size)
+            }
+        };
+        let dropped = self.dropped.load(Ordering::Relaxed);
+        lock(&self.catalog).finish(
+            id,
+            &RunEnd {
+                ended_unix_s: unix_now_s(),
+                status,
+                reason: &reason,
+                metrics: &metrics,
+                size_bytes,
+                ticks,
+                frames,
+                dropped,
+            },
+        )?;
+        tracing::info!(run = id, status, %reason, ticks, frames, dropped, "run stopped");
+        self.publish(Event::RunStopped {
+            run_id: id,
+            status: status.into(),
+            reason: reason.clone(),
+        });
+        let info = lock(&self.catalog)
+            .get(id)?
+            .ok_or(RecordingError::NoSuchRun { id })?;
+        Ok(info)
+    }
+
+    /// Write one item to the active run; a limit reached or a failed write stops it.
+    fn write(&self, item: Item) {
+        let mut slot = lock(&self.slot);
+        let Some(run) = slot.as_mut() else { return };
+        let outcome = match item {
+            Item::Tick(t, frame) => self.write_tick(run, &t, frame.as_deref()),
+            Item::Event(e) => {
+                let data = serde_json::to_vec(&e).unwrap_or_default();
+                run.file.write(mcap_file::EVENTS, unix_now_ns(), &data)
+            }
+            Item::Command(c) => {
+                let data = c.to_string();
+                run.file
+                    .write(mcap_file::COMMANDS, unix_now_ns(), data.as_bytes())
+            }
+        };
+        let size = run.file.size_bytes();
+        let stop = match outcome {
+            Err(e) => Some(format!("write_error: {e}")),
+            Ok(()) if size as f64 > self.config.max_run_mb * 1e6 => Some("disk_limit".into()),
+            Ok(()) if (run.others_bytes + size) as f64 > self.config.max_total_mb * 1e6 => {
+                Some("total_disk_limit".into())
+            }
+            Ok(()) => None,
+        };
+        drop(slot);
+        if let Some(reason) = stop {
+            tracing::warn!(%reason, "recording stopped; the loop runs on");
+            if let Err(e) = self.stop(&reason) {
+                tracing::error!(error = %e, "could not stop the recording cleanly");
+            }
+        }
+    }
+
+    fn write_tick(
+        &self,
+        run: &mut ActiveRun,
+        t: &Telemetry,
+        frame: Option<&Frame>,
+    ) -> Result<(), McapFileError> {
+        let time_ns = if t.frame.captured_unix_ms > 0.0 {
+            (t.frame.captured_unix_ms * 1e6) as u64
+        } else {
+            unix_now_ns()
+        };
+        let scene = tick_record::scene(t);
+        let changed = run.last_scene.as_ref().is_none_or(|s| {
+            s["waypoints_um"] != scene["waypoints_um"]
+                || s["waypoints_closed"] != scene["waypoints_closed"]
+                || s["planned_path_um"] != scene["planned_path_um"]
+                || s["obstacles"] != scene["obstacles"]
+        });
+        if changed {
+            run.file
+                .write(mcap_file::SCENE, time_ns, scene.to_string().as_bytes())?;
+            run.metrics.set_path(t);
+            run.last_scene = Some(scene);
+        }
+        let record = TickRecord::from_telemetry(t);
+        run.metrics.push(&record);
+        let data = serde_json::to_vec(&record).unwrap_or_default();
+        run.file.write(mcap_file::TICK, time_ns, &data)?;
+        run.ticks += 1;
+        if let Some(frame) = frame {
+            let due = run.frame_every > 0 && run.frames_seen % run.frame_every as u64 == 0;
+            run.frames_seen += 1;
+            if due {
+                match crate::rig::image_file::encode_jpeg(frame, self.jpeg_quality) {
+                    Ok(jpeg) => {
+                        run.file.write_jpeg(time_ns, &jpeg)?;
+                        run.frames += 1;
+                    }
+                    Err(e) => tracing::warn!(error = %e, "frame not recorded"),
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Write out the current chunk when it is due.
+    fn flush_due(&self) {
+        let mut slot = lock(&self.slot);
+        let Some(run) = slot.as_mut() else { return };
+        if run.last_flush.elapsed().as_secs_f64() < self.config.flush_interval_s {
+            return;
+        }
+        run.last_flush = Instant::now();
+        let result = run.file.flush();
+        let (id, size) = (run.id, run.file.size_bytes());
+        drop(slot);
+        match result {
+            Ok(()) => {
+                let _ = lock(&self.catalog).set_size(id, size);
+            }
+            Err(e) => {
+                let _ = self.stop(&format!("write_error: {e}"));
+            }
+        }
+    }
+}
+
+fn writer_thread(shared: Arc<Shared>, rx: Receiver<Item>) {
+    let wait = Duration::from_secs_f64((shared.config.flush_interval_s * 0.25).clamp(0.01, 0.25));
+    loop {
+        match rx.recv_timeout(wait) {
+            Ok(item) => shared.write(item),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        shared.flush_due();
+    }
+}

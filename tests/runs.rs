@@ -1,0 +1,502 @@
+//! Recorded runs through the API on the twin (virtual clock): a run recorded, listed, exported
+//! as CSV, read back from its MCAP file (channels, schemas, frames, range requests), edited and
+//! deleted; the long-poll waits; a tiny per-run disk limit stops the recording, never the loop;
+//! a run cut off (its file left unfinished, as by `kill -9`) is `interrupted` at the next open
+//! and stays readable.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use microsteer::api::{app, AppState};
+use microsteer::recording::{mcap_file, Recorder, StartRun};
+use microsteer::rig::VirtualClock;
+use microsteer::runtime::{spawn, LoopHandle};
+use serde_json::{json, Value};
+use tower::ServiceExt;
+
+use crate::api::{test_config, TOKEN};
+use crate::support::DEADLINE;
+
+struct Rec {
+    state: AppState,
+    handle: LoopHandle,
+    recorder: Arc<Recorder>,
+    _dir: tempfile::TempDir,
+}
+
+async fn start(config: microsteer::config::Config) -> Rec {
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, _sim) = microsteer::rig::build_twin(&config, Box::new(VirtualClock::new())).unwrap();
+    let handle = spawn(config.clone(), rig).unwrap();
+    let recorder = Recorder::open(dir.path(), &config).unwrap();
+    let state = AppState::new(config, handle.clone(), TOKEN.into())
+        .unwrap()
+        .with_recorder(recorder.clone());
+    Rec {
+        state,
+        handle,
+        recorder,
+        _dir: dir,
+    }
+}
+
+async fn raw(
+    r: &Rec,
+    method: &str,
+    path: &str,
+    operator: bool,
+    body: Option<Value>,
+    range: Option<&str>,
+) -> (StatusCode, axum::http::HeaderMap, Vec<u8>) {
+    let mut req = Request::builder().method(method).uri(path);
+    if operator {
+        req = req
+            .header("authorization", format!("Bearer {TOKEN}"))
+            .header("x-microsteer-client", "alice");
+    }
+    if let Some(range) = range {
+        req = req.header("range", range);
+    }
+    let req = match body {
+        Some(b) => req
+            .header("content-type", "application/json")
+            .body(Body::from(b.to_string())),
+        None => req.body(Body::empty()),
+    }
+    .unwrap();
+    let res = app(r.state.clone()).oneshot(req).await.unwrap();
+    let (status, headers) = (res.status(), res.headers().clone());
+    let bytes = axum::body::to_bytes(res.into_body(), 1 << 30)
+        .await
+        .unwrap();
+    (status, headers, bytes.to_vec())
+}
+
+async fn call(
+    r: &Rec,
+    method: &str,
+    path: &str,
+    operator: bool,
+    body: Option<Value>,
+) -> (StatusCode, Value) {
+    let (status, _, bytes) = raw(r, method, path, operator, body, None).await;
+    (
+        status,
+        serde_json::from_slice(&bytes).unwrap_or(Value::Null),
+    )
+}
+
+/// Poll `GET path` until `ok` holds for its answer.
+async fn wait_json(r: &Rec, path: &str, ok: impl Fn(&Value) -> bool) -> Value {
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    loop {
+        let (_, v) = call(r, "GET", path, false, None).await;
+        if ok(&v) {
+            return v;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{path}: last {v}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+/// Follow a circle preset.
+async fn follow_circle(r: &Rec) {
+    let (status, _) = call(
+        r,
+        "POST",
+        "/api/v1/waypoints/preset",
+        true,
+        Some(json!({"name": "circle", "size_um": 600})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = call(
+        r,
+        "PUT",
+        "/api/v1/mode",
+        true,
+        Some(json!({"mode": "follow"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_run_is_recorded_listed_exported_read_back_and_deleted() {
+    let r = start(test_config()).await;
+    let (status, _) = call(
+        &r,
+        "POST",
+        "/api/v1/runs",
+        false,
+        Some(json!({"name": "x"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED, "viewers do not record");
+    let (status, run) = call(
+        &r,
+        "POST",
+        "/api/v1/runs",
+        true,
+        Some(json!({"name": "circle", "notes": "first", "frame_decimation": 5})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED, "{run}");
+    let id = run["id"].as_i64().unwrap();
+    assert_eq!(run["status"], "recording");
+    let (status, busy) = call(&r, "POST", "/api/v1/runs", true, Some(json!({}))).await;
+    assert_eq!(
+        (status, busy["error"].as_str()),
+        (StatusCode::CONFLICT, Some("run_active"))
+    );
+    follow_circle(&r).await;
+    let live = wait_json(&r, &format!("/api/v1/runs/{id}"), |v| {
+        v["ticks"].as_u64() >= Some(100) && v["frames"].as_u64() >= Some(5)
+    })
+    .await;
+    assert_eq!(live["status"], "recording");
+    let (status, stopped) = call(&r, "POST", &format!("/api/v1/runs/{id}/stop"), true, None).await;
+    assert_eq!(status, StatusCode::OK, "{stopped}");
+    assert_eq!(
+        (stopped["status"].as_str(), stopped["stop_reason"].as_str()),
+        (Some("completed"), Some("requested"))
+    );
+    let ticks = stopped["ticks"].as_u64().unwrap();
+    assert!(stopped["metrics"]["mean_speed_um_s"].as_f64().unwrap() > 0.0);
+    assert!(stopped["metrics"]["rms_path_distance_um"].is_number());
+    assert_eq!(stopped["config"]["loop"]["rate_hz"], 50.0);
+    assert_eq!(stopped["operator"], "alice");
+
+    // The catalog lists it, filtered.
+    let (_, list) = call(
+        &r,
+        "GET",
+        "/api/v1/runs?status=completed&name=CIRC",
+        false,
+        None,
+    )
+    .await;
+    assert_eq!(list["runs"][0]["id"], id);
+    let (_, none) = call(&r, "GET", "/api/v1/runs?status=interrupted", false, None).await;
+    assert_eq!(none["runs"], json!([]));
+
+    // CSV: a header with units, one row per tick.
+    let (status, headers, csv) = raw(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/samples.csv"),
+        false,
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert!(headers["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/csv"));
+    let csv = String::from_utf8(csv).unwrap();
+    let mut lines = csv.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("tick [1],time_s [s],"), "{header}");
+    assert!(header.contains("estimate_x_um [um]") && header.contains("current_px_a [A]"));
+    assert_eq!(lines.count() as u64, ticks);
+
+    // The MCAP file: complete, Foxglove's image schema, a frame every 5th.
+    let (status, _, file) = raw(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/recording.mcap"),
+        false,
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let summary = mcap::Summary::read(&file).unwrap().expect("a summary");
+    let topics: Vec<(String, String)> = summary
+        .channels
+        .values()
+        .map(|c| (c.topic.clone(), c.schema.as_ref().unwrap().name.clone()))
+        .collect();
+    assert!(
+        topics.contains(&("/camera".into(), "foxglove.CompressedImage".into())),
+        "{topics:?}"
+    );
+    assert!(topics.contains(&("/tick".into(), "microsteer.Tick".into())));
+    let (mut frames, mut commands) = (0, Vec::new());
+    assert!(mcap_file::for_each_message(&file, |m| {
+        frames += (m.channel.topic == "/camera") as u64;
+        if m.channel.topic == "/commands" {
+            commands.push(serde_json::from_slice::<Value>(&m.data).unwrap());
+        }
+        true
+    }));
+    assert_eq!(frames, stopped["frames"].as_u64().unwrap());
+    assert!(
+        commands
+            .iter()
+            .any(|c| c["action"] == "set_mode" && c["client"] == "alice" && c["ok"] == true),
+        "{commands:?}"
+    );
+    // A range.
+    let (status, headers, part) = raw(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/recording.mcap"),
+        false,
+        None,
+        Some("bytes=0-7"),
+    )
+    .await;
+    assert_eq!(status, StatusCode::PARTIAL_CONTENT);
+    assert_eq!(part, &file[..8]);
+    assert!(headers["content-range"]
+        .to_str()
+        .unwrap()
+        .starts_with("bytes 0-7/"));
+    // A frame.
+    let (status, _, jpeg) = raw(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/frames/0.jpg"),
+        false,
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(&jpeg[..2], &[0xff, 0xd8]);
+    let (status, v) = call(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/frames/{frames}.jpg"),
+        false,
+        None,
+    )
+    .await;
+    assert_eq!(
+        (status, v["error"].as_str()),
+        (StatusCode::NOT_FOUND, Some("no_such_frame"))
+    );
+
+    // Notes and tags; delete.
+    let (status, patched) = call(
+        &r,
+        "PATCH",
+        &format!("/api/v1/runs/{id}"),
+        true,
+        Some(json!({"notes": "good", "tags": ["circle", "demo"]})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(
+        (patched["notes"].as_str(), patched["tags"].clone()),
+        (Some("good"), json!(["circle", "demo"]))
+    );
+    let (_, tagged) = call(&r, "GET", "/api/v1/runs?tag=demo", false, None).await;
+    assert_eq!(tagged["runs"].as_array().unwrap().len(), 1);
+    let (status, _) = call(&r, "DELETE", &format!("/api/v1/runs/{id}"), false, None).await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    let (status, _) = call(&r, "DELETE", &format!("/api/v1/runs/{id}"), true, None).await;
+    assert_eq!(status, StatusCode::OK);
+    assert!(!r.recorder.path(id).exists());
+    let (status, v) = call(&r, "GET", &format!("/api/v1/runs/{id}"), false, None).await;
+    assert_eq!(
+        (status, v["error"].as_str()),
+        (StatusCode::NOT_FOUND, Some("no_such_run"))
+    );
+    r.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn scripts_wait_for_arrival_and_the_end_of_a_run() {
+    let r = start(test_config()).await;
+    let (_, now) = call(&r, "GET", "/api/v1/events", false, None).await;
+    let after = now["last"].as_u64().unwrap();
+    let (_, run) = call(
+        &r,
+        "POST",
+        "/api/v1/runs",
+        true,
+        Some(json!({"name": "hold", "frame_decimation": 0})),
+    )
+    .await;
+    let id = run["id"].as_i64().unwrap();
+    call(
+        &r,
+        "PUT",
+        "/api/v1/target",
+        true,
+        Some(json!({"x_um": 150, "y_um": -100})),
+    )
+    .await;
+    call(
+        &r,
+        "PUT",
+        "/api/v1/mode",
+        true,
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    // Blocks until the bead is there (the deadline only bounds a broken run).
+    let (status, got) = call(
+        &r,
+        "GET",
+        &format!("/api/v1/events?after={after}&types=arrived&wait_s=60"),
+        false,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let arrived = &got["events"][0];
+    assert_eq!(arrived["event"], "arrived", "{got}");
+    assert!(arrived["distance_um"].as_f64().unwrap() <= 5.0);
+    assert_eq!(arrived["target_um"], json!([150.0, -100.0]));
+    let after = got["last"].as_u64().unwrap();
+    // Stop over the WebSocket's action, answered as REST would.
+    let actor = microsteer::api::auth::Actor {
+        role: microsteer::api::auth::Role::Operator,
+        client: "alice".into(),
+    };
+    let stopped = microsteer::api::actions::perform(
+        &r.state,
+        &actor,
+        serde_json::from_value(json!({"action": "stop_run", "body": {}})).unwrap(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(stopped["id"], id);
+    let (_, got) = call(
+        &r,
+        "GET",
+        &format!("/api/v1/events?after={after}&types=run_stopped&wait_s=60"),
+        false,
+        None,
+    )
+    .await;
+    assert_eq!(got["events"][0]["run_id"], id, "{got}");
+    assert_eq!(got["events"][0]["reason"], "requested");
+    // Nothing more: the wait runs out empty.
+    let (_, empty) = call(
+        &r,
+        "GET",
+        &format!(
+            "/api/v1/events?after={}&types=fault&wait_s=0.05",
+            got["last"]
+        ),
+        false,
+        None,
+    )
+    .await;
+    assert_eq!(empty["events"], json!([]));
+    let (status, bad) = call(&r, "GET", "/api/v1/events?types=lunch", false, None).await;
+    assert_eq!(
+        (status, bad["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("types"))
+    );
+    r.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_full_disk_stops_the_recording_not_the_loop() {
+    let mut config = test_config();
+    config.recording.max_run_mb = 0.3;
+    let r = start(config).await;
+    let (_, now) = call(&r, "GET", "/api/v1/events", false, None).await;
+    let (_, run) = call(
+        &r,
+        "POST",
+        "/api/v1/runs",
+        true,
+        Some(json!({"name": "big"})),
+    )
+    .await;
+    let id = run["id"].as_i64().unwrap();
+    follow_circle(&r).await;
+    let (_, got) = call(
+        &r,
+        "GET",
+        &format!(
+            "/api/v1/events?after={}&types=run_stopped&wait_s=60",
+            now["last"]
+        ),
+        false,
+        None,
+    )
+    .await;
+    assert_eq!(got["events"][0]["reason"], "disk_limit", "{got}");
+    let (_, info) = call(&r, "GET", &format!("/api/v1/runs/{id}"), false, None).await;
+    assert_eq!(
+        (info["status"].as_str(), info["stop_reason"].as_str()),
+        (Some("completed"), Some("disk_limit"))
+    );
+    assert!(info["size_bytes"].as_u64().unwrap() < 600_000, "{info}");
+    // The loop drives on, no fault, and the file reads whole.
+    let tick = r.handle.telemetry().tick;
+    let t = r
+        .handle
+        .telemetry_where(DEADLINE, |t| t.tick > tick + 20)
+        .await;
+    assert!(t.tick > tick + 20);
+    assert!(t.faults.is_empty(), "{:?}", t.faults);
+    assert_eq!(t.mode, microsteer::runtime::Mode::Follow);
+    let file = std::fs::read(r.recorder.path(id)).unwrap();
+    assert!(mcap::Summary::read(&file).unwrap().is_some());
+    // A total limit below what is kept refuses the next start.
+    r.handle.shutdown().await;
+}
+
+#[test]
+fn a_run_cut_off_is_interrupted_at_the_next_start_and_stays_readable() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = test_config();
+    let id = {
+        let rt = tokio::runtime::Runtime::new().unwrap();
+        rt.block_on(async {
+            let (rig, _sim) =
+                microsteer::rig::build_twin(&config, Box::new(VirtualClock::new())).unwrap();
+            let handle = spawn(config.clone(), rig).unwrap();
+            let recorder = Recorder::open(dir.path(), &config).unwrap();
+            recorder.attach(&handle);
+            let run = recorder
+                .start(
+                    StartRun {
+                        name: "cut".into(),
+                        frame_decimation: 1,
+                        ..StartRun::default()
+                    },
+                    "alice",
+                )
+                .unwrap();
+            // Wait until some chunks are on disk.
+            let path = recorder.path(run.id);
+            let deadline = std::time::Instant::now() + DEADLINE;
+            while std::fs::metadata(&path).map_or(0, |m| m.len()) < 200_000 {
+                assert!(std::time::Instant::now() < deadline);
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+            handle.shutdown().await;
+            // As kill -9: nothing finishes the file or the catalog entry.
+            std::mem::forget(recorder);
+            run.id
+        })
+    };
+    let recorder = Recorder::open(dir.path(), &config).unwrap();
+    let run = recorder.get(id).unwrap();
+    assert_eq!(
+        (run.status.as_str(), run.stop_reason.as_deref()),
+        ("interrupted", Some("crash"))
+    );
+    assert!(run.ticks > 0 && run.frames > 0, "{run:?}");
+    let file = std::fs::read(recorder.path(id)).unwrap();
+    assert!(
+        mcap::Summary::read(&file).unwrap().is_some(),
+        "rewritten whole"
+    );
+    let csv = recorder.samples_csv(id).unwrap();
+    assert_eq!(csv.lines().count() as u64, run.ticks + 1);
+    assert_eq!(&recorder.frame(id, 0).unwrap()[..2], &[0xff, 0xd8]);
+}
