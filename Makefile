@@ -13,7 +13,7 @@ TEST_PACKAGES := chromium
 CARGO ?= cargo
 
 .PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean \
-	firmware firmware-deps hil hil-deps
+	firmware firmware-deps hil hil-deps pytest py-deps
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
 E2E_TESTS := $(sort $(wildcard tests/e2e/*.test.mjs))
@@ -61,6 +61,7 @@ test: test-deps web-deps
 	$(CARGO) test --locked
 	$(MAKE) --no-print-directory hil
 	$(MAKE) --no-print-directory e2e
+	$(MAKE) --no-print-directory pytest
 
 # Browser tests only: screenshots and fps.json go to target/e2e/. The binary is the one
 # `cargo test` builds (same features as the test build), so after `cargo test` nothing is
@@ -68,6 +69,24 @@ test: test-deps web-deps
 e2e: test-deps web-deps
 	$(CARGO) test --locked --no-run
 	node --test --test-concurrency=1 --test-timeout=600000 $(E2E_TESTS)
+
+# The Python client (clients/python/) and its tests against the real server: a venv under
+# target/pyenv with the client and its test dependencies from PyPI (reinstalled when
+# pyproject.toml changes); the server binary is the test build's, as for e2e.
+PYENV := target/pyenv
+py-deps:
+	@python3 -m venv --help >/dev/null 2>&1 && python3 -c 'import ensurepip' 2>/dev/null || { \
+		echo "installing system packages: python3 python3-venv"; \
+		$(SUDO) apt-get update -qq && \
+		$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3 python3-venv; }
+	@[ -x $(PYENV)/bin/python ] || python3 -m venv $(PYENV)
+	@if [ ! -f $(PYENV)/.installed ] || [ clients/python/pyproject.toml -nt $(PYENV)/.installed ]; then \
+		$(PYENV)/bin/pip install -q --disable-pip-version-check -e 'clients/python[test]' && touch $(PYENV)/.installed; \
+	fi
+
+pytest: deps py-deps
+	$(CARGO) test --locked --no-run
+	$(PYENV)/bin/python -m pytest -q clients/python/tests
 
 # ---- the coil firmware (firmware/microsteer_coils) for an Arduino Uno: ATmega328P, 16 MHz -------
 # Debian's avr-gcc, avr-libc and Arduino AVR core; the sketch is compiled with -Wall -Wextra

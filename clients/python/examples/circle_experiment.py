@@ -1,0 +1,62 @@
+"""The circle experiment over REST, recorded: follow a 1200 um circle for a while, record it,
+and print the run's metrics (the server's, and the RMS radius error computed here from the CSV).
+
+    python circle_experiment.py --url http://127.0.0.1:8080 --token TOKEN [--seconds 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from microsteer_client import Client, Run
+
+
+def run_circle(ms: Client, seconds: float = 15.0, size_um: float = 1200.0,
+               frame_decimation: int = 1) -> tuple[Run, dict]:
+    """Follow the circle for `seconds` of loop time while recording; the run and its metrics."""
+    ms.lease(take_over=True)
+    if ms.status().faults:
+        ms.reset()
+    shape = ms.preset("circle", size_um, centre_um=(0.0, 0.0))
+    cx, cy = shape["centre_um"]
+    run = ms.start_run("circle", notes=f"circle {size_um:.0f} um for {seconds} s",
+                       tags=["circle", "example"], frame_decimation=frame_decimation)
+    t0 = ms.status().time_s
+    ms.go("follow")
+    ms.wait_until_time(t0 + seconds, timeout_s=seconds * 10 + 60)
+    ms.idle()
+    run = ms.stop_run(run.id)
+    df = ms.samples(run.id)
+    x = df["truth_x_um [um]"].fillna(df["estimate_x_um [um]"])
+    y = df["truth_y_um [um]"].fillna(df["estimate_y_um [um]"])
+    following = df["mode [-]"] == "follow"
+    radius_error = ((x - cx) ** 2 + (y - cy) ** 2) ** 0.5 - size_um / 2
+    radius_error = radius_error[following].dropna()
+    metrics = dict(run.metrics)
+    metrics["rms_radius_error_um"] = float(math.sqrt((radius_error ** 2).mean())) if len(radius_error) else float("nan")
+    metrics["ticks"] = run.ticks
+    metrics["frames"] = run.frames
+    metrics["dropped"] = run.dropped
+    metrics["size_mb"] = run.size_bytes / 1e6
+    return run, metrics
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--url", default="http://127.0.0.1:8080")
+    p.add_argument("--token", required=True, help="the operator token the server printed")
+    p.add_argument("--seconds", type=float, default=15.0, help="loop time to follow the circle [s]")
+    p.add_argument("--frame-decimation", type=int, default=1, help="record every Nth frame (0: none)")
+    a = p.parse_args(argv)
+    with Client.connect(a.url, a.token, name="circle-example") as ms:
+        run, metrics = run_circle(ms, a.seconds, frame_decimation=a.frame_decimation)
+    print(f"run {run.id} ({run.name}): {run.status}, {run.stop_reason}")
+    for k, v in sorted(metrics.items()):
+        print(f"  {k:24s} {v:.3f}" if isinstance(v, float) else f"  {k:24s} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,133 @@
+"""The Python client against the real server on the twin: steering and waits, the circle
+example recorded and read back (pandas, and the `mcap` reader as Foxglove reads it), and a run
+cut off by kill -9 listed `interrupted` and readable after a restart."""
+
+from __future__ import annotations
+
+import base64
+import json
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from microsteer_client import ApiError, Client, Obstacle
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+import circle_experiment  # noqa: E402
+
+
+def wait(what: str, probe, deadline_s: float = 60.0):
+    end = time.monotonic() + deadline_s
+    while True:
+        v = probe()
+        if v:
+            return v
+        assert time.monotonic() < end, f"gave up waiting for {what}"
+        time.sleep(0.05)
+
+
+def test_steering_waits_for_arrival_and_refusals_are_typed(server):
+    with server.client("steer") as ms:
+        ms.lease(take_over=True)
+        ms.target(120.0, -80.0)
+        ms.go("hold")
+        s = ms.wait_until_arrived(timeout_s=60)
+        dx, dy = s.position_um[0] - 120.0, s.position_um[1] - (-80.0)
+        assert (dx * dx + dy * dy) ** 0.5 < 10.0
+        ms.obstacles([Obstacle(0.0, 300.0, 50.0, 20.0)])
+        plan = ms.plan("astar")
+        assert isinstance(plan, dict)
+        ms.hold()
+        assert ms.status().mode == "hold"
+        ms.estop("pytest")
+        assert ms.status().faults[0]["kind"] == "emergency_stop"
+        with pytest.raises(ApiError) as refused:
+            ms.go("hold")
+        assert refused.value.status == 409
+        ms.reset()
+        ms.obstacles([])
+        ms.idle()
+    with Client(server.url) as viewer:
+        with pytest.raises(ApiError) as e:
+            viewer.target(0, 0)
+        assert e.value.status == 401
+
+
+def test_the_circle_example_records_a_run_and_its_metrics(server, capsys):
+    code = circle_experiment.main(["--url", server.url, "--token", "pytest-operator-token",
+                                   "--seconds", "4", "--frame-decimation", "3"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "mean_speed_um_s" in out and "rms_radius_error_um" in out, out
+    with server.client() as ms:
+        runs = ms.runs(name="circle")
+        assert len(runs) >= 1
+        run_id = int(runs.index[0])
+        run = ms.run(run_id)
+        assert run.status == "completed" and run.ticks > 0 and run.frames > 0
+        df = ms.samples(run_id)
+        assert len(df) == run.ticks
+        assert "estimate_x_um [um]" in df.columns and "current_px_a [A]" in df.columns
+        assert (df["mode [-]"] == "follow").any()
+        jpeg = ms.frame(run_id, 0)
+        assert jpeg[:2] == b"\xff\xd8"
+
+
+def test_a_recording_reads_as_foxglove_expects(server, tmp_path):
+    with server.client() as ms:
+        ms.lease(take_over=True)
+        run = ms.start_run("read-back", frame_decimation=2)
+        wait("ticks and frames", lambda: ms.run(run.id).frames >= 3)
+        ms.stop_run(run.id)
+        path = tmp_path / "run.mcap"
+        assert ms.download_recording(run.id, str(path)) > 0
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schemas = {s.id: s for s in summary.schemas.values()}
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert set(channels) >= {"/camera", "/tick", "/scene", "/events", "/commands"}
+        for c in channels.values():
+            assert c.message_encoding == "json"
+            assert schemas[c.schema_id].encoding == "jsonschema"
+            json.loads(schemas[c.schema_id].data)
+        assert schemas[channels["/camera"].schema_id].name == "foxglove.CompressedImage"
+        images = 0
+        for schema, channel, message in reader.iter_messages(topics=["/camera"]):
+            image = json.loads(message.data)
+            assert image["format"] == "jpeg"
+            assert base64.b64decode(image["data"])[:2] == b"\xff\xd8"
+            assert message.log_time == image["timestamp"]["sec"] * 10**9 + image["timestamp"]["nsec"]
+            images += 1
+        assert images >= 3
+        ticks = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/tick"])]
+        assert ticks and all("estimate_x_um" in t for t in ticks)
+        assert [t["tick"] for t in ticks] == sorted(t["tick"] for t in ticks)
+
+
+def test_kill_9_mid_run_leaves_it_interrupted_and_readable(fresh_server, tmp_path):
+    with fresh_server.client() as ms:
+        ms.lease(take_over=True)
+        run = ms.start_run("killed", frame_decimation=1)
+        ms.preset("circle", 800.0, centre_um=(0.0, 0.0))
+        ms.go("follow")
+        # Some chunks on disk (the recorder writes them out every flush_interval_s).
+        wait("a chunk on disk", lambda: (fresh_server.data / "runs" / f"{run.id}.mcap").stat().st_size > 100_000)
+    fresh_server.kill9()
+    fresh_server.start()
+    with fresh_server.client() as ms:
+        again = ms.run(run.id)
+        assert again.status == "interrupted" and again.stop_reason == "crash"
+        assert again.ticks > 0
+        listed = ms.runs(status="interrupted")
+        assert run.id in listed.index
+        assert len(ms.samples(run.id)) == again.ticks
+        path = tmp_path / "killed.mcap"
+        ms.download_recording(run.id, str(path))
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        ticks = sum(1 for _ in reader.iter_messages(topics=["/tick"]))
+        assert ticks == again.ticks
