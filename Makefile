@@ -51,10 +51,12 @@ web-deps: node-deps
 		cd web && npm ci --no-audit --no-fund; \
 	fi
 
-build: deps
+# The page and its vendored npm files are built into the release binary (build.rs refuses a
+# build without them), so web-deps comes first.
+build: deps web-deps
 	$(CARGO) build --release --locked
 
-run: build web-deps
+run: build
 	./target/release/microsteer serve
 
 test: test-deps web-deps

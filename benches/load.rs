@@ -1,9 +1,13 @@
-//! Load benchmark (issue 6): the real server binary on the twin at 30 Hz, 50 WebSocket viewers
-//! and REST polling on loopback. Reports the loop's period and jitter (p50/p99, goal: p99 jitter
-//! under 1 ms), frames delivered per viewer, and the server process's CPU.
+//! Load benchmark (issues 6 and 16): the real server binary on the twin at 30 Hz, WebSocket
+//! viewers and operators and REST polling on loopback. Reports the loop's period and jitter
+//! (p50/p99, goal: p99 jitter under 1 ms), frames and bytes per viewer and in all, and the
+//! server process's CPU.
 //!
 //! Run: `cargo bench --bench load` (MICROSTEER_LOAD_SECONDS, default 20; MICROSTEER_LOAD_VIEWERS,
-//! default 50). Not a pass/fail test: it prints what it measured.
+//! default 50; MICROSTEER_LOAD_OPERATORS, default 0; MICROSTEER_LOAD_VIEWER_FULL=1 makes every
+//! viewer subscribe to full-size frames at 30 fps, what every client got before per-client
+//! streams). Issue 16's figures: 200 viewers + 2 operators, with and without
+//! MICROSTEER_LOAD_VIEWER_FULL. Not a pass/fail test: it prints what it measured.
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
@@ -82,6 +86,11 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(50);
+    let operators: usize = std::env::var("MICROSTEER_LOAD_OPERATORS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let viewers_full = std::env::var("MICROSTEER_LOAD_VIEWER_FULL").is_ok_and(|v| v == "1");
     let pollers = 4usize;
     let port = free_port();
     let server = Server(
@@ -115,6 +124,8 @@ fn main() {
     let bytes = Arc::new(AtomicU64::new(0));
     let per_viewer: Arc<Vec<AtomicU64>> =
         Arc::new((0..viewers).map(|_| AtomicU64::new(0)).collect());
+    let operator_frames = Arc::new(AtomicU64::new(0));
+    let operator_bytes = Arc::new(AtomicU64::new(0));
     let polls = Arc::new(AtomicU64::new(0));
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -141,6 +152,13 @@ fn main() {
                 else {
                     return;
                 };
+                if viewers_full {
+                    use futures_util::SinkExt;
+                    let full = r#"{"type":"subscribe","frames":{"scale":1,"max_fps":30}}"#;
+                    let _ = ws
+                        .send(tokio_tungstenite::tungstenite::Message::Text(full.into()))
+                        .await;
+                }
                 while Instant::now() < deadline {
                     match tokio::time::timeout(Duration::from_millis(500), ws.next()).await {
                         Ok(Some(Ok(tokio_tungstenite::tungstenite::Message::Binary(b)))) => {
@@ -155,6 +173,34 @@ fn main() {
                             bytes.fetch_add(t.len() as u64, Ordering::Relaxed);
                         }
                         Ok(Some(Ok(_))) | Err(_) => {}
+                        _ => break,
+                    }
+                }
+            }));
+        }
+        for _ in 0..operators {
+            let (frames, bytes) = (operator_frames.clone(), operator_bytes.clone());
+            tasks.push(tokio::spawn(async move {
+                use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+                let mut request = format!("ws://127.0.0.1:{port}/api/v1/ws")
+                    .into_client_request()
+                    .unwrap();
+                request.headers_mut().insert(
+                    "sec-websocket-protocol",
+                    "microsteer.v1, bearer.load-test-token".parse().unwrap(),
+                );
+                let Ok((mut ws, _)) = tokio_tungstenite::connect_async(request).await else {
+                    return;
+                };
+                while Instant::now() < deadline {
+                    match tokio::time::timeout(Duration::from_millis(500), ws.next()).await {
+                        Ok(Some(Ok(m))) => {
+                            if m.is_binary() {
+                                frames.fetch_add(1, Ordering::Relaxed);
+                            }
+                            bytes.fetch_add(m.len() as u64, Ordering::Relaxed);
+                        }
+                        Err(_) => {}
                         _ => break,
                     }
                 }
@@ -218,7 +264,12 @@ fn main() {
         counts.iter().min().copied().unwrap_or(0),
         counts.iter().max().copied().unwrap_or(0),
     );
-    println!("load benchmark: {viewers} WebSocket viewers + {pollers} REST pollers (10 Hz each), {wall:.1} s, loop at 30 Hz on the twin (simulated)");
+    let setting = if viewers_full {
+        "full size at 30 fps (as before per-client streams)"
+    } else {
+        "the viewer default (half size, 10 fps)"
+    };
+    println!("load benchmark: {viewers} WebSocket viewers at {setting} + {operators} operators + {pollers} REST pollers (10 Hz each), {wall:.1} s, loop at 30 Hz on the twin (simulated)");
     println!("| measure | value |");
     println!("| --- | --- |");
     println!(
@@ -254,9 +305,23 @@ fn main() {
         polls.load(Ordering::Relaxed) as f64 / wall
     );
     println!(
-        "| bytes sent to viewers per second | {:.1} MB/s |",
+        "| bytes per viewer per second | {:.1} kB/s |",
+        bytes.load(Ordering::Relaxed) as f64 / viewers.max(1) as f64 / wall / 1e3
+    );
+    println!(
+        "| bytes sent to viewers per second, in all | {:.1} MB/s |",
         bytes.load(Ordering::Relaxed) as f64 / wall / 1e6
     );
+    if operators > 0 {
+        println!(
+            "| operator frames per second (mean) | {:.1} |",
+            operator_frames.load(Ordering::Relaxed) as f64 / operators as f64 / wall
+        );
+        println!(
+            "| bytes per operator per second | {:.1} kB/s |",
+            operator_bytes.load(Ordering::Relaxed) as f64 / operators as f64 / wall / 1e3
+        );
+    }
     println!(
         "| server CPU (user + system) | {:.0} % of one core |",
         cpu / wall * 100.0

@@ -18,6 +18,8 @@ mod openapi;
 mod planning;
 mod runtime;
 mod serial;
+mod streams;
 mod support;
 mod twin;
 mod vision;
+mod web_files;

@@ -9,9 +9,11 @@ pub mod actions;
 pub mod audit;
 pub mod auth;
 pub mod error;
+pub mod frame_streams;
 pub mod openapi;
 pub mod replies;
 pub mod rest;
+pub mod web_files;
 pub mod ws;
 
 use std::path::PathBuf;
@@ -20,10 +22,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::{DefaultBodyLimit, State, WebSocketUpgrade};
-use axum::http::{header, HeaderMap};
+use axum::http::{header, HeaderMap, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Router;
-use bytes::Bytes;
 use serde_json::{json, Value};
 use tokio::sync::watch;
 use tower_http::services::{ServeDir, ServeFile};
@@ -51,7 +52,8 @@ pub struct AppState {
     /// The latest telemetry as one JSON text, serialised once for every client.
     pub telemetry_json: watch::Receiver<Arc<str>>,
     /// The latest frame as one binary WebSocket message, built once for every client.
-    pub frame_messages: watch::Receiver<Option<Bytes>>,
+    /// Camera frames per (size, quality) in use, for the WebSocket sessions.
+    pub frame_streams: Arc<frame_streams::FrameStreams>,
     sessions: Arc<AtomicU64>,
 }
 
@@ -87,19 +89,10 @@ impl AppState {
             }
         });
 
-        let mut frames = loop_handle.subscribe_frames();
-        let (frame_tx, frame_rx) = watch::channel::<Option<Bytes>>(None);
-        tokio::spawn(async move {
-            while frames.changed().await.is_ok() {
-                let message = frames
-                    .borrow_and_update()
-                    .as_ref()
-                    .map(|f| ws::frame_message(f.timestamp_ns, &f.jpeg));
-                if frame_tx.send(message).is_err() {
-                    break;
-                }
-            }
-        });
+        let frame_streams = frame_streams::FrameStreams::new(
+            loop_handle.subscribe_frames(),
+            config.control_loop.jpeg_quality,
+        );
 
         // A lease whose holder went silent lapses; if the loop was driving, it stops.
         let watch_lease = lease.clone();
@@ -126,7 +119,7 @@ impl AppState {
             audit: Arc::new(AuditLog::new(1000)),
             field,
             telemetry_json: json_rx,
-            frame_messages: frame_rx,
+            frame_streams,
             sessions: Arc::new(AtomicU64::new(1)),
         })
     }
@@ -198,20 +191,44 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .split_for_parts()
 }
 
-/// The router: API, WebSocket, docs, and the dashboard's files.
+/// The router: API, WebSocket, docs, and the dashboard's files (embedded in the binary, or
+/// from `server.web_dir` / `server.static_dir` when those are set).
 pub fn app(state: AppState) -> Router {
-    let web = state.resolve(&state.config.server.web_dir);
-    let static_dir = state.resolve(&state.config.server.static_dir);
     let api = api_router().0.fallback(rest::not_found);
     let max_body = state.config.server.max_body_bytes;
-    Router::new()
-        .nest("/api/v1", api)
-        .nest_service("/static", ServeDir::new(static_dir))
-        .nest_service("/vendor", ServeDir::new(web.join("node_modules")))
-        .fallback_service(ServeDir::new(&web).fallback(ServeFile::new(web.join("index.html"))))
+    let mut router = Router::new().nest("/api/v1", api);
+    let static_dir = &state.config.server.static_dir;
+    if !static_dir.is_empty() {
+        router = router.nest_service("/static", ServeDir::new(state.resolve(static_dir)));
+    }
+    let web_dir = &state.config.server.web_dir;
+    if !web_dir.is_empty() {
+        let web = state.resolve(web_dir);
+        router = router
+            .nest_service("/vendor", ServeDir::new(web.join("node_modules")))
+            .fallback_service(ServeDir::new(&web).fallback(ServeFile::new(web.join("index.html"))));
+    } else {
+        router = router.fallback(embedded_file);
+    }
+    router
         .layer(DefaultBodyLimit::max(max_body))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
+}
+
+/// A file of the page, /vendor or /static from inside the binary.
+async fn embedded_file(uri: Uri, headers: HeaderMap) -> axum::response::Response {
+    use web_files::Tree;
+    let path = uri.path();
+    let (tree, rest) = if let Some(rest) = path.strip_prefix("/vendor/") {
+        (Tree::Vendor, rest)
+    } else if let Some(rest) = path.strip_prefix("/static/") {
+        (Tree::Static, rest)
+    } else {
+        (Tree::Page, path)
+    };
+    let rest = Uri::try_from(format!("/{}", rest.trim_start_matches('/'))).unwrap_or_default();
+    web_files::serve(tree, &rest, &headers)
 }
 
 /// Upgrade to the WebSocket; the subprotocol `bearer.<token>` makes the client an operator.

@@ -30,11 +30,13 @@ use futures_util::{Sink, SinkExt, Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use tokio::sync::broadcast::error::RecvError;
+use tokio::sync::watch;
 use utoipa::{OpenApi, ToSchema};
 
 use super::actions::{perform, Action};
 use super::auth::{Actor, LeaseInfo, Role};
 use super::error::ApiError;
+use super::frame_streams::{FrameRequest, FrameSetting, RateGate};
 use super::AppState;
 use crate::control::gain_spec::{ALLOCATORS, CONTROLLERS};
 use crate::runtime::telemetry::CalibrationInfo;
@@ -66,8 +68,12 @@ fn any_json() -> utoipa::openapi::Object {
 #[derive(Deserialize, ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ClientMessage {
-    /// Keeps an operator's lease (send one at least every few seconds while holding it).
-    Heartbeat,
+    /// Keeps an operator's lease (send one at least every few seconds while holding it). With
+    /// `client_time_ms` (the client's clock, Unix ms) the server answers with a `clock`
+    /// message at once, from which the client estimates the offset between the two clocks.
+    Heartbeat { client_time_ms: Option<f64> },
+    /// Which camera frames this session gets (size, quality, rate); answered by `subscribed`.
+    Subscribe { frames: Option<FrameRequest> },
     /// A command: the REST endpoints' actions, with their checks; answered by a `reply` with the
     /// same `id`.
     Command {
@@ -96,6 +102,34 @@ pub enum ServerMessage {
     Heartbeat(HeartbeatMessage),
     /// The answer to a command.
     Reply(ReplyMessage),
+    /// The answer to a heartbeat that carried the client's time.
+    Clock(ClockMessage),
+    /// The answer to `subscribe`: the frames this session gets from now on.
+    Subscribed(SubscribedMessage),
+}
+
+/// A clock sample: the client's send time echoed and the server's time when it answered.
+/// Offset (server minus client) ≈ `server_time_ms` − (sent + received) / 2, best from the
+/// sample with the shortest round trip (as NTP filters its samples).
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ClockMessage {
+    /// The heartbeat's `client_time_ms`.
+    pub client_time_ms: f64,
+    /// The server's wall clock when it answered, Unix [ms].
+    pub server_time_ms: f64,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct SubscribedMessage {
+    pub frames: FrameSetting,
+}
+
+/// The server's wall clock, Unix epoch [ms] (the clock frame timestamps are on).
+pub fn unix_ms_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64() * 1e3)
+        .unwrap_or(0.0)
 }
 
 /// The first message of a session.
@@ -111,6 +145,10 @@ pub struct Hello {
     pub calibration: CalibrationInfo,
     pub simulated: bool,
     pub lease: LeaseInfo,
+    /// The server's wall clock when it sent this, Unix [ms].
+    pub server_time_ms: f64,
+    /// The frames this session gets until it subscribes otherwise (viewers: smaller and fewer).
+    pub frames: FrameSetting,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -132,6 +170,8 @@ pub struct FrameCapability {
     pub opcode: u8,
     pub channel: u32,
     pub encoding: &'static str,
+    /// The sizes `subscribe` accepts, relative to the camera image.
+    pub scales: [f64; 3],
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -165,6 +205,8 @@ pub struct HeartbeatMessage {
     /// Loop time [s].
     pub time_s: f64,
     pub lease: LeaseInfo,
+    /// The server's wall clock when it sent this, Unix [ms].
+    pub server_time_ms: f64,
 }
 
 /// `ok` with the REST answer as `result`, or not `ok` with the REST refusal as `error`.
@@ -226,6 +268,24 @@ pub async fn schema_handler() -> axum::Json<Value> {
     axum::Json(SCHEMA.get_or_init(schema).clone())
 }
 
+/// The frames a session of `role` gets until it subscribes otherwise: operators the loop's
+/// own stream, viewers `server.viewer_frame_fps` at `server.viewer_frame_scale`.
+pub fn default_frames(state: &AppState, role: Role) -> FrameSetting {
+    let c = &state.config;
+    match role {
+        Role::Operator => FrameSetting {
+            max_fps: c.control_loop.stream_fps,
+            scale: 1.0,
+            quality: c.control_loop.jpeg_quality,
+        },
+        Role::Viewer => FrameSetting {
+            max_fps: c.server.viewer_frame_fps.min(c.control_loop.stream_fps),
+            scale: c.server.viewer_frame_scale,
+            quality: c.control_loop.jpeg_quality,
+        },
+    }
+}
+
 /// The hello message for this session.
 pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
     let c = &state.config;
@@ -239,6 +299,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
                 opcode: OPCODE_FRAME,
                 channel: CHANNEL_CAMERA,
                 encoding: "jpeg",
+                scales: super::frame_streams::SCALES,
             },
             commands: role == Role::Operator,
             planners: vec![
@@ -272,6 +333,8 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
         calibration: t.calibration.clone(),
         simulated: t.simulated,
         lease: state.lease.info(),
+        server_time_ms: unix_ms_now(),
+        frames: default_frames(state, role),
     };
     serde_json::to_value(ServerMessage::Hello(hello)).unwrap_or(Value::Null)
 }
@@ -283,7 +346,7 @@ where
 {
     let (mut tx, mut rx) = socket.split();
     let mut telemetry = state.telemetry_json.clone();
-    let mut frames = state.frame_messages.clone();
+    let mut frames = FrameSubscription::new(&state, default_frames(&state, actor.role));
     let mut events = state.loop_handle.subscribe_events();
     let min_telemetry_gap = Duration::from_secs_f64(1.0 / state.config.server.telemetry_hz);
     let mut heartbeat = tokio::time::interval(Duration::from_secs(1));
@@ -300,7 +363,6 @@ where
     }
     // Send what there is now, then follow the changes.
     telemetry.mark_changed();
-    frames.mark_changed();
     loop {
         tokio::select! {
             changed = telemetry.changed() => {
@@ -313,10 +375,9 @@ where
                 last_telemetry = tokio::time::Instant::now();
                 if tx.send(Message::Text(Utf8Bytes::from(&*body))).await.is_err() { break; }
             }
-            changed = frames.changed() => {
-                if changed.is_err() { break; }
-                let msg = frames.borrow_and_update().clone();
-                if let Some(bytes) = msg {
+            frame = frames.next() => {
+                let Some(frame) = frame else { break };
+                if let Some(bytes) = frame {
                     if tx.send(Message::Binary(bytes)).await.is_err() { break; }
                 }
             }
@@ -334,14 +395,19 @@ where
             }
             _ = heartbeat.tick() => {
                 let t = state.loop_handle.telemetry();
-                let beat = json!({"type": "heartbeat", "time_s": t.time_s, "lease": state.lease.info()});
+                let beat = json!({
+                    "type": "heartbeat",
+                    "time_s": t.time_s,
+                    "lease": state.lease.info(),
+                    "server_time_ms": unix_ms_now(),
+                });
                 if tx.send(text(beat)).await.is_err() { break; }
             }
             incoming = rx.next() => {
                 let Some(Ok(message)) = incoming else { break };
                 match message {
                     Message::Text(body) => {
-                        if let Some(reply) = handle_client_text(&state, &actor, body.as_str()).await {
+                        if let Some(reply) = handle_client_text(&state, &actor, &mut frames, body.as_str()).await {
                             if tx.send(text(reply)).await.is_err() { break; }
                         }
                     }
@@ -353,7 +419,66 @@ where
     }
 }
 
-async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Option<Value> {
+/// The frames one session gets: its setting, the shared stream of that size and quality, and
+/// its own rate gate.
+struct FrameSubscription {
+    setting: FrameSetting,
+    stream: watch::Receiver<Option<Bytes>>,
+    gate: RateGate,
+}
+
+impl FrameSubscription {
+    fn new(state: &AppState, setting: FrameSetting) -> Self {
+        let mut stream = state.frame_streams.subscribe(&setting);
+        // Send the newest frame at once.
+        stream.mark_changed();
+        FrameSubscription {
+            setting,
+            stream,
+            gate: RateGate::new(setting.max_fps),
+        }
+    }
+
+    /// The next frame to send (`Some(None)`: a frame skipped by the rate), `None` when the
+    /// stream ended. Pending while the client asked for no frames.
+    async fn next(&mut self) -> Option<Option<Bytes>> {
+        if self.gate.closed() {
+            return std::future::pending().await;
+        }
+        self.stream.changed().await.ok()?;
+        let frame = self.stream.borrow_and_update().clone();
+        Some(frame.filter(|_| self.gate.pass(std::time::Instant::now())))
+    }
+
+    /// Apply a `subscribe` request: the answer to send, `subscribed` or the refusal.
+    fn apply(&mut self, state: &AppState, request: &FrameRequest) -> Value {
+        match self
+            .setting
+            .updated(request, state.config.control_loop.stream_fps)
+        {
+            Ok(setting) => {
+                if setting != self.setting {
+                    *self = FrameSubscription::new(state, setting);
+                }
+                serde_json::to_value(ServerMessage::Subscribed(SubscribedMessage {
+                    frames: self.setting,
+                }))
+                .unwrap_or(Value::Null)
+            }
+            Err((field, why)) => {
+                let err = ApiError::invalid(&field, why);
+                json!({"type": "reply", "id": Value::Null, "ok": false, "error": err})
+            }
+        }
+    }
+}
+
+async fn handle_client_text(
+    state: &AppState,
+    actor: &Actor,
+    frames: &mut FrameSubscription,
+    body: &str,
+) -> Option<Value> {
     if actor.role == Role::Operator {
         state.lease.heartbeat(&actor.client);
     }
@@ -365,7 +490,18 @@ async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Opti
         }
     };
     match message {
-        ClientMessage::Heartbeat => None,
+        ClientMessage::Heartbeat { client_time_ms } => client_time_ms
+            .filter(|t| t.is_finite())
+            .map(|client_time_ms| {
+                serde_json::to_value(ServerMessage::Clock(ClockMessage {
+                    client_time_ms,
+                    server_time_ms: unix_ms_now(),
+                }))
+                .unwrap_or(Value::Null)
+            }),
+        ClientMessage::Subscribe { frames: request } => {
+            Some(frames.apply(state, &request.unwrap_or_default()))
+        }
         ClientMessage::Command { id, mut action } => {
             let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
             if parsed.is_err() && action.get("body").is_none() {

@@ -22,10 +22,17 @@ pub struct ServerConfig {
     pub max_body_bytes: usize,
     /// Telemetry messages per second per WebSocket client at most [Hz]. Default 30.
     pub telemetry_hz: f64,
-    /// The dashboard's files (relative to this config file). Default "../web".
+    /// Serve the dashboard's files from this directory (relative to this config file), for
+    /// working on the page. Default "": the files built into the binary.
     pub web_dir: String,
-    /// Assets served under /static (relative to this config file). Default "../static".
+    /// Serve /static from this directory (relative to this config file). Default "": built in.
     pub static_dir: String,
+    /// Camera frames per second a viewer's socket gets unless it subscribes otherwise [Hz].
+    /// Default 10: a remote viewer on a thin link watches, it does not steer.
+    pub viewer_frame_fps: f64,
+    /// Size of a viewer's frames relative to the camera's (1, 0.5 or 0.25). Default 0.5 (a
+    /// quarter of the pixels; about a third of the bytes).
+    pub viewer_frame_scale: f64,
 }
 
 impl Default for ServerConfig {
@@ -37,8 +44,10 @@ impl Default for ServerConfig {
             max_waypoints: 500,
             max_body_bytes: 65536,
             telemetry_hz: 30.0,
-            web_dir: "../web".into(),
-            static_dir: "../static".into(),
+            web_dir: String::new(),
+            static_dir: String::new(),
+            viewer_frame_fps: 10.0,
+            viewer_frame_scale: 0.5,
         }
     }
 }
@@ -69,6 +78,10 @@ impl ServerConfig {
         positive("lease_timeout_s", self.lease_timeout_s)?;
         count_in("max_waypoints", self.max_waypoints, 1, 100_000)?;
         count_in("max_body_bytes", self.max_body_bytes, 1024, 64 << 20)?;
-        positive("telemetry_hz", self.telemetry_hz)
+        positive("telemetry_hz", self.telemetry_hz)?;
+        positive("viewer_frame_fps", self.viewer_frame_fps)?;
+        crate::api::frame_streams::scale_divisor(self.viewer_frame_scale)
+            .map(|_| ())
+            .map_err(|why| ParamError::new("viewer_frame_scale", why))
     }
 }

@@ -65,14 +65,49 @@ pub fn read_image(path: &str) -> Result<Frame, ImageFileError> {
 
 /// Encode `frame` as JPEG at `quality` (1-100).
 pub fn encode_jpeg(frame: &Frame, quality: u32) -> Result<Vec<u8>, ImageFileError> {
-    let mat = Mat::new_rows_cols_with_data(frame.height as i32, frame.width as i32, &frame.data)
+    encode_jpeg_scaled(frame, quality, 1)
+}
+
+/// Encode `frame` shrunk by the integer factor `divisor` (1 = full size) as JPEG. The shrink
+/// averages each `divisor` x `divisor` block (OpenCV's area interpolation), so a half-size
+/// viewer stream shows the bead as the full image does, only coarser.
+pub fn encode_jpeg_scaled(
+    frame: &Frame,
+    quality: u32,
+    divisor: u32,
+) -> Result<Vec<u8>, ImageFileError> {
+    let full = Mat::new_rows_cols_with_data(frame.height as i32, frame.width as i32, &frame.data)
         .map_err(|e| codec("<jpeg>", e))?;
+    if divisor <= 1 {
+        return encode_mat(&full, quality);
+    }
+    let size = opencv::core::Size::new(
+        (frame.width / divisor).max(1) as i32,
+        (frame.height / divisor).max(1) as i32,
+    );
+    let mut small = Mat::default();
+    opencv::imgproc::resize(
+        &full,
+        &mut small,
+        size,
+        0.0,
+        0.0,
+        opencv::imgproc::INTER_AREA,
+    )
+    .map_err(|e| codec("<jpeg>", e))?;
+    encode_mat(&small, quality)
+}
+
+fn encode_mat(
+    mat: &impl opencv::core::ToInputArray,
+    quality: u32,
+) -> Result<Vec<u8>, ImageFileError> {
     let mut buf = Vector::<u8>::new();
     let params = Vector::<i32>::from_slice(&[
         imgcodecs::IMWRITE_JPEG_QUALITY,
         quality.clamp(1, 100) as i32,
     ]);
-    match imgcodecs::imencode(".jpg", &mat, &mut buf, &params) {
+    match imgcodecs::imencode(".jpg", mat, &mut buf, &params) {
         Ok(true) => Ok(buf.to_vec()),
         Ok(false) => Err(codec("<jpeg>", "OpenCV could not encode the frame")),
         Err(e) => Err(codec("<jpeg>", e)),

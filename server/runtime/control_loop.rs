@@ -43,6 +43,8 @@ pub struct EncodedFrame {
     pub width: u32,
     pub height: u32,
     pub jpeg: bytes::Bytes,
+    /// The frame itself, for the API's streams at other sizes and qualities.
+    pub frame: Arc<Frame>,
 }
 
 /// A frame and the wall-clock time it reached the loop [ns].
@@ -266,6 +268,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                             width: frame.width,
                             height: frame.height,
                             jpeg: bytes::Bytes::from(jpeg),
+                            frame: frame.clone(),
                         })));
                     }
                     Err(e) => tracing::warn!(error = %e, "frame not encoded"),

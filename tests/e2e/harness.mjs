@@ -99,8 +99,6 @@ overrun_limit = 10000
 [server]
 lease_timeout_s = 5.0
 telemetry_hz = 30.0
-web_dir = ${JSON.stringify(path.join(ROOT, 'web'))}
-static_dir = ${JSON.stringify(path.join(ROOT, 'static'))}
 
 [calibration]
 file = ${JSON.stringify(path.join(dir, 'calibration.toml'))}

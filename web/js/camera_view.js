@@ -1,11 +1,17 @@
 // The camera canvas: decodes JPEG frames off the main thread (newest wins: a frame that
 // arrives while one is decoding replaces the waiting one), scales the image to fit, draws it
 // and the overlays once per animation frame when something changed, maps pointer positions
-// to camera pixels, and measures data fps, display fps and end-to-end latency.
+// to camera pixels, and measures data fps, display fps and end-to-end latency (on this
+// page's clock: the frame's capture time is on the server's, corrected by the estimated
+// offset). A frame may come smaller than the camera image (a viewer's half-size stream): it
+// is drawn at the camera's size, so overlays and clicks stay in camera pixels. When no frame
+// has come for STALE_MS the image is marked stale.
 
 import { drawOverlays } from './overlay.js';
 
 const WINDOW_MS = 2000;
+/** No new frame for this long: the image on screen is marked stale [ms]. */
+export const STALE_MS = 1000;
 
 /** Events per second over a sliding window. */
 class RateMeter {
@@ -24,8 +30,12 @@ class RateMeter {
 }
 
 export class CameraView {
-  constructor(canvas, store) {
+  constructor(canvas, store, { staleMark = null, toLocalMs = (ms) => ms } = {}) {
     this.canvas = canvas;
+    this.staleMark = staleMark;
+    this.toLocalMs = toLocalMs;
+    this.lastFrameAt = null;
+    this.stale = false;
     this.ctx = canvas.getContext('2d');
     this.store = store;
     this.bitmap = null;
@@ -44,6 +54,7 @@ export class CameraView {
     new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
     this.resize();
     const loop = () => {
+      this.checkStale();
       this.render();
       requestAnimationFrame(loop);
     };
@@ -61,6 +72,7 @@ export class CameraView {
   /** A frame message from the connection. */
   pushFrame(frame) {
     this.dataRate.tick(performance.now());
+    this.lastFrameAt = Date.now();
     if (this.decoding) {
       this.waiting = frame;
       return;
@@ -76,7 +88,6 @@ export class CameraView {
       if (this.bitmap) this.bitmap.close();
       this.bitmap = bitmap;
       this.bitmapMs = frame.timestampMs;
-      this.setImageSize(bitmap.width, bitmap.height);
       this.dirty = true;
     } catch {
       // A damaged frame is skipped; the next one replaces it.
@@ -92,6 +103,19 @@ export class CameraView {
 
   invalidate() {
     this.dirty = true;
+  }
+
+  /** Show or hide the stale mark (only frames seen on this page count). */
+  checkStale() {
+    if (!this.staleMark || this.lastFrameAt === null) return;
+    const age = Date.now() - this.lastFrameAt;
+    const stale = age > STALE_MS;
+    if (stale) this.staleMark.querySelector('.age').textContent = (age / 1000).toFixed(0);
+    if (stale !== this.stale) {
+      this.stale = stale;
+      this.staleMark.hidden = !stale;
+      this.canvas.dataset.stale = String(stale);
+    }
   }
 
   resize() {
@@ -142,7 +166,7 @@ export class CameraView {
         const now = performance.now();
         this.displayRate.tick(now);
         this.framesShown += 1;
-        this.latencies.push(Date.now() - this.bitmapMs);
+        this.latencies.push(Date.now() - this.toLocalMs(this.bitmapMs));
         if (this.latencies.length > 60) this.latencies.shift();
       }
     } else {
@@ -167,6 +191,8 @@ export class CameraView {
       latencyMs: sorted.length ? sorted[Math.floor(sorted.length / 2)] : null,
       framesShown: this.framesShown,
       decodeErrors: this.errors,
+      stale: this.stale,
+      frameWidth: this.bitmap?.width ?? null,
     };
   }
 }

@@ -1,6 +1,6 @@
 // The one place the page sends commands: checks that this page may command (role, lease,
 // connection), sends over the WebSocket, and reports refusals as notices. The emergency stop
-// goes over REST when the socket is down, so it never waits for a reconnect.
+// goes over the socket and REST at once, so it never waits for a stalled socket or a reconnect.
 
 const ALWAYS_ALLOWED = new Set(['estop', 'lease_acquire', 'lease_release']);
 
@@ -31,33 +31,36 @@ export class Commands {
     }
   }
 
-  /** Emergency stop: currents to zero now. Over the socket, else over REST. */
+  /**
+   * Emergency stop: currents to zero now. Sent over the socket and over REST at once, so it
+   * neither waits for a reply on a stalled socket nor for a reconnect; the first confirmation
+   * counts (the server latches one fault either way). Works whenever the page holds a token.
+   */
   async estop(reason = 'emergency stop from the dashboard') {
-    if (!this.store.isOperator || !this.token) {
+    if (!this.token) {
       this.notices.error('Only an operator can stop the rig from this page (this page is view only).');
       return false;
     }
-    if (this.connection.open) {
-      const r = await this.send('estop', { reason });
-      if (r) {
-        this.notices.error('EMERGENCY STOP: coils off. Reset to continue.');
-        return true;
-      }
-    }
+    const viaSocket = this.connection.open
+      ? this.connection.command('estop', { reason }).then(() => 'the socket')
+      : Promise.reject(new Error('socket: not connected'));
+    const viaRest = fetch('/api/v1/estop', {
+      method: 'POST',
+      headers: { authorization: `Bearer ${this.token}`, 'content-type': 'application/json' },
+      body: JSON.stringify({ reason }),
+    }).then(async (res) => {
+      if (res.ok) return 'REST';
+      const body = await res.json().catch(() => ({}));
+      throw new Error(`REST: HTTP ${res.status}${body.message ? ` (${body.message})` : ''}`);
+    });
     try {
-      const res = await fetch('/api/v1/estop', {
-        method: 'POST',
-        headers: { authorization: `Bearer ${this.token}`, 'content-type': 'application/json' },
-        body: JSON.stringify({ reason }),
-      });
-      if (res.ok) {
-        this.notices.error('EMERGENCY STOP (sent over REST): coils off. Reset to continue.');
-        return true;
-      }
-      this.notices.error(`Emergency stop refused: HTTP ${res.status}`);
-    } catch (e) {
-      this.notices.error(`Emergency stop could not reach the server: ${e.message}`);
+      const via = await Promise.any([viaSocket, viaRest]);
+      this.notices.error(`EMERGENCY STOP (confirmed over ${via}): coils off. Reset to continue.`);
+      return true;
+    } catch (all) {
+      const why = (all.errors || [all]).map((e) => e.message).join('; ');
+      this.notices.error(`Emergency stop NOT confirmed: ${why}`);
+      return false;
     }
-    return false;
   }
 }

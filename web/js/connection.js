@@ -1,12 +1,21 @@
 // The one WebSocket to the server: connects, says heartbeat every second, reconnects by
 // itself with a growing delay, and turns commands into promises answered by their replies.
+// It estimates the offset between the server's clock and this page's (from the heartbeats'
+// round trips), and calls a link lost when nothing has come from the server for
+// SILENCE_MS (the server sends a heartbeat every second): a half-open link, where the socket
+// stays "open" but no data flows, is shown as lost instead of as a frozen, "connected" page.
 //
 // Listeners: on('state', {state, attempt, retryInMs, reason}), on('hello', msg),
-// on('telemetry', msg), on('event', msg), on('heartbeat', msg), on('frame', decoded).
+// on('telemetry', msg), on('event', msg), on('heartbeat', msg), on('frame', decoded),
+// on('subscribed', msg).
 
-import { subprotocols, decodeBinary, heartbeat, command, OPCODE_FRAME, CHANNEL_CAMERA } from './protocol.js';
+import { subprotocols, decodeBinary, heartbeat, subscribe, command, OPCODE_FRAME, CHANNEL_CAMERA } from './protocol.js';
 
 const HEARTBEAT_MS = 1000;
+/** Nothing from the server for this long: the link is down [ms] (three missed heartbeats). */
+export const SILENCE_MS = 3500;
+/** Clock samples kept; the one with the shortest round trip gives the offset. */
+const CLOCK_SAMPLES = 16;
 const COMMAND_TIMEOUT_MS = 10000;
 const RETRY_MIN_MS = 500;
 const RETRY_MAX_MS = 5000;
@@ -34,7 +43,50 @@ export class Connection {
     this.listeners = new Map();
     this.heartbeatTimer = null;
     this.retryTimer = null;
-    this.stats = { framesReceived: 0, telemetryReceived: 0, connects: 0 };
+    this.stats = { framesReceived: 0, telemetryReceived: 0, connects: 0, silentDrops: 0 };
+    this.lastReceivedAt = 0;
+    this.clockSamples = [];
+    // Server clock minus this page's clock [ms]; null until the first sample.
+    this.clockOffsetMs = null;
+    this.clockRttMs = null;
+    // The frames this page asks for (sent again after each reconnect); null: the server's default.
+    this.frameRequest = null;
+  }
+
+  /** A server wall-clock time [Unix ms] on this page's clock. */
+  toLocalMs(serverMs) {
+    return serverMs - (this.clockOffsetMs ?? 0);
+  }
+
+  /** Ask for frames `{max_fps, scale, quality}` now and after every reconnect. */
+  requestFrames(frames) {
+    this.frameRequest = { ...(this.frameRequest || {}), ...frames };
+    this.sendRaw(subscribe(this.frameRequest));
+  }
+
+  noteClock(msg, receivedMs) {
+    const rtt = receivedMs - msg.client_time_ms;
+    if (!(rtt >= 0)) return;
+    this.clockSamples.push({ rtt, offset: msg.server_time_ms - (msg.client_time_ms + receivedMs) / 2 });
+    if (this.clockSamples.length > CLOCK_SAMPLES) this.clockSamples.shift();
+    const best = this.clockSamples.reduce((a, b) => (b.rtt < a.rtt ? b : a));
+    this.clockOffsetMs = best.offset;
+    this.clockRttMs = best.rtt;
+  }
+
+  /** Give up on the present socket (it may never say "closed" on a half-open link). */
+  drop(reason) {
+    const ws = this.ws;
+    if (!ws) return;
+    this.ws = null;
+    clearInterval(this.heartbeatTimer);
+    try {
+      ws.close(4000, 'no data from the server');
+    } catch {
+      // closing a dead socket may throw; it is gone either way
+    }
+    this.failPending('the connection was lost');
+    this.scheduleRetry(reason);
   }
 
   on(kind, fn) {
@@ -71,10 +123,24 @@ export class Connection {
     ws.onopen = () => {
       this.stats.connects += 1;
       this.attempt = 0;
+      this.lastReceivedAt = Date.now();
       this.setState('open');
-      this.heartbeatTimer = setInterval(() => this.sendRaw(heartbeat()), HEARTBEAT_MS);
+      if (this.frameRequest) this.sendRaw(subscribe(this.frameRequest));
+      this.sendRaw(heartbeat());
+      this.heartbeatTimer = setInterval(() => {
+        if (Date.now() - this.lastReceivedAt > SILENCE_MS) {
+          this.stats.silentDrops += 1;
+          this.drop(`nothing from the server for ${SILENCE_MS / 1000} s (the link is down)`);
+          return;
+        }
+        this.sendRaw(heartbeat());
+      }, HEARTBEAT_MS);
     };
-    ws.onmessage = (e) => this.receive(e.data);
+    ws.onmessage = (e) => {
+      if (this.ws !== ws) return;
+      this.lastReceivedAt = Date.now();
+      this.receive(e.data);
+    };
     ws.onclose = (e) => {
       if (this.ws !== ws) return;
       clearInterval(this.heartbeatTimer);
@@ -125,6 +191,9 @@ export class Connection {
       case 'telemetry':
         this.stats.telemetryReceived += 1;
         this.emit('telemetry', msg);
+        break;
+      case 'clock':
+        this.noteClock(msg, Date.now());
         break;
       default:
         this.emit(msg.type, msg);

@@ -35,6 +35,11 @@ export class Controls {
     }
     $('estop').addEventListener('click', () => this.commands.estop('emergency stop button'));
     $('btn-reset').addEventListener('click', () => this.reset());
+    $('goto').addEventListener('submit', (e) => {
+      e.preventDefault();
+      this.goTo(Number($('goto-x').value), Number($('goto-y').value));
+    });
+    $('waypoint-add').addEventListener('click', () => this.addWaypoint(Number($('waypoint-x').value), Number($('waypoint-y').value)));
     $('show-costmap').addEventListener('change', (e) => this.setCostMap(e.target.checked));
     $('sel-apply').addEventListener('click', () => this.applySelection());
     $('sel-delete').addEventListener('click', () => this.modes.deleteSelection());
@@ -52,7 +57,9 @@ export class Controls {
     const blocker = s.commandBlocker;
     for (const el of document.querySelectorAll('[data-command]')) el.disabled = blocker !== null;
     const estop = this.$('estop');
-    estop.disabled = !(s.isOperator && s.connected);
+    // Always on for an operator page (it holds a token), connected or not: the stop goes over
+    // REST as well as the socket.
+    estop.disabled = !s.hasToken;
     estop.title = estop.disabled
       ? 'Only an operator page can stop the rig'
       : 'Emergency stop: all coil currents to zero now (Shift+Space, from anywhere)';
@@ -74,6 +81,22 @@ export class Controls {
 
   hold() {
     return this.commands.send('hold');
+  }
+
+  /** Numeric go-to: the target at (x, y) [um], then hold the bead there. */
+  async goTo(x, y) {
+    if (!(await this.commands.send('set_target', { x_um: x, y_um: y }))) return null;
+    this.store.ui.planPreview = null;
+    return this.commands.send('set_mode', { mode: 'hold' });
+  }
+
+  /** Numeric waypoint: appended at (x, y) [um]; the server checks it as a clicked one. */
+  addWaypoint(x, y) {
+    if (!Number.isFinite(x) || !Number.isFinite(y)) {
+      this.notices.error('Add waypoint: give x and y in um.');
+      return null;
+    }
+    return this.commands.send('add_waypoint', { x_um: x, y_um: y });
   }
 
   stop() {

@@ -16,17 +16,25 @@ import { CalibrationWizard } from './calibration_wizard.js';
 import { Plots } from './plots.js';
 import { StatusBar } from './status_bar.js';
 import { installShortcuts } from './shortcuts.js';
+import { StreamSettings } from './stream_settings.js';
+import { EventLog } from './event_log.js';
 
 const $ = (id) => document.getElementById(id);
 
 const token = tokenFromLocation();
 const store = new Store();
+store.hasToken = token !== null;
 const notices = new Notices($('notices'));
 const wsUrl = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/api/v1/ws`;
 const connection = new Connection({ url: wsUrl, token });
 const commands = new Commands({ connection, store, notices, token });
+const eventLog = new EventLog({ root: $('event-log'), connection, notices, token });
 const canvas = $('camera');
-const view = new CameraView(canvas, store);
+const view = new CameraView(canvas, store, {
+  staleMark: $('stale'),
+  toLocalMs: (ms) => connection.toLocalMs(ms),
+});
+const streamSettings = new StreamSettings({ connection, scale: $('frame-scale'), fps: $('frame-fps') });
 
 const modes = new Modes({
   canvas,
@@ -84,6 +92,7 @@ connection.on('state', ({ state }) => {
 });
 connection.on('hello', (hello) => {
   store.setHello(hello);
+  streamSettings.show(hello.frames);
   const cam = hello.rig?.camera;
   if (cam) view.setImageSize(cam.width_px, cam.height_px);
   // An operator page starts in target mode, a viewer page only looks.
@@ -92,8 +101,13 @@ connection.on('hello', (hello) => {
     modes.set('target');
   }
 });
+const driveMode = $('drive-mode');
 connection.on('telemetry', (t) => {
   store.setTelemetry(t);
+  if (driveMode.dataset.mode !== t.mode) {
+    driveMode.dataset.mode = t.mode;
+    driveMode.textContent = t.mode.toUpperCase();
+  }
   noteTelemetry(t);
   view.invalidate();
 });
@@ -108,6 +122,18 @@ connection.on('event', (e) => {
   if (e.event === 'faults_cleared') notices.info('Faults cleared; the rig is idle.');
 });
 connection.on('frame', (f) => view.pushFrame(f));
+
+// A snapshot: the canvas as drawn (image and overlays) as a PNG download.
+$('snapshot').addEventListener('click', () => {
+  canvas.toBlob((blob) => {
+    if (!blob) return;
+    const a = document.createElement('a');
+    a.href = URL.createObjectURL(blob);
+    a.download = `microsteer-${new Date().toISOString().replace(/[:.]/g, '-')}.png`;
+    a.click();
+    setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+  }, 'image/png');
+});
 
 // Light and dark follow the system.
 window.matchMedia('(prefers-color-scheme: dark)').addEventListener('change', () => {
@@ -124,6 +150,7 @@ window.microsteer = {
   view,
   plots,
   notices,
+  eventLog,
   stats: () => ({
     connection: connection.state,
     role: store.role,
@@ -133,6 +160,9 @@ window.microsteer = {
     framesReceived: connection.stats.framesReceived,
     telemetryReceived: connection.stats.telemetryReceived,
     connects: connection.stats.connects,
+    silentDrops: connection.stats.silentDrops,
+    clockOffsetMs: connection.clockOffsetMs,
+    frames: streamSettings.current,
     trail: trailLength(),
   }),
   /** Client coordinates of a camera pixel, for tests that click on the image. */

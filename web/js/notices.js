@@ -9,12 +9,19 @@ export class Notices {
   constructor(element) {
     this.element = element;
     this.log = [];
+    this.listeners = [];
+  }
+
+  /** Call `fn(text, kind)` for every notice (the event log keeps them). */
+  onShow(fn) {
+    this.listeners.push(fn);
   }
 
   show(text, kind = 'info') {
     const last = this.log[this.log.length - 1];
     const repeat = last && last.text === text && Date.now() - last.at < 3000;
     this.log.push({ text, kind, at: Date.now() });
+    for (const fn of this.listeners) fn(text, kind);
     if (repeat) return; // the same message is still on screen
     if (this.log.length > KEEP) this.log.shift();
     const item = document.createElement('div');

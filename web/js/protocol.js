@@ -27,8 +27,14 @@ export function decodeBinary(buffer) {
   };
 }
 
-export function heartbeat() {
-  return JSON.stringify({ type: 'heartbeat' });
+/** A heartbeat with this page's clock: the server answers with a `clock` message. */
+export function heartbeat(clientTimeMs = Date.now()) {
+  return JSON.stringify({ type: 'heartbeat', client_time_ms: clientTimeMs });
+}
+
+/** Ask for frames: `{max_fps, scale, quality}`, any of them (0 fps: none). */
+export function subscribe(frames) {
+  return JSON.stringify({ type: 'subscribe', frames });
 }
 
 export function command(id, action, body) {

@@ -59,6 +59,8 @@ export function installShortcuts({ actions, help }) {
         return;
       }
       if (isTyping(e.target)) return;
+      // A held key repeats: a command is sent once per press.
+      if (e.repeat) return;
       if (e.ctrlKey || e.metaKey || e.altKey) return;
       if (help.open && e.key !== '?' && e.key !== 'Escape') return;
       const run = {

@@ -82,6 +82,10 @@ export class StatusBar {
     const v = this.view.stats();
     el.fps.textContent = `data ${v.dataFps.toFixed(1)} fps · display ${v.displayFps.toFixed(1)} fps`;
     el.latency.textContent = v.latencyMs == null ? 'latency –' : `latency ${v.latencyMs.toFixed(0)} ms`;
+    const off = this.connection.clockOffsetMs;
+    el.latency.title = off == null
+      ? 'capture to paint; the clock offset is not estimated yet'
+      : `capture to paint, on this page's clock: the server's clock is ${off.toFixed(1)} ms ahead (estimated from heartbeats, round trip ${this.connection.clockRttMs.toFixed(1)} ms)`;
     const tm = s.telemetry?.timing;
     el.loop.textContent = tm
       ? `loop ${tm.period_p50_ms.toFixed(1)} ms (nominal ${tm.nominal_period_ms.toFixed(1)}) · jitter p99 ${tm.jitter_p99_ms.toFixed(1)} ms`

@@ -15,6 +15,8 @@ export class Store {
     this.transformKey = '';
     this.lease = null;
     this.connection = 'connecting';
+    // The page was opened with an operator token (it may stop the rig even while disconnected).
+    this.hasToken = false;
     // UI state owned by the page.
     this.ui = {
       mode: 'look',

@@ -1,0 +1,121 @@
+// Remote viewing on thin and broken links (issue 16): the e-stop works with the socket down
+// (button and Shift+Space, over REST); a half-open link (socket "open", nothing arriving)
+// marks the image stale and then shows the connection lost, and recovers by itself; a viewer
+// gets half-size frames and may ask for full size; a hidden tab gets no frames.
+
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { withDashboard, waitFor, clickRig, estimateOf, screenshot, stats } from './harness.mjs';
+
+const zero = (s) => s.currents_a.every((i) => i === 0);
+const WS = /\/api\/v1\/ws$/;
+
+async function drive(page, server) {
+  const [x, y] = estimateOf(await server.status());
+  await clickRig(page, server, x + 450, y + 250);
+  await waitFor(async () => (await server.status()).target_um, { what: 'a target' });
+  await page.getByRole('button', { name: 'Go', exact: true }).click();
+  await waitFor(async () => !zero(await server.status()), { what: 'currents on' });
+}
+
+test('the emergency stop works with the socket down, by key and by button', async (t) => {
+  await withDashboard(t, 'estop-socket-down', {}, async ({ page, server, setTolerate }) => {
+    // The browser may log the refused reconnects; nothing else is excused.
+    setTolerate((text) => /WebSocket/.test(text));
+    await drive(page, server);
+    // From now on the socket cannot connect: every attempt is closed at once.
+    await page.routeWebSocket(WS, (ws) => ws.close({ code: 1011, reason: 'test: the socket is down' }));
+    await page.evaluate(() => window.microsteer.connection.ws.close());
+    await page.locator('#st-conn[data-state="closed"]').waitFor();
+    const button = page.getByRole('button', { name: /EMERGENCY STOP/ });
+    assert.ok(await button.isEnabled(), 'the e-stop button is enabled with the socket down');
+
+    await page.keyboard.press('Shift+Space');
+    const s = await waitFor(async () => {
+      const st = await server.status();
+      return zero(st) && st.faults.some((f) => f.kind === 'emergency_stop' && /Shift\+Space/.test(f.message)) && st;
+    }, { what: 'zero currents and the e-stop latched after Shift+Space, over REST' });
+    assert.equal(s.mode, 'idle');
+    const confirmed = () => page.evaluate(() => window.microsteer.notices.log.filter((n) => /confirmed over REST/.test(n.text)).length);
+    await waitFor(async () => (await confirmed()) === 1, { what: 'the page confirming the stop over REST' });
+
+    await button.click();
+    await waitFor(async () => (await confirmed()) === 2, { what: 'the button\'s stop confirmed over REST too' });
+    assert.ok(zero(await server.status()));
+    await screenshot(page, 'estop-socket-down');
+  });
+});
+
+test('a half-open link marks the image stale, then shows the connection lost, then recovers', async (t) => {
+  await withDashboard(t, 'half-open-link', {}, async ({ page }) => {
+    // Route the socket through a relay this test can freeze: the TCP link stays up, nothing
+    // from the server gets through (what a dead Wi-Fi or a stalled proxy does).
+    let frozen = false;
+    await page.routeWebSocket(WS, (ws) => {
+      const server = ws.connectToServer();
+      server.onMessage((m) => {
+        if (!frozen) ws.send(m);
+      });
+      ws.onMessage((m) => server.send(m));
+    });
+    await page.evaluate(() => window.microsteer.connection.ws.close());
+    await page.waitForFunction(() => {
+      const s = window.microsteer.stats();
+      return s.connection === 'open' && s.connects >= 2;
+    });
+    const before = await stats(page);
+    await page.waitForFunction((n) => window.microsteer.stats().framesShown > n + 3, before.framesShown);
+    assert.equal(await page.locator('#stale').isHidden(), true, 'not stale while frames come');
+
+    frozen = true;
+    await page.locator('#stale').waitFor({ state: 'visible' });
+    assert.match(await page.locator('#stale').textContent(), /STALE: no new image for \d+ s/);
+    await screenshot(page, 'half-open-stale');
+    // The heartbeat timeout: shown as lost, not "connected".
+    await page.locator('#st-conn[data-state="closed"]').waitFor();
+    assert.match(await page.locator('#st-conn').textContent(), /link is down/);
+    assert.ok((await stats(page)).silentDrops >= 1);
+
+    frozen = false;
+    await page.waitForFunction(() => window.microsteer.stats().connection === 'open');
+    await page.locator('#stale').waitFor({ state: 'hidden' });
+    const after = await stats(page);
+    assert.ok(after.clockOffsetMs !== null, 'the clock offset is estimated');
+  });
+});
+
+test('a viewer gets half-size frames, may ask for full size, and none while hidden', async (t) => {
+  await withDashboard(t, 'viewer-stream', { viewer: true }, async ({ page }) => {
+    const hello = await page.evaluate(() => window.microsteer.store.hello);
+    const cam = hello.rig.camera;
+    await page.waitForFunction((w) => window.microsteer.stats().frameWidth === w, cam.width_px / 2);
+    assert.equal(await page.locator('#frame-scale').inputValue(), '0.5');
+    assert.equal(await page.locator('#frame-fps').inputValue(), '10');
+
+    await page.locator('#frame-scale').selectOption('1');
+    await page.waitForFunction((w) => window.microsteer.stats().frameWidth === w, cam.width_px);
+    await screenshot(page, 'viewer-stream-full');
+
+    // Hidden: the page asks for no frames; after the server's answer, none arrive while
+    // telemetry goes on.
+    const acked = page.evaluate(() => new Promise((resolve) => {
+      window.microsteer.connection.on('subscribed', (m) => {
+        if (m.frames.max_fps === 0) resolve();
+      });
+    }));
+    await page.evaluate(() => {
+      Object.defineProperty(document, 'hidden', { value: true, configurable: true });
+      document.dispatchEvent(new Event('visibilitychange'));
+    });
+    await acked;
+    const hidden = await stats(page);
+    await page.waitForFunction((n) => window.microsteer.stats().telemetryReceived > n + 30, hidden.telemetryReceived);
+    assert.equal((await stats(page)).framesReceived, hidden.framesReceived, 'no frames while hidden');
+
+    await page.evaluate(() => {
+      Object.defineProperty(document, 'hidden', { value: false, configurable: true });
+      document.dispatchEvent(new Event('visibilitychange'));
+    });
+    await page.waitForFunction((n) => window.microsteer.stats().framesReceived > n + 2, hidden.framesReceived);
+  });
+});
