@@ -26,7 +26,7 @@ pub(crate) const TOKEN: &str = "test-operator-token";
 pub(crate) struct Server {
     pub(crate) state: AppState,
     pub(crate) handle: LoopHandle,
-    sim: SimHandle,
+    pub(crate) sim: SimHandle,
 }
 
 pub(crate) fn test_config() -> Config {
@@ -51,7 +51,10 @@ pub(crate) async fn start(config: Config) -> Server {
 }
 
 /// Poll the published telemetry until `ok`; the deadline is only for a broken run.
-async fn wait_for(handle: &LoopHandle, ok: impl Fn(&microsteer::runtime::Telemetry) -> bool) {
+pub(crate) async fn wait_for(
+    handle: &LoopHandle,
+    ok: impl Fn(&microsteer::runtime::Telemetry) -> bool,
+) {
     let deadline = tokio::time::Instant::now() + DEADLINE;
     while !ok(&handle.telemetry()) {
         assert!(
@@ -79,7 +82,7 @@ pub(crate) async fn call(
     call_raw(s, method, path, who, body.map(|b| b.to_string())).await
 }
 
-async fn call_raw(
+pub(crate) async fn call_raw(
     s: &Server,
     method: &str,
     path: &str,

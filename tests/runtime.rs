@@ -127,6 +127,7 @@ fn a_camera_that_stops_latches_a_fault_and_zeroes_the_coils() {
             waited_ms: 100,
         }),
         coils: None,
+        ..Default::default()
     });
     run(&mut core, 2);
     let t = core.telemetry();
@@ -151,6 +152,7 @@ fn a_failing_coil_driver_latches_a_fault() {
             device: "sim coils".into(),
             reason: "cable pulled".into(),
         }),
+        ..Default::default()
     });
     run(&mut core, 2);
     let t = core.telemetry();

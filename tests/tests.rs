@@ -17,6 +17,7 @@ mod field;
 mod openapi;
 mod planning;
 mod runtime;
+mod safety;
 mod serial;
 mod support;
 mod twin;

@@ -298,6 +298,7 @@ fn injected_faults_reach_the_loop_and_safe_off_still_zeroes() {
             device: "sim coils".into(),
             reason: "cable pulled".into(),
         }),
+        ..Default::default()
     });
     assert_eq!(
         camera.next_frame().unwrap_err().kind(),

@@ -112,6 +112,10 @@ pub struct SimFaultsBody {
     pub camera: Option<InjectedFault>,
     #[serde(default)]
     pub coils: Option<InjectedFault>,
+    /// The camera hangs this long from its next frame [ms], at most 600000 (a camera that
+    /// stops answering; the loop's frame deadline turns it into a camera fault).
+    #[serde(default)]
+    pub camera_stall_ms: Option<u64>,
 }
 
 impl SimFaultsBody {
@@ -135,6 +139,7 @@ impl SimFaultsBody {
         SimFaults {
             camera: make(self.camera, "sim camera"),
             coils: make(self.coils, "sim coils"),
+            camera_stall_ms: self.camera_stall_ms,
         }
     }
 }
@@ -331,9 +336,10 @@ pub async fn perform(state: &AppState, actor: &Actor, action: Action) -> Result<
 async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Result<Value, ApiError> {
     let handle = &state.loop_handle;
     match &action {
-        // Any operator may stop the rig, lease or not: safety comes first.
+        // Any operator may stop the rig, lease or not: safety comes first. Viewers only when
+        // `server.viewer_estop` says so.
         Action::Estop { .. } => {
-            if actor.role != Role::Operator {
+            if actor.role != Role::Operator && !state.config.server.viewer_estop {
                 return Err(ApiError::unauthorized());
             }
         }
@@ -478,21 +484,7 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
                 .await?;
             Ok(revision(r))
         }
-        Action::Estop { reason } => {
-            let reason = if reason.trim().is_empty() {
-                format!("emergency stop by {}", actor.client)
-            } else {
-                format!(
-                    "{} (by {})",
-                    reason.chars().take(200).collect::<String>(),
-                    actor.client
-                )
-            };
-            handle
-                .request(|reply| Command::EmergencyStop { reason, reply })
-                .await?;
-            Ok(json!({ "stopped": true }))
-        }
+        Action::Estop { reason } => estop(state, actor, &reason),
         Action::Reset => {
             handle.request(|reply| Command::Reset { reply }).await?;
             Ok(json!({ "reset": true }))
@@ -572,11 +564,62 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
             Ok(json!({ "lease": state.lease.info() }))
         }
         Action::SimFaults(body) => {
+            if body.camera_stall_ms.is_some_and(|ms| ms > 600_000) {
+                return Err(ApiError::invalid(
+                    "camera_stall_ms",
+                    "at most 600000 ms (10 min)",
+                ));
+            }
             let faults = body.faults();
             handle
                 .request(|reply| Command::SimFaults { faults, reply })
                 .await?;
             Ok(json!({ "injected": true }))
+        }
+    }
+}
+
+/// Trip the safety gate from this thread (the coils are zero when it returns, whatever the loop
+/// is doing), then tell the loop to latch the fault and go idle. A driver that does not confirm
+/// zero is an alarm: a 500 naming the reason, an event to every client, the audit log.
+fn estop(state: &AppState, actor: &Actor, reason: &str) -> Result<Value, ApiError> {
+    let reason = if reason.trim().is_empty() {
+        format!("emergency stop by {}", actor.client)
+    } else {
+        format!(
+            "{} (by {})",
+            reason.chars().take(200).collect::<String>(),
+            actor.client
+        )
+    };
+    let handle = &state.loop_handle;
+    let report = handle.gate().trip(&reason);
+    let (reply, _) = tokio::sync::oneshot::channel();
+    // Best effort: a loop that is busy or gone latches it from the gate at its next write.
+    let _ = handle.notify(Command::EmergencyStop {
+        reason: reason.clone(),
+        reply,
+    });
+    match report.error {
+        None => Ok(json!({
+            "stopped": true,
+            "coils_zero": report.coils_zero,
+            "latency_ms": report.latency_ms,
+        })),
+        Some(e) => {
+            let message = format!("emergency stop: the coil driver did not confirm zero: {e}");
+            handle.publish_event(crate::runtime::Event::Fault {
+                fault: crate::runtime::Fault {
+                    kind: crate::runtime::FaultKind::CoilDriverFailed,
+                    message: message.clone(),
+                    time_s: handle.telemetry().time_s,
+                },
+            });
+            Err(ApiError::new(
+                axum::http::StatusCode::INTERNAL_SERVER_ERROR,
+                "coils_not_zero",
+                message,
+            ))
         }
     }
 }

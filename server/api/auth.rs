@@ -59,9 +59,13 @@ pub fn actor_from_headers(headers: &HeaderMap, token: &str) -> Result<Actor, Api
             client,
         }),
         Some(value) => {
-            let text = value.to_str().unwrap_or("");
-            let given = text.strip_prefix("Bearer ").unwrap_or("");
-            if token_matches(given.trim(), token) {
+            let text = value.to_str().unwrap_or("").trim();
+            // The scheme is case-insensitive (RFC 9110 section 11.1).
+            let given = match text.split_once(' ') {
+                Some((scheme, rest)) if scheme.eq_ignore_ascii_case("bearer") => rest.trim(),
+                _ => "",
+            };
+            if token_matches(given, token) {
                 Ok(Actor {
                     role: Role::Operator,
                     client,

@@ -75,10 +75,14 @@ pub struct ModeReply {
     pub revision: u64,
 }
 
-/// The emergency stop is latched.
+/// The emergency stop is latched: the safety gate refuses every non-zero current until reset.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct StoppedReply {
     pub stopped: bool,
+    /// The coil driver confirmed zero (else the answer is a 500 `coils_not_zero`).
+    pub coils_zero: bool,
+    /// From the request reaching the gate to the driver's confirmation [ms].
+    pub latency_ms: f64,
 }
 
 /// The latched faults are cleared.

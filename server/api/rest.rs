@@ -561,9 +561,9 @@ pub struct EstopBody {
     post,
     path = "/estop",
     tag = "safety",
-    summary = "Emergency stop: currents to zero now, latched until reset (any operator, lease or not; the body may be empty)",
+    summary = "Emergency stop: the safety gate zeroes the coils from this request (not through the loop) and refuses any current until reset; any operator, lease or not; any body or none (a JSON {reason} is kept, anything else is ignored)",
     request_body = inline(Option<EstopBody>),
-    responses((status = 200, description = "OK", body = StoppedReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop has stopped", body = ApiError)),
+    responses((status = 200, description = "Stopped: coils_zero as the driver confirmed, latency_ms", body = StoppedReply), (status = 401, description = "No operator token (and server.viewer_estop is false)", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 500, description = "The coil driver did not confirm zero (coils_not_zero): an alarm", body = ApiError)),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("estop")))
 )]
@@ -572,15 +572,24 @@ pub async fn estop(
     headers: HeaderMap,
     body: Bytes,
 ) -> Result<Json<Value>, ApiError> {
-    // An empty body is fine: stopping must never fail on a formality.
-    let reason = if body.is_empty() {
-        String::new()
-    } else {
-        serde_json::from_slice::<EstopBody>(&body)
-            .map_err(|e| ApiError::bad_request(format!("the body is not valid: {e}")))?
-            .reason
-    };
-    act(&s, &headers, Action::Estop { reason }).await
+    // Stopping must never fail on a formality: whatever the body, it stops.
+    act(
+        &s,
+        &headers,
+        Action::Estop {
+            reason: estop_reason(&body),
+        },
+    )
+    .await
+}
+
+/// The reason of an e-stop body: `{"reason": "..."}`, else nothing (an empty, malformed or
+/// other body still stops).
+pub fn estop_reason(body: &[u8]) -> String {
+    serde_json::from_slice::<Value>(body)
+        .ok()
+        .and_then(|v| v.get("reason").and_then(Value::as_str).map(str::to_string))
+        .unwrap_or_default()
 }
 
 #[utoipa::path(

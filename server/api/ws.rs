@@ -367,6 +367,20 @@ async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Opti
     match message {
         ClientMessage::Heartbeat => None,
         ClientMessage::Command { id, mut action } => {
+            if action.get("action").and_then(Value::as_str) == Some("estop") {
+                // Any body (none, null, malformed) stops.
+                let reason = action
+                    .get("body")
+                    .and_then(|b| b.get("reason"))
+                    .and_then(Value::as_str)
+                    .unwrap_or_default()
+                    .to_string();
+                let result = perform(state, actor, Action::Estop { reason }).await;
+                return Some(match result {
+                    Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
+                    Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
+                });
+            }
             let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
             if parsed.is_err() && action.get("body").is_none() {
                 // Actions whose fields all have defaults may leave the body out.

@@ -26,6 +26,11 @@ pub struct ServerConfig {
     pub web_dir: String,
     /// Assets served under /static (relative to this config file). Default "../static".
     pub static_dir: String,
+    /// Viewers (no token) may press the emergency stop. Default false: viewers are anonymous,
+    /// and a demonstration link reaches people who are not at the rig; any of them could stop
+    /// an experiment over and over. Operators always may (lease or not), and the rig keeps its
+    /// hardware stop. Set true where every viewer stands at the rig.
+    pub viewer_estop: bool,
 }
 
 impl Default for ServerConfig {
@@ -39,6 +44,7 @@ impl Default for ServerConfig {
             telemetry_hz: 30.0,
             web_dir: "../web".into(),
             static_dir: "../static".into(),
+            viewer_estop: false,
         }
     }
 }

@@ -75,6 +75,9 @@ pub enum RigError {
     WatchdogTripped { device: String, watchdog_ms: u64 },
     #[error("{device}: the firmware restarted (reset or power loss); the coils are off")]
     FirmwareRestarted { device: String },
+    /// The safety gate is tripped (an emergency stop): only zero passes until reset.
+    #[error("the safety gate is tripped ({reason}): only zero currents pass until reset")]
+    Stopped { reason: String },
 }
 
 impl RigError {
@@ -87,6 +90,7 @@ impl RigError {
             RigError::FirmwareLimit { .. } => RigErrorKind::Limit,
             RigError::WatchdogTripped { .. } => RigErrorKind::Timeout,
             RigError::FirmwareRestarted { .. } => RigErrorKind::Disconnected,
+            RigError::Stopped { .. } => RigErrorKind::Limit,
         }
     }
 }

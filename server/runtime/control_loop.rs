@@ -26,6 +26,7 @@ use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use super::commands::{Command, CommandError, Reply};
 use super::loop_core::{LoopCore, LoopError, Rig};
 use super::safety::FaultKind;
+use super::safety_gate::SafetyGate;
 use super::telemetry::{Event, Telemetry};
 use super::timing::{TickClock, WallTickClock};
 use crate::config::calibration_file;
@@ -90,6 +91,7 @@ pub struct LoopHandle {
     frames: watch::Receiver<Option<Arc<EncodedFrame>>>,
     events: broadcast::Sender<Event>,
     threads: Arc<Mutex<Vec<JoinHandle<()>>>>,
+    gate: SafetyGate,
 }
 
 impl LoopHandle {
@@ -149,6 +151,16 @@ impl LoopHandle {
 
     pub fn subscribe_events(&self) -> broadcast::Receiver<Event> {
         self.events.subscribe()
+    }
+
+    /// Tell every client of an event raised outside the loop (an e-stop that failed to zero).
+    pub fn publish_event(&self, event: Event) {
+        let _ = self.events.send(event);
+    }
+
+    /// The safety gate in front of the coils: tripping it zeroes them from the calling thread.
+    pub fn gate(&self) -> &SafetyGate {
+        &self.gate
     }
 
     /// Ask the loop to stop, zero the coils and wait for its threads.
@@ -244,6 +256,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let quality = config.control_loop.jpeg_quality;
     let mut overruns = OverrunWatch::new(&config.control_loop);
     let mut core = LoopCore::with_transform(config, rig, transform, source)?;
+    let gate = core.gate();
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);
     let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(core.telemetry()));
     let (frame_tx, frame_rx) = watch::channel::<Option<Arc<EncodedFrame>>>(None);
@@ -344,6 +357,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         frames: frame_rx,
         events: event_tx,
         threads: Arc::new(Mutex::new(vec![control, encoder])),
+        gate,
     })
 }
 

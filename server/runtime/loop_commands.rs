@@ -283,6 +283,7 @@ impl LoopCore {
             });
             tracing::info!("faults reset");
         }
+        self.gate.reset();
         self.change_mode(Mode::Idle);
         self.steering.reset_allocator();
     }

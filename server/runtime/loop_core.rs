@@ -22,6 +22,7 @@ use super::loop_state::{
     CalibrationState, Lap, SceneState, SteeringState, TickTimer, TrackingState,
 };
 use super::safety::{Fault, FaultKind, LimitedCoils};
+use super::safety_gate::SafetyGate;
 use super::telemetry::{Event, Resource, Revisions, Timing};
 use super::timing::{NoTickClock, PeriodStats, TickClock};
 use crate::config::Config;
@@ -62,6 +63,8 @@ pub struct LoopCore {
     pub(super) config: Config,
     pub(super) camera: Box<dyn Camera>,
     pub(super) coils: LimitedCoils,
+    /// The gate in front of the coil driver, shared with the API (its e-stop trips it).
+    pub(super) gate: SafetyGate,
     pub(super) sim: Option<Box<dyn TwinExtras>>,
     pub(super) steering: Steering,
     /// Plans on demand (`POST plan`, the cost map); the combined planner has its own.
@@ -118,9 +121,11 @@ impl LoopCore {
             config.control.allocator.build(),
             CombinedPlanner::new(&config.planning, &config.rig, bounds)?,
         );
+        let gate = SafetyGate::new(rig.coils);
         Ok(LoopCore {
             camera: rig.camera,
-            coils: LimitedCoils::new(rig.coils, config.coils.max_current_a),
+            coils: LimitedCoils::new(Box::new(gate.coils()), config.coils.max_current_a),
+            gate,
             sim: rig.sim,
             steering,
             path_planner: PathPlanner::from_settings(&config.planning, &config.rig, bounds)?,
@@ -173,6 +178,11 @@ impl LoopCore {
 
     pub fn config(&self) -> &Config {
         &self.config
+    }
+
+    /// The safety gate in front of the coils (the API trips it without waiting for a tick).
+    pub fn gate(&self) -> SafetyGate {
+        self.gate.clone()
     }
 
     pub fn mode(&self) -> Mode {
@@ -364,6 +374,10 @@ impl LoopCore {
 
     /// Apply an allocation through the limit (zero while a fault is latched).
     pub(super) fn apply(&mut self, allocation: Allocation) {
+        if let Some(reason) = self.gate.tripped() {
+            // Tripped from outside the loop (the API's e-stop): latch it here too.
+            self.latch(FaultKind::EmergencyStop, reason);
+        }
         let currents = if self.faults.is_empty() {
             allocation.currents
         } else {
@@ -377,6 +391,10 @@ impl LoopCore {
                 } else {
                     allocation.force_n
                 };
+            }
+            Err(RigError::Stopped { reason }) => {
+                self.tracking.last_force_n = Vector2::zeros();
+                self.latch(FaultKind::EmergencyStop, reason);
             }
             Err(e) => {
                 self.tracking.last_force_n = Vector2::zeros();

@@ -11,6 +11,7 @@ mod loop_state;
 mod loop_telemetry;
 mod loop_tracking;
 pub mod safety;
+pub mod safety_gate;
 pub mod telemetry;
 pub mod timing;
 
@@ -18,5 +19,6 @@ pub use commands::{Command, CommandError, ListEdit, Mode, PlanPreview, PlannerCh
 pub use control_loop::{spawn, EncodedFrame, LoopHandle};
 pub use loop_core::{LoopCore, LoopError, Rig, TickOutcome};
 pub use safety::{Fault, FaultKind, LimitedCoils};
+pub use safety_gate::{SafetyGate, StopReport};
 pub use telemetry::{Event, Resource, Telemetry};
 pub use timing::{NoTickClock, TickClock, WallTickClock};

@@ -54,12 +54,17 @@ pub struct SimFaults {
     pub camera: Option<RigError>,
     /// Every `apply` fails with this error (a serial cable pulled).
     pub coils: Option<RigError>,
+    /// The next `next_frame` blocks this long on the wall clock before it goes on [ms] (a
+    /// camera that hangs; clearing the faults ends the stall early).
+    pub camera_stall_ms: Option<u64>,
 }
 
 struct Shared {
     world: SimWorld,
     scene: Scene,
     faults: SimFaults,
+    /// Until when the camera hangs (wall clock).
+    stall_until: Option<std::time::Instant>,
 }
 
 /// The simulated rig.
@@ -90,6 +95,7 @@ impl SimRig {
                 world,
                 scene: Scene::Particles,
                 faults: SimFaults::default(),
+                stall_until: None,
             })),
             renderer: Arc::new(renderer),
             marker_plate: config.sim.marker_plate.clone(),
@@ -153,6 +159,7 @@ impl Camera for SimCamera {
     /// camera's readout, the render's duration (and its variation on a busy machine) then
     /// does not delay the frame or jitter the loop.
     fn next_frame(&mut self) -> Result<Frame, RigError> {
+        self.stall();
         let due_s = (self.frames + 1) as f64 * self.period_s;
         let frame = self.expose(due_s);
         self.frames += 1;
@@ -162,6 +169,20 @@ impl Camera for SimCamera {
 }
 
 impl SimCamera {
+    /// Hang while a stall is injected (polled, so that clearing the faults ends it).
+    fn stall(&self) {
+        loop {
+            let until = lock(&self.shared).stall_until;
+            let now = std::time::Instant::now();
+            match until {
+                Some(t) if now < t => {
+                    std::thread::sleep((t - now).min(std::time::Duration::from_millis(5)))
+                }
+                _ => break,
+            }
+        }
+    }
+
     /// Step the world to `time_s` and render what the camera sees then.
     fn expose(&mut self, time_s: f64) -> Result<Frame, RigError> {
         let timestamp_s = {
@@ -279,7 +300,18 @@ impl SimHandle {
     }
 
     pub fn set_faults(&self, faults: SimFaults) {
-        lock(&self.shared).faults = faults;
+        let mut shared = lock(&self.shared);
+        shared.stall_until = faults
+            .camera_stall_ms
+            .map(|ms| std::time::Instant::now() + std::time::Duration::from_millis(ms));
+        shared.faults = faults;
+    }
+
+    /// The camera hangs now (an injected stall that has not ended).
+    pub fn camera_stalled(&self) -> bool {
+        lock(&self.shared)
+            .stall_until
+            .is_some_and(|t| std::time::Instant::now() < t)
     }
 
     /// Run `f` on the world itself (scenario set-up in tests).
