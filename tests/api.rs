@@ -27,6 +27,9 @@ pub(crate) struct Server {
     pub(crate) state: AppState,
     pub(crate) handle: LoopHandle,
     pub(crate) sim: SimHandle,
+    /// The lease id each named operator got from `POST /lease` (the helper acquires one before
+    /// an operator's first command, as a script would).
+    leases: std::sync::Mutex<std::collections::HashMap<&'static str, String>>,
 }
 
 pub(crate) fn test_config() -> Config {
@@ -47,7 +50,12 @@ pub(crate) async fn start(config: Config) -> Server {
     let state = AppState::new(config, handle.clone(), TOKEN.into()).unwrap();
     // Wait for the first frames and the bead.
     wait_for(&handle, |t| t.estimate.is_some()).await;
-    Server { state, handle, sim }
+    Server {
+        state,
+        handle,
+        sim,
+        leases: Default::default(),
+    }
 }
 
 /// Poll the published telemetry until `ok`; the deadline is only for a broken run.
@@ -89,13 +97,37 @@ pub(crate) async fn call_raw(
     who: Who,
     body: Option<String>,
 ) -> (StatusCode, Value) {
+    if let Who::Operator(name) = &who {
+        let needs_lease = method != "GET" && path != "/api/v1/lease" && path != "/api/v1/estop";
+        let known = s.leases.lock().unwrap().contains_key(name);
+        if needs_lease && !known {
+            // As a script would: take the lease before the first command (refused while
+            // another holds it; the command then shows the refusal).
+            send(s, "POST", "/api/v1/lease", Who::Operator(name), None).await;
+        }
+    }
+    send(s, method, path, who, body).await
+}
+
+async fn send(
+    s: &Server,
+    method: &str,
+    path: &str,
+    who: Who,
+    body: Option<String>,
+) -> (StatusCode, Value) {
     let mut req = Request::builder().method(method).uri(path);
+    let mut operator = None;
     match who {
         Who::Viewer => {}
         Who::Operator(name) => {
+            operator = Some(name);
             req = req
                 .header("authorization", format!("Bearer {TOKEN}"))
                 .header("x-microsteer-client", name);
+            if let Some(id) = s.leases.lock().unwrap().get(name) {
+                req = req.header("x-microsteer-lease", id);
+            }
         }
         Who::WrongToken => req = req.header("authorization", "Bearer nope"),
     }
@@ -111,7 +143,19 @@ pub(crate) async fn call_raw(
     let bytes = axum::body::to_bytes(res.into_body(), 10 << 20)
         .await
         .unwrap();
-    let value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+    let value: Value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+    if let (Some(name), "/api/v1/lease", true) = (operator, path, status.is_success()) {
+        let mut leases = s.leases.lock().unwrap();
+        match (method, value["lease_id"].as_str()) {
+            ("POST", Some(id)) => {
+                leases.insert(name, id.to_string());
+            }
+            ("DELETE", _) => {
+                leases.remove(name);
+            }
+            _ => {}
+        }
+    }
     (status, value)
 }
 
@@ -885,6 +929,8 @@ async fn the_session_runs_over_any_sink_and_stream() {
     let actor = microsteer::api::auth::Actor {
         role: microsteer::api::auth::Role::Operator,
         client: "duplex".into(),
+        lease_id: None,
+        takes_free_lease: true,
     };
     let task = tokio::spawn(microsteer::api::ws::session(
         Duplex {

@@ -179,3 +179,331 @@ async fn a_websocket_estop_with_a_null_body_stops() {
     assert_stopped(&s, "WebSocket, body null", StatusCode::OK, &reply["result"]);
     s.handle.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_spoofed_keep_alive_does_not_hold_the_lease() {
+    let mut c = test_config();
+    c.server.lease_timeout_s = 1.0;
+    let s = start(c).await;
+    drive(&s).await;
+    // The holder goes silent; an anonymous client sends its name once in a while, and another
+    // operator (with the token but not the lease id) reads the status too.
+    let state = s.state.clone();
+    let spoofer = tokio::spawn(async move {
+        loop {
+            for auth in [None, Some(format!("Bearer {TOKEN}"))] {
+                let mut req = axum::http::Request::builder()
+                    .uri("/api/v1/status")
+                    .header("x-microsteer-client", "alice");
+                if let Some(a) = auth {
+                    req = req.header("authorization", a);
+                }
+                let req = req.body(axum::body::Body::empty()).unwrap();
+                use tower::ServiceExt;
+                let _ = microsteer::api::app(state.clone()).oneshot(req).await;
+            }
+            // The attacker's pace, not a wait for anything.
+            tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        }
+    });
+    wait_for(&s.handle, |t| {
+        t.faults.iter().any(|f| f.kind == FaultKind::OperatorLost)
+    })
+    .await;
+    spoofer.abort();
+    assert_eq!(commanded(&s), 0.0);
+    let (_, lease) = call(&s, "GET", "/api/v1/lease", Who::Viewer, None).await;
+    assert!(lease["lease"]["holder"].is_null(), "{lease}");
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn commands_need_the_lease_id_and_releasing_while_driving_stops() {
+    let s = start(test_config()).await;
+    drive(&s).await;
+    // The token and the holder's name without the lease id are refused.
+    let req = axum::http::Request::builder()
+        .method("PUT")
+        .uri("/api/v1/mode")
+        .header("authorization", format!("Bearer {TOKEN}"))
+        .header("x-microsteer-client", "alice")
+        .header("content-type", "application/json")
+        .body(axum::body::Body::from(r#"{"mode":"idle"}"#))
+        .unwrap();
+    use tower::ServiceExt;
+    let res = microsteer::api::app(s.state.clone())
+        .oneshot(req)
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::CONFLICT);
+    assert!(
+        commanded(&s) > 0.0,
+        "still driving: the refused command changed nothing"
+    );
+    // Releasing while driving leaves the rig safe before it answers.
+    let (status, body) = call(&s, "DELETE", "/api/v1/lease", Who::Operator("alice"), None).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    assert_eq!(body["stopped"], true, "{body}");
+    assert_eq!(s.handle.telemetry().mode, Mode::Idle);
+    assert_eq!(commanded(&s), 0.0);
+    let (_, audit) = call(&s, "GET", "/api/v1/audit", Who::Operator("alice"), None).await;
+    assert!(
+        audit["entries"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["action"] == "lease_release" && e["ok"] == true),
+        "{audit}"
+    );
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_crashed_loop_zeroes_the_coils_and_status_says_so() {
+    let s = start(test_config()).await;
+    drive(&s).await;
+    let mut events = s.handle.subscribe_events();
+    s.sim.set_faults(microsteer::rig::sim::SimFaults {
+        coils_panic: true,
+        ..Default::default()
+    });
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    let crashed = loop {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "no loop_crashed event"
+        );
+        if let Ok(Ok(microsteer::runtime::Event::LoopCrashed {
+            message,
+            coils_zero,
+        })) = tokio::time::timeout(std::time::Duration::from_secs(1), events.recv()).await
+        {
+            assert!(coils_zero);
+            break message;
+        }
+    };
+    assert!(crashed.contains("panicked"), "{crashed}");
+    assert_eq!(commanded(&s), 0.0);
+    let (status, body) = call(&s, "GET", "/api/v1/status", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{body}");
+    assert_eq!(body["error"], "loop_crashed", "{body}");
+    // The e-stop still answers (through the gate), and nothing hangs.
+    let (status, body) = call(&s, "POST", "/api/v1/estop", Who::Operator("alice"), None).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    s.handle.shutdown().await;
+}
+
+/// The real `microsteer serve` on the twin, for the exit paths.
+mod process {
+    use std::io::{BufRead, BufReader, Read, Write};
+    use std::net::TcpStream;
+    use std::process::{Child, Command, Stdio};
+    use std::sync::{Arc, Mutex};
+
+    use serde_json::{json, Value};
+
+    use crate::support::wait_until;
+
+    const TOKEN: &str = "process-test-token";
+
+    pub struct Served {
+        pub child: Child,
+        pub addr: String,
+        pub stderr: Arc<Mutex<String>>,
+        _dir: tempfile::TempDir,
+    }
+
+    pub fn serve() -> Served {
+        let dir = tempfile::tempdir().unwrap();
+        let config = dir.path().join("serve.toml");
+        std::fs::write(
+            &config,
+            format!(
+                "[loop]\noverrun_limit = 10000\n[server]\nlease_timeout_s = 60.0\n[calibration]\nfile = {:?}\n",
+                dir.path().join("calibration.toml")
+            ),
+        )
+        .unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_microsteer"))
+            .args([
+                "--config",
+                config.to_str().unwrap(),
+                "serve",
+                "--bind",
+                "127.0.0.1:0",
+            ])
+            .args(["--operator-token", TOKEN])
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("run microsteer serve");
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let mut err = child.stderr.take().unwrap();
+        let sink = stderr.clone();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = err.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                sink.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        let mut addr = None;
+        let mut line = String::new();
+        while addr.is_none() {
+            line.clear();
+            assert!(
+                out.read_line(&mut line).unwrap() > 0,
+                "serve ended early: {}",
+                stderr.lock().unwrap()
+            );
+            if let Some(rest) = line.split("dashboard (viewers):").nth(1) {
+                let url = rest
+                    .trim()
+                    .trim_start_matches("http://")
+                    .trim_end_matches('/');
+                addr = Some(url.to_string());
+            }
+        }
+        std::thread::spawn(move || for _ in out.lines() {});
+        let served = Served {
+            child,
+            addr: addr.unwrap(),
+            stderr,
+            _dir: dir,
+        };
+        wait_until("the server to track the bead", || {
+            let (code, body) = served.http("GET", "/api/v1/status", None, None);
+            (code == 200 && !body["estimate"].is_null()).then_some(())
+        });
+        served
+    }
+
+    impl Served {
+        /// One HTTP/1.1 request (Connection: close); the status and the JSON body.
+        pub fn http(
+            &self,
+            method: &str,
+            path: &str,
+            lease: Option<&str>,
+            body: Option<Value>,
+        ) -> (u16, Value) {
+            let Ok(mut s) = TcpStream::connect(&self.addr) else {
+                return (0, Value::Null);
+            };
+            let body = body.map(|b| b.to_string()).unwrap_or_default();
+            let mut req = format!(
+                "{method} {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n",
+                self.addr,
+                body.len()
+            );
+            if let Some(l) = lease {
+                req.push_str(&format!("X-Microsteer-Lease: {l}\r\n"));
+            }
+            req.push_str("\r\n");
+            req.push_str(&body);
+            if s.write_all(req.as_bytes()).is_err() {
+                return (0, Value::Null);
+            }
+            let mut text = String::new();
+            let _ = s.read_to_string(&mut text);
+            let code = text
+                .split_whitespace()
+                .nth(1)
+                .and_then(|c| c.parse().ok())
+                .unwrap_or(0);
+            let json = text
+                .split("\r\n\r\n")
+                .nth(1)
+                .and_then(|b| serde_json::from_str(b).ok())
+                .unwrap_or(Value::Null);
+            (code, json)
+        }
+
+        /// Take the lease and hold the bead at a far target until the coils carry current.
+        pub fn drive(&self) -> String {
+            let (code, lease) = self.http("POST", "/api/v1/lease", None, None);
+            assert_eq!(code, 200, "{lease}");
+            let id = lease["lease_id"].as_str().unwrap().to_string();
+            let target = json!({"x_um": 400, "y_um": -300});
+            assert_eq!(
+                self.http("PUT", "/api/v1/target", Some(&id), Some(target))
+                    .0,
+                200
+            );
+            let mode = json!({"mode": "hold"});
+            assert_eq!(
+                self.http("PUT", "/api/v1/mode", Some(&id), Some(mode)).0,
+                200
+            );
+            wait_until("the coils to carry current", || {
+                let (_, s) = self.http("GET", "/api/v1/status", None, None);
+                let on = s["currents_a"]
+                    .as_array()
+                    .is_some_and(|a| a.iter().any(|i| i.as_f64() != Some(0.0)));
+                on.then_some(())
+            });
+            id
+        }
+
+        /// Wait for the process to end; its exit status.
+        pub fn wait_exit(&mut self) -> std::process::ExitStatus {
+            let child = &mut self.child;
+            wait_until("the server to exit", || child.try_wait().unwrap())
+        }
+
+        pub fn log(&self) -> String {
+            self.stderr.lock().unwrap().clone()
+        }
+    }
+
+    impl Drop for Served {
+        fn drop(&mut self) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+
+    #[test]
+    fn sigterm_zeroes_the_coils_first_and_exits_despite_a_slow_client() {
+        let mut s = serve();
+        s.drive();
+        // A client that never finishes its request.
+        let mut slow = TcpStream::connect(&s.addr).unwrap();
+        slow.write_all(b"GET /api/v1/status HTTP/1.1\r\nHost: x\r\n")
+            .unwrap();
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(s.child.id() as i32, libc::SIGTERM) }, 0);
+        let status = s.wait_exit();
+        let log = s.log();
+        assert!(status.success(), "{status:?}: {log}");
+        let zeroed = log.find("SIGTERM: coils zeroed (confirmed").expect(&log);
+        // Zeroed before HTTP drained (or gave up on the slow client).
+        let drained = log.find("HTTP did not drain").unwrap_or(log.len());
+        assert!(zeroed < drained, "{log}");
+        drop(slow);
+    }
+
+    #[test]
+    fn a_loop_panic_ends_the_process_with_a_failure() {
+        let mut s = serve();
+        let lease = s.drive();
+        let (code, body) = s.http(
+            "POST",
+            "/api/v1/sim/faults",
+            Some(&lease),
+            Some(json!({"coils": "panic"})),
+        );
+        assert_eq!(code, 200, "{body}");
+        let status = s.wait_exit();
+        let log = s.log();
+        assert!(!status.success(), "{log}");
+        assert!(log.contains("the control loop crashed"), "{log}");
+    }
+}

@@ -103,6 +103,9 @@ pub enum InjectedFault {
     Timeout,
     Disconnected,
     Protocol,
+    /// Coils only: the driver panics on its next write (a bug in the loop thread), to show
+    /// that a crashed loop zeroes the coils, answers 503 and stops the server.
+    Panic,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, utoipa::ToSchema)]
@@ -130,16 +133,21 @@ impl SimFaultsBody {
                     device: device.into(),
                     reason: "injected".into(),
                 },
-                InjectedFault::Protocol => RigError::Protocol {
+                InjectedFault::Protocol | InjectedFault::Panic => RigError::Protocol {
                     device: device.into(),
                     message: "injected".into(),
                 },
             })
         };
+        let coils_panic = self.coils == Some(InjectedFault::Panic);
         SimFaults {
             camera: make(self.camera, "sim camera"),
-            coils: make(self.coils, "sim coils"),
+            coils: make(
+                self.coils.filter(|f| *f != InjectedFault::Panic),
+                "sim coils",
+            ),
             camera_stall_ms: self.camera_stall_ms,
+            coils_panic,
         }
     }
 }
@@ -300,7 +308,11 @@ fn merge(base: &mut Value, patch: Value) {
 }
 
 /// Check the actor's right to `action`, apply it, and answer with its result.
-pub async fn perform(state: &AppState, actor: &Actor, action: Action) -> Result<Value, ApiError> {
+pub async fn perform(
+    state: &AppState,
+    actor: &mut Actor,
+    action: Action,
+) -> Result<Value, ApiError> {
     let name = action.name();
     let resource = action.resource();
     let result = perform_inner(state, actor, action).await;
@@ -333,7 +345,11 @@ pub async fn perform(state: &AppState, actor: &Actor, action: Action) -> Result<
     result
 }
 
-async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Result<Value, ApiError> {
+async fn perform_inner(
+    state: &AppState,
+    actor: &mut Actor,
+    action: Action,
+) -> Result<Value, ApiError> {
     let handle = &state.loop_handle;
     match &action {
         // Any operator may stop the rig, lease or not: safety comes first. Viewers only when
@@ -553,17 +569,35 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
             Ok(json!({ "calibrating": false }))
         }
         Action::LeaseAcquire { take_over } => {
-            let previous = state.lease.acquire(actor, take_over)?;
+            let (previous, lease_id) = state.lease.acquire(actor, take_over)?;
             if let Some(p) = &previous {
                 tracing::info!(from = %p, to = %actor.client, "control lease taken over");
             }
-            Ok(json!({ "lease": state.lease.info(), "taken_from": previous }))
+            Ok(json!({
+                "lease": state.lease.info(),
+                "taken_from": previous,
+                "lease_id": lease_id,
+            }))
         }
         Action::LeaseRelease => {
-            state.lease.release(actor)?;
-            Ok(json!({ "lease": state.lease.info() }))
+            let released = state.lease.release(actor)?;
+            actor.lease_id = None;
+            // Nobody is at the controls any more: if the loop was driving, it stops (coils
+            // zero, mode idle) before this answers.
+            let stopped = if released {
+                let who = actor.client.clone();
+                handle
+                    .request(|reply| Command::LeaseReleased { who, reply })
+                    .await?
+            } else {
+                false
+            };
+            Ok(json!({ "lease": state.lease.info(), "stopped": stopped }))
         }
         Action::SimFaults(body) => {
+            if body.camera == Some(InjectedFault::Panic) {
+                return Err(ApiError::invalid("camera", "panic is for the coils only"));
+            }
             if body.camera_stall_ms.is_some_and(|ms| ms > 600_000) {
                 return Err(ApiError::invalid(
                     "camera_stall_ms",

@@ -1,11 +1,17 @@
 //! Roles and the control lease.
 //!
 //! Anonymous clients are viewers (a demonstration link needs no secret). Operators present the
-//! operator token: `Authorization: Bearer <token>` on REST, the WebSocket subprotocol
-//! `bearer.<token>` on `/ws`. One operator at a time holds the control lease; commands from an
-//! operator take a free lease, and are refused while another holds it (take it over with
-//! `POST /lease` and `"take_over": true`). A lease lapses when its holder is silent for
-//! `lease_timeout_s`; if the loop was driving, that latches an operator-lost fault.
+//! operator token: `Authorization: Bearer <token>` on REST (the scheme in any case), the
+//! WebSocket subprotocol `bearer.<token>` on `/ws`. One operator at a time holds the control
+//! lease, and the lease is known by its **lease id**, an unguessable 128-bit value handed out
+//! only to whoever acquires it (`POST /lease`, or a WebSocket session's first command while the
+//! lease is free). On REST, commands and heartbeats carry it in `X-Microsteer-Lease` beside the
+//! token; a WebSocket session keeps the id it acquired (the socket itself was authenticated
+//! once). A name (`X-Microsteer-Client`, or the session) is only a label for people and the
+//! audit log: nothing anonymous and nothing that only knows the holder's name refreshes a lease.
+//! Another operator takes the lease over with `POST /lease` and `"take_over": true`. A lease
+//! lapses when its holder is silent for `lease_timeout_s`; if the loop was driving, that latches
+//! an operator-lost fault; releasing it while driving puts the rig in a safe state.
 
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -26,9 +32,14 @@ pub enum Role {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Actor {
     pub role: Role,
-    /// A name for the lease and the audit log: `X-Microsteer-Client` on REST, the session on
-    /// WebSocket.
+    /// A name for people and the audit log: `X-Microsteer-Client` on REST, the session on
+    /// WebSocket. Not an identity.
     pub client: String,
+    /// The lease id this client presents (`X-Microsteer-Lease`), or its session acquired.
+    pub lease_id: Option<String>,
+    /// A command may take a free lease for this client (a WebSocket session, which keeps the
+    /// id); a REST client acquires it with `POST /lease` first.
+    pub takes_free_lease: bool,
 }
 
 /// Compare in constant time, so the token cannot be guessed byte by byte from timings.
@@ -53,10 +64,17 @@ pub fn actor_from_headers(headers: &HeaderMap, token: &str) -> Result<Actor, Api
         })
         .filter(|s| !s.is_empty())
         .unwrap_or_else(|| "rest".to_string());
+    let lease_id = headers
+        .get("x-microsteer-lease")
+        .and_then(|v| v.to_str().ok())
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty());
     match headers.get(axum::http::header::AUTHORIZATION) {
         None => Ok(Actor {
             role: Role::Viewer,
             client,
+            lease_id: None,
+            takes_free_lease: false,
         }),
         Some(value) => {
             let text = value.to_str().unwrap_or("").trim();
@@ -69,6 +87,8 @@ pub fn actor_from_headers(headers: &HeaderMap, token: &str) -> Result<Actor, Api
                 Ok(Actor {
                     role: Role::Operator,
                     client,
+                    lease_id,
+                    takes_free_lease: false,
                 })
             } else {
                 Err(ApiError::forbidden("the operator token is wrong"))
@@ -89,6 +109,7 @@ pub struct LeaseInfo {
 }
 
 struct Held {
+    id: String,
     client: String,
     since: Instant,
     last_seen: Instant,
@@ -97,6 +118,18 @@ struct Held {
 pub struct Lease {
     held: Mutex<Option<Held>>,
     timeout: Duration,
+}
+
+/// A new lease id: 128 random bits as hex.
+fn new_lease_id() -> String {
+    new_token()
+}
+
+fn lease_required() -> ApiError {
+    ApiError::conflict(
+        "lease_required",
+        "take the control lease first (POST /api/v1/lease), then send its lease_id in X-Microsteer-Lease with every command",
+    )
 }
 
 impl Lease {
@@ -130,14 +163,16 @@ impl Lease {
         }
     }
 
-    /// Let `actor` command: take a free lease, refresh their own, refuse another's.
-    pub fn authorize(&self, actor: &Actor) -> Result<(), ApiError> {
+    /// Let `actor` command: the holder (by lease id) is refreshed; a free lease is taken only
+    /// by a client that keeps the id (`takes_free_lease`, which then holds it in `lease_id`);
+    /// anyone else is refused.
+    pub fn authorize(&self, actor: &mut Actor) -> Result<(), ApiError> {
         if actor.role != Role::Operator {
             return Err(ApiError::unauthorized());
         }
         let mut held = self.lock();
         match held.as_mut() {
-            Some(h) if h.client == actor.client => {
+            Some(h) if actor.lease_id.as_deref().is_some_and(|id| token_matches(id, &h.id)) => {
                 h.last_seen = Instant::now();
                 Ok(())
             }
@@ -148,69 +183,100 @@ impl Lease {
                     h.client
                 ),
             )),
-            None => {
+            None if actor.takes_free_lease => {
                 let now = Instant::now();
+                let id = new_lease_id();
                 *held = Some(Held {
+                    id: id.clone(),
                     client: actor.client.clone(),
                     since: now,
                     last_seen: now,
                 });
+                actor.lease_id = Some(id);
                 Ok(())
             }
+            None => Err(lease_required()),
         }
     }
 
-    /// Take the lease, over another holder only with `take_over`. Returns the previous holder.
-    pub fn acquire(&self, actor: &Actor, take_over: bool) -> Result<Option<String>, ApiError> {
+    /// Take the lease, over another holder only with `take_over`. Returns the previous holder
+    /// (when it was someone else) and the lease id, which `actor` keeps.
+    pub fn acquire(
+        &self,
+        actor: &mut Actor,
+        take_over: bool,
+    ) -> Result<(Option<String>, String), ApiError> {
         if actor.role != Role::Operator {
             return Err(ApiError::unauthorized());
         }
         let mut held = self.lock();
-        let previous = held.as_ref().map(|h| h.client.clone());
-        if let Some(p) = &previous {
-            if p != &actor.client && !take_over {
+        let now = Instant::now();
+        if let Some(h) = held.as_mut() {
+            if actor
+                .lease_id
+                .as_deref()
+                .is_some_and(|id| token_matches(id, &h.id))
+            {
+                h.last_seen = now;
+                return Ok((None, h.id.clone()));
+            }
+            if !take_over {
                 return Err(ApiError::conflict(
                     "lease_held",
                     format!(
-                        "{p} holds the control lease; send \"take_over\": true to take it over"
+                        "{} holds the control lease; send \"take_over\": true to take it over",
+                        h.client
                     ),
                 ));
             }
         }
-        let now = Instant::now();
-        let since = match held.as_ref() {
-            Some(h) if h.client == actor.client => h.since,
-            _ => now,
-        };
+        let previous = held.take().map(|h| h.client);
+        let id = new_lease_id();
         *held = Some(Held {
+            id: id.clone(),
             client: actor.client.clone(),
-            since,
+            since: now,
             last_seen: now,
         });
-        Ok(previous.filter(|p| p != &actor.client))
+        actor.lease_id = Some(id.clone());
+        Ok((previous, id))
     }
 
-    /// Refresh the holder's heartbeat (no effect for others).
-    pub fn heartbeat(&self, client: &str) {
-        if let Some(h) = self.lock().as_mut().filter(|h| h.client == client) {
-            h.last_seen = Instant::now();
+    /// Refresh the lease whose id is `id`; false when it is not the lease held now.
+    pub fn heartbeat(&self, id: &str) -> bool {
+        match self.lock().as_mut().filter(|h| token_matches(id, &h.id)) {
+            Some(h) => {
+                h.last_seen = Instant::now();
+                true
+            }
+            None => false,
         }
     }
 
-    pub fn release(&self, actor: &Actor) -> Result<(), ApiError> {
+    /// Give the lease back; true when `actor` held it (false: it was free already).
+    pub fn release(&self, actor: &Actor) -> Result<bool, ApiError> {
         if actor.role != Role::Operator {
             return Err(ApiError::unauthorized());
         }
         let mut held = self.lock();
         match held.as_ref() {
-            Some(h) if h.client != actor.client => Err(ApiError::conflict(
-                "lease_held",
-                format!("{} holds the control lease, not {}", h.client, actor.client),
-            )),
-            _ => {
+            None => Ok(false),
+            Some(h)
+                if actor
+                    .lease_id
+                    .as_deref()
+                    .is_some_and(|id| token_matches(id, &h.id)) =>
+            {
                 *held = None;
-                Ok(())
+                Ok(true)
             }
+            Some(h) => Err(ApiError::conflict(
+                "lease_held",
+                format!(
+                    "{} holds the control lease, and this request does not carry its lease id",
+                    h.client
+                ),
+            )),
         }
     }
 
@@ -224,11 +290,6 @@ impl Lease {
             return held.take().map(|h| h.client);
         }
         None
-    }
-
-    /// The holder's name, if it is `client`'s.
-    pub fn holds(&self, client: &str) -> bool {
-        self.lock().as_ref().is_some_and(|h| h.client == client)
     }
 }
 
@@ -248,28 +309,58 @@ mod tests {
         Actor {
             role: Role::Operator,
             client: name.into(),
+            lease_id: None,
+            takes_free_lease: false,
         }
     }
 
     #[test]
-    fn one_holder_at_a_time_with_take_over() {
+    fn one_holder_at_a_time_known_by_its_id_with_take_over() {
         let lease = Lease::new(Duration::from_secs(5));
-        lease.authorize(&op("a")).unwrap();
-        assert_eq!(lease.authorize(&op("b")).unwrap_err().error, "lease_held");
-        assert!(lease.acquire(&op("b"), false).is_err());
-        assert_eq!(lease.acquire(&op("b"), true).unwrap(), Some("a".into()));
+        let mut a = op("a");
+        assert_eq!(lease.authorize(&mut a).unwrap_err().error, "lease_required");
+        let (_, id) = lease.acquire(&mut a, false).unwrap();
+        assert_eq!(id.len(), 32);
+        lease.authorize(&mut a).unwrap();
+        // The holder's name is not enough.
+        let mut impostor = op("a");
+        assert_eq!(
+            lease.authorize(&mut impostor).unwrap_err().error,
+            "lease_held"
+        );
+        let mut b = op("b");
+        assert!(lease.acquire(&mut b, false).is_err());
+        assert_eq!(lease.acquire(&mut b, true).unwrap().0, Some("a".into()));
         assert_eq!(lease.info().holder.as_deref(), Some("b"));
-        let viewer = Actor {
+        assert_eq!(lease.authorize(&mut a).unwrap_err().error, "lease_held");
+        assert!(!lease.heartbeat(&id));
+        let mut viewer = Actor {
             role: Role::Viewer,
-            client: "v".into(),
+            ..op("v")
         };
-        assert_eq!(lease.authorize(&viewer).unwrap_err().error, "unauthorized");
+        assert_eq!(
+            lease.authorize(&mut viewer).unwrap_err().error,
+            "unauthorized"
+        );
+        assert!(lease.release(&a).is_err());
+        assert!(lease.release(&b).unwrap());
+    }
+
+    #[test]
+    fn a_session_takes_a_free_lease_and_keeps_its_id() {
+        let lease = Lease::new(Duration::from_secs(5));
+        let mut s = Actor {
+            takes_free_lease: true,
+            ..op("browser-1")
+        };
+        lease.authorize(&mut s).unwrap();
+        assert!(lease.heartbeat(s.lease_id.as_deref().unwrap()));
     }
 
     #[test]
     fn silent_holders_lapse() {
         let lease = Lease::new(Duration::from_millis(1));
-        lease.authorize(&op("a")).unwrap();
+        lease.acquire(&mut op("a"), false).unwrap();
         std::thread::sleep(Duration::from_millis(5));
         assert_eq!(lease.expire().as_deref(), Some("a"));
         assert!(lease.info().holder.is_none());

@@ -245,6 +245,9 @@ pub async fn ws_upgrade(
     let actor = Actor {
         role,
         client: format!("browser-{n}"),
+        lease_id: None,
+        // The session keeps the id of a lease it takes.
+        takes_free_lease: true,
     };
     tracing::info!(client = %actor.client, ?role, "websocket session");
     Ok(ws

@@ -144,17 +144,27 @@ pub struct LeaseReply {
     pub lease: LeaseInfo,
 }
 
+/// The lease given back; `stopped`: the rig was driving and is now idle with the coils zero.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct LeaseReleasedReply {
+    pub lease: LeaseInfo,
+    pub stopped: bool,
+}
+
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct LeaseTakenReply {
     pub lease: LeaseInfo,
     /// The operator it was taken from, when taken over.
     pub taken_from: Option<String>,
+    /// The lease's id (128 random bits, hex): send it in `X-Microsteer-Lease` with every
+    /// command and heartbeat. Only the holder knows it.
+    pub lease_id: String,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct HeartbeatReply {
     pub lease: LeaseInfo,
-    /// This client holds the lease.
+    /// The lease id sent is the lease held now (and it was refreshed).
     pub holder: bool,
 }
 

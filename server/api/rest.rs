@@ -53,10 +53,10 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ValidJson<T> {
     }
 }
 
+/// Who is asking. Reading refreshes no lease: only commands and heartbeats that carry the
+/// lease id with the token do.
 fn actor(state: &AppState, headers: &HeaderMap) -> Result<Actor, ApiError> {
-    let actor = actor_from_headers(headers, &state.token)?;
-    state.lease.heartbeat(&actor.client);
-    Ok(actor)
+    actor_from_headers(headers, &state.token)
 }
 
 async fn act(
@@ -64,8 +64,8 @@ async fn act(
     headers: &HeaderMap,
     action: Action,
 ) -> Result<Json<Value>, ApiError> {
-    let actor = actor(state, headers)?;
-    perform(state, &actor, action).await.map(Json)
+    let mut actor = actor(state, headers)?;
+    perform(state, &mut actor, action).await.map(Json)
 }
 
 /// `201 Created` for additions.
@@ -84,13 +84,20 @@ async fn created(
     path = "/status",
     tag = "status",
     summary = "Everything at once: mode, bead and estimate, target, path and segment, currents_a (+x, -x, +y, -y), faults, lease, loop timing, revisions",
-    responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError))
+    responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop crashed (loop_crashed, with the reason): nothing here would be live", body = ApiError))
 )]
 pub async fn status(
     State(s): State<AppState>,
     headers: HeaderMap,
 ) -> Result<Json<Value>, ApiError> {
     let who = actor(&s, &headers)?;
+    if let Some(reason) = s.loop_handle.crashed() {
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "loop_crashed",
+            reason,
+        ));
+    }
     let mut v = serde_json::to_value(&*s.loop_handle.telemetry()).unwrap_or(Value::Null);
     if let Value::Object(m) = &mut v {
         m.insert("lease".into(), json!(s.lease.info()));
@@ -822,7 +829,7 @@ pub struct LeaseBody {
     post,
     path = "/lease",
     tag = "lease",
-    summary = "Take the control lease (take_over: true to take it from another operator; the body may be empty)",
+    summary = "Take the control lease (take_over: true to take it from another operator; the body may be empty): the answer's lease_id goes in X-Microsteer-Lease with every command and heartbeat",
     request_body = inline(Option<LeaseBody>),
     responses((status = 200, description = "OK", body = LeaseTakenReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease (lease_held)", body = ApiError)),
     security(("operator" = [])),
@@ -847,8 +854,8 @@ pub async fn post_lease(
     delete,
     path = "/lease",
     tag = "lease",
-    summary = "Release the control lease",
-    responses((status = 200, description = "OK", body = LeaseReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
+    summary = "Release the control lease (X-Microsteer-Lease): if the rig was driving it stops first (mode idle, coils zero; stopped: true)",
+    responses((status = 200, description = "OK", body = LeaseReleasedReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("lease_release")))
 )]
@@ -863,7 +870,7 @@ pub async fn delete_lease(
     post,
     path = "/lease/heartbeat",
     tag = "lease",
-    summary = "Keep the lease alive (any operator request does too)",
+    summary = "Keep the lease alive: the token and the lease id (X-Microsteer-Lease) together; holder says whether it is the lease held now (a command carrying the id refreshes it too)",
     responses((status = 200, description = "OK", body = HeartbeatReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
     security(("operator" = []))
 )]
@@ -876,7 +883,7 @@ pub async fn lease_heartbeat(
         return Err(ApiError::unauthorized());
     }
     Ok(Json(
-        json!({ "lease": s.lease.info(), "holder": s.lease.holds(&who.client) }),
+        json!({ "lease": s.lease.info(), "holder": who.lease_id.as_deref().is_some_and(|id| s.lease.heartbeat(id)) }),
     ))
 }
 

@@ -10,7 +10,9 @@
 //! - Telemetry is `{"type": "telemetry", ...}` (the fields of `GET /api/v1/status`), newest
 //!   wins, at most `server.telemetry_hz` per second; events are `{"type": "event", ...}`;
 //!   `{"type": "heartbeat", "time_s"}` every second.
-//! - The client sends `{"type": "heartbeat"}` (keeps an operator's lease) and commands
+//! - The client sends `{"type": "heartbeat"}` (keeps the lease this session holds: the session
+//!   keeps the lease id it acquired, by `lease_acquire` or its first command while the lease is
+//!   free) and commands
 //!   `{"type": "command", "id": 7, "action": "set_target", "body": {...}}`, answered by
 //!   `{"type": "reply", "id": 7, "ok": true, "result": {...}}` or `"ok": false, "error": {...}`.
 //!   Commands are the same actions, with the same checks, as the REST endpoints.
@@ -277,7 +279,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
 }
 
 /// Run one client session until it closes.
-pub async fn session<S>(socket: S, state: AppState, actor: Actor)
+pub async fn session<S>(socket: S, state: AppState, mut actor: Actor)
 where
     S: Sink<Message> + Stream<Item = Result<Message, axum::Error>> + Send + Unpin + 'static,
 {
@@ -341,7 +343,7 @@ where
                 let Some(Ok(message)) = incoming else { break };
                 match message {
                     Message::Text(body) => {
-                        if let Some(reply) = handle_client_text(&state, &actor, body.as_str()).await {
+                        if let Some(reply) = handle_client_text(&state, &mut actor, body.as_str()).await {
                             if tx.send(text(reply)).await.is_err() { break; }
                         }
                     }
@@ -353,9 +355,10 @@ where
     }
 }
 
-async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Option<Value> {
-    if actor.role == Role::Operator {
-        state.lease.heartbeat(&actor.client);
+async fn handle_client_text(state: &AppState, actor: &mut Actor, body: &str) -> Option<Value> {
+    // Only the session that holds the lease (by its id) refreshes it.
+    if let Some(id) = &actor.lease_id {
+        state.lease.heartbeat(id);
     }
     let message: ClientMessage = match serde_json::from_str(body) {
         Ok(m) => m,

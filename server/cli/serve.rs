@@ -42,6 +42,48 @@ pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
     serve(config)
 }
 
+/// How long HTTP may drain after a stop signal before the server exits anyway.
+const DRAIN: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// SIGINT and SIGTERM, registered once (so that a second signal is never missed).
+struct StopSignals {
+    #[cfg(unix)]
+    int: tokio::signal::unix::Signal,
+    #[cfg(unix)]
+    term: tokio::signal::unix::Signal,
+}
+
+impl StopSignals {
+    fn install() -> std::io::Result<StopSignals> {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, SignalKind};
+            Ok(StopSignals {
+                int: signal(SignalKind::interrupt())?,
+                term: signal(SignalKind::terminate())?,
+            })
+        }
+        #[cfg(not(unix))]
+        Ok(StopSignals {})
+    }
+
+    /// The next one, by name.
+    async fn next(&mut self) -> &'static str {
+        #[cfg(unix)]
+        {
+            tokio::select! {
+                _ = self.int.recv() => "SIGINT",
+                _ = self.term.recv() => "SIGTERM",
+            }
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = tokio::signal::ctrl_c().await;
+            "Ctrl-C"
+        }
+    }
+}
+
 /// Log to stderr through `tracing` (`RUST_LOG`, default `info,tower_http=warn`).
 pub fn init_tracing() {
     tracing_subscriber::fmt()
@@ -87,25 +129,61 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
             println!("  operator token (new each start; set MICROSTEER_OPERATOR_TOKEN to fix it): {token}");
         }
         println!("Ctrl-C stops the loop and zeroes the coils.");
-        let shutdown = async {
-            let ctrl_c = tokio::signal::ctrl_c();
-            #[cfg(unix)]
-            {
-                let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                    .expect("install the SIGTERM handler");
-                tokio::select! { _ = ctrl_c => {}, _ = term.recv() => {} }
-            }
-            #[cfg(not(unix))]
-            {
-                let _ = ctrl_c.await;
+        // The first SIGINT/SIGTERM zeroes the coils at once through the safety gate (before
+        // HTTP drains), then HTTP drains for at most DRAIN; a second signal exits at once. A
+        // crashed loop stops the server the same way, and the exit status says so.
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let gate = handle.gate().clone();
+        let signals_stop = stop_tx.clone();
+        let mut signals = StopSignals::install().context("install the SIGINT/SIGTERM handlers")?;
+        tokio::spawn(async move {
+            let which = signals.next().await;
+            let report = gate.trip(&format!("shutdown ({which})"));
+            eprintln!(
+                "{which}: coils zeroed ({}; {:.2} ms); draining HTTP for at most {} s (again to exit at once)",
+                if report.coils_zero { "confirmed" } else { "NOT confirmed" },
+                report.latency_ms,
+                DRAIN.as_secs()
+            );
+            let _ = signals_stop.send(true);
+            let which = signals.next().await;
+            eprintln!("{which} again: exiting at once");
+            std::process::exit(130);
+        });
+        let crash_handle = handle.clone();
+        let crash_stop = stop_tx.clone();
+        let crashed = tokio::spawn(async move {
+            let reason = crash_handle.wait_crashed().await;
+            let _ = crash_stop.send(true);
+            reason
+        });
+        let mut drain_rx = stop_rx.clone();
+        let mut shutdown_rx = stop_rx;
+        let served = axum::serve(
+            listener,
+            microsteer::api::app(state).into_make_service_with_connect_info::<std::net::SocketAddr>(),
+        )
+        .with_graceful_shutdown(async move {
+            let _ = shutdown_rx.wait_for(|s| *s).await;
+        });
+        let served = tokio::select! {
+            r = served => r,
+            _ = async {
+                let _ = drain_rx.wait_for(|s| *s).await;
+                tokio::time::sleep(DRAIN).await;
+            } => {
+                eprintln!("HTTP did not drain within {} s: closing the remaining connections", DRAIN.as_secs());
+                Ok(())
             }
         };
-        let served = axum::serve(listener, microsteer::api::app(state))
-            .with_graceful_shutdown(shutdown)
-            .await;
-        // Every exit path: stop the loop, which zeroes the coils.
+        // Every exit path: stop the loop, which zeroes the coils (again).
         handle.shutdown().await;
         println!("stopped; coils zeroed");
+        if let Some(reason) = handle.crashed() {
+            crashed.abort();
+            anyhow::bail!("{reason} (the coils were zeroed)");
+        }
+        crashed.abort();
         served.map_err(anyhow::Error::from)
     })
 }

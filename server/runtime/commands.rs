@@ -205,6 +205,12 @@ pub enum Command {
     OperatorLost {
         who: String,
     },
+    /// The operator released the lease: if driving, stop (mode idle, coils zero); answers
+    /// whether it was driving.
+    LeaseReleased {
+        who: String,
+        reply: Reply<bool>,
+    },
     StartCalibration {
         reply: Reply<()>,
     },

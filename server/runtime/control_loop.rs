@@ -14,6 +14,10 @@
 //! camera from spinning the loop, and publishes telemetry and events. [`LoopCore::tick`] itself
 //! reads no clock.
 //!
+//! A panic of the loop thread is caught: it trips the safety gate (coils zero), is published
+//! as a `loop_crashed` event and through [`LoopHandle::crashed`] (`/status` answers 503), and
+//! `serve` exits non-zero.
+//!
 //! The coils are zeroed when the thread ends for any reason ([`super::safety::LimitedCoils`] is
 //! dropped with the loop state, and `shutdown` zeroes them first).
 
@@ -92,6 +96,8 @@ pub struct LoopHandle {
     events: broadcast::Sender<Event>,
     threads: Arc<Mutex<Vec<JoinHandle<()>>>>,
     gate: SafetyGate,
+    /// Why the loop thread crashed, once it has.
+    crash: watch::Receiver<Option<String>>,
 }
 
 impl LoopHandle {
@@ -174,6 +180,22 @@ impl LoopHandle {
             }
         })
         .await;
+    }
+
+    /// Why the loop thread crashed (a panic), once it has: the coils were zeroed by the gate.
+    pub fn crashed(&self) -> Option<String> {
+        self.crash.borrow().clone()
+    }
+
+    /// Wait until the loop thread crashes; the reason.
+    pub async fn wait_crashed(&self) -> String {
+        let mut rx = self.crash.clone();
+        let found = rx.wait_for(|c| c.is_some()).await.map(|c| c.clone());
+        match found {
+            Ok(c) => c.unwrap_or_default(),
+            // The loop ended without crashing and dropped the sender: never resolve.
+            Err(_) => std::future::pending().await,
+        }
     }
 
     /// True while the loop thread runs.
@@ -288,6 +310,8 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         .expect("spawn the frame encoder thread");
 
     let realtime_priority = core.config().control_loop.realtime_priority;
+    let (crash_tx, crash_rx) = watch::channel::<Option<String>>(None);
+    let crash_gate = gate.clone();
     let loop_events = event_tx.clone();
     let loop_latest = latest.clone();
     let control = std::thread::Builder::new()
@@ -299,53 +323,74 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                     Err(e) => tracing::warn!(error = %e, "control loop runs at normal priority (no real-time scheduling)"),
                 }
             }
-            let clock = WallTickClock::new();
-            let mut last_streamed: Option<Instant> = None;
-            'run: loop {
-                let mut handled = false;
-                loop {
-                    match command_rx.try_recv() {
-                        Ok(Command::Shutdown) => break 'run,
-                        Ok(command) => {
-                            core.handle(command, &clock);
-                            handled = true;
+            // A panic anywhere in the loop must not leave the coils on, nor the server
+            // answering with stale data: caught here, it trips the gate and is published.
+            let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                let clock = WallTickClock::new();
+                let mut last_streamed: Option<Instant> = None;
+                'run: loop {
+                    let mut handled = false;
+                    loop {
+                        match command_rx.try_recv() {
+                            Ok(Command::Shutdown) => break 'run,
+                            Ok(command) => {
+                                core.handle(command, &clock);
+                                handled = true;
+                            }
+                            Err(mpsc::error::TryRecvError::Empty) => break,
+                            Err(mpsc::error::TryRecvError::Disconnected) => break 'run,
                         }
-                        Err(mpsc::error::TryRecvError::Empty) => break,
-                        Err(mpsc::error::TryRecvError::Disconnected) => break 'run,
+                    }
+                    if handled {
+                        // Readers see a change at once, not a tick later.
+                        telemetry_tx.send_replace(Arc::new(core.telemetry()));
+                    }
+                    let started_s = clock.monotonic_s();
+                    let mut outcome = core.tick_timed(&clock);
+                    if outcome.frame.is_none() {
+                        if clock.monotonic_s() - started_s < 0.5 * loop_period_s {
+                            // A camera that fails at once must not spin the loop.
+                            std::thread::sleep(std::time::Duration::from_secs_f64(loop_period_s));
+                        }
+                    } else if let Some(message) =
+                        overruns.check(clock.monotonic_s() - outcome.arrived_s)
+                    {
+                        core.latch(FaultKind::LoopOverrun, message);
+                        outcome.events.extend(core.take_events());
+                        outcome.telemetry = core.telemetry();
+                    }
+                    let captured_ns = (outcome.telemetry.frame.captured_unix_ms * 1e6) as u64;
+                    for event in outcome.events {
+                        let _ = loop_events.send(event);
+                    }
+                    telemetry_tx.send_replace(Arc::new(outcome.telemetry));
+                    if let Some(frame) = outcome.frame {
+                        let since = last_streamed.map(|t: Instant| t.elapsed().as_secs_f64());
+                        if stream_due(since, stream_period_s, loop_period_s) {
+                            last_streamed = Some(Instant::now());
+                            loop_latest.put((frame, captured_ns));
+                        }
                     }
                 }
-                if handled {
-                    // Readers see a change at once, not a tick later.
-                    telemetry_tx.send_replace(Arc::new(core.telemetry()));
-                }
-                let started_s = clock.monotonic_s();
-                let mut outcome = core.tick_timed(&clock);
-                if outcome.frame.is_none() {
-                    if clock.monotonic_s() - started_s < 0.5 * loop_period_s {
-                        // A camera that fails at once must not spin the loop.
-                        std::thread::sleep(std::time::Duration::from_secs_f64(loop_period_s));
-                    }
-                } else if let Some(message) =
-                    overruns.check(clock.monotonic_s() - outcome.arrived_s)
-                {
-                    core.latch(FaultKind::LoopOverrun, message);
-                    outcome.events.extend(core.take_events());
-                    outcome.telemetry = core.telemetry();
-                }
-                let captured_ns = (outcome.telemetry.frame.captured_unix_ms * 1e6) as u64;
-                for event in outcome.events {
-                    let _ = loop_events.send(event);
-                }
-                telemetry_tx.send_replace(Arc::new(outcome.telemetry));
-                if let Some(frame) = outcome.frame {
-                    let since = last_streamed.map(|t: Instant| t.elapsed().as_secs_f64());
-                    if stream_due(since, stream_period_s, loop_period_s) {
-                        last_streamed = Some(Instant::now());
-                        loop_latest.put((frame, captured_ns));
-                    }
+            }));
+            match run {
+                Ok(()) => core.shutdown(),
+                Err(panic) => {
+                    let message = panic
+                        .downcast_ref::<&str>()
+                        .map(|s| s.to_string())
+                        .or_else(|| panic.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "a panic without a message".into());
+                    let reason = format!("the control loop crashed: {message}");
+                    let report = crash_gate.trip(&reason);
+                    tracing::error!(%reason, coils_zero = report.coils_zero, "control loop crashed");
+                    let _ = crash_tx.send(Some(reason.clone()));
+                    let _ = loop_events.send(Event::LoopCrashed {
+                        message: reason,
+                        coils_zero: report.coils_zero,
+                    });
                 }
             }
-            core.shutdown();
             loop_latest.close();
             tracing::info!("control loop stopped; coils zeroed");
         })
@@ -358,6 +403,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         events: event_tx,
         threads: Arc::new(Mutex::new(vec![control, encoder])),
         gate,
+        crash: crash_rx,
     })
 }
 

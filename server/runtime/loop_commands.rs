@@ -71,6 +71,17 @@ impl LoopCore {
                     );
                 }
             }
+            Command::LeaseReleased { who, reply } => {
+                let driving = self.mode.drives();
+                if driving {
+                    tracing::warn!(%who, "lease released while driving: mode idle, coils off");
+                    self.change_mode(Mode::Idle);
+                    if let Err(e) = self.coils_off() {
+                        self.latch(FaultKind::CoilDriverFailed, e.to_string());
+                    }
+                }
+                let _ = reply.send(Ok(driving));
+            }
             Command::StartCalibration { reply } => {
                 let _ = reply.send(self.start_calibration());
             }

@@ -241,6 +241,12 @@ pub enum Event {
     TrackRecovered {
         time_s: f64,
     },
+    /// The control loop thread crashed (a panic): the safety gate zeroed the coils
+    /// (`coils_zero`: the driver confirmed) and the server stops.
+    LoopCrashed {
+        message: String,
+        coils_zero: bool,
+    },
     /// A resource changed: refetch it.
     Changed {
         resource: Resource,

@@ -57,6 +57,8 @@ pub struct SimFaults {
     /// The next `next_frame` blocks this long on the wall clock before it goes on [ms] (a
     /// camera that hangs; clearing the faults ends the stall early).
     pub camera_stall_ms: Option<u64>,
+    /// The next `apply` panics (a bug on the loop thread; tests of the crash path).
+    pub coils_panic: bool,
 }
 
 struct Shared {
@@ -228,6 +230,11 @@ impl CoilDriver for SimCoils {
     fn apply(&mut self, currents: &Currents) -> Result<(), RigError> {
         check_currents(currents, self.max_current_a)?;
         let mut shared = lock(&self.shared);
+        if shared.faults.coils_panic {
+            shared.faults.coils_panic = false;
+            drop(shared);
+            panic!("injected: the twin's coil driver panicked");
+        }
         if let Some(fault) = shared.faults.coils.clone() {
             return Err(fault);
         }
