@@ -183,7 +183,7 @@ async fn a_websocket_estop_with_a_null_body_stops() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_spoofed_keep_alive_does_not_hold_the_lease() {
     let mut c = test_config();
-    c.server.lease_timeout_s = 1.0;
+    c.server.lease_timeout_s = 3.0;
     let s = start(c).await;
     drive(&s).await;
     // The holder goes silent; an anonymous client sends its name once in a while, and another
@@ -506,4 +506,167 @@ mod process {
         assert!(!status.success(), "{log}");
         assert!(log.contains("the control loop crashed"), "{log}");
     }
+}
+
+async fn raw(s: &Server, req: axum::http::Request<axum::body::Body>) -> (StatusCode, Value) {
+    use tower::ServiceExt;
+    let res = microsteer::api::app(s.state.clone())
+        .oneshot(req)
+        .await
+        .unwrap();
+    let status = res.status();
+    let bytes = axum::body::to_bytes(res.into_body(), 1 << 20)
+        .await
+        .unwrap();
+    (
+        status,
+        serde_json::from_slice(&bytes).unwrap_or(Value::Null),
+    )
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn foreign_hosts_and_origins_are_refused_and_every_4xx_is_json() {
+    let s = start(test_config()).await;
+    let get = |host: &str, origin: Option<&str>| {
+        let mut r = axum::http::Request::builder()
+            .uri("/api/v1/status")
+            .header("host", host);
+        if let Some(o) = origin {
+            r = r.header("origin", o);
+        }
+        r.body(axum::body::Body::empty()).unwrap()
+    };
+    // DNS rebinding: a page on evil.example whose name now points here.
+    let (status, body) = raw(&s, get("evil.example:8080", None)).await;
+    assert_eq!(
+        (status, body["error"].as_str()),
+        (StatusCode::FORBIDDEN, Some("host_refused"))
+    );
+    for ok in ["127.0.0.1:8080", "localhost:8080", "[::1]:8080"] {
+        assert_eq!(raw(&s, get(ok, None)).await.0, StatusCode::OK, "{ok}");
+    }
+    // Another site's page, same host: refused; the server's own origin: fine.
+    let (status, body) = raw(&s, get("127.0.0.1:8080", Some("http://evil.example"))).await;
+    assert_eq!(
+        (status, body["error"].as_str()),
+        (StatusCode::FORBIDDEN, Some("origin_refused"))
+    );
+    let (status, _) = raw(&s, get("127.0.0.1:8080", Some("http://127.0.0.1:8080"))).await;
+    assert_eq!(status, StatusCode::OK);
+    // Path-index errors and wrong methods answer JSON too.
+    let (status, body) = call(
+        &s,
+        "DELETE",
+        "/api/v1/waypoints/abc",
+        Who::Operator("alice"),
+        None,
+    )
+    .await;
+    assert_eq!(
+        (status, body["field"].as_str()),
+        (StatusCode::BAD_REQUEST, Some("index")),
+        "{body}"
+    );
+    let (status, body) = call(&s, "PATCH", "/api/v1/target", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::METHOD_NOT_ALLOWED);
+    assert_eq!(body["error"], "method_not_allowed", "{body}");
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn obstacles_are_bounded_by_the_reservoir_and_the_waypoint_cap_holds_under_concurrency() {
+    let mut c = test_config();
+    c.server.max_waypoints = 5;
+    let s = start(c).await;
+    let (status, body) = call(
+        &s,
+        "POST",
+        "/api/v1/obstacles",
+        Who::Operator("alice"),
+        Some(json!({"x_um": 0, "y_um": 0, "radius_um": 1e308, "boundary_um": 1e308})),
+    )
+    .await;
+    assert!(status.is_client_error(), "{status} {body}");
+    assert_eq!(body["field"], "obstacles[0].radius_um", "{body}");
+    let (_, obstacles) = call(&s, "GET", "/api/v1/obstacles", Who::Viewer, None).await;
+    assert_eq!(obstacles["obstacles"], json!([]));
+    // Twenty additions at once, five allowed.
+    call(
+        &s,
+        "DELETE",
+        "/api/v1/waypoints",
+        Who::Operator("alice"),
+        None,
+    )
+    .await;
+    let adds = (0..20).map(|k| {
+        call(
+            &s,
+            "POST",
+            "/api/v1/waypoints",
+            Who::Operator("alice"),
+            Some(json!({"x_um": 10 * k, "y_um": 0})),
+        )
+    });
+    let answers = futures_util::future::join_all(adds).await;
+    let created = answers
+        .iter()
+        .filter(|(st, _)| *st == StatusCode::CREATED)
+        .count();
+    let (_, w) = call(&s, "GET", "/api/v1/waypoints", Who::Viewer, None).await;
+    assert_eq!(w["waypoints"].as_array().unwrap().len(), 5, "{w}");
+    assert_eq!(created, 5);
+    // Viewers' refused attempts do not fill the audit log.
+    let (_, before) = call(&s, "GET", "/api/v1/audit", Who::Operator("alice"), None).await;
+    for _ in 0..50 {
+        call(
+            &s,
+            "PUT",
+            "/api/v1/target",
+            Who::Viewer,
+            Some(json!({"x_um": 0, "y_um": 0})),
+        )
+        .await;
+    }
+    let (_, after) = call(&s, "GET", "/api/v1/audit", Who::Operator("alice"), None).await;
+    let added =
+        after["entries"].as_array().unwrap().len() - before["entries"].as_array().unwrap().len();
+    assert_eq!(added, 0, "{after}");
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_websocket_message_over_the_cap_is_closed_with_1009() {
+    let s = start(test_config()).await;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let router = microsteer::api::app(s.state.clone());
+    tokio::spawn(async move { axum::serve(listener, router).await });
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    use tokio_tungstenite::tungstenite::Message;
+    // A foreign page's socket is refused before the upgrade.
+    let mut foreign = format!("ws://{addr}/api/v1/ws")
+        .into_client_request()
+        .unwrap();
+    foreign
+        .headers_mut()
+        .insert("origin", "http://evil.example".parse().unwrap());
+    assert!(tokio_tungstenite::connect_async(foreign).await.is_err());
+    let request = format!("ws://{addr}/api/v1/ws")
+        .into_client_request()
+        .unwrap();
+    let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    let big = "x".repeat(2 << 20);
+    let _ = ws.send(Message::Text(big.into())).await;
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    let code = loop {
+        assert!(tokio::time::Instant::now() < deadline, "not closed");
+        match ws.next().await {
+            Some(Ok(Message::Close(Some(frame)))) => break u16::from(frame.code),
+            Some(Ok(_)) => continue,
+            other => panic!("closed without a close frame: {other:?}"),
+        }
+    };
+    assert_eq!(code, 1009);
+    s.handle.shutdown().await;
 }

@@ -316,7 +316,14 @@ pub async fn perform(
     let name = action.name();
     let resource = action.resource();
     let result = perform_inner(state, actor, action).await;
-    state.audit.record(actor, name, &result);
+    // Viewers' refused attempts are logged, not kept: anonymous clients must not be able to
+    // push the operators' actions out of the audit log.
+    let viewer_refused = actor.role == Role::Viewer && result.is_err();
+    if viewer_refused {
+        tracing::debug!(target: "audit", client = %actor.client, action = name, "viewer refused");
+    } else {
+        state.audit.record(actor, name, &result);
+    }
     // Read-your-writes: answer once the published state carries the change.
     if let (Ok(value), Some(resource)) = (&result, resource) {
         let revision = value

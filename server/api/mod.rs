@@ -209,9 +209,106 @@ pub fn app(state: AppState) -> Router {
         .nest_service("/static", ServeDir::new(static_dir))
         .nest_service("/vendor", ServeDir::new(web.join("node_modules")))
         .fallback_service(ServeDir::new(&web).fallback(ServeFile::new(web.join("index.html"))))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .layer(DefaultBodyLimit::max(max_body))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
+}
+
+/// The port-less host of a Host header value (`[::1]:8080` -> `::1`, `a.b:80` -> `a.b`).
+fn host_name(host: &str) -> &str {
+    if let Some(rest) = host.strip_prefix('[') {
+        return rest.split(']').next().unwrap_or(rest);
+    }
+    match host.rsplit_once(':') {
+        Some((name, port)) if port.chars().all(|c| c.is_ascii_digit()) => name,
+        _ => host,
+    }
+}
+
+/// Against DNS rebinding: a name in the Host header must be a loopback name or a configured
+/// one; an IP literal cannot be rebound and is accepted.
+pub fn host_allowed(host: &str, allowed: &[String]) -> bool {
+    let name = host_name(host.trim());
+    name.parse::<std::net::IpAddr>().is_ok()
+        || name.eq_ignore_ascii_case("localhost")
+        || allowed.iter().any(|a| a.eq_ignore_ascii_case(name))
+}
+
+/// A page may use the API only from the server's own origin (its host:port is the Host
+/// header) or a configured one.
+pub fn origin_allowed(origin: &str, host: Option<&str>, allowed: &[String]) -> bool {
+    let origin = origin.trim();
+    if allowed
+        .iter()
+        .any(|a| a.trim_end_matches('/').eq_ignore_ascii_case(origin))
+    {
+        return true;
+    }
+    let authority = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"));
+    matches!((authority, host), (Some(a), Some(h)) if a.eq_ignore_ascii_case(h.trim()))
+}
+
+/// Every request: the Host and Origin checks, and every 4xx under `/api/` answered as JSON
+/// (the router's own refusals, a path index that is not a number, a wrong method, are text).
+async fn guard(
+    State(s): State<AppState>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let headers = req.headers();
+    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
+    if let Some(h) = host {
+        if !host_allowed(h, &s.config.server.allowed_hosts) {
+            return ApiError::new(
+                axum::http::StatusCode::FORBIDDEN,
+                "host_refused",
+                format!("this server does not answer to the host {h:?}: use 127.0.0.1 or localhost, or add it to server.allowed_hosts"),
+            )
+            .into_response();
+        }
+    }
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        let origin = origin.to_str().unwrap_or("");
+        if !origin_allowed(origin, host, &s.config.server.allowed_origins) {
+            return ApiError::new(
+                axum::http::StatusCode::FORBIDDEN,
+                "origin_refused",
+                format!("pages from {origin:?} may not use this server (same origin only; see server.allowed_origins)"),
+            )
+            .into_response();
+        }
+    }
+    let api = req.uri().path().starts_with("/api/");
+    let res = next.run(req).await;
+    let status = res.status();
+    let json = res
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|c| c.starts_with("application/json"));
+    if api && status.is_client_error() && !json {
+        let bytes = axum::body::to_bytes(res.into_body(), 64 << 10)
+            .await
+            .unwrap_or_default();
+        let text = String::from_utf8_lossy(&bytes).trim().to_string();
+        let message = if text.is_empty() {
+            status.canonical_reason().unwrap_or("refused").to_string()
+        } else {
+            text
+        };
+        let code = match status.as_u16() {
+            405 => "method_not_allowed",
+            404 => "not_found",
+            413 => "too_large",
+            415 => "unsupported_media_type",
+            _ => "bad_request",
+        };
+        return ApiError::new(status, code, message).into_response();
+    }
+    res
 }
 
 /// Upgrade to the WebSocket; the subprotocol `bearer.<token>` makes the client an operator.
@@ -250,7 +347,12 @@ pub async fn ws_upgrade(
         takes_free_lease: true,
     };
     tracing::info!(client = %actor.client, ?role, "websocket session");
+    let max = state.config.server.max_ws_message_bytes;
     Ok(ws
+        .max_message_size(max)
+        // A frame up to 4x the cap is read to its end (so the close frame 1009 reaches the
+        // client instead of a reset); the message is refused all the same.
+        .max_frame_size(max.saturating_mul(4))
         .protocols(["microsteer.v1"])
         .on_upgrade(move |socket| ws::session(socket, state, actor))
         .into_response())

@@ -55,6 +55,26 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ValidJson<T> {
 
 /// Who is asking. Reading refreshes no lease: only commands and heartbeats that carry the
 /// lease id with the token do.
+/// A list index from the path; a refusal (not a number) is a JSON 400 naming `index`.
+pub struct Index(pub usize);
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Index {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, ApiError> {
+        Path::<usize>::from_request_parts(parts, state)
+            .await
+            .map(|Path(i)| Index(i))
+            .map_err(|e| {
+                ApiError::bad_request(format!("the index is not valid: {}", e.body_text()))
+                    .with_field("index")
+            })
+    }
+}
+
 fn actor(state: &AppState, headers: &HeaderMap) -> Result<Actor, ApiError> {
     actor_from_headers(headers, &state.token)
 }
@@ -262,7 +282,7 @@ pub async fn post_waypoint(
 pub async fn put_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
     ValidJson(b): ValidJson<PointBody>,
 ) -> Result<Json<Value>, ApiError> {
     act(
@@ -290,7 +310,7 @@ pub async fn put_waypoint(
 pub async fn delete_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::DeleteWaypoint { index }).await
 }
@@ -391,7 +411,7 @@ pub async fn post_obstacle(
 pub async fn put_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
     ValidJson(b): ValidJson<Obstacle>,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::MoveObstacle { index, obstacle: b }).await
@@ -410,7 +430,7 @@ pub async fn put_obstacle(
 pub async fn delete_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::DeleteObstacle { index }).await
 }

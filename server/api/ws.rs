@@ -340,7 +340,22 @@ where
                 if tx.send(text(beat)).await.is_err() { break; }
             }
             incoming = rx.next() => {
-                let Some(Ok(message)) = incoming else { break };
+                let message = match incoming {
+                    Some(Ok(m)) => m,
+                    Some(Err(e)) => {
+                        let text = e.to_string();
+                        if text.contains("too long") || text.contains("Space limit") {
+                            // Larger than server.max_ws_message_bytes: never parsed.
+                            let _ = tx.send(Message::Close(Some(axum::extract::ws::CloseFrame {
+                                code: 1009,
+                                reason: Utf8Bytes::from("message too big"),
+                            }))).await;
+                            let _ = tx.flush().await;
+                        }
+                        break;
+                    }
+                    None => break,
+                };
                 match message {
                     Message::Text(body) => {
                         if let Some(reply) = handle_client_text(&state, &mut actor, body.as_str()).await {

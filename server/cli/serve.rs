@@ -14,10 +14,14 @@ pub struct ServeArgs {
     /// Listen address (default server.bind, 127.0.0.1:8080).
     #[arg(long)]
     bind: Option<String>,
-    /// Operator token (default: MICROSTEER_OPERATOR_TOKEN, server.operator_token, or a new
-    /// random token, printed).
+    /// Operator token, at least 16 characters (visible in `ps`: prefer --operator-token-file or
+    /// MICROSTEER_OPERATOR_TOKEN; default server.operator_token, else a new random 128-bit token,
+    /// printed).
     #[arg(long)]
     operator_token: Option<String>,
+    /// Read the operator token from this file (first line), so it is not in `ps`.
+    #[arg(long)]
+    operator_token_file: Option<std::path::PathBuf>,
     /// Seed of the twin (default sim.seed).
     #[arg(long)]
     seed: Option<u64>,
@@ -33,6 +37,10 @@ pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
     }
     if let Some(t) = args.operator_token {
         config.server.operator_token = t;
+    } else if let Some(path) = args.operator_token_file {
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| usage(format!("--operator-token-file {}: {e}", path.display())))?;
+        config.server.operator_token = text.lines().next().unwrap_or("").trim().to_string();
     } else if config.server.operator_token.is_empty() {
         if let Ok(t) = std::env::var("MICROSTEER_OPERATOR_TOKEN") {
             config.server.operator_token = t;

@@ -31,6 +31,15 @@ pub struct ServerConfig {
     /// an experiment over and over. Operators always may (lease or not), and the rig keeps its
     /// hardware stop. Set true where every viewer stands at the rig.
     pub viewer_estop: bool,
+    /// Host names the server answers to besides the loopback names and IP literals (a name in
+    /// the Host header that is not one of them is refused: DNS rebinding). Default none.
+    pub allowed_hosts: Vec<String>,
+    /// Origins (`http://host:port`) whose pages may use the API and the WebSocket besides the
+    /// server's own. Default none: same origin only.
+    pub allowed_origins: Vec<String>,
+    /// Largest WebSocket message from a client [bytes]; a larger one closes the socket with 1009.
+    /// Default 1048576 (1 MiB).
+    pub max_ws_message_bytes: usize,
 }
 
 impl Default for ServerConfig {
@@ -45,6 +54,9 @@ impl Default for ServerConfig {
             web_dir: "../web".into(),
             static_dir: "../static".into(),
             viewer_estop: false,
+            allowed_hosts: Vec::new(),
+            allowed_origins: Vec::new(),
+            max_ws_message_bytes: 1 << 20,
         }
     }
 }
@@ -61,7 +73,7 @@ impl ServerConfig {
             ));
         }
         if !self.operator_token.is_empty()
-            && (self.operator_token.len() < 8
+            && (self.operator_token.len() < 16
                 || !self
                     .operator_token
                     .chars()
@@ -69,12 +81,18 @@ impl ServerConfig {
         {
             return Err(ParamError::new(
                 "operator_token",
-                "must be at least 8 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
+                "must be at least 16 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
             ));
         }
         positive("lease_timeout_s", self.lease_timeout_s)?;
         count_in("max_waypoints", self.max_waypoints, 1, 100_000)?;
         count_in("max_body_bytes", self.max_body_bytes, 1024, 64 << 20)?;
+        count_in(
+            "max_ws_message_bytes",
+            self.max_ws_message_bytes,
+            1024,
+            64 << 20,
+        )?;
         positive("telemetry_hz", self.telemetry_hz)
     }
 }

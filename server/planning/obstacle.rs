@@ -170,6 +170,33 @@ pub enum ObstacleError {
     },
     #[error("obstacle {index}: motion period_s must be positive, got {period_s}")]
     PeriodNotPositive { index: usize, period_s: f64 },
+    /// A radius or influence ring wider than the reservoir: it would cover everything (and an
+    /// absurd one, 1e308, overflows the weight map).
+    #[error(
+        "obstacle {index}: {field} is {value} um, at most the reservoir's width of {max_um} um"
+    )]
+    LargerThanReservoir {
+        index: usize,
+        field: &'static str,
+        value: f64,
+        max_um: f64,
+    },
+}
+
+impl ObstacleError {
+    /// The offending field as the API names it (`obstacles[2].radius_um`), when one is to blame.
+    pub fn field(&self) -> Option<String> {
+        let (index, field) = match self {
+            ObstacleError::TooMany { .. } => return None,
+            ObstacleError::NotFinite { index, field, .. }
+            | ObstacleError::LargerThanReservoir { index, field, .. } => (*index, *field),
+            ObstacleError::RadiusNotPositive { index, .. } => (*index, "radius_um"),
+            ObstacleError::BoundaryNegative { index, .. } => (*index, "boundary_um"),
+            ObstacleError::CentreOutsideReservoir { index, .. } => (*index, "x_um"),
+            ObstacleError::PeriodNotPositive { index, .. } => (*index, "motion.period_s"),
+        };
+        Some(format!("obstacles[{index}].{field}"))
+    }
 }
 
 impl Obstacle {
@@ -218,6 +245,19 @@ impl Obstacle {
                 index,
                 boundary_um: self.boundary_um,
             });
+        }
+        for (field, value) in [
+            ("radius_um", self.radius_um),
+            ("boundary_um", self.boundary_um),
+        ] {
+            if value > 2.0 * half_width_um {
+                return Err(ObstacleError::LargerThanReservoir {
+                    index,
+                    field,
+                    value,
+                    max_um: 2.0 * half_width_um,
+                });
+            }
         }
         crate::geometry::check_in_reservoir("centre", self.x_um, self.y_um, half_width_um * 2.0)
             .map_err(|source| ObstacleError::CentreOutsideReservoir { index, source })?;

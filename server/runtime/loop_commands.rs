@@ -24,9 +24,21 @@ impl LoopCore {
                 closed,
                 reply,
             } => {
+                let max = self.config.server.max_waypoints;
                 let result = edit
                     .applied(&self.scene.waypoints.waypoints_um, "waypoints")
                     .and_then(|list| {
+                        // Checked here, where edits are applied one at a time: concurrent
+                        // additions cannot pass the cap together.
+                        if list.len() > max {
+                            return Err(CommandError::invalid(
+                                "waypoints",
+                                format!(
+                                    "{} waypoints, at most {max} (server.max_waypoints)",
+                                    list.len()
+                                ),
+                            ));
+                        }
                         self.set_waypoints(list, closed.unwrap_or(self.scene.waypoints.closed))
                     });
                 let _ = reply.send(result);
@@ -160,8 +172,9 @@ impl LoopCore {
     }
 
     pub fn set_obstacles(&mut self, obstacles: Vec<Obstacle>) -> Result<u64, CommandError> {
-        crate::planning::validate_obstacles(&obstacles, &self.path_planner.limits())
-            .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+        crate::planning::validate_obstacles(&obstacles, &self.path_planner.limits()).map_err(
+            |e| CommandError::invalid(e.field().unwrap_or("obstacles".into()), e.to_string()),
+        )?;
         self.scene.obstacles = obstacles;
         Ok(self.bump(Resource::Obstacles))
     }

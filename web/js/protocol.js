@@ -37,9 +37,28 @@ export function command(id, action, body) {
   return JSON.stringify(msg);
 }
 
-/** The operator token from the page address (`#token=...`), or null. */
-export function tokenFromLocation(loc = window.location) {
+/**
+ * The operator token from the page address (`#token=...`), or null. Once read it is taken out
+ * of the address (so it is not in the history, a shared screen or a copied link) and kept in
+ * this tab's sessionStorage, so a reload of the tab stays an operator page.
+ */
+export function tokenFromLocation(loc = window.location, storage = globalThis.sessionStorage, history = globalThis.history) {
   const hash = new URLSearchParams(loc.hash.replace(/^#/, ''));
   const token = hash.get('token');
-  return token && token.length > 0 ? token : null;
+  if (token && token.length > 0) {
+    hash.delete('token');
+    const rest = hash.toString();
+    try {
+      storage?.setItem('microsteer.token', token);
+    } catch {
+      // No storage: the page still works, a reload is a viewer page.
+    }
+    history?.replaceState(history.state, '', `${loc.pathname}${loc.search}${rest ? `#${rest}` : ''}`);
+    return token;
+  }
+  try {
+    return storage?.getItem('microsteer.token') || null;
+  } catch {
+    return null;
+  }
 }
