@@ -100,7 +100,7 @@ fn main() {
                 "--bind",
                 &format!("127.0.0.1:{port}"),
                 "--operator-token",
-                "load-test-token",
+                "load-test-token-16c",
             ])
             .current_dir(env!("CARGO_MANIFEST_DIR"))
             .stdout(Stdio::null())
@@ -187,7 +187,7 @@ fn main() {
                     .unwrap();
                 request.headers_mut().insert(
                     "sec-websocket-protocol",
-                    "microsteer.v1, bearer.load-test-token".parse().unwrap(),
+                    "microsteer.v1, bearer.load-test-token-16c".parse().unwrap(),
                 );
                 let Ok((mut ws, _)) = tokio_tungstenite::connect_async(request).await else {
                     return;

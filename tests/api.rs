@@ -26,7 +26,10 @@ pub(crate) const TOKEN: &str = "test-operator-token";
 pub(crate) struct Server {
     pub(crate) state: AppState,
     pub(crate) handle: LoopHandle,
-    sim: SimHandle,
+    pub(crate) sim: SimHandle,
+    /// The lease id each named operator got from `POST /lease` (the helper acquires one before
+    /// an operator's first command, as a script would).
+    leases: std::sync::Mutex<std::collections::HashMap<&'static str, String>>,
 }
 
 pub(crate) fn test_config() -> Config {
@@ -47,11 +50,19 @@ pub(crate) async fn start(config: Config) -> Server {
     let state = AppState::new(config, handle.clone(), TOKEN.into()).unwrap();
     // Wait for the first frames and the bead.
     wait_for(&handle, |t| t.estimate.is_some()).await;
-    Server { state, handle, sim }
+    Server {
+        state,
+        handle,
+        sim,
+        leases: Default::default(),
+    }
 }
 
 /// Poll the published telemetry until `ok`; the deadline is only for a broken run.
-async fn wait_for(handle: &LoopHandle, ok: impl Fn(&microsteer::runtime::Telemetry) -> bool) {
+pub(crate) async fn wait_for(
+    handle: &LoopHandle,
+    ok: impl Fn(&microsteer::runtime::Telemetry) -> bool,
+) {
     let deadline = tokio::time::Instant::now() + DEADLINE;
     while !ok(&handle.telemetry()) {
         assert!(
@@ -79,7 +90,39 @@ pub(crate) async fn call(
     call_raw(s, method, path, who, body.map(|b| b.to_string())).await
 }
 
-async fn call_raw(
+pub(crate) async fn call_raw(
+    s: &Server,
+    method: &str,
+    path: &str,
+    who: Who,
+    body: Option<String>,
+) -> (StatusCode, Value) {
+    if let Who::Operator(name) = &who {
+        let needs_lease = method != "GET" && path != "/api/v1/lease" && path != "/api/v1/estop";
+        let known = s.leases.lock().unwrap().contains_key(name);
+        if needs_lease && !known {
+            // As a script would: take the lease before the first command (refused while
+            // another holds it; the command then shows the refusal).
+            send(s, "POST", "/api/v1/lease", Who::Operator(name), None).await;
+        }
+    }
+    let operator = match &who {
+        Who::Operator(name) => Some(*name),
+        _ => None,
+    };
+    let answer = send(s, method, path, who, body.clone()).await;
+    match operator {
+        // The lease lapsed (a short lease_timeout_s on a busy machine): take it again and
+        // retry once, as a script would.
+        Some(name) if answer.1["error"] == "lease_required" => {
+            send(s, "POST", "/api/v1/lease", Who::Operator(name), None).await;
+            send(s, method, path, Who::Operator(name), body).await
+        }
+        _ => answer,
+    }
+}
+
+async fn send(
     s: &Server,
     method: &str,
     path: &str,
@@ -87,12 +130,17 @@ async fn call_raw(
     body: Option<String>,
 ) -> (StatusCode, Value) {
     let mut req = Request::builder().method(method).uri(path);
+    let mut operator = None;
     match who {
         Who::Viewer => {}
         Who::Operator(name) => {
+            operator = Some(name);
             req = req
                 .header("authorization", format!("Bearer {TOKEN}"))
                 .header("x-microsteer-client", name);
+            if let Some(id) = s.leases.lock().unwrap().get(name) {
+                req = req.header("x-microsteer-lease", id);
+            }
         }
         Who::WrongToken => req = req.header("authorization", "Bearer nope"),
     }
@@ -108,7 +156,19 @@ async fn call_raw(
     let bytes = axum::body::to_bytes(res.into_body(), 10 << 20)
         .await
         .unwrap();
-    let value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+    let value: Value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+    if let (Some(name), "/api/v1/lease", true) = (operator, path, status.is_success()) {
+        let mut leases = s.leases.lock().unwrap();
+        match (method, value["lease_id"].as_str()) {
+            ("POST", Some(id)) => {
+                leases.insert(name, id.to_string());
+            }
+            ("DELETE", _) => {
+                leases.remove(name);
+            }
+            _ => {}
+        }
+    }
     (status, value)
 }
 
@@ -347,15 +407,15 @@ async fn viewers_and_wrong_tokens_change_nothing() {
     assert_eq!(status, StatusCode::UNAUTHORIZED);
     let t = s.handle.telemetry();
     assert!(t.target_um.is_none() && t.revisions.target == 0 && t.faults.is_empty());
-    // The audit log saw the denials.
+    // Viewers' denials are logged, not kept in the audit log (they cannot flood it).
     let (_, audit) = call(&s, "GET", "/api/v1/audit", Who::Operator("alice"), None).await;
     let denied = audit["entries"]
         .as_array()
         .unwrap()
         .iter()
-        .filter(|e| e["ok"] == false)
+        .filter(|e| e["ok"] == false && e["role"] == "viewer")
         .count();
-    assert!(denied >= 2, "{audit}");
+    assert_eq!(denied, 0, "{audit}");
     s.handle.shutdown().await;
 }
 
@@ -882,6 +942,8 @@ async fn the_session_runs_over_any_sink_and_stream() {
     let actor = microsteer::api::auth::Actor {
         role: microsteer::api::auth::Role::Operator,
         client: "duplex".into(),
+        lease_id: None,
+        takes_free_lease: true,
     };
     let task = tokio::spawn(microsteer::api::ws::session(
         Duplex {

@@ -103,6 +103,9 @@ pub enum InjectedFault {
     Timeout,
     Disconnected,
     Protocol,
+    /// Coils only: the driver panics on its next write (a bug in the loop thread), to show
+    /// that a crashed loop zeroes the coils, answers 503 and stops the server.
+    Panic,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, utoipa::ToSchema)]
@@ -112,6 +115,10 @@ pub struct SimFaultsBody {
     pub camera: Option<InjectedFault>,
     #[serde(default)]
     pub coils: Option<InjectedFault>,
+    /// The camera hangs this long from its next frame [ms], at most 600000 (a camera that
+    /// stops answering; the loop's frame deadline turns it into a camera fault).
+    #[serde(default)]
+    pub camera_stall_ms: Option<u64>,
 }
 
 impl SimFaultsBody {
@@ -126,15 +133,21 @@ impl SimFaultsBody {
                     device: device.into(),
                     reason: "injected".into(),
                 },
-                InjectedFault::Protocol => RigError::Protocol {
+                InjectedFault::Protocol | InjectedFault::Panic => RigError::Protocol {
                     device: device.into(),
                     message: "injected".into(),
                 },
             })
         };
+        let coils_panic = self.coils == Some(InjectedFault::Panic);
         SimFaults {
             camera: make(self.camera, "sim camera"),
-            coils: make(self.coils, "sim coils"),
+            coils: make(
+                self.coils.filter(|f| *f != InjectedFault::Panic),
+                "sim coils",
+            ),
+            camera_stall_ms: self.camera_stall_ms,
+            coils_panic,
         }
     }
 }
@@ -295,11 +308,22 @@ fn merge(base: &mut Value, patch: Value) {
 }
 
 /// Check the actor's right to `action`, apply it, and answer with its result.
-pub async fn perform(state: &AppState, actor: &Actor, action: Action) -> Result<Value, ApiError> {
+pub async fn perform(
+    state: &AppState,
+    actor: &mut Actor,
+    action: Action,
+) -> Result<Value, ApiError> {
     let name = action.name();
     let resource = action.resource();
     let result = perform_inner(state, actor, action).await;
-    state.audit.record(actor, name, &result);
+    // Viewers' refused attempts are logged, not kept: anonymous clients must not be able to
+    // push the operators' actions out of the audit log.
+    let viewer_refused = actor.role == Role::Viewer && result.is_err();
+    if viewer_refused {
+        tracing::debug!(target: "audit", client = %actor.client, action = name, "viewer refused");
+    } else {
+        state.audit.record(actor, name, &result);
+    }
     // Read-your-writes: answer once the published state carries the change.
     if let (Ok(value), Some(resource)) = (&result, resource) {
         let revision = value
@@ -328,12 +352,17 @@ pub async fn perform(state: &AppState, actor: &Actor, action: Action) -> Result<
     result
 }
 
-async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Result<Value, ApiError> {
+async fn perform_inner(
+    state: &AppState,
+    actor: &mut Actor,
+    action: Action,
+) -> Result<Value, ApiError> {
     let handle = &state.loop_handle;
     match &action {
-        // Any operator may stop the rig, lease or not: safety comes first.
+        // Any operator may stop the rig, lease or not: safety comes first. Viewers only when
+        // `server.viewer_estop` says so.
         Action::Estop { .. } => {
-            if actor.role != Role::Operator {
+            if actor.role != Role::Operator && !state.config.server.viewer_estop {
                 return Err(ApiError::unauthorized());
             }
         }
@@ -478,21 +507,7 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
                 .await?;
             Ok(revision(r))
         }
-        Action::Estop { reason } => {
-            let reason = if reason.trim().is_empty() {
-                format!("emergency stop by {}", actor.client)
-            } else {
-                format!(
-                    "{} (by {})",
-                    reason.chars().take(200).collect::<String>(),
-                    actor.client
-                )
-            };
-            handle
-                .request(|reply| Command::EmergencyStop { reason, reply })
-                .await?;
-            Ok(json!({ "stopped": true }))
-        }
+        Action::Estop { reason } => estop(state, actor, &reason),
         Action::Reset => {
             handle.request(|reply| Command::Reset { reply }).await?;
             Ok(json!({ "reset": true }))
@@ -561,22 +576,91 @@ async fn perform_inner(state: &AppState, actor: &Actor, action: Action) -> Resul
             Ok(json!({ "calibrating": false }))
         }
         Action::LeaseAcquire { take_over } => {
-            let previous = state.lease.acquire(actor, take_over)?;
+            let (previous, lease_id) = state.lease.acquire(actor, take_over)?;
             if let Some(p) = &previous {
                 tracing::info!(from = %p, to = %actor.client, "control lease taken over");
             }
-            Ok(json!({ "lease": state.lease.info(), "taken_from": previous }))
+            Ok(json!({
+                "lease": state.lease.info(),
+                "taken_from": previous,
+                "lease_id": lease_id,
+            }))
         }
         Action::LeaseRelease => {
-            state.lease.release(actor)?;
-            Ok(json!({ "lease": state.lease.info() }))
+            let released = state.lease.release(actor)?;
+            actor.lease_id = None;
+            // Nobody is at the controls any more: if the loop was driving, it stops (coils
+            // zero, mode idle) before this answers.
+            let stopped = if released {
+                let who = actor.client.clone();
+                handle
+                    .request(|reply| Command::LeaseReleased { who, reply })
+                    .await?
+            } else {
+                false
+            };
+            Ok(json!({ "lease": state.lease.info(), "stopped": stopped }))
         }
         Action::SimFaults(body) => {
+            if body.camera == Some(InjectedFault::Panic) {
+                return Err(ApiError::invalid("camera", "panic is for the coils only"));
+            }
+            if body.camera_stall_ms.is_some_and(|ms| ms > 600_000) {
+                return Err(ApiError::invalid(
+                    "camera_stall_ms",
+                    "at most 600000 ms (10 min)",
+                ));
+            }
             let faults = body.faults();
             handle
                 .request(|reply| Command::SimFaults { faults, reply })
                 .await?;
             Ok(json!({ "injected": true }))
+        }
+    }
+}
+
+/// Trip the safety gate from this thread (the coils are zero when it returns, whatever the loop
+/// is doing), then tell the loop to latch the fault and go idle. A driver that does not confirm
+/// zero is an alarm: a 500 naming the reason, an event to every client, the audit log.
+fn estop(state: &AppState, actor: &Actor, reason: &str) -> Result<Value, ApiError> {
+    let reason = if reason.trim().is_empty() {
+        format!("emergency stop by {}", actor.client)
+    } else {
+        format!(
+            "{} (by {})",
+            reason.chars().take(200).collect::<String>(),
+            actor.client
+        )
+    };
+    let handle = &state.loop_handle;
+    let report = handle.gate().trip(&reason);
+    let (reply, _) = tokio::sync::oneshot::channel();
+    // Best effort: a loop that is busy or gone latches it from the gate at its next write.
+    let _ = handle.notify(Command::EmergencyStop {
+        reason: reason.clone(),
+        reply,
+    });
+    match report.error {
+        None => Ok(json!({
+            "stopped": true,
+            "coils_zero": report.coils_zero,
+            "latency_ms": report.latency_ms,
+        })),
+        Some(e) => {
+            let message = format!("emergency stop: the coil driver did not confirm zero: {e}");
+            handle.publish_event(crate::runtime::Event::Fault {
+                fault: crate::runtime::Fault {
+                    kind: crate::runtime::FaultKind::CoilDriverFailed,
+                    message: message.clone(),
+                    time_s: handle.telemetry().time_s,
+                },
+            });
+            Err(ApiError::new(
+                axum::http::StatusCode::INTERNAL_SERVER_ERROR,
+                "coils_not_zero",
+                message,
+            ))
         }
     }
 }

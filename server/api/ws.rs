@@ -10,7 +10,9 @@
 //! - Telemetry is `{"type": "telemetry", ...}` (the fields of `GET /api/v1/status`), newest
 //!   wins, at most `server.telemetry_hz` per second; events are `{"type": "event", ...}`;
 //!   `{"type": "heartbeat", "time_s"}` every second.
-//! - The client sends `{"type": "heartbeat"}` (keeps an operator's lease) and commands
+//! - The client sends `{"type": "heartbeat"}` (keeps the lease this session holds: the session
+//!   keeps the lease id it acquired, by `lease_acquire` or its first command while the lease is
+//!   free) and commands
 //!   `{"type": "command", "id": 7, "action": "set_target", "body": {...}}`, answered by
 //!   `{"type": "reply", "id": 7, "ok": true, "result": {...}}` or `"ok": false, "error": {...}`.
 //!   Commands are the same actions, with the same checks, as the REST endpoints.
@@ -340,7 +342,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
 }
 
 /// Run one client session until it closes.
-pub async fn session<S>(socket: S, state: AppState, actor: Actor)
+pub async fn session<S>(socket: S, state: AppState, mut actor: Actor)
 where
     S: Sink<Message> + Stream<Item = Result<Message, axum::Error>> + Send + Unpin + 'static,
 {
@@ -404,10 +406,25 @@ where
                 if tx.send(text(beat)).await.is_err() { break; }
             }
             incoming = rx.next() => {
-                let Some(Ok(message)) = incoming else { break };
+                let message = match incoming {
+                    Some(Ok(m)) => m,
+                    Some(Err(e)) => {
+                        let text = e.to_string();
+                        if text.contains("too long") || text.contains("Space limit") {
+                            // Larger than server.max_ws_message_bytes: never parsed.
+                            let _ = tx.send(Message::Close(Some(axum::extract::ws::CloseFrame {
+                                code: 1009,
+                                reason: Utf8Bytes::from("message too big"),
+                            }))).await;
+                            let _ = tx.flush().await;
+                        }
+                        break;
+                    }
+                    None => break,
+                };
                 match message {
                     Message::Text(body) => {
-                        if let Some(reply) = handle_client_text(&state, &actor, &mut frames, body.as_str()).await {
+                        if let Some(reply) = handle_client_text(&state, &mut actor, &mut frames, body.as_str()).await {
                             if tx.send(text(reply)).await.is_err() { break; }
                         }
                     }
@@ -475,12 +492,13 @@ impl FrameSubscription {
 
 async fn handle_client_text(
     state: &AppState,
-    actor: &Actor,
+    actor: &mut Actor,
     frames: &mut FrameSubscription,
     body: &str,
 ) -> Option<Value> {
-    if actor.role == Role::Operator {
-        state.lease.heartbeat(&actor.client);
+    // Only the session that holds the lease (by its id) refreshes it.
+    if let Some(id) = &actor.lease_id {
+        state.lease.heartbeat(id);
     }
     let message: ClientMessage = match serde_json::from_str(body) {
         Ok(m) => m,
@@ -503,6 +521,20 @@ async fn handle_client_text(
             Some(frames.apply(state, &request.unwrap_or_default()))
         }
         ClientMessage::Command { id, mut action } => {
+            if action.get("action").and_then(Value::as_str) == Some("estop") {
+                // Any body (none, null, malformed) stops.
+                let reason = action
+                    .get("body")
+                    .and_then(|b| b.get("reason"))
+                    .and_then(Value::as_str)
+                    .unwrap_or_default()
+                    .to_string();
+                let result = perform(state, actor, Action::Estop { reason }).await;
+                return Some(match result {
+                    Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
+                    Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
+                });
+            }
             let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
             if parsed.is_err() && action.get("body").is_none() {
                 // Actions whose fields all have defaults may leave the body out.

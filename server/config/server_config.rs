@@ -33,6 +33,20 @@ pub struct ServerConfig {
     /// Size of a viewer's frames relative to the camera's (1, 0.5 or 0.25). Default 0.5 (a
     /// quarter of the pixels; about a third of the bytes).
     pub viewer_frame_scale: f64,
+    /// Viewers (no token) may press the emergency stop. Default false: viewers are anonymous,
+    /// and a demonstration link reaches people who are not at the rig; any of them could stop
+    /// an experiment over and over. Operators always may (lease or not), and the rig keeps its
+    /// hardware stop. Set true where every viewer stands at the rig.
+    pub viewer_estop: bool,
+    /// Host names the server answers to besides the loopback names and IP literals (a name in
+    /// the Host header that is not one of them is refused: DNS rebinding). Default none.
+    pub allowed_hosts: Vec<String>,
+    /// Origins (`http://host:port`) whose pages may use the API and the WebSocket besides the
+    /// server's own. Default none: same origin only.
+    pub allowed_origins: Vec<String>,
+    /// Largest WebSocket message from a client [bytes]; a larger one closes the socket with 1009.
+    /// Default 1048576 (1 MiB).
+    pub max_ws_message_bytes: usize,
 }
 
 impl Default for ServerConfig {
@@ -48,6 +62,10 @@ impl Default for ServerConfig {
             static_dir: String::new(),
             viewer_frame_fps: 10.0,
             viewer_frame_scale: 0.5,
+            viewer_estop: false,
+            allowed_hosts: Vec::new(),
+            allowed_origins: Vec::new(),
+            max_ws_message_bytes: 1 << 20,
         }
     }
 }
@@ -64,7 +82,7 @@ impl ServerConfig {
             ));
         }
         if !self.operator_token.is_empty()
-            && (self.operator_token.len() < 8
+            && (self.operator_token.len() < 16
                 || !self
                     .operator_token
                     .chars()
@@ -72,12 +90,18 @@ impl ServerConfig {
         {
             return Err(ParamError::new(
                 "operator_token",
-                "must be at least 8 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
+                "must be at least 16 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
             ));
         }
         positive("lease_timeout_s", self.lease_timeout_s)?;
         count_in("max_waypoints", self.max_waypoints, 1, 100_000)?;
         count_in("max_body_bytes", self.max_body_bytes, 1024, 64 << 20)?;
+        count_in(
+            "max_ws_message_bytes",
+            self.max_ws_message_bytes,
+            1024,
+            64 << 20,
+        )?;
         positive("telemetry_hz", self.telemetry_hz)?;
         positive("viewer_frame_fps", self.viewer_frame_fps)?;
         crate::api::frame_streams::scale_divisor(self.viewer_frame_scale)

@@ -24,9 +24,21 @@ impl LoopCore {
                 closed,
                 reply,
             } => {
+                let max = self.config.server.max_waypoints;
                 let result = edit
                     .applied(&self.scene.waypoints.waypoints_um, "waypoints")
                     .and_then(|list| {
+                        // Checked here, where edits are applied one at a time: concurrent
+                        // additions cannot pass the cap together.
+                        if list.len() > max {
+                            return Err(CommandError::invalid(
+                                "waypoints",
+                                format!(
+                                    "{} waypoints, at most {max} (server.max_waypoints)",
+                                    list.len()
+                                ),
+                            ));
+                        }
                         self.set_waypoints(list, closed.unwrap_or(self.scene.waypoints.closed))
                     });
                 let _ = reply.send(result);
@@ -70,6 +82,17 @@ impl LoopCore {
                         format!("no heartbeat from the operator holding the lease ({who})"),
                     );
                 }
+            }
+            Command::LeaseReleased { who, reply } => {
+                let driving = self.mode.drives();
+                if driving {
+                    tracing::warn!(%who, "lease released while driving: mode idle, coils off");
+                    self.change_mode(Mode::Idle);
+                    if let Err(e) = self.coils_off() {
+                        self.latch(FaultKind::CoilDriverFailed, e.to_string());
+                    }
+                }
+                let _ = reply.send(Ok(driving));
             }
             Command::StartCalibration { reply } => {
                 let _ = reply.send(self.start_calibration());
@@ -149,8 +172,9 @@ impl LoopCore {
     }
 
     pub fn set_obstacles(&mut self, obstacles: Vec<Obstacle>) -> Result<u64, CommandError> {
-        crate::planning::validate_obstacles(&obstacles, &self.path_planner.limits())
-            .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+        crate::planning::validate_obstacles(&obstacles, &self.path_planner.limits()).map_err(
+            |e| CommandError::invalid(e.field().unwrap_or("obstacles".into()), e.to_string()),
+        )?;
         self.scene.obstacles = obstacles;
         Ok(self.bump(Resource::Obstacles))
     }
@@ -283,6 +307,7 @@ impl LoopCore {
             });
             tracing::info!("faults reset");
         }
+        self.gate.reset();
         self.change_mode(Mode::Idle);
         self.steering.reset_allocator();
     }
