@@ -864,9 +864,13 @@ mod tests {
     use super::*;
 
     fn from_roots(roots: &[f64]) -> Poly {
-        roots.iter().fold(Poly::linear(1.0, 0.0), |p, &r| {
-            p.mul(&Poly::linear(-r, 1.0))
-        })
+        let one = Poly {
+            c: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            len: 1,
+        };
+        roots
+            .iter()
+            .fold(one, |p, &r| p.mul(&Poly::linear(-r, 1.0)))
     }
 
     #[test]
