@@ -560,7 +560,7 @@ impl Best<'_> {
     /// Keep `x` if it is in the box, on the ray (x^T B x = 0 to rounding) and gives more force.
     /// Between equal forces, the one nearer the previous answer (either sign) wins.
     fn consider(&mut self, x: Vector4<f64>, mu: Option<f64>) {
-        if !(x.amax() <= 1.0 + 1e-9) {
+        if x.amax().is_nan() || x.amax() > 1.0 + 1e-9 {
             return;
         }
         let x = x.map(|v| v.clamp(-1.0, 1.0));

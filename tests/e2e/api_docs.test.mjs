@@ -32,16 +32,16 @@ test('the docs page lists every operation, and a call tried with the token works
     await page.locator('.modal-ux button.modal-btn.authorize').click();
     await page.locator('.modal-ux button.btn-done').click();
 
-    // Try PUT /api/v1/target from the page.
-    const op = page.locator('#operations-target-put_target');
+    // Try POST /api/v1/lease from the page: the token alone may take the control lease (every
+    // later command carries the lease id it answers with, in X-Microsteer-Lease).
+    const op = page.locator('#operations-lease-post_lease');
     await op.locator('.opblock-summary').click();
+    const tryIt = op.getByRole('button', { name: 'Try it out' });
+    if (await tryIt.count()) await tryIt.click();
     const body = op.locator('textarea.body-param__text');
-    await body.fill(JSON.stringify({ x_um: 120, y_um: -80 }));
+    if (await body.count()) await body.fill(JSON.stringify({ take_over: false }));
     await op.getByRole('button', { name: 'Execute' }).click();
-    await waitFor(async () => {
-      const t = (await server.status()).target_um;
-      return t && t[0] === 120 && t[1] === -80;
-    }, { what: 'the target set from the docs page' });
+    await waitFor(async () => (await server.rest('GET', '/lease')).body?.lease?.holder, { what: 'the lease taken from the docs page' });
     await op.locator('.live-responses-table .response-col_status').getByText('200').first().waitFor();
     await screenshot(page, 'api-docs');
 
