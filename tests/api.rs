@@ -58,6 +58,34 @@ pub(crate) async fn start(config: Config) -> Server {
     }
 }
 
+/// A WebSocket client's end of `/api/v1/ws`.
+pub(crate) type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// Serve `s` on a free loopback port (a real listener, for WebSocket tests).
+pub(crate) async fn listen(s: &Server) -> std::net::SocketAddr {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let router = app(s.state.clone());
+    tokio::spawn(async move { axum::serve(listener, router).await });
+    addr
+}
+
+/// Open `/api/v1/ws` at `addr`: as an operator (the token's subprotocol) or a viewer.
+pub(crate) async fn open_ws(addr: std::net::SocketAddr, operator: bool) -> Ws {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut request = format!("ws://{addr}/api/v1/ws")
+        .into_client_request()
+        .unwrap();
+    if operator {
+        request.headers_mut().insert(
+            "sec-websocket-protocol",
+            format!("microsteer.v1, bearer.{TOKEN}").parse().unwrap(),
+        );
+    }
+    tokio_tungstenite::connect_async(request).await.unwrap().0
+}
+
 /// Poll the published telemetry until `ok`; the deadline is only for a broken run.
 pub(crate) async fn wait_for(
     handle: &LoopHandle,

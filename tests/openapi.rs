@@ -9,12 +9,12 @@ use std::time::Duration;
 use axum::http::StatusCode;
 use futures_util::{SinkExt, StreamExt};
 use microsteer::api::openapi::{document, PREFIX};
-use microsteer::api::{api_router, app};
+use microsteer::api::api_router;
 use microsteer::control::path::presets;
 use nalgebra::Vector2;
 use serde_json::{json, Value};
 
-use super::api::{call, start, test_config, Who, TOKEN};
+use super::api::{call, start, test_config, Who};
 
 const METHODS: [&str; 8] = [
     "get", "put", "post", "delete", "patch", "options", "trace", "connect",
@@ -554,10 +554,7 @@ async fn the_gain_spec_is_what_validation_checks() {
 #[tokio::test(flavor = "multi_thread")]
 async fn websocket_messages_match_their_schema() {
     let s = start(test_config()).await;
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let router = app(s.state.clone());
-    tokio::spawn(async move { axum::serve(listener, router).await });
+    let addr = crate::api::listen(&s).await;
 
     // The schema is served, and every message type is in it.
     let (status, schema) = call(&s, "GET", "/api/v1/ws/schema.json", Who::Viewer, None).await;
@@ -593,16 +590,8 @@ async fn websocket_messages_match_their_schema() {
         assert!(!client_msg.is_valid(&m), "{m} is refused");
     }
 
-    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
     use tokio_tungstenite::tungstenite::Message;
-    let mut request = format!("ws://{addr}/api/v1/ws")
-        .into_client_request()
-        .unwrap();
-    request.headers_mut().insert(
-        "sec-websocket-protocol",
-        format!("microsteer.v1, bearer.{TOKEN}").parse().unwrap(),
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    let mut ws = crate::api::open_ws(addr, true).await;
     ws.send(Message::Text(
         json!({"type": "command", "id": 1, "action": "set_target", "body": {"x_um": 50, "y_um": 0}}).to_string().into(),
     ))

@@ -140,20 +140,9 @@ async fn every_authenticated_estop_stops_whatever_its_body() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_websocket_estop_with_a_null_body_stops() {
     let s = start(test_config()).await;
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let router = microsteer::api::app(s.state.clone());
-    tokio::spawn(async move { axum::serve(listener, router).await });
-    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let addr = crate::api::listen(&s).await;
     use tokio_tungstenite::tungstenite::Message;
-    let mut request = format!("ws://{addr}/api/v1/ws")
-        .into_client_request()
-        .unwrap();
-    request.headers_mut().insert(
-        "sec-websocket-protocol",
-        format!("microsteer.v1, bearer.{TOKEN}").parse().unwrap(),
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    let mut ws = crate::api::open_ws(addr, true).await;
     drive(&s).await;
     ws.send(Message::Text(
         json!({"type": "command", "id": "stop", "action": "estop", "body": null})
@@ -638,10 +627,7 @@ async fn obstacles_are_bounded_by_the_reservoir_and_the_waypoint_cap_holds_under
 #[tokio::test(flavor = "multi_thread")]
 async fn a_websocket_message_over_the_cap_is_closed_with_1009() {
     let s = start(test_config()).await;
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let router = microsteer::api::app(s.state.clone());
-    tokio::spawn(async move { axum::serve(listener, router).await });
+    let addr = crate::api::listen(&s).await;
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
     use tokio_tungstenite::tungstenite::Message;
     // A foreign page's socket is refused before the upgrade.
@@ -652,10 +638,7 @@ async fn a_websocket_message_over_the_cap_is_closed_with_1009() {
         .headers_mut()
         .insert("origin", "http://evil.example".parse().unwrap());
     assert!(tokio_tungstenite::connect_async(foreign).await.is_err());
-    let request = format!("ws://{addr}/api/v1/ws")
-        .into_client_request()
-        .unwrap();
-    let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    let mut ws = crate::api::open_ws(addr, false).await;
     let big = "x".repeat(2 << 20);
     let _ = ws.send(Message::Text(big.into())).await;
     let deadline = tokio::time::Instant::now() + DEADLINE;

@@ -4,39 +4,15 @@
 //! the clock sample a heartbeat with the client's time gets. The rig is the twin (simulated).
 
 use futures_util::{SinkExt, StreamExt};
-use microsteer::api::app;
 use serde_json::{json, Value};
-use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 
-use crate::api::{start, test_config, Server, TOKEN};
+use crate::api::{listen, open_ws, start, test_config, Ws};
 use crate::support::DEADLINE;
 
-type Ws =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-async fn listen(s: &Server) -> std::net::SocketAddr {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let router = app(s.state.clone());
-    tokio::spawn(async move { axum::serve(listener, router).await });
-    addr
-}
-
-/// A session and its hello; `operator` sends the token.
+/// A session at `addr` and its hello; `operator` sends the token.
 async fn connect(addr: std::net::SocketAddr, operator: bool) -> (Ws, Value) {
-    let mut request = format!("ws://{addr}/api/v1/ws")
-        .into_client_request()
-        .unwrap();
-    let protocols = if operator {
-        format!("microsteer.v1, bearer.{TOKEN}")
-    } else {
-        "microsteer.v1".to_string()
-    };
-    request
-        .headers_mut()
-        .insert("sec-websocket-protocol", protocols.parse().unwrap());
-    let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    let mut ws = open_ws(addr, operator).await;
     let hello = match ws.next().await.unwrap().unwrap() {
         Message::Text(t) => serde_json::from_str(&t).unwrap(),
         other => panic!("hello first, got {other:?}"),
@@ -95,9 +71,11 @@ async fn viewers_get_half_size_frames_and_may_subscribe_to_others() {
     let s = start(test_config()).await;
     let addr = listen(&s).await;
 
+    let before = microsteer::api::ws::unix_ms_now();
     let (mut op, hello) = connect(addr, true).await;
     assert_eq!(hello["frames"]["scale"], 1.0, "{hello}");
-    assert!(hello["server_time_ms"].as_f64().unwrap() > 1.6e12);
+    let sent = hello["server_time_ms"].as_f64().unwrap();
+    assert!(before <= sent && sent <= microsteer::api::ws::unix_ms_now());
     assert_eq!(next_where(&mut op, jpeg_size).await, (1024, 768));
 
     let (mut viewer, hello) = connect(addr, false).await;
