@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use axum::http::StatusCode;
 use futures_util::{SinkExt, StreamExt};
-use microsteer::api::openapi::{document, PREFIX};
 use microsteer::api::api_router;
+use microsteer::api::openapi::{document, PREFIX};
 use microsteer::control::path::presets;
 use nalgebra::Vector2;
 use serde_json::{json, Value};
