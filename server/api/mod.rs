@@ -9,10 +9,12 @@ pub mod actions;
 pub mod audit;
 pub mod auth;
 pub mod error;
+pub mod frame_streams;
 pub mod openapi;
 pub mod replies;
 pub mod rest;
 pub mod runs;
+pub mod web_files;
 pub mod ws;
 
 use std::path::PathBuf;
@@ -21,10 +23,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::{DefaultBodyLimit, State, WebSocketUpgrade};
-use axum::http::{header, HeaderMap};
+use axum::http::{header, HeaderMap, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Router;
-use bytes::Bytes;
 use serde_json::{json, Value};
 use tokio::sync::watch;
 use tower_http::services::{ServeDir, ServeFile};
@@ -51,8 +52,8 @@ pub struct AppState {
     pub field: Arc<dyn FieldModel>,
     /// The latest telemetry as one JSON text, serialised once for every client.
     pub telemetry_json: watch::Receiver<Arc<str>>,
-    /// The latest frame as one binary WebSocket message, built once for every client.
-    pub frame_messages: watch::Receiver<Option<Bytes>>,
+    /// Camera frames per (size, quality) in use, for the WebSocket sessions.
+    pub frame_streams: Arc<frame_streams::FrameStreams>,
     /// The run recorder, when the server has a data directory ([`AppState::with_recorder`]).
     pub recorder: Option<Arc<crate::recording::Recorder>>,
     /// What scripts wait for (`GET /events`).
@@ -92,19 +93,10 @@ impl AppState {
             }
         });
 
-        let mut frames = loop_handle.subscribe_frames();
-        let (frame_tx, frame_rx) = watch::channel::<Option<Bytes>>(None);
-        tokio::spawn(async move {
-            while frames.changed().await.is_ok() {
-                let message = frames
-                    .borrow_and_update()
-                    .as_ref()
-                    .map(|f| ws::frame_message(f.timestamp_ns, &f.jpeg));
-                if frame_tx.send(message).is_err() {
-                    break;
-                }
-            }
-        });
+        let frame_streams = frame_streams::FrameStreams::new(
+            loop_handle.subscribe_frames(),
+            config.control_loop.jpeg_quality,
+        );
 
         // A lease whose holder went silent lapses; if the loop was driving, it stops.
         let watch_lease = lease.clone();
@@ -132,7 +124,7 @@ impl AppState {
             audit: Arc::new(AuditLog::new(1000)),
             field,
             telemetry_json: json_rx,
-            frame_messages: frame_rx,
+            frame_streams,
             recorder: None,
             events,
             sessions: Arc::new(AtomicU64::new(1)),
@@ -220,20 +212,141 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .split_for_parts()
 }
 
-/// The router: API, WebSocket, docs, and the dashboard's files.
+/// The router: API, WebSocket, docs, and the dashboard's files (embedded in the binary, or
+/// from `server.web_dir` / `server.static_dir` when those are set).
 pub fn app(state: AppState) -> Router {
-    let web = state.resolve(&state.config.server.web_dir);
-    let static_dir = state.resolve(&state.config.server.static_dir);
     let api = api_router().0.fallback(rest::not_found);
     let max_body = state.config.server.max_body_bytes;
-    Router::new()
-        .nest("/api/v1", api)
-        .nest_service("/static", ServeDir::new(static_dir))
-        .nest_service("/vendor", ServeDir::new(web.join("node_modules")))
-        .fallback_service(ServeDir::new(&web).fallback(ServeFile::new(web.join("index.html"))))
+    let mut router = Router::new().nest("/api/v1", api);
+    let static_dir = &state.config.server.static_dir;
+    if !static_dir.is_empty() {
+        router = router.nest_service("/static", ServeDir::new(state.resolve(static_dir)));
+    }
+    let web_dir = &state.config.server.web_dir;
+    if !web_dir.is_empty() {
+        let web = state.resolve(web_dir);
+        router = router
+            .nest_service("/vendor", ServeDir::new(web.join("node_modules")))
+            .fallback_service(ServeDir::new(&web).fallback(ServeFile::new(web.join("index.html"))));
+    } else {
+        router = router.fallback(embedded_file);
+    }
+    router
+        .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .layer(DefaultBodyLimit::max(max_body))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
+}
+
+/// A file of the page, /vendor or /static from inside the binary.
+async fn embedded_file(uri: Uri, headers: HeaderMap) -> axum::response::Response {
+    use web_files::Tree;
+    let path = uri.path();
+    let (tree, rest) = if let Some(rest) = path.strip_prefix("/vendor/") {
+        (Tree::Vendor, rest)
+    } else if let Some(rest) = path.strip_prefix("/static/") {
+        (Tree::Static, rest)
+    } else {
+        (Tree::Page, path)
+    };
+    let rest = Uri::try_from(format!("/{}", rest.trim_start_matches('/'))).unwrap_or_default();
+    web_files::serve(tree, &rest, &headers)
+}
+
+/// The port-less host of a Host header value (`[::1]:8080` -> `::1`, `a.b:80` -> `a.b`).
+fn host_name(host: &str) -> &str {
+    if let Some(rest) = host.strip_prefix('[') {
+        return rest.split(']').next().unwrap_or(rest);
+    }
+    match host.rsplit_once(':') {
+        Some((name, port)) if port.chars().all(|c| c.is_ascii_digit()) => name,
+        _ => host,
+    }
+}
+
+/// Against DNS rebinding: a name in the Host header must be a loopback name or a configured
+/// one; an IP literal cannot be rebound and is accepted.
+pub fn host_allowed(host: &str, allowed: &[String]) -> bool {
+    let name = host_name(host.trim());
+    name.parse::<std::net::IpAddr>().is_ok()
+        || name.eq_ignore_ascii_case("localhost")
+        || allowed.iter().any(|a| a.eq_ignore_ascii_case(name))
+}
+
+/// A page may use the API only from the server's own origin (its host:port is the Host
+/// header) or a configured one.
+pub fn origin_allowed(origin: &str, host: Option<&str>, allowed: &[String]) -> bool {
+    let origin = origin.trim();
+    if allowed
+        .iter()
+        .any(|a| a.trim_end_matches('/').eq_ignore_ascii_case(origin))
+    {
+        return true;
+    }
+    let authority = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"));
+    matches!((authority, host), (Some(a), Some(h)) if a.eq_ignore_ascii_case(h.trim()))
+}
+
+/// Every request: the Host and Origin checks, and every 4xx under `/api/` answered as JSON
+/// (the router's own refusals, a path index that is not a number, a wrong method, are text).
+async fn guard(
+    State(s): State<AppState>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let headers = req.headers();
+    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
+    if let Some(h) = host {
+        if !host_allowed(h, &s.config.server.allowed_hosts) {
+            return ApiError::new(
+                axum::http::StatusCode::FORBIDDEN,
+                "host_refused",
+                format!("this server does not answer to the host {h:?}: use 127.0.0.1 or localhost, or add it to server.allowed_hosts"),
+            )
+            .into_response();
+        }
+    }
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        let origin = origin.to_str().unwrap_or("");
+        if !origin_allowed(origin, host, &s.config.server.allowed_origins) {
+            return ApiError::new(
+                axum::http::StatusCode::FORBIDDEN,
+                "origin_refused",
+                format!("pages from {origin:?} may not use this server (same origin only; see server.allowed_origins)"),
+            )
+            .into_response();
+        }
+    }
+    let api = req.uri().path().starts_with("/api/");
+    let res = next.run(req).await;
+    let status = res.status();
+    let json = res
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|c| c.starts_with("application/json"));
+    if api && status.is_client_error() && !json {
+        let bytes = axum::body::to_bytes(res.into_body(), 64 << 10)
+            .await
+            .unwrap_or_default();
+        let text = String::from_utf8_lossy(&bytes).trim().to_string();
+        let message = if text.is_empty() {
+            status.canonical_reason().unwrap_or("refused").to_string()
+        } else {
+            text
+        };
+        let code = match status.as_u16() {
+            405 => "method_not_allowed",
+            404 => "not_found",
+            413 => "too_large",
+            415 => "unsupported_media_type",
+            _ => "bad_request",
+        };
+        return ApiError::new(status, code, message).into_response();
+    }
+    res
 }
 
 /// Upgrade to the WebSocket; the subprotocol `bearer.<token>` makes the client an operator.
@@ -267,9 +380,17 @@ pub async fn ws_upgrade(
     let actor = Actor {
         role,
         client: format!("browser-{n}"),
+        lease_id: None,
+        // The session keeps the id of a lease it takes.
+        takes_free_lease: true,
     };
     tracing::info!(client = %actor.client, ?role, "websocket session");
+    let max = state.config.server.max_ws_message_bytes;
     Ok(ws
+        .max_message_size(max)
+        // A frame up to 4x the cap is read to its end (so the close frame 1009 reaches the
+        // client instead of a reset); the message is refused all the same.
+        .max_frame_size(max.saturating_mul(4))
         .protocols(["microsteer.v1"])
         .on_upgrade(move |socket| ws::session(socket, state, actor))
         .into_response())

@@ -53,10 +53,30 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ValidJson<T> {
     }
 }
 
+/// Who is asking. Reading refreshes no lease: only commands and heartbeats that carry the
+/// lease id with the token do.
+/// A list index from the path; a refusal (not a number) is a JSON 400 naming `index`.
+pub struct Index(pub usize);
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Index {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, ApiError> {
+        Path::<usize>::from_request_parts(parts, state)
+            .await
+            .map(|Path(i)| Index(i))
+            .map_err(|e| {
+                ApiError::bad_request(format!("the index is not valid: {}", e.body_text()))
+                    .with_field("index")
+            })
+    }
+}
+
 fn actor(state: &AppState, headers: &HeaderMap) -> Result<Actor, ApiError> {
-    let actor = actor_from_headers(headers, &state.token)?;
-    state.lease.heartbeat(&actor.client);
-    Ok(actor)
+    actor_from_headers(headers, &state.token)
 }
 
 async fn act(
@@ -64,8 +84,8 @@ async fn act(
     headers: &HeaderMap,
     action: Action,
 ) -> Result<Json<Value>, ApiError> {
-    let actor = actor(state, headers)?;
-    perform(state, &actor, action).await.map(Json)
+    let mut actor = actor(state, headers)?;
+    perform(state, &mut actor, action).await.map(Json)
 }
 
 /// `201 Created` for additions.
@@ -84,13 +104,20 @@ async fn created(
     path = "/status",
     tag = "status",
     summary = "Everything at once: mode, bead and estimate, target, path and segment, currents_a (+x, -x, +y, -y), faults, lease, loop timing, revisions",
-    responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError))
+    responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop crashed (loop_crashed, with the reason): nothing here would be live", body = ApiError))
 )]
 pub async fn status(
     State(s): State<AppState>,
     headers: HeaderMap,
 ) -> Result<Json<Value>, ApiError> {
     let who = actor(&s, &headers)?;
+    if let Some(reason) = s.loop_handle.crashed() {
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "loop_crashed",
+            reason,
+        ));
+    }
     let mut v = serde_json::to_value(&*s.loop_handle.telemetry()).unwrap_or(Value::Null);
     if let Value::Object(m) = &mut v {
         m.insert("lease".into(), json!(s.lease.info()));
@@ -255,7 +282,7 @@ pub async fn post_waypoint(
 pub async fn put_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
     ValidJson(b): ValidJson<PointBody>,
 ) -> Result<Json<Value>, ApiError> {
     act(
@@ -283,7 +310,7 @@ pub async fn put_waypoint(
 pub async fn delete_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::DeleteWaypoint { index }).await
 }
@@ -384,7 +411,7 @@ pub async fn post_obstacle(
 pub async fn put_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
     ValidJson(b): ValidJson<Obstacle>,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::MoveObstacle { index, obstacle: b }).await
@@ -403,7 +430,7 @@ pub async fn put_obstacle(
 pub async fn delete_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::DeleteObstacle { index }).await
 }
@@ -561,9 +588,9 @@ pub struct EstopBody {
     post,
     path = "/estop",
     tag = "safety",
-    summary = "Emergency stop: currents to zero now, latched until reset (any operator, lease or not; the body may be empty)",
+    summary = "Emergency stop: the safety gate zeroes the coils from this request (not through the loop) and refuses any current until reset; any operator, lease or not; any body or none (a JSON {reason} is kept, anything else is ignored)",
     request_body = inline(Option<EstopBody>),
-    responses((status = 200, description = "OK", body = StoppedReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop has stopped", body = ApiError)),
+    responses((status = 200, description = "Stopped: coils_zero as the driver confirmed, latency_ms", body = StoppedReply), (status = 401, description = "No operator token (and server.viewer_estop is false)", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 500, description = "The coil driver did not confirm zero (coils_not_zero): an alarm", body = ApiError)),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("estop")))
 )]
@@ -572,15 +599,24 @@ pub async fn estop(
     headers: HeaderMap,
     body: Bytes,
 ) -> Result<Json<Value>, ApiError> {
-    // An empty body is fine: stopping must never fail on a formality.
-    let reason = if body.is_empty() {
-        String::new()
-    } else {
-        serde_json::from_slice::<EstopBody>(&body)
-            .map_err(|e| ApiError::bad_request(format!("the body is not valid: {e}")))?
-            .reason
-    };
-    act(&s, &headers, Action::Estop { reason }).await
+    // Stopping must never fail on a formality: whatever the body, it stops.
+    act(
+        &s,
+        &headers,
+        Action::Estop {
+            reason: estop_reason(&body),
+        },
+    )
+    .await
+}
+
+/// The reason of an e-stop body: `{"reason": "..."}`, else nothing (an empty, malformed or
+/// other body still stops).
+pub fn estop_reason(body: &[u8]) -> String {
+    serde_json::from_slice::<Value>(body)
+        .ok()
+        .and_then(|v| v.get("reason").and_then(Value::as_str).map(str::to_string))
+        .unwrap_or_default()
 }
 
 #[utoipa::path(
@@ -813,7 +849,7 @@ pub struct LeaseBody {
     post,
     path = "/lease",
     tag = "lease",
-    summary = "Take the control lease (take_over: true to take it from another operator; the body may be empty)",
+    summary = "Take the control lease (take_over: true to take it from another operator; the body may be empty): the answer's lease_id goes in X-Microsteer-Lease with every command and heartbeat",
     request_body = inline(Option<LeaseBody>),
     responses((status = 200, description = "OK", body = LeaseTakenReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease (lease_held)", body = ApiError)),
     security(("operator" = [])),
@@ -838,8 +874,8 @@ pub async fn post_lease(
     delete,
     path = "/lease",
     tag = "lease",
-    summary = "Release the control lease",
-    responses((status = 200, description = "OK", body = LeaseReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
+    summary = "Release the control lease (X-Microsteer-Lease): if the rig was driving it stops first (mode idle, coils zero; stopped: true)",
+    responses((status = 200, description = "OK", body = LeaseReleasedReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("lease_release")))
 )]
@@ -854,7 +890,7 @@ pub async fn delete_lease(
     post,
     path = "/lease/heartbeat",
     tag = "lease",
-    summary = "Keep the lease alive (any operator request does too)",
+    summary = "Keep the lease alive: the token and the lease id (X-Microsteer-Lease) together; holder says whether it is the lease held now (a command carrying the id refreshes it too)",
     responses((status = 200, description = "OK", body = HeartbeatReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
     security(("operator" = []))
 )]
@@ -867,7 +903,7 @@ pub async fn lease_heartbeat(
         return Err(ApiError::unauthorized());
     }
     Ok(Json(
-        json!({ "lease": s.lease.info(), "holder": s.lease.holds(&who.client) }),
+        json!({ "lease": s.lease.info(), "holder": who.lease_id.as_deref().is_some_and(|id| s.lease.heartbeat(id)) }),
     ))
 }
 

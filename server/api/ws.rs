@@ -10,7 +10,9 @@
 //! - Telemetry is `{"type": "telemetry", ...}` (the fields of `GET /api/v1/status`), newest
 //!   wins, at most `server.telemetry_hz` per second; events are `{"type": "event", ...}`;
 //!   `{"type": "heartbeat", "time_s"}` every second.
-//! - The client sends `{"type": "heartbeat"}` (keeps an operator's lease) and commands
+//! - The client sends `{"type": "heartbeat"}` (keeps the lease this session holds: the session
+//!   keeps the lease id it acquired, by `lease_acquire` or its first command while the lease is
+//!   free) and commands
 //!   `{"type": "command", "id": 7, "action": "set_target", "body": {...}}`, answered by
 //!   `{"type": "reply", "id": 7, "ok": true, "result": {...}}` or `"ok": false, "error": {...}`.
 //!   Commands are the same actions, with the same checks, as the REST endpoints.
@@ -30,11 +32,13 @@ use futures_util::{Sink, SinkExt, Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use tokio::sync::broadcast::error::RecvError;
+use tokio::sync::watch;
 use utoipa::{OpenApi, ToSchema};
 
 use super::actions::{perform, Action};
 use super::auth::{Actor, LeaseInfo, Role};
 use super::error::ApiError;
+use super::frame_streams::{FrameRequest, FrameSetting, RateGate};
 use super::AppState;
 use crate::control::gain_spec::{ALLOCATORS, CONTROLLERS};
 use crate::runtime::telemetry::CalibrationInfo;
@@ -66,8 +70,12 @@ fn any_json() -> utoipa::openapi::Object {
 #[derive(Deserialize, ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ClientMessage {
-    /// Keeps an operator's lease (send one at least every few seconds while holding it).
-    Heartbeat,
+    /// Keeps an operator's lease (send one at least every few seconds while holding it). With
+    /// `client_time_ms` (the client's clock, Unix ms) the server answers with a `clock`
+    /// message at once, from which the client estimates the offset between the two clocks.
+    Heartbeat { client_time_ms: Option<f64> },
+    /// Which camera frames this session gets (size, quality, rate); answered by `subscribed`.
+    Subscribe { frames: Option<FrameRequest> },
     /// A command: the REST endpoints' actions, with their checks; answered by a `reply` with the
     /// same `id`.
     Command {
@@ -96,6 +104,34 @@ pub enum ServerMessage {
     Heartbeat(HeartbeatMessage),
     /// The answer to a command.
     Reply(ReplyMessage),
+    /// The answer to a heartbeat that carried the client's time.
+    Clock(ClockMessage),
+    /// The answer to `subscribe`: the frames this session gets from now on.
+    Subscribed(SubscribedMessage),
+}
+
+/// A clock sample: the client's send time echoed and the server's time when it answered.
+/// Offset (server minus client) ≈ `server_time_ms` − (sent + received) / 2, best from the
+/// sample with the shortest round trip (as NTP filters its samples).
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ClockMessage {
+    /// The heartbeat's `client_time_ms`.
+    pub client_time_ms: f64,
+    /// The server's wall clock when it answered, Unix [ms].
+    pub server_time_ms: f64,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct SubscribedMessage {
+    pub frames: FrameSetting,
+}
+
+/// The server's wall clock, Unix epoch [ms] (the clock frame timestamps are on).
+pub fn unix_ms_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64() * 1e3)
+        .unwrap_or(0.0)
 }
 
 /// The first message of a session.
@@ -111,6 +147,10 @@ pub struct Hello {
     pub calibration: CalibrationInfo,
     pub simulated: bool,
     pub lease: LeaseInfo,
+    /// The server's wall clock when it sent this, Unix [ms].
+    pub server_time_ms: f64,
+    /// The frames this session gets until it subscribes otherwise (viewers: smaller and fewer).
+    pub frames: FrameSetting,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -132,6 +172,8 @@ pub struct FrameCapability {
     pub opcode: u8,
     pub channel: u32,
     pub encoding: &'static str,
+    /// The sizes `subscribe` accepts, relative to the camera image.
+    pub scales: [f64; 3],
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -165,6 +207,8 @@ pub struct HeartbeatMessage {
     /// Loop time [s].
     pub time_s: f64,
     pub lease: LeaseInfo,
+    /// The server's wall clock when it sent this, Unix [ms].
+    pub server_time_ms: f64,
 }
 
 /// `ok` with the REST answer as `result`, or not `ok` with the REST refusal as `error`.
@@ -226,6 +270,24 @@ pub async fn schema_handler() -> axum::Json<Value> {
     axum::Json(SCHEMA.get_or_init(schema).clone())
 }
 
+/// The frames a session of `role` gets until it subscribes otherwise: operators the loop's
+/// own stream, viewers `server.viewer_frame_fps` at `server.viewer_frame_scale`.
+pub fn default_frames(state: &AppState, role: Role) -> FrameSetting {
+    let c = &state.config;
+    match role {
+        Role::Operator => FrameSetting {
+            max_fps: c.control_loop.stream_fps,
+            scale: 1.0,
+            quality: c.control_loop.jpeg_quality,
+        },
+        Role::Viewer => FrameSetting {
+            max_fps: c.server.viewer_frame_fps.min(c.control_loop.stream_fps),
+            scale: c.server.viewer_frame_scale,
+            quality: c.control_loop.jpeg_quality,
+        },
+    }
+}
+
 /// The hello message for this session.
 pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
     let c = &state.config;
@@ -239,6 +301,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
                 opcode: OPCODE_FRAME,
                 channel: CHANNEL_CAMERA,
                 encoding: "jpeg",
+                scales: super::frame_streams::SCALES,
             },
             commands: role == Role::Operator,
             planners: vec![
@@ -272,18 +335,20 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
         calibration: t.calibration.clone(),
         simulated: t.simulated,
         lease: state.lease.info(),
+        server_time_ms: unix_ms_now(),
+        frames: default_frames(state, role),
     };
     serde_json::to_value(ServerMessage::Hello(hello)).unwrap_or(Value::Null)
 }
 
 /// Run one client session until it closes.
-pub async fn session<S>(socket: S, state: AppState, actor: Actor)
+pub async fn session<S>(socket: S, state: AppState, mut actor: Actor)
 where
     S: Sink<Message> + Stream<Item = Result<Message, axum::Error>> + Send + Unpin + 'static,
 {
     let (mut tx, mut rx) = socket.split();
     let mut telemetry = state.telemetry_json.clone();
-    let mut frames = state.frame_messages.clone();
+    let mut frames = FrameSubscription::new(&state, default_frames(&state, actor.role));
     let mut events = state.loop_handle.subscribe_events();
     let min_telemetry_gap = Duration::from_secs_f64(1.0 / state.config.server.telemetry_hz);
     let mut heartbeat = tokio::time::interval(Duration::from_secs(1));
@@ -300,7 +365,6 @@ where
     }
     // Send what there is now, then follow the changes.
     telemetry.mark_changed();
-    frames.mark_changed();
     loop {
         tokio::select! {
             changed = telemetry.changed() => {
@@ -313,10 +377,9 @@ where
                 last_telemetry = tokio::time::Instant::now();
                 if tx.send(Message::Text(Utf8Bytes::from(&*body))).await.is_err() { break; }
             }
-            changed = frames.changed() => {
-                if changed.is_err() { break; }
-                let msg = frames.borrow_and_update().clone();
-                if let Some(bytes) = msg {
+            frame = frames.next() => {
+                let Some(frame) = frame else { break };
+                if let Some(bytes) = frame {
                     if tx.send(Message::Binary(bytes)).await.is_err() { break; }
                 }
             }
@@ -334,14 +397,34 @@ where
             }
             _ = heartbeat.tick() => {
                 let t = state.loop_handle.telemetry();
-                let beat = json!({"type": "heartbeat", "time_s": t.time_s, "lease": state.lease.info()});
+                let beat = json!({
+                    "type": "heartbeat",
+                    "time_s": t.time_s,
+                    "lease": state.lease.info(),
+                    "server_time_ms": unix_ms_now(),
+                });
                 if tx.send(text(beat)).await.is_err() { break; }
             }
             incoming = rx.next() => {
-                let Some(Ok(message)) = incoming else { break };
+                let message = match incoming {
+                    Some(Ok(m)) => m,
+                    Some(Err(e)) => {
+                        let text = e.to_string();
+                        if text.contains("too long") || text.contains("Space limit") {
+                            // Larger than server.max_ws_message_bytes: never parsed.
+                            let _ = tx.send(Message::Close(Some(axum::extract::ws::CloseFrame {
+                                code: 1009,
+                                reason: Utf8Bytes::from("message too big"),
+                            }))).await;
+                            let _ = tx.flush().await;
+                        }
+                        break;
+                    }
+                    None => break,
+                };
                 match message {
                     Message::Text(body) => {
-                        if let Some(reply) = handle_client_text(&state, &actor, body.as_str()).await {
+                        if let Some(reply) = handle_client_text(&state, &mut actor, &mut frames, body.as_str()).await {
                             if tx.send(text(reply)).await.is_err() { break; }
                         }
                     }
@@ -353,9 +436,69 @@ where
     }
 }
 
-async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Option<Value> {
-    if actor.role == Role::Operator {
-        state.lease.heartbeat(&actor.client);
+/// The frames one session gets: its setting, the shared stream of that size and quality, and
+/// its own rate gate.
+struct FrameSubscription {
+    setting: FrameSetting,
+    stream: watch::Receiver<Option<Bytes>>,
+    gate: RateGate,
+}
+
+impl FrameSubscription {
+    fn new(state: &AppState, setting: FrameSetting) -> Self {
+        let mut stream = state.frame_streams.subscribe(&setting);
+        // Send the newest frame at once.
+        stream.mark_changed();
+        FrameSubscription {
+            setting,
+            stream,
+            gate: RateGate::new(setting.max_fps),
+        }
+    }
+
+    /// The next frame to send (`Some(None)`: a frame skipped by the rate), `None` when the
+    /// stream ended. Pending while the client asked for no frames.
+    async fn next(&mut self) -> Option<Option<Bytes>> {
+        if self.gate.closed() {
+            return std::future::pending().await;
+        }
+        self.stream.changed().await.ok()?;
+        let frame = self.stream.borrow_and_update().clone();
+        Some(frame.filter(|_| self.gate.pass(std::time::Instant::now())))
+    }
+
+    /// Apply a `subscribe` request: the answer to send, `subscribed` or the refusal.
+    fn apply(&mut self, state: &AppState, request: &FrameRequest) -> Value {
+        match self
+            .setting
+            .updated(request, state.config.control_loop.stream_fps)
+        {
+            Ok(setting) => {
+                if setting != self.setting {
+                    *self = FrameSubscription::new(state, setting);
+                }
+                serde_json::to_value(ServerMessage::Subscribed(SubscribedMessage {
+                    frames: self.setting,
+                }))
+                .unwrap_or(Value::Null)
+            }
+            Err((field, why)) => {
+                let err = ApiError::invalid(&field, why);
+                json!({"type": "reply", "id": Value::Null, "ok": false, "error": err})
+            }
+        }
+    }
+}
+
+async fn handle_client_text(
+    state: &AppState,
+    actor: &mut Actor,
+    frames: &mut FrameSubscription,
+    body: &str,
+) -> Option<Value> {
+    // Only the session that holds the lease (by its id) refreshes it.
+    if let Some(id) = &actor.lease_id {
+        state.lease.heartbeat(id);
     }
     let message: ClientMessage = match serde_json::from_str(body) {
         Ok(m) => m,
@@ -365,8 +508,33 @@ async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Opti
         }
     };
     match message {
-        ClientMessage::Heartbeat => None,
+        ClientMessage::Heartbeat { client_time_ms } => client_time_ms
+            .filter(|t| t.is_finite())
+            .map(|client_time_ms| {
+                serde_json::to_value(ServerMessage::Clock(ClockMessage {
+                    client_time_ms,
+                    server_time_ms: unix_ms_now(),
+                }))
+                .unwrap_or(Value::Null)
+            }),
+        ClientMessage::Subscribe { frames: request } => {
+            Some(frames.apply(state, &request.unwrap_or_default()))
+        }
         ClientMessage::Command { id, mut action } => {
+            if action.get("action").and_then(Value::as_str) == Some("estop") {
+                // Any body (none, null, malformed) stops.
+                let reason = action
+                    .get("body")
+                    .and_then(|b| b.get("reason"))
+                    .and_then(Value::as_str)
+                    .unwrap_or_default()
+                    .to_string();
+                let result = perform(state, actor, Action::Estop { reason }).await;
+                return Some(match result {
+                    Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
+                    Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
+                });
+            }
             let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
             if parsed.is_err() && action.get("body").is_none() {
                 // Actions whose fields all have defaults may leave the body out.

@@ -64,7 +64,7 @@ impl EventLog {
             while telemetry.changed().await.is_ok() {
                 let t = telemetry.borrow_and_update().clone();
                 for e in goals.update(&t, arrive_um) {
-                    handle.publish(e);
+                    handle.publish_event(e);
                 }
             }
         });

@@ -440,7 +440,7 @@ fn metadata_of(run: &RunInfo) -> BTreeMap<String, String> {
 impl Shared {
     fn publish(&self, event: Event) {
         if let Some(h) = self.loop_handle.get() {
-            h.publish(event);
+            h.publish_event(event);
         }
     }
 

@@ -14,6 +14,10 @@
 //! camera from spinning the loop, and publishes telemetry and events. [`LoopCore::tick`] itself
 //! reads no clock.
 //!
+//! A panic of the loop thread is caught: it trips the safety gate (coils zero), is published
+//! as a `loop_crashed` event and through [`LoopHandle::crashed`] (`/status` answers 503), and
+//! `serve` exits non-zero.
+//!
 //! The coils are zeroed when the thread ends for any reason ([`super::safety::LimitedCoils`] is
 //! dropped with the loop state, and `shutdown` zeroes them first).
 
@@ -26,6 +30,7 @@ use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use super::commands::{Command, CommandError, Reply};
 use super::loop_core::{LoopCore, LoopError, Rig};
 use super::safety::FaultKind;
+use super::safety_gate::SafetyGate;
 use super::telemetry::{Event, Telemetry};
 use super::timing::{TickClock, WallTickClock};
 use crate::config::calibration_file;
@@ -43,6 +48,8 @@ pub struct EncodedFrame {
     pub width: u32,
     pub height: u32,
     pub jpeg: bytes::Bytes,
+    /// The frame itself, for the API's streams at other sizes and qualities.
+    pub frame: Arc<Frame>,
 }
 
 /// Takes every tick's telemetry and frame without blocking the loop: the run recorder
@@ -99,6 +106,9 @@ pub struct LoopHandle {
     frames: watch::Receiver<Option<Arc<EncodedFrame>>>,
     events: broadcast::Sender<Event>,
     threads: Arc<Mutex<Vec<JoinHandle<()>>>>,
+    gate: SafetyGate,
+    /// Why the loop thread crashed, once it has.
+    crash: watch::Receiver<Option<String>>,
     sink: SinkSlot,
 }
 
@@ -161,14 +171,19 @@ impl LoopHandle {
         self.events.subscribe()
     }
 
-    /// Tell every client of an event from outside the loop (a run stopped, the bead arrived).
-    pub fn publish(&self, event: Event) {
+    /// Tell every client of an event raised outside the loop (an e-stop that failed to zero).
+    pub fn publish_event(&self, event: Event) {
         let _ = self.events.send(event);
     }
 
     /// Hand every tick to `sink` from now on (once; false when one is attached already).
     pub fn attach_sink(&self, sink: Arc<dyn TickSink>) -> bool {
         self.sink.set(sink).is_ok()
+    }
+
+    /// The safety gate in front of the coils: tripping it zeroes them from the calling thread.
+    pub fn gate(&self) -> &SafetyGate {
+        &self.gate
     }
 
     /// Ask the loop to stop, zero the coils and wait for its threads.
@@ -182,6 +197,22 @@ impl LoopHandle {
             }
         })
         .await;
+    }
+
+    /// Why the loop thread crashed (a panic), once it has: the coils were zeroed by the gate.
+    pub fn crashed(&self) -> Option<String> {
+        self.crash.borrow().clone()
+    }
+
+    /// Wait until the loop thread crashes; the reason.
+    pub async fn wait_crashed(&self) -> String {
+        let mut rx = self.crash.clone();
+        let found = rx.wait_for(|c| c.is_some()).await.map(|c| c.clone());
+        match found {
+            Ok(c) => c.unwrap_or_default(),
+            // The loop ended without crashing and dropped the sender: never resolve.
+            Err(_) => std::future::pending().await,
+        }
     }
 
     /// True while the loop thread runs.
@@ -264,6 +295,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let quality = config.control_loop.jpeg_quality;
     let mut overruns = OverrunWatch::new(&config.control_loop);
     let mut core = LoopCore::with_transform(config, rig, transform, source)?;
+    let gate = core.gate();
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);
     let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(core.telemetry()));
     let (frame_tx, frame_rx) = watch::channel::<Option<Arc<EncodedFrame>>>(None);
@@ -286,6 +318,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                             width: frame.width,
                             height: frame.height,
                             jpeg: bytes::Bytes::from(jpeg),
+                            frame: frame.clone(),
                         })));
                     }
                     Err(e) => tracing::warn!(error = %e, "frame not encoded"),
@@ -295,6 +328,8 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         .expect("spawn the frame encoder thread");
 
     let realtime_priority = core.config().control_loop.realtime_priority;
+    let (crash_tx, crash_rx) = watch::channel::<Option<String>>(None);
+    let crash_gate = gate.clone();
     let loop_events = event_tx.clone();
     let loop_latest = latest.clone();
     let sink: SinkSlot = Arc::new(OnceLock::new());
@@ -308,57 +343,78 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                     Err(e) => tracing::warn!(error = %e, "control loop runs at normal priority (no real-time scheduling)"),
                 }
             }
-            let clock = WallTickClock::new();
-            let mut last_streamed: Option<Instant> = None;
-            'run: loop {
-                let mut handled = false;
-                loop {
-                    match command_rx.try_recv() {
-                        Ok(Command::Shutdown) => break 'run,
-                        Ok(command) => {
-                            core.handle(command, &clock);
-                            handled = true;
+            // A panic anywhere in the loop must not leave the coils on, nor the server
+            // answering with stale data: caught here, it trips the gate and is published.
+            let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                let clock = WallTickClock::new();
+                let mut last_streamed: Option<Instant> = None;
+                'run: loop {
+                    let mut handled = false;
+                    loop {
+                        match command_rx.try_recv() {
+                            Ok(Command::Shutdown) => break 'run,
+                            Ok(command) => {
+                                core.handle(command, &clock);
+                                handled = true;
+                            }
+                            Err(mpsc::error::TryRecvError::Empty) => break,
+                            Err(mpsc::error::TryRecvError::Disconnected) => break 'run,
                         }
-                        Err(mpsc::error::TryRecvError::Empty) => break,
-                        Err(mpsc::error::TryRecvError::Disconnected) => break 'run,
+                    }
+                    if handled {
+                        // Readers see a change at once, not a tick later.
+                        telemetry_tx.send_replace(Arc::new(core.telemetry()));
+                    }
+                    let started_s = clock.monotonic_s();
+                    let mut outcome = core.tick_timed(&clock);
+                    if outcome.frame.is_none() {
+                        if clock.monotonic_s() - started_s < 0.5 * loop_period_s {
+                            // A camera that fails at once must not spin the loop.
+                            std::thread::sleep(std::time::Duration::from_secs_f64(loop_period_s));
+                        }
+                    } else if let Some(message) =
+                        overruns.check(clock.monotonic_s() - outcome.arrived_s)
+                    {
+                        core.latch(FaultKind::LoopOverrun, message);
+                        outcome.events.extend(core.take_events());
+                        outcome.telemetry = core.telemetry();
+                    }
+                    let captured_ns = (outcome.telemetry.frame.captured_unix_ms * 1e6) as u64;
+                    for event in outcome.events {
+                        let _ = loop_events.send(event);
+                    }
+                    let telemetry = Arc::new(outcome.telemetry);
+                    if let Some(sink) = loop_sink.get() {
+                        sink.tick(&telemetry, outcome.frame.as_ref());
+                    }
+                    telemetry_tx.send_replace(telemetry);
+                    if let Some(frame) = outcome.frame {
+                        let since = last_streamed.map(|t: Instant| t.elapsed().as_secs_f64());
+                        if stream_due(since, stream_period_s, loop_period_s) {
+                            last_streamed = Some(Instant::now());
+                            loop_latest.put((frame, captured_ns));
+                        }
                     }
                 }
-                if handled {
-                    // Readers see a change at once, not a tick later.
-                    telemetry_tx.send_replace(Arc::new(core.telemetry()));
-                }
-                let started_s = clock.monotonic_s();
-                let mut outcome = core.tick_timed(&clock);
-                if outcome.frame.is_none() {
-                    if clock.monotonic_s() - started_s < 0.5 * loop_period_s {
-                        // A camera that fails at once must not spin the loop.
-                        std::thread::sleep(std::time::Duration::from_secs_f64(loop_period_s));
-                    }
-                } else if let Some(message) =
-                    overruns.check(clock.monotonic_s() - outcome.arrived_s)
-                {
-                    core.latch(FaultKind::LoopOverrun, message);
-                    outcome.events.extend(core.take_events());
-                    outcome.telemetry = core.telemetry();
-                }
-                let captured_ns = (outcome.telemetry.frame.captured_unix_ms * 1e6) as u64;
-                for event in outcome.events {
-                    let _ = loop_events.send(event);
-                }
-                let telemetry = Arc::new(outcome.telemetry);
-                if let Some(sink) = loop_sink.get() {
-                    sink.tick(&telemetry, outcome.frame.as_ref());
-                }
-                telemetry_tx.send_replace(telemetry);
-                if let Some(frame) = outcome.frame {
-                    let since = last_streamed.map(|t: Instant| t.elapsed().as_secs_f64());
-                    if stream_due(since, stream_period_s, loop_period_s) {
-                        last_streamed = Some(Instant::now());
-                        loop_latest.put((frame, captured_ns));
-                    }
+            }));
+            match run {
+                Ok(()) => core.shutdown(),
+                Err(panic) => {
+                    let message = panic
+                        .downcast_ref::<&str>()
+                        .map(|s| s.to_string())
+                        .or_else(|| panic.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "a panic without a message".into());
+                    let reason = format!("the control loop crashed: {message}");
+                    let report = crash_gate.trip(&reason);
+                    tracing::error!(%reason, coils_zero = report.coils_zero, "control loop crashed");
+                    let _ = crash_tx.send(Some(reason.clone()));
+                    let _ = loop_events.send(Event::LoopCrashed {
+                        message: reason,
+                        coils_zero: report.coils_zero,
+                    });
                 }
             }
-            core.shutdown();
             loop_latest.close();
             tracing::info!("control loop stopped; coils zeroed");
         })
@@ -370,6 +426,8 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         frames: frame_rx,
         events: event_tx,
         threads: Arc::new(Mutex::new(vec![control, encoder])),
+        gate,
+        crash: crash_rx,
         sink,
     })
 }
