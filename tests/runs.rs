@@ -23,6 +23,8 @@ struct Rec {
     state: AppState,
     handle: LoopHandle,
     recorder: Arc<Recorder>,
+    /// The control lease "alice" took at the start; sent with each of her requests.
+    lease_id: std::sync::Mutex<Option<String>>,
     _dir: tempfile::TempDir,
 }
 
@@ -34,12 +36,18 @@ async fn start(config: microsteer::config::Config) -> Rec {
     let state = AppState::new(config, handle.clone(), TOKEN.into())
         .unwrap()
         .with_recorder(recorder.clone());
-    Rec {
+    let r = Rec {
         state,
         handle,
         recorder,
+        lease_id: Default::default(),
         _dir: dir,
-    }
+    };
+    // As a script does: take the lease, then send its id with every command.
+    let (status, lease) = call(&r, "POST", "/api/v1/lease", true, None).await;
+    assert_eq!(status, StatusCode::OK, "{lease}");
+    *r.lease_id.lock().unwrap() = lease["lease_id"].as_str().map(String::from);
+    r
 }
 
 async fn raw(
@@ -55,6 +63,9 @@ async fn raw(
         req = req
             .header("authorization", format!("Bearer {TOKEN}"))
             .header("x-microsteer-client", "alice");
+        if let Some(id) = r.lease_id.lock().unwrap().clone() {
+            req = req.header("x-microsteer-lease", id);
+        }
     }
     if let Some(range) = range {
         req = req.header("range", range);
@@ -165,7 +176,10 @@ async fn a_run_is_recorded_listed_exported_read_back_and_deleted() {
     );
     let ticks = stopped["ticks"].as_u64().unwrap();
     assert!(stopped["metrics"]["mean_speed_um_s"].as_f64().unwrap() > 0.0);
-    assert!(stopped["metrics"]["rms_path_distance_um"].is_number());
+    assert!(
+        stopped["metrics"]["rms_path_distance_um"].is_number(),
+        "{stopped}"
+    );
     assert_eq!(stopped["config"]["loop"]["rate_hz"], 50.0);
     assert_eq!(stopped["operator"], "alice");
 
@@ -203,6 +217,69 @@ async fn a_run_is_recorded_listed_exported_read_back_and_deleted() {
     assert!(header.starts_with("tick [1],time_s [s],"), "{header}");
     assert!(header.contains("estimate_x_um [um]") && header.contains("current_px_a [A]"));
     assert_eq!(lines.count() as u64, ticks);
+
+    // The replay's timeline: every tick, the scene (the circle, the calibration), every frame
+    // with the tick it was taken at.
+    let (status, tl) = call(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/timeline"),
+        false,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(tl["ticks"].as_array().unwrap().len() as u64, ticks);
+    assert_eq!(
+        tl["frames"].as_array().unwrap().len() as u64,
+        stopped["frames"].as_u64().unwrap()
+    );
+    let scenes = tl["scenes"].as_array().unwrap();
+    let last_scene = scenes.last().expect("a scene");
+    assert!(
+        last_scene["calibration_transform"]["um_per_px"].as_f64() > Some(0.0),
+        "{last_scene}"
+    );
+    assert!(!last_scene["waypoints_um"].as_array().unwrap().is_empty());
+    let first_tick = tl["ticks"][0]["tick"].as_u64().unwrap();
+    let frame_ticks: Vec<u64> = tl["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["tick"].as_u64().unwrap())
+        .collect();
+    assert!(frame_ticks.windows(2).all(|w| w[0] < w[1]) && frame_ticks[0] >= first_tick);
+    let (_, coarse) = call(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/timeline?every=10"),
+        false,
+        None,
+    )
+    .await;
+    let kept = coarse["ticks"].as_array().unwrap();
+    let ids: Vec<u64> = kept.iter().map(|t| t["tick"].as_u64().unwrap()).collect();
+    assert!(
+        kept.len() as u64 <= ticks / 10 + 3 && kept.len() as u64 >= ticks / 10,
+        "{} of {ticks}: {ids:?}",
+        kept.len()
+    );
+    assert_eq!(
+        kept.last().unwrap()["tick"],
+        tl["ticks"][ticks as usize - 1]["tick"]
+    );
+    let (status, bad) = call(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/timeline?every=0"),
+        false,
+        None,
+    )
+    .await;
+    assert_eq!(
+        (status, bad["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("every"))
+    );
 
     // The MCAP file: complete, Foxglove's image schema, a frame every 5th.
     let (status, _, file) = raw(
@@ -357,13 +434,15 @@ async fn scripts_wait_for_arrival_and_the_end_of_a_run() {
     assert_eq!(arrived["target_um"], json!([150.0, -100.0]));
     let after = got["last"].as_u64().unwrap();
     // Stop over the WebSocket's action, answered as REST would.
-    let actor = microsteer::api::auth::Actor {
+    let mut actor = microsteer::api::auth::Actor {
         role: microsteer::api::auth::Role::Operator,
         client: "alice".into(),
+        lease_id: r.lease_id.lock().unwrap().clone(),
+        takes_free_lease: false,
     };
     let stopped = microsteer::api::actions::perform(
         &r.state,
-        &actor,
+        &mut actor,
         serde_json::from_value(json!({"action": "stop_run", "body": {}})).unwrap(),
     )
     .await
@@ -449,9 +528,26 @@ async fn a_full_disk_stops_the_recording_not_the_loop() {
     r.handle.shutdown().await;
 }
 
+/// Copy the data directory as it is on disk now (the catalog with its WAL, the run files): what
+/// a `kill -9` or a power cut would leave. The writer goes on in this process, so its later
+/// writes (or a clean finish) cannot reach the copy.
+fn snapshot_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            snapshot_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
 #[test]
 fn a_run_cut_off_is_interrupted_at_the_next_start_and_stays_readable() {
     let dir = tempfile::tempdir().unwrap();
+    let crashed = tempfile::tempdir().unwrap();
     let config = test_config();
     let id = {
         let rt = tokio::runtime::Runtime::new().unwrap();
@@ -471,20 +567,27 @@ fn a_run_cut_off_is_interrupted_at_the_next_start_and_stays_readable() {
                     "alice",
                 )
                 .unwrap();
-            // Wait until some chunks are on disk.
+            // Wait until chunks are on disk (a chunk goes out every `recording.flush_interval_s`
+            // of wall time; 100 ticks written is several of them even on a fast machine), then
+            // take the disk as a crash would leave it.
             let path = recorder.path(run.id);
             let deadline = std::time::Instant::now() + DEADLINE;
-            while std::fs::metadata(&path).map_or(0, |m| m.len()) < 200_000 {
+            let flushes_s = 3.0 * config.recording.flush_interval_s;
+            let started = std::time::Instant::now();
+            while recorder.get(run.id).unwrap().ticks < 100
+                || started.elapsed().as_secs_f64() < flushes_s
+                || std::fs::metadata(&path).map_or(0, |m| m.len()) < 200_000
+            {
                 assert!(std::time::Instant::now() < deadline);
                 tokio::time::sleep(Duration::from_millis(10)).await;
             }
+            snapshot_dir(dir.path(), crashed.path());
             handle.shutdown().await;
-            // As kill -9: nothing finishes the file or the catalog entry.
-            std::mem::forget(recorder);
+            recorder.shutdown();
             run.id
         })
     };
-    let recorder = Recorder::open(dir.path(), &config).unwrap();
+    let recorder = Recorder::open(crashed.path(), &config).unwrap();
     let run = recorder.get(id).unwrap();
     assert_eq!(
         (run.status.as_str(), run.stop_reason.as_deref()),

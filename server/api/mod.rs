@@ -204,6 +204,7 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(runs::samples_csv))
         .routes(routes!(runs::recording_mcap))
         .routes(routes!(runs::frame))
+        .routes(routes!(runs::timeline))
         .routes(routes!(runs::events))
         .routes(routes!(openapi::spec_handler))
         .routes(routes!(openapi::docs_handler))

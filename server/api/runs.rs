@@ -183,7 +183,6 @@ fn operator(state: &AppState, headers: &HeaderMap) -> Result<Actor, ApiError> {
     if actor.role != Role::Operator {
         return Err(ApiError::unauthorized());
     }
-    state.lease.heartbeat(&actor.client);
     Ok(actor)
 }
 
@@ -206,9 +205,8 @@ pub async fn post_run(
     headers: HeaderMap,
     ValidJson(b): ValidJson<StartRunBody>,
 ) -> Result<Response, ApiError> {
-    let actor = actor_from_headers(&headers, &s.token)?;
-    s.lease.heartbeat(&actor.client);
-    let run = perform(&s, &actor, Action::StartRun(b)).await?;
+    let mut actor = actor_from_headers(&headers, &s.token)?;
+    let run = perform(&s, &mut actor, Action::StartRun(b)).await?;
     Ok((StatusCode::CREATED, Json(run)).into_response())
 }
 
@@ -227,9 +225,8 @@ pub async fn stop_run(
     headers: HeaderMap,
     Path(id): Path<i64>,
 ) -> Result<Json<Value>, ApiError> {
-    let actor = actor_from_headers(&headers, &s.token)?;
-    s.lease.heartbeat(&actor.client);
-    perform(&s, &actor, Action::StopRun { id: Some(id) })
+    let mut actor = actor_from_headers(&headers, &s.token)?;
+    perform(&s, &mut actor, Action::StopRun { id: Some(id) })
         .await
         .map(Json)
 }
@@ -414,6 +411,38 @@ pub async fn recording_mcap(
             .insert(header::CONTENT_DISPOSITION, v);
     }
     Ok(response)
+}
+
+/// `GET /runs/{id}/timeline`: how finely to take the ticks.
+#[derive(Clone, Debug, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct TimelineQuery {
+    /// Keep every Nth tick (default 1, all); the last tick is always kept.
+    pub every: Option<u64>,
+}
+
+#[utoipa::path(
+    get,
+    path = "/runs/{id}/timeline",
+    tag = "runs",
+    summary = "What the dashboard replays: the run, its tick records (every Nth), its scene changes (waypoints, path, obstacles, calibration) and its frames, each with the tick it belongs to",
+    params(("id" = i64, Path, description = "The run"), TimelineQuery),
+    responses((status = 200, description = "`{run, every, ticks: [tick record], scenes: [scene with tick], frames: [{n, tick}]}`", body = Object), (status = 404, description = "No such run", body = ApiError))
+)]
+pub async fn timeline(
+    State(s): State<AppState>,
+    Path(id): Path<i64>,
+    Query(q): Query<TimelineQuery>,
+) -> Result<Json<Value>, ApiError> {
+    let every = q.every.unwrap_or(1);
+    if every == 0 {
+        return Err(ApiError::invalid(
+            "every",
+            "every must be at least 1 (every tick)",
+        ));
+    }
+    let r = recorder(&s)?;
+    Ok(Json(blocking(move || r.timeline(id, every)).await?))
 }
 
 #[utoipa::path(

@@ -58,9 +58,23 @@ pub struct StartRun {
 
 enum Item {
     Tick(Arc<Telemetry>, Option<Arc<Frame>>),
-    Event(Event),
-    Command(Value),
+    /// An event or a command, with the wall time it happened [ns since the Unix epoch].
+    Event(Event, u64),
+    Command(Value, u64),
+    /// Stop the run once everything queued before this is written, and answer on `done`.
+    Stop {
+        reason: String,
+        done: std::sync::mpsc::Sender<Result<RunInfo, RecordingError>>,
+    },
 }
+
+/// How long a stop waits for the queue ahead of it to be written before it stops the run
+/// where the writer is (a stalled disk must not hang the API).
+const STOP_DRAIN: Duration = Duration::from_secs(10);
+
+/// Room for events and commands waiting to be written. They have their own queue: they are
+/// few, and none may be lost because the writer lags behind the ticks and frames.
+const NOTES_QUEUE: usize = 4096;
 
 /// The run being written.
 struct ActiveRun {
@@ -129,6 +143,8 @@ impl TickSink for Tap {
 pub struct Recorder {
     shared: Arc<Shared>,
     tx: SyncSender<Item>,
+    /// Events and commands (written before the next tick the writer takes).
+    notes_tx: SyncSender<Item>,
     /// The writer thread; it ends when the last sender (the loop's sink too) is gone.
     _thread: JoinHandle<()>,
 }
@@ -191,10 +207,11 @@ impl Recorder {
             loop_handle: OnceLock::new(),
         });
         let (tx, rx) = sync_channel(config.recording.queue_ticks);
+        let (notes_tx, notes_rx) = sync_channel(NOTES_QUEUE);
         let writer_shared = shared.clone();
         let thread = std::thread::Builder::new()
             .name("run-recorder".into())
-            .spawn(move || writer_thread(writer_shared, rx))
+            .spawn(move || writer_thread(writer_shared, rx, notes_rx))
             .map_err(|source| RecordingError::DataDir {
                 path: "<recorder thread>".into(),
                 source,
@@ -202,6 +219,7 @@ impl Recorder {
         Ok(Arc::new(Recorder {
             shared,
             tx,
+            notes_tx,
             _thread: thread,
         }))
     }
@@ -220,14 +238,14 @@ impl Recorder {
         }));
         let mut events = loop_handle.subscribe_events();
         let shared = self.shared.clone();
-        let tx = self.tx.clone();
+        let tx = self.notes_tx.clone();
         tokio::spawn(async move {
             use tokio::sync::broadcast::error::RecvError;
             loop {
                 match events.recv().await {
                     Ok(e) => {
                         if shared.active.load(Ordering::Relaxed)
-                            && tx.try_send(Item::Event(e)).is_err()
+                            && tx.try_send(Item::Event(e, unix_now_ns())).is_err()
                         {
                             shared.dropped.fetch_add(1, Ordering::Relaxed);
                         }
@@ -242,7 +260,10 @@ impl Recorder {
     /// Record a command, who sent it and its answer (while a run records).
     pub fn command(&self, record: Value) {
         if self.shared.active.load(Ordering::Relaxed)
-            && self.tx.try_send(Item::Command(record)).is_err()
+            && self
+                .notes_tx
+                .try_send(Item::Command(record, unix_now_ns()))
+                .is_err()
         {
             self.shared.dropped.fetch_add(1, Ordering::Relaxed);
         }
@@ -319,14 +340,40 @@ impl Recorder {
         match (id, self.active_id()) {
             (None, None) => Err(RecordingError::NotRecording),
             (Some(id), current) if current != Some(id) => self.get(id),
-            _ => self.shared.stop(reason),
+            _ => self.stop_after_queue(reason),
+        }
+    }
+
+    /// Stop the active run after the ticks, events and commands queued before the request
+    /// are written: a run holds everything up to the moment it was stopped, however far the
+    /// writer lags behind the loop. Falls back to stopping at once after [`STOP_DRAIN`].
+    fn stop_after_queue(&self, reason: &str) -> Result<RunInfo, RecordingError> {
+        let (done, answer) = std::sync::mpsc::channel();
+        let mut item = Item::Stop {
+            reason: reason.to_string(),
+            done,
+        };
+        let deadline = Instant::now() + STOP_DRAIN;
+        loop {
+            match self.tx.try_send(item) {
+                Ok(()) => break,
+                Err(TrySendError::Full(back)) if Instant::now() < deadline => {
+                    item = back;
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                Err(_) => return self.shared.stop(reason),
+            }
+        }
+        match answer.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+            Ok(result) => result,
+            Err(_) => self.shared.stop(reason),
         }
     }
 
     /// Stop any run (the server is stopping) and the writer thread.
     pub fn shutdown(&self) {
         if self.active_id().is_some() {
-            let _ = self.shared.stop("shutdown");
+            let _ = self.stop_after_queue("shutdown");
         }
     }
 
@@ -386,6 +433,60 @@ impl Recorder {
             true
         });
         Ok(out)
+    }
+
+    /// What the dashboard replays: every `every`th tick record (the last one always), every
+    /// scene change with the tick it took effect at, and every recorded frame's number with
+    /// the tick it was taken at. Frames and scenes share their tick's log time.
+    pub fn timeline(&self, id: i64, every: u64) -> Result<Value, RecordingError> {
+        let run = self.get(id)?;
+        let buf = self.read(id)?;
+        let every = every.max(1);
+        let (mut ticks, mut scenes, mut frames) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut last_tick, mut last_kept, mut pending_last) = (None::<u64>, None::<u64>, None);
+        let mut pending_scene: Option<Value> = None;
+        mcap_file::for_each_message(&buf, |m| {
+            match m.channel.topic.as_str() {
+                mcap_file::TICK => {
+                    if let Ok(v) = serde_json::from_slice::<Value>(&m.data) {
+                        let tick = v["tick"].as_u64().unwrap_or(0);
+                        last_tick = Some(tick);
+                        if let Some(mut scene) = pending_scene.take() {
+                            scene["tick"] = tick.into();
+                            scenes.push(scene);
+                        }
+                        if ticks.is_empty() || tick % every == 0 {
+                            ticks.push(v);
+                            last_kept = Some(tick);
+                            pending_last = None;
+                        } else {
+                            pending_last = Some(v);
+                        }
+                    }
+                }
+                // The scene is written just before the tick that carries it.
+                mcap_file::SCENE => {
+                    pending_scene = serde_json::from_slice::<Value>(&m.data).ok();
+                }
+                mcap_file::CAMERA => {
+                    frames.push(json!({"n": frames.len(), "tick": last_tick}));
+                }
+                _ => {}
+            }
+            true
+        });
+        if let Some(v) = pending_last {
+            if v["tick"].as_u64() != last_kept {
+                ticks.push(v);
+            }
+        }
+        Ok(json!({
+            "run": run,
+            "every": every,
+            "ticks": ticks,
+            "scenes": scenes,
+            "frames": frames,
+        }))
     }
 
     /// The run's `n`th recorded frame (from 0), a JPEG.
@@ -501,19 +602,23 @@ impl Shared {
 
     /// Write one item to the active run; a limit reached or a failed write stops it.
     fn write(&self, item: Item) {
+        if let Item::Stop { reason, done } = item {
+            let _ = done.send(self.stop(&reason));
+            return;
+        }
         let mut slot = lock(&self.slot);
         let Some(run) = slot.as_mut() else { return };
         let outcome = match item {
             Item::Tick(t, frame) => self.write_tick(run, &t, frame.as_deref()),
-            Item::Event(e) => {
+            Item::Event(e, at_ns) => {
                 let data = serde_json::to_vec(&e).unwrap_or_default();
-                run.file.write(mcap_file::EVENTS, unix_now_ns(), &data)
+                run.file.write(mcap_file::EVENTS, at_ns, &data)
             }
-            Item::Command(c) => {
+            Item::Command(c, at_ns) => {
                 let data = c.to_string();
-                run.file
-                    .write(mcap_file::COMMANDS, unix_now_ns(), data.as_bytes())
+                run.file.write(mcap_file::COMMANDS, at_ns, data.as_bytes())
             }
+            Item::Stop { .. } => Ok(()),
         };
         let size = run.file.size_bytes();
         let stop = match outcome {
@@ -550,6 +655,7 @@ impl Shared {
                 || s["waypoints_closed"] != scene["waypoints_closed"]
                 || s["planned_path_um"] != scene["planned_path_um"]
                 || s["obstacles"] != scene["obstacles"]
+                || s["calibration_transform"] != scene["calibration_transform"]
         });
         if changed {
             run.file
@@ -600,10 +706,16 @@ impl Shared {
     }
 }
 
-fn writer_thread(shared: Arc<Shared>, rx: Receiver<Item>) {
+/// Writes what the queues bring: the events and commands waiting first, then the next tick
+/// (or stop); flushes a chunk every `flush_interval_s`.
+fn writer_thread(shared: Arc<Shared>, rx: Receiver<Item>, notes: Receiver<Item>) {
     let wait = Duration::from_secs_f64((shared.config.flush_interval_s * 0.25).clamp(0.01, 0.25));
     loop {
-        match rx.recv_timeout(wait) {
+        let next = rx.recv_timeout(wait);
+        while let Ok(note) = notes.try_recv() {
+            shared.write(note);
+        }
+        match next {
             Ok(item) => shared.write(item),
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,

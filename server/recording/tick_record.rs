@@ -228,6 +228,7 @@ pub fn scene(t: &Telemetry) -> Value {
         "waypoints_closed": t.waypoints_closed,
         "planned_path_um": t.planned_path_um,
         "obstacles": t.obstacles,
+        "calibration_transform": t.calibration.transform,
     })
 }
 
@@ -244,6 +245,10 @@ pub fn scene_schema() -> Value {
             "waypoints_closed": {"type": "boolean"},
             "planned_path_um": points,
             "obstacles": {"type": "array", "items": {"type": "object"}},
+            "calibration_transform": {
+                "description": "The rig <-> pixel map in use: origin_px [px], rotation_rad [rad], um_per_px [um/px]",
+                "type": "object",
+            },
         },
     })
 }

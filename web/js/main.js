@@ -18,6 +18,7 @@ import { StatusBar } from './status_bar.js';
 import { installShortcuts } from './shortcuts.js';
 import { StreamSettings } from './stream_settings.js';
 import { EventLog } from './event_log.js';
+import { RecordingCard } from './recording.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -57,6 +58,7 @@ new GainsForm({ root: $('controller'), store, commands, notices });
 const wizard = new CalibrationWizard({ root: $('calibration'), store, commands, notices, modes, view });
 const plots = new Plots($('plots'), store);
 const statusBar = new StatusBar({ root: $('statusbar'), store, connection, view, commands, notices });
+const recording = new RecordingCard({ root: $('recording'), commands, connection, notices });
 $('readonly-take').addEventListener('click', () => statusBar.take());
 
 installShortcuts({
@@ -151,6 +153,7 @@ window.microsteer = {
   plots,
   notices,
   eventLog,
+  recording,
   stats: () => ({
     connection: connection.state,
     role: store.role,

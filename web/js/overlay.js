@@ -101,7 +101,11 @@ function waypointsToDraw(t, drag) {
   return list;
 }
 
-export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k }) {
+/**
+ * Draw every overlay for telemetry `t` (live, or rebuilt from a recording by the replay page,
+ * which passes its own `trailPx`: [[u, v], ...] instead of the live trail).
+ */
+export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k, trailPx = null }) {
   if (!colours) loadColours();
   const T = store.transform;
   const ui = store.ui;
@@ -217,10 +221,11 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k 
   }
 
   // The trail of the steered bead.
-  if (trail.length > 1) {
+  const trailPts = trailPx || trail.map((p) => [p.u, p.v]);
+  if (trailPts.length > 1) {
     ctx.lineWidth = 2 * k;
     ctx.strokeStyle = colours.trail;
-    polyline(ctx, trail.map((p) => [p.u, p.v]));
+    polyline(ctx, trailPts);
     ctx.stroke();
   }
 

@@ -132,7 +132,9 @@ class Client:
     """A session with one microsteer server.
 
     `token` (the operator token) makes the client an operator; without it, it may only read.
-    `name` is how the server's lease and audit log know this client.
+    `name` is a label in the server's lease and audit log. Commands need the control lease:
+    `lease()` takes it and keeps the lease id it is given, sent with every request after
+    (`X-Microsteer-Lease`); `heartbeat()` keeps it alive, `release()` gives it back.
     """
 
     def __init__(self, url: str = "http://127.0.0.1:8080", token: Optional[str] = None,
@@ -144,6 +146,7 @@ class Client:
         if token:
             headers["authorization"] = f"Bearer {token}"
         self.http = httpx.Client(base_url=self.url + "/api/v1", headers=headers, timeout=timeout_s)
+        self.lease_id: Optional[str] = None
 
     @classmethod
     def connect(cls, url: str = "http://127.0.0.1:8080", token: Optional[str] = None,
@@ -197,10 +200,15 @@ class Client:
 
     def lease(self, take_over: bool = False) -> Lease:
         """Take the control lease (over another holder only with `take_over`)."""
-        return Lease.from_json(self._json("POST", "/lease", {"take_over": take_over})["lease"])
+        v = self._json("POST", "/lease", {"take_over": take_over})
+        self.lease_id = v["lease_id"]
+        self.http.headers["x-microsteer-lease"] = self.lease_id
+        return Lease.from_json(v["lease"])
 
     def release(self) -> None:
         self._request("DELETE", "/lease")
+        self.lease_id = None
+        self.http.headers.pop("x-microsteer-lease", None)
 
     def heartbeat(self) -> None:
         self._request("POST", "/lease/heartbeat")
