@@ -567,33 +567,31 @@ fn a_run_cut_off_is_interrupted_at_the_next_start_and_stays_readable() {
                     "alice",
                 )
                 .unwrap();
-            // Wait until chunks are on disk (a chunk goes out every `recording.flush_interval_s`
-            // of wall time; 100 ticks written is several of them even on a fast machine), then
+            // Wait until whole chunks holding 50 ticks are on disk (the recorder says so), then
             // take the disk as a crash would leave it.
-            let path = recorder.path(run.id);
             let deadline = std::time::Instant::now() + DEADLINE;
-            let flushes_s = 3.0 * config.recording.flush_interval_s;
-            let started = std::time::Instant::now();
-            while recorder.get(run.id).unwrap().ticks < 100
-                || started.elapsed().as_secs_f64() < flushes_s
-                || std::fs::metadata(&path).map_or(0, |m| m.len()) < 200_000
-            {
+            while recorder.get(run.id).unwrap().flushed_ticks < 50 {
                 assert!(std::time::Instant::now() < deadline);
                 tokio::time::sleep(Duration::from_millis(10)).await;
             }
+            let durable = recorder.get(run.id).unwrap().flushed_ticks;
             snapshot_dir(dir.path(), crashed.path());
             handle.shutdown().await;
             recorder.shutdown();
-            run.id
+            (run.id, durable)
         })
     };
+    let (id, durable) = id;
     let recorder = Recorder::open(crashed.path(), &config).unwrap();
     let run = recorder.get(id).unwrap();
     assert_eq!(
         (run.status.as_str(), run.stop_reason.as_deref()),
         ("interrupted", Some("crash"))
     );
-    assert!(run.ticks > 0 && run.frames > 0, "{run:?}");
+    assert!(
+        run.ticks >= durable && run.frames > 0,
+        "{durable} ticks were on disk: {run:?}"
+    );
     let file = std::fs::read(recorder.path(id)).unwrap();
     assert!(
         mcap::Summary::read(&file).unwrap().is_some(),
@@ -602,4 +600,44 @@ fn a_run_cut_off_is_interrupted_at_the_next_start_and_stays_readable() {
     let csv = recorder.samples_csv(id).unwrap();
     assert_eq!(csv.lines().count() as u64, run.ticks + 1);
     assert_eq!(&recorder.frame(id, 0).unwrap()[..2], &[0xff, 0xd8]);
+}
+
+/// With a tick queue of one, most ticks cannot be handed to the recorder (they are counted as
+/// dropped); every command still is recorded, and the stop waits for what came before it.
+#[tokio::test(flavor = "multi_thread")]
+async fn commands_are_recorded_even_when_the_tick_queue_is_full() {
+    let mut config = test_config();
+    config.recording.queue_ticks = 1;
+    let r = start(config).await;
+    let (status, run) = call(&r, "POST", "/api/v1/runs", true, Some(json!({"name": "q"}))).await;
+    assert_eq!(status, StatusCode::CREATED, "{run}");
+    let id = run["id"].as_i64().unwrap();
+    for k in 0..20 {
+        let (status, v) = call(
+            &r,
+            "PUT",
+            "/api/v1/target",
+            true,
+            Some(json!({"x_um": 10.0 * k as f64, "y_um": 0.0})),
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK, "{v}");
+    }
+    let (_, stopped) = call(&r, "POST", &format!("/api/v1/runs/{id}/stop"), true, None).await;
+    let file = std::fs::read(r.recorder.path(id)).unwrap();
+    let mut targets = Vec::new();
+    assert!(mcap_file::for_each_message(&file, |m| {
+        if m.channel.topic == "/commands" {
+            let c: Value = serde_json::from_slice(&m.data).unwrap();
+            if c["action"] == "set_target" {
+                targets.push(c);
+            }
+        }
+        true
+    }));
+    assert_eq!(targets.len(), 20, "{stopped}");
+    assert!(targets
+        .iter()
+        .all(|c| c["ok"] == true && c["client"] == "alice"));
+    r.handle.shutdown().await;
 }

@@ -38,6 +38,9 @@ pub struct RunInfo {
     pub frame_every: u32,
     pub ticks: u64,
     pub frames: u64,
+    /// Ticks safely on disk: a crash now loses none of them (while recording, those up to
+    /// the last chunk written out; once stopped, all).
+    pub flushed_ticks: u64,
     /// Ticks the loop could not hand to the recorder (its queue was full); zero expected.
     pub dropped: u64,
 }
@@ -111,6 +114,7 @@ fn run_from_row(r: &Row) -> rusqlite::Result<RunInfo> {
         frame_every: r.get::<_, i64>(13)?.max(1) as u32,
         ticks: r.get::<_, i64>(14)?.max(0) as u64,
         frames: r.get::<_, i64>(15)?.max(0) as u64,
+        flushed_ticks: r.get::<_, i64>(14)?.max(0) as u64,
         dropped: r.get::<_, i64>(16)?.max(0) as u64,
     })
 }

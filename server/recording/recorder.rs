@@ -84,6 +84,8 @@ struct ActiveRun {
     frames_seen: u64,
     frames: u64,
     ticks: u64,
+    /// Ticks written out in whole chunks (readable after a crash).
+    flushed_ticks: u64,
     last_flush: Instant,
     last_scene: Option<Value>,
     metrics: RunMetrics,
@@ -320,6 +322,7 @@ impl Recorder {
             frames_seen: 0,
             frames: 0,
             ticks: 0,
+            flushed_ticks: 0,
             last_flush: Instant::now(),
             last_scene: None,
             metrics: RunMetrics::default(),
@@ -550,6 +553,7 @@ impl Shared {
         if let Some(a) = lock(&self.slot).as_ref().filter(|a| a.id == run.id) {
             run.ticks = a.ticks;
             run.frames = a.frames;
+            run.flushed_ticks = a.flushed_ticks;
             run.size_bytes = a.file.size_bytes();
             run.dropped = self.dropped.load(Ordering::Relaxed);
         }
@@ -693,6 +697,9 @@ impl Shared {
         }
         run.last_flush = Instant::now();
         let result = run.file.flush();
+        if result.is_ok() {
+            run.flushed_ticks = run.ticks;
+        }
         let (id, size) = (run.id, run.file.size_bytes());
         drop(slot);
         match result {

@@ -54,12 +54,14 @@ test('an operator records a run from the dashboard and replays it', async (t) =>
     assert.ok(endTime > 1, `the run lasts more than a second of loop time (${endTime} s)`);
     await screenshot(replay, 'replay-end');
 
-    // Back to the start; Play at 10x moves the time on by itself.
+    // Back to the start; Play moves the time on by itself, and stops at the end (or on Pause).
     await replay.locator('#replay-scrub').fill('0');
-    await replay.getByLabel('Speed').selectOption('10');
+    await replay.getByLabel('Speed').selectOption('0.25');
     await replay.getByRole('button', { name: 'Play' }).click();
     await replay.waitForFunction(() => Number(document.getElementById('replay-scrub').value) > 10);
-    await replay.getByRole('button', { name: 'Pause' }).click();
+    const playButton = replay.locator('#replay-play');
+    if ((await playButton.innerText()) === 'Pause') await playButton.click();
+    await replay.locator('#replay-play', { hasText: 'Play' }).waitFor();
     // A click in the middle of a plot seeks there.
     const plot = replay.locator('[data-plot="speed"] .u-over');
     const box = await plot.boundingBox();

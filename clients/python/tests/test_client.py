@@ -42,8 +42,11 @@ def test_steering_waits_for_arrival_and_refusals_are_typed(server):
         assert isinstance(plan, dict)
         ms.hold()
         assert ms.status().mode == "hold"
-        ms.estop("pytest")
-        assert ms.status().faults[0]["kind"] == "emergency_stop"
+        stopped = ms.estop("pytest")
+        assert stopped["stopped"] and stopped["coils_zero"]
+        # The loop latches the fault at its next tick.
+        s = wait("the e-stop fault", lambda: ms.status().faults and ms.status())
+        assert s.faults[0]["kind"] == "emergency_stop"
         with pytest.raises(ApiError) as refused:
             ms.go("hold")
         assert refused.value.status == 409
@@ -114,14 +117,15 @@ def test_kill_9_mid_run_leaves_it_interrupted_and_readable(fresh_server, tmp_pat
         run = ms.start_run("killed", frame_decimation=1)
         ms.preset("circle", 800.0, centre_um=(0.0, 0.0))
         ms.go("follow")
-        # Some chunks on disk (the recorder writes them out every flush_interval_s).
-        wait("a chunk on disk", lambda: (fresh_server.data / "runs" / f"{run.id}.mcap").stat().st_size > 100_000)
+        # Whole chunks holding 30 ticks on disk (the recorder writes one out every
+        # flush_interval_s and says how many ticks are safe).
+        durable = wait("30 ticks on disk", lambda: ms.run(run.id).flushed_ticks >= 30 and ms.run(run.id).flushed_ticks)
     fresh_server.kill9()
     fresh_server.start()
     with fresh_server.client() as ms:
         again = ms.run(run.id)
         assert again.status == "interrupted" and again.stop_reason == "crash"
-        assert again.ticks > 0
+        assert again.ticks >= durable, f"{durable} ticks were on disk before the kill"
         listed = ms.runs(status="interrupted")
         assert run.id in listed.index
         assert len(ms.samples(run.id)) == again.ticks

@@ -119,6 +119,7 @@ class Run:
     frame_every: int
     ticks: int
     frames: int
+    flushed_ticks: int
     dropped: int
     software_version: str
     config: dict = field(repr=False)
@@ -248,9 +249,10 @@ class Client:
         """Stop moving and hold the bead where it is."""
         return self._json("POST", "/hold")["revision"]
 
-    def estop(self, reason: str = "") -> None:
-        """Emergency stop: coils off, latched until `reset`."""
-        self._request("POST", "/estop", {"reason": reason})
+    def estop(self, reason: str = "") -> dict:
+        """Emergency stop: coils off, latched until `reset`. The answer says whether the
+        driver confirmed zero: `{"stopped", "coils_zero", "latency_ms"}`."""
+        return self._json("POST", "/estop", {"reason": reason})
 
     def reset(self) -> None:
         self._request("POST", "/reset")
