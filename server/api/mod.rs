@@ -13,6 +13,7 @@ pub mod frame_streams;
 pub mod openapi;
 pub mod replies;
 pub mod rest;
+pub mod runs;
 pub mod web_files;
 pub mod ws;
 
@@ -51,9 +52,12 @@ pub struct AppState {
     pub field: Arc<dyn FieldModel>,
     /// The latest telemetry as one JSON text, serialised once for every client.
     pub telemetry_json: watch::Receiver<Arc<str>>,
-    /// The latest frame as one binary WebSocket message, built once for every client.
     /// Camera frames per (size, quality) in use, for the WebSocket sessions.
     pub frame_streams: Arc<frame_streams::FrameStreams>,
+    /// The run recorder, when the server has a data directory ([`AppState::with_recorder`]).
+    pub recorder: Option<Arc<crate::recording::Recorder>>,
+    /// What scripts wait for (`GET /events`).
+    pub events: Arc<crate::recording::EventLog>,
     sessions: Arc<AtomicU64>,
 }
 
@@ -111,6 +115,7 @@ impl AppState {
             }
         });
 
+        let events = crate::recording::EventLog::spawn(&loop_handle, config.recording.arrive_um);
         Ok(AppState {
             loop_handle,
             config: Arc::new(config),
@@ -120,8 +125,17 @@ impl AppState {
             field,
             telemetry_json: json_rx,
             frame_streams,
+            recorder: None,
+            events,
             sessions: Arc::new(AtomicU64::new(1)),
         })
+    }
+
+    /// Record runs with `recorder`: it takes the loop's ticks and events from now on.
+    pub fn with_recorder(mut self, recorder: Arc<crate::recording::Recorder>) -> AppState {
+        recorder.attach(&self.loop_handle);
+        self.recorder = Some(recorder);
+        self
     }
 
     fn resolve(&self, dir: &str) -> PathBuf {
@@ -184,6 +198,14 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::audit))
         .routes(routes!(rest::sim_faults))
         .routes(routes!(rest::sim_truth))
+        .routes(routes!(runs::post_run, runs::list_runs))
+        .routes(routes!(runs::get_run, runs::patch_run, runs::delete_run))
+        .routes(routes!(runs::stop_run))
+        .routes(routes!(runs::samples_csv))
+        .routes(routes!(runs::recording_mcap))
+        .routes(routes!(runs::frame))
+        .routes(routes!(runs::timeline))
+        .routes(routes!(runs::events))
         .routes(routes!(openapi::spec_handler))
         .routes(routes!(openapi::docs_handler))
         .routes(routes!(ws::schema_handler))

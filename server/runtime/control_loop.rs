@@ -21,7 +21,7 @@
 //! The coils are zeroed when the thread ends for any reason ([`super::safety::LimitedCoils`] is
 //! dropped with the loop state, and `shutdown` zeroes them first).
 
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
@@ -51,6 +51,15 @@ pub struct EncodedFrame {
     /// The frame itself, for the API's streams at other sizes and qualities.
     pub frame: Arc<Frame>,
 }
+
+/// Takes every tick's telemetry and frame without blocking the loop: the run recorder
+/// (`crate::recording`) queues them for its own thread, or drops and counts them.
+pub trait TickSink: Send + Sync {
+    fn tick(&self, telemetry: &Arc<Telemetry>, frame: Option<&Arc<Frame>>);
+}
+
+/// The sink, attached once after the loop started.
+type SinkSlot = Arc<OnceLock<Arc<dyn TickSink>>>;
 
 /// A frame and the wall-clock time it reached the loop [ns].
 type CapturedFrame = (Arc<Frame>, u64);
@@ -100,6 +109,7 @@ pub struct LoopHandle {
     gate: SafetyGate,
     /// Why the loop thread crashed, once it has.
     crash: watch::Receiver<Option<String>>,
+    sink: SinkSlot,
 }
 
 impl LoopHandle {
@@ -164,6 +174,11 @@ impl LoopHandle {
     /// Tell every client of an event raised outside the loop (an e-stop that failed to zero).
     pub fn publish_event(&self, event: Event) {
         let _ = self.events.send(event);
+    }
+
+    /// Hand every tick to `sink` from now on (once; false when one is attached already).
+    pub fn attach_sink(&self, sink: Arc<dyn TickSink>) -> bool {
+        self.sink.set(sink).is_ok()
     }
 
     /// The safety gate in front of the coils: tripping it zeroes them from the calling thread.
@@ -317,6 +332,8 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let crash_gate = gate.clone();
     let loop_events = event_tx.clone();
     let loop_latest = latest.clone();
+    let sink: SinkSlot = Arc::new(OnceLock::new());
+    let loop_sink = sink.clone();
     let control = std::thread::Builder::new()
         .name("control-loop".into())
         .spawn(move || {
@@ -366,7 +383,11 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                     for event in outcome.events {
                         let _ = loop_events.send(event);
                     }
-                    telemetry_tx.send_replace(Arc::new(outcome.telemetry));
+                    let telemetry = Arc::new(outcome.telemetry);
+                    if let Some(sink) = loop_sink.get() {
+                        sink.tick(&telemetry, outcome.frame.as_ref());
+                    }
+                    telemetry_tx.send_replace(telemetry);
                     if let Some(frame) = outcome.frame {
                         let since = last_streamed.map(|t: Instant| t.elapsed().as_secs_f64());
                         if stream_due(since, stream_period_s, loop_period_s) {
@@ -407,6 +428,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         threads: Arc::new(Mutex::new(vec![control, encoder])),
         gate,
         crash: crash_rx,
+        sink,
     })
 }
 

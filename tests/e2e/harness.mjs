@@ -102,6 +102,9 @@ telemetry_hz = 30.0
 
 [calibration]
 file = ${JSON.stringify(path.join(dir, 'calibration.toml'))}
+
+[recording]
+data_dir = ${JSON.stringify(path.join(dir, 'data'))}
 ${extra}
 `,
   );
