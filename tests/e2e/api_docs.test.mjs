@@ -19,7 +19,7 @@ test('the docs page lists every operation, and a call tried with the token works
 
     const doc = (await server.rest('GET', '/openapi.json')).body;
     let operations = 0;
-    for (const item of Object.values(doc.paths)) operations += Object.keys(item).filter((m) => ['get', 'put', 'post', 'delete'].includes(m)).length;
+    for (const item of Object.values(doc.paths)) operations += Object.keys(item).filter((m) => ['get', 'put', 'post', 'delete', 'patch'].includes(m)).length;
     await waitFor(async () => (await page.locator('.opblock').count()) === operations, { what: `${operations} operations on the page` });
     // The WebSocket schema is linked, and its messages are among the page's schemas.
     assert.equal(await page.getByRole('link', { name: /WebSocket messages' JSON Schema/ }).getAttribute('href'), '/api/v1/ws/schema.json');

@@ -539,9 +539,9 @@ fn random_line(rng: &mut impl Rng) -> Vec<u8> {
 /// bytes); HIL_RANDOM_LINES sets another count for a quick run by hand.
 #[test]
 fn a_hundred_thousand_random_lines_get_clear_errors_and_change_nothing() {
-    let lines: usize = std::env::var("HIL_RANDOM_lines")
+    let lines: usize = std::env::var("HIL_RANDOM_LINES")
         .ok()
-        .map(|v| v.parse().expect("HIL_RANDOM_lines is a count"))
+        .map(|v| v.parse().expect("HIL_RANDOM_LINES is a count"))
         .unwrap_or(100_000);
     let (mut b, mut raw, mark) = holding_board();
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(12);
