@@ -5,8 +5,10 @@
 SHELL := /bin/bash
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-# Build: OpenCV and the libclang its bindings are generated with; libudev for serial ports.
-SYSTEM_PACKAGES := libopencv-dev clang libclang-dev pkg-config libudev-dev
+# Build: OpenCV and the libclang its bindings are generated with; libudev for serial ports;
+# Mesa's Vulkan drivers (with the Vulkan loader) for the authority map's wgpu shaders: lavapipe
+# runs them on the CPU when the machine has no GPU (run and test both use it).
+SYSTEM_PACKAGES := libopencv-dev clang libclang-dev pkg-config libudev-dev mesa-vulkan-drivers
 # Tests only: Debian's chromium for the browser tests (driven by playwright-core from npm).
 TEST_PACKAGES := chromium
 

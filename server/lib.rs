@@ -10,8 +10,10 @@
 //!
 //! | module | owns |
 //! | --- | --- |
+//! | [`authority`] | the force-authority map: largest speed per cell and direction, field maps — pure |
 //! | [`config`] | TOML -> typed, validated configuration |
 //! | [`geometry`] | the rig frame, the pixel frame and the transform between them |
+//! | [`gpu`] | the wgpu compute backend of the authority map (WGSL shaders) |
 //! | [`frame`] | camera frames (8-bit grey images with sequence number and timestamp) |
 //! | [`physics`] | coil field models, the force on a bead, drag — pure |
 //! | [`planning`] | obstacles, the A* weight map and search, smoothing, potential fields, the combined planner — pure |
@@ -21,11 +23,13 @@
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
 
 pub mod api;
+pub mod authority;
 pub mod config;
 pub mod control;
 pub mod experiments;
 pub mod frame;
 pub mod geometry;
+pub mod gpu;
 pub mod params;
 pub mod physics;
 pub mod planning;

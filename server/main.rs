@@ -27,6 +27,9 @@ enum Command {
     /// Currents for a force at a point: `--force-n FX,FY`, or `--direction-deg D --max` for the
     /// largest force in a direction.
     Allocate(cli::allocate::AllocateArgs),
+    /// The largest speed the coils give a bead in every direction: at a point
+    /// (`--x-um X --y-um Y`), or the whole map over the camera view (`--grid W,H --out map.json`).
+    Authority(cli::authority::AuthorityArgs),
     /// Render one frame of the simulated camera to an image file.
     Render(cli::render::RenderArgs),
     /// Fit the Poly55 field model to field samples and write its coefficients as TOML.
@@ -73,6 +76,7 @@ fn main() -> ExitCode {
     let result = match command {
         Command::Field(args) => cli::field::run(args, config),
         Command::Allocate(args) => cli::allocate::run(args, config),
+        Command::Authority(args) => cli::authority::run(args, config),
         Command::Render(args) => cli::render::run(args, config),
         Command::FitField(args) => cli::fit_field::run(args),
         Command::FieldSamples(args) => cli::fit_field::run_samples(args, config),

@@ -285,6 +285,109 @@ fn allocate_answers_a_force_and_the_largest_force_query() {
 }
 
 #[test]
+fn authority_gives_the_largest_speed_every_5_degrees_and_the_whole_map() {
+    let expected = if microsteer::gpu::GpuAuthority::new().is_ok() {
+        "wgpu"
+    } else {
+        println!("no wgpu adapter here: the CLI falls back to the CPU path");
+        "cpu"
+    };
+    let speeds = |v: &serde_json::Value| -> Vec<f64> {
+        let m = v["max_speed_um_s"].as_object().expect("max_speed_um_s");
+        assert_eq!(m.len(), 72, "{v}");
+        (0..72)
+            .map(|k| m[&(k * 5).to_string()].as_f64().unwrap())
+            .collect()
+    };
+    let point = ["authority", "--x-um", "-900", "--y-um", "-600", "--json"];
+    let v = json(&microsteer(&point));
+    assert!(
+        v["backend"].as_str().unwrap().starts_with(expected),
+        "{}",
+        v["backend"]
+    );
+    let auto = speeds(&v);
+    let mut cpu_args = point.to_vec();
+    cpu_args.extend(["--backend", "cpu"]);
+    let v = json(&microsteer(&cpu_args));
+    assert_eq!(v["backend"], "cpu");
+    let cpu = speeds(&v);
+    for (k, (a, c)) in auto.iter().zip(&cpu).enumerate() {
+        assert!((a - c).abs() <= 1e-3 * c, "{} deg: {a} vs {c}", k * 5);
+    }
+    // The allocator's own largest-force query gives the same speed.
+    let v = json(&microsteer(&[
+        "allocate",
+        "--x-um",
+        "-900",
+        "--y-um",
+        "-600",
+        "--direction-deg",
+        "35",
+        "--max",
+        "--json",
+    ]));
+    let vel = pair(&v, "velocity_um_s");
+    let along = nalgebra::Vector2::from(vel).norm();
+    assert!(
+        (cpu[7] - along).abs() <= 1e-6 * along,
+        "{} vs {along}",
+        cpu[7]
+    );
+    // The spread at (-900, -600): about 330 to 510 um/s by direction.
+    let (lo, hi) = cpu
+        .iter()
+        .fold((f64::MAX, 0.0f64), |(l, h), &s| (l.min(s), h.max(s)));
+    assert!(lo < 360.0 && hi > 480.0, "{lo} .. {hi}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("map.json");
+    let out_s = out.to_str().unwrap();
+    let v = json(&microsteer(&[
+        "authority",
+        "--grid",
+        "8,6",
+        "--out",
+        out_s,
+        "--currents",
+        "0.8,0,0.4,0",
+        "--json",
+    ]));
+    assert!(v["backend"].as_str().unwrap().starts_with(expected));
+    let map: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(map["grid"], serde_json::json!([8, 6]));
+    let cells = map["max_speed_um_s"].as_array().unwrap();
+    assert_eq!(cells.len(), 48);
+    assert!(cells.iter().all(|c| c.as_array().unwrap().len() == 72
+        && c.as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s.as_f64().unwrap() > 100.0)));
+    assert_eq!(map["field"]["b_mt"].as_array().unwrap().len(), 48);
+
+    for (args, needle) in [
+        (vec!["--grid", "8,6"], "--out"),
+        (vec!["--x-um", "0"], "--y-um"),
+        (
+            vec!["--x-um", "0", "--y-um", "0", "--backend", "opencl"],
+            "auto, wgpu or cpu",
+        ),
+        (
+            vec!["--x-um", "9000", "--y-um", "0"],
+            "outside the reservoir",
+        ),
+        (vec!["--out", "x.json"], "--x-um"),
+    ] {
+        let mut full = vec!["authority"];
+        full.extend(args);
+        let o = microsteer(&full);
+        assert_eq!(o.status.code(), Some(2), "{full:?}");
+        assert!(stderr(&o).contains(needle), "{full:?}: {}", stderr(&o));
+    }
+}
+
+#[test]
 fn serve_refuses_real_coils_behind_the_twins_camera() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("mixed.toml");

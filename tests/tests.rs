@@ -8,6 +8,7 @@
 
 mod allocation;
 mod api;
+mod authority;
 mod camera;
 mod cli;
 mod config;

@@ -2,6 +2,7 @@
 //! place besides `main.rs` where `anyhow` is used; everything below it returns typed errors.
 
 pub mod allocate;
+pub mod authority;
 pub mod calibrate;
 pub mod coils;
 pub mod field;

@@ -79,10 +79,10 @@ pub fn point_px(text: &str) -> Result<[f64; 2], String> {
     Ok(out)
 }
 
-/// A grid size `WxH` in cells.
+/// A grid size `WxH` (or `W,H`) in cells.
 pub fn grid(text: &str) -> Result<(u32, u32), String> {
     let (w, h) = text
-        .split_once(['x', 'X'])
+        .split_once(['x', 'X', ','])
         .ok_or_else(|| format!("expected WxH in cells (e.g. 64x48), got `{text}`"))?;
     let w: u32 = w
         .trim()

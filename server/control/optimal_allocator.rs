@@ -452,6 +452,13 @@ struct Face {
 /// Every face of dimension 1 to 3 of the box [-1, 1]^4, one of each mirror pair.
 const FACES: [Face; 32] = faces();
 
+/// The faces the largest-force query searches, as the pinned coils' signs (+1 or -1, 0 for a
+/// free coil), in the query's order: for other implementations of the same search (the wgpu
+/// shader of the authority map).
+pub fn box_faces() -> [[f64; 4]; 32] {
+    FACES.map(|f| f.sign)
+}
+
 const fn faces() -> [Face; 32] {
     let mut out = [Face {
         free: [0; 3],

@@ -20,6 +20,11 @@
 //! - **holds points** with a PI law on the position, saturated at the available speed, with
 //!   the integrator frozen while saturated (no windup).
 //!
+//! - **schedules its cruise speed** when given one ([`PathFollower::set_speed_caps`]): a cap per
+//!   segment, normally from the force-authority map (`crate::authority::speed_schedule`: the
+//!   slowest reachable speed along the segment's direction, times a margin), so it never plans
+//!   for more than physics gives anywhere on the segment, not only where the bead is now.
+//!
 //! At the end of an open path it holds the last waypoint.
 
 use nalgebra::Vector2;
@@ -72,6 +77,8 @@ pub struct PathFollower {
     cross_integral: f64,
     hold_integral: Vector2<f64>,
     holding_end: bool,
+    /// Cruise cap per segment of the path [um/s]; empty: none.
+    speed_caps: Vec<f64>,
 }
 
 impl PathFollower {
@@ -79,6 +86,20 @@ impl PathFollower {
         PathFollower {
             params,
             ..Default::default()
+        }
+    }
+
+    /// Cap the cruise speed segment by segment [um/s] (segment k from waypoint k to k + 1) for
+    /// the present path; a new goal clears the caps.
+    pub fn set_speed_caps(&mut self, caps_um_s: Vec<f64>) {
+        self.speed_caps = caps_um_s;
+    }
+
+    /// The cap of segment `k`, or infinity.
+    fn segment_cap(&self, k: usize) -> f64 {
+        match self.speed_caps.len() {
+            0 => f64::INFINITY,
+            n => self.speed_caps[k % n].max(0.0),
         }
     }
 }
@@ -184,7 +205,8 @@ impl PathFollower {
             // End of an open path: come in to the last waypoint as the hold law would.
             None => self.params.hold_gain_per_s * to_corner.max(0.0),
         }
-        .min(self.params.cruise_um_s);
+        .min(self.params.cruise_um_s)
+        .min(self.segment_cap(self.segment));
         let drift = self.drift(input);
         let c = frame.normal * v_cross - drift;
         // The available speed depends on the direction, which depends on the speed: iterate.
@@ -221,6 +243,7 @@ impl Controller for PathFollower {
 
     fn set_goal(&mut self, goal: Goal) {
         self.goal = goal;
+        self.speed_caps.clear();
         self.reset();
     }
 

@@ -1,0 +1,51 @@
+//! The force-authority map, 256 x 192 cells x 72 directions over the camera view, on the wgpu
+//! backend present (here Mesa's lavapipe: a CPU adapter, so these are not GPU timings) and on
+//! the CPU path (every core), side by side; and the recomputation when the rig changes (the
+//! cells' force maps rebuilt from the field model, then solved). Run with
+//! `cargo bench --bench authority`.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use microsteer::authority::{directions, grid_cells, AuthorityBackend, CellProblem, CpuAuthority};
+use microsteer::config::Config;
+use microsteer::gpu::GpuAuthority;
+use microsteer::planning::{GridBounds, GridSpec};
+
+fn authority(c: &mut Criterion) {
+    let config = Config::default();
+    let model = microsteer::config::force_model(&config).unwrap();
+    let grid = GridSpec::new(GridBounds::camera_view(&config.camera), 256, 192).unwrap();
+    let limit = config.coils.max_current_a;
+    let build = || -> Vec<CellProblem> {
+        grid_cells(&grid)
+            .map(|cell| CellProblem::at(&model, grid.centre_um(cell), limit))
+            .collect()
+    };
+    let cells = build();
+    let dirs = directions(72).unwrap();
+    let mut backends: Vec<Box<dyn AuthorityBackend>> = vec![Box::new(CpuAuthority)];
+    match GpuAuthority::new() {
+        Ok(g) => {
+            eprintln!("wgpu backend: {}", g.describe());
+            backends.push(Box::new(g));
+        }
+        Err(e) => eprintln!("no wgpu backend, CPU only: {e}"),
+    }
+    let mut group = c.benchmark_group("authority_256x192x72");
+    group.sample_size(10);
+    group.measurement_time(Duration::from_secs(60));
+    for backend in &backends {
+        group.bench_function(backend.name(), |b| {
+            b.iter(|| black_box(backend.max_speeds_um_s(black_box(&cells), &dirs).unwrap()))
+        });
+    }
+    group.bench_function("cell_maps_from_the_field_model", |b| {
+        b.iter(|| black_box(build()))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, authority);
+criterion_main!(benches);
