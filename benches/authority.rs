@@ -1,8 +1,11 @@
 //! The force-authority map, 256 x 192 cells x 72 directions over the camera view, on the wgpu
 //! backend present (here Mesa's lavapipe: a CPU adapter, so these are not GPU timings) and on
 //! the CPU path (every core), side by side; and the recomputation when the rig changes (the
-//! cells' force maps rebuilt from the field model, then solved). Run with
-//! `cargo bench --bench authority`.
+//! cells' force maps rebuilt from the field model). Run with `cargo bench --bench authority`.
+//!
+//! The whole map takes about 100 s per run on a 2-core machine on either path, so criterion's
+//! 10 samples take half an hour: `cargo bench --bench authority slice` runs the same map's
+//! every 16th row (256 x 12 cells x 72 directions, the same mix of regions), 1/16 of the work.
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -24,6 +27,7 @@ fn authority(c: &mut Criterion) {
             .collect()
     };
     let cells = build();
+    let slice: Vec<CellProblem> = cells.chunks(256).step_by(16).flatten().cloned().collect();
     let dirs = directions(72).unwrap();
     let mut backends: Vec<Box<dyn AuthorityBackend>> = vec![Box::new(CpuAuthority)];
     match GpuAuthority::new() {
@@ -44,6 +48,15 @@ fn authority(c: &mut Criterion) {
     group.bench_function("cell_maps_from_the_field_model", |b| {
         b.iter(|| black_box(build()))
     });
+    group.finish();
+    let mut group = c.benchmark_group("authority_slice_256x12x72");
+    group.sample_size(10);
+    group.measurement_time(Duration::from_secs(30));
+    for backend in &backends {
+        group.bench_function(backend.name(), |b| {
+            b.iter(|| black_box(backend.max_speeds_um_s(black_box(&slice), &dirs).unwrap()))
+        });
+    }
     group.finish();
 }
 

@@ -711,6 +711,52 @@ async fn a_silent_operator_loses_the_lease_and_the_rig_stops() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
+async fn authority_answers_the_largest_speed_every_5_degrees() {
+    let s = start(test_config()).await;
+    let (status, v) = call(
+        &s,
+        "GET",
+        "/api/v1/authority?x_um=-900&y_um=-600",
+        Who::Viewer,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{v}");
+    assert_eq!(v["backend"], "cpu");
+    let speeds = v["max_speed_um_s"].as_object().unwrap();
+    assert_eq!(speeds.len(), 72);
+    let config = test_config();
+    let model = microsteer::config::force_model(&config).unwrap();
+    let want = microsteer::authority::speeds_at(
+        &model,
+        nalgebra::Vector2::new(-900.0, -600.0),
+        config.coils.max_current_a,
+        72,
+        &microsteer::authority::CpuAuthority,
+    )
+    .unwrap();
+    for (k, w) in want.iter().enumerate() {
+        let got = speeds[&(k * 5).to_string()].as_f64().unwrap();
+        assert!((got - w).abs() <= 1e-9 * w, "{} deg: {got} vs {w}", k * 5);
+    }
+    let (status, v) = call(
+        &s,
+        "GET",
+        "/api/v1/authority?x_um=9000&y_um=0",
+        Who::Viewer,
+        None,
+    )
+    .await;
+    assert_eq!(
+        (status, v["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("x_um"))
+    );
+    let (status, _) = call(&s, "GET", "/api/v1/authority?x_um=0", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST);
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
 async fn field_and_plan_answer_like_the_cli() {
     let s = start(test_config()).await;
     let (status, v) = call(

@@ -324,6 +324,8 @@ async fn real_answers_match_the_documented_schemas() {
             None,
             false,
         ),
+        ("GET", "/api/v1/authority?x_um=-900&y_um=-600", None, false),
+        ("GET", "/api/v1/authority?x_um=9000&y_um=0", None, false),
         ("GET", "/api/v1/calibration", None, false),
         ("GET", "/api/v1/lease", None, false),
         ("POST", "/api/v1/lease/heartbeat", None, true),

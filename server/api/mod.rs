@@ -169,6 +169,7 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::estop))
         .routes(routes!(rest::reset))
         .routes(routes!(rest::field))
+        .routes(routes!(rest::authority))
         .routes(routes!(rest::get_calibration))
         .routes(routes!(rest::calibration_start))
         .routes(routes!(rest::calibration_clicks))

@@ -241,3 +241,33 @@ pub enum BodylessRefusals {
     #[response(status = 503)]
     Unavailable(ApiError),
 }
+
+/// The largest speed per direction, keyed by degrees counter-clockwise from +x ("0", "5", ...),
+/// in direction order.
+#[derive(Clone, Debug)]
+pub struct DegreeSpeeds(pub Vec<f64>);
+
+impl Serialize for DegreeSpeeds {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let n = self.0.len().max(1) as f64;
+        let mut map = serializer.serialize_map(Some(self.0.len()))?;
+        for (k, v) in self.0.iter().enumerate() {
+            let deg = (360.0 * k as f64 / n * 1e6).round() / 1e6;
+            map.serialize_entry(&format!("{deg}"), v)?;
+        }
+        map.end()
+    }
+}
+
+/// The force-authority map at one point, as `microsteer authority --json`.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct AuthorityReply {
+    /// Which backend computed it: "cpu", "wgpu-gpu" or "wgpu-cpu-adapter".
+    pub backend: String,
+    pub x_um: f64,
+    pub y_um: f64,
+    /// Largest speed [um/s] reachable exactly in each direction, keyed by degrees ("0", "5", ...).
+    #[schema(value_type = std::collections::BTreeMap<String, f64>)]
+    pub max_speed_um_s: DegreeSpeeds,
+}

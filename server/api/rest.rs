@@ -645,6 +645,20 @@ pub async fn reset(State(s): State<AppState>, headers: HeaderMap) -> Result<Json
     act(&s, &headers, Action::Reset).await
 }
 
+/// Refuse a query point that is not finite or lies outside the reservoir; the field names the axis.
+fn check_point(config: &crate::config::Config, x_um: f64, y_um: f64) -> Result<(), ApiError> {
+    crate::geometry::check_in_reservoir("point", x_um, y_um, config.rig.reservoir_width_um).map_err(
+        |e| match &e {
+            crate::geometry::PointError::NotFinite { axis, .. } => {
+                ApiError::invalid(*axis, e.to_string())
+            }
+            crate::geometry::PointError::OutsideReservoir { .. } => {
+                ApiError::invalid("x_um", e.to_string())
+            }
+        },
+    )
+}
+
 #[derive(Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
@@ -675,15 +689,7 @@ pub async fn field(
 ) -> Result<Json<crate::physics::FieldReport>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let config = &s.config;
-    crate::geometry::check_in_reservoir("point", q.x_um, q.y_um, config.rig.reservoir_width_um)
-        .map_err(|e| match &e {
-            crate::geometry::PointError::NotFinite { axis, .. } => {
-                ApiError::invalid(*axis, e.to_string())
-            }
-            crate::geometry::PointError::OutsideReservoir { .. } => {
-                ApiError::invalid("x_um", e.to_string())
-            }
-        })?;
+    check_point(config, q.x_um, q.y_um)?;
     let parts: Vec<&str> = q.currents.split(',').map(str::trim).collect();
     if parts.len() != 4 {
         return Err(ApiError::invalid(
@@ -986,4 +992,55 @@ pub async fn frame_jpeg(State(s): State<AppState>) -> Result<Response, ApiError>
 
 pub async fn not_found() -> ApiError {
     ApiError::not_found("no such endpoint: see /api/v1/docs")
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct AuthorityQuery {
+    /// Rig frame x [um].
+    pub x_um: f64,
+    /// Rig frame y [um].
+    pub y_um: f64,
+}
+
+#[utoipa::path(
+    get,
+    path = "/authority",
+    tag = "field",
+    summary = "The largest speed the coils give a bead in each direction at a point, every 5 deg: ?x_um=&y_um=",
+    params(AuthorityQuery),
+    responses((status = 200, description = "OK", body = AuthorityReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+)]
+/// The force-authority map at one point, as `microsteer authority --json`: the largest speed
+/// reachable exactly in each direction (every 5 deg from +x) with every current within
+/// `coils.max_current_a`. One point is 72 largest-force queries, so the CPU path answers it.
+pub async fn authority(
+    State(s): State<AppState>,
+    query: Result<Query<AuthorityQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<AuthorityReply>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let config = s.config.clone();
+    check_point(&config, q.x_um, q.y_um)?;
+    let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
+    let (x_um, y_um) = (q.x_um, q.y_um);
+    let limit = config.coils.max_current_a;
+    let speeds = tokio::task::spawn_blocking(move || {
+        crate::authority::speeds_at(
+            &model,
+            nalgebra::Vector2::new(x_um, y_um),
+            limit,
+            crate::authority::DEFAULT_DIRECTIONS,
+            &crate::authority::CpuAuthority,
+        )
+    })
+    .await
+    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
+    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?;
+    Ok(Json(AuthorityReply {
+        backend: "cpu".into(),
+        x_um,
+        y_um,
+        max_speed_um_s: DegreeSpeeds(speeds),
+    }))
 }
