@@ -5,7 +5,8 @@
 //!
 //! The whole map takes about 100 s per run on a 2-core machine on either path, so criterion's
 //! 10 samples take half an hour: `cargo bench --bench authority slice` runs the same map's
-//! every 16th row (256 x 12 cells x 72 directions, the same mix of regions), 1/16 of the work.
+//! every 16th row (256 x 12 cells x 72 directions, the same mix of regions, 1/16 of the work)
+//! and every 64th (256 x 3 x 72, 1/64: lavapipe takes ~100 s a run on the 1/16 slice here).
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -27,7 +28,6 @@ fn authority(c: &mut Criterion) {
             .collect()
     };
     let cells = build();
-    let slice: Vec<CellProblem> = cells.chunks(256).step_by(16).flatten().cloned().collect();
     let dirs = directions(72).unwrap();
     let mut backends: Vec<Box<dyn AuthorityBackend>> = vec![Box::new(CpuAuthority)];
     match GpuAuthority::new() {
@@ -49,15 +49,21 @@ fn authority(c: &mut Criterion) {
         b.iter(|| black_box(build()))
     });
     group.finish();
-    let mut group = c.benchmark_group("authority_slice_256x12x72");
-    group.sample_size(10);
-    group.measurement_time(Duration::from_secs(30));
-    for backend in &backends {
-        group.bench_function(backend.name(), |b| {
-            b.iter(|| black_box(backend.max_speeds_um_s(black_box(&slice), &dirs).unwrap()))
-        });
+    for (name, rows) in [
+        ("authority_slice_256x12x72", 16),
+        ("authority_slice_256x3x72", 64),
+    ] {
+        let slice: Vec<CellProblem> = cells.chunks(256).step_by(rows).flatten().cloned().collect();
+        let mut group = c.benchmark_group(name);
+        group.sample_size(10);
+        group.measurement_time(Duration::from_secs(30));
+        for backend in &backends {
+            group.bench_function(backend.name(), |b| {
+                b.iter(|| black_box(backend.max_speeds_um_s(black_box(&slice), &dirs).unwrap()))
+            });
+        }
+        group.finish();
     }
-    group.finish();
 }
 
 criterion_group!(benches, authority);
