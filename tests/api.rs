@@ -217,7 +217,7 @@ async fn every_endpoint_is_routed_and_guarded_by_its_role() {
             if op["x-role"] == "viewer" {
                 let (status, body) = call(&s, &method, &path, Who::Viewer, None).await;
                 assert_ne!(body["error"], "not_found", "{method} {path} is not routed");
-                if path.ends_with("/field") {
+                if path.ends_with("/field") || path.ends_with("/authority") {
                     assert_eq!(
                         status,
                         StatusCode::BAD_REQUEST,
