@@ -74,9 +74,12 @@ fn the_potential_field_gets_stuck_where_the_thesis_did_and_ours_does_not() {
 #[test]
 fn reproduce_writes_the_report_csv_plots_and_json() {
     let dir = tempfile::tempdir().unwrap();
+    let data = tempfile::tempdir().unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
         .args(["reproduce", "--json", "--only", "square_smooth", "--out"])
         .arg(dir.path())
+        .args(["--record", "--frame-decimation", "10", "--data-dir"])
+        .arg(data.path())
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -103,6 +106,45 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
     let svg = std::fs::read_to_string(dir.path().join("plots/square_smooth_path.svg")).unwrap();
     assert!(svg.starts_with("<svg") || svg.contains("<svg"));
     assert!(String::from_utf8_lossy(&o.stderr).contains("square_smooth with best"));
+    // `--record`: both runs are in the catalog, whole (a row per sample of the report's CSV),
+    // with their own setup and every 10th frame.
+    let recorder =
+        microsteer::recording::Recorder::open(data.path(), &microsteer::config::Config::default())
+            .unwrap();
+    let runs = recorder
+        .list(&microsteer::recording::RunFilter::default())
+        .unwrap();
+    assert_eq!(runs.len(), 2, "{runs:?}");
+    for run in &runs {
+        let who = if run.name.contains("/ best") {
+            "best"
+        } else {
+            "thesis"
+        };
+        assert_eq!(
+            (run.status.as_str(), run.stop_reason.as_deref(), run.dropped),
+            ("completed", Some("requested"), 0),
+            "{}",
+            run.name
+        );
+        let report_csv =
+            std::fs::read_to_string(dir.path().join(format!("runs/square_smooth_{who}.csv")))
+                .unwrap();
+        assert_eq!(
+            run.ticks as usize,
+            report_csv.lines().count() - 1,
+            "{}",
+            run.name
+        );
+        assert_eq!(run.frames, run.ticks.div_ceil(10), "{}", run.name);
+        assert!(run.tags.contains(&"simulated".to_string()));
+        let csv = recorder.samples_csv(run.id).unwrap();
+        assert_eq!(csv.lines().count() as u64, run.ticks + 1);
+    }
+    assert_ne!(
+        runs[0].config["control"]["controller"], runs[1].config["control"]["controller"],
+        "each run keeps its own setup"
+    );
     let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
         .args(["reproduce", "--only", "triangle"])
         .output()

@@ -165,6 +165,7 @@ pub async fn start(state: &AppState, actor: &Actor, body: StartRunBody) -> Resul
         notes: body.notes,
         tags: body.tags,
         frame_decimation: body.frame_decimation,
+        config: None,
     };
     let run = blocking(move || r.start(req, &operator)).await?;
     Ok(serde_json::to_value(run).unwrap_or(Value::Null))

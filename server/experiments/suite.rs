@@ -26,7 +26,18 @@ use crate::control::{AllocatorKind, ControllerKind, Path, SwitchRule};
 use crate::planning::Obstacle;
 use crate::rig::sim::SimHandle;
 use crate::rig::VirtualClock;
-use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice};
+use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice, Telemetry};
+
+/// Where each run's ticks go besides its samples: `reproduce --record` keeps every run in the
+/// run catalog (one run at a time, so runs are not recorded side by side).
+pub trait RunRecorder: Sync {
+    /// A run named `name` begins, with its configuration.
+    fn begin(&self, name: &str, config: &Config) -> Result<(), String>;
+    /// One tick of it, with its camera frame.
+    fn tick(&self, telemetry: Telemetry, frame: Option<std::sync::Arc<crate::frame::Frame>>);
+    /// It ended (`fault` when a fault cut it short).
+    fn end(&self, fault: Option<&str>) -> Result<(), String>;
+}
 
 /// How a run is controlled.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -432,6 +443,17 @@ pub fn run(
     duration_s: f64,
     seed: u64,
 ) -> Result<RunResult, SuiteError> {
+    run_recorded(experiment, setup, duration_s, seed, None)
+}
+
+/// [`run`], handing every measured tick to `recorder` too.
+pub fn run_recorded(
+    experiment: &Experiment,
+    setup: &Setup,
+    duration_s: f64,
+    seed: u64,
+    recorder: Option<&dyn RunRecorder>,
+) -> Result<RunResult, SuiteError> {
     let fail = |message: String| SuiteError::Run {
         experiment: experiment.key,
         setup: setup.label,
@@ -513,8 +535,18 @@ pub fn run(
     let mut fault = None;
     let mut min_clearance = f64::INFINITY;
     let radius_um = core.config().particle.diameter_um * 0.5;
+    if let Some(r) = recorder {
+        let name = format!(
+            "reproduce {} / {} (seed {seed})",
+            experiment.key, setup.label
+        );
+        r.begin(&name, core.config()).map_err(fail)?;
+    }
     for _ in 0..ticks {
         let out = core.tick();
+        if let Some(r) = recorder {
+            r.tick(out.telemetry.clone(), out.frame.clone());
+        }
         let t = out.telemetry;
         let time = t.time_s - t0;
         if let Task::Combined {
@@ -562,6 +594,9 @@ pub fn run(
             fault = Some(format!("{:?} at {:.1} s: {}", f.kind, time, f.message));
             break;
         }
+    }
+    if let Some(r) = recorder {
+        r.end(fault.as_deref()).map_err(fail)?;
     }
     if planned_um.is_empty() {
         planned_um = core.telemetry().planned_path_um;
@@ -751,7 +786,10 @@ pub fn run_all(
     threads: usize,
     only: Option<&[String]>,
     progress: &(dyn Fn(&str) + Sync),
+    recorder: Option<&dyn RunRecorder>,
 ) -> Result<Vec<RunResult>, SuiteError> {
+    // The recorder keeps one run at a time.
+    let threads = if recorder.is_some() { 1 } else { threads };
     let experiments: Vec<Experiment> = experiments()
         .into_iter()
         .filter(|e| only.is_none_or(|keys| keys.iter().any(|k| k == e.key)))
@@ -769,7 +807,7 @@ pub fn run_all(
                 let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let Some((e, s, d)) = jobs.get(k) else { break };
                 let started = std::time::Instant::now();
-                match run(e, s, *d, seed) {
+                match run_recorded(e, s, *d, seed, recorder) {
                     Ok(r) => {
                         progress(&format!(
                             "[{}/{}] {} with {}: {:.0} s simulated in {:.1} s",

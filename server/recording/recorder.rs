@@ -54,6 +54,9 @@ pub struct StartRun {
     pub tags: Vec<String>,
     /// Every Nth camera frame is recorded; 0 records none.
     pub frame_decimation: u32,
+    /// The configuration to keep with the run, when it is not the recorder's own (each of
+    /// `reproduce --record`'s runs has its own setup).
+    pub config: Option<Value>,
 }
 
 enum Item {
@@ -259,6 +262,15 @@ impl Recorder {
         });
     }
 
+    /// Record one tick for a caller that can wait (the experiment suite runs faster than real
+    /// time): waits while the queue is full instead of dropping, so the run holds every tick.
+    /// Never called from the control loop, which goes through its non-blocking sink.
+    pub fn record_tick(&self, telemetry: Arc<Telemetry>, frame: Option<Arc<Frame>>) {
+        if self.shared.active.load(Ordering::Relaxed) {
+            let _ = self.tx.send(Item::Tick(telemetry, frame));
+        }
+    }
+
     /// Record a command, who sent it and its answer (while a run records).
     pub fn command(&self, record: Value) {
         if self.shared.active.load(Ordering::Relaxed)
@@ -301,7 +313,7 @@ impl Recorder {
             name: &name,
             operator,
             started_unix_s: started,
-            config: &self.shared.config_json,
+            config: req.config.as_ref().unwrap_or(&self.shared.config_json),
             software_version: SOFTWARE_VERSION,
             notes: &req.notes,
             tags: &req.tags,
