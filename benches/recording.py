@@ -20,7 +20,10 @@ from conftest import Server  # noqa: E402
 def phase(ms, seconds: float, record: bool) -> dict:
     run = ms.start_run("bench", frame_decimation=1) if record else None
     t0 = time.monotonic()
-    time.sleep(seconds)  # a measurement window, not a wait for a condition
+    # A measurement window, not a wait for a condition; the lease is kept alive through it.
+    while time.monotonic() - t0 < seconds:
+        time.sleep(min(1.0, max(0.0, seconds - (time.monotonic() - t0))))
+        ms.heartbeat()
     s = ms.status().raw["timing"]
     out = {"jitter_p99_ms": s["jitter_p99_ms"], "period_p99_ms": s["period_p99_ms"]}
     if run:
