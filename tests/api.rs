@@ -217,7 +217,10 @@ async fn every_endpoint_is_routed_and_guarded_by_its_role() {
             if op["x-role"] == "viewer" {
                 let (status, body) = call(&s, &method, &path, Who::Viewer, None).await;
                 assert_ne!(body["error"], "not_found", "{method} {path} is not routed");
-                if path.ends_with("/field") || path.ends_with("/authority") {
+                if path.ends_with("/field")
+                    || path.ends_with("/authority")
+                    || path.ends_with("/fieldmap")
+                {
                     assert_eq!(
                         status,
                         StatusCode::BAD_REQUEST,
@@ -763,6 +766,65 @@ async fn authority_answers_the_largest_speed_every_5_degrees() {
     );
     let (status, _) = call(&s, "GET", "/api/v1/authority?x_um=0", Who::Viewer, None).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
+    s.handle.shutdown().await;
+}
+
+/// `GET /fieldmap`: |B| and grad B^2 over the camera view. B is linear in the currents, so half
+/// the current gives half |B| and a quarter of grad B^2 in every cell; the +x coil alone pulls
+/// towards +x and its field grows towards it. Bad currents and grids are refused by name.
+#[tokio::test(flavor = "multi_thread")]
+async fn fieldmap_gives_b_and_grad_b2_over_the_view() {
+    let s = start(test_config()).await;
+    let get = |q: &'static str| call(&s, "GET", q, Who::Viewer, None);
+    let (status, full) = get("/api/v1/fieldmap?currents=0.8,0,0,0&grid=9,7").await;
+    assert_eq!(status, StatusCode::OK, "{full}");
+    let (_, half) = get("/api/v1/fieldmap?currents=0.4,0,0,0&grid=9,7").await;
+    assert_eq!(full["grid"]["width_cells"], 9);
+    let (b, b2) = (
+        full["b_mt"].as_array().unwrap(),
+        half["b_mt"].as_array().unwrap(),
+    );
+    let (g, g2) = (
+        full["grad_b2_mt2_per_mm"].as_array().unwrap(),
+        half["grad_b2_mt2_per_mm"].as_array().unwrap(),
+    );
+    assert_eq!((b.len(), g.len()), (63, 63));
+    for k in 0..63 {
+        let (bf, bh) = (b[k].as_f64().unwrap(), b2[k].as_f64().unwrap());
+        assert!(
+            bf > 0.0 && (bh - 0.5 * bf).abs() <= 1e-9 * bf,
+            "cell {k}: {bf} {bh}"
+        );
+        for axis in 0..2 {
+            let (gf, gh) = (g[k][axis].as_f64().unwrap(), g2[k][axis].as_f64().unwrap());
+            assert!(
+                (gh - 0.25 * gf).abs() <= 1e-9 * gf.abs().max(1e-12),
+                "cell {k}"
+            );
+        }
+    }
+    // The middle row (j = 3): |B| grows towards +x, and the pull at the centre is along +x.
+    let row: Vec<f64> = (0..9).map(|i| b[3 * 9 + i].as_f64().unwrap()).collect();
+    assert!(row.windows(2).all(|w| w[1] > w[0]), "{row:?}");
+    let centre = &g[3 * 9 + 4];
+    assert!(
+        centre[0].as_f64().unwrap() > 10.0 * centre[1].as_f64().unwrap().abs(),
+        "{centre}"
+    );
+    for (query, field) in [
+        ("/api/v1/fieldmap?currents=0.9,0,0,0", "currents"),
+        ("/api/v1/fieldmap?currents=0.1,0", "currents"),
+        ("/api/v1/fieldmap?currents=a,b,c,d", "currents"),
+        ("/api/v1/fieldmap?currents=0,0,0,0&grid=1000,10", "grid"),
+        ("/api/v1/fieldmap?currents=0,0,0,0&grid=ten", "grid"),
+    ] {
+        let (status, v) = get(query).await;
+        assert_eq!(
+            (status, v["field"].as_str()),
+            (StatusCode::UNPROCESSABLE_ENTITY, Some(field)),
+            "{query}: {v}"
+        );
+    }
     s.handle.shutdown().await;
 }
 

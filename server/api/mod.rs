@@ -184,6 +184,7 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::reset))
         .routes(routes!(rest::field))
         .routes(routes!(rest::authority))
+        .routes(routes!(rest::fieldmap))
         .routes(routes!(rest::get_calibration))
         .routes(routes!(rest::calibration_start))
         .routes(routes!(rest::calibration_clicks))

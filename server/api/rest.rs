@@ -997,6 +997,119 @@ pub async fn not_found() -> ApiError {
 #[derive(Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
+pub struct FieldMapQuery {
+    /// The four coil currents [A], +x, -x, +y, -y, comma-separated, e.g. `0.8,0,0,0`; each
+    /// within `coils.max_current_a`.
+    pub currents: String,
+    /// Cells across and down the camera view, `W,H` (default `64,48`, at most `256,192`).
+    pub grid: Option<String>,
+}
+
+/// Largest field-map grid the API computes in one answer (the display grid of issue 14).
+const FIELDMAP_MAX_CELLS: (u32, u32) = (256, 192);
+
+fn parse_currents(text: &str, limit_a: f64) -> Result<crate::physics::Currents, ApiError> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| {
+            ApiError::invalid(
+                "currents",
+                format!("`{text}` is not four numbers in A, e.g. 0.8,0,0,0"),
+            )
+        })?;
+    let [a, b, c, d] = values[..] else {
+        return Err(ApiError::invalid(
+            "currents",
+            format!(
+                "{} values given: four currents in A are needed (+x, -x, +y, -y)",
+                values.len()
+            ),
+        ));
+    };
+    if let Some(bad) = [a, b, c, d]
+        .iter()
+        .find(|v| !v.is_finite() || v.abs() > limit_a)
+    {
+        return Err(ApiError::invalid(
+            "currents",
+            format!("{bad} A is outside the coils' limit of ±{limit_a} A (coils.max_current_a)"),
+        ));
+    }
+    Ok(crate::physics::Currents([a, b, c, d]))
+}
+
+fn parse_grid(text: Option<&str>) -> Result<(u32, u32), ApiError> {
+    let Some(text) = text else {
+        return Ok((64, 48));
+    };
+    let parsed = text
+        .split_once([',', 'x'])
+        .and_then(|(w, h)| Some((w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?)));
+    match parsed {
+        Some((w, h))
+            if (1..=FIELDMAP_MAX_CELLS.0).contains(&w)
+                && (1..=FIELDMAP_MAX_CELLS.1).contains(&h) =>
+        {
+            Ok((w, h))
+        }
+        _ => Err(ApiError::invalid(
+            "grid",
+            format!(
+                "`{text}` is not W,H with 1 <= W <= {} and 1 <= H <= {}",
+                FIELDMAP_MAX_CELLS.0, FIELDMAP_MAX_CELLS.1
+            ),
+        )),
+    }
+}
+
+#[utoipa::path(
+    get,
+    path = "/fieldmap",
+    tag = "field",
+    summary = "|B| and grad B^2 over the camera view for given currents: ?currents=0.8,0,0,0&grid=64,48",
+    params(FieldMapQuery),
+    responses((status = 200, description = "Row by row from the cell at (x_min, y_min): `b_mt` [mT] and `grad_b2_mt2_per_mm` [mT^2/mm] per cell, with the grid's bounds [um]", body = Object), (status = 400, description = "`currents` is missing", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+)]
+/// The field map for the page's overlay (issue 14 item 5): |B| and grad B² at every cell centre
+/// of a grid over the camera view, from the field model the loop uses (CPU path).
+pub async fn fieldmap(
+    State(s): State<AppState>,
+    query: Result<Query<FieldMapQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Value>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let config = s.config.clone();
+    let currents = parse_currents(&q.currents, config.coils.max_current_a)?;
+    let (w, h) = parse_grid(q.grid.as_deref())?;
+    let bounds = crate::planning::GridBounds::camera_view(&config.camera);
+    let grid = crate::planning::GridSpec::new(bounds, w, h)
+        .map_err(|e| ApiError::invalid("grid", e.to_string()))?;
+    let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
+    let cells = tokio::task::spawn_blocking(move || {
+        crate::authority::field_map(&model, &grid, &currents, &crate::authority::CpuAuthority)
+    })
+    .await
+    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
+    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?;
+    Ok(Json(json!({
+        "currents_a": currents.0,
+        "grid": {
+            "width_cells": w,
+            "height_cells": h,
+            "x_min_um": bounds.x_min_um,
+            "y_min_um": bounds.y_min_um,
+            "x_max_um": bounds.x_max_um,
+            "y_max_um": bounds.y_max_um,
+        },
+        "b_mt": cells.iter().map(|c| c.b_mt).collect::<Vec<_>>(),
+        "grad_b2_mt2_per_mm": cells.iter().map(|c| c.grad_b2_mt2_per_mm).collect::<Vec<_>>(),
+    })))
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
 pub struct AuthorityQuery {
     /// Rig frame x [um].
     pub x_um: f64,
