@@ -19,6 +19,7 @@ import { installShortcuts } from './shortcuts.js';
 import { StreamSettings } from './stream_settings.js';
 import { EventLog } from './event_log.js';
 import { RecordingCard } from './recording.js';
+import { FieldOverlay } from './fieldmap.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -58,6 +59,7 @@ new GainsForm({ root: $('controller'), store, commands, notices });
 const wizard = new CalibrationWizard({ root: $('calibration'), store, commands, notices, modes, view });
 const plots = new Plots($('plots'), store);
 const statusBar = new StatusBar({ root: $('statusbar'), store, connection, view, commands, notices });
+const fieldOverlay = new FieldOverlay({ box: $('show-field'), legend: $('field-legend'), store, view, notices });
 const recording = new RecordingCard({ root: $('recording'), commands, connection, notices });
 $('readonly-take').addEventListener('click', () => statusBar.take());
 
@@ -154,6 +156,7 @@ window.microsteer = {
   notices,
   eventLog,
   recording,
+  fieldOverlay,
   stats: () => ({
     connection: connection.state,
     role: store.role,

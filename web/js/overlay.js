@@ -5,6 +5,7 @@
 // planned path (dashed), trail, particles, target, force, drags, calibration marks.
 
 import { drawCostMap } from './costmap.js';
+import { drawFieldMap } from './fieldmap.js';
 
 const TRAIL_S = 10;
 const TRAIL_MAX = 600;
@@ -121,6 +122,7 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
     drawCalibration(ctx, n, ui, k);
     return;
   }
+  if (ui.showField && ui.fieldMap) drawFieldMap(ctx, ui.fieldMap, T);
   if (ui.showCostMap && ui.costMap) drawCostMap(ctx, ui.costMap, T);
 
   // Obstacles: body, influence boundary (dashed), index.

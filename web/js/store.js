@@ -24,6 +24,8 @@ export class Store {
       drag: null, // a drag in progress, drawn as a preview
       showCostMap: false,
       costMap: null,
+      showField: false,
+      fieldMap: null,
       planPreview: null,
       calibrationClicks: [],
     };
