@@ -40,7 +40,8 @@ stream_fps = 30.0
 overrun_limit = 10000
 
 [server]
-lease_timeout_s = 30.0
+# The default lease timeout (5 s): scripts that wait longer must keep the lease themselves.
+lease_timeout_s = 5.0
 web_dir = "{ROOT / 'web'}"
 static_dir = "{ROOT / 'static'}"
 

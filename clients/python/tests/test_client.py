@@ -61,7 +61,7 @@ def test_steering_waits_for_arrival_and_refusals_are_typed(server):
 
 def test_the_circle_example_records_a_run_and_its_metrics(server, capsys):
     code = circle_experiment.main(["--url", server.url, "--token", "pytest-operator-token",
-                                   "--seconds", "4", "--frame-decimation", "3"])
+                                   "--seconds", "12", "--frame-decimation", "3"])
     assert code == 0
     out = capsys.readouterr().out
     assert "mean_speed_um_s" in out and "rms_radius_error_um" in out, out

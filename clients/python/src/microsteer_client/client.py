@@ -148,6 +148,9 @@ class Client:
             headers["authorization"] = f"Bearer {token}"
         self.http = httpx.Client(base_url=self.url + "/api/v1", headers=headers, timeout=timeout_s)
         self.lease_id: Optional[str] = None
+        # The server's lease timeout [s] and when this client last refreshed the lease.
+        self._lease_timeout_s = 5.0
+        self._lease_seen = 0.0
 
     @classmethod
     def connect(cls, url: str = "http://127.0.0.1:8080", token: Optional[str] = None,
@@ -204,7 +207,10 @@ class Client:
         v = self._json("POST", "/lease", {"take_over": take_over})
         self.lease_id = v["lease_id"]
         self.http.headers["x-microsteer-lease"] = self.lease_id
-        return Lease.from_json(v["lease"])
+        lease = Lease.from_json(v["lease"])
+        self._lease_timeout_s = lease.timeout_s
+        self._lease_seen = time.monotonic()
+        return lease
 
     def release(self) -> None:
         self._request("DELETE", "/lease")
@@ -213,6 +219,18 @@ class Client:
 
     def heartbeat(self) -> None:
         self._request("POST", "/lease/heartbeat")
+        self._lease_seen = time.monotonic()
+
+    def _keep_lease(self) -> None:
+        """While this client holds the lease, refresh it during long waits (every third of the
+        server's timeout), so a script waiting for the bead does not lose control of the rig."""
+        if self.lease_id and time.monotonic() - self._lease_seen > self._lease_timeout_s / 3:
+            self.heartbeat()
+
+    def _wait_chunk_s(self, left: float) -> float:
+        """How long one long-poll may block: at most 30 s, and short enough to keep the lease."""
+        chunk = min(left, 30.0)
+        return min(chunk, self._lease_timeout_s / 3) if self.lease_id else chunk
 
     def target(self, x_um: float, y_um: float) -> int:
         """Set the target [um]; returns its revision."""
@@ -285,7 +303,8 @@ class Client:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"no {', '.join(kinds)} within {timeout_s} s")
-            found, cursor = self.events(cursor, min(left, 30.0), kinds)
+            self._keep_lease()
+            found, cursor = self.events(cursor, self._wait_chunk_s(left), kinds)
             if found:
                 return found[0]
 
@@ -317,6 +336,7 @@ class Client:
                 return s
             if time.monotonic() > deadline:
                 raise TimeoutError(f"loop time {s.time_s:.2f} s has not reached {time_s} s")
+            self._keep_lease()
             time.sleep(poll_s)
 
     # ---- runs -------------------------------------------------------------------------------
