@@ -1,5 +1,6 @@
-"""The circle experiment over REST, recorded: follow a 1200 um circle for a while, record it,
-and print the run's metrics (the server's, and the RMS radius error computed here from the CSV).
+"""The circle experiment over REST, recorded: follow a 1200 um circle, record it once the bead
+is on it (after a lead-in of `--lead-in` s of loop time from wherever it was), and print the
+run's metrics (the server's, and the RMS radius error computed here from the CSV).
 
     python circle_experiment.py --url http://127.0.0.1:8080 --token TOKEN [--seconds 15]
 """
@@ -14,17 +15,19 @@ from microsteer_client import Client, Run
 
 
 def run_circle(ms: Client, seconds: float = 15.0, size_um: float = 1200.0,
-               frame_decimation: int = 1) -> tuple[Run, dict]:
-    """Follow the circle for `seconds` of loop time while recording; the run and its metrics."""
+               frame_decimation: int = 1, lead_in_s: float = 3.0) -> tuple[Run, dict]:
+    """Follow the circle; after `lead_in_s` (the way onto it, not recorded), record `seconds`
+    of loop time; the run and its metrics."""
     ms.lease(take_over=True)
     if ms.status().faults:
         ms.reset()
     shape = ms.preset("circle", size_um, centre_um=(0.0, 0.0))
     cx, cy = shape["centre_um"]
+    ms.go("follow")
+    ms.wait_until_time(ms.status().time_s + lead_in_s, timeout_s=lead_in_s * 10 + 60)
     run = ms.start_run("circle", notes=f"circle {size_um:.0f} um for {seconds} s",
                        tags=["circle", "example"], frame_decimation=frame_decimation)
     t0 = ms.status().time_s
-    ms.go("follow")
     ms.wait_until_time(t0 + seconds, timeout_s=seconds * 10 + 60)
     ms.idle()
     run = ms.stop_run(run.id)
@@ -49,9 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--token", required=True, help="the operator token the server printed")
     p.add_argument("--seconds", type=float, default=15.0, help="loop time to follow the circle [s]")
     p.add_argument("--frame-decimation", type=int, default=1, help="record every Nth frame (0: none)")
+    p.add_argument("--lead-in", type=float, default=3.0, help="loop time to reach the circle first [s]")
     a = p.parse_args(argv)
     with Client.connect(a.url, a.token, name="circle-example") as ms:
-        run, metrics = run_circle(ms, a.seconds, frame_decimation=a.frame_decimation)
+        run, metrics = run_circle(ms, a.seconds, frame_decimation=a.frame_decimation,
+                                  lead_in_s=a.lead_in)
     print(f"run {run.id} ({run.name}): {run.status}, {run.stop_reason}")
     for k, v in sorted(metrics.items()):
         print(f"  {k:24s} {v:.3f}" if isinstance(v, float) else f"  {k:24s} {v}")
