@@ -132,7 +132,9 @@ async fn viewers_get_half_size_frames_and_may_subscribe_to_others() {
         telemetry += text_of_type(&msg, "telemetry").is_some() as usize;
     }
 
-    // The clock sample: the client's time echoed with the server's.
+    // The clock sample: the client's time echoed with the server's, read between two
+    // readings of this test's own clock.
+    let before = microsteer::api::ws::unix_ms_now();
     send(
         &mut op,
         json!({"type": "heartbeat", "client_time_ms": 12345.5}),
@@ -140,7 +142,8 @@ async fn viewers_get_half_size_frames_and_may_subscribe_to_others() {
     .await;
     let clock = next_where(&mut op, |m| text_of_type(m, "clock")).await;
     assert_eq!(clock["client_time_ms"], 12345.5);
-    assert!(clock["server_time_ms"].as_f64().unwrap() > 1.6e12);
+    let server = clock["server_time_ms"].as_f64().unwrap();
+    assert!(before <= server && server <= microsteer::api::ws::unix_ms_now());
 
     // When the last client of a setting leaves, its encode ends.
     drop((viewer, viewer2));

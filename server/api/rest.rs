@@ -690,30 +690,7 @@ pub async fn field(
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let config = &s.config;
     check_point(config, q.x_um, q.y_um)?;
-    let parts: Vec<&str> = q.currents.split(',').map(str::trim).collect();
-    if parts.len() != 4 {
-        return Err(ApiError::invalid(
-            "currents",
-            format!("expected 4 currents +x,-x,+y,-y, got {}", parts.len()),
-        ));
-    }
-    let mut currents = [0.0; 4];
-    for ((slot, part), coil) in currents.iter_mut().zip(&parts).zip(CoilId::ALL) {
-        *slot = part
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| {
-                ApiError::invalid(
-                    "currents",
-                    format!("current of coil {coil} is `{part}`, not a finite number"),
-                )
-            })?;
-    }
-    let currents = Currents(currents);
-    currents
-        .check_limit(config.coils.max_current_a)
-        .map_err(|e| ApiError::invalid("currents", e.to_string()))?;
+    let currents = parse_currents(&q.currents, config.coils.max_current_a)?;
     let d_um = q.diameter_um.unwrap_or(config.particle.diameter_um);
     if !(d_um.is_finite() && d_um > 0.0) {
         return Err(ApiError::invalid(
@@ -1005,39 +982,48 @@ pub struct FieldMapQuery {
     pub grid: Option<String>,
 }
 
+/// Run a field or authority computation on the blocking pool; a failure is a 500 `internal`.
+async fn on_blocking_pool<T: Send + 'static, E: std::fmt::Display + Send + 'static>(
+    f: impl FnOnce() -> Result<T, E> + Send + 'static,
+) -> Result<T, ApiError> {
+    let internal = |m: String| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", m);
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| internal(e.to_string()))?
+        .map_err(|e| internal(e.to_string()))
+}
+
 /// Largest field-map grid the API computes in one answer (the display grid of issue 14).
 const FIELDMAP_MAX_CELLS: (u32, u32) = (256, 192);
 
-fn parse_currents(text: &str, limit_a: f64) -> Result<crate::physics::Currents, ApiError> {
-    let values: Vec<f64> = text
-        .split(',')
-        .map(|v| v.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| {
-            ApiError::invalid(
-                "currents",
-                format!("`{text}` is not four numbers in A, e.g. 0.8,0,0,0"),
-            )
-        })?;
-    let [a, b, c, d] = values[..] else {
+/// Four currents "I1,I2,I3,I4" [A] (+x, -x, +y, -y), each finite and within `limit_a`; a
+/// refusal names `currents` (never clipped). For `GET /field` and `GET /fieldmap`.
+fn parse_currents(text: &str, limit_a: f64) -> Result<Currents, ApiError> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 4 {
         return Err(ApiError::invalid(
             "currents",
-            format!(
-                "{} values given: four currents in A are needed (+x, -x, +y, -y)",
-                values.len()
-            ),
-        ));
-    };
-    if let Some(bad) = [a, b, c, d]
-        .iter()
-        .find(|v| !v.is_finite() || v.abs() > limit_a)
-    {
-        return Err(ApiError::invalid(
-            "currents",
-            format!("{bad} A is outside the coils' limit of ±{limit_a} A (coils.max_current_a)"),
+            format!("expected 4 currents +x,-x,+y,-y, got {}", parts.len()),
         ));
     }
-    Ok(crate::physics::Currents([a, b, c, d]))
+    let mut currents = [0.0; 4];
+    for ((slot, part), coil) in currents.iter_mut().zip(&parts).zip(CoilId::ALL) {
+        *slot = part
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| {
+                ApiError::invalid(
+                    "currents",
+                    format!("current of coil {coil} is `{part}`, not a finite number"),
+                )
+            })?;
+    }
+    let currents = Currents(currents);
+    currents
+        .check_limit(limit_a)
+        .map_err(|e| ApiError::invalid("currents", e.to_string()))?;
+    Ok(currents)
 }
 
 fn parse_grid(text: Option<&str>) -> Result<(u32, u32), ApiError> {
@@ -1086,12 +1072,10 @@ pub async fn fieldmap(
     let grid = crate::planning::GridSpec::new(bounds, w, h)
         .map_err(|e| ApiError::invalid("grid", e.to_string()))?;
     let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
-    let cells = tokio::task::spawn_blocking(move || {
+    let cells = on_blocking_pool(move || {
         crate::authority::field_map(&model, &grid, &currents, &crate::authority::CpuAuthority)
     })
-    .await
-    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
-    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?;
+    .await?;
     Ok(Json(json!({
         "currents_a": currents.0,
         "grid": {
@@ -1138,7 +1122,7 @@ pub async fn authority(
     let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
     let (x_um, y_um) = (q.x_um, q.y_um);
     let limit = config.coils.max_current_a;
-    let speeds = tokio::task::spawn_blocking(move || {
+    let speeds = on_blocking_pool(move || {
         crate::authority::speeds_at(
             &model,
             nalgebra::Vector2::new(x_um, y_um),
@@ -1147,9 +1131,7 @@ pub async fn authority(
             &crate::authority::CpuAuthority,
         )
     })
-    .await
-    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
-    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?;
+    .await?;
     Ok(Json(AuthorityReply {
         backend: "cpu".into(),
         x_um,
