@@ -1163,6 +1163,50 @@ async fn hold_stops_the_bead_where_it_is_and_keeps_the_target() {
     s.handle.shutdown().await;
 }
 
+/// Go is decided by the loop from what it has, not by the page from the telemetry it last saw:
+/// the dashboard's Go right after a preset (before the preset came back in telemetry) asked to
+/// hold a target that was never set, and was refused (CI, the field-overlay browser test).
+#[tokio::test(flavor = "multi_thread")]
+async fn go_follows_the_waypoints_else_holds_the_target() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    let (status, body) = call(&s, "POST", "/api/v1/go", op(), None).await;
+    assert_eq!(status, StatusCode::CONFLICT);
+    assert!(
+        body["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("set a target or add waypoints")),
+        "{body}"
+    );
+    assert_eq!(s.handle.telemetry().mode, microsteer::runtime::Mode::Idle);
+    call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 300, "y_um": 200})),
+    )
+    .await;
+    let (status, _) = call(&s, "POST", "/api/v1/go", op(), None).await;
+    assert_eq!(status, StatusCode::OK);
+    wait_for(&s.handle, |t| t.mode == microsteer::runtime::Mode::Hold).await;
+    // A preset and Go back to back: Go follows the preset, with the target still set.
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        op(),
+        Some(json!({"name": "circle", "size_um": 400})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = call(&s, "POST", "/api/v1/go", op(), None).await;
+    assert_eq!(status, StatusCode::OK);
+    wait_for(&s.handle, |t| t.mode == microsteer::runtime::Mode::Follow).await;
+    assert_eq!(s.handle.telemetry().target_um, Some([300.0, 200.0]));
+    s.handle.shutdown().await;
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn obstacles_in_telemetry_carry_their_base_and_motion() {
     let s = start(test_config()).await;

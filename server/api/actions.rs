@@ -194,6 +194,8 @@ pub enum Action {
     SetMode {
         mode: Mode,
     },
+    /// Follow the waypoints if there are any, else hold the target (decided by the loop).
+    Go,
     /// Stop moving and hold the bead where it is now (target, waypoints and obstacles stay).
     Hold,
     SelectParticle {
@@ -244,7 +246,7 @@ impl Action {
             | Action::DeleteObstacle { .. }
             | Action::ClearObstacles => "obstacles",
             Action::SetController(_) => "controller",
-            Action::SetMode { .. } | Action::Hold => "mode",
+            Action::SetMode { .. } | Action::Go | Action::Hold => "mode",
             Action::SelectParticle { .. } => "particles",
             Action::CalibrationAccept => "calibration",
             _ => return None,
@@ -270,6 +272,7 @@ impl Action {
             Action::Plan { .. } => "plan",
             Action::SetController(_) => "set_controller",
             Action::SetMode { .. } => "set_mode",
+            Action::Go => "go",
             Action::Hold => "hold",
             Action::SelectParticle { .. } => "select_particle",
             Action::Estop { .. } => "estop",
@@ -516,6 +519,10 @@ async fn perform_inner(
             let r = handle
                 .request(|reply| Command::SetMode { mode, reply })
                 .await?;
+            Ok(revision(r))
+        }
+        Action::Go => {
+            let r = handle.request(|reply| Command::Go { reply }).await?;
             Ok(revision(r))
         }
         Action::Hold => {

@@ -179,6 +179,7 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::get_controller, rest::put_controller))
         .routes(routes!(rest::controller_spec))
         .routes(routes!(rest::get_mode, rest::put_mode))
+        .routes(routes!(rest::go))
         .routes(routes!(rest::hold))
         .routes(routes!(rest::estop))
         .routes(routes!(rest::reset))

@@ -621,6 +621,19 @@ pub fn estop_reason(body: &[u8]) -> String {
 
 #[utoipa::path(
     post,
+    path = "/go",
+    tag = "mode",
+    summary = "Go with what is set: follow the waypoints if there are any, else hold the target (mode follow or hold, decided by the loop; 409 when there is neither)",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("go")))
+)]
+pub async fn go(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
+    act(&s, &headers, Action::Go).await
+}
+
+#[utoipa::path(
+    post,
     path = "/hold",
     tag = "mode",
     summary = "Stop moving: hold the bead where it is now (mode hold; target, waypoints and obstacles stay)",

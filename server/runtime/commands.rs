@@ -185,6 +185,10 @@ pub enum Command {
         mode: Mode,
         reply: Reply<u64>,
     },
+    /// Go: follow the waypoints if there are any, else hold the target (the dashboard's Go).
+    Go {
+        reply: Reply<u64>,
+    },
     /// Hold the bead where it is now (mode hold at the estimate; the target stays).
     HoldHere {
         reply: Reply<u64>,

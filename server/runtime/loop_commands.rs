@@ -61,6 +61,9 @@ impl LoopCore {
             Command::SetMode { mode, reply } => {
                 let _ = reply.send(self.set_mode(mode));
             }
+            Command::Go { reply } => {
+                let _ = reply.send(self.go());
+            }
             Command::HoldHere { reply } => {
                 let _ = reply.send(self.hold_here());
             }
@@ -257,6 +260,21 @@ impl LoopCore {
         self.steering.reset_allocator();
         self.change_mode(mode);
         Ok(self.revisions.mode)
+    }
+
+    /// Go with what is set: follow the waypoints if there are any, else hold the target. Decided
+    /// here, on the loop's own scene, so a page that has not yet seen its last edit come back in
+    /// telemetry still goes where it just said (a Go right after a preset follows the preset).
+    pub fn go(&mut self) -> Result<u64, CommandError> {
+        if !self.scene.waypoints.waypoints_um.is_empty() {
+            self.set_mode(Mode::Follow)
+        } else if self.scene.target_um.is_some() {
+            self.set_mode(Mode::Hold)
+        } else {
+            Err(CommandError::conflict(
+                "nothing to go to: set a target or add waypoints first",
+            ))
+        }
     }
 
     /// Stop moving: hold the bead at its current estimate. The target, the waypoints and the

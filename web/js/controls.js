@@ -71,11 +71,11 @@ export class Controls {
   }
 
   go() {
-    const t = this.store.telemetry;
-    if (!t) return null;
-    let how = this.goWith.value;
-    if (how === 'auto') how = t.waypoints_um.length > 0 ? 'follow' : 'target';
+    const how = this.goWith.value;
     this.store.ui.planPreview = null;
+    // "auto" is the server's choice (waypoints if any, else the target) from its own scene: the
+    // telemetry here may not yet show the edit just made (a Go right after a preset).
+    if (how === 'auto') return this.commands.send('go');
     return this.commands.send('set_mode', { mode: GO_MODES[how] });
   }
 

@@ -257,7 +257,10 @@ class Client:
         return self._json("PUT", "/obstacles", {"obstacles": [o.to_json() for o in obstacles]})["revision"]
 
     def go(self, mode: str = "follow") -> int:
-        """Drive: `follow` the waypoints, `hold` the target, `potential` or `combined`."""
+        """Drive: `follow` the waypoints, `hold` the target, `potential` or `combined`; `auto`
+        lets the server choose as the dashboard's Go does (the waypoints if any, else the target)."""
+        if mode == "auto":
+            return self._json("POST", "/go")["revision"]
         return self._json("PUT", "/mode", {"mode": mode})["revision"]
 
     def idle(self) -> int:
