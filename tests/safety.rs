@@ -88,6 +88,121 @@ async fn the_estop_zeroes_the_coils_while_the_camera_is_stalled() {
     s.handle.shutdown().await;
 }
 
+/// A camera that hangs must not hold the coils on (it used to block the tick for the camera's
+/// own 2 s timeout, longer than the firmware's 1 s watchdog, and the twin's stall forever): past
+/// `loop.frame_deadline_ms` the loop zeroes the coils and latches a camera fault, and it goes on
+/// ticking through the stall.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_stalled_camera_zeroes_the_coils_by_its_deadline_and_the_loop_keeps_ticking() {
+    let mut config = test_config();
+    config.control_loop.frame_deadline_ms = 300;
+    let s = start(config).await;
+    drive(&s).await;
+    let (status, body) = call(
+        &s,
+        "POST",
+        "/api/v1/sim/faults",
+        Who::Operator("alice"),
+        Some(json!({"camera_stall_ms": 600_000})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    wait_for(&s.handle, |t| {
+        t.faults.iter().any(|f| f.kind == FaultKind::CameraFailed)
+    })
+    .await;
+    let t = s.handle.telemetry();
+    assert!(
+        s.sim.camera_stalled(),
+        "caught while the camera still hangs"
+    );
+    assert_eq!(t.mode, Mode::Idle);
+    let fault = t
+        .faults
+        .iter()
+        .find(|f| f.kind == FaultKind::CameraFailed)
+        .unwrap();
+    assert!(
+        fault.message.contains("frame_deadline_ms"),
+        "the fault names the deadline: {}",
+        fault.message
+    );
+    assert_eq!(commanded(&s), 0.0, "the coils are zero");
+    // The loop still ticks (it answers commands and publishes telemetry) through the stall.
+    let tick = t.tick;
+    wait_for(&s.handle, |t| t.tick > tick + 3).await;
+    assert!(s.sim.camera_stalled());
+    // Driving is refused until reset; after the stall and a reset the loop tracks again.
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        Who::Operator("alice"),
+        Some(json!({"mode": "hold"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT);
+    // The stall ends: frames come again (the fault stays latched until reset), then a reset
+    // and the loop drives again.
+    let seq = s.handle.telemetry().frame.seq;
+    s.sim.set_faults(Default::default());
+    wait_for(&s.handle, |t| t.frame.seq > seq + 2).await;
+    assert!(s
+        .handle
+        .telemetry()
+        .faults
+        .iter()
+        .any(|f| f.kind == FaultKind::CameraFailed));
+    drive(&s).await;
+    s.handle.shutdown().await;
+}
+
+/// `GET /costmap` is anonymous: it used to be computed on the loop thread, one map per request,
+/// so a crowd of viewers could load the loop. Now 200 at once cost one map, built off the loop,
+/// and an e-stop in the middle of the flood still stops.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_flood_of_viewers_on_the_cost_map_builds_one_map_and_the_estop_still_acts() {
+    let s = start(test_config()).await;
+    let (status, body) = call(
+        &s,
+        "POST",
+        "/api/v1/obstacles",
+        Who::Operator("alice"),
+        Some(json!({"x_um": 150, "y_um": 100, "radius_um": 80, "boundary_um": 60})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED, "{body}");
+    drive(&s).await;
+    let built = s.state.cost_maps.built();
+    let tick = s.handle.telemetry().tick;
+    let flood = futures::future::join_all(
+        (0..200).map(|_| call(&s, "GET", "/api/v1/costmap", Who::Viewer, None)),
+    );
+    let estop = call_raw(
+        &s,
+        "POST",
+        "/api/v1/estop",
+        Who::Operator("bob"),
+        Some("{}".into()),
+    );
+    let (answers, (status, body)) = tokio::join!(flood, estop);
+    assert_stopped(&s, "e-stop during the flood", status, &body);
+    let first = &answers[0].1;
+    assert!(
+        first["weights"]
+            .as_array()
+            .is_some_and(|w| w.contains(&json!(-1))),
+        "the map shows the obstacle: {first}"
+    );
+    for (status, map) in &answers {
+        assert_eq!(*status, StatusCode::OK);
+        assert_eq!(map, first, "every viewer sees the same map");
+    }
+    assert_eq!(s.state.cost_maps.built() - built, 1, "one map for the 200");
+    wait_for(&s.handle, |t| t.tick > tick + 3).await;
+    s.handle.shutdown().await;
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn every_authenticated_estop_stops_whatever_its_body() {
     let s = start(test_config()).await;

@@ -27,6 +27,12 @@ pub struct LoopConfig {
     /// delay its ticks; 0 keeps normal scheduling. Needs CAP_SYS_NICE (or an rtprio limit);
     /// without it the loop runs at normal priority and says so. Default 20.
     pub realtime_priority: u32,
+    /// How late a camera frame may be, past the one loop period it takes, before the camera
+    /// counts as stalled: the coils are zeroed and a camera fault latches, while the loop keeps
+    /// its period. With serial coils, one period plus this stays below the firmware's watchdog
+    /// (`serial.firmware_watchdog_ms`), so the loop acts before the firmware has to [ms].
+    /// Default 400.
+    pub frame_deadline_ms: u64,
 }
 
 impl Default for LoopConfig {
@@ -40,6 +46,7 @@ impl Default for LoopConfig {
             jpeg_quality: 80,
             detect_all_every: 1,
             realtime_priority: 20,
+            frame_deadline_ms: 400,
         }
     }
 }
@@ -63,6 +70,12 @@ impl LoopConfig {
         count_in("overrun_limit", self.overrun_limit as usize, 1, 10_000)?;
         positive("stream_fps", self.stream_fps)?;
         count_in("jpeg_quality", self.jpeg_quality as usize, 1, 100)?;
+        count_in(
+            "frame_deadline_ms",
+            self.frame_deadline_ms as usize,
+            1,
+            60_000,
+        )?;
         count_in(
             "detect_all_every",
             self.detect_all_every as usize,

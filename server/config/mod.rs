@@ -229,6 +229,16 @@ impl Config {
                     ),
                 ));
             }
+            // A stalled camera must be caught by the loop before the firmware's watchdog.
+            let deadline_ms = self.control_loop.frame_deadline_ms as f64;
+            if period_ms + deadline_ms >= watchdog_ms {
+                return Err(ConfigError::invalid(
+                    "loop.frame_deadline_ms",
+                    format!(
+                        "one loop period ({period_ms:.0} ms) plus this must stay below serial.firmware_watchdog_ms ({watchdog_ms} ms) with serial coils, got {deadline_ms}"
+                    ),
+                ));
+            }
         }
         Ok(())
     }
@@ -250,6 +260,21 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("turnz"), "{err}");
+    }
+
+    #[test]
+    fn the_frame_deadline_must_fit_between_the_period_and_the_firmware_watchdog() {
+        let err = Config::parse("[loop]\nframe_deadline_ms = 0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("loop.frame_deadline_ms"), "{err}");
+        let serial = "[hardware]\ncamera = \"0\"\ncoils = \"serial\"\n[serial]\nport = \"/dev/ttyACM0\"\nfirmware_watchdog_ms = 400\nheartbeat_ms = 100\nreply_timeout_ms = 200\n";
+        let err = Config::parse(serial).unwrap_err().to_string();
+        assert!(err.contains("loop.frame_deadline_ms"), "{err}");
+        assert!(err.contains("400"), "{err}");
+        Config::parse(&format!("{serial}[loop]\nframe_deadline_ms = 300\n")).unwrap();
+        // At a slow loop rate the deadline counts past the longer period.
+        Config::parse("[loop]\nrate_hz = 0.5\nframe_deadline_ms = 100\n").unwrap();
     }
 
     #[test]

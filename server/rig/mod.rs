@@ -16,6 +16,7 @@
 //! Errors carry a [`RigErrorKind`] the loop can act on without knowing the backend.
 
 pub mod build;
+pub mod camera_deadline;
 pub mod clock;
 pub mod image_file;
 pub mod image_folder_camera;

@@ -36,6 +36,7 @@ use super::timing::{TickClock, WallTickClock};
 use crate::config::calibration_file;
 use crate::config::{Config, LoopConfig};
 use crate::frame::Frame;
+use crate::rig::camera_deadline::DeadlineCamera;
 use crate::rig::image_file::encode_jpeg;
 
 /// One streamed frame: encoded once, shared by every client.
@@ -294,6 +295,15 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let loop_period_s = 1.0 / config.control_loop.rate_hz;
     let quality = config.control_loop.jpeg_quality;
     let mut overruns = OverrunWatch::new(&config.control_loop);
+    // The real-time loop never blocks on the camera past its deadline (headless runs of the
+    // loop core, which own their pace, read the camera directly).
+    let mut rig = rig;
+    let deadline = std::time::Duration::from_secs_f64(loop_period_s)
+        + std::time::Duration::from_millis(config.control_loop.frame_deadline_ms);
+    rig.camera = Box::new(
+        DeadlineCamera::new(rig.camera, deadline)
+            .map_err(|e| LoopError::Thread(format!("the camera thread: {e}")))?,
+    );
     let mut core = LoopCore::with_transform(config, rig, transform, source)?;
     let gate = core.gate();
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);

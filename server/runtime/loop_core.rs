@@ -47,6 +47,9 @@ pub enum LoopError {
     Planning(#[from] PlanError),
     #[error("calibration: {0}")]
     Calibration(#[from] marker_calibration::CalibrationError),
+    /// A thread of the loop could not be started.
+    #[error("could not start {0}")]
+    Thread(String),
 }
 
 /// What one tick produced.
