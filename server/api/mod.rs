@@ -8,6 +8,7 @@
 pub mod actions;
 pub mod audit;
 pub mod auth;
+pub mod cost_map_cache;
 pub mod error;
 pub mod frame_streams;
 pub mod openapi;
@@ -58,6 +59,8 @@ pub struct AppState {
     pub recorder: Option<Arc<crate::recording::Recorder>>,
     /// What scripts wait for (`GET /events`).
     pub events: Arc<crate::recording::EventLog>,
+    /// `GET /costmap`, built off the loop and shared by every client.
+    pub cost_maps: Arc<cost_map_cache::CostMapCache>,
     sessions: Arc<AtomicU64>,
 }
 
@@ -127,6 +130,7 @@ impl AppState {
             frame_streams,
             recorder: None,
             events,
+            cost_maps: Default::default(),
             sessions: Arc::new(AtomicU64::new(1)),
         })
     }

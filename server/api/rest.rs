@@ -480,15 +480,15 @@ pub async fn plan(
     path = "/costmap",
     tag = "planning",
     summary = "The A* weight map (Algorithm 1) for the obstacles where they are now: weights row by row from y_min, -1 inside an obstacle",
-    responses((status = 200, description = "OK", body = CostMap), (status = 503, description = "The control loop has stopped", body = ApiError))
+    responses((status = 200, description = "OK (built off the control loop, once per change of the obstacles or the calibration, and shared by every client)", body = CostMap))
 )]
 /// The A* weight map for the obstacles now (viewers may see it).
-pub async fn cost_map(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
-    let map = s
-        .loop_handle
-        .request(|reply| crate::runtime::Command::CostMap { reply })
+pub async fn cost_map(State(s): State<AppState>) -> Result<Response, ApiError> {
+    let body = s
+        .cost_maps
+        .get(&s.config, s.loop_handle.telemetry())
         .await?;
-    Ok(Json(serde_json::to_value(map).unwrap_or(Value::Null)))
+    Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
 #[utoipa::path(

@@ -173,10 +173,6 @@ pub enum Command {
         planner: PlannerChoice,
         reply: Reply<PlanPreview>,
     },
-    /// The weight map for the obstacles where they are now.
-    CostMap {
-        reply: Reply<CostMap>,
-    },
     SetController {
         control: ControlConfig,
         reply: Reply<u64>,

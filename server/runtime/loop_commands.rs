@@ -52,9 +52,6 @@ impl LoopCore {
             Command::Plan { planner, reply } => {
                 let _ = reply.send(self.plan(planner, clock));
             }
-            Command::CostMap { reply } => {
-                let _ = reply.send(self.cost_map());
-            }
             Command::SetController { control, reply } => {
                 let _ = reply.send(self.set_control(control));
             }

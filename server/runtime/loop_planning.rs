@@ -1,43 +1,62 @@
 //! Planning on demand (`POST plan`, `GET costmap`): A* on the weight map from the bead to the
-//! target, the potential field's streamline, the weight map for display.
+//! target, the potential field's streamline, the weight map for display (built off the loop).
 
 use nalgebra::Vector2;
 
 use super::commands::{CommandError, CostMap, PlanPreview, PlannerChoice};
-use super::loop_core::{pair, LoopCore};
+use super::loop_core::{camera_bounds, pair, LoopCore};
+use super::telemetry::Telemetry;
 use super::timing::TickClock;
-use crate::planning::{PlanOptions, PotentialField};
+use crate::config::Config;
+use crate::planning::{Obstacle, PathPlanner, PlanOptions, PotentialField};
+
+/// The A* weight map (thesis Algorithm 1) a viewer sees, for the obstacles and the calibration
+/// of telemetry `t`, built on a planner of its own: nothing a viewer asks for is computed on the
+/// loop thread (issue 11), and the map is the one the loop's planner would build at that instant.
+pub fn cost_map_of(config: &Config, t: &Telemetry) -> Result<CostMap, CommandError> {
+    let bounds = camera_bounds(config, &t.calibration.transform);
+    let mut planner = PathPlanner::from_settings(&config.planning, &config.rig, bounds)
+        .map_err(|e| CommandError::conflict(e.to_string()))?;
+    let obstacles: Vec<Obstacle> = t
+        .obstacles
+        .iter()
+        .map(|o| Obstacle {
+            x_um: o.base_x_um,
+            y_um: o.base_y_um,
+            radius_um: o.radius_um,
+            boundary_um: o.boundary_um,
+            motion: o.motion,
+        })
+        .collect();
+    planner
+        .set_obstacles(&obstacles, t.time_s)
+        .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+    let grid = planner.grid();
+    let (w, h) = (grid.width_cells(), grid.height_cells());
+    let b = grid.bounds();
+    let map = planner.map();
+    let mut weights = Vec::with_capacity((w * h) as usize);
+    for j in 0..h {
+        for i in 0..w {
+            weights.push(
+                map.weight(crate::planning::Cell::new(i, j))
+                    .map_or(-1, i16::from),
+            );
+        }
+    }
+    Ok(CostMap {
+        width_cells: w,
+        height_cells: h,
+        x_min_um: b.x_min_um,
+        y_min_um: b.y_min_um,
+        x_max_um: b.x_max_um,
+        y_max_um: b.y_max_um,
+        weights,
+        max_weight: config.planning.max_weight,
+    })
+}
 
 impl LoopCore {
-    pub fn cost_map(&mut self) -> Result<CostMap, CommandError> {
-        self.path_planner
-            .set_obstacles(&self.scene.obstacles, self.timer.time_s)
-            .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
-        let grid = self.path_planner.grid();
-        let (w, h) = (grid.width_cells(), grid.height_cells());
-        let b = grid.bounds();
-        let map = self.path_planner.map();
-        let mut weights = Vec::with_capacity((w * h) as usize);
-        for j in 0..h {
-            for i in 0..w {
-                weights.push(
-                    map.weight(crate::planning::Cell::new(i, j))
-                        .map_or(-1, i16::from),
-                );
-            }
-        }
-        Ok(CostMap {
-            width_cells: w,
-            height_cells: h,
-            x_min_um: b.x_min_um,
-            y_min_um: b.y_min_um,
-            x_max_um: b.x_max_um,
-            y_max_um: b.y_max_um,
-            weights,
-            max_weight: self.config.planning.max_weight,
-        })
-    }
-
     /// Plan from the bead to the target; `clock` times the planning for the reply.
     pub fn plan(
         &mut self,
