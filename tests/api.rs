@@ -67,7 +67,9 @@ pub(crate) async fn listen(s: &Server) -> std::net::SocketAddr {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let router = app(s.state.clone());
-    tokio::spawn(async move { axum::serve(listener, router).await });
+    // With the peer's address, as `serve` runs it (the session caps count by address).
+    let service = router.into_make_service_with_connect_info::<std::net::SocketAddr>();
+    tokio::spawn(async move { axum::serve(listener, service).await });
     addr
 }
 

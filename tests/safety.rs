@@ -6,7 +6,9 @@ use futures_util::{SinkExt, StreamExt};
 use microsteer::runtime::{FaultKind, Mode};
 use serde_json::{json, Value};
 
-use crate::api::{call, call_raw, start, test_config, wait_for, Server, Who, TOKEN};
+use crate::api::{
+    call, call_raw, listen, open_ws, start, test_config, wait_for, Server, Who, TOKEN,
+};
 use crate::support::DEADLINE;
 
 /// Drive the bead (hold at a far target) until the coils carry current.
@@ -200,6 +202,222 @@ async fn a_flood_of_viewers_on_the_cost_map_builds_one_map_and_the_estop_still_a
     }
     assert_eq!(s.state.cost_maps.built() - built, 1, "one map for the 200");
     wait_for(&s.handle, |t| t.tick > tick + 3).await;
+    s.handle.shutdown().await;
+}
+
+/// A request used to wait for the loop for as long as the loop took, and a command the loop
+/// reached late was carried out late. Now it is refused with 503 after
+/// `server.command_timeout_s` and dropped, except a stop, which is still carried out.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_command_the_loop_cannot_answer_in_time_is_refused_with_503_and_dropped() {
+    let mut config = test_config();
+    // The loop blocks on the stalled camera (a deadline longer than the test).
+    config.control_loop.frame_deadline_ms = 60_000;
+    config.server.command_timeout_s = 1.0;
+    let s = start(config).await;
+    drive(&s).await;
+    let target = s.handle.telemetry().target_um;
+    let (status, body) = call(
+        &s,
+        "POST",
+        "/api/v1/sim/faults",
+        Who::Operator("alice"),
+        Some(json!({"camera_stall_ms": 600_000})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    let (status, body) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        Who::Operator("alice"),
+        Some(json!({"x_um": -100, "y_um": 100})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{body}");
+    assert!(
+        body["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("server.command_timeout_s")),
+        "{body}"
+    );
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/mode",
+        Who::Operator("alice"),
+        Some(json!({"mode": "idle"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+    assert!(
+        s.sim.camera_stalled(),
+        "both refused while the loop was blocked"
+    );
+    // The loop comes back: the stop is carried out, the target edit is not.
+    s.sim.set_faults(Default::default());
+    wait_for(&s.handle, |t| t.mode == Mode::Idle).await;
+    let tick = s.handle.telemetry().tick;
+    wait_for(&s.handle, |t| t.tick > tick + 3).await;
+    assert_eq!(
+        s.handle.telemetry().target_um,
+        target,
+        "the late edit was dropped"
+    );
+    s.handle.shutdown().await;
+}
+
+/// One client could fill the loop's command queue (64 deep) ahead of every other: its commands
+/// are now limited to `server.command_rate_per_s` (bursts of twice that), the e-stop never.
+#[tokio::test(flavor = "multi_thread")]
+async fn one_client_flooding_commands_is_rate_limited_and_its_estop_is_not() {
+    let mut config = test_config();
+    config.server.command_rate_per_s = 5.0;
+    let s = start(config).await;
+    let alice = || Who::Operator("alice");
+    let answers = futures::future::join_all((0..60).map(|k| {
+        call(
+            &s,
+            "PUT",
+            "/api/v1/target",
+            alice(),
+            Some(json!({"x_um": k, "y_um": 0})),
+        )
+    }))
+    .await;
+    let limited: Vec<&Value> = answers
+        .iter()
+        .filter(|(status, _)| *status == StatusCode::TOO_MANY_REQUESTS)
+        .map(|(_, body)| body)
+        .collect();
+    // Ten pass at once (two seconds' worth), a few more as the bucket refills.
+    assert!(limited.len() >= 30, "{} of 60 limited", limited.len());
+    assert!(answers.iter().any(|(status, _)| *status == StatusCode::OK));
+    assert_eq!(limited[0]["error"], "rate_limited");
+    assert!(
+        limited[0]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("server.command_rate_per_s")),
+        "{}",
+        limited[0]
+    );
+    let (status, body) = call_raw(&s, "POST", "/api/v1/estop", alice(), None).await;
+    assert_stopped(&s, "e-stop from the flooding client", status, &body);
+    // Another client has a bucket of its own (refused here for the lease, not the rate).
+    let (status, body) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        Who::Operator("bob"),
+        Some(json!({"x_um": 1, "y_um": 1})),
+    )
+    .await;
+    assert_ne!(status, StatusCode::TOO_MANY_REQUESTS, "{body}");
+    s.handle.shutdown().await;
+}
+
+/// Nothing capped the WebSocket sessions: one machine opening sockets in a loop could take
+/// every session the server carries. Now each address has `server.max_ws_sessions_per_address`.
+#[tokio::test(flavor = "multi_thread")]
+async fn websocket_sessions_are_capped_per_address_and_a_closed_one_frees_its_place() {
+    use tokio_tungstenite::tungstenite;
+    let mut config = test_config();
+    config.server.max_ws_sessions_per_address = 3;
+    let s = start(config).await;
+    let addr = listen(&s).await;
+    let url = format!("ws://{addr}/api/v1/ws");
+    let mut open = Vec::new();
+    for _ in 0..3 {
+        open.push(open_ws(addr, false).await);
+    }
+    match tokio_tungstenite::connect_async(url.as_str()).await {
+        Err(tungstenite::Error::Http(response)) => {
+            assert_eq!(response.status(), StatusCode::TOO_MANY_REQUESTS);
+            let body: Value =
+                serde_json::from_slice(response.body().as_deref().unwrap_or_default()).unwrap();
+            assert_eq!(body["error"], "too_many_sessions", "{body}");
+            assert!(
+                body["message"]
+                    .as_str()
+                    .is_some_and(|m| m.contains("server.max_ws_sessions_per_address")),
+                "{body}"
+            );
+        }
+        other => panic!(
+            "a fourth session from one address was let in: {:?}",
+            other.map(|_| ())
+        ),
+    }
+    assert_eq!(s.state.session_caps.open(), 3);
+    // One closes: its place is free again.
+    let mut closing = open.pop().unwrap();
+    closing.close(None).await.unwrap();
+    while closing.next().await.is_some() {}
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    while s.state.session_caps.open() != 2 {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "the closed session did not free its place"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+    let (_ws, _) = tokio_tungstenite::connect_async(url.as_str())
+        .await
+        .unwrap();
+    s.handle.shutdown().await;
+}
+
+/// Wrong tokens could be tried as fast as the network allows. After
+/// `server.max_failed_auth_per_min` of them from one address, its requests with a token are
+/// refused with 429 for the rest of the minute (the right token too); viewers are not held back.
+#[tokio::test(flavor = "multi_thread")]
+async fn wrong_tokens_are_limited_per_address_and_viewers_still_watch() {
+    use tokio_tungstenite::tungstenite;
+    use tungstenite::client::IntoClientRequest;
+    let mut config = test_config();
+    config.server.max_failed_auth_per_min = 4;
+    let s = start(config).await;
+    let addr = listen(&s).await;
+    let with_token = |token: &str| {
+        let mut request = format!("ws://{addr}/api/v1/ws")
+            .into_client_request()
+            .unwrap();
+        request.headers_mut().insert(
+            "sec-websocket-protocol",
+            format!("microsteer.v1, bearer.{token}").parse().unwrap(),
+        );
+        request
+    };
+    let refused = |answer: Result<(), tungstenite::Error>| match answer {
+        Err(tungstenite::Error::Http(response)) => {
+            let body: Value =
+                serde_json::from_slice(response.body().as_deref().unwrap_or_default()).unwrap();
+            (response.status(), body)
+        }
+        Ok(_) => panic!("let in"),
+        Err(e) => panic!("{e}"),
+    };
+    for _ in 0..4 {
+        let answer = tokio_tungstenite::connect_async(with_token("wrong-token-guess-0000"))
+            .await
+            .map(|_| ());
+        assert_eq!(refused(answer).0, StatusCode::FORBIDDEN);
+    }
+    let (status, body) = refused(
+        tokio_tungstenite::connect_async(with_token(TOKEN))
+            .await
+            .map(|_| ()),
+    );
+    assert_eq!(status, StatusCode::TOO_MANY_REQUESTS, "{body}");
+    assert_eq!(body["error"], "too_many_failed_auth");
+    assert!(
+        body["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("server.max_failed_auth_per_min")),
+        "{body}"
+    );
+    // A viewer from the same address is let in.
+    let _viewer = open_ws(addr, false).await;
     s.handle.shutdown().await;
 }
 

@@ -326,6 +326,20 @@ pub async fn perform(
     action: Action,
 ) -> Result<Value, ApiError> {
     let name = action.name();
+    // One busy client must not fill the loop's queue ahead of everyone; a stop always passes.
+    // Refusals are not audited (a flood must not push real actions out of the log).
+    if !matches!(action, Action::Estop { .. }) && !state.rate_limit.allow(&actor.client) {
+        tracing::debug!(target: "audit", client = %actor.client, action = name, "rate limited");
+        return Err(ApiError::new(
+            axum::http::StatusCode::TOO_MANY_REQUESTS,
+            "rate_limited",
+            format!(
+                "client {:?} sent more than {} commands a second (server.command_rate_per_s): slow down",
+                actor.client,
+                state.rate_limit.rate_per_s()
+            ),
+        ));
+    }
     let resource = action.resource();
     let detail = state.recorder.as_ref().map(|_| format!("{action:?}"));
     let result = perform_inner(state, actor, action).await;

@@ -53,6 +53,7 @@ impl ApiError {
         )
     }
 
+    /// A wrong operator token (only that: the guard counts these per address).
     pub fn forbidden(message: impl Into<String>) -> Self {
         ApiError::new(StatusCode::FORBIDDEN, "forbidden", message)
     }
@@ -114,6 +115,12 @@ impl IntoResponse for ApiError {
         if self.status.is_server_error() {
             tracing::error!(error = self.error, message = %self.message, "request failed");
         }
-        (self.status, Json(self)).into_response()
+        let wrong_token = self.error == "forbidden";
+        let mut res = (self.status, Json(self)).into_response();
+        if wrong_token {
+            res.extensions_mut()
+                .insert(super::auth_failures::AuthFailed);
+        }
+        res
     }
 }

@@ -8,13 +8,16 @@
 pub mod actions;
 pub mod audit;
 pub mod auth;
+pub mod auth_failures;
 pub mod cost_map_cache;
 pub mod error;
 pub mod frame_streams;
 pub mod openapi;
+pub mod rate_limit;
 pub mod replies;
 pub mod rest;
 pub mod runs;
+pub mod session_caps;
 pub mod web_files;
 pub mod ws;
 
@@ -61,6 +64,12 @@ pub struct AppState {
     pub events: Arc<crate::recording::EventLog>,
     /// `GET /costmap`, built off the loop and shared by every client.
     pub cost_maps: Arc<cost_map_cache::CostMapCache>,
+    /// Commands per client (`server.command_rate_per_s`).
+    pub rate_limit: Arc<rate_limit::RateLimiter>,
+    /// Open WebSocket sessions per address and in all.
+    pub session_caps: Arc<session_caps::SessionCaps>,
+    /// Wrong tokens per address (`server.max_failed_auth_per_min`).
+    pub auth_failures: Arc<auth_failures::AuthFailures>,
     sessions: Arc<AtomicU64>,
 }
 
@@ -119,6 +128,16 @@ impl AppState {
         });
 
         let events = crate::recording::EventLog::spawn(&loop_handle, config.recording.arrive_um);
+        let rate_limit = Arc::new(rate_limit::RateLimiter::new(
+            config.server.command_rate_per_s,
+        ));
+        let auth_failures = Arc::new(auth_failures::AuthFailures::new(
+            config.server.max_failed_auth_per_min,
+        ));
+        let session_caps = session_caps::SessionCaps::new(
+            config.server.max_ws_sessions,
+            config.server.max_ws_sessions_per_address,
+        );
         Ok(AppState {
             loop_handle,
             config: Arc::new(config),
@@ -131,6 +150,9 @@ impl AppState {
             recorder: None,
             events,
             cost_maps: Default::default(),
+            rate_limit,
+            session_caps,
+            auth_failures,
             sessions: Arc::new(AtomicU64::new(1)),
         })
     }
@@ -327,8 +349,39 @@ async fn guard(
             .into_response();
         }
     }
+    let address = req
+        .extensions()
+        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+        .map(|c| c.0.ip());
+    let carries_token = headers.contains_key(header::AUTHORIZATION)
+        || headers
+            .get_all(header::SEC_WEBSOCKET_PROTOCOL)
+            .iter()
+            .any(|v| v.to_str().is_ok_and(|p| p.contains("bearer.")));
+    // Counted per network address (a request from inside the process has none).
+    if carries_token && address.is_some() {
+        if let Some(left) = s.auth_failures.blocked(address) {
+            return ApiError::new(
+                axum::http::StatusCode::TOO_MANY_REQUESTS,
+                "too_many_failed_auth",
+                format!(
+                    "too many wrong operator tokens from this address (server.max_failed_auth_per_min): try again in {} s",
+                    left.as_secs() + 1
+                ),
+            )
+            .into_response();
+        }
+    }
     let api = req.uri().path().starts_with("/api/");
     let res = next.run(req).await;
+    if address.is_some()
+        && res
+            .extensions()
+            .get::<auth_failures::AuthFailed>()
+            .is_some()
+    {
+        s.auth_failures.record(address);
+    }
     let status = res.status();
     let json = res
         .headers()
@@ -366,11 +419,14 @@ async fn guard(
     responses(
         (status = 101, description = "Switching protocols; then the server sends ServerMessage and the client ClientMessage", body = ServerMessage),
         (status = 403, description = "The operator token in the subprotocol is wrong", body = ApiError),
+        (status = 429, description = "This address has server.max_ws_sessions_per_address sessions open (too_many_sessions)", body = ApiError),
+        (status = 503, description = "The server has server.max_ws_sessions sessions open (too_many_sessions)", body = ApiError),
     )
 )]
 pub async fn ws_upgrade(
     State(state): State<AppState>,
     headers: HeaderMap,
+    extensions: axum::http::Extensions,
     ws: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
     let offered: Vec<String> = headers
@@ -384,6 +440,10 @@ pub async fn ws_upgrade(
         Some(token) if token_matches(token, &state.token) => Role::Operator,
         Some(_) => return Err(ApiError::forbidden("the operator token is wrong")),
     };
+    let address = extensions
+        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+        .map(|c| c.0.ip());
+    let slot = state.session_caps.admit(address)?;
     let n = state.sessions.fetch_add(1, Ordering::Relaxed);
     let actor = Actor {
         role,
@@ -400,6 +460,9 @@ pub async fn ws_upgrade(
         // client instead of a reset); the message is refused all the same.
         .max_frame_size(max.saturating_mul(4))
         .protocols(["microsteer.v1"])
-        .on_upgrade(move |socket| ws::session(socket, state, actor))
+        .on_upgrade(move |socket| async move {
+            ws::session(socket, state, actor).await;
+            drop(slot);
+        })
         .into_response())
 }

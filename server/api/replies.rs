@@ -216,7 +216,11 @@ pub enum CommandRefusals {
     /// A value is out of range; `field` names it.
     #[response(status = 422)]
     Invalid(ApiError),
-    /// The control loop has stopped, or this rig cannot do it.
+    /// This client sent more than `server.command_rate_per_s` commands a second (`rate_limited`).
+    #[response(status = 429)]
+    RateLimited(ApiError),
+    /// The control loop has stopped, did not answer within `server.command_timeout_s` (the
+    /// command was dropped), or this rig cannot do it.
     #[response(status = 503)]
     Unavailable(ApiError),
 }
@@ -237,7 +241,11 @@ pub enum BodylessRefusals {
     /// Another operator holds the lease (`lease_held`), or the rig's state does not allow it now.
     #[response(status = 409)]
     Conflict(ApiError),
-    /// The control loop has stopped, or this rig cannot do it.
+    /// This client sent more than `server.command_rate_per_s` commands a second (`rate_limited`).
+    #[response(status = 429)]
+    RateLimited(ApiError),
+    /// The control loop has stopped, did not answer within `server.command_timeout_s` (the
+    /// command was dropped), or this rig cannot do it.
     #[response(status = 503)]
     Unavailable(ApiError),
 }

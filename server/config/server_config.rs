@@ -47,6 +47,20 @@ pub struct ServerConfig {
     /// Largest WebSocket message from a client [bytes]; a larger one closes the socket with 1009.
     /// Default 1048576 (1 MiB).
     pub max_ws_message_bytes: usize,
+    /// Longest a command waits for the control loop (to be queued and answered) before it is
+    /// refused with 503; the loop then drops it rather than act late [s]. Default 5.
+    pub command_timeout_s: f64,
+    /// Commands one client may send per second, on average; more are refused with 429 (the
+    /// e-stop never is). Bursts of twice this pass. Default 100.
+    pub command_rate_per_s: f64,
+    /// WebSocket sessions open at once, in all; more are refused with 503. Default 1000.
+    pub max_ws_sessions: usize,
+    /// WebSocket sessions open at once from one client address; more are refused with 429.
+    /// Default 250 (a lab's viewers come from many machines; a test rig's from one).
+    pub max_ws_sessions_per_address: usize,
+    /// Wrong operator tokens one address may send in a minute; then its requests carrying a
+    /// token are refused with 429 until the minute is over. Default 10.
+    pub max_failed_auth_per_min: u32,
 }
 
 impl Default for ServerConfig {
@@ -66,6 +80,11 @@ impl Default for ServerConfig {
             allowed_hosts: Vec::new(),
             allowed_origins: Vec::new(),
             max_ws_message_bytes: 1 << 20,
+            command_timeout_s: 5.0,
+            command_rate_per_s: 100.0,
+            max_ws_sessions: 1000,
+            max_ws_sessions_per_address: 250,
+            max_failed_auth_per_min: 10,
         }
     }
 }
@@ -103,6 +122,30 @@ impl ServerConfig {
             64 << 20,
         )?;
         positive("telemetry_hz", self.telemetry_hz)?;
+        count_in("max_ws_sessions", self.max_ws_sessions, 1, 100_000)?;
+        count_in(
+            "max_failed_auth_per_min",
+            self.max_failed_auth_per_min as usize,
+            1,
+            100_000,
+        )?;
+        count_in(
+            "max_ws_sessions_per_address",
+            self.max_ws_sessions_per_address,
+            1,
+            self.max_ws_sessions,
+        )?;
+        for (key, v, max) in [
+            ("command_timeout_s", self.command_timeout_s, 600.0),
+            ("command_rate_per_s", self.command_rate_per_s, 100_000.0),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(ParamError::new(
+                    key,
+                    format!("must be above 0 and at most {max}, got {v}"),
+                ));
+            }
+        }
         positive("viewer_frame_fps", self.viewer_frame_fps)?;
         crate::api::frame_streams::scale_divisor(self.viewer_frame_scale)
             .map(|_| ())

@@ -239,3 +239,48 @@ pub enum Command {
     },
     Shutdown,
 }
+
+impl Command {
+    /// Commands that stop or hold the rig: the loop takes them before any other, so a queue of
+    /// edits from a busy client cannot delay a stop.
+    pub fn is_safety(&self) -> bool {
+        matches!(
+            self,
+            Command::SetMode {
+                mode: Mode::Idle,
+                ..
+            } | Command::HoldHere { .. }
+                | Command::EmergencyStop { .. }
+                | Command::OperatorLost { .. }
+                | Command::LeaseReleased { .. }
+                | Command::Shutdown
+        )
+    }
+
+    /// Whoever asked has stopped waiting (its request timed out): the loop drops the command
+    /// rather than act on it late, when the operator has been told it failed.
+    pub fn abandoned(&self) -> bool {
+        match self {
+            Command::SetTarget { reply, .. }
+            | Command::EditWaypoints { reply, .. }
+            | Command::EditObstacles { reply, .. }
+            | Command::SetController { reply, .. }
+            | Command::SetMode { reply, .. }
+            | Command::Go { reply }
+            | Command::HoldHere { reply }
+            | Command::SelectParticle { reply, .. }
+            | Command::ApplyCalibration { reply, .. } => reply.is_closed(),
+            Command::Plan { reply, .. } => reply.is_closed(),
+            Command::EmergencyStop { reply, .. }
+            | Command::Reset { reply }
+            | Command::StartCalibration { reply }
+            | Command::CancelCalibration { reply }
+            | Command::SimFaults { reply, .. } => reply.is_closed(),
+            Command::LeaseReleased { reply, .. } => reply.is_closed(),
+            Command::SubmitCalibration { reply, .. } | Command::PendingCalibration { reply } => {
+                reply.is_closed()
+            }
+            Command::OperatorLost { .. } | Command::Shutdown => false,
+        }
+    }
+}

@@ -103,6 +103,10 @@ impl LatestFrame {
 #[derive(Clone)]
 pub struct LoopHandle {
     commands: mpsc::Sender<Command>,
+    /// Stops and holds ([`Command::is_safety`]): the loop takes these first.
+    urgent: mpsc::Sender<Command>,
+    /// How long a request waits for the loop (`server.command_timeout_s`).
+    timeout: std::time::Duration,
     telemetry: watch::Receiver<Arc<Telemetry>>,
     frames: watch::Receiver<Option<Arc<EncodedFrame>>>,
     events: broadcast::Sender<Event>,
@@ -114,22 +118,44 @@ pub struct LoopHandle {
 }
 
 impl LoopHandle {
-    /// Send a command built around a reply channel and wait for its answer.
+    fn queue(&self, command: &Command) -> &mpsc::Sender<Command> {
+        if command.is_safety() {
+            &self.urgent
+        } else {
+            &self.commands
+        }
+    }
+
+    /// Send a command built around a reply channel and wait for its answer, at most
+    /// `server.command_timeout_s` in all: past that it is refused as unavailable (503), and the
+    /// loop drops it unanswered rather than act on it late (stops and holds it still carries out).
     pub async fn request<T>(
         &self,
         make: impl FnOnce(Reply<T>) -> Command,
     ) -> Result<T, CommandError> {
         let (tx, rx) = oneshot::channel();
-        self.commands
-            .send(make(tx))
-            .await
-            .map_err(|_| CommandError::Stopped)?;
-        rx.await.map_err(|_| CommandError::Stopped)?
+        let command = make(tx);
+        let queue = self.queue(&command).clone();
+        let answer = tokio::time::timeout(self.timeout, async move {
+            queue
+                .send(command)
+                .await
+                .map_err(|_| CommandError::Stopped)?;
+            rx.await.map_err(|_| CommandError::Stopped)?
+        });
+        answer.await.unwrap_or_else(|_| {
+            Err(CommandError::Unavailable {
+                message: format!(
+                    "the control loop did not answer within {:.1} s (server.command_timeout_s): the command was dropped, not carried out",
+                    self.timeout.as_secs_f64()
+                ),
+            })
+        })
     }
 
     /// Send a command without waiting for an answer (fire and forget).
     pub fn notify(&self, command: Command) -> Result<(), CommandError> {
-        self.commands
+        self.queue(&command)
             .try_send(command)
             .map_err(|_| CommandError::Stopped)
     }
@@ -189,7 +215,7 @@ impl LoopHandle {
 
     /// Ask the loop to stop, zero the coils and wait for its threads.
     pub async fn shutdown(&self) {
-        let _ = self.commands.send(Command::Shutdown).await;
+        let _ = self.urgent.send(Command::Shutdown).await;
         let threads: Vec<JoinHandle<()>> =
             std::mem::take(&mut *self.threads.lock().unwrap_or_else(|e| e.into_inner()));
         let _ = tokio::task::spawn_blocking(move || {
@@ -295,6 +321,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let loop_period_s = 1.0 / config.control_loop.rate_hz;
     let quality = config.control_loop.jpeg_quality;
     let mut overruns = OverrunWatch::new(&config.control_loop);
+    let timeout = std::time::Duration::from_secs_f64(config.server.command_timeout_s);
     // The real-time loop never blocks on the camera past its deadline (headless runs of the
     // loop core, which own their pace, read the camera directly).
     let mut rig = rig;
@@ -307,6 +334,7 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let mut core = LoopCore::with_transform(config, rig, transform, source)?;
     let gate = core.gate();
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);
+    let (urgent_tx, mut urgent_rx) = mpsc::channel::<Command>(16);
     let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(core.telemetry()));
     let (frame_tx, frame_rx) = watch::channel::<Option<Arc<EncodedFrame>>>(None);
     let (event_tx, _) = broadcast::channel::<Event>(256);
@@ -361,8 +389,16 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
                 'run: loop {
                     let mut handled = false;
                     loop {
-                        match command_rx.try_recv() {
+                        // Stops and holds first, before every queued edit.
+                        let next = match urgent_rx.try_recv() {
+                            Ok(command) => Ok(command),
+                            Err(_) => command_rx.try_recv(),
+                        };
+                        match next {
                             Ok(Command::Shutdown) => break 'run,
+                            Ok(command) if command.abandoned() && !command.is_safety() => {
+                                tracing::warn!("a command whose client gave up waiting was dropped");
+                            }
                             Ok(command) => {
                                 core.handle(command, &clock);
                                 handled = true;
@@ -432,6 +468,8 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
 
     Ok(LoopHandle {
         commands: command_tx,
+        urgent: urgent_tx,
+        timeout,
         telemetry: telemetry_rx,
         frames: frame_rx,
         events: event_tx,
