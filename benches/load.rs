@@ -1,12 +1,14 @@
 //! Load benchmark (issues 6 and 16): the real server binary on the twin at 30 Hz, WebSocket
 //! viewers and operators and REST polling on loopback. Reports the loop's period and jitter
-//! (p50/p99, goal: p99 jitter under 1 ms), frames and bytes per viewer and in all, and the
-//! server process's CPU.
+//! (p50/p99, goal: p99 jitter under 1 ms), frames and bytes per viewer and in all, the server
+//! process's CPU, and the e-stop's latency idle and under the load (issue 11 item 7: request
+//! to the driver's confirmed zero, p50/p99, goal p99 < 2 ms), with clients flooding the cost map.
 //!
 //! Run: `cargo bench --bench load` (MICROSTEER_LOAD_SECONDS, default 20; MICROSTEER_LOAD_VIEWERS,
 //! default 50; MICROSTEER_LOAD_OPERATORS, default 0; MICROSTEER_LOAD_VIEWER_FULL=1 makes every
 //! viewer subscribe to full-size frames at 30 fps, what every client got before per-client
-//! streams). Issue 16's figures: 200 viewers + 2 operators, with and without
+//! streams; MICROSTEER_LOAD_ESTOPS, default 30 each idle and loaded; MICROSTEER_LOAD_COSTMAP_FLOOD,
+//! default 20 clients). Issue 16's figures: 200 viewers + 2 operators, with and without
 //! MICROSTEER_LOAD_VIEWER_FULL. Not a pass/fail test: it prints what it measured.
 
 use std::io::{Read, Write};
@@ -29,15 +31,34 @@ fn free_port() -> u16 {
 
 /// A minimal HTTP/1.1 GET (the server closes after answering).
 fn http_get(port: u16, path: &str) -> Option<String> {
+    http(port, "GET", path, "", None).map(|(_, body)| body)
+}
+
+/// A minimal HTTP/1.1 request with extra header lines `headers` (each ending in CRLF) and an
+/// optional JSON body; the status and the body.
+fn http(
+    port: u16,
+    method: &str,
+    path: &str,
+    headers: &str,
+    body: Option<&str>,
+) -> Option<(u16, String)> {
     let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
     s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    let body = body.unwrap_or("");
     write!(
         s,
-        "GET {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n"
+        "{method} {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n{headers}Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
     )
     .ok()?;
     let mut text = String::new();
     s.read_to_string(&mut text).ok()?;
+    let status = text.split_whitespace().nth(1)?.parse().ok()?;
+    Some((status, http_body(&text)?))
+}
+
+fn http_body(text: &str) -> Option<String> {
     let body = text.split_once("\r\n\r\n")?.1.to_string();
     // A chunked body: take the JSON between the first chunk header and the end.
     if text
@@ -57,6 +78,75 @@ fn http_get(port: u16, path: &str) -> Option<String> {
         return Some(out);
     }
     Some(body)
+}
+
+const TOKEN: &str = "load-test-token-16c";
+
+/// `n` emergency stops, each from a driving rig (reset, a target, hold, the coils on): the
+/// server's own latency (request in to the driver's confirmed zero, `latency_ms` of the reply)
+/// and the round trip seen here [ms].
+fn estop_latencies(port: u16, n: usize) -> Vec<(f64, f64)> {
+    let auth = format!("Authorization: Bearer {TOKEN}\r\nX-Microsteer-Client: estop-bench\r\n");
+    let lease = http(
+        port,
+        "POST",
+        "/api/v1/lease",
+        &auth,
+        Some(r#"{"take_over":true}"#),
+    )
+    .and_then(|(_, b)| serde_json::from_str::<Value>(&b).ok())
+    .and_then(|v| v["lease_id"].as_str().map(str::to_string))
+    .expect("take the lease");
+    let h = format!("{auth}X-Microsteer-Lease: {lease}\r\n");
+    let coils_on = || {
+        http_get(port, "/api/v1/status")
+            .and_then(|b| serde_json::from_str::<Value>(&b).ok())
+            .is_some_and(|v| {
+                v["currents_a"]
+                    .as_array()
+                    .is_some_and(|a| a.iter().any(|i| i.as_f64().unwrap_or(0.0) != 0.0))
+            })
+    };
+    let mut out = Vec::new();
+    for k in 0..n {
+        http(port, "POST", "/api/v1/reset", &h, None);
+        let x = if k % 2 == 0 { 300 } else { -300 };
+        let target = format!(r#"{{"x_um":{x},"y_um":200}}"#);
+        http(port, "PUT", "/api/v1/target", &h, Some(&target));
+        http(port, "PUT", "/api/v1/mode", &h, Some(r#"{"mode":"hold"}"#));
+        let asked = Instant::now();
+        while !coils_on() && asked.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let sent = Instant::now();
+        let answer = http(
+            port,
+            "POST",
+            "/api/v1/estop",
+            &h,
+            Some(r#"{"reason":"bench"}"#),
+        );
+        let round_trip_ms = sent.elapsed().as_secs_f64() * 1e3;
+        if let Some((200, body)) = answer {
+            if let Some(ms) = serde_json::from_str::<Value>(&body)
+                .ok()
+                .and_then(|v| v["latency_ms"].as_f64())
+            {
+                out.push((ms, round_trip_ms));
+            }
+        }
+    }
+    out
+}
+
+/// The `p` quantile (0..1) of `xs`, nearest rank.
+fn quantile(xs: &[f64], p: f64) -> f64 {
+    let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
 }
 
 fn cpu_ticks(pid: u32) -> Option<u64> {
@@ -91,6 +181,14 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(0);
     let viewers_full = std::env::var("MICROSTEER_LOAD_VIEWER_FULL").is_ok_and(|v| v == "1");
+    let estops: usize = std::env::var("MICROSTEER_LOAD_ESTOPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(30);
+    let flooders: usize = std::env::var("MICROSTEER_LOAD_COSTMAP_FLOOD")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
     let pollers = 4usize;
     let port = free_port();
     let server = Server(
@@ -100,7 +198,7 @@ fn main() {
                 "--bind",
                 &format!("127.0.0.1:{port}"),
                 "--operator-token",
-                "load-test-token-16c",
+                TOKEN,
             ])
             .current_dir(env!("CARGO_MANIFEST_DIR"))
             .stdout(Stdio::null())
@@ -118,6 +216,8 @@ fn main() {
         std::thread::sleep(Duration::from_millis(100));
     }
     std::thread::sleep(Duration::from_secs(1));
+    // The e-stop on an idle server first; again below under the load.
+    let estop_idle = estop_latencies(port, estops);
 
     let frames = Arc::new(AtomicU64::new(0));
     let telemetry = Arc::new(AtomicU64::new(0));
@@ -136,6 +236,8 @@ fn main() {
     let cpu_start = cpu_ticks(pid).unwrap_or(0);
     let wall_start = Instant::now();
     let mut timing_samples: Vec<Value> = Vec::new();
+    let costmaps = Arc::new(AtomicU64::new(0));
+    let estop_loaded = Arc::new(std::sync::Mutex::new(Vec::new()));
     runtime.block_on(async {
         let mut tasks = Vec::new();
         for v in 0..viewers {
@@ -206,6 +308,23 @@ fn main() {
                 }
             }));
         }
+        // Anonymous clients asking for the cost map as fast as it comes.
+        for _ in 0..flooders {
+            let costmaps = costmaps.clone();
+            tasks.push(tokio::task::spawn_blocking(move || {
+                while Instant::now() < deadline {
+                    if http_get(port, "/api/v1/costmap").is_some() {
+                        costmaps.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }));
+        }
+        // The e-stops under load, once the viewers are in.
+        let sampled = estop_loaded.clone();
+        tasks.push(tokio::task::spawn_blocking(move || {
+            std::thread::sleep(Duration::from_secs_f64((seconds / 10.0).clamp(0.5, 2.0)));
+            *sampled.lock().unwrap() = estop_latencies(port, estops);
+        }));
         for _ in 0..pollers {
             let polls = polls.clone();
             tasks.push(tokio::task::spawn_blocking(move || {
@@ -269,7 +388,7 @@ fn main() {
     } else {
         "the viewer default (half size, 10 fps)"
     };
-    println!("load benchmark: {viewers} WebSocket viewers at {setting} + {operators} operators + {pollers} REST pollers (10 Hz each), {wall:.1} s, loop at 30 Hz on the twin (simulated)");
+    println!("load benchmark: {viewers} WebSocket viewers at {setting} + {operators} operators + {pollers} REST pollers (10 Hz each) + {flooders} clients flooding GET /costmap, {wall:.1} s, loop at 30 Hz on the twin (simulated)");
     println!("| measure | value |");
     println!("| --- | --- |");
     println!(
@@ -323,7 +442,29 @@ fn main() {
         );
     }
     println!(
+        "| GET /costmap answered per second (the flood) | {:.1} |",
+        costmaps.load(Ordering::Relaxed) as f64 / wall
+    );
+    println!(
         "| server CPU (user + system) | {:.0} % of one core |",
         cpu / wall * 100.0
     );
+    // Before the safety gate the e-stop went through the loop's queue: one tick, 33.3 ms at
+    // 30 Hz, at best.
+    let loaded = estop_loaded.lock().unwrap().clone();
+    for (what, samples) in [("idle", &estop_idle), ("under the load above", &loaded)] {
+        let server: Vec<f64> = samples.iter().map(|s| s.0).collect();
+        let trip: Vec<f64> = samples.iter().map(|s| s.1).collect();
+        println!(
+            "| e-stop, {what}: request to coils zero p50 / p99 ({} stops), goal p99 < 2 ms (one frame: 33.3 ms) | {:.3} / {:.3} ms |",
+            samples.len(),
+            quantile(&server, 0.5),
+            quantile(&server, 0.99)
+        );
+        println!(
+            "| e-stop, {what}: round trip seen by the client p50 / p99 | {:.3} / {:.3} ms |",
+            quantile(&trip, 0.5),
+            quantile(&trip, 0.99)
+        );
+    }
 }
