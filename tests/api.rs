@@ -29,7 +29,7 @@ pub(crate) struct Server {
     pub(crate) sim: SimHandle,
     /// The lease id each named operator got from `POST /lease` (the helper acquires one before
     /// an operator's first command, as a script would).
-    leases: std::sync::Mutex<std::collections::HashMap<&'static str, String>>,
+    pub(crate) leases: std::sync::Mutex<std::collections::HashMap<&'static str, String>>,
 }
 
 pub(crate) fn test_config() -> Config {

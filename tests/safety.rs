@@ -226,15 +226,27 @@ async fn a_command_the_loop_cannot_answer_in_time_is_refused_with_503_and_droppe
     )
     .await;
     assert_eq!(status, StatusCode::OK, "{body}");
-    let (status, body) = call(
-        &s,
-        "PUT",
-        "/api/v1/target",
-        Who::Operator("alice"),
-        Some(json!({"x_um": -100, "y_um": 100})),
-    )
-    .await;
-    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{body}");
+    // The loop may take an edit or two before its next tick reaches the camera.
+    let mut target = target;
+    let mut body = Value::Null;
+    for k in 0..100 {
+        let x = -100.0 - f64::from(k);
+        let (status, answer) = call(
+            &s,
+            "PUT",
+            "/api/v1/target",
+            Who::Operator("alice"),
+            Some(json!({"x_um": x, "y_um": 100})),
+        )
+        .await;
+        if status == StatusCode::SERVICE_UNAVAILABLE {
+            eprintln!("refused after {k} edits");
+            body = answer;
+            break;
+        }
+        assert_eq!(status, StatusCode::OK, "{answer}");
+        target = Some([x, 100.0]);
+    }
     assert!(
         body["message"]
             .as_str()
@@ -275,14 +287,37 @@ async fn one_client_flooding_commands_is_rate_limited_and_its_estop_is_not() {
     config.server.command_rate_per_s = 5.0;
     let s = start(config).await;
     let alice = || Who::Operator("alice");
+    // Take the lease, then send the 60 at once through one router (building a router per
+    // request, as `call` does, would spread them over seconds on a busy machine).
+    let (status, _) = call(&s, "POST", "/api/v1/lease", alice(), None).await;
+    assert_eq!(status, StatusCode::OK);
+    let lease = s.leases.lock().unwrap().get("alice").cloned().unwrap();
+    let router = microsteer::api::app(s.state.clone());
     let answers = futures::future::join_all((0..60).map(|k| {
-        call(
-            &s,
-            "PUT",
-            "/api/v1/target",
-            alice(),
-            Some(json!({"x_um": k, "y_um": 0})),
-        )
+        use tower::ServiceExt;
+        let req = axum::http::Request::builder()
+            .method("PUT")
+            .uri("/api/v1/target")
+            .header("authorization", format!("Bearer {TOKEN}"))
+            .header("x-microsteer-client", "alice")
+            .header("x-microsteer-lease", lease.clone())
+            .header("content-type", "application/json")
+            .body(axum::body::Body::from(
+                json!({"x_um": k, "y_um": 0}).to_string(),
+            ))
+            .unwrap();
+        let router = router.clone();
+        async move {
+            let res = router.oneshot(req).await.unwrap();
+            let status = res.status();
+            let bytes = axum::body::to_bytes(res.into_body(), 1 << 20)
+                .await
+                .unwrap();
+            (
+                status,
+                serde_json::from_slice::<Value>(&bytes).unwrap_or(Value::Null),
+            )
+        }
     }))
     .await;
     let limited: Vec<&Value> = answers

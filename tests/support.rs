@@ -55,7 +55,9 @@ pub fn returns<T: Send + 'static>(what: &str, f: impl FnOnce() -> T + Send + 'st
 /// Overruns never latch a fault: the tick measures its own processing on the wall clock, and a
 /// debug build on a busy machine overruns without anything being wrong with what the test
 /// checks. (Until the tick takes its time as an argument, this is the only way to keep machine
-/// speed out of a loop test.)
+/// speed out of a loop test.) Likewise a camera frame that a starved machine renders late: the
+/// deadline has its own test (`safety::a_stalled_camera_…`), which sets it back.
 pub fn tolerate_overruns(config: &mut Config) {
     config.control_loop.overrun_limit = 10_000;
+    config.control_loop.frame_deadline_ms = 5_000;
 }

@@ -28,13 +28,20 @@ pub struct DeadlineCamera {
 }
 
 impl DeadlineCamera {
-    /// Read `inner` on a thread named `camera`, waiting at most `deadline` for each frame.
-    pub fn new(mut inner: Box<dyn Camera>, deadline: Duration) -> std::io::Result<DeadlineCamera> {
+    /// Read `inner` on a thread named `camera`, waiting at most `deadline` for each frame;
+    /// `on_start` runs first on that thread (the loop gives it its own real-time priority: the
+    /// read is on the control path, and the twin's camera steps the world and renders there).
+    pub fn new(
+        mut inner: Box<dyn Camera>,
+        deadline: Duration,
+        on_start: impl FnOnce() + Send + 'static,
+    ) -> std::io::Result<DeadlineCamera> {
         let (requests, asked) = mpsc::sync_channel::<()>(1);
         let (deliver, frames) = mpsc::sync_channel(1);
         std::thread::Builder::new()
             .name("camera".into())
             .spawn(move || {
+                on_start();
                 // Ends when the loop drops its end (the camera is then dropped here).
                 while asked.recv().is_ok() {
                     if deliver.send(inner.next_frame()).is_err() {
@@ -144,7 +151,8 @@ mod tests {
             open: open.clone(),
             seq: 0,
         };
-        let mut camera = DeadlineCamera::new(Box::new(inner), Duration::from_millis(50)).unwrap();
+        let mut camera =
+            DeadlineCamera::new(Box::new(inner), Duration::from_millis(50), || {}).unwrap();
         assert_eq!(camera.next_frame().unwrap().seq, 1);
         // The camera hangs: the read fails once the deadline has passed, and again (at once)
         // while it still hangs.
@@ -177,7 +185,8 @@ mod tests {
                 })
             }
         }
-        let mut camera = DeadlineCamera::new(Box::new(Broken), Duration::from_secs(60)).unwrap();
+        let mut camera =
+            DeadlineCamera::new(Box::new(Broken), Duration::from_secs(60), || {}).unwrap();
         let err = camera.next_frame().unwrap_err();
         assert!(err.to_string().contains("unplugged"), "{err}");
     }

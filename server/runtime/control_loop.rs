@@ -265,6 +265,31 @@ fn set_realtime_priority(priority: u32) -> std::io::Result<()> {
     }
 }
 
+/// The camera thread's nice value (-20 highest, 0 normal).
+const CAMERA_NICE: i32 = -5;
+
+/// Give the calling thread the nice value `nice` (Linux threads have their own).
+#[cfg(target_os = "linux")]
+fn raise_thread_priority(nice: i32) -> std::io::Result<()> {
+    // SAFETY: gettid has no preconditions; setpriority only reads its integer arguments.
+    let rc = unsafe {
+        let tid = libc::gettid();
+        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn raise_thread_priority(_nice: i32) -> std::io::Result<()> {
+    Err(std::io::Error::other(
+        "thread priorities are only set on Linux",
+    ))
+}
+
 #[cfg(not(target_os = "linux"))]
 fn set_realtime_priority(_priority: u32) -> std::io::Result<()> {
     Err(std::io::Error::other(
@@ -327,9 +352,20 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let mut rig = rig;
     let deadline = std::time::Duration::from_secs_f64(loop_period_s)
         + std::time::Duration::from_millis(config.control_loop.frame_deadline_ms);
+    // The camera thread is on the control path (the twin's camera steps the world and renders
+    // there), so a busy machine must not starve it past its deadline; it is raised within
+    // normal scheduling rather than made real-time, which a twin running flat out on a virtual
+    // clock would turn into two real-time threads holding the cores.
+    let raise_camera = config.control_loop.realtime_priority > 0;
     rig.camera = Box::new(
-        DeadlineCamera::new(rig.camera, deadline)
-            .map_err(|e| LoopError::Thread(format!("the camera thread: {e}")))?,
+        DeadlineCamera::new(rig.camera, deadline, move || {
+            if raise_camera {
+                if let Err(e) = raise_thread_priority(CAMERA_NICE) {
+                    tracing::debug!(error = %e, "camera thread at normal priority");
+                }
+            }
+        })
+        .map_err(|e| LoopError::Thread(format!("the camera thread: {e}")))?,
     );
     let mut core = LoopCore::with_transform(config, rig, transform, source)?;
     let gate = core.gate();

@@ -32,7 +32,7 @@ test('the emergency stop button and Shift+Space zero the currents', async (t) =>
     await screenshot(page, 'estop-button');
     // Go is refused while latched; Reset clears it.
     await page.getByRole('button', { name: 'Go', exact: true }).click();
-    await page.getByText(/set mode refused: a fault is latched/).waitFor();
+    await page.getByText(/go refused: a fault is latched/).waitFor();
     await page.getByRole('button', { name: 'Reset' }).click();
     await waitFor(async () => (await server.status()).faults.length === 0, { what: 'faults cleared' });
     await page.getByRole('alert').waitFor({ state: 'hidden' });

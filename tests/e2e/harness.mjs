@@ -82,7 +82,7 @@ async function freePort() {
  * A microsteer server on the twin. `extra` is TOML appended to the test config (a modest loop
  * rate: the tests share two cores with everything else). Overruns never latch a fault here:
  * the tick measures its own processing on the wall clock, and on a busy machine a debug build
- * runs late without anything being wrong with what these tests check.
+ * runs late without anything being wrong with what these tests check; likewise a camera frame.
  */
 export async function startServer({ extra = '', rateHz = 30 } = {}) {
   const port = await freePort();
@@ -95,6 +95,8 @@ export async function startServer({ extra = '', rateHz = 30 } = {}) {
 rate_hz = ${rateHz}
 stream_fps = ${rateHz}
 overrun_limit = 10000
+# Nor does a frame late on a starved machine (the deadline itself is tested in tests/safety.rs).
+frame_deadline_ms = 5000
 
 [server]
 lease_timeout_s = 5.0

@@ -37,7 +37,10 @@ class Server:
 [loop]
 rate_hz = 30.0
 stream_fps = 30.0
+# A busy test machine runs a debug build late: neither overruns nor a late camera frame latch
+# a fault here (both are tested in the Rust tests).
 overrun_limit = 10000
+frame_deadline_ms = 5000
 
 [server]
 # The default lease timeout (5 s): scripts that wait longer must keep the lease themselves.
