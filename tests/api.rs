@@ -67,7 +67,12 @@ pub(crate) async fn listen(s: &Server) -> std::net::SocketAddr {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let router = app(s.state.clone());
-    // With the peer's address, as `serve` runs it (the session caps count by address).
+    // As `serve` runs it: connections capped, and the peer's address kept (the caps count by
+    // address).
+    use axum::serve::ListenerExt;
+    let listener =
+        microsteer::api::session_caps::CappedListener::new(listener, &s.state.config.server)
+            .tap_io(|_| {});
     let service = router.into_make_service_with_connect_info::<std::net::SocketAddr>();
     tokio::spawn(async move { axum::serve(listener, service).await });
     addr

@@ -253,7 +253,7 @@ async fn a_command_the_loop_cannot_answer_in_time_is_refused_with_503_and_droppe
             .is_some_and(|m| m.contains("server.command_timeout_s")),
         "{body}"
     );
-    let (status, _) = call(
+    let (status, body) = call(
         &s,
         "PUT",
         "/api/v1/mode",
@@ -262,6 +262,12 @@ async fn a_command_the_loop_cannot_answer_in_time_is_refused_with_503_and_droppe
     )
     .await;
     assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+    assert!(
+        body["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("a stop is still carried out")),
+        "{body}"
+    );
     assert!(
         s.sim.camera_stalled(),
         "both refused while the loop was blocked"
@@ -399,6 +405,44 @@ async fn websocket_sessions_are_capped_per_address_and_a_closed_one_frees_its_pl
     let (_ws, _) = tokio_tungstenite::connect_async(url.as_str())
         .await
         .unwrap();
+    s.handle.shutdown().await;
+}
+
+/// Nothing capped TCP connections either: one more than `server.max_connections_per_address`
+/// from one address is answered 429 (JSON) and closed before HTTP reads it.
+#[tokio::test(flavor = "multi_thread")]
+async fn tcp_connections_are_capped_per_address() {
+    use tokio_tungstenite::tungstenite;
+    let mut config = test_config();
+    config.server.max_connections_per_address = 2;
+    let s = start(config).await;
+    let addr = listen(&s).await;
+    let _first = open_ws(addr, false).await;
+    let second = open_ws(addr, false).await;
+    let url = format!("ws://{addr}/api/v1/ws");
+    match tokio_tungstenite::connect_async(url.as_str()).await {
+        Err(tungstenite::Error::Http(response)) => {
+            assert_eq!(response.status(), StatusCode::TOO_MANY_REQUESTS);
+            if let Some(body) = response.body() {
+                let body: Value = serde_json::from_slice(body).unwrap();
+                assert_eq!(body["error"], "too_many_connections", "{body}");
+            }
+        }
+        other => panic!("a third connection was let in: {:?}", other.map(|_| ())),
+    }
+    // Closing one frees its place.
+    drop(second);
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    loop {
+        match tokio_tungstenite::connect_async(url.as_str()).await {
+            Ok(_) => break,
+            Err(e) => assert!(
+                tokio::time::Instant::now() < deadline,
+                "the closed connection's place did not come free: {e}"
+            ),
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
     s.handle.shutdown().await;
 }
 

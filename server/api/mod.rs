@@ -134,7 +134,7 @@ impl AppState {
         let auth_failures = Arc::new(auth_failures::AuthFailures::new(
             config.server.max_failed_auth_per_min,
         ));
-        let session_caps = session_caps::SessionCaps::new(
+        let session_caps = session_caps::SessionCaps::sessions(
             config.server.max_ws_sessions,
             config.server.max_ws_sessions_per_address,
         );

@@ -185,6 +185,10 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         });
         let mut drain_rx = stop_rx.clone();
         let mut shutdown_rx = stop_rx;
+        // Connections counted per address and in all; `tap_io` keeps the peer's address.
+        use axum::serve::ListenerExt;
+        let listener = microsteer::api::session_caps::CappedListener::new(listener, &config.server)
+            .tap_io(|_| {});
         let served = axum::serve(
             listener,
             microsteer::api::app(state).into_make_service_with_connect_info::<std::net::SocketAddr>(),

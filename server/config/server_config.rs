@@ -58,6 +58,12 @@ pub struct ServerConfig {
     /// WebSocket sessions open at once from one client address; more are refused with 429.
     /// Default 250 (a lab's viewers come from many machines; a test rig's from one).
     pub max_ws_sessions_per_address: usize,
+    /// TCP connections open at once, in all (WebSocket sessions among them); one more is
+    /// answered 503 and closed. Default 2000.
+    pub max_connections: usize,
+    /// TCP connections open at once from one client address; one more is answered 429 and
+    /// closed. Default 500.
+    pub max_connections_per_address: usize,
     /// Wrong operator tokens one address may send in a minute; then its requests carrying a
     /// token are refused with 429 until the minute is over. Default 10.
     pub max_failed_auth_per_min: u32,
@@ -84,6 +90,8 @@ impl Default for ServerConfig {
             command_rate_per_s: 100.0,
             max_ws_sessions: 1000,
             max_ws_sessions_per_address: 250,
+            max_connections: 2000,
+            max_connections_per_address: 500,
             max_failed_auth_per_min: 10,
         }
     }
@@ -123,6 +131,13 @@ impl ServerConfig {
         )?;
         positive("telemetry_hz", self.telemetry_hz)?;
         count_in("max_ws_sessions", self.max_ws_sessions, 1, 100_000)?;
+        count_in("max_connections", self.max_connections, 1, 100_000)?;
+        count_in(
+            "max_connections_per_address",
+            self.max_connections_per_address,
+            1,
+            self.max_connections,
+        )?;
         count_in(
             "max_failed_auth_per_min",
             self.max_failed_auth_per_min as usize,
