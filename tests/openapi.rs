@@ -191,6 +191,20 @@ fn every_operation_documents_its_answers_and_refusals_with_schemas() {
         doc["components"]["securitySchemes"]["operator"]["scheme"],
         "bearer"
     );
+    // A command carries the lease id beside the token (the document said the token alone).
+    let lease = &doc["components"]["securitySchemes"]["lease"];
+    assert_eq!(lease["in"], "header");
+    assert_eq!(lease["name"], "X-Microsteer-Lease");
+    let both = json!([{"operator": [], "lease": []}]);
+    assert_eq!(doc["paths"]["/api/v1/target"]["put"]["security"], both);
+    assert_eq!(doc["paths"]["/api/v1/go"]["post"]["security"], both);
+    for (path, method) in [("/api/v1/estop", "post"), ("/api/v1/lease", "post")] {
+        assert_eq!(
+            doc["paths"][path][method]["security"],
+            json!([{"operator": []}]),
+            "{method} {path} needs the token alone"
+        );
+    }
 }
 
 /// A validator for `schema`, whose `$ref`s point into `root` (`#/components/...` or `#/$defs/...`).

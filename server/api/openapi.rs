@@ -12,7 +12,7 @@ use std::sync::OnceLock;
 use axum::http::header;
 use axum::response::{Html, IntoResponse};
 use serde_json::{json, Value};
-use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+use utoipa::openapi::security::{ApiKey, ApiKeyValue, HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::openapi::{RefOr, Schema};
 use utoipa::{Modify, OpenApi, PartialSchema, ToSchema};
 
@@ -78,6 +78,13 @@ impl Modify for Security {
                     .description(Some("The operator token"))
                     .build(),
             ),
+        );
+        components.add_security_scheme(
+            "lease",
+            SecurityScheme::ApiKey(ApiKey::Header(ApiKeyValue::with_description(
+                "X-Microsteer-Lease",
+                "The lease id POST /lease answered (lease_id): with the token on every command and heartbeat but the e-stop",
+            ))),
         );
     }
 }
@@ -151,13 +158,14 @@ fn finish(doc: utoipa::openapi::OpenApi) -> Value {
         let taken = std::mem::take(paths);
         for (path, mut item) in taken {
             if let Some(ops) = item.as_object_mut() {
-                for op in ops.values_mut().filter(|o| o.is_object()) {
-                    let role = if op.get("security").is_some() {
-                        "operator"
-                    } else {
-                        "viewer"
-                    };
-                    op["x-role"] = json!(role);
+                for (method, op) in ops.iter_mut().filter(|(_, o)| o.is_object()) {
+                    let operator = op.get("security").is_some();
+                    op["x-role"] = json!(if operator { "operator" } else { "viewer" });
+                    // A command needs the lease id beside the token; taking the lease and the
+                    // e-stop need the token alone.
+                    if operator && method != "get" && path != "/lease" && path != "/estop" {
+                        op["security"] = json!([{"operator": [], "lease": []}]);
+                    }
                 }
             }
             paths.insert(format!("{PREFIX}{path}"), item);
