@@ -1,7 +1,8 @@
 // Remote viewing on thin and broken links (issue 16): the e-stop works with the socket down
 // (button and Shift+Space, over REST); a viewer gets half-size frames and may ask for full
-// size; a hidden tab gets no frames. (The half-open link's stale mark and heartbeat timeout
-// have no browser test yet: a relay through page.routeWebSocket hung; see the closing note.)
+// size; a hidden tab gets no frames; on a half-open link (the server frozen with SIGSTOP: its
+// sockets stay open, nothing comes) the image is marked stale, the heartbeat timeout shows the
+// connection lost, and the page reconnects once the server answers again.
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
@@ -79,5 +80,28 @@ test('a viewer gets half-size frames, may ask for full size, and none while hidd
       document.dispatchEvent(new Event('visibilitychange'));
     });
     await page.waitForFunction((n) => window.microsteer.stats().framesReceived > n + 2, hidden.framesReceived);
+  });
+});
+
+test('a half-open link: the image is marked stale, the connection shown lost, then it recovers', async (t) => {
+  await withDashboard(t, 'half-open', { viewer: true }, async ({ page, server, setTolerate }) => {
+    setTolerate((text) => /WebSocket/.test(text));
+    assert.equal(await page.locator('#stale').isHidden(), true);
+    const before = await stats(page);
+    // Frozen, not closed: the browser's socket stays open and simply hears nothing.
+    process.kill(server.child.pid, 'SIGSTOP');
+    try {
+      await page.locator('#stale').waitFor({ state: 'visible' });
+      await page.waitForFunction((drops) => window.microsteer.stats().silentDrops > drops, before.silentDrops);
+      assert.notEqual((await stats(page)).connection, 'open', 'not shown as connected');
+      await screenshot(page, 'half-open-lost');
+    } finally {
+      process.kill(server.child.pid, 'SIGCONT');
+    }
+    await page.waitForFunction((connects) => {
+      const s = window.microsteer.stats();
+      return s.connection === 'open' && s.connects > connects;
+    }, before.connects);
+    await page.locator('#stale').waitFor({ state: 'hidden' });
   });
 });

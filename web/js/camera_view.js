@@ -174,7 +174,7 @@ export class CameraView {
       ctx.fillRect(0, 0, this.imageW, this.imageH);
     }
     const t = this.store.telemetryFor(this.bitmapMs);
-    drawOverlays(ctx, {
+    this.store.ui.drawnLayers = drawOverlays(ctx, {
       store: this.store,
       telemetry: t,
       newest: this.store.telemetry,

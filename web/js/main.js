@@ -11,6 +11,7 @@ import { Notices } from './notices.js';
 import { Commands } from './commands.js';
 import { Modes } from './modes.js';
 import { Controls } from './controls.js';
+import { LayerToggles } from './layers.js';
 import { GainsForm } from './gains.js';
 import { CalibrationWizard } from './calibration_wizard.js';
 import { Plots } from './plots.js';
@@ -61,6 +62,7 @@ const plots = new Plots($('plots'), store);
 const statusBar = new StatusBar({ root: $('statusbar'), store, connection, view, commands, notices });
 const fieldOverlay = new FieldOverlay({ box: $('show-field'), legend: $('field-legend'), store, view, notices });
 const recording = new RecordingCard({ root: $('recording'), commands, connection, notices });
+const layers = new LayerToggles({ root: $('layers'), store, view });
 $('readonly-take').addEventListener('click', () => statusBar.take());
 
 installShortcuts({
@@ -127,17 +129,29 @@ connection.on('event', (e) => {
 });
 connection.on('frame', (f) => view.pushFrame(f));
 
+/** Save `blob` as `microsteer-<what>-<time>.<ext>`. */
+function download(blob, what, ext) {
+  if (!blob) return;
+  const a = document.createElement('a');
+  a.href = URL.createObjectURL(blob);
+  a.download = `microsteer-${what}-${new Date().toISOString().replace(/[:.]/g, '-')}.${ext}`;
+  a.click();
+  setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+}
+
 // A snapshot: the canvas as drawn (image and overlays) as a PNG download.
-$('snapshot').addEventListener('click', () => {
-  canvas.toBlob((blob) => {
-    if (!blob) return;
-    const a = document.createElement('a');
-    a.href = URL.createObjectURL(blob);
-    a.download = `microsteer-${new Date().toISOString().replace(/[:.]/g, '-')}.png`;
-    a.click();
-    setTimeout(() => URL.revokeObjectURL(a.href), 10000);
-  }, 'image/png');
+$('snapshot').addEventListener('click', () => canvas.toBlob((blob) => download(blob, 'snapshot', 'png'), 'image/png'));
+
+// The plots: pause (and zoom while paused), the shown window as CSV or PNG.
+$('plots-pause').addEventListener('click', (e) => {
+  const paused = e.currentTarget.getAttribute('aria-pressed') !== 'true';
+  e.currentTarget.setAttribute('aria-pressed', String(paused));
+  e.currentTarget.textContent = paused ? 'Resume plots' : 'Pause plots';
+  $('plots-state').textContent = paused ? 'paused: drag across a plot to zoom, double-click to zoom out' : '';
+  plots.setPaused(paused);
 });
+$('plots-csv').addEventListener('click', () => download(new Blob([plots.csv()], { type: 'text/csv' }), 'plots', 'csv'));
+$('plots-png').addEventListener('click', async () => download(await plots.png(), 'plots', 'png'));
 
 // Light and dark follow the system.
 window.matchMedia('(prefers-color-scheme: dark)').addEventListener('change', () => {
@@ -157,6 +171,7 @@ window.microsteer = {
   eventLog,
   recording,
   fieldOverlay,
+  layers,
   stats: () => ({
     connection: connection.state,
     role: store.role,

@@ -102,15 +102,21 @@ function waypointsToDraw(t, drag) {
   return list;
 }
 
+/** The layers an operator can hide (`store.ui.layers[name] === false` hides one). */
+export const LAYERS = ['obstacles', 'path', 'planned', 'trail', 'particles', 'target', 'force'];
+
 /**
  * Draw every overlay for telemetry `t` (live, or rebuilt from a recording by the replay page,
- * which passes its own `trailPx`: [[u, v], ...] instead of the live trail).
+ * which passes its own `trailPx`: [[u, v], ...] instead of the live trail). Returns the names
+ * of the layers it drew something on.
  */
 export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k, trailPx = null }) {
   if (!colours) loadColours();
   const T = store.transform;
   const ui = store.ui;
-  if (!T) return;
+  const drawn = [];
+  if (!T) return drawn;
+  const on = (layer) => ui.layers?.[layer] !== false;
   const P = (p) => T.rigToPx(p[0], p[1]);
   const n = newest || t; // commands show at once: the newest telemetry for what the operator set
   ctx.lineJoin = 'round';
@@ -120,13 +126,21 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
   // The marker plate is under the microscope: only the calibration's own marks apply.
   if (n?.calibration?.active) {
     drawCalibration(ctx, n, ui, k);
-    return;
+    return ['calibration'];
   }
-  if (ui.showField && ui.fieldMap) drawFieldMap(ctx, ui.fieldMap, T);
-  if (ui.showCostMap && ui.costMap) drawCostMap(ctx, ui.costMap, T);
+  if (ui.showField && ui.fieldMap) {
+    drawFieldMap(ctx, ui.fieldMap, T);
+    drawn.push('field');
+  }
+  if (ui.showCostMap && ui.costMap) {
+    drawCostMap(ctx, ui.costMap, T);
+    drawn.push('costmap');
+  }
 
   // Obstacles: body, influence boundary (dashed), index.
-  obstaclesToDraw(n, ui.drag).forEach((o, i) => {
+  const obstacles = on('obstacles') ? obstaclesToDraw(n, ui.drag) : [];
+  if (obstacles.length) drawn.push('obstacles');
+  obstacles.forEach((o, i) => {
     const [u, v] = P([o.x_um, o.y_um]);
     const r = T.umToPx(o.radius_um);
     const rb = T.umToPx(o.radius_um + o.boundary_um);
@@ -154,9 +168,10 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
   });
 
   // Waypoints and the path through them; the current segment with its boundary band b.
-  const wps = waypointsToDraw(n, ui.drag);
+  const wps = on('path') ? waypointsToDraw(n, ui.drag) : [];
   const wpx = wps.map(P);
   if (wpx.length > 0) {
+    drawn.push('path');
     const seg = t?.mode === 'follow' ? t.segment : null;
     // An open path's last segment index past the end means "holding the last waypoint".
     const onPath = seg != null && wpx.length > 1 && (n.waypoints_closed || seg < wpx.length - 1);
@@ -205,8 +220,9 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
   }
 
   // The planned path, dashed (the thesis's figures): the planner's preview, else the server's.
-  const planned = ui.planPreview?.path_um?.length ? ui.planPreview.path_um : n?.planned_path_um || [];
+  const planned = !on('planned') ? [] : ui.planPreview?.path_um?.length ? ui.planPreview.path_um : n?.planned_path_um || [];
   if (planned.length > 1) {
+    drawn.push('planned');
     ctx.setLineDash([8 * k, 6 * k]);
     ctx.lineWidth = 2 * k;
     ctx.strokeStyle = colours.planned;
@@ -214,7 +230,7 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
     ctx.stroke();
     ctx.setLineDash([]);
   }
-  const sub = n?.planner?.sub_target_um;
+  const sub = on('planned') && n?.planner?.sub_target_um;
   if (sub) {
     const [u, v] = P(sub);
     ctx.lineWidth = 2 * k;
@@ -223,8 +239,9 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
   }
 
   // The trail of the steered bead.
-  const trailPts = trailPx || trail.map((p) => [p.u, p.v]);
+  const trailPts = !on('trail') ? [] : trailPx || trail.map((p) => [p.u, p.v]);
   if (trailPts.length > 1) {
+    drawn.push('trail');
     ctx.lineWidth = 2 * k;
     ctx.strokeStyle = colours.trail;
     polyline(ctx, trailPts);
@@ -232,7 +249,9 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
   }
 
   // Every tracked particle with its id; the steered one highlighted.
-  for (const p of t?.particles || []) {
+  const particles = on('particles') ? t?.particles || [] : [];
+  if (particles.length) drawn.push('particles');
+  for (const p of particles) {
     circle(ctx, p.x_px, p.y_px, p.radius_px + 3 * k);
     ctx.lineWidth = (p.steered ? 3 : 1.5) * k;
     ctx.strokeStyle = p.steered ? colours.steered : colours.particle;
@@ -241,12 +260,13 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
       p.steered ? colours.steered : colours.particle);
   }
   const tr = t?.tracking;
-  if (tr?.state === 'lost' && tr.x_px != null) {
+  if (on('particles') && tr?.state === 'lost' && tr.x_px != null) {
     label(ctx, 'lost', tr.x_px + 6 * k, tr.y_px + 16 * k, k, colours.obstacle);
   }
 
   // The target, and the point the controller holds or tracks.
-  if (n?.target_um) {
+  if (on('target') && n?.target_um) {
+    drawn.push('target');
     const [u, v] = P(n.target_um);
     ctx.lineWidth = 2 * k;
     ctx.strokeStyle = colours.target;
@@ -256,7 +276,7 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
     ctx.stroke();
     label(ctx, 'target', u + 10 * k, v - 10 * k, k, colours.target);
   }
-  if (t?.setpoint_um && t.mode !== 'idle') {
+  if (on('target') && t?.setpoint_um && t.mode !== 'idle') {
     const [u, v] = P(t.setpoint_um);
     ctx.lineWidth = 1.5 * k;
     ctx.strokeStyle = colours.target;
@@ -265,10 +285,11 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
   }
 
   // The force on the steered bead (rig frame, y up -> image), length by magnitude.
-  if (tr?.x_px != null && t?.force_n) {
+  if (on('force') && tr?.x_px != null && t?.force_n) {
     const [fx, fy] = t.force_n;
     const pn = Math.hypot(fx, fy) * 1e12;
     if (pn > 0.5) {
+      drawn.push('force');
       const du = T.cos * fx - T.sin * fy;
       const dv = -(T.sin * fx + T.cos * fy);
       const norm = Math.hypot(du, dv);
@@ -306,6 +327,7 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
     ctx.setLineDash([]);
     label(ctx, `r ${d.radius_um.toFixed(0)} um`, u + 6 * k, v - 6 * k, k, colours.obstacle);
   }
+  return drawn;
 }
 
 /** Calibration: the clicks so far, and the dots the fit found. */

@@ -1,6 +1,9 @@
 // Live plots with uPlot: tracking error, speed, and the four coil currents with their limits.
 // A sliding window (WINDOW_S of loop time) with a cap on points, redrawn at most once per
 // animation frame when new telemetry came in; the cursors of the three plots are synced.
+// Paused, the plots hold what they show (the data keeps coming in behind) and a drag across a
+// plot zooms all three in time (double-click zooms out); the window, or the zoomed part of it,
+// exports as CSV with units, and the three plots as one PNG.
 
 import uPlot from 'uplot';
 
@@ -40,6 +43,7 @@ export class Plots {
     this.redraws = 0;
     this.drawMs = [];
     this.charts = {};
+    this.paused = false;
     this.build();
     new ResizeObserver(() => this.resize()).observe(root);
     window.matchMedia('(prefers-color-scheme: dark)').addEventListener('change', () => this.build());
@@ -58,7 +62,10 @@ export class Plots {
   options(kind, size) {
     const base = {
       ...size,
-      cursor: { sync: { key: SYNC_KEY }, drag: { x: false, y: false } },
+      cursor: { sync: { key: SYNC_KEY }, drag: { x: true, y: false, setScale: true } },
+      // Paused, a zoom in one plot zooms the others to the same time span (live, every new
+      // point resets the span anyway).
+      hooks: { setScale: [(u, key) => key === 'x' && this.paused && this.zoomed(u)] },
       scales: { x: { time: false } },
       legend: { live: true },
     };
@@ -157,11 +164,77 @@ export class Plots {
 
   draw() {
     this.pending = false;
+    if (this.paused) return;
     const start = performance.now();
     for (const kind of Object.keys(this.charts)) this.charts[kind].setData(this.seriesData(kind));
     this.redraws += 1;
     this.drawMs.push(performance.now() - start);
     if (this.drawMs.length > 120) this.drawMs.shift();
+  }
+
+  /** Freeze (or thaw) what the plots show; thawed, they jump to the newest data. */
+  setPaused(paused) {
+    this.paused = paused;
+    if (paused) {
+      // The charts get copies: the live arrays keep growing behind the frozen plots.
+      for (const [kind, c] of Object.entries(this.charts)) c.setData(this.seriesData(kind).map((a) => a.slice()));
+    } else {
+      this.pending = true;
+      requestAnimationFrame(() => this.draw());
+    }
+  }
+
+  /** Another plot was zoomed in time: show the same span here (once; no echo back). */
+  zoomed(source) {
+    if (this.syncing) return;
+    const { min, max } = source.scales.x;
+    this.syncing = true;
+    for (const c of Object.values(this.charts)) {
+      if (c !== source && min != null && max != null) c.setScale('x', { min, max });
+    }
+    this.syncing = false;
+  }
+
+  /** The time span shown now [s of loop time]: the zoomed part when paused, else all of it. */
+  shownSpan() {
+    const x = this.charts.error?.scales.x;
+    const t = this.charts.error?.data[0] || [];
+    if (!t.length) return null;
+    return { from: Math.max(x?.min ?? t[0], t[0]), to: Math.min(x?.max ?? t[t.length - 1], t[t.length - 1]) };
+  }
+
+  /** The plotted rows within the shown span as CSV text, units in the header. */
+  csv() {
+    const span = this.shownSpan();
+    const rows = ['t_s,tracking_error_um,speed_um_s,current_px_a,current_mx_a,current_py_a,current_my_a,limit_a'];
+    // What is drawn (frozen while paused), not what came in since.
+    const [t, error] = this.charts.error?.data || [[], []];
+    const speedData = this.charts.speed?.data[1] || [];
+    const cur = this.charts.currents?.data || [];
+    const num = (v, digits) => (v == null ? '' : v.toFixed(digits));
+    for (let k = 0; k < t.length; k++) {
+      if (!span || t[k] < span.from || t[k] > span.to) continue;
+      rows.push([num(t[k], 3), num(error[k], 2), num(speedData[k], 1), num(cur[1]?.[k], 4), num(cur[2]?.[k], 4),
+        num(cur[3]?.[k], 4), num(cur[4]?.[k], 4), num(cur[5]?.[k], 3)].join(','));
+    }
+    return rows.join('\n') + '\n';
+  }
+
+  /** The three plots, one under the other, as a PNG blob. */
+  png() {
+    const canvases = Object.values(this.charts).map((c) => c.ctx.canvas);
+    const out = document.createElement('canvas');
+    out.width = Math.max(...canvases.map((c) => c.width));
+    out.height = canvases.reduce((h, c) => h + c.height, 0);
+    const ctx = out.getContext('2d');
+    ctx.fillStyle = css('--bg') || '#fff';
+    ctx.fillRect(0, 0, out.width, out.height);
+    let y = 0;
+    for (const c of canvases) {
+      ctx.drawImage(c, 0, y);
+      y += c.height;
+    }
+    return new Promise((resolve) => out.toBlob(resolve, 'image/png'));
   }
 
   stats() {

@@ -28,6 +28,8 @@ export class Store {
       fieldMap: null,
       planPreview: null,
       calibrationClicks: [],
+      layers: {}, // overlay layers the operator hid ({name: false}), overlay.js LAYERS
+      drawnLayers: [], // what the last draw put on the image
     };
     this.topics = new Map();
   }
