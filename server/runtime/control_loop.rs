@@ -135,6 +135,7 @@ impl LoopHandle {
     ) -> Result<T, CommandError> {
         let (tx, rx) = oneshot::channel();
         let command = make(tx);
+        let safety = command.is_safety();
         let queue = self.queue(&command).clone();
         let answer = tokio::time::timeout(self.timeout, async move {
             queue
@@ -144,9 +145,14 @@ impl LoopHandle {
             rx.await.map_err(|_| CommandError::Stopped)?
         });
         answer.await.unwrap_or_else(|_| {
+            let what = if safety {
+                "a stop is still carried out once it runs again"
+            } else {
+                "the command was dropped, not carried out"
+            };
             Err(CommandError::Unavailable {
                 message: format!(
-                    "the control loop did not answer within {:.1} s (server.command_timeout_s): the command was dropped, not carried out",
+                    "the control loop did not answer within {:.1} s (server.command_timeout_s): {what}",
                     self.timeout.as_secs_f64()
                 ),
             })
