@@ -26,11 +26,14 @@ test('the docs page lists every operation, and a call tried with the token works
     // (The page's Schemas section is built from the document's components, which carry them.)
     assert.ok(doc.components.schemas.ServerMessage && doc.components.schemas.ClientMessage, 'WebSocket schemas in the document');
 
-    // Authorize with the operator token.
+    // Authorize with the operator token (the dialog also offers the lease id, for commands).
     await page.getByRole('button', { name: /Authorize/ }).first().click();
-    await page.locator('.modal-ux input[type=text], .modal-ux input[type=password]').first().fill(TOKEN);
-    await page.locator('.modal-ux button.modal-btn.authorize').click();
-    await page.locator('.modal-ux button.btn-done').click();
+    const modal = page.locator('.modal-ux');
+    await modal.getByText('X-Microsteer-Lease').first().waitFor();
+    const operator = modal.locator('form').filter({ hasText: 'operator (http, Bearer)' });
+    await operator.locator('input[type=text], input[type=password]').first().fill(TOKEN);
+    await operator.locator('button.modal-btn.authorize').click();
+    await operator.locator('button.btn-done').click();
 
     // Try POST /api/v1/lease from the page: the token alone may take the control lease (every
     // later command carries the lease id it answers with, in X-Microsteer-Lease).
