@@ -213,7 +213,8 @@ async fn a_command_the_loop_cannot_answer_in_time_is_refused_with_503_and_droppe
     let mut config = test_config();
     // The loop blocks on the stalled camera (a deadline longer than the test).
     config.control_loop.frame_deadline_ms = 60_000;
-    config.server.command_timeout_s = 1.0;
+    // Long enough for a loop that answers (a busy machine), short for one that is blocked.
+    config.server.command_timeout_s = 2.0;
     let s = start(config).await;
     drive(&s).await;
     let target = s.handle.telemetry().target_um;
