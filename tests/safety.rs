@@ -52,19 +52,50 @@ fn assert_stopped(s: &Server, what: &str, status: StatusCode, body: &Value) {
     );
 }
 
+/// Make the twin's camera hang for `ms` (the loop's next read waits for it).
+async fn stall_camera(s: &Server, ms: u64) {
+    let (status, body) = call(
+        s,
+        "POST",
+        "/api/v1/sim/faults",
+        Who::Operator("alice"),
+        Some(json!({"camera_stall_ms": ms})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+}
+
+/// The refusal's message names `words`.
+fn assert_says(body: &Value, words: &str) {
+    assert!(
+        body["message"].as_str().is_some_and(|m| m.contains(words)),
+        "the message should name {words:?}: {body}"
+    );
+}
+
+/// A WebSocket upgrade the server must refuse: its status and JSON body (null when the refusal
+/// came without one).
+async fn ws_refusal(
+    request: impl tokio_tungstenite::tungstenite::client::IntoClientRequest + Unpin,
+) -> (StatusCode, Value) {
+    match tokio_tungstenite::connect_async(request).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(response)) => {
+            let body = response
+                .body()
+                .as_deref()
+                .map_or(Value::Null, |b| serde_json::from_slice(b).unwrap());
+            (response.status(), body)
+        }
+        Ok(_) => panic!("the server let the socket in"),
+        Err(e) => panic!("{e}"),
+    }
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn the_estop_zeroes_the_coils_while_the_camera_is_stalled() {
     let s = start(test_config()).await;
     drive(&s).await;
-    let (status, body) = call(
-        &s,
-        "POST",
-        "/api/v1/sim/faults",
-        Who::Operator("alice"),
-        Some(json!({"camera_stall_ms": 120_000})),
-    )
-    .await;
-    assert_eq!(status, StatusCode::OK, "{body}");
+    stall_camera(&s, 120_000).await;
     // A body that is not JSON at all still stops.
     let (status, body) = call_raw(
         &s,
@@ -100,15 +131,7 @@ async fn a_stalled_camera_zeroes_the_coils_by_its_deadline_and_the_loop_keeps_ti
     config.control_loop.frame_deadline_ms = 300;
     let s = start(config).await;
     drive(&s).await;
-    let (status, body) = call(
-        &s,
-        "POST",
-        "/api/v1/sim/faults",
-        Who::Operator("alice"),
-        Some(json!({"camera_stall_ms": 600_000})),
-    )
-    .await;
-    assert_eq!(status, StatusCode::OK, "{body}");
+    stall_camera(&s, 600_000).await;
     wait_for(&s.handle, |t| {
         t.faults.iter().any(|f| f.kind == FaultKind::CameraFailed)
     })
@@ -218,15 +241,7 @@ async fn a_command_the_loop_cannot_answer_in_time_is_refused_with_503_and_droppe
     let s = start(config).await;
     drive(&s).await;
     let target = s.handle.telemetry().target_um;
-    let (status, body) = call(
-        &s,
-        "POST",
-        "/api/v1/sim/faults",
-        Who::Operator("alice"),
-        Some(json!({"camera_stall_ms": 600_000})),
-    )
-    .await;
-    assert_eq!(status, StatusCode::OK, "{body}");
+    stall_camera(&s, 600_000).await;
     // The loop may take an edit or two before its next tick reaches the camera.
     let mut target = target;
     let mut body = Value::Null;
@@ -248,12 +263,7 @@ async fn a_command_the_loop_cannot_answer_in_time_is_refused_with_503_and_droppe
         assert_eq!(status, StatusCode::OK, "{answer}");
         target = Some([x, 100.0]);
     }
-    assert!(
-        body["message"]
-            .as_str()
-            .is_some_and(|m| m.contains("server.command_timeout_s")),
-        "{body}"
-    );
+    assert_says(&body, "server.command_timeout_s");
     let (status, body) = call(
         &s,
         "PUT",
@@ -263,12 +273,7 @@ async fn a_command_the_loop_cannot_answer_in_time_is_refused_with_503_and_droppe
     )
     .await;
     assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
-    assert!(
-        body["message"]
-            .as_str()
-            .is_some_and(|m| m.contains("a stop is still carried out")),
-        "{body}"
-    );
+    assert_says(&body, "a stop is still carried out");
     assert!(
         s.sim.camera_stalled(),
         "both refused while the loop was blocked"
@@ -336,13 +341,7 @@ async fn one_client_flooding_commands_is_rate_limited_and_its_estop_is_not() {
     assert!(limited.len() >= 30, "{} of 60 limited", limited.len());
     assert!(answers.iter().any(|(status, _)| *status == StatusCode::OK));
     assert_eq!(limited[0]["error"], "rate_limited");
-    assert!(
-        limited[0]["message"]
-            .as_str()
-            .is_some_and(|m| m.contains("server.command_rate_per_s")),
-        "{}",
-        limited[0]
-    );
+    assert_says(limited[0], "server.command_rate_per_s");
     let (status, body) = call_raw(&s, "POST", "/api/v1/estop", alice(), None).await;
     assert_stopped(&s, "e-stop from the flooding client", status, &body);
     // Another client has a bucket of its own (refused here for the lease, not the rate).
@@ -362,7 +361,6 @@ async fn one_client_flooding_commands_is_rate_limited_and_its_estop_is_not() {
 /// every session the server carries. Now each address has `server.max_ws_sessions_per_address`.
 #[tokio::test(flavor = "multi_thread")]
 async fn websocket_sessions_are_capped_per_address_and_a_closed_one_frees_its_place() {
-    use tokio_tungstenite::tungstenite;
     let mut config = test_config();
     config.server.max_ws_sessions_per_address = 3;
     let s = start(config).await;
@@ -372,24 +370,11 @@ async fn websocket_sessions_are_capped_per_address_and_a_closed_one_frees_its_pl
     for _ in 0..3 {
         open.push(open_ws(addr, false).await);
     }
-    match tokio_tungstenite::connect_async(url.as_str()).await {
-        Err(tungstenite::Error::Http(response)) => {
-            assert_eq!(response.status(), StatusCode::TOO_MANY_REQUESTS);
-            let body: Value =
-                serde_json::from_slice(response.body().as_deref().unwrap_or_default()).unwrap();
-            assert_eq!(body["error"], "too_many_sessions", "{body}");
-            assert!(
-                body["message"]
-                    .as_str()
-                    .is_some_and(|m| m.contains("server.max_ws_sessions_per_address")),
-                "{body}"
-            );
-        }
-        other => panic!(
-            "a fourth session from one address was let in: {:?}",
-            other.map(|_| ())
-        ),
-    }
+    // A fourth from the same address is refused.
+    let (status, body) = ws_refusal(url.as_str()).await;
+    assert_eq!(status, StatusCode::TOO_MANY_REQUESTS);
+    assert_eq!(body["error"], "too_many_sessions", "{body}");
+    assert_says(&body, "server.max_ws_sessions_per_address");
     assert_eq!(s.state.session_caps.open(), 3);
     // One closes: its place is free again.
     let mut closing = open.pop().unwrap();
@@ -413,7 +398,6 @@ async fn websocket_sessions_are_capped_per_address_and_a_closed_one_frees_its_pl
 /// from one address is answered 429 (JSON) and closed before HTTP reads it.
 #[tokio::test(flavor = "multi_thread")]
 async fn tcp_connections_are_capped_per_address() {
-    use tokio_tungstenite::tungstenite;
     let mut config = test_config();
     config.server.max_connections_per_address = 2;
     let s = start(config).await;
@@ -421,15 +405,11 @@ async fn tcp_connections_are_capped_per_address() {
     let _first = open_ws(addr, false).await;
     let second = open_ws(addr, false).await;
     let url = format!("ws://{addr}/api/v1/ws");
-    match tokio_tungstenite::connect_async(url.as_str()).await {
-        Err(tungstenite::Error::Http(response)) => {
-            assert_eq!(response.status(), StatusCode::TOO_MANY_REQUESTS);
-            if let Some(body) = response.body() {
-                let body: Value = serde_json::from_slice(body).unwrap();
-                assert_eq!(body["error"], "too_many_connections", "{body}");
-            }
-        }
-        other => panic!("a third connection was let in: {:?}", other.map(|_| ())),
+    // A third from the same address is refused.
+    let (status, body) = ws_refusal(url.as_str()).await;
+    assert_eq!(status, StatusCode::TOO_MANY_REQUESTS);
+    if !body.is_null() {
+        assert_eq!(body["error"], "too_many_connections", "{body}");
     }
     // Closing one frees its place.
     drop(second);
@@ -452,8 +432,7 @@ async fn tcp_connections_are_capped_per_address() {
 /// refused with 429 for the rest of the minute (the right token too); viewers are not held back.
 #[tokio::test(flavor = "multi_thread")]
 async fn wrong_tokens_are_limited_per_address_and_viewers_still_watch() {
-    use tokio_tungstenite::tungstenite;
-    use tungstenite::client::IntoClientRequest;
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
     let mut config = test_config();
     config.server.max_failed_auth_per_min = 4;
     let s = start(config).await;
@@ -468,34 +447,14 @@ async fn wrong_tokens_are_limited_per_address_and_viewers_still_watch() {
         );
         request
     };
-    let refused = |answer: Result<(), tungstenite::Error>| match answer {
-        Err(tungstenite::Error::Http(response)) => {
-            let body: Value =
-                serde_json::from_slice(response.body().as_deref().unwrap_or_default()).unwrap();
-            (response.status(), body)
-        }
-        Ok(_) => panic!("let in"),
-        Err(e) => panic!("{e}"),
-    };
     for _ in 0..4 {
-        let answer = tokio_tungstenite::connect_async(with_token("wrong-token-guess-0000"))
-            .await
-            .map(|_| ());
-        assert_eq!(refused(answer).0, StatusCode::FORBIDDEN);
+        let (status, _) = ws_refusal(with_token("wrong-token-guess-0000")).await;
+        assert_eq!(status, StatusCode::FORBIDDEN);
     }
-    let (status, body) = refused(
-        tokio_tungstenite::connect_async(with_token(TOKEN))
-            .await
-            .map(|_| ()),
-    );
+    let (status, body) = ws_refusal(with_token(TOKEN)).await;
     assert_eq!(status, StatusCode::TOO_MANY_REQUESTS, "{body}");
     assert_eq!(body["error"], "too_many_failed_auth");
-    assert!(
-        body["message"]
-            .as_str()
-            .is_some_and(|m| m.contains("server.max_failed_auth_per_min")),
-        "{body}"
-    );
+    assert_says(&body, "server.max_failed_auth_per_min");
     // A viewer from the same address is let in.
     let _viewer = open_ws(addr, false).await;
     s.handle.shutdown().await;

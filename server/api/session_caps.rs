@@ -15,8 +15,9 @@ use super::error::ApiError;
 pub struct SessionCaps {
     total: usize,
     per_address: usize,
-    /// What is counted ("WebSocket sessions") and its two settings, for the refusals.
+    /// What is counted ("WebSocket sessions"), the refusals' error code, and the two settings.
     what: &'static str,
+    code: &'static str,
     keys: (&'static str, &'static str),
     /// Open sessions per address (`None`: a connection without a peer address, in-process).
     open: Mutex<HashMap<Option<IpAddr>, usize>>,
@@ -35,6 +36,7 @@ impl SessionCaps {
             total,
             per_address,
             "WebSocket sessions",
+            "too_many_sessions",
             (
                 "server.max_ws_sessions",
                 "server.max_ws_sessions_per_address",
@@ -48,6 +50,7 @@ impl SessionCaps {
             total,
             per_address,
             "connections",
+            "too_many_connections",
             (
                 "server.max_connections",
                 "server.max_connections_per_address",
@@ -59,12 +62,14 @@ impl SessionCaps {
         total: usize,
         per_address: usize,
         what: &'static str,
+        code: &'static str,
         keys: (&'static str, &'static str),
     ) -> Arc<SessionCaps> {
         Arc::new(SessionCaps {
             total,
             per_address,
             what,
+            code,
             keys,
             open: Mutex::new(HashMap::new()),
         })
@@ -82,7 +87,7 @@ impl SessionCaps {
         if in_all >= self.total {
             return Err(ApiError::new(
                 StatusCode::SERVICE_UNAVAILABLE,
-                self.code(),
+                self.code,
                 format!(
                     "the server has {in_all} {} open, its limit ({}): try again later",
                     self.what, self.keys.0
@@ -94,7 +99,7 @@ impl SessionCaps {
             let from = address.map_or("this client".to_string(), |a| a.to_string());
             return Err(ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
-                self.code(),
+                self.code,
                 format!(
                     "{from} has {mine} {} open, the limit per address ({}): close one first",
                     self.what, self.keys.1
@@ -106,14 +111,6 @@ impl SessionCaps {
             caps: self.clone(),
             address,
         })
-    }
-
-    fn code(&self) -> &'static str {
-        if self.what == "connections" {
-            "too_many_connections"
-        } else {
-            "too_many_sessions"
-        }
     }
 
     /// Open now, in all.

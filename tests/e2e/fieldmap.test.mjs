@@ -4,17 +4,11 @@
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { withDashboard, waitFor, screenshot } from './harness.mjs';
+import { withDashboard, driveCircle, screenshot } from './harness.mjs';
 
 test('the field overlay shows |B| for the present currents with a scale in mT', async (t) => {
   await withDashboard(t, 'field-overlay', {}, async ({ page, server }) => {
-    await page.getByRole('button', { name: 'Circle' }).click();
-    await waitFor(async () => (await server.status()).waypoints_um.length === 24, { what: 'circle waypoints' });
-    await page.getByRole('button', { name: 'Go', exact: true }).click();
-    await waitFor(async () => {
-      const s = await server.status();
-      return s.mode === 'follow' && s.currents_a.some((a) => Math.abs(a) > 0.1);
-    }, { what: 'the coils to carry current' });
+    await driveCircle(page, server);
     assert.equal(await page.locator('#field-legend').isHidden(), true);
     await page.getByLabel('Show the field |B| for the present currents').check();
     const first = await page.waitForFunction(() => {

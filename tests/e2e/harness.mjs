@@ -353,6 +353,17 @@ export function distanceToSegment(p, a, b) {
 
 export const estimateOf = (s) => [s.estimate.x_um, s.estimate.y_um];
 
+/** Drive the bead round the Circle preset from the page until the coils carry current. */
+export async function driveCircle(page, server) {
+  await page.getByRole('button', { name: 'Circle' }).click();
+  await waitFor(async () => (await server.status()).waypoints_um.length === 24, { what: 'circle waypoints' });
+  await page.getByRole('button', { name: 'Go', exact: true }).click();
+  await waitFor(async () => {
+    const s = await server.status();
+    return s.mode === 'follow' && s.currents_a.some((a) => Math.abs(a) > 0.1);
+  }, { what: 'the coils to carry current' });
+}
+
 /**
  * One test: a fresh server and page (operator by default) in the file's shared chromium, or in
  * `browser` when given; the page's errors are checked at the end and a screenshot is saved even

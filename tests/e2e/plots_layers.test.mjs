@@ -6,18 +6,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import fs from 'node:fs';
-import { withDashboard, waitFor, screenshot } from './harness.mjs';
-
-/** Drive the bead round the circle preset until the coils carry current. */
-async function driveCircle(page, server) {
-  await page.getByRole('button', { name: 'Circle' }).click();
-  await waitFor(async () => (await server.status()).waypoints_um.length === 24, { what: 'circle waypoints' });
-  await page.getByRole('button', { name: 'Go', exact: true }).click();
-  await waitFor(async () => {
-    const s = await server.status();
-    return s.mode === 'follow' && s.currents_a.some((a) => Math.abs(a) > 0.1);
-  }, { what: 'the coils to carry current' });
-}
+import { withDashboard, driveCircle, screenshot } from './harness.mjs';
 
 const plotted = (page) => page.evaluate(() => {
   const c = window.microsteer.plots.charts;
