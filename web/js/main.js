@@ -21,6 +21,7 @@ import { StreamSettings } from './stream_settings.js';
 import { EventLog } from './event_log.js';
 import { RecordingCard } from './recording.js';
 import { FieldOverlay } from './fieldmap.js';
+import { installZoomPan } from './zoom_pan.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -55,6 +56,12 @@ const modes = new Modes({
   },
   boundaryInput: $('obstacle-boundary'),
 });
+const zoom = installZoomPan({
+  canvas,
+  view,
+  store,
+  buttons: { zoomIn: $('zoom-in'), zoomOut: $('zoom-out'), fit: $('zoom-fit') },
+});
 const controls = new Controls({ store, commands, notices, view, modes });
 new GainsForm({ root: $('controller'), store, commands, notices });
 const wizard = new CalibrationWizard({ root: $('calibration'), store, commands, notices, modes, view });
@@ -78,6 +85,9 @@ installShortcuts({
     hold: () => controls.hold(),
     stop: () => controls.stop(),
     plan: (p) => controls.plan(p),
+    zoomIn: zoom.zoomIn,
+    zoomOut: zoom.zoomOut,
+    fit: zoom.fit,
     toggleCostMap: () => {
       const box = $('show-costmap');
       box.checked = !box.checked;
@@ -188,4 +198,6 @@ window.microsteer = {
   }),
   /** Client coordinates of a camera pixel, for tests that click on the image. */
   imageToClient: (u, v) => view.toClient(u, v),
+  /** The camera pixel under client point (x, y). */
+  clientToImage: (x, y) => view.toImage({ clientX: x, clientY: y }),
 };

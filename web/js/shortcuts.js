@@ -19,6 +19,8 @@ export const SHORTCUTS = [
   ['f', 'Plan with the potential field'],
   ['c', 'Plan combined (A* + potential field)'],
   ['m', 'Show or hide the A* cost map'],
+  ['+ / -', 'Zoom the image in or out (also the wheel; drag in Look mode or with the middle button to pan)'],
+  ['0', 'Show the whole image'],
 ];
 
 /** True when keys typed now go into a field. */
@@ -80,6 +82,10 @@ export function installShortcuts({ actions, help }) {
         f: () => actions.plan('potential'),
         c: () => actions.plan('combined'),
         m: actions.toggleCostMap,
+        '+': actions.zoomIn,
+        '=': actions.zoomIn,
+        '-': actions.zoomOut,
+        0: actions.fit,
       }[e.key];
       if (!run) return;
       // Esc in the open dialog closes it (the browser does that); nothing else.
