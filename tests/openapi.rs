@@ -608,6 +608,14 @@ async fn websocket_messages_match_their_schema() {
 
     use tokio_tungstenite::tungstenite::Message;
     let mut ws = crate::api::open_ws(addr, true).await;
+    // Short telemetry (changes only) is checked as well as whole.
+    ws.send(Message::Text(
+        json!({"type": "subscribe", "telemetry": {"changes_only": true}})
+            .to_string()
+            .into(),
+    ))
+    .await
+    .unwrap();
     ws.send(Message::Text(
         json!({"type": "command", "id": 1, "action": "set_target", "body": {"x_um": 50, "y_um": 0}}).to_string().into(),
     ))
@@ -621,8 +629,9 @@ async fn websocket_messages_match_their_schema() {
     .await
     .unwrap();
     let mut types = BTreeSet::new();
+    let mut short_telemetry = 0;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
-    while types.len() < 5 && tokio::time::Instant::now() < deadline {
+    while (types.len() < 6 || short_telemetry == 0) && tokio::time::Instant::now() < deadline {
         let Ok(Some(Ok(msg))) = tokio::time::timeout(Duration::from_secs(2), ws.next()).await
         else {
             continue;
@@ -638,12 +647,24 @@ async fn websocket_messages_match_their_schema() {
                 "{} message does not match: {errors:?}\n{v}",
                 v["type"]
             );
+            short_telemetry += v.get("unchanged").is_some() as usize;
             types.insert(v["type"].as_str().unwrap().to_string());
         }
     }
     assert_eq!(
         types,
-        BTreeSet::from(["event", "heartbeat", "hello", "reply", "telemetry"].map(String::from))
+        BTreeSet::from(
+            [
+                "event",
+                "heartbeat",
+                "hello",
+                "reply",
+                "subscribed",
+                "telemetry"
+            ]
+            .map(String::from)
+        )
     );
+    assert!(short_telemetry > 0, "a short telemetry message was checked");
     s.handle.shutdown().await;
 }

@@ -152,3 +152,124 @@ async fn viewers_get_half_size_frames_and_may_subscribe_to_others() {
     });
     s.handle.shutdown().await;
 }
+
+/// The next telemetry message, as text (for its size) and parsed.
+async fn next_telemetry(ws: &mut Ws) -> (usize, Value) {
+    next_where(ws, |m| {
+        let Message::Text(t) = m else { return None };
+        text_of_type(m, "telemetry").map(|v| (t.len(), v))
+    })
+    .await
+}
+
+/// Telemetry with `changes_only` (issue 16 item 1): once the session has had the waypoints,
+/// obstacles, controller and calibration whole, later messages leave them out and say so in
+/// `unchanged`, until a revision moves: then the next message carries them whole again.
+/// Moving obstacles change every tick and always come. Without the subscription, and for
+/// other sessions, every message stays whole.
+#[tokio::test(flavor = "multi_thread")]
+async fn telemetry_leaves_out_what_did_not_change_by_revision() {
+    const SLOW: [&str; 5] = [
+        "waypoints_um",
+        "waypoints_closed",
+        "obstacles",
+        "control",
+        "calibration",
+    ];
+    let s = start(test_config()).await;
+    let addr = listen(&s).await;
+    let (mut op, _) = connect(addr, true).await;
+    let (mut viewer, _) = connect(addr, false).await;
+
+    send(
+        &mut op,
+        json!({"type": "subscribe", "telemetry": {"changes_only": true}}),
+    )
+    .await;
+    let ack = next_where(&mut op, |m| text_of_type(m, "subscribed")).await;
+    assert_eq!(ack["telemetry"]["changes_only"], true, "{ack}");
+    // Whole at most once more (if the session's last message was before the subscription),
+    // then short: the slow parts named and absent.
+    let (whole_len, _) = next_where(&mut viewer, |m| {
+        let Message::Text(t) = m else { return None };
+        text_of_type(m, "telemetry").map(|v| (t.len(), v))
+    })
+    .await;
+    let mut short = None;
+    for _ in 0..3 {
+        let (len, t) = next_telemetry(&mut op).await;
+        if t.get("unchanged").is_some() {
+            short = Some((len, t));
+            break;
+        }
+    }
+    let (short_len, t) = short.expect("a short telemetry message within three");
+    assert_eq!(t["unchanged"], json!(SLOW), "{t}");
+    for k in SLOW {
+        assert!(t.get(k).is_none(), "{k} left out");
+    }
+    assert!(t.get("estimate").is_some() && t.get("currents_a").is_some());
+    assert!(
+        short_len < whole_len,
+        "short {short_len} B, whole {whole_len} B"
+    );
+
+    // A new path: the first message with its revision is whole, the next short again.
+    send(
+        &mut op,
+        json!({"type": "command", "id": 1, "action": "waypoint_preset",
+               "body": {"name": "circle", "size_um": 400}}),
+    )
+    .await;
+    let reply = next_where(&mut op, |m| text_of_type(m, "reply")).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    let revision = reply["result"]["revision"].as_u64().unwrap();
+    let t = next_where(&mut op, |m| {
+        text_of_type(m, "telemetry").filter(|t| t["revisions"]["waypoints"] == revision)
+    })
+    .await;
+    assert!(t.get("unchanged").is_none(), "whole after the change: {t}");
+    assert_eq!(t["waypoints_um"].as_array().unwrap().len(), 24);
+    let (_, t) = next_telemetry(&mut op).await;
+    assert_eq!(t["unchanged"], json!(SLOW), "short again: {t}");
+
+    // A moving obstacle is in every message, with its position now.
+    let motion = json!({"linear": {"vx_um_s": 20.0, "vy_um_s": 0.0}});
+    send(
+        &mut op,
+        json!({"type": "command", "id": 2, "action": "add_obstacle",
+               "body": {"x_um": 300.0, "y_um": 300.0, "radius_um": 50.0, "boundary_um": 40.0, "motion": motion}}),
+    )
+    .await;
+    let reply = next_where(&mut op, |m| text_of_type(m, "reply")).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    let mut xs = Vec::new();
+    while xs.len() < 5 {
+        let (_, t) = next_telemetry(&mut op).await;
+        let Some(o) = t["obstacles"].as_array().and_then(|o| o.first()) else {
+            continue;
+        };
+        let unchanged = t["unchanged"].as_array().cloned().unwrap_or_default();
+        assert!(!unchanged.contains(&json!("obstacles")), "{t}");
+        xs.push(o["x_um"].as_f64().unwrap());
+    }
+    assert!(
+        xs.windows(2).all(|w| w[1] >= w[0]) && xs[4] > xs[0],
+        "{xs:?}"
+    );
+
+    // Asked to stop: whole again. The viewer never subscribed: always whole.
+    send(
+        &mut op,
+        json!({"type": "subscribe", "telemetry": {"changes_only": false}}),
+    )
+    .await;
+    next_where(&mut op, |m| text_of_type(m, "subscribed")).await;
+    for ws in [&mut op, &mut viewer] {
+        for _ in 0..5 {
+            let (_, t) = next_telemetry(ws).await;
+            assert!(t.get("unchanged").is_none() && t.get("control").is_some());
+        }
+    }
+    s.handle.shutdown().await;
+}

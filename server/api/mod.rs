@@ -18,6 +18,7 @@ pub mod replies;
 pub mod rest;
 pub mod runs;
 pub mod session_caps;
+pub mod telemetry_stream;
 pub mod web_files;
 pub mod ws;
 
@@ -30,7 +31,6 @@ use axum::extract::{DefaultBodyLimit, State, WebSocketUpgrade};
 use axum::http::{header, HeaderMap, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Router;
-use serde_json::{json, Value};
 use tokio::sync::watch;
 use tower_http::services::{ServeDir, ServeFile};
 
@@ -55,7 +55,7 @@ pub struct AppState {
     /// The field model, for `GET field`.
     pub field: Arc<dyn FieldModel>,
     /// The latest telemetry as one JSON text, serialised once for every client.
-    pub telemetry_json: watch::Receiver<Arc<str>>,
+    pub telemetry_json: watch::Receiver<Arc<telemetry_stream::TelemetryJson>>,
     /// Camera frames per (size, quality) in use, for the WebSocket sessions.
     pub frame_streams: Arc<frame_streams::FrameStreams>,
     /// The run recorder, when the server has a data directory ([`AppState::with_recorder`]).
@@ -86,24 +86,7 @@ impl AppState {
             config.server.lease_timeout_s,
         )));
 
-        let mut telemetry = loop_handle.subscribe_telemetry();
-        let (json_tx, json_rx) = watch::channel::<Arc<str>>(Arc::from("{}"));
-        let json_lease = lease.clone();
-        tokio::spawn(async move {
-            loop {
-                let t = telemetry.borrow_and_update().clone();
-                let mut v = serde_json::to_value(&*t).unwrap_or(Value::Null);
-                if let Value::Object(m) = &mut v {
-                    m.insert("type".into(), json!("telemetry"));
-                    m.insert("lease".into(), json!(json_lease.info()));
-                }
-                if json_tx.send(Arc::from(v.to_string())).is_err()
-                    || telemetry.changed().await.is_err()
-                {
-                    break;
-                }
-            }
-        });
+        let json_rx = telemetry_stream::spawn(&loop_handle, lease.clone());
 
         let frame_streams = frame_streams::FrameStreams::new(
             loop_handle.subscribe_frames(),

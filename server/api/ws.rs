@@ -8,7 +8,10 @@
 //!   (the layout of Foxglove's ws-protocol), encoded once per frame for every client; newest
 //!   wins, so a slow client skips frames.
 //! - Telemetry is `{"type": "telemetry", ...}` (the fields of `GET /api/v1/status`), newest
-//!   wins, at most `server.telemetry_hz` per second; events are `{"type": "event", ...}`;
+//!   wins, at most `server.telemetry_hz` per second. After `{"type": "subscribe", "telemetry":
+//!   {"changes_only": true}}` the parts that change only by command are left out while their
+//!   revisions stay as last sent, and `unchanged` names them (`api::telemetry_stream`).
+//!   Events are `{"type": "event", ...}`;
 //!   `{"type": "heartbeat", "time_s"}` every second.
 //! - The client sends `{"type": "heartbeat"}` (keeps the lease this session holds: the session
 //!   keeps the lease id it acquired, by `lease_acquire` or its first command while the lease is
@@ -39,6 +42,9 @@ use super::actions::{perform, Action};
 use super::auth::{Actor, LeaseInfo, Role};
 use super::error::ApiError;
 use super::frame_streams::{FrameRequest, FrameSetting, RateGate};
+use super::telemetry_stream::{
+    TelemetryRequest, TelemetrySetting, TelemetrySubscription, SLOW_KEYS,
+};
 use super::AppState;
 use crate::control::gain_spec::{ALLOCATORS, CONTROLLERS};
 use crate::runtime::telemetry::CalibrationInfo;
@@ -75,7 +81,11 @@ pub enum ClientMessage {
     /// message at once, from which the client estimates the offset between the two clocks.
     Heartbeat { client_time_ms: Option<f64> },
     /// Which camera frames this session gets (size, quality, rate); answered by `subscribed`.
-    Subscribe { frames: Option<FrameRequest> },
+    Subscribe {
+        frames: Option<FrameRequest>,
+        /// `{"changes_only": true}`: telemetry leaves out what did not change (by revision).
+        telemetry: Option<TelemetryRequest>,
+    },
     /// A command: the REST endpoints' actions, with their checks; answered by a `reply` with the
     /// same `id`.
     Command {
@@ -124,6 +134,7 @@ pub struct ClockMessage {
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct SubscribedMessage {
     pub frames: FrameSetting,
+    pub telemetry: TelemetrySetting,
 }
 
 /// The server's wall clock, Unix epoch [ms] (the clock frame timestamps are on).
@@ -200,6 +211,10 @@ pub struct TelemetryMessage {
     #[serde(flatten)]
     pub telemetry: Telemetry,
     pub lease: LeaseInfo,
+    /// The parts left out, as last sent whole (only with `changes_only`); these keys are then
+    /// absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unchanged: Option<Vec<String>>,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -247,6 +262,10 @@ pub fn schema() -> Value {
     let doc = serde_json::to_value(WsDoc::openapi()).unwrap_or(Value::Null);
     let mut defs = doc["components"]["schemas"].clone();
     rewrite(&mut defs);
+    // With `changes_only`, a telemetry message may leave out the slow parts (see `unchanged`).
+    if let Some(Value::Array(required)) = defs.pointer_mut("/Telemetry/required") {
+        required.retain(|k| !k.as_str().is_some_and(|k| SLOW_KEYS.contains(&k)));
+    }
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": "/api/v1/ws/schema.json",
@@ -348,6 +367,7 @@ where
 {
     let (mut tx, mut rx) = socket.split();
     let mut telemetry = state.telemetry_json.clone();
+    let mut telemetry_wanted = TelemetrySubscription::default();
     let mut frames = FrameSubscription::new(&state, default_frames(&state, actor.role));
     let mut events = state.loop_handle.subscribe_events();
     let min_telemetry_gap = Duration::from_secs_f64(1.0 / state.config.server.telemetry_hz);
@@ -373,7 +393,7 @@ where
                 if !wait.is_zero() {
                     tokio::time::sleep(wait).await;
                 }
-                let body: Arc<str> = telemetry.borrow_and_update().clone();
+                let body: Arc<str> = telemetry_wanted.pick(&telemetry.borrow_and_update());
                 last_telemetry = tokio::time::Instant::now();
                 if tx.send(Message::Text(Utf8Bytes::from(&*body))).await.is_err() { break; }
             }
@@ -424,7 +444,7 @@ where
                 };
                 match message {
                     Message::Text(body) => {
-                        if let Some(reply) = handle_client_text(&state, &mut actor, &mut frames, body.as_str()).await {
+                        if let Some(reply) = handle_client_text(&state, &mut actor, &mut frames, &mut telemetry_wanted, body.as_str()).await {
                             if tx.send(text(reply)).await.is_err() { break; }
                         }
                     }
@@ -468,7 +488,12 @@ impl FrameSubscription {
     }
 
     /// Apply a `subscribe` request: the answer to send, `subscribed` or the refusal.
-    fn apply(&mut self, state: &AppState, request: &FrameRequest) -> Value {
+    fn apply(
+        &mut self,
+        state: &AppState,
+        request: &FrameRequest,
+        telemetry: TelemetrySetting,
+    ) -> Value {
         match self
             .setting
             .updated(request, state.config.control_loop.stream_fps)
@@ -479,6 +504,7 @@ impl FrameSubscription {
                 }
                 serde_json::to_value(ServerMessage::Subscribed(SubscribedMessage {
                     frames: self.setting,
+                    telemetry,
                 }))
                 .unwrap_or(Value::Null)
             }
@@ -494,6 +520,7 @@ async fn handle_client_text(
     state: &AppState,
     actor: &mut Actor,
     frames: &mut FrameSubscription,
+    telemetry: &mut TelemetrySubscription,
     body: &str,
 ) -> Option<Value> {
     // Only the session that holds the lease (by its id) refreshes it.
@@ -517,8 +544,20 @@ async fn handle_client_text(
                 }))
                 .unwrap_or(Value::Null)
             }),
-        ClientMessage::Subscribe { frames: request } => {
-            Some(frames.apply(state, &request.unwrap_or_default()))
+        ClientMessage::Subscribe {
+            frames: frame_request,
+            telemetry: telemetry_request,
+        } => {
+            // Both parts apply, or (a frame setting refused) neither.
+            let mut wanted = telemetry.setting;
+            if let Some(c) = telemetry_request.and_then(|r| r.changes_only) {
+                wanted.changes_only = c;
+            }
+            let answer = frames.apply(state, &frame_request.unwrap_or_default(), wanted);
+            if answer["type"] == "subscribed" {
+                telemetry.setting = wanted;
+            }
+            Some(answer)
         }
         ClientMessage::Command { id, mut action } => {
             if action.get("action").and_then(Value::as_str) == Some("estop") {

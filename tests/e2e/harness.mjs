@@ -151,9 +151,10 @@ ${extra}
     server.child = null;
   };
   /** A REST call; `operator` sends the token. Resolves with {status, body}. */
-  server.rest = async (method, route, body, { operator = false, client = 'e2e-rest' } = {}) => {
+  server.rest = async (method, route, body, { operator = false, client = 'e2e-rest', lease } = {}) => {
     const headers = { 'x-microsteer-client': client };
     if (operator) headers.authorization = `Bearer ${TOKEN}`;
+    if (lease) headers['x-microsteer-lease'] = lease;
     if (body !== undefined) headers['content-type'] = 'application/json';
     const res = await fetch(`http://127.0.0.1:${port}/api/v1${route}`, {
       method,

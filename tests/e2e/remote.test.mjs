@@ -6,7 +6,7 @@
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { withDashboard, waitFor, clickRig, estimateOf, screenshot, stats } from './harness.mjs';
+import { withDashboard, waitFor, clickRig, estimateOf, screenshot, stats, pageSees } from './harness.mjs';
 
 const zero = (s) => s.currents_a.every((i) => i === 0);
 const WS = /\/api\/v1\/ws$/;
@@ -80,6 +80,37 @@ test('a viewer gets half-size frames, may ask for full size, and none while hidd
       document.dispatchEvent(new Event('visibilitychange'));
     });
     await page.waitForFunction((n) => window.microsteer.stats().framesReceived > n + 2, hidden.framesReceived);
+  });
+});
+
+/** A REST answer that is a success. */
+async function accepted(answer) {
+  const a = await answer;
+  assert.ok(a.status >= 200 && a.status < 300, `${a.status}: ${JSON.stringify(a.body)}`);
+  return a;
+}
+
+test('telemetry carries only what changed, and the page still shows every change', async (t) => {
+  await withDashboard(t, 'telemetry-changes', { viewer: true }, async ({ page, server }) => {
+    // After the first whole message the page gets short ones, and its telemetry is whole.
+    await page.waitForFunction(() => window.microsteer.stats().telemetryShort > 10);
+    const whole = await page.evaluate(() => window.microsteer.store.telemetry);
+    for (const k of ['waypoints_um', 'obstacles', 'control', 'calibration']) assert.ok(k in whole, `${k} kept`);
+    assert.equal(whole.unchanged, undefined);
+
+    // Changes made elsewhere (REST, another client) reach the page through the short stream.
+    const { lease_id: lease } = (await accepted(server.rest('POST', '/lease', {}, { operator: true }))).body;
+    await accepted(server.rest('POST', '/waypoints/preset', { name: 'square', size_um: 300 }, { operator: true, lease }));
+    await pageSees(page, { waypoints: 4 });
+    await accepted(server.rest('POST', '/obstacles', { x_um: 250, y_um: 250, radius_um: 60, boundary_um: 40 }, { operator: true, lease }));
+    await pageSees(page, { waypoints: 4, obstacles: 1 });
+    await accepted(server.rest('DELETE', '/waypoints', undefined, { operator: true, lease }));
+    await pageSees(page, { waypoints: 0, obstacles: 1 });
+    const after = await stats(page);
+    await page.waitForFunction((n) => window.microsteer.stats().telemetryShort > n + 10, after.telemetryShort);
+    const t2 = await page.evaluate(() => window.microsteer.store.telemetry);
+    assert.equal(t2.waypoints_um.length, 0);
+    assert.equal(t2.obstacles.length, 1);
   });
 });
 

@@ -7,9 +7,12 @@
 //
 // Listeners: on('state', {state, attempt, retryInMs, reason}), on('hello', msg),
 // on('telemetry', msg), on('event', msg), on('heartbeat', msg), on('frame', decoded),
-// on('subscribed', msg).
+// on('subscribed', msg). Telemetry comes with only what changed (by revision): the parts
+// left out are filled in from the last whole message, so listeners always get it whole.
 
-import { subprotocols, decodeBinary, heartbeat, subscribe, command, OPCODE_FRAME, CHANNEL_CAMERA } from './protocol.js';
+import {
+  subprotocols, decodeBinary, heartbeat, subscribe, completeTelemetry, command, OPCODE_FRAME, CHANNEL_CAMERA,
+} from './protocol.js';
 
 const HEARTBEAT_MS = 1000;
 /** Nothing from the server for this long: the link is down [ms] (three missed heartbeats). */
@@ -43,7 +46,7 @@ export class Connection {
     this.listeners = new Map();
     this.heartbeatTimer = null;
     this.retryTimer = null;
-    this.stats = { framesReceived: 0, telemetryReceived: 0, connects: 0, silentDrops: 0 };
+    this.stats = { framesReceived: 0, telemetryReceived: 0, telemetryShort: 0, telemetryChars: 0, connects: 0, silentDrops: 0 };
     this.lastReceivedAt = 0;
     this.clockSamples = [];
     // Server clock minus this page's clock [ms]; null until the first sample.
@@ -51,6 +54,8 @@ export class Connection {
     this.clockRttMs = null;
     // The frames this page asks for (sent again after each reconnect); null: the server's default.
     this.frameRequest = null;
+    // The last whole telemetry (of this socket): what a message's `unchanged` parts were.
+    this.lastTelemetry = null;
   }
 
   /** A server wall-clock time [Unix ms] on this page's clock. */
@@ -125,7 +130,8 @@ export class Connection {
       this.attempt = 0;
       this.lastReceivedAt = Date.now();
       this.setState('open');
-      if (this.frameRequest) this.sendRaw(subscribe(this.frameRequest));
+      this.lastTelemetry = null;
+      this.sendRaw(subscribe(this.frameRequest));
       this.sendRaw(heartbeat());
       this.heartbeatTimer = setInterval(() => {
         if (Date.now() - this.lastReceivedAt > SILENCE_MS) {
@@ -188,10 +194,16 @@ export class Connection {
         else p.reject(new CommandError(p.action, msg.error));
         break;
       }
-      case 'telemetry':
+      case 'telemetry': {
         this.stats.telemetryReceived += 1;
-        this.emit('telemetry', msg);
+        this.stats.telemetryChars += data.length;
+        if (msg.unchanged) this.stats.telemetryShort += 1;
+        const whole = completeTelemetry(msg, this.lastTelemetry);
+        if (!whole) break; // cannot happen: a session's first telemetry is whole
+        this.lastTelemetry = whole;
+        this.emit('telemetry', whole);
         break;
+      }
       case 'clock':
         this.noteClock(msg, Date.now());
         break;

@@ -190,6 +190,8 @@ window.microsteer = {
     plots: plots.stats(),
     framesReceived: connection.stats.framesReceived,
     telemetryReceived: connection.stats.telemetryReceived,
+    telemetryShort: connection.stats.telemetryShort,
+    telemetryChars: connection.stats.telemetryChars,
     connects: connection.stats.connects,
     silentDrops: connection.stats.silentDrops,
     clockOffsetMs: connection.clockOffsetMs,

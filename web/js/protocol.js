@@ -33,8 +33,24 @@ export function heartbeat(clientTimeMs = Date.now()) {
 }
 
 /** Ask for frames: `{max_fps, scale, quality}`, any of them (0 fps: none). */
+/** Ask for `frames` (`{max_fps, scale, quality}`, null: as now) and telemetry with only what changed. */
 export function subscribe(frames) {
-  return JSON.stringify({ type: 'subscribe', frames });
+  const msg = { type: 'subscribe', telemetry: { changes_only: true } };
+  if (frames) msg.frames = frames;
+  return JSON.stringify(msg);
+}
+
+/**
+ * The whole telemetry from `msg` and the last whole one: a message with `unchanged` left
+ * those keys out (their revisions did not move), so they are taken from `last`.
+ */
+export function completeTelemetry(msg, last) {
+  if (!msg.unchanged) return msg;
+  if (!last) return null;
+  const whole = { ...msg };
+  for (const k of msg.unchanged) whole[k] = last[k];
+  delete whole.unchanged;
+  return whole;
 }
 
 export function command(id, action, body) {
