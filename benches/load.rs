@@ -81,6 +81,8 @@ fn http_body(text: &str) -> Option<String> {
 }
 
 const TOKEN: &str = "load-test-token-16c";
+/// What the dashboard page asks for: telemetry with only the parts whose revision moved.
+const CHANGES_ONLY: &str = r#"{"type":"subscribe","telemetry":{"changes_only":true}}"#;
 
 /// `n` emergency stops, each from a driving rig (reset, a target, hold, the coils on): the
 /// server's own latency (request in to the driver's confirmed zero, `latency_ms` of the reply)
@@ -137,6 +139,31 @@ fn estop_latencies(port: u16, n: usize) -> Vec<(f64, f64)> {
         }
     }
     out
+}
+
+/// A working scene, as an operator sets one up: the Circle preset (24 waypoints), three
+/// obstacles, and Go; telemetry then carries a path and obstacles as in use.
+fn set_scene(port: u16) {
+    let auth = format!("Authorization: Bearer {TOKEN}\r\nX-Microsteer-Client: scene-bench\r\n");
+    let lease = http(
+        port,
+        "POST",
+        "/api/v1/lease",
+        &auth,
+        Some(r#"{"take_over":true}"#),
+    )
+    .and_then(|(_, b)| serde_json::from_str::<Value>(&b).ok())
+    .and_then(|v| v["lease_id"].as_str().map(str::to_string))
+    .expect("take the lease");
+    let h = format!("{auth}X-Microsteer-Lease: {lease}\r\n");
+    http(port, "POST", "/api/v1/reset", &h, None);
+    let preset = r#"{"name":"circle","size_um":400}"#;
+    http(port, "POST", "/api/v1/waypoints/preset", &h, Some(preset));
+    for (x, y) in [(-600, 300), (600, -300), (0, 500)] {
+        let o = format!(r#"{{"x_um":{x},"y_um":{y},"radius_um":60,"boundary_um":40}}"#);
+        http(port, "POST", "/api/v1/obstacles", &h, Some(&o));
+    }
+    http(port, "POST", "/api/v1/go", &h, None);
 }
 
 /// The `p` quantile (0..1) of `xs`, nearest rank.
@@ -218,10 +245,12 @@ fn main() {
     std::thread::sleep(Duration::from_secs(1));
     // The e-stop on an idle server first; again below under the load.
     let estop_idle = estop_latencies(port, estops);
+    set_scene(port);
 
     let frames = Arc::new(AtomicU64::new(0));
     let telemetry = Arc::new(AtomicU64::new(0));
     let bytes = Arc::new(AtomicU64::new(0));
+    let telemetry_bytes = Arc::new(AtomicU64::new(0));
     let per_viewer: Arc<Vec<AtomicU64>> =
         Arc::new((0..viewers).map(|_| AtomicU64::new(0)).collect());
     let operator_frames = Arc::new(AtomicU64::new(0));
@@ -241,10 +270,11 @@ fn main() {
     runtime.block_on(async {
         let mut tasks = Vec::new();
         for v in 0..viewers {
-            let (frames, telemetry, bytes, per_viewer) = (
+            let (frames, telemetry, bytes, telemetry_bytes, per_viewer) = (
                 frames.clone(),
                 telemetry.clone(),
                 bytes.clone(),
+                telemetry_bytes.clone(),
                 per_viewer.clone(),
             );
             tasks.push(tokio::spawn(async move {
@@ -254,13 +284,17 @@ fn main() {
                 else {
                     return;
                 };
-                if viewers_full {
-                    use futures_util::SinkExt;
-                    let full = r#"{"type":"subscribe","frames":{"scale":1,"max_fps":30}}"#;
-                    let _ = ws
-                        .send(tokio_tungstenite::tungstenite::Message::Text(full.into()))
-                        .await;
-                }
+                // As the page does: changes-only telemetry; or, as every client got before
+                // per-client streams, full frames at 30 fps and whole telemetry.
+                use futures_util::SinkExt;
+                let ask = if viewers_full {
+                    r#"{"type":"subscribe","frames":{"scale":1,"max_fps":30}}"#
+                } else {
+                    CHANGES_ONLY
+                };
+                let _ = ws
+                    .send(tokio_tungstenite::tungstenite::Message::Text(ask.into()))
+                    .await;
                 while Instant::now() < deadline {
                     match tokio::time::timeout(Duration::from_millis(500), ws.next()).await {
                         Ok(Some(Ok(tokio_tungstenite::tungstenite::Message::Binary(b)))) => {
@@ -271,6 +305,7 @@ fn main() {
                         Ok(Some(Ok(tokio_tungstenite::tungstenite::Message::Text(t)))) => {
                             if t.contains("\"type\":\"telemetry\"") {
                                 telemetry.fetch_add(1, Ordering::Relaxed);
+                                telemetry_bytes.fetch_add(t.len() as u64, Ordering::Relaxed);
                             }
                             bytes.fetch_add(t.len() as u64, Ordering::Relaxed);
                         }
@@ -294,6 +329,12 @@ fn main() {
                 let Ok((mut ws, _)) = tokio_tungstenite::connect_async(request).await else {
                     return;
                 };
+                use futures_util::SinkExt;
+                let _ = ws
+                    .send(tokio_tungstenite::tungstenite::Message::Text(
+                        CHANGES_ONLY.into(),
+                    ))
+                    .await;
                 while Instant::now() < deadline {
                     match tokio::time::timeout(Duration::from_millis(500), ws.next()).await {
                         Ok(Some(Ok(m))) => {
@@ -384,9 +425,9 @@ fn main() {
         counts.iter().max().copied().unwrap_or(0),
     );
     let setting = if viewers_full {
-        "full size at 30 fps (as before per-client streams)"
+        "full size at 30 fps with whole telemetry (as before per-client streams)"
     } else {
-        "the viewer default (half size, 10 fps)"
+        "the viewer default (half size, 10 fps) with changes-only telemetry"
     };
     println!("load benchmark: {viewers} WebSocket viewers at {setting} + {operators} operators + {pollers} REST pollers (10 Hz each) + {flooders} clients flooding GET /costmap, {wall:.1} s, loop at 30 Hz on the twin (simulated)");
     println!("| measure | value |");
@@ -418,6 +459,12 @@ fn main() {
     println!(
         "| telemetry messages per viewer per second | {:.1} |",
         telemetry.load(Ordering::Relaxed) as f64 / viewers as f64 / wall
+    );
+    println!(
+        "| telemetry bytes per viewer per second (mean message) | {:.1} kB/s ({:.0} B) |",
+        telemetry_bytes.load(Ordering::Relaxed) as f64 / viewers.max(1) as f64 / wall / 1e3,
+        telemetry_bytes.load(Ordering::Relaxed) as f64
+            / telemetry.load(Ordering::Relaxed).max(1) as f64
     );
     println!(
         "| REST polls answered per second | {:.1} |",

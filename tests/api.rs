@@ -776,6 +776,106 @@ async fn authority_answers_the_largest_speed_every_5_degrees() {
     s.handle.shutdown().await;
 }
 
+/// `GET /authoritymap`: the force-authority map over the camera view, 32 x 24 cells. Each cell's
+/// speeds are the point query's (`GET /authority` at the cell centre), every 72 / D-th direction,
+/// and its slowest and fastest are those of all 72; the map is computed once and shared. A D
+/// that does not divide 72 is refused by name.
+#[tokio::test(flavor = "multi_thread")]
+async fn authoritymap_gives_every_cells_speeds_and_its_slowest_direction() {
+    let s = start(test_config()).await;
+    let (status, v) = call(&s, "GET", "/api/v1/authoritymap", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::OK, "{v}");
+    let (w, h) = (
+        v["grid"]["width_cells"].as_u64().unwrap() as usize,
+        v["grid"]["height_cells"].as_u64().unwrap() as usize,
+    );
+    assert_eq!((w, h, v["directions"].as_u64()), (32, 24, Some(24)));
+    let f = |k: &str| -> Vec<f64> {
+        v[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let (slowest, fastest, speeds) = (f("slowest_um_s"), f("fastest_um_s"), f("speeds_um_s"));
+    assert_eq!((slowest.len(), speeds.len()), (w * h, w * h * 24));
+    let (x0, y0) = (
+        v["grid"]["x_min_um"].as_f64().unwrap(),
+        v["grid"]["y_min_um"].as_f64().unwrap(),
+    );
+    let (dx, dy) = (
+        (v["grid"]["x_max_um"].as_f64().unwrap() - x0) / w as f64,
+        (v["grid"]["y_max_um"].as_f64().unwrap() - y0) / h as f64,
+    );
+    // A corner cell, a middle one and one in between, against the point query.
+    for (i, j) in [(0, 0), (16, 12), (5, 19)] {
+        let (x, y) = (x0 + (i as f64 + 0.5) * dx, y0 + (j as f64 + 0.5) * dy);
+        let (status, p) = call(
+            &s,
+            "GET",
+            &format!("/api/v1/authority?x_um={x}&y_um={y}"),
+            Who::Viewer,
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK, "{p}");
+        let all: Vec<f64> = (0..72)
+            .map(|k| p["max_speed_um_s"][(k * 5).to_string()].as_f64().unwrap())
+            .collect();
+        let cell = j * w + i;
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b;
+        let min = all.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = all.iter().copied().fold(0.0, f64::max);
+        assert!(
+            close(slowest[cell], min) && close(fastest[cell], max),
+            "cell ({i}, {j})"
+        );
+        for k in 0..24 {
+            assert!(
+                close(speeds[cell * 24 + k], all[k * 3]),
+                "cell ({i}, {j}) at {} deg",
+                k * 15
+            );
+        }
+        assert!(min > 0.0 && min < max, "cell ({i}, {j}): {min}..{max} um/s");
+    }
+    // The authority varies over the view (issue 14: by tens of per cent).
+    let lo = slowest.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = slowest.iter().copied().fold(0.0, f64::max);
+    assert!(hi > 1.1 * lo, "slowest direction from {lo} to {hi} um/s");
+
+    let (status, v72) = call(
+        &s,
+        "GET",
+        "/api/v1/authoritymap?directions=72",
+        Who::Viewer,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(v72["speeds_um_s"].as_array().unwrap().len(), w * h * 72);
+    assert_eq!(
+        v72["slowest_um_s"], v["slowest_um_s"],
+        "the one map, shared"
+    );
+    for q in ["directions=7", "directions=0"] {
+        let (status, e) = call(
+            &s,
+            "GET",
+            &format!("/api/v1/authoritymap?{q}"),
+            Who::Viewer,
+            None,
+        )
+        .await;
+        assert_eq!(
+            (status, e["field"].as_str()),
+            (StatusCode::UNPROCESSABLE_ENTITY, Some("directions")),
+            "{q}: {e}"
+        );
+    }
+    s.handle.shutdown().await;
+}
+
 /// `GET /fieldmap`: |B| and grad B^2 over the camera view. B is linear in the currents, so half
 /// the current gives half |B| and a quarter of grad B^2 in every cell; the +x coil alone pulls
 /// towards +x and its field grows towards it. Bad currents and grids are refused by name.

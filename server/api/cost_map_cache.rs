@@ -33,14 +33,6 @@ impl Key {
     }
 }
 
-fn internal(message: String) -> ApiError {
-    ApiError::new(
-        axum::http::StatusCode::INTERNAL_SERVER_ERROR,
-        "internal",
-        message,
-    )
-}
-
 /// The last map built, and how many were built.
 #[derive(Default)]
 pub struct CostMapCache {
@@ -62,8 +54,9 @@ impl CostMapCache {
         let config = config.clone();
         let map = tokio::task::spawn_blocking(move || cost_map_of(&config, &t))
             .await
-            .map_err(|e| internal(format!("the cost map: {e}")))??;
-        let body = Bytes::from(serde_json::to_vec(&map).map_err(|e| internal(e.to_string()))?);
+            .map_err(|e| ApiError::internal(format!("the cost map: {e}")))??;
+        let body =
+            Bytes::from(serde_json::to_vec(&map).map_err(|e| ApiError::internal(e.to_string()))?);
         self.built.fetch_add(1, Ordering::Relaxed);
         *last = Some((key, body.clone()));
         Ok(body)

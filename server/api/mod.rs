@@ -9,6 +9,7 @@ pub mod actions;
 pub mod audit;
 pub mod auth;
 pub mod auth_failures;
+pub mod authority_cache;
 pub mod cost_map_cache;
 pub mod error;
 pub mod frame_streams;
@@ -64,6 +65,8 @@ pub struct AppState {
     pub events: Arc<crate::recording::EventLog>,
     /// `GET /costmap`, built off the loop and shared by every client.
     pub cost_maps: Arc<cost_map_cache::CostMapCache>,
+    /// `GET /authoritymap`, computed once for the rig when first asked for.
+    pub authority_maps: Arc<authority_cache::AuthorityMapCache>,
     /// Commands per client (`server.command_rate_per_s`).
     pub rate_limit: Arc<rate_limit::RateLimiter>,
     /// Open WebSocket sessions per address and in all.
@@ -133,6 +136,7 @@ impl AppState {
             recorder: None,
             events,
             cost_maps: Default::default(),
+            authority_maps: Default::default(),
             rate_limit,
             session_caps,
             auth_failures,
@@ -195,6 +199,7 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::field))
         .routes(routes!(rest::authority))
         .routes(routes!(rest::fieldmap))
+        .routes(routes!(rest::authoritymap))
         .routes(routes!(rest::get_calibration))
         .routes(routes!(rest::calibration_start))
         .routes(routes!(rest::calibration_clicks))

@@ -279,3 +279,30 @@ pub struct AuthorityReply {
     #[schema(value_type = std::collections::BTreeMap<String, f64>)]
     pub max_speed_um_s: DegreeSpeeds,
 }
+
+/// A grid's size and bounds in the rig frame [um]; cells row by row from (x_min, y_min).
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct GridReply {
+    pub width_cells: u32,
+    pub height_cells: u32,
+    pub x_min_um: f64,
+    pub y_min_um: f64,
+    pub x_max_um: f64,
+    pub y_max_um: f64,
+}
+
+/// The force-authority map over the camera view.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct AuthorityMapReply {
+    /// Which backend computed it: "cpu", "wgpu-gpu" or "wgpu-cpu-adapter".
+    pub backend: String,
+    pub grid: GridReply,
+    /// Directions given per cell in `speeds_um_s`: k * 360 / directions deg from +x.
+    pub directions: usize,
+    /// Per cell, the largest speed in its slowest direction (of the map's 72) [um/s].
+    pub slowest_um_s: Vec<f64>,
+    /// Per cell, the largest speed in its fastest direction (of 72) [um/s].
+    pub fastest_um_s: Vec<f64>,
+    /// Per cell and direction, `[cell * directions + k]`, the largest speed [um/s].
+    pub speeds_um_s: Vec<f64>,
+}

@@ -999,11 +999,10 @@ pub struct FieldMapQuery {
 async fn on_blocking_pool<T: Send + 'static, E: std::fmt::Display + Send + 'static>(
     f: impl FnOnce() -> Result<T, E> + Send + 'static,
 ) -> Result<T, ApiError> {
-    let internal = |m: String| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", m);
     tokio::task::spawn_blocking(f)
         .await
-        .map_err(|e| internal(e.to_string()))?
-        .map_err(|e| internal(e.to_string()))
+        .map_err(|e| ApiError::internal(e.to_string()))?
+        .map_err(|e| ApiError::internal(e.to_string()))
 }
 
 /// Largest field-map grid the API computes in one answer (the display grid of issue 14).
@@ -1150,5 +1149,62 @@ pub async fn authority(
         x_um,
         y_um,
         max_speed_um_s: DegreeSpeeds(speeds),
+    }))
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct AuthorityMapQuery {
+    /// Directions per cell in the answer, a divisor of 72 (default 24: every 15 deg).
+    pub directions: Option<usize>,
+}
+
+#[utoipa::path(
+    get,
+    path = "/authoritymap",
+    tag = "field",
+    summary = "The largest bead speed per cell and direction over the camera view, with each cell's slowest and fastest: ?directions=24",
+    params(AuthorityMapQuery),
+    responses((status = 200, description = "OK", body = AuthorityMapReply), (status = 400, description = "A query parameter is not a number", body = ApiError), (status = 422, description = "`directions` does not divide 72", body = ApiError))
+)]
+/// The force-authority map for the page's overlay (issue 14 item 5): computed once for the rig
+/// (`authority_cache.rs`), 32 x 24 cells over the camera view, 72 directions, of which every
+/// `72 / directions`-th is given.
+pub async fn authoritymap(
+    State(s): State<AppState>,
+    query: Result<Query<AuthorityMapQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<AuthorityMapReply>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let all = crate::authority::DEFAULT_DIRECTIONS;
+    let directions = q.directions.unwrap_or(24);
+    if directions == 0 || all % directions != 0 {
+        return Err(ApiError::invalid(
+            "directions",
+            format!("{directions} does not divide the map's {all} directions"),
+        ));
+    }
+    let map = s.authority_maps.get(&s.config, &s.field).await?;
+    let every = all / directions;
+    let cells = map.speeds_um_s.chunks(all);
+    let min = |c: &[f64]| c.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = |c: &[f64]| c.iter().copied().fold(0.0, f64::max);
+    let b = map.grid.bounds();
+    Ok(Json(AuthorityMapReply {
+        backend: map.backend.into(),
+        grid: GridReply {
+            width_cells: map.grid.width_cells(),
+            height_cells: map.grid.height_cells(),
+            x_min_um: b.x_min_um,
+            y_min_um: b.y_min_um,
+            x_max_um: b.x_max_um,
+            y_max_um: b.y_max_um,
+        },
+        directions,
+        slowest_um_s: cells.clone().map(min).collect(),
+        fastest_um_s: cells.clone().map(max).collect(),
+        speeds_um_s: cells
+            .flat_map(|c| c.iter().step_by(every).copied())
+            .collect(),
     }))
 }

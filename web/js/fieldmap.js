@@ -8,7 +8,7 @@ const REFRESH_MS = 500;
 const CHANGE_A = 0.02;
 
 /** A perceptual dark-blue -> green -> yellow ramp, t in [0, 1] -> [r, g, b]. */
-function ramp(t) {
+export function ramp(t) {
   const stops = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
   const x = Math.min(Math.max(t, 0), 1) * (stops.length - 1);
   const k = Math.min(Math.floor(x), stops.length - 2);
@@ -16,28 +16,33 @@ function ramp(t) {
   return stops[k].map((a, c) => Math.round(a + (stops[k + 1][c] - a) * f));
 }
 
-function fieldImage(map) {
-  const { width_cells: w, height_cells: h } = map.grid;
+/** One value per cell of `grid` (row by row from y_min) as a translucent image, lo..hi on the ramp. */
+export function gridImage(values, grid, lo, hi) {
+  const { width_cells: w, height_cells: h } = grid;
   const canvas = document.createElement('canvas');
   canvas.width = w;
   canvas.height = h;
   const ctx = canvas.getContext('2d');
   const img = ctx.createImageData(w, h);
-  const span = map.max_mt - map.min_mt || 1;
+  const span = hi - lo || 1;
   // Rows from y_min up, as the cost map: the rig-frame transform puts them the right way up.
-  map.b_mt.forEach((b, k) => img.data.set([...ramp((b - map.min_mt) / span), 120], k * 4));
+  values.forEach((b, k) => img.data.set([...ramp((b - lo) / span), 120], k * 4));
   ctx.putImageData(img, 0, 0);
   return canvas;
 }
 
-/** Draw the field map (FieldOverlay's) with the calibration transform T. */
-export function drawFieldMap(ctx, { map, image }, T) {
-  const g = map.grid;
+/** Draw a grid image over its grid's bounds in the rig frame, through the calibration T. */
+export function drawGridImage(ctx, grid, image, T) {
   ctx.save();
   ctx.transform(...T.rigMatrix());
   ctx.imageSmoothingEnabled = true;
-  ctx.drawImage(image, g.x_min_um, g.y_min_um, g.x_max_um - g.x_min_um, g.y_max_um - g.y_min_um);
+  ctx.drawImage(image, grid.x_min_um, grid.y_min_um, grid.x_max_um - grid.x_min_um, grid.y_max_um - grid.y_min_um);
   ctx.restore();
+}
+
+/** Draw the field map (FieldOverlay's) with the calibration transform T. */
+export function drawFieldMap(ctx, { map, image }, T) {
+  drawGridImage(ctx, map.grid, image, T);
 }
 
 export class FieldOverlay {
@@ -76,7 +81,7 @@ export class FieldOverlay {
       if (!res.ok) throw new Error(body.message || `HTTP ${res.status}`);
       body.min_mt = Math.min(...body.b_mt);
       body.max_mt = Math.max(...body.b_mt);
-      this.store.ui.fieldMap = { map: body, image: fieldImage(body) };
+      this.store.ui.fieldMap = { map: body, image: gridImage(body.b_mt, body.grid, body.min_mt, body.max_mt) };
       this.shownFor = currents;
       this.legend.querySelector('.min').textContent = `${body.min_mt.toFixed(2)} mT`;
       this.legend.querySelector('.max').textContent = `${body.max_mt.toFixed(2)} mT`;

@@ -21,6 +21,7 @@ import { StreamSettings } from './stream_settings.js';
 import { EventLog } from './event_log.js';
 import { RecordingCard } from './recording.js';
 import { FieldOverlay } from './fieldmap.js';
+import { AuthorityOverlay } from './authority_overlay.js';
 import { installZoomPan } from './zoom_pan.js';
 
 const $ = (id) => document.getElementById(id);
@@ -68,6 +69,14 @@ const wizard = new CalibrationWizard({ root: $('calibration'), store, commands, 
 const plots = new Plots($('plots'), store);
 const statusBar = new StatusBar({ root: $('statusbar'), store, connection, view, commands, notices });
 const fieldOverlay = new FieldOverlay({ box: $('show-field'), legend: $('field-legend'), store, view, notices });
+const authorityOverlay = new AuthorityOverlay({
+  box: $('show-authority'),
+  viewSelect: $('authority-view'),
+  legend: $('authority-legend'),
+  store,
+  view,
+  notices,
+});
 const recording = new RecordingCard({ root: $('recording'), commands, connection, notices });
 const layers = new LayerToggles({ root: $('layers'), store, view });
 $('readonly-take').addEventListener('click', () => statusBar.take());
@@ -181,6 +190,7 @@ window.microsteer = {
   eventLog,
   recording,
   fieldOverlay,
+  authorityOverlay,
   layers,
   stats: () => ({
     connection: connection.state,

@@ -6,6 +6,7 @@
 
 import { drawCostMap } from './costmap.js';
 import { drawFieldMap } from './fieldmap.js';
+import { drawAuthority } from './authority_overlay.js';
 
 const TRAIL_S = 10;
 const TRAIL_MAX = 600;
@@ -131,6 +132,9 @@ export function drawOverlays(ctx, { store, telemetry: t, newest, pxPerScreen: k,
   if (ui.showField && ui.fieldMap) {
     drawFieldMap(ctx, ui.fieldMap, T);
     drawn.push('field');
+  }
+  if (ui.showAuthority && ui.authority) {
+    drawn.push(drawAuthority(ctx, ui.authority, n, T, k));
   }
   if (ui.showCostMap && ui.costMap) {
     drawCostMap(ctx, ui.costMap, T);
