@@ -37,6 +37,9 @@ pub(crate) fn test_config() -> Config {
     c.control_loop.rate_hz = 50.0;
     tolerate_overruns(&mut c);
     c.server.lease_timeout_s = 60.0;
+    // The force-authority map costs seconds of CPU per server: only the tests of the speed
+    // schedule turn it on.
+    c.control_loop.speed_schedule = false;
     c.calibration.file = std::env::temp_dir()
         .join(format!("microsteer-api-test-{}.toml", std::process::id()))
         .to_string_lossy()
@@ -1311,6 +1314,85 @@ async fn go_follows_the_waypoints_else_holds_the_target() {
     assert_eq!(status, StatusCode::OK);
     wait_for(&s.handle, |t| t.mode == microsteer::runtime::Mode::Follow).await;
     assert_eq!(s.handle.telemetry().target_um, Some([300.0, 200.0]));
+    s.handle.shutdown().await;
+}
+
+/// The speed schedule (issue 14 item 4): with `loop.speed_schedule`, the loop gets the shared
+/// force-authority map once it is computed and, following a path, caps the cruise speed on
+/// each segment at the margin times the slowest speed along it — `authority::speed_schedule`
+/// for that map and path, shown in telemetry as `speed_cap_um_s`. The bead's speed over
+/// ground stays under the caps (simulated).
+#[tokio::test(flavor = "multi_thread")]
+async fn following_a_path_the_cruise_speed_is_capped_by_the_authority_map() {
+    let mut config = test_config();
+    config.control_loop.speed_schedule = true;
+    let s = start(config.clone()).await;
+    let op = || Who::Operator("alice");
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        op(),
+        Some(json!({"name": "square", "size_um": 600})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, body) = call(&s, "POST", "/api/v1/go", op(), None).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    let map = s
+        .state
+        .authority_maps
+        .get(&s.state.config, &s.state.field)
+        .await
+        .unwrap();
+    let t = s.handle.telemetry();
+    let path = microsteer::control::Path::new(
+        t.waypoints_um
+            .iter()
+            .map(|p| nalgebra::Vector2::new(p[0], p[1]))
+            .collect(),
+        t.waypoints_closed,
+    );
+    let caps = microsteer::authority::speed_schedule(
+        &map,
+        &path,
+        config.control.follower.speed_margin,
+        25.0,
+    );
+    assert_eq!(caps.len(), path.segment_count());
+    assert!(caps.iter().all(|c| c.is_finite() && *c > 0.0), "{caps:?}");
+    wait_for(&s.handle, |t| t.speed_cap_um_s.is_some()).await;
+    // Two laps' worth of segments: every cap shown is the schedule's for its segment.
+    let mut seen = std::collections::BTreeSet::new();
+    let mut speeds = Vec::new();
+    let mut ticks = s.handle.subscribe_telemetry();
+    let deadline = tokio::time::Instant::now() + crate::support::DEADLINE;
+    while seen.len() < caps.len() {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "segments seen: {seen:?}"
+        );
+        ticks.changed().await.unwrap();
+        let t = ticks.borrow_and_update().clone();
+        let (Some(k), Some(cap)) = (t.segment, t.speed_cap_um_s) else {
+            continue;
+        };
+        let want = caps[k % caps.len()];
+        assert!(
+            (cap - want).abs() <= 1e-9 * want,
+            "segment {k}: {cap} vs {want}"
+        );
+        seen.insert(k % caps.len());
+        if let Some(e) = &t.estimate {
+            speeds.push((e.vx_um_s.hypot(e.vy_um_s), want));
+        }
+    }
+    // Over ground, the estimate's speed: its median under the cap (with 5 % for the estimate's
+    // noise and the drift the follower cancels).
+    let mut over: Vec<f64> = speeds.iter().map(|(v, c)| v / c).collect();
+    over.sort_by(f64::total_cmp);
+    let median = over[over.len() / 2];
+    assert!(median <= 1.05, "median speed / cap = {median}");
     s.handle.shutdown().await;
 }
 

@@ -113,6 +113,25 @@ impl AppState {
             }
         });
 
+        // The speed schedule's map: computed once, off the loop, then handed to the loop.
+        let authority_maps = Arc::new(authority_cache::AuthorityMapCache::default());
+        if config.control_loop.speed_schedule {
+            let (maps, config, field, to_loop) = (
+                authority_maps.clone(),
+                Arc::new(config.clone()),
+                field.clone(),
+                loop_handle.clone(),
+            );
+            tokio::spawn(async move {
+                match maps.get(&config, &field).await {
+                    Ok(map) => {
+                        let _ = to_loop.notify(crate::runtime::Command::SpeedMap { map });
+                    }
+                    Err(e) => tracing::warn!("no speed schedule: {}", e.message),
+                }
+            });
+        }
+
         let events = crate::recording::EventLog::spawn(&loop_handle, config.recording.arrive_um);
         let rate_limit = Arc::new(rate_limit::RateLimiter::new(
             config.server.command_rate_per_s,
@@ -136,7 +155,7 @@ impl AppState {
             recorder: None,
             events,
             cost_maps: Default::default(),
-            authority_maps: Default::default(),
+            authority_maps,
             rate_limit,
             session_caps,
             auth_failures,

@@ -33,6 +33,12 @@ pub struct LoopConfig {
     /// (`serial.firmware_watchdog_ms`), so the loop acts before the firmware has to [ms].
     /// Default 400.
     pub frame_deadline_ms: u64,
+    /// Schedule the path follower's cruise speed by the force-authority map (issue 14 item 4):
+    /// along each segment, at most the margin times the slowest speed the coils give in its
+    /// direction anywhere on it. The map is computed once, off the loop, when the server
+    /// starts; until it is ready (and with false) the follower is limited only by the force
+    /// where the bead is. Default true.
+    pub speed_schedule: bool,
 }
 
 impl Default for LoopConfig {
@@ -47,6 +53,7 @@ impl Default for LoopConfig {
             detect_all_every: 1,
             realtime_priority: 20,
             frame_deadline_ms: 400,
+            speed_schedule: true,
         }
     }
 }

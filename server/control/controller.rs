@@ -103,6 +103,10 @@ pub trait Controller: Send {
 
     /// Forget internal state (integrators, progress), keep the goal.
     fn reset(&mut self);
+
+    /// Cap the cruise speed segment by segment along the present path [um/s] (the speed
+    /// schedule of the force-authority map); controllers without a cruise speed ignore it.
+    fn set_speed_caps(&mut self, _caps_um_s: Vec<f64>) {}
 }
 
 /// Wrap an angle to (-pi, pi].

@@ -20,7 +20,7 @@
 //! - **holds points** with a PI law on the position, saturated at the available speed, with
 //!   the integrator frozen while saturated (no windup).
 //!
-//! - **schedules its cruise speed** when given one ([`PathFollower::set_speed_caps`]): a cap per
+//! - **schedules its cruise speed** when given one ([`Controller::set_speed_caps`]): a cap per
 //!   segment, normally from the force-authority map (`crate::authority::speed_schedule`: the
 //!   slowest reachable speed along the segment's direction, times a margin), so it never plans
 //!   for more than physics gives anywhere on the segment, not only where the bead is now.
@@ -87,12 +87,6 @@ impl PathFollower {
             params,
             ..Default::default()
         }
-    }
-
-    /// Cap the cruise speed segment by segment [um/s] (segment k from waypoint k to k + 1) for
-    /// the present path; a new goal clears the caps.
-    pub fn set_speed_caps(&mut self, caps_um_s: Vec<f64>) {
-        self.speed_caps = caps_um_s;
     }
 
     /// The cap of segment `k`, or infinity.
@@ -245,6 +239,11 @@ impl Controller for PathFollower {
         self.goal = goal;
         self.speed_caps.clear();
         self.reset();
+    }
+
+    /// Segment k runs from waypoint k to k + 1; a new goal clears the caps.
+    fn set_speed_caps(&mut self, caps_um_s: Vec<f64>) {
+        self.speed_caps = caps_um_s;
     }
 
     fn goal(&self) -> &Goal {

@@ -140,6 +140,11 @@ impl Steering {
         self.controller.set_goal(goal);
     }
 
+    /// Cap the controller's cruise speed per segment of its path [um/s].
+    pub fn set_speed_caps(&mut self, caps_um_s: Vec<f64>) {
+        self.controller.set_speed_caps(caps_um_s);
+    }
+
     /// The potential/combined planner's goal.
     pub fn set_planner_goal(&mut self, goal_um: Vector2<f64>) -> Result<(), PlanError> {
         self.planner.set_goal(goal_um)

@@ -237,6 +237,10 @@ pub enum Command {
         faults: crate::rig::sim::SimFaults,
         reply: Reply<()>,
     },
+    /// The force-authority map for the speed schedule, computed off the loop (once per server).
+    SpeedMap {
+        map: std::sync::Arc<crate::authority::AuthorityMap>,
+    },
     Shutdown,
 }
 
@@ -280,7 +284,7 @@ impl Command {
             Command::SubmitCalibration { reply, .. } | Command::PendingCalibration { reply } => {
                 reply.is_closed()
             }
-            Command::OperatorLost { .. } | Command::Shutdown => false,
+            Command::OperatorLost { .. } | Command::SpeedMap { .. } | Command::Shutdown => false,
         }
     }
 }

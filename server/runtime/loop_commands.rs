@@ -75,6 +75,12 @@ impl LoopCore {
                 self.reset();
                 let _ = reply.send(Ok(()));
             }
+            Command::SpeedMap { map } => {
+                self.speed_map = Some(map);
+                if self.mode == Mode::Follow {
+                    self.schedule_speeds();
+                }
+            }
             Command::OperatorLost { who } => {
                 if self.mode.drives() {
                     self.latch(
@@ -163,9 +169,7 @@ impl LoopCore {
             if self.scene.waypoints.waypoints_um.is_empty() {
                 self.change_mode(Mode::Idle);
             } else {
-                self.steering.set_goal(Goal::Follow {
-                    path: self.scene.waypoints.clone(),
-                });
+                self.follow_waypoints();
             }
         }
         Ok(self.bump(Resource::Waypoints))
@@ -192,7 +196,33 @@ impl LoopCore {
             tracing::info!(controller = ?control.controller, "controller changed");
         }
         self.config.control = control;
+        // The new controller (and margin) gets the schedule again.
+        if self.mode == Mode::Follow {
+            self.schedule_speeds();
+        }
         Ok(self.bump(Resource::Controller))
+    }
+
+    /// Follow the waypoints, with the speed schedule when there is one.
+    fn follow_waypoints(&mut self) {
+        self.steering.set_goal(Goal::Follow {
+            path: self.scene.waypoints.clone(),
+        });
+        self.schedule_speeds();
+    }
+
+    /// The cruise caps of the waypoint path (the controller follows it), from the
+    /// force-authority map (`authority::speed_schedule`: the follower's speed margin times the
+    /// slowest speed along each segment, sampled every 25 um); none without a map.
+    fn schedule_speeds(&mut self) {
+        self.speed_caps.clear();
+        let Some(map) = &self.speed_map else {
+            return;
+        };
+        let margin = self.config.control.follower.speed_margin;
+        self.speed_caps =
+            crate::authority::speed_schedule(map, &self.scene.waypoints, margin, 25.0);
+        self.steering.set_speed_caps(self.speed_caps.clone());
     }
 
     /// Driving needs no latched fault and no calibration in progress.
@@ -230,9 +260,7 @@ impl LoopCore {
                         "no waypoints: add waypoints or plan a path first",
                     ));
                 }
-                self.steering.set_goal(Goal::Follow {
-                    path: self.scene.waypoints.clone(),
-                });
+                self.follow_waypoints();
             }
             Mode::Potential | Mode::Combined => {
                 let t = self

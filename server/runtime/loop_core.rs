@@ -81,6 +81,10 @@ pub struct LoopCore {
     pub(super) faults: Vec<Fault>,
     pub(super) revisions: Revisions,
     pub(super) events: Vec<Event>,
+    /// The force-authority map, once computed (`loop.speed_schedule`).
+    pub(super) speed_map: Option<std::sync::Arc<crate::authority::AuthorityMap>>,
+    /// The follower's cruise cap per segment of the waypoint path now followed [um/s].
+    pub(super) speed_caps: Vec<f64>,
 }
 
 pub(super) fn pair(v: Vector2<f64>) -> [f64; 2] {
@@ -175,6 +179,8 @@ impl LoopCore {
             faults: Vec::new(),
             revisions: Revisions::default(),
             events: Vec::new(),
+            speed_map: None,
+            speed_caps: Vec::new(),
             config,
         })
     }

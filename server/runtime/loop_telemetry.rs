@@ -74,6 +74,7 @@ impl LoopCore {
             segment: self.last.output.segment,
             finished: self.last.output.finished,
             cross_track_um: self.last.output.cross_track_um,
+            speed_cap_um_s: self.speed_cap_now(),
             setpoint_um: self.last.output.setpoint_um.map(pair),
             obstacles: self
                 .scene
@@ -121,5 +122,16 @@ impl LoopCore {
             },
             truth: self.sim.as_ref().map(|s| s.truth()),
         }
+    }
+}
+
+impl LoopCore {
+    /// The speed schedule's cap on the segment followed now [um/s], while following.
+    fn speed_cap_now(&self) -> Option<f64> {
+        let k = self.last.output.segment?;
+        let n = self.speed_caps.len();
+        (self.mode == crate::control::Mode::Follow && n > 0)
+            .then(|| self.speed_caps[k % n])
+            .filter(|c| c.is_finite())
     }
 }

@@ -203,6 +203,9 @@ pub struct Telemetry {
     /// The controller says its goal is reached (an open path ended, or the target held).
     pub finished: bool,
     pub cross_track_um: Option<f64>,
+    /// The speed schedule's cruise cap on the present segment, while following a path with
+    /// the force-authority map ready (`loop.speed_schedule`) [um/s].
+    pub speed_cap_um_s: Option<f64>,
     pub setpoint_um: Option<[f64; 2]>,
     pub obstacles: Vec<ObstacleInfo>,
     pub planner: Option<PlannerInfo>,

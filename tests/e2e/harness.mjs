@@ -97,6 +97,8 @@ stream_fps = ${rateHz}
 overrun_limit = 10000
 # Nor does a frame late on a starved machine (the deadline itself is tested in tests/safety.rs).
 frame_deadline_ms = 5000
+# The speed schedule's map costs seconds of CPU per server; its own tests are in Rust.
+speed_schedule = false
 
 [server]
 lease_timeout_s = 5.0
