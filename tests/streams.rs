@@ -178,16 +178,43 @@ async fn telemetry_leaves_out_what_did_not_change_by_revision() {
     ];
     let s = start(test_config()).await;
     let addr = listen(&s).await;
-    let (mut op, _) = connect(addr, true).await;
-    let (mut viewer, _) = connect(addr, false).await;
+    let (mut op, op_hello) = connect(addr, true).await;
+    let (mut viewer, viewer_hello) = connect(addr, false).await;
+    // Whole by default; viewers at server.viewer_telemetry_hz, operators at telemetry_hz.
+    assert_eq!(
+        op_hello["telemetry"],
+        json!({"changes_only": false, "max_hz": 30.0})
+    );
+    assert_eq!(
+        viewer_hello["telemetry"],
+        json!({"changes_only": false, "max_hz": 10.0})
+    );
+    // A rate above the server's or not above 0 is refused by name, and changes nothing.
+    for hz in [1000.0, 0.0] {
+        send(
+            &mut op,
+            json!({"type": "subscribe", "telemetry": {"changes_only": true, "max_hz": hz}}),
+        )
+        .await;
+        let refusal = next_where(&mut op, |m| text_of_type(m, "reply")).await;
+        assert_eq!(refusal["error"]["field"], "telemetry.max_hz", "{refusal}");
+    }
+    for _ in 0..3 {
+        let (_, t) = next_telemetry(&mut op).await;
+        assert!(t.get("unchanged").is_none(), "still whole after a refusal");
+    }
 
     send(
         &mut op,
-        json!({"type": "subscribe", "telemetry": {"changes_only": true}}),
+        json!({"type": "subscribe", "telemetry": {"changes_only": true, "max_hz": 20}}),
     )
     .await;
     let ack = next_where(&mut op, |m| text_of_type(m, "subscribed")).await;
-    assert_eq!(ack["telemetry"]["changes_only"], true, "{ack}");
+    assert_eq!(
+        ack["telemetry"],
+        json!({"changes_only": true, "max_hz": 20.0}),
+        "{ack}"
+    );
     // Whole at most once more (if the session's last message was before the subscription),
     // then short: the slow parts named and absent.
     let (whole_len, _) = next_where(&mut viewer, |m| {

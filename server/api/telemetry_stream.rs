@@ -111,22 +111,64 @@ pub struct TelemetryRequest {
     /// Leave out the parts that did not change since this session last got them (listed in
     /// `unchanged`).
     pub changes_only: Option<bool>,
+    /// Messages per second at most, above 0 and up to `server.telemetry_hz` [Hz].
+    pub max_hz: Option<f64>,
 }
 
 /// The telemetry a session gets now.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema)]
 pub struct TelemetrySetting {
     pub changes_only: bool,
+    /// Messages per second at most [Hz].
+    pub max_hz: f64,
+}
+
+impl TelemetrySetting {
+    /// This setting with `request` applied; a refusal names the field and why.
+    pub fn updated(
+        &self,
+        request: &TelemetryRequest,
+        server_max_hz: f64,
+    ) -> Result<TelemetrySetting, (String, String)> {
+        let mut next = *self;
+        if let Some(c) = request.changes_only {
+            next.changes_only = c;
+        }
+        if let Some(hz) = request.max_hz {
+            if !(hz.is_finite() && hz > 0.0 && hz <= server_max_hz) {
+                return Err((
+                    "telemetry.max_hz".into(),
+                    format!(
+                        "must be above 0 and at most {server_max_hz} Hz (server.telemetry_hz), got {hz}"
+                    ),
+                ));
+            }
+            next.max_hz = hz;
+        }
+        Ok(next)
+    }
+
+    /// The least time between two messages.
+    pub fn gap(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(1.0 / self.max_hz)
+    }
 }
 
 /// One session's telemetry: its setting and what it was last sent whole.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct TelemetrySubscription {
     pub setting: TelemetrySetting,
     sent_whole: Option<SlowRevisions>,
 }
 
 impl TelemetrySubscription {
+    pub fn new(setting: TelemetrySetting) -> Self {
+        TelemetrySubscription {
+            setting,
+            sent_whole: None,
+        }
+    }
+
     /// The message to send this session for `t`.
     pub fn pick(&mut self, t: &TelemetryJson) -> Arc<str> {
         if self.setting.changes_only && self.sent_whole == Some(t.slow) {

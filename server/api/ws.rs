@@ -8,9 +8,11 @@
 //!   (the layout of Foxglove's ws-protocol), encoded once per frame for every client; newest
 //!   wins, so a slow client skips frames.
 //! - Telemetry is `{"type": "telemetry", ...}` (the fields of `GET /api/v1/status`), newest
-//!   wins, at most `server.telemetry_hz` per second. After `{"type": "subscribe", "telemetry":
-//!   {"changes_only": true}}` the parts that change only by command are left out while their
-//!   revisions stay as last sent, and `unchanged` names them (`api::telemetry_stream`).
+//!   wins, at most `server.telemetry_hz` per second for operators and
+//!   `server.viewer_telemetry_hz` for viewers (hello's `telemetry`). After `{"type":
+//!   "subscribe", "telemetry": {"changes_only": true, "max_hz": 5}}` the parts that change only
+//!   by command are left out while their revisions stay as last sent, and `unchanged` names
+//!   them (`api::telemetry_stream`); `max_hz` sets the rate.
 //!   Events are `{"type": "event", ...}`;
 //!   `{"type": "heartbeat", "time_s"}` every second.
 //! - The client sends `{"type": "heartbeat"}` (keeps the lease this session holds: the session
@@ -106,7 +108,7 @@ pub enum ClientMessage {
 pub enum ServerMessage {
     /// First, once.
     Hello(Hello),
-    /// The latest state, newest wins, at most `server.telemetry_hz` per second.
+    /// The latest state, newest wins, at most the session's `max_hz` per second.
     Telemetry(TelemetryMessage),
     /// Something happened.
     Event(Event),
@@ -162,6 +164,8 @@ pub struct Hello {
     pub server_time_ms: f64,
     /// The frames this session gets until it subscribes otherwise (viewers: smaller and fewer).
     pub frames: FrameSetting,
+    /// The telemetry this session gets until it subscribes otherwise (viewers: fewer).
+    pub telemetry: TelemetrySetting,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -307,6 +311,19 @@ pub fn default_frames(state: &AppState, role: Role) -> FrameSetting {
     }
 }
 
+/// The telemetry a session of `role` gets until it subscribes otherwise: whole, operators at
+/// `server.telemetry_hz`, viewers at `server.viewer_telemetry_hz` (no faster).
+pub fn default_telemetry(state: &AppState, role: Role) -> TelemetrySetting {
+    let s = &state.config.server;
+    TelemetrySetting {
+        changes_only: false,
+        max_hz: match role {
+            Role::Operator => s.telemetry_hz,
+            Role::Viewer => s.viewer_telemetry_hz.min(s.telemetry_hz),
+        },
+    }
+}
+
 /// The hello message for this session.
 pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
     let c = &state.config;
@@ -356,6 +373,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
         lease: state.lease.info(),
         server_time_ms: unix_ms_now(),
         frames: default_frames(state, role),
+        telemetry: default_telemetry(state, role),
     };
     serde_json::to_value(ServerMessage::Hello(hello)).unwrap_or(Value::Null)
 }
@@ -367,13 +385,12 @@ where
 {
     let (mut tx, mut rx) = socket.split();
     let mut telemetry = state.telemetry_json.clone();
-    let mut telemetry_wanted = TelemetrySubscription::default();
+    let mut telemetry_wanted = TelemetrySubscription::new(default_telemetry(&state, actor.role));
     let mut frames = FrameSubscription::new(&state, default_frames(&state, actor.role));
     let mut events = state.loop_handle.subscribe_events();
-    let min_telemetry_gap = Duration::from_secs_f64(1.0 / state.config.server.telemetry_hz);
     let mut heartbeat = tokio::time::interval(Duration::from_secs(1));
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut last_telemetry = tokio::time::Instant::now() - min_telemetry_gap;
+    let mut last_telemetry = tokio::time::Instant::now() - telemetry_wanted.setting.gap();
 
     let text = |v: Value| Message::Text(Utf8Bytes::from(v.to_string()));
     if tx
@@ -389,7 +406,7 @@ where
         tokio::select! {
             changed = telemetry.changed() => {
                 if changed.is_err() { break; }
-                let wait = min_telemetry_gap.saturating_sub(last_telemetry.elapsed());
+                let wait = telemetry_wanted.setting.gap().saturating_sub(last_telemetry.elapsed());
                 if !wait.is_zero() {
                     tokio::time::sleep(wait).await;
                 }
@@ -548,11 +565,19 @@ async fn handle_client_text(
             frames: frame_request,
             telemetry: telemetry_request,
         } => {
-            // Both parts apply, or (a frame setting refused) neither.
-            let mut wanted = telemetry.setting;
-            if let Some(c) = telemetry_request.and_then(|r| r.changes_only) {
-                wanted.changes_only = c;
-            }
+            // Both parts apply, or (one refused) neither.
+            let wanted = match telemetry.setting.updated(
+                &telemetry_request.unwrap_or_default(),
+                state.config.server.telemetry_hz,
+            ) {
+                Ok(w) => w,
+                Err((field, why)) => {
+                    let err = ApiError::invalid(&field, why);
+                    return Some(
+                        json!({"type": "reply", "id": Value::Null, "ok": false, "error": err}),
+                    );
+                }
+            };
             let answer = frames.apply(state, &frame_request.unwrap_or_default(), wanted);
             if answer["type"] == "subscribed" {
                 telemetry.setting = wanted;

@@ -30,6 +30,9 @@ pub struct ServerConfig {
     /// Camera frames per second a viewer's socket gets unless it subscribes otherwise [Hz].
     /// Default 10: a remote viewer on a thin link watches, it does not steer.
     pub viewer_frame_fps: f64,
+    /// Telemetry messages per second a viewer's socket gets unless it subscribes otherwise,
+    /// at most `telemetry_hz` [Hz]. Default 10, as its frames.
+    pub viewer_telemetry_hz: f64,
     /// Size of a viewer's frames relative to the camera's (1, 0.5 or 0.25). Default 0.5 (a
     /// quarter of the pixels; about a third of the bytes).
     pub viewer_frame_scale: f64,
@@ -81,6 +84,7 @@ impl Default for ServerConfig {
             web_dir: String::new(),
             static_dir: String::new(),
             viewer_frame_fps: 10.0,
+            viewer_telemetry_hz: 10.0,
             viewer_frame_scale: 0.5,
             viewer_estop: false,
             allowed_hosts: Vec::new(),
@@ -162,6 +166,7 @@ impl ServerConfig {
             }
         }
         positive("viewer_frame_fps", self.viewer_frame_fps)?;
+        positive("viewer_telemetry_hz", self.viewer_telemetry_hz)?;
         crate::api::frame_streams::scale_divisor(self.viewer_frame_scale)
             .map(|_| ())
             .map_err(|why| ParamError::new("viewer_frame_scale", why))
