@@ -12,6 +12,7 @@ pub mod auth_failures;
 pub mod authority_cache;
 pub mod cost_map_cache;
 pub mod error;
+pub mod field_rest;
 pub mod frame_streams;
 pub mod openapi;
 pub mod rate_limit;
@@ -215,10 +216,10 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::hold))
         .routes(routes!(rest::estop))
         .routes(routes!(rest::reset))
-        .routes(routes!(rest::field))
-        .routes(routes!(rest::authority))
-        .routes(routes!(rest::fieldmap))
-        .routes(routes!(rest::authoritymap))
+        .routes(routes!(field_rest::field))
+        .routes(routes!(field_rest::authority))
+        .routes(routes!(field_rest::fieldmap))
+        .routes(routes!(field_rest::authoritymap))
         .routes(routes!(rest::get_calibration))
         .routes(routes!(rest::calibration_start))
         .routes(routes!(rest::calibration_clicks))

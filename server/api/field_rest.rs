@@ -1,0 +1,303 @@
+//! The field and force-authority queries under `/api/v1` (`/field`, `/fieldmap`, `/authority`,
+//! `/authoritymap`): read-only physics for scripts and the page's overlays, computed from the
+//! field model the loop uses, the larger ones on the blocking pool so no request holds up the
+//! runtime's threads.
+
+use axum::extract::{Query, State};
+use axum::Json;
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+use super::error::ApiError;
+use super::replies::*;
+use super::AppState;
+use crate::physics::{CoilId, Currents};
+
+/// Refuse a query point that is not finite or lies outside the reservoir; the field names the axis.
+fn check_point(config: &crate::config::Config, x_um: f64, y_um: f64) -> Result<(), ApiError> {
+    crate::geometry::check_in_reservoir("point", x_um, y_um, config.rig.reservoir_width_um).map_err(
+        |e| match &e {
+            crate::geometry::PointError::NotFinite { axis, .. } => {
+                ApiError::invalid(*axis, e.to_string())
+            }
+            crate::geometry::PointError::OutsideReservoir { .. } => {
+                ApiError::invalid("x_um", e.to_string())
+            }
+        },
+    )
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct FieldQuery {
+    /// Rig frame x [um].
+    pub x_um: f64,
+    /// Rig frame y [um].
+    pub y_um: f64,
+    /// Four currents "I1,I2,I3,I4" [A], order +x, -x, +y, -y.
+    pub currents: String,
+    /// Bead diameter [um]; `particle.diameter_um` when left out.
+    #[serde(default)]
+    pub diameter_um: Option<f64>,
+}
+
+#[utoipa::path(
+    get,
+    path = "/field",
+    tag = "field",
+    summary = "Field, grad(B^2), force and velocity at a point: ?x_um=&y_um=&currents=I1,I2,I3,I4[&diameter_um=]",
+    params(FieldQuery),
+    responses((status = 200, description = "OK", body = FieldReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+)]
+/// Field, grad(B^2), force and velocity at a point, as `microsteer field --json`.
+pub async fn field(
+    State(s): State<AppState>,
+    query: Result<Query<FieldQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<crate::physics::FieldReport>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let config = &s.config;
+    check_point(config, q.x_um, q.y_um)?;
+    let currents = parse_currents(&q.currents, config.coils.max_current_a)?;
+    let d_um = q.diameter_um.unwrap_or(config.particle.diameter_um);
+    if !(d_um.is_finite() && d_um > 0.0) {
+        return Err(ApiError::invalid(
+            "diameter_um",
+            format!("must be positive, got {d_um}"),
+        ));
+    }
+    let bead = crate::physics::BeadModel::new(&config.particle, &config.water, d_um);
+    Ok(Json(crate::physics::FieldReport::at(
+        s.field.as_ref(),
+        &bead,
+        d_um,
+        q.x_um,
+        q.y_um,
+        &currents,
+    )))
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct FieldMapQuery {
+    /// The four coil currents [A], +x, -x, +y, -y, comma-separated, e.g. `0.8,0,0,0`; each
+    /// within `coils.max_current_a`.
+    pub currents: String,
+    /// Cells across and down the camera view, `W,H` (default `64,48`, at most `256,192`).
+    pub grid: Option<String>,
+}
+
+/// Run a field or authority computation on the blocking pool; a failure is a 500 `internal`.
+async fn on_blocking_pool<T: Send + 'static, E: std::fmt::Display + Send + 'static>(
+    f: impl FnOnce() -> Result<T, E> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| ApiError::internal(e.to_string()))?
+        .map_err(|e| ApiError::internal(e.to_string()))
+}
+
+/// Largest field-map grid the API computes in one answer (the display grid of issue 14).
+const FIELDMAP_MAX_CELLS: (u32, u32) = (256, 192);
+
+/// Four currents "I1,I2,I3,I4" [A] (+x, -x, +y, -y), each finite and within `limit_a`; a
+/// refusal names `currents` (never clipped). For `GET /field` and `GET /fieldmap`.
+fn parse_currents(text: &str, limit_a: f64) -> Result<Currents, ApiError> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 4 {
+        return Err(ApiError::invalid(
+            "currents",
+            format!("expected 4 currents +x,-x,+y,-y, got {}", parts.len()),
+        ));
+    }
+    let mut currents = [0.0; 4];
+    for ((slot, part), coil) in currents.iter_mut().zip(&parts).zip(CoilId::ALL) {
+        *slot = part
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| {
+                ApiError::invalid(
+                    "currents",
+                    format!("current of coil {coil} is `{part}`, not a finite number"),
+                )
+            })?;
+    }
+    let currents = Currents(currents);
+    currents
+        .check_limit(limit_a)
+        .map_err(|e| ApiError::invalid("currents", e.to_string()))?;
+    Ok(currents)
+}
+
+fn parse_grid(text: Option<&str>) -> Result<(u32, u32), ApiError> {
+    let Some(text) = text else {
+        return Ok((64, 48));
+    };
+    let parsed = text
+        .split_once([',', 'x'])
+        .and_then(|(w, h)| Some((w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?)));
+    match parsed {
+        Some((w, h))
+            if (1..=FIELDMAP_MAX_CELLS.0).contains(&w)
+                && (1..=FIELDMAP_MAX_CELLS.1).contains(&h) =>
+        {
+            Ok((w, h))
+        }
+        _ => Err(ApiError::invalid(
+            "grid",
+            format!(
+                "`{text}` is not W,H with 1 <= W <= {} and 1 <= H <= {}",
+                FIELDMAP_MAX_CELLS.0, FIELDMAP_MAX_CELLS.1
+            ),
+        )),
+    }
+}
+
+#[utoipa::path(
+    get,
+    path = "/fieldmap",
+    tag = "field",
+    summary = "|B| and grad B^2 over the camera view for given currents: ?currents=0.8,0,0,0&grid=64,48",
+    params(FieldMapQuery),
+    responses((status = 200, description = "Row by row from the cell at (x_min, y_min): `b_mt` [mT] and `grad_b2_mt2_per_mm` [mT^2/mm] per cell, with the grid's bounds [um]", body = Object), (status = 400, description = "`currents` is missing", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+)]
+/// The field map for the page's overlay (issue 14 item 5): |B| and grad B² at every cell centre
+/// of a grid over the camera view, from the field model the loop uses (CPU path).
+pub async fn fieldmap(
+    State(s): State<AppState>,
+    query: Result<Query<FieldMapQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Value>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let config = s.config.clone();
+    let currents = parse_currents(&q.currents, config.coils.max_current_a)?;
+    let (w, h) = parse_grid(q.grid.as_deref())?;
+    let bounds = crate::planning::GridBounds::camera_view(&config.camera);
+    let grid = crate::planning::GridSpec::new(bounds, w, h)
+        .map_err(|e| ApiError::invalid("grid", e.to_string()))?;
+    let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
+    let cells = on_blocking_pool(move || {
+        crate::authority::field_map(&model, &grid, &currents, &crate::authority::CpuAuthority)
+    })
+    .await?;
+    Ok(Json(json!({
+        "currents_a": currents.0,
+        "grid": {
+            "width_cells": w,
+            "height_cells": h,
+            "x_min_um": bounds.x_min_um,
+            "y_min_um": bounds.y_min_um,
+            "x_max_um": bounds.x_max_um,
+            "y_max_um": bounds.y_max_um,
+        },
+        "b_mt": cells.iter().map(|c| c.b_mt).collect::<Vec<_>>(),
+        "grad_b2_mt2_per_mm": cells.iter().map(|c| c.grad_b2_mt2_per_mm).collect::<Vec<_>>(),
+    })))
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct AuthorityQuery {
+    /// Rig frame x [um].
+    pub x_um: f64,
+    /// Rig frame y [um].
+    pub y_um: f64,
+}
+
+#[utoipa::path(
+    get,
+    path = "/authority",
+    tag = "field",
+    summary = "The largest speed the coils give a bead in each direction at a point, every 5 deg: ?x_um=&y_um=",
+    params(AuthorityQuery),
+    responses((status = 200, description = "OK", body = AuthorityReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+)]
+/// The force-authority map at one point, as `microsteer authority --json`: the largest speed
+/// reachable exactly in each direction (every 5 deg from +x) with every current within
+/// `coils.max_current_a`. One point is 72 largest-force queries, so the CPU path answers it.
+pub async fn authority(
+    State(s): State<AppState>,
+    query: Result<Query<AuthorityQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<AuthorityReply>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let config = s.config.clone();
+    check_point(&config, q.x_um, q.y_um)?;
+    let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
+    let (x_um, y_um) = (q.x_um, q.y_um);
+    let limit = config.coils.max_current_a;
+    let speeds = on_blocking_pool(move || {
+        crate::authority::speeds_at(
+            &model,
+            nalgebra::Vector2::new(x_um, y_um),
+            limit,
+            crate::authority::DEFAULT_DIRECTIONS,
+            &crate::authority::CpuAuthority,
+        )
+    })
+    .await?;
+    Ok(Json(AuthorityReply {
+        backend: "cpu".into(),
+        x_um,
+        y_um,
+        max_speed_um_s: DegreeSpeeds(speeds),
+    }))
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct AuthorityMapQuery {
+    /// Directions per cell in the answer, a divisor of 72 (default 24: every 15 deg).
+    pub directions: Option<usize>,
+}
+
+#[utoipa::path(
+    get,
+    path = "/authoritymap",
+    tag = "field",
+    summary = "The largest bead speed per cell and direction over the camera view, with each cell's slowest and fastest: ?directions=24",
+    params(AuthorityMapQuery),
+    responses((status = 200, description = "OK", body = AuthorityMapReply), (status = 400, description = "A query parameter is not a number", body = ApiError), (status = 422, description = "`directions` does not divide 72", body = ApiError))
+)]
+/// The force-authority map for the page's overlay (issue 14 item 5): computed once for the rig
+/// (`authority_cache.rs`), 32 x 24 cells over the camera view, 72 directions, of which every
+/// `72 / directions`-th is given.
+pub async fn authoritymap(
+    State(s): State<AppState>,
+    query: Result<Query<AuthorityMapQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<AuthorityMapReply>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let all = crate::authority::DEFAULT_DIRECTIONS;
+    let directions = q.directions.unwrap_or(24);
+    if directions == 0 || all % directions != 0 {
+        return Err(ApiError::invalid(
+            "directions",
+            format!("{directions} does not divide the map's {all} directions"),
+        ));
+    }
+    let map = s.authority_maps.get(&s.config, &s.field).await?;
+    let every = all / directions;
+    let cells = map.speeds_um_s.chunks(all);
+    let min = |c: &[f64]| c.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = |c: &[f64]| c.iter().copied().fold(0.0, f64::max);
+    let b = map.grid.bounds();
+    Ok(Json(AuthorityMapReply {
+        backend: map.backend.into(),
+        grid: GridReply {
+            width_cells: map.grid.width_cells(),
+            height_cells: map.grid.height_cells(),
+            x_min_um: b.x_min_um,
+            y_min_um: b.y_min_um,
+            x_max_um: b.x_max_um,
+            y_max_um: b.y_max_um,
+        },
+        directions,
+        slowest_um_s: cells.clone().map(min).collect(),
+        fastest_um_s: cells.clone().map(max).collect(),
+        speeds_um_s: cells
+            .flat_map(|c| c.iter().step_by(every).copied())
+            .collect(),
+    }))
+}
