@@ -84,11 +84,9 @@ const TOKEN: &str = "load-test-token-16c";
 /// What the dashboard page asks for: telemetry with only the parts whose revision moved.
 const CHANGES_ONLY: &str = r#"{"type":"subscribe","telemetry":{"changes_only":true}}"#;
 
-/// `n` emergency stops, each from a driving rig (reset, a target, hold, the coils on): the
-/// server's own latency (request in to the driver's confirmed zero, `latency_ms` of the reply)
-/// and the round trip seen here [ms].
-fn estop_latencies(port: u16, n: usize) -> Vec<(f64, f64)> {
-    let auth = format!("Authorization: Bearer {TOKEN}\r\nX-Microsteer-Client: estop-bench\r\n");
+/// Header lines for commands from operator `client`, which takes the lease over first.
+fn operator_headers(port: u16, client: &str) -> String {
+    let auth = format!("Authorization: Bearer {TOKEN}\r\nX-Microsteer-Client: {client}\r\n");
     let lease = http(
         port,
         "POST",
@@ -100,6 +98,14 @@ fn estop_latencies(port: u16, n: usize) -> Vec<(f64, f64)> {
     .and_then(|v| v["lease_id"].as_str().map(str::to_string))
     .expect("take the lease");
     let h = format!("{auth}X-Microsteer-Lease: {lease}\r\n");
+    h
+}
+
+/// `n` emergency stops, each from a driving rig (reset, a target, hold, the coils on): the
+/// server's own latency (request in to the driver's confirmed zero, `latency_ms` of the reply)
+/// and the round trip seen here [ms].
+fn estop_latencies(port: u16, n: usize) -> Vec<(f64, f64)> {
+    let h = operator_headers(port, "estop-bench");
     let coils_on = || {
         http_get(port, "/api/v1/status")
             .and_then(|b| serde_json::from_str::<Value>(&b).ok())
@@ -144,18 +150,7 @@ fn estop_latencies(port: u16, n: usize) -> Vec<(f64, f64)> {
 /// A working scene, as an operator sets one up: the Circle preset (24 waypoints), three
 /// obstacles, and Go; telemetry then carries a path and obstacles as in use.
 fn set_scene(port: u16) {
-    let auth = format!("Authorization: Bearer {TOKEN}\r\nX-Microsteer-Client: scene-bench\r\n");
-    let lease = http(
-        port,
-        "POST",
-        "/api/v1/lease",
-        &auth,
-        Some(r#"{"take_over":true}"#),
-    )
-    .and_then(|(_, b)| serde_json::from_str::<Value>(&b).ok())
-    .and_then(|v| v["lease_id"].as_str().map(str::to_string))
-    .expect("take the lease");
-    let h = format!("{auth}X-Microsteer-Lease: {lease}\r\n");
+    let h = operator_headers(port, "scene-bench");
     http(port, "POST", "/api/v1/reset", &h, None);
     let preset = r#"{"name":"circle","size_um":400}"#;
     http(port, "POST", "/api/v1/waypoints/preset", &h, Some(preset));

@@ -177,20 +177,14 @@ pub async fn fieldmap(
     let grid = crate::planning::GridSpec::new(bounds, w, h)
         .map_err(|e| ApiError::invalid("grid", e.to_string()))?;
     let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
+    let grid_reply = GridReply::of(&grid);
     let cells = on_blocking_pool(move || {
         crate::authority::field_map(&model, &grid, &currents, &crate::authority::CpuAuthority)
     })
     .await?;
     Ok(Json(json!({
         "currents_a": currents.0,
-        "grid": {
-            "width_cells": w,
-            "height_cells": h,
-            "x_min_um": bounds.x_min_um,
-            "y_min_um": bounds.y_min_um,
-            "x_max_um": bounds.x_max_um,
-            "y_max_um": bounds.y_max_um,
-        },
+        "grid": grid_reply,
         "b_mt": cells.iter().map(|c| c.b_mt).collect::<Vec<_>>(),
         "grad_b2_mt2_per_mm": cells.iter().map(|c| c.grad_b2_mt2_per_mm).collect::<Vec<_>>(),
     })))
@@ -282,17 +276,9 @@ pub async fn authoritymap(
     let cells = map.speeds_um_s.chunks(all);
     let min = |c: &[f64]| c.iter().copied().fold(f64::INFINITY, f64::min);
     let max = |c: &[f64]| c.iter().copied().fold(0.0, f64::max);
-    let b = map.grid.bounds();
     Ok(Json(AuthorityMapReply {
         backend: map.backend.into(),
-        grid: GridReply {
-            width_cells: map.grid.width_cells(),
-            height_cells: map.grid.height_cells(),
-            x_min_um: b.x_min_um,
-            y_min_um: b.y_min_um,
-            x_max_um: b.x_max_um,
-            y_max_um: b.y_max_um,
-        },
+        grid: GridReply::of(&map.grid),
         directions,
         slowest_um_s: cells.clone().map(min).collect(),
         fastest_um_s: cells.clone().map(max).collect(),

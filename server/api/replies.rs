@@ -291,6 +291,20 @@ pub struct GridReply {
     pub y_max_um: f64,
 }
 
+impl GridReply {
+    pub fn of(grid: &crate::planning::GridSpec) -> GridReply {
+        let b = grid.bounds();
+        GridReply {
+            width_cells: grid.width_cells(),
+            height_cells: grid.height_cells(),
+            x_min_um: b.x_min_um,
+            y_min_um: b.y_min_um,
+            x_max_um: b.x_max_um,
+            y_max_um: b.y_max_um,
+        }
+    }
+}
+
 /// The force-authority map over the camera view.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct AuthorityMapReply {

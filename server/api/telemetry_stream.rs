@@ -57,8 +57,7 @@ impl TelemetryJson {
             controller: t.revisions.controller,
             calibration: t.revisions.calibration,
         };
-        let mut v = serde_json::to_value(t).unwrap_or(Value::Null);
-        let Value::Object(m) = &mut v else {
+        let Ok(Value::Object(mut m)) = serde_json::to_value(t) else {
             return TelemetryJson {
                 whole: Arc::from("{}"),
                 changes: Arc::from("{}"),
@@ -67,10 +66,10 @@ impl TelemetryJson {
         };
         m.insert("type".into(), json!("telemetry"));
         m.insert("lease".into(), json!(lease.info()));
-        let whole = Arc::from(v.to_string());
-        let Value::Object(m) = &mut v else {
-            unreachable!("an object above")
+        let text = |m: &serde_json::Map<String, Value>| -> Arc<str> {
+            Arc::from(serde_json::to_string(m).unwrap_or_else(|_| "{}".into()))
         };
+        let whole = text(&m);
         let left_out: Vec<&str> = SLOW_KEYS
             .into_iter()
             .filter(|k| !(moving && *k == "obstacles"))
@@ -81,7 +80,7 @@ impl TelemetryJson {
         m.insert("unchanged".into(), json!(left_out));
         TelemetryJson {
             whole,
-            changes: Arc::from(v.to_string()),
+            changes: text(&m),
             slow,
         }
     }
