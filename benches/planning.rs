@@ -1,7 +1,9 @@
 //! Motion planning speed: our A* against the `pathfinding` crate's `astar` on identical maps,
 //! costs (the weight map's integer 10/14 + weight moves, in tenths) and heuristic (octile), at
 //! 64 x 48, 256 x 192 and 1024 x 768 cells over the camera view, with obstacles. Also the weight
-//! map rebuild, smoothing, the any-angle search and one combined-planner tick.
+//! map rebuild, smoothing, the any-angle search and one combined-planner tick; and A* with the
+//! time objective (issue 14) against the distance objective on the same maps (`objective/`), both
+//! through `PathPlanner::plan` (search and smoothing).
 //!
 //! Run: `cargo bench --bench planning`. Expanded nodes and costs are printed before timing.
 
@@ -197,5 +199,65 @@ fn around_the_search(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, astar_vs_pathfinding, around_the_search);
+/// The time objective against the distance objective: the same scene, start and goal, the
+/// planner's own search and smoothing, the time model from the force-authority map of the
+/// default rig (CPU path, computed once before timing).
+fn objective(c: &mut Criterion) {
+    use microsteer::authority::{AuthorityMap, CpuAuthority};
+    use microsteer::planning::{Objective, PathPlanner, PlanOptions, TimeModel};
+    use std::sync::Arc;
+    let config = Config::default();
+    let model = microsteer::config::force_model(&config).expect("force model");
+    let speeds = Arc::new(
+        AuthorityMap::over_camera_view(
+            &model,
+            &config.camera,
+            config.coils.max_current_a,
+            &CpuAuthority,
+        )
+        .expect("authority map"),
+    );
+    let mut group = c.benchmark_group("objective");
+    for (w, h) in SIZES {
+        let grid = GridSpec::new(bounds(), w, h).expect("grid");
+        let limits = microsteer::planning::obstacle_limits(&config.planning, &config.rig);
+        let mut planner = PathPlanner::new(grid, 100, limits);
+        planner.set_obstacles(&scene(), 0.0).expect("scene");
+        planner.set_time_model(Some(TimeModel {
+            field: speeds.clone(),
+            cruise_um_s: config.control.follower.cruise_um_s,
+            margin: config.control.follower.speed_margin,
+        }));
+        let (from, to) = (
+            RigPointUm::new(-1150.0, -850.0),
+            RigPointUm::new(1150.0, 850.0),
+        );
+        for objective in [Objective::Distance, Objective::Time] {
+            let options = PlanOptions {
+                objective,
+                ..PlanOptions::default()
+            };
+            let p = planner.plan(from, to, options).expect("plan");
+            println!(
+                "objective {objective} {w}x{h}: expanded {}, length {:.0} um, predicted {:.3} s",
+                p.expanded,
+                p.length_um,
+                p.predicted_time_s.unwrap_or(f64::NAN)
+            );
+            group.bench_function(
+                BenchmarkId::new(objective.name(), format!("{w}x{h}")),
+                |b| {
+                    b.iter(|| {
+                        planner
+                            .plan(black_box(from), to, options)
+                            .map(|p| p.expanded)
+                    })
+                },
+            );
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, astar_vs_pathfinding, around_the_search, objective);
 criterion_main!(benches);

@@ -1016,6 +1016,94 @@ async fn field_and_plan_answer_like_the_cli() {
     s.handle.shutdown().await;
 }
 
+/// Issue 14 item 3: `POST plan {"objective": "time"}` runs A* on travel time at the speeds of
+/// the force-authority map (computed on first use, off the loop) and says what the follower will
+/// take, `predicted_time_s`; across the view it is quicker than the shortest path (simulated).
+/// The objective is checked by name.
+#[tokio::test(flavor = "multi_thread")]
+async fn plan_with_the_time_objective_predicts_a_quicker_path() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 900, "y_um": 600})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let plan = |objective: Option<&str>| {
+        let mut body = json!({"planner": "astar"});
+        if let Some(o) = objective {
+            body["objective"] = json!(o);
+        }
+        call(&s, "POST", "/api/v1/plan", op(), Some(body))
+    };
+    // The test config computes no map at start (loop.speed_schedule off): no time to predict.
+    let (status, shortest) = plan(None).await;
+    assert_eq!(status, StatusCode::OK, "{shortest}");
+    assert_eq!(shortest["objective"], "distance");
+    assert!(shortest["predicted_time_s"].is_null(), "{shortest}");
+    let (status, quick) = plan(Some("time")).await;
+    assert_eq!(status, StatusCode::OK, "{quick}");
+    assert_eq!(quick["objective"], "time");
+    // Now the loop has the map: the distance plan predicts its time as well.
+    let (status, shortest) = plan(Some("distance")).await;
+    assert_eq!(status, StatusCode::OK, "{shortest}");
+    let (t_short, t_quick) = (
+        shortest["predicted_time_s"].as_f64().unwrap(),
+        quick["predicted_time_s"].as_f64().unwrap(),
+    );
+    assert!(
+        t_quick < t_short,
+        "time {t_quick} s vs distance {t_short} s"
+    );
+    let (l_short, l_quick) = (
+        shortest["length_um"].as_f64().unwrap(),
+        quick["length_um"].as_f64().unwrap(),
+    );
+    assert!(l_short <= l_quick * (1.0 + 1e-9), "{l_short} vs {l_quick}");
+    // predicted_time_s is the follower's time along the path at the schedule's speeds.
+    let map = s
+        .state
+        .authority_maps
+        .get(&s.state.config, &s.state.field)
+        .await
+        .unwrap();
+    let model = microsteer::planning::TimeModel {
+        field: map,
+        cruise_um_s: s.state.config.control.follower.cruise_um_s,
+        margin: s.state.config.control.follower.speed_margin,
+    };
+    let points: Vec<nalgebra::Vector2<f64>> = quick["path_um"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| nalgebra::Vector2::new(p[0].as_f64().unwrap(), p[1].as_f64().unwrap()))
+        .collect();
+    let want = model.polyline_time_s(&points);
+    assert!((t_quick - want).abs() <= 1e-9 * want, "{t_quick} vs {want}");
+    // Refused by name, nothing changed: an unknown objective, and time for a planner other
+    // than A*.
+    let before = s.handle.telemetry().waypoints_um.clone();
+    let (status, v) = plan(Some("fastest")).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{v}");
+    assert_eq!(v["field"], "objective", "{v}");
+    let (status, v) = call(
+        &s,
+        "POST",
+        "/api/v1/plan",
+        op(),
+        Some(json!({"planner": "combined", "objective": "time"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["field"], "objective", "{v}");
+    assert_eq!(s.handle.telemetry().waypoints_um.clone(), before);
+    s.handle.shutdown().await;
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_websocket_client_sees_frames_and_telemetry_and_steers_the_bead() {
     let s = start(test_config()).await;
@@ -1237,6 +1325,47 @@ async fn the_session_runs_over_any_sink_and_stream() {
     }
     // The command over the duplex reached the loop.
     assert_eq!(s.handle.telemetry().target_um, Some([10.0, 20.0]));
+    // Regression (issue 14): a slow command blocked the whole session. A time plan waits for
+    // the force-authority map (seconds, computed on first use); the session ran it inline, read
+    // nothing meanwhile, and the browser's heartbeats went unread until its lease lapsed, nor
+    // could that session's e-stop get through. Now commands run beside the session, in order:
+    // the heartbeat's clock reply and the e-stop are answered first, and the plan, then the
+    // command queued behind it, in their order.
+    let send = |v: Value| {
+        client_tx
+            .unbounded_send(Ok(Message::Text(v.to_string().into())))
+            .unwrap()
+    };
+    send(
+        json!({"type": "command", "id": "slow", "action": "plan", "body": {"planner": "astar", "objective": "time"}}),
+    );
+    send(
+        json!({"type": "command", "id": "after", "action": "set_target", "body": {"x_um": 30, "y_um": 40}}),
+    );
+    send(json!({"type": "heartbeat", "client_time_ms": 1234.0}));
+    send(json!({"type": "command", "id": "stop", "action": "estop"}));
+    let mut order = Vec::new();
+    while order.len() < 4 {
+        if let Message::Text(t) = client_rx.next().await.unwrap() {
+            let v: Value = serde_json::from_str(t.as_str()).unwrap();
+            if v["type"] == "reply" {
+                assert_eq!(v["ok"], true, "{v}");
+                if v["id"] == "slow" {
+                    assert_eq!(v["result"]["objective"], "time", "{v}");
+                }
+                order.push(v["id"].as_str().unwrap().to_string());
+            } else if v["type"] == "clock" {
+                order.push("clock".into());
+            }
+        }
+    }
+    let at = |k: &str| order.iter().position(|o| o == k).unwrap();
+    assert!(
+        at("clock") < at("slow") && at("stop") < at("slow"),
+        "{order:?}"
+    );
+    assert!(at("slow") < at("after"), "{order:?}");
+    assert_eq!(s.handle.telemetry().target_um, Some([30.0, 40.0]));
     client_tx.unbounded_send(Ok(Message::Close(None))).unwrap();
     task.await.unwrap();
     s.handle.shutdown().await;

@@ -140,7 +140,18 @@ fn speed_along_interpolates_between_directions() {
     assert!((along(10.0) - s[2]).abs() < 1e-9);
     assert!((along(12.5) - 0.5 * (s[2] + s[3])).abs() < 1e-9);
     assert!((along(357.5) - 0.5 * (s[71] + s[0])).abs() < 1e-9);
-    assert_eq!(map.speed_along(Vector2::new(1e6, 0.0), Vector2::x()), None);
+    // Regression (issue 14): off the grid there was no speed, which the time objective took as
+    // "no cap" and so as fast: a calibrated view a little larger than the map's sent the quickest
+    // path along the image edge, out of the tracker's sight. Now the nearest edge cell answers.
+    let edge = map.grid.centre_um(microsteer::planning::Cell::new(3, 1));
+    assert_eq!(
+        map.speed_along(Vector2::new(1e6, 0.0), Vector2::x()),
+        map.speed_along(edge, Vector2::x())
+    );
+    assert_eq!(
+        map.speed_along(Vector2::new(f64::NAN, 0.0), Vector2::x()),
+        None
+    );
     assert_eq!(map.speed_along(p, Vector2::zeros()), None);
 }
 

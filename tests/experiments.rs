@@ -20,6 +20,38 @@ fn the_best_controller_holds_a_step_target_within_the_goal() {
     assert_eq!(m["lost_ticks"], 0.0);
 }
 
+/// Issue 14 item 3: across the view, the path A* plans for time beats the shortest path in
+/// travel time on the twin, as predicted, and both arrive without losing the bead (simulated).
+#[test]
+fn the_quickest_path_beats_the_shortest_one_on_the_twin() {
+    let e = experiment("time_objective");
+    let shortest = run(&e, &Setup::best(), 10.0, 1).unwrap();
+    let quickest = run(&e, &Setup::best_time(), 10.0, 1).unwrap();
+    for r in [&shortest, &quickest] {
+        assert!(r.fault.is_none(), "{}: {:?}", r.setup.label, r.fault);
+        assert_eq!(
+            r.metrics["reached"], 1.0,
+            "{}: {:?}",
+            r.setup.label, r.metrics
+        );
+        assert_eq!(r.metrics["lost_ticks"], 0.0, "{}", r.setup.label);
+        // The prediction (cruise speeds, no acceleration) is within 10 % of the run.
+        let (predicted, measured) = (r.metrics["predicted_time_s"], r.metrics["time_to_target_s"]);
+        assert!(
+            (predicted - measured).abs() <= 0.1 * measured,
+            "{}: predicted {predicted} s, measured {measured} s",
+            r.setup.label
+        );
+    }
+    let (s, q) = (&shortest.metrics, &quickest.metrics);
+    assert!(
+        q["time_to_target_s"] < s["time_to_target_s"],
+        "quickest {q:?} vs shortest {s:?}"
+    );
+    assert!(q["predicted_time_s"] < s["predicted_time_s"]);
+    assert!(s["planned_length_um"] <= q["planned_length_um"] + 1e-6);
+}
+
 #[test]
 fn the_thesis_pi_drives_one_coil_per_axis_and_smooth_switching_helps() {
     let step = experiment("step");

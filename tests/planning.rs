@@ -8,9 +8,9 @@ use std::process::Command;
 use microsteer::config::{Config, PlanningConfig, RigConfig};
 use microsteer::geometry::RigPointUm;
 use microsteer::planning::{
-    Cell, CombinedPlanner, GridBounds, GridSpec, Heuristic, Obstacle, ObstacleLimits,
-    ObstacleMotion, PathPlanner, PlanError, PlanOptions, PlannerMode, Smoothing, StepStatus,
-    WeightMap,
+    Cell, CombinedPlanner, GridBounds, GridSpec, Heuristic, MoveSpeeds, Objective, Obstacle,
+    ObstacleLimits, ObstacleMotion, PathPlanner, PlanError, PlanOptions, PlannerMode, Smoothing,
+    StepStatus, TimeModel, WeightMap,
 };
 use proptest::prelude::*;
 
@@ -61,6 +61,45 @@ fn dijkstra_cost(map: &WeightMap, start: Cell, goal: Cell) -> Option<u64> {
     .map(|(_, c)| c as u64)
 }
 
+/// The time objective's model from the force-authority map of the default rig (CPU path, once).
+fn time_model() -> TimeModel {
+    use microsteer::authority::{AuthorityMap, CpuAuthority};
+    static MAP: std::sync::OnceLock<std::sync::Arc<AuthorityMap>> = std::sync::OnceLock::new();
+    let config = Config::default();
+    let map = MAP.get_or_init(|| {
+        let model = microsteer::config::force_model(&config).unwrap();
+        let limit = config.coils.max_current_a;
+        std::sync::Arc::new(
+            AuthorityMap::over_camera_view(&model, &config.camera, limit, &CpuAuthority).unwrap(),
+        )
+    });
+    TimeModel {
+        field: map.clone(),
+        cruise_um_s: config.control.follower.cruise_um_s,
+        margin: config.control.follower.speed_margin,
+    }
+}
+
+/// The least time-objective cost [s] from `start` to `goal` by Dijkstra (the `pathfinding`
+/// crate, on picoseconds) over the same moves and costs as `TimeAStar`: an independent oracle.
+fn time_dijkstra(map: &WeightMap, speeds: &MoveSpeeds, start: Cell, goal: Cell) -> Option<f64> {
+    let t = map.index(goal);
+    pathfinding::directed::dijkstra::dijkstra(
+        &map.index(start),
+        |&n| {
+            let bits = map.legal_moves(n);
+            (0..8).filter(move |d| bits & (1 << d) != 0).map(move |d| {
+                let m = map.neighbour(n, d);
+                let free = if d < 4 { 100.0 } else { 140.0 };
+                let s = speeds.move_time_s(map.cell(n), d) * map.move_cost(m, d) as f64 / free;
+                (m, (s * 1e12).round() as u64)
+            })
+        },
+        |&n| n == t,
+    )
+    .map(|(_, ps)| ps as f64 * 1e-12)
+}
+
 fn obstacle_strategy() -> impl Strategy<Value = Obstacle> {
     (
         -1200.0..1200.0f64,
@@ -89,7 +128,7 @@ proptest! {
         let grid = GridSpec::new(view(), w, h).unwrap();
         let mut planner = PathPlanner::new(grid, 100, LIMITS);
         planner.set_obstacles(&obstacles, 0.0).unwrap();
-        let octile = planner.plan(from, to, PlanOptions { heuristic: Heuristic::Octile, smoothing: Smoothing::None });
+        let octile = planner.plan(from, to, PlanOptions { heuristic: Heuristic::Octile, smoothing: Smoothing::None, ..Default::default() });
         let raw = match octile {
             Ok(plan) => plan,
             Err(PlanError::Unreachable { .. }) => {
@@ -116,7 +155,7 @@ proptest! {
         prop_assert_eq!(dijkstra_cost(&map, start, goal), Some(tenths));
         // So does Chebyshev; the inadmissible ones are never cheaper.
         for heuristic in Heuristic::ALL {
-            let plan = planner.plan(from, to, PlanOptions { heuristic, smoothing: Smoothing::None }).unwrap();
+            let plan = planner.plan(from, to, PlanOptions { heuristic, smoothing: Smoothing::None, ..Default::default() }).unwrap();
             assert_avoids(&plan.waypoints_um, &obstacles);
             if matches!(heuristic, Heuristic::Octile | Heuristic::Chebyshev) {
                 prop_assert!((plan.cost - raw.cost).abs() < 1e-9, "{} {} vs {}", heuristic, plan.cost, raw.cost);
@@ -126,13 +165,38 @@ proptest! {
         }
         // Smoothing and the any-angle search: clear of every obstacle, never costlier.
         for smoothing in [Smoothing::LineOfSight, Smoothing::AnyAngle] {
-            let plan = planner.plan(from, to, PlanOptions { heuristic: Heuristic::Octile, smoothing }).unwrap();
+            let plan = planner.plan(from, to, PlanOptions { heuristic: Heuristic::Octile, smoothing, ..Default::default() }).unwrap();
             assert_avoids(&plan.waypoints_um, &obstacles);
             prop_assert!(map.polyline_clear(&plan.cells));
             prop_assert!(plan.cost <= raw.cost + 1e-6, "{} {} > {}", smoothing, plan.cost, raw.cost);
             prop_assert_eq!(plan.cells.first(), Some(&start));
             prop_assert_eq!(plan.cells.last(), Some(&goal));
         }
+        // The time objective (issue 14): legal moves clear of every obstacle, optimal on the
+        // time graph (Dijkstra agrees), never slower than the shortest path under its own cost,
+        // and smoothing that keeps the objective never costs more.
+        let model = time_model();
+        planner.set_time_model(Some(model.clone()));
+        let time = |smoothing| PlanOptions { objective: Objective::Time, smoothing, ..Default::default() };
+        let quick_raw = planner.plan(from, to, time(Smoothing::None)).unwrap();
+        prop_assert!(map.path_cost_tenths(&quick_raw.cells).is_some());
+        assert_avoids(&quick_raw.waypoints_um, &obstacles);
+        let cost_s = quick_raw.time_cost_s.unwrap();
+        let oracle = time_dijkstra(&map, &MoveSpeeds::new(&model, &grid), start, goal).unwrap();
+        prop_assert!((cost_s - oracle).abs() <= 1e-9 * (1.0 + oracle), "{} vs {}", cost_s, oracle);
+        let shortest_s: f64 = raw.cells.windows(2)
+            .map(|w| microsteer::planning::time_objective::segment_time_cost(&map, &model, w[0], w[1]))
+            .sum();
+        prop_assert!(cost_s <= shortest_s * (1.0 + 1e-12), "{} > {}", cost_s, shortest_s);
+        let quick = planner.plan(from, to, time(Smoothing::LineOfSight)).unwrap();
+        assert_avoids(&quick.waypoints_um, &obstacles);
+        prop_assert!(map.polyline_clear(&quick.cells));
+        prop_assert!(quick.time_cost_s.unwrap() <= cost_s * (1.0 + 1e-12) + 1e-9);
+        prop_assert_eq!(quick.cells.first(), Some(&start));
+        prop_assert_eq!(quick.cells.last(), Some(&goal));
+        let predicted = model.polyline_time_s(&quick.waypoints_um);
+        prop_assert_eq!(quick.predicted_time_s, Some(predicted));
+        prop_assert_eq!(planner.plan(from, to, time(Smoothing::AnyAngle)).unwrap_err(), PlanError::AnyAngleTime);
     }
 }
 
@@ -413,6 +477,34 @@ fn plan_command_prints_the_path_and_exits_2_on_bad_input() {
     assert!(v["cost"].as_f64().unwrap() > 0.0);
     assert!(v["expanded"].as_u64().unwrap() > 0);
     assert!(v["median_ms"].as_f64().unwrap() >= 0.0);
+    assert_eq!(v["objective"], "distance");
+    // --objective time: the quickest path at the map's speeds, and its predicted time beside the
+    // shortest path's (both objectives report it).
+    let out = microsteer(&[
+        "plan",
+        "--obstacles",
+        f,
+        "--from",
+        "-1000,-700",
+        "--to",
+        "1000,700",
+        "--json",
+        "--objective",
+        "time",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let q: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(q["objective"], "time");
+    let (t_short, t_quick) = (
+        v["predicted_time_s"].as_f64().unwrap(),
+        q["predicted_time_s"].as_f64().unwrap(),
+    );
+    assert!(t_quick < t_short, "{t_quick} vs {t_short}");
+    assert!(v["length_um"].as_f64().unwrap() <= q["length_um"].as_f64().unwrap() + 1e-6);
     let out = microsteer(&[
         "plan",
         "--obstacles",
@@ -428,6 +520,8 @@ fn plan_command_prints_the_path_and_exits_2_on_bad_input() {
         vec!["--grid", "2000x10"],
         vec!["--heuristic", "astar"],
         vec!["--smooth", "spline"],
+        vec!["--objective", "fastest"],
+        vec!["--objective", "time", "--smooth", "any-angle"],
         vec!["--to", "9000,0"],
     ] {
         let mut args = vec![

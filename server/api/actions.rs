@@ -188,6 +188,9 @@ pub enum Action {
     ClearObstacles,
     Plan {
         planner: PlannerChoice,
+        /// `distance` (default: `planning.objective`) or `time` (A* only).
+        #[serde(default)]
+        objective: Option<crate::planning::Objective>,
     },
     /// Any subset of `{controller, allocator, pi, line, follower}`; the rest stays.
     SetController(ControllerPatch),
@@ -508,9 +511,23 @@ async fn perform_inner(
         }
         Action::DeleteObstacle { index } => edit_obstacles(state, ListEdit::Delete { index }).await,
         Action::ClearObstacles => edit_obstacles(state, ListEdit::Clear).await,
-        Action::Plan { planner } => {
+        Action::Plan { planner, objective } => {
+            let objective = objective.unwrap_or(state.config.planning.objective);
+            if objective == crate::planning::Objective::Time {
+                // The time objective needs the force-authority map: computed once, off the loop,
+                // and handed over before the plan (commands arrive in order).
+                let map = state
+                    .authority_maps
+                    .get(&state.config, &state.field)
+                    .await?;
+                let _ = handle.notify(Command::SpeedMap { map });
+            }
             let preview = handle
-                .request(|reply| Command::Plan { planner, reply })
+                .request(|reply| Command::Plan {
+                    planner,
+                    objective,
+                    reply,
+                })
                 .await?;
             Ok(serde_json::to_value(preview).unwrap_or(Value::Null))
         }

@@ -8,13 +8,9 @@ use std::sync::Arc;
 use tokio::sync::OnceCell;
 
 use super::error::ApiError;
-use crate::authority::{AuthorityMap, CpuAuthority, DEFAULT_DIRECTIONS};
+use crate::authority::{AuthorityMap, CpuAuthority};
 use crate::config::Config;
-use crate::planning::{GridBounds, GridSpec};
 
-/// Cells across and down the camera view: 32 x 24 cells of about 75 um, finer than the
-/// authority varies (PHYSICS.md: grad B^2 changes by 46 % over the whole view).
-pub const GRID_CELLS: (u32, u32) = (32, 24);
 
 #[derive(Default)]
 pub struct AuthorityMapCache {
@@ -32,16 +28,10 @@ impl AuthorityMapCache {
         let (config, field) = (config.clone(), field.clone());
         self.map
             .get_or_try_init(|| async move {
-                let grid = GridSpec::new(
-                    GridBounds::camera_view(&config.camera),
-                    GRID_CELLS.0,
-                    GRID_CELLS.1,
-                )
-                .map_err(|e| ApiError::internal(e.to_string()))?;
                 let model = crate::physics::ForceModel::new(field, &config.particle, &config.water);
                 let limit = config.coils.max_current_a;
                 tokio::task::spawn_blocking(move || {
-                    AuthorityMap::compute(&model, grid, limit, DEFAULT_DIRECTIONS, &CpuAuthority)
+                    AuthorityMap::over_camera_view(&model, &config.camera, limit, &CpuAuthority)
                 })
                 .await
                 .map_err(|e| ApiError::internal(e.to_string()))?

@@ -23,6 +23,7 @@ pub mod session_caps;
 pub mod telemetry_stream;
 pub mod web_files;
 pub mod ws;
+pub mod ws_commands;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -454,6 +454,10 @@ pub async fn delete_obstacles(
 #[serde(deny_unknown_fields)]
 pub struct PlanBody {
     pub planner: PlannerChoice,
+    /// What A* minimises: `distance` (default: `planning.objective`) or `time`, the travel time at
+    /// the speeds the force-authority map gives (A* only).
+    #[serde(default)]
+    pub objective: Option<crate::planning::Objective>,
 }
 
 #[utoipa::path(
@@ -471,7 +475,15 @@ pub async fn plan(
     headers: HeaderMap,
     ValidJson(b): ValidJson<PlanBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::Plan { planner: b.planner }).await
+    act(
+        &s,
+        &headers,
+        Action::Plan {
+            planner: b.planner,
+            objective: b.objective,
+        },
+    )
+    .await
 }
 
 #[utoipa::path(

@@ -20,7 +20,10 @@
 //!   free) and commands
 //!   `{"type": "command", "id": 7, "action": "set_target", "body": {...}}`, answered by
 //!   `{"type": "reply", "id": 7, "ok": true, "result": {...}}` or `"ok": false, "error": {...}`.
-//!   Commands are the same actions, with the same checks, as the REST endpoints.
+//!   Commands are the same actions, with the same checks, as the REST endpoints. They run one at
+//!   a time, in order, beside the session (`api::ws_commands`): a slow one (a time plan waiting
+//!   for the force-authority map) holds up the commands behind it but never the session's
+//!   frames, telemetry, heartbeats or e-stop, which is answered at once.
 //! - Operators authenticate with the subprotocol `bearer.<token>` beside `microsteer.v1`; the
 //!   server answers with `microsteer.v1`.
 //!
@@ -47,6 +50,7 @@ use super::frame_streams::{FrameRequest, FrameSetting, RateGate};
 use super::telemetry_stream::{
     TelemetryRequest, TelemetrySetting, TelemetrySubscription, SLOW_KEYS,
 };
+use super::ws_commands::CommandQueue;
 use super::AppState;
 use crate::control::gain_spec::{ALLOCATORS, CONTROLLERS};
 use crate::runtime::telemetry::CalibrationInfo;
@@ -391,6 +395,7 @@ where
     let mut heartbeat = tokio::time::interval(Duration::from_secs(1));
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut last_telemetry = tokio::time::Instant::now() - telemetry_wanted.setting.gap();
+    let mut commands = CommandQueue::default();
 
     let text = |v: Value| Message::Text(Utf8Bytes::from(v.to_string()));
     if tx
@@ -442,6 +447,12 @@ where
                 });
                 if tx.send(text(beat)).await.is_err() { break; }
             }
+            (reply, after) = commands.finished() => {
+                // The lease a command took stays with the session.
+                actor.lease_id = after.lease_id;
+                if tx.send(text(reply)).await.is_err() { break; }
+                commands.start_next(&state, &actor);
+            }
             incoming = rx.next() => {
                 let message = match incoming {
                     Some(Ok(m)) => m,
@@ -461,7 +472,7 @@ where
                 };
                 match message {
                     Message::Text(body) => {
-                        if let Some(reply) = handle_client_text(&state, &mut actor, &mut frames, &mut telemetry_wanted, body.as_str()).await {
+                        if let Some(reply) = handle_client_text(&state, &mut actor, &mut frames, &mut telemetry_wanted, &mut commands, body.as_str()).await {
                             if tx.send(text(reply)).await.is_err() { break; }
                         }
                     }
@@ -538,6 +549,7 @@ async fn handle_client_text(
     actor: &mut Actor,
     frames: &mut FrameSubscription,
     telemetry: &mut TelemetrySubscription,
+    queue: &mut CommandQueue,
     body: &str,
 ) -> Option<Value> {
     // Only the session that holds the lease (by its id) refreshes it.
@@ -584,7 +596,7 @@ async fn handle_client_text(
             }
             Some(answer)
         }
-        ClientMessage::Command { id, mut action } => {
+        ClientMessage::Command { id, action } => {
             if action.get("action").and_then(Value::as_str) == Some("estop") {
                 // Any body (none, null, malformed) stops.
                 let reason = action
@@ -599,25 +611,7 @@ async fn handle_client_text(
                     Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
                 });
             }
-            let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
-            if parsed.is_err() && action.get("body").is_none() {
-                // Actions whose fields all have defaults may leave the body out.
-                action["body"] = json!({});
-                if let Ok(a) = serde_path_to_error::deserialize::<_, Action>(action) {
-                    parsed = Ok(a);
-                }
-            }
-            let result = match parsed {
-                Ok(action) => perform(state, actor, action).await,
-                Err(e) => Err(super::error::from_serde(
-                    e.path().to_string(),
-                    e.into_inner().to_string(),
-                )),
-            };
-            Some(match result {
-                Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
-                Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
-            })
+            queue.push(state, actor, id, action)
         }
     }
 }

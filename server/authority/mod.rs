@@ -26,6 +26,11 @@ use crate::planning::{Cell, GridSpec};
 /// Directions of the map by default: every 5 deg.
 pub const DEFAULT_DIRECTIONS: usize = 72;
 
+/// The grid of the map the loop uses (speed schedule, time objective) and the page shows: 32 x 24
+/// cells over the camera view, about 75 um each, finer than the authority varies (PHYSICS.md:
+/// grad B^2 changes by 46 % over the whole view).
+pub const SPEED_MAP_CELLS: (u32, u32) = (32, 24);
+
 /// What went wrong computing a map.
 #[derive(Debug, thiserror::Error)]
 pub enum AuthorityError {
@@ -36,6 +41,8 @@ pub enum AuthorityError {
     },
     #[error("authority map needs 1 to 3600 directions, got {0}")]
     Directions(usize),
+    #[error("authority map grid: {0}")]
+    Grid(#[from] crate::planning::PlanError),
 }
 
 /// One cell's problem: its force map, and the same map normalised as the allocator solves it
@@ -158,6 +165,19 @@ impl AuthorityMap {
         })
     }
 
+    /// The map the loop uses and the page shows: the nominal camera view at
+    /// [`SPEED_MAP_CELLS`], [`DEFAULT_DIRECTIONS`] directions.
+    pub fn over_camera_view(
+        model: &ForceModel,
+        camera: &crate::geometry::CameraConfig,
+        limit_a: f64,
+        backend: &dyn AuthorityBackend,
+    ) -> Result<AuthorityMap, AuthorityError> {
+        let view = crate::planning::GridBounds::camera_view(camera);
+        let grid = GridSpec::new(view, SPEED_MAP_CELLS.0, SPEED_MAP_CELLS.1)?;
+        AuthorityMap::compute(model, grid, limit_a, DEFAULT_DIRECTIONS, backend)
+    }
+
     /// The speeds of one cell, direction by direction.
     pub fn cell_speeds(&self, cell: Cell) -> &[f64] {
         let k = (cell.j * self.grid.width_cells() + cell.i) as usize * self.directions;
@@ -165,13 +185,21 @@ impl AuthorityMap {
     }
 
     /// The reachable speed [um/s] at `p_um` towards `direction`: the nearest cell, linear between
-    /// its two neighbouring directions. `None` outside the grid or for a zero direction.
+    /// its two neighbouring directions. A point off the grid takes the nearest edge cell's speeds
+    /// (a calibrated view is a little larger or smaller than the nominal one the map covers):
+    /// unknown is never taken as fast. `None` for a point or direction that is not finite, or a
+    /// zero direction.
     pub fn speed_along(&self, p_um: Vector2<f64>, direction: Vector2<f64>) -> Option<f64> {
         let n = direction.norm();
-        if n.is_nan() || n == 0.0 {
+        if !n.is_finite() || n == 0.0 || !(p_um.x.is_finite() && p_um.y.is_finite()) {
             return None;
         }
-        let cell = self.grid.nearest_cell(p_um)?;
+        let b = self.grid.bounds();
+        let inside = Vector2::new(
+            p_um.x.clamp(b.x_min_um, b.x_max_um),
+            p_um.y.clamp(b.y_min_um, b.y_max_um),
+        );
+        let cell = self.grid.nearest_cell(inside)?;
         let speeds = self.cell_speeds(cell);
         let d = self.directions as f64;
         let t = (direction.y.atan2(direction.x).rem_euclid(TAU) / TAU * d).min(d);
@@ -195,22 +223,23 @@ pub fn field_map(
     backend.field_cells(&fields, currents)
 }
 
+impl crate::planning::SpeedField for AuthorityMap {
+    fn speed_along(&self, p_um: Vector2<f64>, direction: Vector2<f64>) -> Option<f64> {
+        AuthorityMap::speed_along(self, p_um, direction)
+    }
+}
+
 /// The path follower's cruise cap per segment [um/s] (issue 14 item 4): `margin` times the
 /// slowest speed the map gives along the segment's direction at points every `step_um` along it
-/// (both ends included). A segment with no point inside the map gets no cap (infinity).
+/// (both ends included; [`crate::planning::SpeedField::slowest_along`], which the time objective
+/// costs segments with too).
 pub fn speed_schedule(map: &AuthorityMap, path: &Path, margin: f64, step_um: f64) -> Vec<f64> {
-    let step = if step_um > 0.0 { step_um } else { 10.0 };
+    use crate::planning::SpeedField;
     (0..path.segment_count())
         .map(|k| {
-            let Some((from, to)) = path.segment(k) else {
-                return f64::INFINITY;
-            };
-            let d = to - from;
-            let n = (d.norm() / step).ceil().max(1.0) as usize;
-            (0..=n)
-                .filter_map(|s| map.speed_along(from + d * (s as f64 / n as f64), d))
-                .fold(f64::INFINITY, f64::min)
-                * margin
+            path.segment(k)
+                .and_then(|(from, to)| map.slowest_along(from, to, step_um))
+                .map_or(f64::INFINITY, |v| v * margin)
         })
         .collect()
 }

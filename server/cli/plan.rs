@@ -3,9 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
+use std::sync::Arc;
+
+use microsteer::authority::{AuthorityMap, CpuAuthority};
 use microsteer::planning::{
-    obstacle_limits, GridBounds, GridSpec, Heuristic, Obstacle, PathPlanner, Plan, PlanOptions,
-    Smoothing,
+    obstacle_limits, GridBounds, GridSpec, Heuristic, Objective, Obstacle, PathPlanner, Plan,
+    PlanOptions, Smoothing, TimeModel,
 };
 use nalgebra::Vector2;
 
@@ -31,6 +34,10 @@ pub struct PlanArgs {
     /// none, los or any-angle (default planning.smoothing).
     #[arg(long)]
     smooth: Option<Smoothing>,
+    /// distance or time (default planning.objective): time minimises the travel time at the
+    /// speeds of the force-authority map (computed on the CPU over the camera view, 32 x 24 cells).
+    #[arg(long)]
+    objective: Option<Objective>,
     /// Plan N times (weight map and search) and report the median time as median_ms.
     #[arg(long)]
     repeat: Option<u32>,
@@ -64,7 +71,10 @@ pub fn run(args: PlanArgs, config: &Path) -> anyhow::Result<()> {
     let options = PlanOptions {
         heuristic: args.heuristic.unwrap_or(config.planning.heuristic),
         smoothing: args.smooth.unwrap_or(config.planning.smoothing),
+        objective: args.objective.unwrap_or(config.planning.objective),
     };
+    // Both objectives report predicted_time_s, so they can be compared.
+    planner.set_time_model(Some(time_model(&config)?));
     let (from, to) = (Vector2::from(args.from), Vector2::from(args.to));
     let run_once = |planner: &mut PathPlanner| -> anyhow::Result<Plan> {
         planner
@@ -100,6 +110,9 @@ pub fn run(args: PlanArgs, config: &Path) -> anyhow::Result<()> {
             "grid": [w, h],
             "heuristic": options.heuristic.name(),
             "smooth": options.smoothing.name(),
+            "objective": options.objective.name(),
+            "length_um": result.length_um,
+            "predicted_time_s": result.predicted_time_s,
         });
         if let Some(ms) = median_ms {
             out["median_ms"] = serde_json::json!(ms);
@@ -113,6 +126,11 @@ pub fn run(args: PlanArgs, config: &Path) -> anyhow::Result<()> {
         .collect();
     println!("path_um        [{}]", points.join(", "));
     println!("cost           {}", result.cost);
+    println!("objective      {}", options.objective);
+    println!("length_um      {:.1}", result.length_um);
+    if let Some(t) = result.predicted_time_s {
+        println!("predicted_time_s {t:.3}");
+    }
     println!("expanded       {}", result.expanded);
     println!(
         "grid           {w} x {h} cells, heuristic {}, smoothing {}{}",
@@ -128,4 +146,22 @@ pub fn run(args: PlanArgs, config: &Path) -> anyhow::Result<()> {
         println!("median_ms      {ms:.4}");
     }
     Ok(())
+}
+
+/// The time objective's model: the force-authority map over the camera view (the server's grid
+/// and directions, on the CPU path) with the follower's cruise speed and margin.
+fn time_model(config: &microsteer::config::Config) -> anyhow::Result<TimeModel> {
+    let model = microsteer::config::force_model(config).map_err(|e| usage(e.to_string()))?;
+    let map = AuthorityMap::over_camera_view(
+        &model,
+        &config.camera,
+        config.coils.max_current_a,
+        &CpuAuthority,
+    )?;
+    let follower = &config.control.follower;
+    Ok(TimeModel {
+        field: Arc::new(map),
+        cruise_um_s: follower.cruise_um_s,
+        margin: follower.speed_margin,
+    })
 }

@@ -70,6 +70,14 @@ fn shown(key: &str) -> &'static [&'static str] {
             "rms_cross_track_um",
             "mean_speed_um_s",
         ],
+        "time_objective" => &[
+            "planned_length_um",
+            "path_length_um",
+            "predicted_time_s",
+            "time_to_target_s",
+            "reached",
+            "lost_ticks",
+        ],
         _ => &[
             "reached",
             "time_to_target_s",
@@ -170,6 +178,12 @@ pub fn markdown(results: &[RunResult], seed: u64, wall_s: f64) -> String {
          gains the field's equilibrium lies on the obstacle's surface and the bead touches it.\n\
          - `wasted_current_fraction` counts ticks whose currents give less than a fifth of the force\n\
          one coil would give for the same current (opposing coils cancelling).\n\
+         - `time_objective`: the same A* and follower, minimising the path length (`best`) or the travel\n\
+         time at the reachable speeds of the force-authority map (`best_time`), both with the map's speed\n\
+         schedule. `predicted_time_s` is the plan's own figure (length over cruise speed, segment by\n\
+         segment, no acceleration); `time_to_target_s` is when the true bead came within 30 um of the\n\
+         target. Much of the gain comes from the schedule: it caps each segment at its slowest point, and\n\
+         the quickest path is cut into shorter segments, each capped by its own.\n\
          - `reached` means the true bead came within 30 um of the target; `collisions` that its edge\n\
          touched an obstacle; `stuck` that it moved less than 50 um in the last third of the run\n\
          without reaching the target.\n"

@@ -23,7 +23,7 @@ use super::metrics::{max_outside_um, mean_speed_um_s, rms_distance_um, step_metr
 use crate::config::{Config, TrackerMode};
 use crate::control::path::presets;
 use crate::control::{AllocatorKind, ControllerKind, Path, SwitchRule};
-use crate::planning::Obstacle;
+use crate::planning::{Objective, Obstacle};
 use crate::rig::sim::SimHandle;
 use crate::rig::VirtualClock;
 use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice, Telemetry};
@@ -52,6 +52,8 @@ pub struct Setup {
     pub switching: SwitchRule,
     /// The combined planner replans when obstacles move (ours) or keeps its first plan (thesis).
     pub replan_online: bool,
+    /// What A* minimises: distance (the thesis, and `best`) or travel time (`best_time`).
+    pub objective: Objective,
 }
 
 impl Setup {
@@ -66,6 +68,7 @@ impl Setup {
             allocator: AllocatorKind::Axis,
             switching: SwitchRule::Progress,
             replan_online: false,
+            objective: Objective::Distance,
         }
     }
 
@@ -82,6 +85,7 @@ impl Setup {
             allocator: AllocatorKind::Optimal,
             switching,
             replan_online: false,
+            objective: Objective::Distance,
         }
     }
 
@@ -107,6 +111,17 @@ impl Setup {
             allocator: AllocatorKind::Optimal,
             switching: SwitchRule::Smooth,
             replan_online: true,
+            objective: Objective::Distance,
+        }
+    }
+
+    /// Ours, with A* minimising the travel time (issue 14) instead of the length.
+    pub fn best_time() -> Setup {
+        Setup {
+            label: "best_time",
+            description: "ours (as best), with A* minimising the travel time at the force-authority map's speeds instead of the path length",
+            objective: Objective::Time,
+            ..Setup::best()
         }
     }
 }
@@ -152,6 +167,9 @@ pub struct Experiment {
     pub runs: Vec<(Setup, f64)>,
     /// The thesis's measurement on the real rig, per metric and setup label.
     pub thesis: Vec<(&'static str, &'static str, f64)>,
+    /// The loop gets the force-authority map, as `serve` hands it over: the speed schedule and
+    /// the time objective use it. Off where the thesis comparison predates the map.
+    pub authority_map: bool,
 }
 
 fn obstacle(x: f64, y: f64, r: f64) -> Obstacle {
@@ -220,6 +238,7 @@ pub fn experiments() -> Vec<Experiment> {
                 ("max_error_y_um", "thesis", 7.0),
                 ("max_error_um", "thesis", 7.0),
             ],
+            authority_map: false,
         },
         Experiment {
             key: "circle",
@@ -238,6 +257,7 @@ pub fn experiments() -> Vec<Experiment> {
                 ("mean_speed_um_s", "thesis_pi", 83.0),
                 ("mean_speed_um_s", "thesis", 286.0),
             ],
+            authority_map: false,
         },
         Experiment {
             key: "figure_eight",
@@ -256,6 +276,7 @@ pub fn experiments() -> Vec<Experiment> {
                 ("mean_speed_um_s", "thesis_pi", 122.0),
                 ("mean_speed_um_s", "thesis", 197.0),
             ],
+            authority_map: false,
         },
         Experiment {
             key: "square_simple",
@@ -270,6 +291,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 12.0),
             ],
             thesis: vec![("max_overshoot_um", "thesis", 200.0)],
+            authority_map: false,
         },
         Experiment {
             key: "square_smooth",
@@ -282,6 +304,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 12.0),
             ],
             thesis: vec![("max_overshoot_um", "thesis", 50.0)],
+            authority_map: false,
         },
         Experiment {
             key: "allocation",
@@ -296,6 +319,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::thesis_line(SwitchRule::Smooth), 20.0),
             ],
             thesis: vec![],
+            authority_map: false,
         },
         Experiment {
             key: "potential",
@@ -311,6 +335,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 15.0),
             ],
             thesis: vec![("reached", "thesis", 1.0)],
+            authority_map: false,
         },
         Experiment {
             key: "local_minimum",
@@ -326,6 +351,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 20.0),
             ],
             thesis: vec![("reached", "thesis", 0.0), ("stuck", "thesis", 1.0)],
+            authority_map: false,
         },
         Experiment {
             key: "astar",
@@ -341,6 +367,20 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 15.0),
             ],
             thesis: vec![("reached", "thesis", 1.0), ("collisions", "thesis", 0.0)],
+            authority_map: false,
+        },
+        Experiment {
+            key: "time_objective",
+            title: "A* across the view: shortest path against quickest path",
+            source: "issue 14 (beyond the thesis, whose A* minimises distance)",
+            start_um: Vector2::new(-900.0, -600.0),
+            task: Task::Astar {
+                target: Vector2::new(900.0, 600.0),
+                obstacles: Vec::new(),
+            },
+            runs: vec![(Setup::best(), 15.0), (Setup::best_time(), 15.0)],
+            thesis: vec![],
+            authority_map: true,
         },
         Experiment {
             key: "combined",
@@ -358,6 +398,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 15.0),
             ],
             thesis: vec![("reached", "thesis", 1.0), ("collisions", "thesis", 0.0)],
+            authority_map: false,
         },
     ]
 }
@@ -464,11 +505,16 @@ pub fn run_recorded(
     sim.place_bead(0, experiment.start_um.x, experiment.start_um.y);
     let mut core = LoopCore::new(config, rig)?;
     calibrate(&mut core, &sim).map_err(fail)?;
+    if experiment.authority_map {
+        core.set_speed_map(speed_map(core.config()).map_err(fail)?);
+    }
     let settle = (0.5 * setup.rate_hz).ceil() as usize;
     for _ in 0..settle {
         core.tick();
     }
     let mut planned_um = Vec::new();
+    // The plan's own figures (A*): its length and the follower time it predicts.
+    let mut plan_figures: Vec<(&str, f64)> = Vec::new();
     let obstacles_for = |t: &Task| match t {
         Task::Potential { obstacles, .. }
         | Task::Astar { obstacles, .. }
@@ -507,9 +553,13 @@ pub fn run_recorded(
             core.set_target(Some(*target))
                 .map_err(|e| fail(e.to_string()))?;
             let plan = core
-                .plan(PlannerChoice::Astar, &NoTickClock)
+                .plan(PlannerChoice::Astar, setup.objective, &NoTickClock)
                 .map_err(|e| fail(e.to_string()))?;
             planned_um = plan.path_um;
+            plan_figures.push(("planned_length_um", plan.length_um));
+            if let Some(t) = plan.predicted_time_s {
+                plan_figures.push(("predicted_time_s", t));
+            }
             core.set_mode(Mode::Follow)
                 .map_err(|e| fail(e.to_string()))?;
         }
@@ -521,7 +571,7 @@ pub fn run_recorded(
             core.set_target(Some(*target))
                 .map_err(|e| fail(e.to_string()))?;
             let plan = core
-                .plan(PlannerChoice::Combined, &NoTickClock)
+                .plan(PlannerChoice::Combined, Objective::Distance, &NoTickClock)
                 .map_err(|e| fail(e.to_string()))?;
             planned_um = plan.path_um;
             core.set_mode(Mode::Combined)
@@ -607,7 +657,7 @@ pub fn run_recorded(
     let map =
         crate::control::ForceMap::at(&model, Vector2::zeros(), core.config().coils.max_current_a);
     let one_coil_n_per_a2 = map.one_coil_force_n() / map.limit_a.powi(2);
-    let metrics = metrics_for(
+    let mut metrics = metrics_for(
         experiment,
         &samples,
         duration_s,
@@ -615,6 +665,7 @@ pub fn run_recorded(
         min_clearance,
         one_coil_n_per_a2,
     );
+    metrics.extend(plan_figures.into_iter().map(|(k, v)| (k.to_string(), v)));
     Ok(RunResult {
         experiment: experiment.key,
         setup: setup.clone(),
@@ -624,6 +675,26 @@ pub fn run_recorded(
         planned_um,
         fault,
     })
+}
+
+/// The force-authority map of the suite's rig, as `serve` computes it (the camera view at
+/// [`crate::authority::SPEED_MAP_CELLS`], 72 directions, the CPU path): once per process, as it
+/// depends on the rig alone and every run's rig is the default one.
+fn speed_map(config: &Config) -> Result<std::sync::Arc<crate::authority::AuthorityMap>, String> {
+    use crate::authority::{AuthorityMap, CpuAuthority};
+    static MAP: std::sync::OnceLock<std::sync::Arc<AuthorityMap>> = std::sync::OnceLock::new();
+    if let Some(m) = MAP.get() {
+        return Ok(m.clone());
+    }
+    let model = crate::config::force_model(config).map_err(|e| e.to_string())?;
+    let map = AuthorityMap::over_camera_view(
+        &model,
+        &config.camera,
+        config.coils.max_current_a,
+        &CpuAuthority,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(MAP.get_or_init(|| std::sync::Arc::new(map)).clone())
 }
 
 /// Distance from `p` to a dense polyline of `path` (the shape, not its waypoints only).

@@ -110,9 +110,11 @@ impl CombinedPlanner {
         Ok(CombinedPlanner {
             planner: PathPlanner::from_settings(planning, rig, bounds)?,
             field: PotentialField::from_config(&p),
+            // The combined planner replans as obstacles move: distance, on the weight map alone.
             options: PlanOptions {
                 heuristic: p.heuristic,
                 smoothing: p.smoothing,
+                objective: crate::planning::Objective::Distance,
             },
             stuck: StuckDetector::new(p.stuck_time_s, p.stuck_distance_um),
             params: p,

@@ -12,6 +12,8 @@
 //! | `astar.rs` | [`AStar`]: the search, with reusable buffers |
 //! | `smoothing.rs` | [`Smoothing`], [`smooth_line_of_sight`] (Algorithm 2) |
 //! | `theta_star.rs` | [`ThetaStar`]: any-angle search |
+//! | `time_objective.rs` | [`Objective`], [`SpeedField`], [`TimeModel`], [`MoveSpeeds`]: costing a path in follower time |
+//! | `time_astar.rs` | [`TimeAStar`]: A* on the time objective |
 //! | `path_planner.rs` | [`PathPlanner`]: obstacles -> map -> search -> waypoints ([`Plan`]) |
 //! | `potential_field.rs` | [`PotentialField`]: eq. 22-24 -> a force direction request |
 //! | `stuck_detector.rs` | [`StuckDetector`]: no progress = stuck in a local minimum |
@@ -20,6 +22,7 @@
 //!
 //! Units: rig frame in micrometres (origin at the reservoir centre, x right, y up). Costs: the
 //! thesis's (10 per free orthogonal move, 14 per free diagonal, plus weights); internally tenths.
+//! The time objective costs seconds (times the same clearance factors).
 //!
 //! Pure: nothing here imports tokio, axum, serialport or wgpu.
 
@@ -35,6 +38,8 @@ pub mod potential_field;
 pub mod smoothing;
 pub mod stuck_detector;
 pub mod theta_star;
+pub mod time_astar;
+pub mod time_objective;
 pub mod weight_map;
 
 pub use astar::{AStar, SearchStats, Unreachable};
@@ -48,7 +53,9 @@ pub use path_planner::{obstacle_limits, PathPlanner, Plan, PlanOptions};
 pub use plan_error::PlanError;
 pub use planning_config::PlanningConfig;
 pub use potential_field::{PotentialField, PotentialRequest};
-pub use smoothing::{smooth_line_of_sight, Smoothing};
+pub use smoothing::{smooth_keeping, smooth_line_of_sight, Smoothing};
 pub use stuck_detector::StuckDetector;
 pub use theta_star::{AnyAngleStats, ThetaStar};
+pub use time_astar::{TimeAStar, TimeSearchStats};
+pub use time_objective::{MoveSpeeds, Objective, SpeedField, TimeModel};
 pub use weight_map::WeightMap;

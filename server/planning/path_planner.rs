@@ -16,8 +16,10 @@ use super::grid_spec::{Cell, GridBounds, GridSpec};
 use super::heuristic::Heuristic;
 use super::obstacle::{validate_obstacles, Circle, Obstacle, ObstacleLimits};
 use super::plan_error::PlanError;
-use super::smoothing::{smooth_line_of_sight, Smoothing};
+use super::smoothing::{smooth_keeping, smooth_line_of_sight, Smoothing};
 use super::theta_star::ThetaStar;
+use super::time_astar::TimeAStar;
+use super::time_objective::{segment_time_cost, MoveSpeeds, Objective, TimeModel};
 use super::weight_map::WeightMap;
 
 /// How to plan: the A* heuristic and what to do with its path.
@@ -27,6 +29,8 @@ pub struct PlanOptions {
     pub heuristic: Heuristic,
     /// Thesis Algorithm 2 by default.
     pub smoothing: Smoothing,
+    /// Distance by default; time needs the planner's [`TimeModel`].
+    pub objective: Objective,
 }
 
 /// A plan: the waypoints the line-tracking controller follows.
@@ -47,6 +51,15 @@ pub struct Plan {
     pub expanded: u32,
     /// The start lay inside an obstacle and was moved to the nearest free cell.
     pub start_moved: bool,
+    /// What the search minimised.
+    pub objective: Objective,
+    /// Length of the waypoint polyline [um].
+    pub length_um: f64,
+    /// Time the follower will take along the waypoints at its cruise speeds [s]
+    /// ([`TimeModel::polyline_time_s`]); `None` when the planner has no time model.
+    pub predicted_time_s: Option<f64>,
+    /// For the time objective: the searched path's cost [s, with the clearance factors].
+    pub time_cost_s: Option<f64>,
 }
 
 /// Weight map, searches and buffers for one grid.
@@ -58,6 +71,9 @@ pub struct PathPlanner {
     theta: ThetaStar,
     raw: Vec<Cell>,
     circles: Vec<Circle>,
+    /// The time objective's model and its move table on this grid.
+    time: Option<(TimeModel, MoveSpeeds)>,
+    time_astar: TimeAStar,
 }
 
 impl PathPlanner {
@@ -70,6 +86,8 @@ impl PathPlanner {
             theta: ThetaStar::new(),
             raw: Vec::new(),
             circles: Vec::new(),
+            time: None,
+            time_astar: TimeAStar::new(),
         }
     }
 
@@ -96,6 +114,18 @@ impl PathPlanner {
 
     pub fn limits(&self) -> ObstacleLimits {
         self.limits
+    }
+
+    /// The speeds the time objective and `predicted_time_s` use (`None`: neither).
+    pub fn set_time_model(&mut self, model: Option<TimeModel>) {
+        self.time = model.map(|m| {
+            let speeds = MoveSpeeds::new(&m, self.map.grid());
+            (m, speeds)
+        });
+    }
+
+    pub fn time_model(&self) -> Option<&TimeModel> {
+        self.time.as_ref().map(|(m, _)| m)
     }
 
     /// Validate the obstacles and rebuild the weight map for their positions at `time_s`.
@@ -156,8 +186,31 @@ impl PathPlanner {
             expanded,
         };
         out.cells.clear();
-        match options.smoothing {
-            Smoothing::AnyAngle => {
+        out.time_cost_s = None;
+        match (options.objective, options.smoothing) {
+            (Objective::Time, smoothing) => {
+                let (model, speeds) = self.time.as_ref().ok_or(PlanError::NoSpeedMap)?;
+                if smoothing == Smoothing::AnyAngle {
+                    return Err(PlanError::AnyAngleTime);
+                }
+                let stats = self
+                    .time_astar
+                    .search(&self.map, speeds, start, goal, &mut self.raw)
+                    .map_err(|u| unreachable(u.expanded))?;
+                let map = &self.map;
+                let cost = |a: Cell, b: Cell| segment_time_cost(map, model, a, b);
+                if smoothing == Smoothing::None {
+                    out.cells.extend_from_slice(&self.raw);
+                    out.time_cost_s = Some(stats.cost_s);
+                } else {
+                    smooth_keeping(map, &self.raw, &mut out.cells, cost);
+                    out.time_cost_s = Some(out.cells.windows(2).map(|w| cost(w[0], w[1])).sum());
+                }
+                out.cost = map.polyline_cost(&out.cells) / 10.0;
+                out.grid_cost = map.path_cost_tenths(&self.raw).map(|c| c as f64 / 10.0);
+                out.expanded = stats.expanded;
+            }
+            (Objective::Distance, Smoothing::AnyAngle) => {
                 let stats = self
                     .theta
                     .search(&self.map, start, goal, &mut self.raw)
@@ -168,7 +221,7 @@ impl PathPlanner {
                 out.grid_cost = None;
                 out.expanded = stats.expanded;
             }
-            Smoothing::None | Smoothing::LineOfSight => {
+            (Objective::Distance, smoothing) => {
                 let stats = self
                     .astar
                     .search(&self.map, start, goal, options.heuristic, &mut self.raw)
@@ -176,7 +229,7 @@ impl PathPlanner {
                 let grid_cost = stats.cost_tenths as f64 / 10.0;
                 out.grid_cost = Some(grid_cost);
                 out.expanded = stats.expanded;
-                if options.smoothing == Smoothing::None {
+                if smoothing == Smoothing::None {
                     out.cells.extend_from_slice(&self.raw);
                     out.cost = grid_cost;
                 } else {
@@ -185,10 +238,19 @@ impl PathPlanner {
                 }
             }
         }
+        out.objective = options.objective;
         out.start_moved = start_moved;
         out.waypoints_um.clear();
         out.waypoints_um
             .extend(out.cells.iter().map(|&c| grid.centre_um(c)));
+        out.length_um = out
+            .waypoints_um
+            .windows(2)
+            .map(|w| (w[1] - w[0]).norm())
+            .sum();
+        out.predicted_time_s = self
+            .time_model()
+            .map(|m| m.polyline_time_s(&out.waypoints_um));
         Ok(())
     }
 }

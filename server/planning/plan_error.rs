@@ -59,6 +59,14 @@ pub enum PlanError {
         to_y_um: f64,
         expanded: u32,
     },
+    #[error(
+        "the time objective needs the force-authority map, and this planner has none yet (it is computed once, off the loop: try again shortly)"
+    )]
+    NoSpeedMap,
+    #[error(
+        "the any-angle search minimises distance only: plan with objective time and smoothing los or none"
+    )]
+    AnyAngleTime,
     #[error(transparent)]
     Obstacle(#[from] ObstacleError),
 }

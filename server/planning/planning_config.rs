@@ -23,6 +23,9 @@ pub struct PlanningConfig {
     pub heuristic: crate::planning::Heuristic,
     /// Waypoints from the A* path: "los" (default; thesis Algorithm 2), "none", "any-angle".
     pub smoothing: crate::planning::Smoothing,
+    /// What `POST plan` with A* minimises unless the request says: "distance" (default; the
+    /// thesis) or "time" (travel time at the speeds of the force-authority map).
+    pub objective: crate::planning::Objective,
     /// "combined" (default; A* waypoints as sub-targets of the potential field, thesis III-C) or
     /// "potential" (the field alone, towards the goal; falls back to A* sub-targets when stuck).
     pub mode: crate::planning::PlannerMode,
@@ -67,6 +70,7 @@ impl Default for PlanningConfig {
             max_obstacles: 32,
             heuristic: crate::planning::Heuristic::Octile,
             smoothing: crate::planning::Smoothing::LineOfSight,
+            objective: crate::planning::Objective::Distance,
             mode: crate::planning::PlannerMode::Combined,
             attraction: 40.0,
             repulsion: 40.0,

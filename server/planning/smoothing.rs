@@ -66,25 +66,38 @@ impl std::str::FromStr for Smoothing {
 /// centres: an A* path of moves, or the waypoints of the any-angle search (whose collinear
 /// corners it removes). Writes the kept nodes (first and last included) into `out`.
 pub fn smooth_line_of_sight(map: &WeightMap, path: &[Cell], out: &mut Vec<Cell>) {
+    smooth_keeping(map, path, out, |a, b| map.segment_cost(a, b));
+}
+
+/// Algorithm 2 for any segment cost `cost(a, b)` (a clear straight segment; a one-cell segment
+/// must cost its move, as [`WeightMap::segment_cost`] and the time objective's
+/// `segment_time_cost` do): a line replaces a stretch only when it costs no more, so the smoothed
+/// path never costs more than the path, under the objective the path was searched for.
+pub fn smooth_keeping(
+    map: &WeightMap,
+    path: &[Cell],
+    out: &mut Vec<Cell>,
+    cost: impl Fn(Cell, Cell) -> f64,
+) {
     out.clear();
     if path.len() <= 2 {
         out.extend_from_slice(path);
         return;
     }
-    // g[i]: cost from path[0] to path[i] along the path [tenths]; exact integers for moves.
+    // g[i]: cost from path[0] to path[i] along the path.
     let mut g = Vec::with_capacity(path.len());
     let mut acc = 0.0;
     g.push(0.0);
     for w in path.windows(2) {
-        acc += map.segment_cost(w[0], w[1]);
+        acc += cost(w[0], w[1]);
         g.push(acc);
     }
     out.push(path[0]);
     let mut anchor = 0usize;
     for i in 2..path.len() {
         let stretch = g[i] - g[anchor];
-        let accept = map.line_clear(path[anchor], path[i])
-            && map.segment_cost(path[anchor], path[i]) <= stretch + 1e-9;
+        let accept =
+            map.line_clear(path[anchor], path[i]) && cost(path[anchor], path[i]) <= stretch + 1e-9;
         if !accept {
             anchor = i - 1;
             out.push(path[anchor]);

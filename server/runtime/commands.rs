@@ -37,6 +37,14 @@ pub struct PlanPreview {
     pub expanded: Option<u32>,
     /// The potential streamline ends in a local minimum, not at the target.
     pub stuck: bool,
+    /// What the plan minimised (`distance` or `time`).
+    pub objective: crate::planning::Objective,
+    /// Length of the path [um].
+    pub length_um: f64,
+    /// Time the path follower will take along the path at its cruise speeds, capped by the
+    /// force-authority map (no acceleration, corners at speed) [s]; `null` before the map is
+    /// computed, and for the potential streamline.
+    pub predicted_time_s: Option<f64>,
     /// Planning time [ms].
     pub duration_ms: f64,
     /// Revision of the waypoints after the plan (A* replaces them).
@@ -171,6 +179,8 @@ pub enum Command {
     },
     Plan {
         planner: PlannerChoice,
+        /// What A* minimises (`astar` only; the others plan distance).
+        objective: crate::planning::Objective,
         reply: Reply<PlanPreview>,
     },
     SetController {

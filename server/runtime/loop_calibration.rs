@@ -92,6 +92,7 @@ impl LoopCore {
         }
         if let Ok(p) = PathPlanner::from_settings(&self.config.planning, &self.config.rig, bounds) {
             self.path_planner = p;
+            self.refresh_time_model();
         }
         self.end_calibration();
         Ok(self.bump(Resource::Calibration))

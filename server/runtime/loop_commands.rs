@@ -49,8 +49,12 @@ impl LoopCore {
                     .and_then(|list| self.set_obstacles(list));
                 let _ = reply.send(result);
             }
-            Command::Plan { planner, reply } => {
-                let _ = reply.send(self.plan(planner, clock));
+            Command::Plan {
+                planner,
+                objective,
+                reply,
+            } => {
+                let _ = reply.send(self.plan(planner, objective, clock));
             }
             Command::SetController { control, reply } => {
                 let _ = reply.send(self.set_control(control));
@@ -75,12 +79,7 @@ impl LoopCore {
                 self.reset();
                 let _ = reply.send(Ok(()));
             }
-            Command::SpeedMap { map } => {
-                self.speed_map = Some(map);
-                if self.mode == Mode::Follow {
-                    self.schedule_speeds();
-                }
-            }
+            Command::SpeedMap { map } => self.set_speed_map(map),
             Command::OperatorLost { who } => {
                 if self.mode.drives() {
                     self.latch(
@@ -196,6 +195,7 @@ impl LoopCore {
             tracing::info!(controller = ?control.controller, "controller changed");
         }
         self.config.control = control;
+        self.refresh_time_model();
         // The new controller (and margin) gets the schedule again.
         if self.mode == Mode::Follow {
             self.schedule_speeds();
@@ -211,17 +211,53 @@ impl LoopCore {
         self.schedule_speeds();
     }
 
+    /// The force-authority map arrives (computed off the loop): the speed schedule
+    /// (`loop.speed_schedule`) and the planner's time objective use it from now on.
+    pub fn set_speed_map(&mut self, map: std::sync::Arc<crate::authority::AuthorityMap>) {
+        if self
+            .speed_map
+            .as_ref()
+            .is_some_and(|m| std::sync::Arc::ptr_eq(m, &map))
+        {
+            return;
+        }
+        self.speed_map = Some(map);
+        self.refresh_time_model();
+        if self.mode == Mode::Follow {
+            self.schedule_speeds();
+        }
+    }
+
+    /// The path planner's time model: the map, with the follower's cruise speed and margin.
+    pub(super) fn refresh_time_model(&mut self) {
+        let follower = &self.config.control.follower;
+        let model = self.speed_map.as_ref().map(|m| crate::planning::TimeModel {
+            field: m.clone(),
+            cruise_um_s: follower.cruise_um_s,
+            margin: follower.speed_margin,
+        });
+        self.path_planner.set_time_model(model);
+    }
+
     /// The cruise caps of the waypoint path (the controller follows it), from the
     /// force-authority map (`authority::speed_schedule`: the follower's speed margin times the
-    /// slowest speed along each segment, sampled every 25 um); none without a map.
+    /// slowest speed along each segment, sampled every `SAMPLE_STEP_UM`); none without a map or
+    /// with `loop.speed_schedule` off.
     fn schedule_speeds(&mut self) {
         self.speed_caps.clear();
         let Some(map) = &self.speed_map else {
             return;
         };
+        if !self.config.control_loop.speed_schedule {
+            return;
+        }
         let margin = self.config.control.follower.speed_margin;
-        self.speed_caps =
-            crate::authority::speed_schedule(map, &self.scene.waypoints, margin, 25.0);
+        self.speed_caps = crate::authority::speed_schedule(
+            map,
+            &self.scene.waypoints,
+            margin,
+            crate::planning::time_objective::SAMPLE_STEP_UM,
+        );
         self.steering.set_speed_caps(self.speed_caps.clone());
     }
 

@@ -8,7 +8,7 @@ use super::loop_core::{camera_bounds, pair, LoopCore};
 use super::telemetry::Telemetry;
 use super::timing::TickClock;
 use crate::config::Config;
-use crate::planning::{Obstacle, PathPlanner, PlanOptions, PotentialField};
+use crate::planning::{Objective, Obstacle, PathPlanner, PlanOptions, PotentialField};
 
 /// The A* weight map (thesis Algorithm 1) a viewer sees, for the obstacles and the calibration
 /// of telemetry `t`, built on a planner of its own: nothing a viewer asks for is computed on the
@@ -57,12 +57,26 @@ pub fn cost_map_of(config: &Config, t: &Telemetry) -> Result<CostMap, CommandErr
 }
 
 impl LoopCore {
-    /// Plan from the bead to the target; `clock` times the planning for the reply.
+    /// Plan from the bead to the target minimising `objective` (`Time` for A* only); `clock`
+    /// times the planning for the reply.
     pub fn plan(
         &mut self,
         planner: PlannerChoice,
+        objective: Objective,
         clock: &dyn TickClock,
     ) -> Result<PlanPreview, CommandError> {
+        if objective == Objective::Time && planner != PlannerChoice::Astar {
+            return Err(CommandError::invalid(
+                "objective",
+                format!(
+                    "the time objective plans with astar only ({} plans distance)",
+                    serde_json::to_value(planner)
+                        .ok()
+                        .and_then(|v| v.as_str().map(str::to_owned))
+                        .unwrap_or_default()
+                ),
+            ));
+        }
         let from = self.position_um().ok_or_else(|| {
             CommandError::conflict("the bead is not tracked: select a particle first")
         })?;
@@ -79,6 +93,7 @@ impl LoopCore {
                 let options = PlanOptions {
                     heuristic: self.config.planning.heuristic,
                     smoothing: self.config.planning.smoothing,
+                    objective,
                 };
                 let plan = self
                     .path_planner
@@ -95,6 +110,9 @@ impl LoopCore {
                     cost: Some(plan.cost),
                     expanded: Some(plan.expanded),
                     stuck: false,
+                    objective,
+                    length_um: plan.length_um,
+                    predicted_time_s: plan.predicted_time_s,
                     duration_ms: (clock.monotonic_s() - started) * 1e3,
                     waypoints_revision: revision,
                 }
@@ -108,6 +126,9 @@ impl LoopCore {
                     cost: None,
                     expanded: None,
                     stuck,
+                    objective: Objective::Distance,
+                    length_um: path.windows(2).map(|w| (w[1] - w[0]).norm()).sum(),
+                    predicted_time_s: None,
                     duration_ms: (clock.monotonic_s() - started) * 1e3,
                     waypoints_revision: self.revisions.waypoints,
                 }

@@ -50,6 +50,25 @@ test('an obstacle placed by click-drag makes Plan A* return a path around it', a
     assert.equal(s.mode, 'idle', 'planning does not start anything: the result shows before Go');
     assert.ok(s.planned_path_um.length >= 3, 'the planned path is in telemetry (drawn dashed)');
 
+    // The time objective: the same planner minimising travel time at the coils' speeds. The
+    // page asks for it, the server computes the force-authority map on first use, and the
+    // result says what it minimised and how long following it will take.
+    await page.locator('#plan-objective').selectOption('time');
+    await page.getByRole('button', { name: 'Plan A*' }).click();
+    await page.locator('#plan-result[data-objective="time"]').waitFor({ timeout: 120_000 });
+    const quick = await page.locator('#plan-result').textContent();
+    assert.match(quick, /minimises time · [\d.]+ mm · about [\d.]+ s to follow/);
+    const timePlan = await server.status();
+    for (let k = 0; k + 1 < timePlan.waypoints_um.length; k++) {
+      const clearance = distanceToSegment([o.x_um, o.y_um], timePlan.waypoints_um[k], timePlan.waypoints_um[k + 1]);
+      assert.ok(clearance > o.radius_um, `time plan segment ${k} passes ${clearance.toFixed(0)} um from the centre`);
+    }
+    // Back to distance for the run below; now with the map, it predicts a time too.
+    await page.locator('#plan-objective').selectOption('distance');
+    await page.getByRole('button', { name: 'Plan A*' }).click();
+    await page.locator('#plan-result[data-objective="distance"][data-predicted-time-s]').waitFor();
+    assert.match(await page.locator('#plan-result').textContent(), /minimises distance/);
+
     // The cost map on demand.
     await page.getByLabel('Show the A* cost map').check();
     await waitFor(() => page.evaluate(() => window.microsteer.store.ui.costMap !== null), { what: 'the cost map' });

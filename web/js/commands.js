@@ -16,14 +16,14 @@ export class Commands {
    * Send `action`; resolves with the result, or with null when it was refused (the reason is
    * shown). Never rejects, so callers need no catch.
    */
-  async send(action, body, { quiet = false } = {}) {
+  async send(action, body, { quiet = false, timeoutMs } = {}) {
     const blocker = this.store.commandBlocker;
     if (blocker && !(ALWAYS_ALLOWED.has(action) && this.store.isOperator && this.store.connected)) {
       if (!quiet) this.notices.error(blocker);
       return null;
     }
     try {
-      return await this.connection.command(action, body);
+      return await this.connection.command(action, body, { timeoutMs });
     } catch (e) {
       const field = e.field ? ` (${e.field})` : '';
       this.notices.error(`${action.replace(/_/g, ' ')} refused: ${e.message}${field}`);

@@ -218,8 +218,9 @@ export class Connection {
     return true;
   }
 
-  /** Send a command; resolves with its result, rejects with a CommandError. */
-  command(action, body) {
+  /** Send a command; resolves with its result, rejects with a CommandError (also when no reply
+   *  comes within timeoutMs). */
+  command(action, body, { timeoutMs = COMMAND_TIMEOUT_MS } = {}) {
     return new Promise((resolve, reject) => {
       if (!this.open) {
         reject(new CommandError(action, { error: 'disconnected', message: 'not connected to the server' }));
@@ -228,8 +229,8 @@ export class Connection {
       const id = this.nextId++;
       const timer = setTimeout(() => {
         this.pending.delete(id);
-        reject(new CommandError(action, { error: 'timeout', message: `no reply to ${action} within ${COMMAND_TIMEOUT_MS / 1000} s` }));
-      }, COMMAND_TIMEOUT_MS);
+        reject(new CommandError(action, { error: 'timeout', message: `no reply to ${action} within ${timeoutMs / 1000} s` }));
+      }, timeoutMs);
       this.pending.set(id, { resolve, reject, timer, action });
       this.ws.send(command(id, action, body));
     });

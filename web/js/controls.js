@@ -109,10 +109,14 @@ export class Controls {
   }
 
   async plan(planner) {
-    if (!this.store.canCommand) return this.commands.send('plan', { planner }); // says why not
+    // The objective applies to A*; the other planners minimise nothing the page can choose.
+    const body = planner === 'astar' ? { planner, objective: this.$('plan-objective').value } : { planner };
+    if (!this.store.canCommand) return this.commands.send('plan', body); // says why not
     const out = this.$('plan-result');
-    out.textContent = `${PLANNER_NAMES[planner]}: planning…`;
-    const r = await this.commands.send('plan', { planner });
+    const quickest = body.objective === 'time';
+    // The first time plan waits for the force-authority map, computed once on the server.
+    out.textContent = `${PLANNER_NAMES[planner]}: planning…${quickest ? ' (the first quickest path waits for the force-authority map, computed once)' : ''}`;
+    const r = await this.commands.send('plan', body, quickest ? { timeoutMs: 120_000 } : {});
     if (!r) {
       out.textContent = `${PLANNER_NAMES[planner]}: no plan (see the message).`;
       return null;
@@ -122,11 +126,17 @@ export class Controls {
     const parts = [`${PLANNER_NAMES[planner]}: ${r.path_um.length} points`];
     if (r.cost != null) parts.push(`cost ${r.cost.toFixed(0)}`);
     if (r.expanded != null) parts.push(`${r.expanded} nodes expanded`);
+    if (planner === 'astar') parts.push(`minimises ${r.objective}`);
+    parts.push(`${(r.length_um / 1000).toFixed(2)} mm`);
+    if (r.predicted_time_s != null) parts.push(`about ${r.predicted_time_s.toFixed(1)} s to follow`);
     // Small maps plan in microseconds: say so rather than "0.0 ms".
     parts.push(r.duration_ms < 1 ? `${(r.duration_ms * 1000).toFixed(0)} us` : `${r.duration_ms.toFixed(1)} ms`);
     if (r.stuck) parts.push('stops in a local minimum before the target');
     out.textContent = `${parts.join(' · ')}. Press Go to ${planner === 'astar' ? 'follow it' : `drive with the ${PLANNER_NAMES[planner].toLowerCase()} planner`}.`;
     out.dataset.planner = planner;
+    out.dataset.objective = r.objective;
+    if (r.predicted_time_s != null) out.dataset.predictedTimeS = String(r.predicted_time_s);
+    else delete out.dataset.predictedTimeS;
     out.dataset.points = String(r.path_um.length);
     this.view.invalidate();
     return r;

@@ -1,0 +1,102 @@
+//! A WebSocket session's commands, run one at a time and in order *beside* the session, not in
+//! it: while a slow command runs (a time plan waits for the force-authority map, computed on first
+//! use), the session keeps sending frames, telemetry and heartbeats and keeps reading the client's
+//! heartbeats (so its lease does not lapse) and e-stops (which never wait in this queue).
+
+use std::collections::VecDeque;
+
+use futures_util::future::BoxFuture;
+use serde_json::{json, Value};
+
+use super::actions::{perform, Action};
+use super::auth::Actor;
+use super::error::ApiError;
+use super::AppState;
+
+/// Commands a session may have waiting behind the running one; more are refused by name.
+pub const MAX_WAITING: usize = 32;
+
+/// The running command and those waiting behind it.
+#[derive(Default)]
+pub struct CommandQueue {
+    waiting: VecDeque<(Value, Value)>,
+    /// Resolves to the reply and the actor as the command left it (a command may take the
+    /// lease, which the session then keeps).
+    running: Option<BoxFuture<'static, (Value, Actor)>>,
+}
+
+impl CommandQueue {
+    /// Queue `{"id", "action"}`; it starts at once when nothing runs. The refusal to send at
+    /// once when the queue is full.
+    pub fn push(
+        &mut self,
+        state: &AppState,
+        actor: &Actor,
+        id: Value,
+        action: Value,
+    ) -> Option<Value> {
+        if self.running.is_none() {
+            self.running = Some(run(state.clone(), actor.clone(), id, action));
+            return None;
+        }
+        if self.waiting.len() >= MAX_WAITING {
+            let err = ApiError::bad_request(format!(
+                "too many commands in flight: {MAX_WAITING} wait behind the running one; wait for their replies"
+            ));
+            return Some(json!({"type": "reply", "id": id, "ok": false, "error": err}));
+        }
+        self.waiting.push_back((id, action));
+        None
+    }
+
+    /// The running command's reply and actor (pending while none runs); cancel-safe, so it can
+    /// sit in a `select!`. Call [`start_next`](Self::start_next) after it.
+    pub async fn finished(&mut self) -> (Value, Actor) {
+        let out = match &mut self.running {
+            Some(f) => f.await,
+            None => std::future::pending().await,
+        };
+        self.running = None;
+        out
+    }
+
+    /// Start the next waiting command, with the session's actor as the last one left it.
+    pub fn start_next(&mut self, state: &AppState, actor: &Actor) {
+        if self.running.is_none() {
+            if let Some((id, action)) = self.waiting.pop_front() {
+                self.running = Some(run(state.clone(), actor.clone(), id, action));
+            }
+        }
+    }
+}
+
+/// Parse and perform one command; the reply message.
+fn run(
+    state: AppState,
+    mut actor: Actor,
+    id: Value,
+    mut action: Value,
+) -> BoxFuture<'static, (Value, Actor)> {
+    Box::pin(async move {
+        let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
+        if parsed.is_err() && action.get("body").is_none() {
+            // Actions whose fields all have defaults may leave the body out.
+            action["body"] = json!({});
+            if let Ok(a) = serde_path_to_error::deserialize::<_, Action>(action) {
+                parsed = Ok(a);
+            }
+        }
+        let result = match parsed {
+            Ok(action) => perform(&state, &mut actor, action).await,
+            Err(e) => Err(super::error::from_serde(
+                e.path().to_string(),
+                e.into_inner().to_string(),
+            )),
+        };
+        let reply = match result {
+            Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
+            Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
+        };
+        (reply, actor)
+    })
+}
