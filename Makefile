@@ -5,15 +5,17 @@
 SHELL := /bin/bash
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-# Build: OpenCV and the libclang its bindings are generated with; libudev for serial ports.
-SYSTEM_PACKAGES := libopencv-dev clang libclang-dev pkg-config libudev-dev
+# Build: OpenCV and the libclang its bindings are generated with; libudev for serial ports;
+# Mesa's Vulkan drivers (with the Vulkan loader) for the authority map's wgpu shaders: lavapipe
+# runs them on the CPU when the machine has no GPU (run and test both use it).
+SYSTEM_PACKAGES := libopencv-dev clang libclang-dev pkg-config libudev-dev mesa-vulkan-drivers
 # Tests only: Debian's chromium for the browser tests (driven by playwright-core from npm).
 TEST_PACKAGES := chromium
 
 CARGO ?= cargo
 
 .PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean \
-	firmware firmware-deps hil hil-deps
+	firmware firmware-deps hil hil-deps pytest py-deps
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
 E2E_TESTS := $(sort $(wildcard tests/e2e/*.test.mjs))
@@ -51,16 +53,19 @@ web-deps: node-deps
 		cd web && npm ci --no-audit --no-fund; \
 	fi
 
-build: deps
+# The page and its vendored npm files are built into the release binary (build.rs refuses a
+# build without them), so web-deps comes first.
+build: deps web-deps
 	$(CARGO) build --release --locked
 
-run: build web-deps
+run: build
 	./target/release/microsteer serve
 
 test: test-deps web-deps
 	$(CARGO) test --locked
 	$(MAKE) --no-print-directory hil
 	$(MAKE) --no-print-directory e2e
+	$(MAKE) --no-print-directory pytest
 
 # Browser tests only: screenshots and fps.json go to target/e2e/. The binary is the one
 # `cargo test` builds (same features as the test build), so after `cargo test` nothing is
@@ -68,6 +73,24 @@ test: test-deps web-deps
 e2e: test-deps web-deps
 	$(CARGO) test --locked --no-run
 	node --test --test-concurrency=1 --test-timeout=600000 $(E2E_TESTS)
+
+# The Python client (clients/python/) and its tests against the real server: a venv under
+# target/pyenv with the client and its test dependencies from PyPI (reinstalled when
+# pyproject.toml changes); the server binary is the test build's, as for e2e.
+PYENV := target/pyenv
+py-deps:
+	@python3 -m venv --help >/dev/null 2>&1 && python3 -c 'import ensurepip' 2>/dev/null || { \
+		echo "installing system packages: python3 python3-venv"; \
+		$(SUDO) apt-get update -qq && \
+		$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3 python3-venv; }
+	@[ -x $(PYENV)/bin/python ] || python3 -m venv $(PYENV)
+	@if [ ! -f $(PYENV)/.installed ] || [ clients/python/pyproject.toml -nt $(PYENV)/.installed ]; then \
+		$(PYENV)/bin/pip install -q --disable-pip-version-check -e 'clients/python[test]' && touch $(PYENV)/.installed; \
+	fi
+
+pytest: deps py-deps
+	$(CARGO) test --locked --no-run
+	$(PYENV)/bin/python -m pytest -q clients/python/tests
 
 # ---- the coil firmware (firmware/microsteer_coils) for an Arduino Uno: ATmega328P, 16 MHz -------
 # Debian's avr-gcc, avr-libc and Arduino AVR core; the sketch is compiled with -Wall -Wextra

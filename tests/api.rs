@@ -26,7 +26,10 @@ pub(crate) const TOKEN: &str = "test-operator-token";
 pub(crate) struct Server {
     pub(crate) state: AppState,
     pub(crate) handle: LoopHandle,
-    sim: SimHandle,
+    pub(crate) sim: SimHandle,
+    /// The lease id each named operator got from `POST /lease` (the helper acquires one before
+    /// an operator's first command, as a script would).
+    pub(crate) leases: std::sync::Mutex<std::collections::HashMap<&'static str, String>>,
 }
 
 pub(crate) fn test_config() -> Config {
@@ -34,6 +37,9 @@ pub(crate) fn test_config() -> Config {
     c.control_loop.rate_hz = 50.0;
     tolerate_overruns(&mut c);
     c.server.lease_timeout_s = 60.0;
+    // The force-authority map costs seconds of CPU per server: only the tests of the speed
+    // schedule turn it on.
+    c.control_loop.speed_schedule = false;
     c.calibration.file = std::env::temp_dir()
         .join(format!("microsteer-api-test-{}.toml", std::process::id()))
         .to_string_lossy()
@@ -47,11 +53,54 @@ pub(crate) async fn start(config: Config) -> Server {
     let state = AppState::new(config, handle.clone(), TOKEN.into()).unwrap();
     // Wait for the first frames and the bead.
     wait_for(&handle, |t| t.estimate.is_some()).await;
-    Server { state, handle, sim }
+    Server {
+        state,
+        handle,
+        sim,
+        leases: Default::default(),
+    }
+}
+
+/// A WebSocket client's end of `/api/v1/ws`.
+pub(crate) type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// Serve `s` on a free loopback port (a real listener, for WebSocket tests).
+pub(crate) async fn listen(s: &Server) -> std::net::SocketAddr {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let router = app(s.state.clone());
+    // As `serve` runs it: connections capped, and the peer's address kept (the caps count by
+    // address).
+    use axum::serve::ListenerExt;
+    let listener =
+        microsteer::api::session_caps::CappedListener::new(listener, &s.state.config.server)
+            .tap_io(|_| {});
+    let service = router.into_make_service_with_connect_info::<std::net::SocketAddr>();
+    tokio::spawn(async move { axum::serve(listener, service).await });
+    addr
+}
+
+/// Open `/api/v1/ws` at `addr`: as an operator (the token's subprotocol) or a viewer.
+pub(crate) async fn open_ws(addr: std::net::SocketAddr, operator: bool) -> Ws {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut request = format!("ws://{addr}/api/v1/ws")
+        .into_client_request()
+        .unwrap();
+    if operator {
+        request.headers_mut().insert(
+            "sec-websocket-protocol",
+            format!("microsteer.v1, bearer.{TOKEN}").parse().unwrap(),
+        );
+    }
+    tokio_tungstenite::connect_async(request).await.unwrap().0
 }
 
 /// Poll the published telemetry until `ok`; the deadline is only for a broken run.
-async fn wait_for(handle: &LoopHandle, ok: impl Fn(&microsteer::runtime::Telemetry) -> bool) {
+pub(crate) async fn wait_for(
+    handle: &LoopHandle,
+    ok: impl Fn(&microsteer::runtime::Telemetry) -> bool,
+) {
     let deadline = tokio::time::Instant::now() + DEADLINE;
     while !ok(&handle.telemetry()) {
         assert!(
@@ -79,7 +128,39 @@ pub(crate) async fn call(
     call_raw(s, method, path, who, body.map(|b| b.to_string())).await
 }
 
-async fn call_raw(
+pub(crate) async fn call_raw(
+    s: &Server,
+    method: &str,
+    path: &str,
+    who: Who,
+    body: Option<String>,
+) -> (StatusCode, Value) {
+    if let Who::Operator(name) = &who {
+        let needs_lease = method != "GET" && path != "/api/v1/lease" && path != "/api/v1/estop";
+        let known = s.leases.lock().unwrap().contains_key(name);
+        if needs_lease && !known {
+            // As a script would: take the lease before the first command (refused while
+            // another holds it; the command then shows the refusal).
+            send(s, "POST", "/api/v1/lease", Who::Operator(name), None).await;
+        }
+    }
+    let operator = match &who {
+        Who::Operator(name) => Some(*name),
+        _ => None,
+    };
+    let answer = send(s, method, path, who, body.clone()).await;
+    match operator {
+        // The lease lapsed (a short lease_timeout_s on a busy machine): take it again and
+        // retry once, as a script would.
+        Some(name) if answer.1["error"] == "lease_required" => {
+            send(s, "POST", "/api/v1/lease", Who::Operator(name), None).await;
+            send(s, method, path, Who::Operator(name), body).await
+        }
+        _ => answer,
+    }
+}
+
+async fn send(
     s: &Server,
     method: &str,
     path: &str,
@@ -87,12 +168,17 @@ async fn call_raw(
     body: Option<String>,
 ) -> (StatusCode, Value) {
     let mut req = Request::builder().method(method).uri(path);
+    let mut operator = None;
     match who {
         Who::Viewer => {}
         Who::Operator(name) => {
+            operator = Some(name);
             req = req
                 .header("authorization", format!("Bearer {TOKEN}"))
                 .header("x-microsteer-client", name);
+            if let Some(id) = s.leases.lock().unwrap().get(name) {
+                req = req.header("x-microsteer-lease", id);
+            }
         }
         Who::WrongToken => req = req.header("authorization", "Bearer nope"),
     }
@@ -108,7 +194,19 @@ async fn call_raw(
     let bytes = axum::body::to_bytes(res.into_body(), 10 << 20)
         .await
         .unwrap();
-    let value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+    let value: Value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+    if let (Some(name), "/api/v1/lease", true) = (operator, path, status.is_success()) {
+        let mut leases = s.leases.lock().unwrap();
+        match (method, value["lease_id"].as_str()) {
+            ("POST", Some(id)) => {
+                leases.insert(name, id.to_string());
+            }
+            ("DELETE", _) => {
+                leases.remove(name);
+            }
+            _ => {}
+        }
+    }
     (status, value)
 }
 
@@ -119,18 +217,31 @@ async fn every_endpoint_is_routed_and_guarded_by_its_role() {
     for (path, item) in doc["paths"].as_object().unwrap() {
         for (method, op) in item.as_object().unwrap() {
             let method = method.to_uppercase();
-            let path = path.replace("{index}", "0");
+            let path = path
+                .replace("{index}", "0")
+                .replace("{id}", "1")
+                .replace("{n}", "0.jpg");
             if path.ends_with("/ws") {
                 continue; // an upgrade: tested with a WebSocket client below
             }
             if op["x-role"] == "viewer" {
                 let (status, body) = call(&s, &method, &path, Who::Viewer, None).await;
                 assert_ne!(body["error"], "not_found", "{method} {path} is not routed");
-                if path.ends_with("/field") {
+                if path.ends_with("/field")
+                    || path.ends_with("/authority")
+                    || path.ends_with("/fieldmap")
+                {
                     assert_eq!(
                         status,
                         StatusCode::BAD_REQUEST,
                         "{method} {path} without a query"
+                    );
+                } else if path.contains("/runs/") {
+                    // This server records no runs (no data directory): tests/runs.rs has them.
+                    assert_eq!(
+                        (status, body["error"].as_str()),
+                        (StatusCode::SERVICE_UNAVAILABLE, Some("recording_off")),
+                        "{method} {path}"
                     );
                 } else if path.ends_with("/docs") || path.ends_with("/frame.jpg") {
                     assert!(
@@ -347,15 +458,15 @@ async fn viewers_and_wrong_tokens_change_nothing() {
     assert_eq!(status, StatusCode::UNAUTHORIZED);
     let t = s.handle.telemetry();
     assert!(t.target_um.is_none() && t.revisions.target == 0 && t.faults.is_empty());
-    // The audit log saw the denials.
+    // Viewers' denials are logged, not kept in the audit log (they cannot flood it).
     let (_, audit) = call(&s, "GET", "/api/v1/audit", Who::Operator("alice"), None).await;
     let denied = audit["entries"]
         .as_array()
         .unwrap()
         .iter()
-        .filter(|e| e["ok"] == false)
+        .filter(|e| e["ok"] == false && e["role"] == "viewer")
         .count();
-    assert!(denied >= 2, "{audit}");
+    assert_eq!(denied, 0, "{audit}");
     s.handle.shutdown().await;
 }
 
@@ -623,6 +734,211 @@ async fn a_silent_operator_loses_the_lease_and_the_rig_stops() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
+async fn authority_answers_the_largest_speed_every_5_degrees() {
+    let s = start(test_config()).await;
+    let (status, v) = call(
+        &s,
+        "GET",
+        "/api/v1/authority?x_um=-900&y_um=-600",
+        Who::Viewer,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{v}");
+    assert_eq!(v["backend"], "cpu");
+    let speeds = v["max_speed_um_s"].as_object().unwrap();
+    assert_eq!(speeds.len(), 72);
+    let config = test_config();
+    let model = microsteer::config::force_model(&config).unwrap();
+    let want = microsteer::authority::speeds_at(
+        &model,
+        nalgebra::Vector2::new(-900.0, -600.0),
+        config.coils.max_current_a,
+        72,
+        &microsteer::authority::CpuAuthority,
+    )
+    .unwrap();
+    for (k, w) in want.iter().enumerate() {
+        let got = speeds[&(k * 5).to_string()].as_f64().unwrap();
+        assert!((got - w).abs() <= 1e-9 * w, "{} deg: {got} vs {w}", k * 5);
+    }
+    let (status, v) = call(
+        &s,
+        "GET",
+        "/api/v1/authority?x_um=9000&y_um=0",
+        Who::Viewer,
+        None,
+    )
+    .await;
+    assert_eq!(
+        (status, v["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("x_um"))
+    );
+    let (status, _) = call(&s, "GET", "/api/v1/authority?x_um=0", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST);
+    s.handle.shutdown().await;
+}
+
+/// `GET /authoritymap`: the force-authority map over the camera view, 32 x 24 cells. Each cell's
+/// speeds are the point query's (`GET /authority` at the cell centre), every 72 / D-th direction,
+/// and its slowest and fastest are those of all 72; the map is computed once and shared. A D
+/// that does not divide 72 is refused by name.
+#[tokio::test(flavor = "multi_thread")]
+async fn authoritymap_gives_every_cells_speeds_and_its_slowest_direction() {
+    let s = start(test_config()).await;
+    let (status, v) = call(&s, "GET", "/api/v1/authoritymap", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::OK, "{v}");
+    let (w, h) = (
+        v["grid"]["width_cells"].as_u64().unwrap() as usize,
+        v["grid"]["height_cells"].as_u64().unwrap() as usize,
+    );
+    assert_eq!((w, h, v["directions"].as_u64()), (32, 24, Some(24)));
+    let f = |k: &str| -> Vec<f64> {
+        v[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let (slowest, fastest, speeds) = (f("slowest_um_s"), f("fastest_um_s"), f("speeds_um_s"));
+    assert_eq!((slowest.len(), speeds.len()), (w * h, w * h * 24));
+    let (x0, y0) = (
+        v["grid"]["x_min_um"].as_f64().unwrap(),
+        v["grid"]["y_min_um"].as_f64().unwrap(),
+    );
+    let (dx, dy) = (
+        (v["grid"]["x_max_um"].as_f64().unwrap() - x0) / w as f64,
+        (v["grid"]["y_max_um"].as_f64().unwrap() - y0) / h as f64,
+    );
+    // A corner cell, a middle one and one in between, against the point query.
+    for (i, j) in [(0, 0), (16, 12), (5, 19)] {
+        let (x, y) = (x0 + (i as f64 + 0.5) * dx, y0 + (j as f64 + 0.5) * dy);
+        let (status, p) = call(
+            &s,
+            "GET",
+            &format!("/api/v1/authority?x_um={x}&y_um={y}"),
+            Who::Viewer,
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK, "{p}");
+        let all: Vec<f64> = (0..72)
+            .map(|k| p["max_speed_um_s"][(k * 5).to_string()].as_f64().unwrap())
+            .collect();
+        let cell = j * w + i;
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b;
+        let min = all.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = all.iter().copied().fold(0.0, f64::max);
+        assert!(
+            close(slowest[cell], min) && close(fastest[cell], max),
+            "cell ({i}, {j})"
+        );
+        for k in 0..24 {
+            assert!(
+                close(speeds[cell * 24 + k], all[k * 3]),
+                "cell ({i}, {j}) at {} deg",
+                k * 15
+            );
+        }
+        assert!(min > 0.0 && min < max, "cell ({i}, {j}): {min}..{max} um/s");
+    }
+    // The authority varies over the view (issue 14: by tens of per cent).
+    let lo = slowest.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = slowest.iter().copied().fold(0.0, f64::max);
+    assert!(hi > 1.1 * lo, "slowest direction from {lo} to {hi} um/s");
+
+    let (status, v72) = call(
+        &s,
+        "GET",
+        "/api/v1/authoritymap?directions=72",
+        Who::Viewer,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(v72["speeds_um_s"].as_array().unwrap().len(), w * h * 72);
+    assert_eq!(
+        v72["slowest_um_s"], v["slowest_um_s"],
+        "the one map, shared"
+    );
+    for q in ["directions=7", "directions=0"] {
+        let (status, e) = call(
+            &s,
+            "GET",
+            &format!("/api/v1/authoritymap?{q}"),
+            Who::Viewer,
+            None,
+        )
+        .await;
+        assert_eq!(
+            (status, e["field"].as_str()),
+            (StatusCode::UNPROCESSABLE_ENTITY, Some("directions")),
+            "{q}: {e}"
+        );
+    }
+    s.handle.shutdown().await;
+}
+
+/// `GET /fieldmap`: |B| and grad B^2 over the camera view. B is linear in the currents, so half
+/// the current gives half |B| and a quarter of grad B^2 in every cell; the +x coil alone pulls
+/// towards +x and its field grows towards it. Bad currents and grids are refused by name.
+#[tokio::test(flavor = "multi_thread")]
+async fn fieldmap_gives_b_and_grad_b2_over_the_view() {
+    let s = start(test_config()).await;
+    let get = |q: &'static str| call(&s, "GET", q, Who::Viewer, None);
+    let (status, full) = get("/api/v1/fieldmap?currents=0.8,0,0,0&grid=9,7").await;
+    assert_eq!(status, StatusCode::OK, "{full}");
+    let (_, half) = get("/api/v1/fieldmap?currents=0.4,0,0,0&grid=9,7").await;
+    assert_eq!(full["grid"]["width_cells"], 9);
+    let (b, b2) = (
+        full["b_mt"].as_array().unwrap(),
+        half["b_mt"].as_array().unwrap(),
+    );
+    let (g, g2) = (
+        full["grad_b2_mt2_per_mm"].as_array().unwrap(),
+        half["grad_b2_mt2_per_mm"].as_array().unwrap(),
+    );
+    assert_eq!((b.len(), g.len()), (63, 63));
+    for k in 0..63 {
+        let (bf, bh) = (b[k].as_f64().unwrap(), b2[k].as_f64().unwrap());
+        assert!(
+            bf > 0.0 && (bh - 0.5 * bf).abs() <= 1e-9 * bf,
+            "cell {k}: {bf} {bh}"
+        );
+        for axis in 0..2 {
+            let (gf, gh) = (g[k][axis].as_f64().unwrap(), g2[k][axis].as_f64().unwrap());
+            assert!(
+                (gh - 0.25 * gf).abs() <= 1e-9 * gf.abs().max(1e-12),
+                "cell {k}"
+            );
+        }
+    }
+    // The middle row (j = 3): |B| grows towards +x, and the pull at the centre is along +x.
+    let row: Vec<f64> = (0..9).map(|i| b[3 * 9 + i].as_f64().unwrap()).collect();
+    assert!(row.windows(2).all(|w| w[1] > w[0]), "{row:?}");
+    let centre = &g[3 * 9 + 4];
+    assert!(
+        centre[0].as_f64().unwrap() > 10.0 * centre[1].as_f64().unwrap().abs(),
+        "{centre}"
+    );
+    for (query, field) in [
+        ("/api/v1/fieldmap?currents=0.9,0,0,0", "currents"),
+        ("/api/v1/fieldmap?currents=0.1,0", "currents"),
+        ("/api/v1/fieldmap?currents=a,b,c,d", "currents"),
+        ("/api/v1/fieldmap?currents=0,0,0,0&grid=1000,10", "grid"),
+        ("/api/v1/fieldmap?currents=0,0,0,0&grid=ten", "grid"),
+    ] {
+        let (status, v) = get(query).await;
+        assert_eq!(
+            (status, v["field"].as_str()),
+            (StatusCode::UNPROCESSABLE_ENTITY, Some(field)),
+            "{query}: {v}"
+        );
+    }
+    s.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
 async fn field_and_plan_answer_like_the_cli() {
     let s = start(test_config()).await;
     let (status, v) = call(
@@ -697,6 +1013,94 @@ async fn field_and_plan_answer_like_the_cli() {
     .await;
     assert_eq!(status, StatusCode::OK, "{plan}");
     assert!(plan["stuck"].is_boolean());
+    s.handle.shutdown().await;
+}
+
+/// Issue 14 item 3: `POST plan {"objective": "time"}` runs A* on travel time at the speeds of
+/// the force-authority map (computed on first use, off the loop) and says what the follower will
+/// take, `predicted_time_s`; across the view it is quicker than the shortest path (simulated).
+/// The objective is checked by name.
+#[tokio::test(flavor = "multi_thread")]
+async fn plan_with_the_time_objective_predicts_a_quicker_path() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    let (status, _) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 900, "y_um": 600})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let plan = |objective: Option<&str>| {
+        let mut body = json!({"planner": "astar"});
+        if let Some(o) = objective {
+            body["objective"] = json!(o);
+        }
+        call(&s, "POST", "/api/v1/plan", op(), Some(body))
+    };
+    // The test config computes no map at start (loop.speed_schedule off): no time to predict.
+    let (status, shortest) = plan(None).await;
+    assert_eq!(status, StatusCode::OK, "{shortest}");
+    assert_eq!(shortest["objective"], "distance");
+    assert!(shortest["predicted_time_s"].is_null(), "{shortest}");
+    let (status, quick) = plan(Some("time")).await;
+    assert_eq!(status, StatusCode::OK, "{quick}");
+    assert_eq!(quick["objective"], "time");
+    // Now the loop has the map: the distance plan predicts its time as well.
+    let (status, shortest) = plan(Some("distance")).await;
+    assert_eq!(status, StatusCode::OK, "{shortest}");
+    let (t_short, t_quick) = (
+        shortest["predicted_time_s"].as_f64().unwrap(),
+        quick["predicted_time_s"].as_f64().unwrap(),
+    );
+    assert!(
+        t_quick < t_short,
+        "time {t_quick} s vs distance {t_short} s"
+    );
+    let (l_short, l_quick) = (
+        shortest["length_um"].as_f64().unwrap(),
+        quick["length_um"].as_f64().unwrap(),
+    );
+    assert!(l_short <= l_quick * (1.0 + 1e-9), "{l_short} vs {l_quick}");
+    // predicted_time_s is the follower's time along the path at the schedule's speeds.
+    let map = s
+        .state
+        .authority_maps
+        .get(&s.state.config, &s.state.field)
+        .await
+        .unwrap();
+    let model = microsteer::planning::TimeModel {
+        field: map,
+        cruise_um_s: s.state.config.control.follower.cruise_um_s,
+        margin: s.state.config.control.follower.speed_margin,
+    };
+    let points: Vec<nalgebra::Vector2<f64>> = quick["path_um"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| nalgebra::Vector2::new(p[0].as_f64().unwrap(), p[1].as_f64().unwrap()))
+        .collect();
+    let want = model.polyline_time_s(&points);
+    assert!((t_quick - want).abs() <= 1e-9 * want, "{t_quick} vs {want}");
+    // Refused by name, nothing changed: an unknown objective, and time for a planner other
+    // than A*.
+    let before = s.handle.telemetry().waypoints_um.clone();
+    let (status, v) = plan(Some("fastest")).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{v}");
+    assert_eq!(v["field"], "objective", "{v}");
+    let (status, v) = call(
+        &s,
+        "POST",
+        "/api/v1/plan",
+        op(),
+        Some(json!({"planner": "combined", "objective": "time"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["field"], "objective", "{v}");
+    assert_eq!(s.handle.telemetry().waypoints_um.clone(), before);
     s.handle.shutdown().await;
 }
 
@@ -882,6 +1286,8 @@ async fn the_session_runs_over_any_sink_and_stream() {
     let actor = microsteer::api::auth::Actor {
         role: microsteer::api::auth::Role::Operator,
         client: "duplex".into(),
+        lease_id: None,
+        takes_free_lease: true,
     };
     let task = tokio::spawn(microsteer::api::ws::session(
         Duplex {
@@ -919,6 +1325,47 @@ async fn the_session_runs_over_any_sink_and_stream() {
     }
     // The command over the duplex reached the loop.
     assert_eq!(s.handle.telemetry().target_um, Some([10.0, 20.0]));
+    // Regression (issue 14): a slow command blocked the whole session. A time plan waits for
+    // the force-authority map (seconds, computed on first use); the session ran it inline, read
+    // nothing meanwhile, and the browser's heartbeats went unread until its lease lapsed, nor
+    // could that session's e-stop get through. Now commands run beside the session, in order:
+    // the heartbeat's clock reply and the e-stop are answered first, and the plan, then the
+    // command queued behind it, in their order.
+    let send = |v: Value| {
+        client_tx
+            .unbounded_send(Ok(Message::Text(v.to_string().into())))
+            .unwrap()
+    };
+    send(
+        json!({"type": "command", "id": "slow", "action": "plan", "body": {"planner": "astar", "objective": "time"}}),
+    );
+    send(
+        json!({"type": "command", "id": "after", "action": "set_target", "body": {"x_um": 30, "y_um": 40}}),
+    );
+    send(json!({"type": "heartbeat", "client_time_ms": 1234.0}));
+    send(json!({"type": "command", "id": "stop", "action": "estop"}));
+    let mut order = Vec::new();
+    while order.len() < 4 {
+        if let Message::Text(t) = client_rx.next().await.unwrap() {
+            let v: Value = serde_json::from_str(t.as_str()).unwrap();
+            if v["type"] == "reply" {
+                assert_eq!(v["ok"], true, "{v}");
+                if v["id"] == "slow" {
+                    assert_eq!(v["result"]["objective"], "time", "{v}");
+                }
+                order.push(v["id"].as_str().unwrap().to_string());
+            } else if v["type"] == "clock" {
+                order.push("clock".into());
+            }
+        }
+    }
+    let at = |k: &str| order.iter().position(|o| o == k).unwrap();
+    assert!(
+        at("clock") < at("slow") && at("stop") < at("slow"),
+        "{order:?}"
+    );
+    assert!(at("slow") < at("after"), "{order:?}");
+    assert_eq!(s.handle.telemetry().target_um, Some([30.0, 40.0]));
     client_tx.unbounded_send(Ok(Message::Close(None))).unwrap();
     task.await.unwrap();
     s.handle.shutdown().await;
@@ -952,6 +1399,129 @@ async fn hold_stops_the_bead_where_it_is_and_keeps_the_target() {
     call(&s, "POST", "/api/v1/estop", op(), None).await;
     let (status, _) = call(&s, "POST", "/api/v1/hold", op(), None).await;
     assert_eq!(status, StatusCode::CONFLICT);
+    s.handle.shutdown().await;
+}
+
+/// Go is decided by the loop from what it has, not by the page from the telemetry it last saw:
+/// the dashboard's Go right after a preset (before the preset came back in telemetry) asked to
+/// hold a target that was never set, and was refused (CI, the field-overlay browser test).
+#[tokio::test(flavor = "multi_thread")]
+async fn go_follows_the_waypoints_else_holds_the_target() {
+    let s = start(test_config()).await;
+    let op = || Who::Operator("alice");
+    let (status, body) = call(&s, "POST", "/api/v1/go", op(), None).await;
+    assert_eq!(status, StatusCode::CONFLICT);
+    assert!(
+        body["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("set a target or add waypoints")),
+        "{body}"
+    );
+    assert_eq!(s.handle.telemetry().mode, microsteer::runtime::Mode::Idle);
+    call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        op(),
+        Some(json!({"x_um": 300, "y_um": 200})),
+    )
+    .await;
+    let (status, _) = call(&s, "POST", "/api/v1/go", op(), None).await;
+    assert_eq!(status, StatusCode::OK);
+    wait_for(&s.handle, |t| t.mode == microsteer::runtime::Mode::Hold).await;
+    // A preset and Go back to back: Go follows the preset, with the target still set.
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        op(),
+        Some(json!({"name": "circle", "size_um": 400})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = call(&s, "POST", "/api/v1/go", op(), None).await;
+    assert_eq!(status, StatusCode::OK);
+    wait_for(&s.handle, |t| t.mode == microsteer::runtime::Mode::Follow).await;
+    assert_eq!(s.handle.telemetry().target_um, Some([300.0, 200.0]));
+    s.handle.shutdown().await;
+}
+
+/// The speed schedule (issue 14 item 4): with `loop.speed_schedule`, the loop gets the shared
+/// force-authority map once it is computed and, following a path, caps the cruise speed on
+/// each segment at the margin times the slowest speed along it — `authority::speed_schedule`
+/// for that map and path, shown in telemetry as `speed_cap_um_s`. The bead's speed over
+/// ground stays under the caps (simulated).
+#[tokio::test(flavor = "multi_thread")]
+async fn following_a_path_the_cruise_speed_is_capped_by_the_authority_map() {
+    let mut config = test_config();
+    config.control_loop.speed_schedule = true;
+    let s = start(config.clone()).await;
+    let op = || Who::Operator("alice");
+    let (status, _) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        op(),
+        Some(json!({"name": "square", "size_um": 600})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, body) = call(&s, "POST", "/api/v1/go", op(), None).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    let map = s
+        .state
+        .authority_maps
+        .get(&s.state.config, &s.state.field)
+        .await
+        .unwrap();
+    let t = s.handle.telemetry();
+    let path = microsteer::control::Path::new(
+        t.waypoints_um
+            .iter()
+            .map(|p| nalgebra::Vector2::new(p[0], p[1]))
+            .collect(),
+        t.waypoints_closed,
+    );
+    let caps = microsteer::authority::speed_schedule(
+        &map,
+        &path,
+        config.control.follower.speed_margin,
+        25.0,
+    );
+    assert_eq!(caps.len(), path.segment_count());
+    assert!(caps.iter().all(|c| c.is_finite() && *c > 0.0), "{caps:?}");
+    wait_for(&s.handle, |t| t.speed_cap_um_s.is_some()).await;
+    // Two laps' worth of segments: every cap shown is the schedule's for its segment.
+    let mut seen = std::collections::BTreeSet::new();
+    let mut speeds = Vec::new();
+    let mut ticks = s.handle.subscribe_telemetry();
+    let deadline = tokio::time::Instant::now() + crate::support::DEADLINE;
+    while seen.len() < caps.len() {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "segments seen: {seen:?}"
+        );
+        ticks.changed().await.unwrap();
+        let t = ticks.borrow_and_update().clone();
+        let (Some(k), Some(cap)) = (t.segment, t.speed_cap_um_s) else {
+            continue;
+        };
+        let want = caps[k % caps.len()];
+        assert!(
+            (cap - want).abs() <= 1e-9 * want,
+            "segment {k}: {cap} vs {want}"
+        );
+        seen.insert(k % caps.len());
+        if let Some(e) = &t.estimate {
+            speeds.push((e.vx_um_s.hypot(e.vy_um_s), want));
+        }
+    }
+    // Over ground, the estimate's speed: its median under the cap (with 5 % for the estimate's
+    // noise and the drift the follower cancels).
+    let mut over: Vec<f64> = speeds.iter().map(|(v, c)| v / c).collect();
+    over.sort_by(f64::total_cmp);
+    let median = over[over.len() / 2];
+    assert!(median <= 1.05, "median speed / cap = {median}");
     s.handle.shutdown().await;
 }
 

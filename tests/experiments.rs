@@ -20,6 +20,38 @@ fn the_best_controller_holds_a_step_target_within_the_goal() {
     assert_eq!(m["lost_ticks"], 0.0);
 }
 
+/// Issue 14 item 3: across the view, the path A* plans for time beats the shortest path in
+/// travel time on the twin, as predicted, and both arrive without losing the bead (simulated).
+#[test]
+fn the_quickest_path_beats_the_shortest_one_on_the_twin() {
+    let e = experiment("time_objective");
+    let shortest = run(&e, &Setup::best(), 10.0, 1).unwrap();
+    let quickest = run(&e, &Setup::best_time(), 10.0, 1).unwrap();
+    for r in [&shortest, &quickest] {
+        assert!(r.fault.is_none(), "{}: {:?}", r.setup.label, r.fault);
+        assert_eq!(
+            r.metrics["reached"], 1.0,
+            "{}: {:?}",
+            r.setup.label, r.metrics
+        );
+        assert_eq!(r.metrics["lost_ticks"], 0.0, "{}", r.setup.label);
+        // The prediction (cruise speeds, no acceleration) is within 10 % of the run.
+        let (predicted, measured) = (r.metrics["predicted_time_s"], r.metrics["time_to_target_s"]);
+        assert!(
+            (predicted - measured).abs() <= 0.1 * measured,
+            "{}: predicted {predicted} s, measured {measured} s",
+            r.setup.label
+        );
+    }
+    let (s, q) = (&shortest.metrics, &quickest.metrics);
+    assert!(
+        q["time_to_target_s"] < s["time_to_target_s"],
+        "quickest {q:?} vs shortest {s:?}"
+    );
+    assert!(q["predicted_time_s"] < s["predicted_time_s"]);
+    assert!(s["planned_length_um"] <= q["planned_length_um"] + 1e-6);
+}
+
 #[test]
 fn the_thesis_pi_drives_one_coil_per_axis_and_smooth_switching_helps() {
     let step = experiment("step");
@@ -89,6 +121,7 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
             &format!("\"{}/static\"", env!("CARGO_MANIFEST_DIR")),
         );
     std::fs::write(&config, text).unwrap();
+    let data = tempfile::tempdir().unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
         .args([
             "reproduce",
@@ -102,6 +135,8 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
         .arg(&config)
         .arg("--out")
         .arg(dir.path())
+        .args(["--record", "--frame-decimation", "10", "--data-dir"])
+        .arg(data.path())
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
@@ -152,6 +187,48 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
     let svg = std::fs::read_to_string(dir.path().join("plots/square_smooth_path.svg")).unwrap();
     assert!(svg.starts_with("<svg") || svg.contains("<svg"));
     assert!(stderr.contains("square_smooth with best, seed 2"));
+    // `--record`: every run (2 setups x 2 seeds) is in the catalog, whole (a row per sample of the report's CSV),
+    // with their own setup and every 10th frame.
+    let recorder =
+        microsteer::recording::Recorder::open(data.path(), &microsteer::config::Config::default())
+            .unwrap();
+    let runs = recorder
+        .list(&microsteer::recording::RunFilter::default())
+        .unwrap();
+    assert_eq!(runs.len(), 4, "{runs:?}");
+    for run in &runs {
+        let who = if run.name.contains("/ best") {
+            "best"
+        } else {
+            "thesis"
+        };
+        assert_eq!(
+            (run.status.as_str(), run.stop_reason.as_deref(), run.dropped),
+            ("completed", Some("requested"), 0),
+            "{}",
+            run.name
+        );
+        let seed = if run.name.contains("(seed 2)") { 2 } else { 1 };
+        let report_csv = std::fs::read_to_string(
+            dir.path()
+                .join(format!("runs/square_smooth_{who}_seed{seed}.csv")),
+        )
+        .unwrap();
+        assert_eq!(
+            run.ticks as usize,
+            report_csv.lines().count() - 1,
+            "{}",
+            run.name
+        );
+        assert_eq!(run.frames, run.ticks.div_ceil(10), "{}", run.name);
+        assert!(run.tags.contains(&"simulated".to_string()));
+        let csv = recorder.samples_csv(run.id).unwrap();
+        assert_eq!(csv.lines().count() as u64, run.ticks + 1);
+    }
+    assert_ne!(
+        runs[0].config["control"]["controller"], runs[1].config["control"]["controller"],
+        "each run keeps its own setup"
+    );
     let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
         .args(["reproduce", "--only", "triangle"])
         .output()

@@ -8,13 +8,13 @@ use std::time::Duration;
 
 use axum::http::StatusCode;
 use futures_util::{SinkExt, StreamExt};
+use microsteer::api::api_router;
 use microsteer::api::openapi::{document, PREFIX};
-use microsteer::api::{api_router, app};
 use microsteer::control::path::presets;
 use nalgebra::Vector2;
 use serde_json::{json, Value};
 
-use super::api::{call, start, test_config, Who, TOKEN};
+use super::api::{call, start, test_config, Who};
 
 const METHODS: [&str; 8] = [
     "get", "put", "post", "delete", "patch", "options", "trace", "connect",
@@ -191,6 +191,20 @@ fn every_operation_documents_its_answers_and_refusals_with_schemas() {
         doc["components"]["securitySchemes"]["operator"]["scheme"],
         "bearer"
     );
+    // A command carries the lease id beside the token (the document said the token alone).
+    let lease = &doc["components"]["securitySchemes"]["lease"];
+    assert_eq!(lease["in"], "header");
+    assert_eq!(lease["name"], "X-Microsteer-Lease");
+    let both = json!([{"operator": [], "lease": []}]);
+    assert_eq!(doc["paths"]["/api/v1/target"]["put"]["security"], both);
+    assert_eq!(doc["paths"]["/api/v1/go"]["post"]["security"], both);
+    for (path, method) in [("/api/v1/estop", "post"), ("/api/v1/lease", "post")] {
+        assert_eq!(
+            doc["paths"][path][method]["security"],
+            json!([{"operator": []}]),
+            "{method} {path} needs the token alone"
+        );
+    }
 }
 
 /// A validator for `schema`, whose `$ref`s point into `root` (`#/components/...` or `#/$defs/...`).
@@ -324,6 +338,8 @@ async fn real_answers_match_the_documented_schemas() {
             None,
             false,
         ),
+        ("GET", "/api/v1/authority?x_um=-900&y_um=-600", None, false),
+        ("GET", "/api/v1/authority?x_um=9000&y_um=0", None, false),
         ("GET", "/api/v1/calibration", None, false),
         ("GET", "/api/v1/lease", None, false),
         ("POST", "/api/v1/lease/heartbeat", None, true),
@@ -554,10 +570,7 @@ async fn the_gain_spec_is_what_validation_checks() {
 #[tokio::test(flavor = "multi_thread")]
 async fn websocket_messages_match_their_schema() {
     let s = start(test_config()).await;
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let router = app(s.state.clone());
-    tokio::spawn(async move { axum::serve(listener, router).await });
+    let addr = crate::api::listen(&s).await;
 
     // The schema is served, and every message type is in it.
     let (status, schema) = call(&s, "GET", "/api/v1/ws/schema.json", Who::Viewer, None).await;
@@ -593,16 +606,16 @@ async fn websocket_messages_match_their_schema() {
         assert!(!client_msg.is_valid(&m), "{m} is refused");
     }
 
-    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
     use tokio_tungstenite::tungstenite::Message;
-    let mut request = format!("ws://{addr}/api/v1/ws")
-        .into_client_request()
-        .unwrap();
-    request.headers_mut().insert(
-        "sec-websocket-protocol",
-        format!("microsteer.v1, bearer.{TOKEN}").parse().unwrap(),
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    let mut ws = crate::api::open_ws(addr, true).await;
+    // Short telemetry (changes only) is checked as well as whole.
+    ws.send(Message::Text(
+        json!({"type": "subscribe", "telemetry": {"changes_only": true}})
+            .to_string()
+            .into(),
+    ))
+    .await
+    .unwrap();
     ws.send(Message::Text(
         json!({"type": "command", "id": 1, "action": "set_target", "body": {"x_um": 50, "y_um": 0}}).to_string().into(),
     ))
@@ -616,8 +629,9 @@ async fn websocket_messages_match_their_schema() {
     .await
     .unwrap();
     let mut types = BTreeSet::new();
+    let mut short_telemetry = 0;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
-    while types.len() < 5 && tokio::time::Instant::now() < deadline {
+    while (types.len() < 6 || short_telemetry == 0) && tokio::time::Instant::now() < deadline {
         let Ok(Some(Ok(msg))) = tokio::time::timeout(Duration::from_secs(2), ws.next()).await
         else {
             continue;
@@ -633,12 +647,24 @@ async fn websocket_messages_match_their_schema() {
                 "{} message does not match: {errors:?}\n{v}",
                 v["type"]
             );
+            short_telemetry += v.get("unchanged").is_some() as usize;
             types.insert(v["type"].as_str().unwrap().to_string());
         }
     }
     assert_eq!(
         types,
-        BTreeSet::from(["event", "heartbeat", "hello", "reply", "telemetry"].map(String::from))
+        BTreeSet::from(
+            [
+                "event",
+                "heartbeat",
+                "hello",
+                "reply",
+                "subscribed",
+                "telemetry"
+            ]
+            .map(String::from)
+        )
     );
+    assert!(short_telemetry > 0, "a short telemetry message was checked");
     s.handle.shutdown().await;
 }

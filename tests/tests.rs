@@ -8,6 +8,7 @@
 
 mod allocation;
 mod api;
+mod authority;
 mod camera;
 mod cli;
 mod config;
@@ -16,8 +17,12 @@ mod experiments;
 mod field;
 mod openapi;
 mod planning;
+mod runs;
 mod runtime;
+mod safety;
 mod serial;
+mod streams;
 mod support;
 mod twin;
 mod vision;
+mod web_files;

@@ -41,6 +41,11 @@ impl ApiError {
         ApiError::new(StatusCode::BAD_REQUEST, "bad_request", message)
     }
 
+    /// A failure of the server's own (a computation that failed, a task that died): 500.
+    pub fn internal(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
+    }
+
     pub fn not_found(message: impl Into<String>) -> Self {
         ApiError::new(StatusCode::NOT_FOUND, "not_found", message)
     }
@@ -53,6 +58,7 @@ impl ApiError {
         )
     }
 
+    /// A wrong operator token (only that: the guard counts these per address).
     pub fn forbidden(message: impl Into<String>) -> Self {
         ApiError::new(StatusCode::FORBIDDEN, "forbidden", message)
     }
@@ -114,6 +120,12 @@ impl IntoResponse for ApiError {
         if self.status.is_server_error() {
             tracing::error!(error = self.error, message = %self.message, "request failed");
         }
-        (self.status, Json(self)).into_response()
+        let wrong_token = self.error == "forbidden";
+        let mut res = (self.status, Json(self)).into_response();
+        if wrong_token {
+            res.extensions_mut()
+                .insert(super::auth_failures::AuthFailed);
+        }
+        res
     }
 }

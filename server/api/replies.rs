@@ -75,10 +75,14 @@ pub struct ModeReply {
     pub revision: u64,
 }
 
-/// The emergency stop is latched.
+/// The emergency stop is latched: the safety gate refuses every non-zero current until reset.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct StoppedReply {
     pub stopped: bool,
+    /// The coil driver confirmed zero (else the answer is a 500 `coils_not_zero`).
+    pub coils_zero: bool,
+    /// From the request reaching the gate to the driver's confirmation [ms].
+    pub latency_ms: f64,
 }
 
 /// The latched faults are cleared.
@@ -140,17 +144,27 @@ pub struct LeaseReply {
     pub lease: LeaseInfo,
 }
 
+/// The lease given back; `stopped`: the rig was driving and is now idle with the coils zero.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct LeaseReleasedReply {
+    pub lease: LeaseInfo,
+    pub stopped: bool,
+}
+
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct LeaseTakenReply {
     pub lease: LeaseInfo,
     /// The operator it was taken from, when taken over.
     pub taken_from: Option<String>,
+    /// The lease's id (128 random bits, hex): send it in `X-Microsteer-Lease` with every
+    /// command and heartbeat. Only the holder knows it.
+    pub lease_id: String,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct HeartbeatReply {
     pub lease: LeaseInfo,
-    /// This client holds the lease.
+    /// The lease id sent is the lease held now (and it was refreshed).
     pub holder: bool,
 }
 
@@ -202,7 +216,11 @@ pub enum CommandRefusals {
     /// A value is out of range; `field` names it.
     #[response(status = 422)]
     Invalid(ApiError),
-    /// The control loop has stopped, or this rig cannot do it.
+    /// This client sent more than `server.command_rate_per_s` commands a second (`rate_limited`).
+    #[response(status = 429)]
+    RateLimited(ApiError),
+    /// The control loop has stopped, did not answer within `server.command_timeout_s` (the
+    /// command was dropped), or this rig cannot do it.
     #[response(status = 503)]
     Unavailable(ApiError),
 }
@@ -223,7 +241,82 @@ pub enum BodylessRefusals {
     /// Another operator holds the lease (`lease_held`), or the rig's state does not allow it now.
     #[response(status = 409)]
     Conflict(ApiError),
-    /// The control loop has stopped, or this rig cannot do it.
+    /// This client sent more than `server.command_rate_per_s` commands a second (`rate_limited`).
+    #[response(status = 429)]
+    RateLimited(ApiError),
+    /// The control loop has stopped, did not answer within `server.command_timeout_s` (the
+    /// command was dropped), or this rig cannot do it.
     #[response(status = 503)]
     Unavailable(ApiError),
+}
+
+/// The largest speed per direction, keyed by degrees counter-clockwise from +x ("0", "5", ...),
+/// in direction order.
+#[derive(Clone, Debug)]
+pub struct DegreeSpeeds(pub Vec<f64>);
+
+impl Serialize for DegreeSpeeds {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let n = self.0.len().max(1) as f64;
+        let mut map = serializer.serialize_map(Some(self.0.len()))?;
+        for (k, v) in self.0.iter().enumerate() {
+            let deg = (360.0 * k as f64 / n * 1e6).round() / 1e6;
+            map.serialize_entry(&format!("{deg}"), v)?;
+        }
+        map.end()
+    }
+}
+
+/// The force-authority map at one point, as `microsteer authority --json`.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct AuthorityReply {
+    /// Which backend computed it: "cpu", "wgpu-gpu" or "wgpu-cpu-adapter".
+    pub backend: String,
+    pub x_um: f64,
+    pub y_um: f64,
+    /// Largest speed [um/s] reachable exactly in each direction, keyed by degrees ("0", "5", ...).
+    #[schema(value_type = std::collections::BTreeMap<String, f64>)]
+    pub max_speed_um_s: DegreeSpeeds,
+}
+
+/// A grid's size and bounds in the rig frame [um]; cells row by row from (x_min, y_min).
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct GridReply {
+    pub width_cells: u32,
+    pub height_cells: u32,
+    pub x_min_um: f64,
+    pub y_min_um: f64,
+    pub x_max_um: f64,
+    pub y_max_um: f64,
+}
+
+impl GridReply {
+    pub fn of(grid: &crate::planning::GridSpec) -> GridReply {
+        let b = grid.bounds();
+        GridReply {
+            width_cells: grid.width_cells(),
+            height_cells: grid.height_cells(),
+            x_min_um: b.x_min_um,
+            y_min_um: b.y_min_um,
+            x_max_um: b.x_max_um,
+            y_max_um: b.y_max_um,
+        }
+    }
+}
+
+/// The force-authority map over the camera view.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct AuthorityMapReply {
+    /// Which backend computed it: "cpu", "wgpu-gpu" or "wgpu-cpu-adapter".
+    pub backend: String,
+    pub grid: GridReply,
+    /// Directions given per cell in `speeds_um_s`: k * 360 / directions deg from +x.
+    pub directions: usize,
+    /// Per cell, the largest speed in its slowest direction (of the map's 72) [um/s].
+    pub slowest_um_s: Vec<f64>,
+    /// Per cell, the largest speed in its fastest direction (of 72) [um/s].
+    pub fastest_um_s: Vec<f64>,
+    /// Per cell and direction, `[cell * directions + k]`, the largest speed [um/s].
+    pub speeds_um_s: Vec<f64>,
 }

@@ -5,7 +5,7 @@
 //! `utoipa` annotation the OpenAPI document is generated from, next to the code it describes.
 
 use axum::body::Bytes;
-use axum::extract::{FromRequest, Path, Query, Request, State};
+use axum::extract::{FromRequest, Path, Request, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -23,7 +23,6 @@ use super::replies::*;
 use super::AppState;
 use crate::config::ControlConfig;
 use crate::control::ControlSpec;
-use crate::physics::{CoilId, Currents};
 use crate::planning::Obstacle;
 use crate::runtime::commands::CostMap;
 use crate::runtime::{Mode, PlanPreview, PlannerChoice};
@@ -53,10 +52,30 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ValidJson<T> {
     }
 }
 
+/// Who is asking. Reading refreshes no lease: only commands and heartbeats that carry the
+/// lease id with the token do.
+/// A list index from the path; a refusal (not a number) is a JSON 400 naming `index`.
+pub struct Index(pub usize);
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Index {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, ApiError> {
+        Path::<usize>::from_request_parts(parts, state)
+            .await
+            .map(|Path(i)| Index(i))
+            .map_err(|e| {
+                ApiError::bad_request(format!("the index is not valid: {}", e.body_text()))
+                    .with_field("index")
+            })
+    }
+}
+
 fn actor(state: &AppState, headers: &HeaderMap) -> Result<Actor, ApiError> {
-    let actor = actor_from_headers(headers, &state.token)?;
-    state.lease.heartbeat(&actor.client);
-    Ok(actor)
+    actor_from_headers(headers, &state.token)
 }
 
 async fn act(
@@ -64,8 +83,8 @@ async fn act(
     headers: &HeaderMap,
     action: Action,
 ) -> Result<Json<Value>, ApiError> {
-    let actor = actor(state, headers)?;
-    perform(state, &actor, action).await.map(Json)
+    let mut actor = actor(state, headers)?;
+    perform(state, &mut actor, action).await.map(Json)
 }
 
 /// `201 Created` for additions.
@@ -84,13 +103,20 @@ async fn created(
     path = "/status",
     tag = "status",
     summary = "Everything at once: mode, bead and estimate, target, path and segment, currents_a (+x, -x, +y, -y), faults, lease, loop timing, revisions",
-    responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError))
+    responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop crashed (loop_crashed, with the reason): nothing here would be live", body = ApiError))
 )]
 pub async fn status(
     State(s): State<AppState>,
     headers: HeaderMap,
 ) -> Result<Json<Value>, ApiError> {
     let who = actor(&s, &headers)?;
+    if let Some(reason) = s.loop_handle.crashed() {
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "loop_crashed",
+            reason,
+        ));
+    }
     let mut v = serde_json::to_value(&*s.loop_handle.telemetry()).unwrap_or(Value::Null);
     if let Value::Object(m) = &mut v {
         m.insert("lease".into(), json!(s.lease.info()));
@@ -255,7 +281,7 @@ pub async fn post_waypoint(
 pub async fn put_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
     ValidJson(b): ValidJson<PointBody>,
 ) -> Result<Json<Value>, ApiError> {
     act(
@@ -283,7 +309,7 @@ pub async fn put_waypoint(
 pub async fn delete_waypoint(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::DeleteWaypoint { index }).await
 }
@@ -384,7 +410,7 @@ pub async fn post_obstacle(
 pub async fn put_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
     ValidJson(b): ValidJson<Obstacle>,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::MoveObstacle { index, obstacle: b }).await
@@ -403,7 +429,7 @@ pub async fn put_obstacle(
 pub async fn delete_obstacle(
     State(s): State<AppState>,
     headers: HeaderMap,
-    Path(index): Path<usize>,
+    Index(index): Index,
 ) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::DeleteObstacle { index }).await
 }
@@ -428,6 +454,10 @@ pub async fn delete_obstacles(
 #[serde(deny_unknown_fields)]
 pub struct PlanBody {
     pub planner: PlannerChoice,
+    /// What A* minimises: `distance` (default: `planning.objective`) or `time`, the travel time at
+    /// the speeds the force-authority map gives (A* only).
+    #[serde(default)]
+    pub objective: Option<crate::planning::Objective>,
 }
 
 #[utoipa::path(
@@ -445,7 +475,15 @@ pub async fn plan(
     headers: HeaderMap,
     ValidJson(b): ValidJson<PlanBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::Plan { planner: b.planner }).await
+    act(
+        &s,
+        &headers,
+        Action::Plan {
+            planner: b.planner,
+            objective: b.objective,
+        },
+    )
+    .await
 }
 
 #[utoipa::path(
@@ -453,15 +491,15 @@ pub async fn plan(
     path = "/costmap",
     tag = "planning",
     summary = "The A* weight map (Algorithm 1) for the obstacles where they are now: weights row by row from y_min, -1 inside an obstacle",
-    responses((status = 200, description = "OK", body = CostMap), (status = 503, description = "The control loop has stopped", body = ApiError))
+    responses((status = 200, description = "OK (built off the control loop, once per change of the obstacles or the calibration, and shared by every client)", body = CostMap))
 )]
 /// The A* weight map for the obstacles now (viewers may see it).
-pub async fn cost_map(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
-    let map = s
-        .loop_handle
-        .request(|reply| crate::runtime::Command::CostMap { reply })
+pub async fn cost_map(State(s): State<AppState>) -> Result<Response, ApiError> {
+    let body = s
+        .cost_maps
+        .get(&s.config, s.loop_handle.telemetry())
         .await?;
-    Ok(Json(serde_json::to_value(map).unwrap_or(Value::Null)))
+    Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
 #[utoipa::path(
@@ -561,9 +599,9 @@ pub struct EstopBody {
     post,
     path = "/estop",
     tag = "safety",
-    summary = "Emergency stop: currents to zero now, latched until reset (any operator, lease or not; the body may be empty)",
+    summary = "Emergency stop: the safety gate zeroes the coils from this request (not through the loop) and refuses any current until reset; any operator, lease or not; any body or none (a JSON {reason} is kept, anything else is ignored)",
     request_body = inline(Option<EstopBody>),
-    responses((status = 200, description = "OK", body = StoppedReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop has stopped", body = ApiError)),
+    responses((status = 200, description = "Stopped: coils_zero as the driver confirmed, latency_ms", body = StoppedReply), (status = 401, description = "No operator token (and server.viewer_estop is false)", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 500, description = "The coil driver did not confirm zero (coils_not_zero): an alarm", body = ApiError)),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("estop")))
 )]
@@ -572,15 +610,37 @@ pub async fn estop(
     headers: HeaderMap,
     body: Bytes,
 ) -> Result<Json<Value>, ApiError> {
-    // An empty body is fine: stopping must never fail on a formality.
-    let reason = if body.is_empty() {
-        String::new()
-    } else {
-        serde_json::from_slice::<EstopBody>(&body)
-            .map_err(|e| ApiError::bad_request(format!("the body is not valid: {e}")))?
-            .reason
-    };
-    act(&s, &headers, Action::Estop { reason }).await
+    // Stopping must never fail on a formality: whatever the body, it stops.
+    act(
+        &s,
+        &headers,
+        Action::Estop {
+            reason: estop_reason(&body),
+        },
+    )
+    .await
+}
+
+/// The reason of an e-stop body: `{"reason": "..."}`, else nothing (an empty, malformed or
+/// other body still stops).
+pub fn estop_reason(body: &[u8]) -> String {
+    serde_json::from_slice::<Value>(body)
+        .ok()
+        .and_then(|v| v.get("reason").and_then(Value::as_str).map(str::to_string))
+        .unwrap_or_default()
+}
+
+#[utoipa::path(
+    post,
+    path = "/go",
+    tag = "mode",
+    summary = "Go with what is set: follow the waypoints if there are any, else hold the target (mode follow or hold, decided by the loop; 409 when there is neither)",
+    responses((status = 200, description = "OK", body = RevisionReply), BodylessRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("go")))
+)]
+pub async fn go(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
+    act(&s, &headers, Action::Go).await
 }
 
 #[utoipa::path(
@@ -607,87 +667,6 @@ pub async fn hold(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<
 )]
 pub async fn reset(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::Reset).await
-}
-
-#[derive(Deserialize, utoipa::IntoParams)]
-#[into_params(parameter_in = Query)]
-#[serde(deny_unknown_fields)]
-pub struct FieldQuery {
-    /// Rig frame x [um].
-    pub x_um: f64,
-    /// Rig frame y [um].
-    pub y_um: f64,
-    /// Four currents "I1,I2,I3,I4" [A], order +x, -x, +y, -y.
-    pub currents: String,
-    /// Bead diameter [um]; `particle.diameter_um` when left out.
-    #[serde(default)]
-    pub diameter_um: Option<f64>,
-}
-
-#[utoipa::path(
-    get,
-    path = "/field",
-    tag = "field",
-    summary = "Field, grad(B^2), force and velocity at a point: ?x_um=&y_um=&currents=I1,I2,I3,I4[&diameter_um=]",
-    params(FieldQuery),
-    responses((status = 200, description = "OK", body = FieldReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
-)]
-/// Field, grad(B^2), force and velocity at a point, as `microsteer field --json`.
-pub async fn field(
-    State(s): State<AppState>,
-    query: Result<Query<FieldQuery>, axum::extract::rejection::QueryRejection>,
-) -> Result<Json<crate::physics::FieldReport>, ApiError> {
-    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
-    let config = &s.config;
-    crate::geometry::check_in_reservoir("point", q.x_um, q.y_um, config.rig.reservoir_width_um)
-        .map_err(|e| match &e {
-            crate::geometry::PointError::NotFinite { axis, .. } => {
-                ApiError::invalid(*axis, e.to_string())
-            }
-            crate::geometry::PointError::OutsideReservoir { .. } => {
-                ApiError::invalid("x_um", e.to_string())
-            }
-        })?;
-    let parts: Vec<&str> = q.currents.split(',').map(str::trim).collect();
-    if parts.len() != 4 {
-        return Err(ApiError::invalid(
-            "currents",
-            format!("expected 4 currents +x,-x,+y,-y, got {}", parts.len()),
-        ));
-    }
-    let mut currents = [0.0; 4];
-    for ((slot, part), coil) in currents.iter_mut().zip(&parts).zip(CoilId::ALL) {
-        *slot = part
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| {
-                ApiError::invalid(
-                    "currents",
-                    format!("current of coil {coil} is `{part}`, not a finite number"),
-                )
-            })?;
-    }
-    let currents = Currents(currents);
-    currents
-        .check_limit(config.coils.max_current_a)
-        .map_err(|e| ApiError::invalid("currents", e.to_string()))?;
-    let d_um = q.diameter_um.unwrap_or(config.particle.diameter_um);
-    if !(d_um.is_finite() && d_um > 0.0) {
-        return Err(ApiError::invalid(
-            "diameter_um",
-            format!("must be positive, got {d_um}"),
-        ));
-    }
-    let bead = crate::physics::BeadModel::new(&config.particle, &config.water, d_um);
-    Ok(Json(crate::physics::FieldReport::at(
-        s.field.as_ref(),
-        &bead,
-        d_um,
-        q.x_um,
-        q.y_um,
-        &currents,
-    )))
 }
 
 #[utoipa::path(
@@ -813,7 +792,7 @@ pub struct LeaseBody {
     post,
     path = "/lease",
     tag = "lease",
-    summary = "Take the control lease (take_over: true to take it from another operator; the body may be empty)",
+    summary = "Take the control lease (take_over: true to take it from another operator; the body may be empty): the answer's lease_id goes in X-Microsteer-Lease with every command and heartbeat",
     request_body = inline(Option<LeaseBody>),
     responses((status = 200, description = "OK", body = LeaseTakenReply), (status = 400, description = "The body is not valid", body = ApiError), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease (lease_held)", body = ApiError)),
     security(("operator" = [])),
@@ -838,8 +817,8 @@ pub async fn post_lease(
     delete,
     path = "/lease",
     tag = "lease",
-    summary = "Release the control lease",
-    responses((status = 200, description = "OK", body = LeaseReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
+    summary = "Release the control lease (X-Microsteer-Lease): if the rig was driving it stops first (mode idle, coils zero; stopped: true)",
+    responses((status = 200, description = "OK", body = LeaseReleasedReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("lease_release")))
 )]
@@ -854,7 +833,7 @@ pub async fn delete_lease(
     post,
     path = "/lease/heartbeat",
     tag = "lease",
-    summary = "Keep the lease alive (any operator request does too)",
+    summary = "Keep the lease alive: the token and the lease id (X-Microsteer-Lease) together; holder says whether it is the lease held now (a command carrying the id refreshes it too)",
     responses((status = 200, description = "OK", body = HeartbeatReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
     security(("operator" = []))
 )]
@@ -867,7 +846,7 @@ pub async fn lease_heartbeat(
         return Err(ApiError::unauthorized());
     }
     Ok(Json(
-        json!({ "lease": s.lease.info(), "holder": s.lease.holds(&who.client) }),
+        json!({ "lease": s.lease.info(), "holder": who.lease_id.as_deref().is_some_and(|id| s.lease.heartbeat(id)) }),
     ))
 }
 

@@ -8,12 +8,22 @@
 //!   (the layout of Foxglove's ws-protocol), encoded once per frame for every client; newest
 //!   wins, so a slow client skips frames.
 //! - Telemetry is `{"type": "telemetry", ...}` (the fields of `GET /api/v1/status`), newest
-//!   wins, at most `server.telemetry_hz` per second; events are `{"type": "event", ...}`;
+//!   wins, at most `server.telemetry_hz` per second for operators and
+//!   `server.viewer_telemetry_hz` for viewers (hello's `telemetry`). After `{"type":
+//!   "subscribe", "telemetry": {"changes_only": true, "max_hz": 5}}` the parts that change only
+//!   by command are left out while their revisions stay as last sent, and `unchanged` names
+//!   them (`api::telemetry_stream`); `max_hz` sets the rate.
+//!   Events are `{"type": "event", ...}`;
 //!   `{"type": "heartbeat", "time_s"}` every second.
-//! - The client sends `{"type": "heartbeat"}` (keeps an operator's lease) and commands
+//! - The client sends `{"type": "heartbeat"}` (keeps the lease this session holds: the session
+//!   keeps the lease id it acquired, by `lease_acquire` or its first command while the lease is
+//!   free) and commands
 //!   `{"type": "command", "id": 7, "action": "set_target", "body": {...}}`, answered by
 //!   `{"type": "reply", "id": 7, "ok": true, "result": {...}}` or `"ok": false, "error": {...}`.
-//!   Commands are the same actions, with the same checks, as the REST endpoints.
+//!   Commands are the same actions, with the same checks, as the REST endpoints. They run one at
+//!   a time, in order, beside the session (`api::ws_commands`): a slow one (a time plan waiting
+//!   for the force-authority map) holds up the commands behind it but never the session's
+//!   frames, telemetry, heartbeats or e-stop, which is answered at once.
 //! - Operators authenticate with the subprotocol `bearer.<token>` beside `microsteer.v1`; the
 //!   server answers with `microsteer.v1`.
 //!
@@ -30,11 +40,17 @@ use futures_util::{Sink, SinkExt, Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use tokio::sync::broadcast::error::RecvError;
+use tokio::sync::watch;
 use utoipa::{OpenApi, ToSchema};
 
 use super::actions::{perform, Action};
 use super::auth::{Actor, LeaseInfo, Role};
 use super::error::ApiError;
+use super::frame_streams::{FrameRequest, FrameSetting, RateGate};
+use super::telemetry_stream::{
+    TelemetryRequest, TelemetrySetting, TelemetrySubscription, SLOW_KEYS,
+};
+use super::ws_commands::CommandQueue;
 use super::AppState;
 use crate::control::gain_spec::{ALLOCATORS, CONTROLLERS};
 use crate::runtime::telemetry::CalibrationInfo;
@@ -66,8 +82,16 @@ fn any_json() -> utoipa::openapi::Object {
 #[derive(Deserialize, ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ClientMessage {
-    /// Keeps an operator's lease (send one at least every few seconds while holding it).
-    Heartbeat,
+    /// Keeps an operator's lease (send one at least every few seconds while holding it). With
+    /// `client_time_ms` (the client's clock, Unix ms) the server answers with a `clock`
+    /// message at once, from which the client estimates the offset between the two clocks.
+    Heartbeat { client_time_ms: Option<f64> },
+    /// Which camera frames this session gets (size, quality, rate); answered by `subscribed`.
+    Subscribe {
+        frames: Option<FrameRequest>,
+        /// `{"changes_only": true}`: telemetry leaves out what did not change (by revision).
+        telemetry: Option<TelemetryRequest>,
+    },
     /// A command: the REST endpoints' actions, with their checks; answered by a `reply` with the
     /// same `id`.
     Command {
@@ -88,7 +112,7 @@ pub enum ClientMessage {
 pub enum ServerMessage {
     /// First, once.
     Hello(Hello),
-    /// The latest state, newest wins, at most `server.telemetry_hz` per second.
+    /// The latest state, newest wins, at most the session's `max_hz` per second.
     Telemetry(TelemetryMessage),
     /// Something happened.
     Event(Event),
@@ -96,6 +120,35 @@ pub enum ServerMessage {
     Heartbeat(HeartbeatMessage),
     /// The answer to a command.
     Reply(ReplyMessage),
+    /// The answer to a heartbeat that carried the client's time.
+    Clock(ClockMessage),
+    /// The answer to `subscribe`: the frames this session gets from now on.
+    Subscribed(SubscribedMessage),
+}
+
+/// A clock sample: the client's send time echoed and the server's time when it answered.
+/// Offset (server minus client) ≈ `server_time_ms` − (sent + received) / 2, best from the
+/// sample with the shortest round trip (as NTP filters its samples).
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct ClockMessage {
+    /// The heartbeat's `client_time_ms`.
+    pub client_time_ms: f64,
+    /// The server's wall clock when it answered, Unix [ms].
+    pub server_time_ms: f64,
+}
+
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct SubscribedMessage {
+    pub frames: FrameSetting,
+    pub telemetry: TelemetrySetting,
+}
+
+/// The server's wall clock, Unix epoch [ms] (the clock frame timestamps are on).
+pub fn unix_ms_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64() * 1e3)
+        .unwrap_or(0.0)
 }
 
 /// The first message of a session.
@@ -111,6 +164,12 @@ pub struct Hello {
     pub calibration: CalibrationInfo,
     pub simulated: bool,
     pub lease: LeaseInfo,
+    /// The server's wall clock when it sent this, Unix [ms].
+    pub server_time_ms: f64,
+    /// The frames this session gets until it subscribes otherwise (viewers: smaller and fewer).
+    pub frames: FrameSetting,
+    /// The telemetry this session gets until it subscribes otherwise (viewers: fewer).
+    pub telemetry: TelemetrySetting,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -132,6 +191,8 @@ pub struct FrameCapability {
     pub opcode: u8,
     pub channel: u32,
     pub encoding: &'static str,
+    /// The sizes `subscribe` accepts, relative to the camera image.
+    pub scales: [f64; 3],
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -158,6 +219,10 @@ pub struct TelemetryMessage {
     #[serde(flatten)]
     pub telemetry: Telemetry,
     pub lease: LeaseInfo,
+    /// The parts left out, as last sent whole (only with `changes_only`); these keys are then
+    /// absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unchanged: Option<Vec<String>>,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -165,6 +230,8 @@ pub struct HeartbeatMessage {
     /// Loop time [s].
     pub time_s: f64,
     pub lease: LeaseInfo,
+    /// The server's wall clock when it sent this, Unix [ms].
+    pub server_time_ms: f64,
 }
 
 /// `ok` with the REST answer as `result`, or not `ok` with the REST refusal as `error`.
@@ -203,6 +270,10 @@ pub fn schema() -> Value {
     let doc = serde_json::to_value(WsDoc::openapi()).unwrap_or(Value::Null);
     let mut defs = doc["components"]["schemas"].clone();
     rewrite(&mut defs);
+    // With `changes_only`, a telemetry message may leave out the slow parts (see `unchanged`).
+    if let Some(Value::Array(required)) = defs.pointer_mut("/Telemetry/required") {
+        required.retain(|k| !k.as_str().is_some_and(|k| SLOW_KEYS.contains(&k)));
+    }
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": "/api/v1/ws/schema.json",
@@ -226,6 +297,37 @@ pub async fn schema_handler() -> axum::Json<Value> {
     axum::Json(SCHEMA.get_or_init(schema).clone())
 }
 
+/// The frames a session of `role` gets until it subscribes otherwise: operators the loop's
+/// own stream, viewers `server.viewer_frame_fps` at `server.viewer_frame_scale`.
+pub fn default_frames(state: &AppState, role: Role) -> FrameSetting {
+    let c = &state.config;
+    match role {
+        Role::Operator => FrameSetting {
+            max_fps: c.control_loop.stream_fps,
+            scale: 1.0,
+            quality: c.control_loop.jpeg_quality,
+        },
+        Role::Viewer => FrameSetting {
+            max_fps: c.server.viewer_frame_fps.min(c.control_loop.stream_fps),
+            scale: c.server.viewer_frame_scale,
+            quality: c.control_loop.jpeg_quality,
+        },
+    }
+}
+
+/// The telemetry a session of `role` gets until it subscribes otherwise: whole, operators at
+/// `server.telemetry_hz`, viewers at `server.viewer_telemetry_hz` (no faster).
+pub fn default_telemetry(state: &AppState, role: Role) -> TelemetrySetting {
+    let s = &state.config.server;
+    TelemetrySetting {
+        changes_only: false,
+        max_hz: match role {
+            Role::Operator => s.telemetry_hz,
+            Role::Viewer => s.viewer_telemetry_hz.min(s.telemetry_hz),
+        },
+    }
+}
+
 /// The hello message for this session.
 pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
     let c = &state.config;
@@ -239,6 +341,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
                 opcode: OPCODE_FRAME,
                 channel: CHANNEL_CAMERA,
                 encoding: "jpeg",
+                scales: super::frame_streams::SCALES,
             },
             commands: role == Role::Operator,
             planners: vec![
@@ -272,23 +375,27 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
         calibration: t.calibration.clone(),
         simulated: t.simulated,
         lease: state.lease.info(),
+        server_time_ms: unix_ms_now(),
+        frames: default_frames(state, role),
+        telemetry: default_telemetry(state, role),
     };
     serde_json::to_value(ServerMessage::Hello(hello)).unwrap_or(Value::Null)
 }
 
 /// Run one client session until it closes.
-pub async fn session<S>(socket: S, state: AppState, actor: Actor)
+pub async fn session<S>(socket: S, state: AppState, mut actor: Actor)
 where
     S: Sink<Message> + Stream<Item = Result<Message, axum::Error>> + Send + Unpin + 'static,
 {
     let (mut tx, mut rx) = socket.split();
     let mut telemetry = state.telemetry_json.clone();
-    let mut frames = state.frame_messages.clone();
+    let mut telemetry_wanted = TelemetrySubscription::new(default_telemetry(&state, actor.role));
+    let mut frames = FrameSubscription::new(&state, default_frames(&state, actor.role));
     let mut events = state.loop_handle.subscribe_events();
-    let min_telemetry_gap = Duration::from_secs_f64(1.0 / state.config.server.telemetry_hz);
     let mut heartbeat = tokio::time::interval(Duration::from_secs(1));
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut last_telemetry = tokio::time::Instant::now() - min_telemetry_gap;
+    let mut last_telemetry = tokio::time::Instant::now() - telemetry_wanted.setting.gap();
+    let mut commands = CommandQueue::default();
 
     let text = |v: Value| Message::Text(Utf8Bytes::from(v.to_string()));
     if tx
@@ -300,23 +407,21 @@ where
     }
     // Send what there is now, then follow the changes.
     telemetry.mark_changed();
-    frames.mark_changed();
     loop {
         tokio::select! {
             changed = telemetry.changed() => {
                 if changed.is_err() { break; }
-                let wait = min_telemetry_gap.saturating_sub(last_telemetry.elapsed());
+                let wait = telemetry_wanted.setting.gap().saturating_sub(last_telemetry.elapsed());
                 if !wait.is_zero() {
                     tokio::time::sleep(wait).await;
                 }
-                let body: Arc<str> = telemetry.borrow_and_update().clone();
+                let body: Arc<str> = telemetry_wanted.pick(&telemetry.borrow_and_update());
                 last_telemetry = tokio::time::Instant::now();
                 if tx.send(Message::Text(Utf8Bytes::from(&*body))).await.is_err() { break; }
             }
-            changed = frames.changed() => {
-                if changed.is_err() { break; }
-                let msg = frames.borrow_and_update().clone();
-                if let Some(bytes) = msg {
+            frame = frames.next() => {
+                let Some(frame) = frame else { break };
+                if let Some(bytes) = frame {
                     if tx.send(Message::Binary(bytes)).await.is_err() { break; }
                 }
             }
@@ -334,14 +439,40 @@ where
             }
             _ = heartbeat.tick() => {
                 let t = state.loop_handle.telemetry();
-                let beat = json!({"type": "heartbeat", "time_s": t.time_s, "lease": state.lease.info()});
+                let beat = json!({
+                    "type": "heartbeat",
+                    "time_s": t.time_s,
+                    "lease": state.lease.info(),
+                    "server_time_ms": unix_ms_now(),
+                });
                 if tx.send(text(beat)).await.is_err() { break; }
             }
+            (reply, after) = commands.finished() => {
+                // The lease a command took stays with the session.
+                actor.lease_id = after.lease_id;
+                if tx.send(text(reply)).await.is_err() { break; }
+                commands.start_next(&state, &actor);
+            }
             incoming = rx.next() => {
-                let Some(Ok(message)) = incoming else { break };
+                let message = match incoming {
+                    Some(Ok(m)) => m,
+                    Some(Err(e)) => {
+                        let text = e.to_string();
+                        if text.contains("too long") || text.contains("Space limit") {
+                            // Larger than server.max_ws_message_bytes: never parsed.
+                            let _ = tx.send(Message::Close(Some(axum::extract::ws::CloseFrame {
+                                code: 1009,
+                                reason: Utf8Bytes::from("message too big"),
+                            }))).await;
+                            let _ = tx.flush().await;
+                        }
+                        break;
+                    }
+                    None => break,
+                };
                 match message {
                     Message::Text(body) => {
-                        if let Some(reply) = handle_client_text(&state, &actor, body.as_str()).await {
+                        if let Some(reply) = handle_client_text(&state, &mut actor, &mut frames, &mut telemetry_wanted, &mut commands, body.as_str()).await {
                             if tx.send(text(reply)).await.is_err() { break; }
                         }
                     }
@@ -353,9 +484,77 @@ where
     }
 }
 
-async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Option<Value> {
-    if actor.role == Role::Operator {
-        state.lease.heartbeat(&actor.client);
+/// The frames one session gets: its setting, the shared stream of that size and quality, and
+/// its own rate gate.
+struct FrameSubscription {
+    setting: FrameSetting,
+    stream: watch::Receiver<Option<Bytes>>,
+    gate: RateGate,
+}
+
+impl FrameSubscription {
+    fn new(state: &AppState, setting: FrameSetting) -> Self {
+        let mut stream = state.frame_streams.subscribe(&setting);
+        // Send the newest frame at once.
+        stream.mark_changed();
+        FrameSubscription {
+            setting,
+            stream,
+            gate: RateGate::new(setting.max_fps),
+        }
+    }
+
+    /// The next frame to send (`Some(None)`: a frame skipped by the rate), `None` when the
+    /// stream ended. Pending while the client asked for no frames.
+    async fn next(&mut self) -> Option<Option<Bytes>> {
+        if self.gate.closed() {
+            return std::future::pending().await;
+        }
+        self.stream.changed().await.ok()?;
+        let frame = self.stream.borrow_and_update().clone();
+        Some(frame.filter(|_| self.gate.pass(std::time::Instant::now())))
+    }
+
+    /// Apply a `subscribe` request: the answer to send, `subscribed` or the refusal.
+    fn apply(
+        &mut self,
+        state: &AppState,
+        request: &FrameRequest,
+        telemetry: TelemetrySetting,
+    ) -> Value {
+        match self
+            .setting
+            .updated(request, state.config.control_loop.stream_fps)
+        {
+            Ok(setting) => {
+                if setting != self.setting {
+                    *self = FrameSubscription::new(state, setting);
+                }
+                serde_json::to_value(ServerMessage::Subscribed(SubscribedMessage {
+                    frames: self.setting,
+                    telemetry,
+                }))
+                .unwrap_or(Value::Null)
+            }
+            Err((field, why)) => {
+                let err = ApiError::invalid(&field, why);
+                json!({"type": "reply", "id": Value::Null, "ok": false, "error": err})
+            }
+        }
+    }
+}
+
+async fn handle_client_text(
+    state: &AppState,
+    actor: &mut Actor,
+    frames: &mut FrameSubscription,
+    telemetry: &mut TelemetrySubscription,
+    queue: &mut CommandQueue,
+    body: &str,
+) -> Option<Value> {
+    // Only the session that holds the lease (by its id) refreshes it.
+    if let Some(id) = &actor.lease_id {
+        state.lease.heartbeat(id);
     }
     let message: ClientMessage = match serde_json::from_str(body) {
         Ok(m) => m,
@@ -365,27 +564,54 @@ async fn handle_client_text(state: &AppState, actor: &Actor, body: &str) -> Opti
         }
     };
     match message {
-        ClientMessage::Heartbeat => None,
-        ClientMessage::Command { id, mut action } => {
-            let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
-            if parsed.is_err() && action.get("body").is_none() {
-                // Actions whose fields all have defaults may leave the body out.
-                action["body"] = json!({});
-                if let Ok(a) = serde_path_to_error::deserialize::<_, Action>(action) {
-                    parsed = Ok(a);
+        ClientMessage::Heartbeat { client_time_ms } => client_time_ms
+            .filter(|t| t.is_finite())
+            .map(|client_time_ms| {
+                serde_json::to_value(ServerMessage::Clock(ClockMessage {
+                    client_time_ms,
+                    server_time_ms: unix_ms_now(),
+                }))
+                .unwrap_or(Value::Null)
+            }),
+        ClientMessage::Subscribe {
+            frames: frame_request,
+            telemetry: telemetry_request,
+        } => {
+            // Both parts apply, or (one refused) neither.
+            let wanted = match telemetry.setting.updated(
+                &telemetry_request.unwrap_or_default(),
+                state.config.server.telemetry_hz,
+            ) {
+                Ok(w) => w,
+                Err((field, why)) => {
+                    let err = ApiError::invalid(&field, why);
+                    return Some(
+                        json!({"type": "reply", "id": Value::Null, "ok": false, "error": err}),
+                    );
                 }
-            }
-            let result = match parsed {
-                Ok(action) => perform(state, actor, action).await,
-                Err(e) => Err(super::error::from_serde(
-                    e.path().to_string(),
-                    e.into_inner().to_string(),
-                )),
             };
-            Some(match result {
-                Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
-                Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
-            })
+            let answer = frames.apply(state, &frame_request.unwrap_or_default(), wanted);
+            if answer["type"] == "subscribed" {
+                telemetry.setting = wanted;
+            }
+            Some(answer)
+        }
+        ClientMessage::Command { id, action } => {
+            if action.get("action").and_then(Value::as_str) == Some("estop") {
+                // Any body (none, null, malformed) stops.
+                let reason = action
+                    .get("body")
+                    .and_then(|b| b.get("reason"))
+                    .and_then(Value::as_str)
+                    .unwrap_or_default()
+                    .to_string();
+                let result = perform(state, actor, Action::Estop { reason }).await;
+                return Some(match result {
+                    Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
+                    Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
+                });
+            }
+            queue.push(state, actor, id, action)
         }
     }
 }

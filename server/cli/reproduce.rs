@@ -3,9 +3,12 @@
 //! worst seed).
 
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
+use microsteer::config::Config;
 use microsteer::experiments::{report, suite};
+use microsteer::recording::{Recorder, RecordingConfig, StartRun};
 
 use super::{load_config, usage};
 
@@ -59,6 +62,68 @@ pub struct ReproduceArgs {
     /// Other beads in view (harder: 4).
     #[arg(long)]
     extra_beads: Option<usize>,
+    /// Record every run into the run catalog, as `serve` records: replay them in the
+    /// dashboard, export CSV, open the MCAP file in Foxglove. Runs one at a time.
+    #[arg(long)]
+    record: bool,
+    /// The data directory for `--record` (default: as `serve`'s, $XDG_DATA_HOME/microsteer
+    /// or ~/.local/share/microsteer).
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// With `--record`: keep every Nth camera frame (0: none).
+    #[arg(long, default_value_t = 5)]
+    frame_decimation: u32,
+}
+
+/// `--record`: each run of the suite becomes a run in the catalog.
+struct CatalogRecorder {
+    recorder: Arc<Recorder>,
+    frame_decimation: u32,
+    /// (id, name) of every run recorded.
+    recorded: Mutex<Vec<(i64, String)>>,
+}
+
+impl suite::RunRecorder for CatalogRecorder {
+    fn begin(&self, name: &str, config: &Config) -> Result<(), String> {
+        // A run an error cut short before its end is closed first.
+        if self.recorder.active_id().is_some() {
+            let _ = self.recorder.stop(None, "aborted");
+        }
+        let run = self
+            .recorder
+            .start(
+                StartRun {
+                    name: name.into(),
+                    notes: "microsteer reproduce on the digital twin (simulated)".into(),
+                    tags: vec!["reproduce".into(), "simulated".into()],
+                    frame_decimation: self.frame_decimation,
+                    config: serde_json::to_value(config).ok(),
+                },
+                "reproduce",
+            )
+            .map_err(|e| format!("cannot record: {e}"))?;
+        self.recorded
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push((run.id, run.name));
+        Ok(())
+    }
+
+    fn tick(
+        &self,
+        telemetry: microsteer::runtime::Telemetry,
+        frame: Option<Arc<microsteer::frame::Frame>>,
+    ) {
+        self.recorder.record_tick(Arc::new(telemetry), frame);
+    }
+
+    fn end(&self, fault: Option<&str>) -> Result<(), String> {
+        let reason = fault.map_or("requested".to_string(), |f| format!("fault: {f}"));
+        self.recorder
+            .stop(None, &reason)
+            .map(|_| ())
+            .map_err(|e| format!("cannot finish the recording: {e}"))
+    }
 }
 
 pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
@@ -78,6 +143,9 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
         processing_delay_s,
         exposure_s,
         extra_beads,
+        record,
+        data_dir,
+        frame_decimation,
     } = args;
     let mut twin = if twin == "easy" {
         suite::Twin::easy()
@@ -119,8 +187,12 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
         return Err(usage("--jobs must be at least 1"));
     }
     let seed_list: Vec<u64> = (seed..seed.saturating_add(seeds)).collect();
-    let threads =
-        jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    // The run catalog records one run at a time.
+    let threads = if record {
+        1
+    } else {
+        jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    };
     eprintln!(
         "reproducing the thesis's experiments on the digital twin (simulated) from {}, {} seeds, {threads} runs at a time",
         config_path.display(),
@@ -156,6 +228,19 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
             .collect();
         eprintln!("  {experiment}/{label}: {}", own.join(", "));
     }
+    let catalog = if record {
+        let dir = data_dir.unwrap_or_else(RecordingConfig::default_data_dir);
+        let recorder = Recorder::open(&dir, &base)
+            .with_context(|| format!("cannot record runs in {}", dir.display()))?;
+        eprintln!("recording every run into {}", dir.display());
+        Some(CatalogRecorder {
+            recorder,
+            frame_decimation,
+            recorded: Mutex::new(Vec::new()),
+        })
+    } else {
+        None
+    };
     let started = std::time::Instant::now();
     let results = suite::run_all(
         &base,
@@ -164,7 +249,14 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
         threads,
         wanted.as_deref(),
         &|line| eprintln!("{line}"),
+        catalog.as_ref().map(|c| c as &dyn suite::RunRecorder),
     )?;
+    if let Some(c) = &catalog {
+        c.recorder.shutdown();
+        for (id, name) in c.recorded.lock().unwrap_or_else(|p| p.into_inner()).iter() {
+            eprintln!("recorded run {id}: {name}");
+        }
+    }
     let info = report::ReportInfo {
         seeds: seed_list,
         wall_s: started.elapsed().as_secs_f64(),

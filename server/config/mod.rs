@@ -30,6 +30,7 @@ pub use crate::control::ControlConfig;
 pub use crate::geometry::{CameraConfig, RigConfig};
 pub use crate::physics::{CoilConfig, FieldConfig, FieldModelKind, ParticleConfig, WaterConfig};
 pub use crate::planning::PlanningConfig;
+pub use crate::recording::RecordingConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
 pub use compose::{field_model, force_model, plant};
 pub use hardware_config::{CoilBackend, HardwareConfig, SerialConfig};
@@ -82,6 +83,7 @@ pub struct Config {
     pub estimator: EstimatorConfig,
     pub calibration: CalibrationConfig,
     pub server: ServerConfig,
+    pub recording: RecordingConfig,
     pub hardware: HardwareConfig,
     pub serial: SerialConfig,
     /// Directory the config file was read from; relative paths inside it resolve against this.
@@ -175,6 +177,7 @@ impl Config {
         self.camera.validate().map_err(section("camera"))?;
         self.control_loop.validate().map_err(section("loop"))?;
         self.server.validate().map_err(section("server"))?;
+        self.recording.validate().map_err(section("recording"))?;
         self.control.validate().map_err(section("control"))?;
         self.sim.validate().map_err(section("sim"))?;
         let limit_um = self.rig.reservoir_width_um * 0.5 - self.particle.diameter_um * 0.5;
@@ -229,6 +232,16 @@ impl Config {
                     ),
                 ));
             }
+            // A stalled camera must be caught by the loop before the firmware's watchdog.
+            let deadline_ms = self.control_loop.frame_deadline_ms as f64;
+            if period_ms + deadline_ms >= watchdog_ms {
+                return Err(ConfigError::invalid(
+                    "loop.frame_deadline_ms",
+                    format!(
+                        "one loop period ({period_ms:.0} ms) plus this must stay below serial.firmware_watchdog_ms ({watchdog_ms} ms) with serial coils, got {deadline_ms}"
+                    ),
+                ));
+            }
         }
         Ok(())
     }
@@ -250,6 +263,21 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("turnz"), "{err}");
+    }
+
+    #[test]
+    fn the_frame_deadline_must_fit_between_the_period_and_the_firmware_watchdog() {
+        let err = Config::parse("[loop]\nframe_deadline_ms = 0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("loop.frame_deadline_ms"), "{err}");
+        let serial = "[hardware]\ncamera = \"0\"\ncoils = \"serial\"\n[serial]\nport = \"/dev/ttyACM0\"\nfirmware_watchdog_ms = 400\nheartbeat_ms = 100\nreply_timeout_ms = 200\n";
+        let err = Config::parse(serial).unwrap_err().to_string();
+        assert!(err.contains("loop.frame_deadline_ms"), "{err}");
+        assert!(err.contains("400"), "{err}");
+        Config::parse(&format!("{serial}[loop]\nframe_deadline_ms = 300\n")).unwrap();
+        // At a slow loop rate the deadline counts past the longer period.
+        Config::parse("[loop]\nrate_hz = 0.5\nframe_deadline_ms = 100\n").unwrap();
     }
 
     #[test]

@@ -22,10 +22,54 @@ pub struct ServerConfig {
     pub max_body_bytes: usize,
     /// Telemetry messages per second per WebSocket client at most [Hz]. Default 30.
     pub telemetry_hz: f64,
-    /// The dashboard's files (relative to this config file). Default "../web".
+    /// Serve the dashboard's files from this directory (relative to this config file), for
+    /// working on the page. Default "": the files built into the binary.
     pub web_dir: String,
-    /// Assets served under /static (relative to this config file). Default "../static".
+    /// Serve /static from this directory (relative to this config file). Default "": built in.
     pub static_dir: String,
+    /// Camera frames per second a viewer's socket gets unless it subscribes otherwise [Hz].
+    /// Default 10: a remote viewer on a thin link watches, it does not steer.
+    pub viewer_frame_fps: f64,
+    /// Telemetry messages per second a viewer's socket gets unless it subscribes otherwise,
+    /// at most `telemetry_hz` [Hz]. Default 10, as its frames.
+    pub viewer_telemetry_hz: f64,
+    /// Size of a viewer's frames relative to the camera's (1, 0.5 or 0.25). Default 0.5 (a
+    /// quarter of the pixels; about a third of the bytes).
+    pub viewer_frame_scale: f64,
+    /// Viewers (no token) may press the emergency stop. Default false: viewers are anonymous,
+    /// and a demonstration link reaches people who are not at the rig; any of them could stop
+    /// an experiment over and over. Operators always may (lease or not), and the rig keeps its
+    /// hardware stop. Set true where every viewer stands at the rig.
+    pub viewer_estop: bool,
+    /// Host names the server answers to besides the loopback names and IP literals (a name in
+    /// the Host header that is not one of them is refused: DNS rebinding). Default none.
+    pub allowed_hosts: Vec<String>,
+    /// Origins (`http://host:port`) whose pages may use the API and the WebSocket besides the
+    /// server's own. Default none: same origin only.
+    pub allowed_origins: Vec<String>,
+    /// Largest WebSocket message from a client [bytes]; a larger one closes the socket with 1009.
+    /// Default 1048576 (1 MiB).
+    pub max_ws_message_bytes: usize,
+    /// Longest a command waits for the control loop (to be queued and answered) before it is
+    /// refused with 503; the loop then drops it rather than act late [s]. Default 5.
+    pub command_timeout_s: f64,
+    /// Commands one client may send per second, on average; more are refused with 429 (the
+    /// e-stop never is). Bursts of twice this pass. Default 100.
+    pub command_rate_per_s: f64,
+    /// WebSocket sessions open at once, in all; more are refused with 503. Default 1000.
+    pub max_ws_sessions: usize,
+    /// WebSocket sessions open at once from one client address; more are refused with 429.
+    /// Default 250 (a lab's viewers come from many machines; a test rig's from one).
+    pub max_ws_sessions_per_address: usize,
+    /// TCP connections open at once, in all (WebSocket sessions among them); one more is
+    /// answered 503 and closed. Default 2000.
+    pub max_connections: usize,
+    /// TCP connections open at once from one client address; one more is answered 429 and
+    /// closed. Default 500.
+    pub max_connections_per_address: usize,
+    /// Wrong operator tokens one address may send in a minute; then its requests carrying a
+    /// token are refused with 429 until the minute is over. Default 10.
+    pub max_failed_auth_per_min: u32,
 }
 
 impl Default for ServerConfig {
@@ -37,8 +81,22 @@ impl Default for ServerConfig {
             max_waypoints: 500,
             max_body_bytes: 65536,
             telemetry_hz: 30.0,
-            web_dir: "../web".into(),
-            static_dir: "../static".into(),
+            web_dir: String::new(),
+            static_dir: String::new(),
+            viewer_frame_fps: 10.0,
+            viewer_telemetry_hz: 10.0,
+            viewer_frame_scale: 0.5,
+            viewer_estop: false,
+            allowed_hosts: Vec::new(),
+            allowed_origins: Vec::new(),
+            max_ws_message_bytes: 1 << 20,
+            command_timeout_s: 5.0,
+            command_rate_per_s: 100.0,
+            max_ws_sessions: 1000,
+            max_ws_sessions_per_address: 250,
+            max_connections: 2000,
+            max_connections_per_address: 500,
+            max_failed_auth_per_min: 10,
         }
     }
 }
@@ -55,7 +113,7 @@ impl ServerConfig {
             ));
         }
         if !self.operator_token.is_empty()
-            && (self.operator_token.len() < 8
+            && (self.operator_token.len() < 16
                 || !self
                     .operator_token
                     .chars()
@@ -63,12 +121,54 @@ impl ServerConfig {
         {
             return Err(ParamError::new(
                 "operator_token",
-                "must be at least 8 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
+                "must be at least 16 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
             ));
         }
         positive("lease_timeout_s", self.lease_timeout_s)?;
         count_in("max_waypoints", self.max_waypoints, 1, 100_000)?;
         count_in("max_body_bytes", self.max_body_bytes, 1024, 64 << 20)?;
-        positive("telemetry_hz", self.telemetry_hz)
+        count_in(
+            "max_ws_message_bytes",
+            self.max_ws_message_bytes,
+            1024,
+            64 << 20,
+        )?;
+        positive("telemetry_hz", self.telemetry_hz)?;
+        count_in("max_ws_sessions", self.max_ws_sessions, 1, 100_000)?;
+        count_in("max_connections", self.max_connections, 1, 100_000)?;
+        count_in(
+            "max_connections_per_address",
+            self.max_connections_per_address,
+            1,
+            self.max_connections,
+        )?;
+        count_in(
+            "max_failed_auth_per_min",
+            self.max_failed_auth_per_min as usize,
+            1,
+            100_000,
+        )?;
+        count_in(
+            "max_ws_sessions_per_address",
+            self.max_ws_sessions_per_address,
+            1,
+            self.max_ws_sessions,
+        )?;
+        for (key, v, max) in [
+            ("command_timeout_s", self.command_timeout_s, 600.0),
+            ("command_rate_per_s", self.command_rate_per_s, 100_000.0),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(ParamError::new(
+                    key,
+                    format!("must be above 0 and at most {max}, got {v}"),
+                ));
+            }
+        }
+        positive("viewer_frame_fps", self.viewer_frame_fps)?;
+        positive("viewer_telemetry_hz", self.viewer_telemetry_hz)?;
+        crate::api::frame_streams::scale_divisor(self.viewer_frame_scale)
+            .map(|_| ())
+            .map_err(|why| ParamError::new("viewer_frame_scale", why))
     }
 }

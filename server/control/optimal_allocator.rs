@@ -452,6 +452,13 @@ struct Face {
 /// Every face of dimension 1 to 3 of the box [-1, 1]^4, one of each mirror pair.
 const FACES: [Face; 32] = faces();
 
+/// The faces the largest-force query searches, as the pinned coils' signs (+1 or -1, 0 for a
+/// free coil), in the query's order: for other implementations of the same search (the wgpu
+/// shader of the authority map).
+pub fn box_faces() -> [[f64; 4]; 32] {
+    FACES.map(|f| f.sign)
+}
+
 const fn faces() -> [Face; 32] {
     let mut out = [Face {
         free: [0; 3],
@@ -560,7 +567,7 @@ impl Best<'_> {
     /// Keep `x` if it is in the box, on the ray (x^T B x = 0 to rounding) and gives more force.
     /// Between equal forces, the one nearer the previous answer (either sign) wins.
     fn consider(&mut self, x: Vector4<f64>, mu: Option<f64>) {
-        if !(x.amax() <= 1.0 + 1e-9) {
+        if x.amax().is_nan() || x.amax() > 1.0 + 1e-9 {
             return;
         }
         let x = x.map(|v| v.clamp(-1.0, 1.0));

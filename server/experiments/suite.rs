@@ -25,10 +25,21 @@ use super::metrics::{
 use crate::config::{Config, TrackerMode};
 use crate::control::path::presets;
 use crate::control::{AllocatorKind, ControllerKind, Path, SwitchRule};
-use crate::planning::Obstacle;
+use crate::planning::{Objective, Obstacle};
 use crate::rig::sim::SimHandle;
 use crate::rig::VirtualClock;
-use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice};
+use crate::runtime::{LoopCore, Mode, NoTickClock, PlannerChoice, Telemetry};
+
+/// Where each run's ticks go besides its samples: `reproduce --record` keeps every run in the
+/// run catalog (one run at a time, so runs are not recorded side by side).
+pub trait RunRecorder: Sync {
+    /// A run named `name` begins, with its configuration.
+    fn begin(&self, name: &str, config: &Config) -> Result<(), String>;
+    /// One tick of it, with its camera frame.
+    fn tick(&self, telemetry: Telemetry, frame: Option<std::sync::Arc<crate::frame::Frame>>);
+    /// It ended (`fault` when a fault cut it short).
+    fn end(&self, fault: Option<&str>) -> Result<(), String>;
+}
 
 /// How a run is controlled.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -46,6 +57,8 @@ pub struct Setup {
     /// Further config settings of this setup (dotted key, value): the thesis's PI gains per
     /// experiment, drift compensation off, ... Applied after the suite's own overrides.
     pub changes: Vec<(&'static str, serde_json::Value)>,
+    /// What A* minimises: distance (the thesis, and `best`) or travel time (`best_time`).
+    pub objective: Objective,
 }
 
 /// The thesis's PI gains are in its own units, which it does not state: its output set the
@@ -74,6 +87,7 @@ impl Setup {
                 ("control.pi.kp_per_s", serde_json::json!(PI_UNIT * kp)),
                 ("control.pi.ki_per_s2", serde_json::json!(PI_UNIT * ki)),
             ],
+            objective: Objective::Distance,
         }
     }
 
@@ -96,6 +110,7 @@ impl Setup {
             switching,
             replan_online: false,
             changes: Vec::new(),
+            objective: Objective::Distance,
         }
     }
 
@@ -122,6 +137,17 @@ impl Setup {
             switching: SwitchRule::Smooth,
             replan_online: true,
             changes: Vec::new(),
+            objective: Objective::Distance,
+        }
+    }
+
+    /// Ours, with A* minimising the travel time (issue 14) instead of the length.
+    pub fn best_time() -> Setup {
+        Setup {
+            label: "best_time",
+            description: "ours (as best), with A* minimising the travel time at the force-authority map's speeds instead of the path length",
+            objective: Objective::Time,
+            ..Setup::best()
         }
     }
 
@@ -274,6 +300,9 @@ pub struct Experiment {
     pub runs: Vec<(Setup, f64)>,
     /// The thesis's measurement on the real rig, per metric and setup label.
     pub thesis: Vec<(&'static str, &'static str, f64)>,
+    /// The loop gets the force-authority map, as `serve` hands it over: the speed schedule and
+    /// the time objective use it. Off where the thesis comparison predates the map.
+    pub authority_map: bool,
 }
 
 fn obstacle(x: f64, y: f64, r: f64) -> Obstacle {
@@ -342,6 +371,7 @@ pub fn experiments() -> Vec<Experiment> {
                 ("max_error_y_um", "thesis", 7.0),
                 ("max_error_um", "thesis", 7.0),
             ],
+            authority_map: false,
         },
         Experiment {
             key: "circle",
@@ -361,6 +391,7 @@ pub fn experiments() -> Vec<Experiment> {
                 ("mean_speed_um_s", "thesis_pi", 83.0),
                 ("mean_speed_um_s", "thesis", 286.0),
             ],
+            authority_map: false,
         },
         Experiment {
             key: "figure_eight",
@@ -380,6 +411,7 @@ pub fn experiments() -> Vec<Experiment> {
                 ("mean_speed_um_s", "thesis_pi", 122.0),
                 ("mean_speed_um_s", "thesis", 197.0),
             ],
+            authority_map: false,
         },
         Experiment {
             key: "square_simple",
@@ -394,6 +426,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 12.0),
             ],
             thesis: vec![("max_overshoot_um", "thesis", 200.0)],
+            authority_map: false,
         },
         Experiment {
             key: "square_smooth",
@@ -406,6 +439,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 12.0),
             ],
             thesis: vec![("max_overshoot_um", "thesis", 50.0)],
+            authority_map: false,
         },
         Experiment {
             key: "ablation",
@@ -419,6 +453,7 @@ pub fn experiments() -> Vec<Experiment> {
                 .chain(Setup::ablation().into_iter().map(|s| (s, 12.0)))
                 .collect(),
             thesis: vec![],
+            authority_map: false,
         },
         Experiment {
             key: "allocation",
@@ -433,6 +468,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::thesis_line(SwitchRule::Smooth), 20.0),
             ],
             thesis: vec![],
+            authority_map: false,
         },
         Experiment {
             key: "potential",
@@ -448,6 +484,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 15.0),
             ],
             thesis: vec![("reached", "thesis", 1.0)],
+            authority_map: false,
         },
         Experiment {
             key: "local_minimum",
@@ -463,6 +500,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 20.0),
             ],
             thesis: vec![("reached", "thesis", 0.0), ("stuck", "thesis", 1.0)],
+            authority_map: false,
         },
         Experiment {
             key: "astar",
@@ -478,6 +516,20 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 15.0),
             ],
             thesis: vec![("reached", "thesis", 1.0), ("collisions", "thesis", 0.0)],
+            authority_map: false,
+        },
+        Experiment {
+            key: "time_objective",
+            title: "A* across the view: shortest path against quickest path",
+            source: "issue 14 (beyond the thesis, whose A* minimises distance)",
+            start_um: Vector2::new(-900.0, -600.0),
+            task: Task::Astar {
+                target: Vector2::new(900.0, 600.0),
+                obstacles: Vec::new(),
+            },
+            runs: vec![(Setup::best(), 15.0), (Setup::best_time(), 15.0)],
+            thesis: vec![],
+            authority_map: true,
         },
         Experiment {
             key: "combined",
@@ -495,6 +547,7 @@ pub fn experiments() -> Vec<Experiment> {
                 (Setup::best(), 15.0),
             ],
             thesis: vec![("reached", "thesis", 1.0), ("collisions", "thesis", 0.0)],
+            authority_map: false,
         },
     ]
 }
@@ -754,10 +807,12 @@ pub fn run(
         seed,
         &Config::default(),
         &Twin::easy(),
+        None,
     )
 }
 
-/// Run one experiment with one setup on `base` and `twin` (with the suite's [`overrides`]).
+/// Run one experiment with one setup on `base` and `twin` (with the suite's [`overrides`]),
+/// handing every measured tick to `recorder` too.
 pub fn run_with(
     experiment: &Experiment,
     setup: &Setup,
@@ -765,6 +820,7 @@ pub fn run_with(
     seed: u64,
     base: &Config,
     twin: &Twin,
+    recorder: Option<&dyn RunRecorder>,
 ) -> Result<RunResult, SuiteError> {
     let fail = |message: String| SuiteError::Run {
         experiment: experiment.key,
@@ -776,11 +832,16 @@ pub fn run_with(
     sim.place_bead(0, experiment.start_um.x, experiment.start_um.y);
     let mut core = LoopCore::new(config, rig)?;
     calibrate(&mut core, &sim).map_err(fail)?;
+    if experiment.authority_map {
+        core.set_speed_map(speed_map(core.config()).map_err(fail)?);
+    }
     let settle = (0.5 * setup.rate_hz).ceil() as usize;
     for _ in 0..settle {
         core.tick();
     }
     let mut planned_um = Vec::new();
+    // The plan's own figures (A*): its length and the follower time it predicts.
+    let mut plan_figures: Vec<(&str, f64)> = Vec::new();
     let obstacles_for = |t: &Task| match t {
         Task::Potential { obstacles, .. }
         | Task::Astar { obstacles, .. }
@@ -819,9 +880,13 @@ pub fn run_with(
             core.set_target(Some(*target))
                 .map_err(|e| fail(e.to_string()))?;
             let plan = core
-                .plan(PlannerChoice::Astar, &NoTickClock)
+                .plan(PlannerChoice::Astar, setup.objective, &NoTickClock)
                 .map_err(|e| fail(e.to_string()))?;
             planned_um = plan.path_um;
+            plan_figures.push(("planned_length_um", plan.length_um));
+            if let Some(t) = plan.predicted_time_s {
+                plan_figures.push(("predicted_time_s", t));
+            }
             core.set_mode(Mode::Follow)
                 .map_err(|e| fail(e.to_string()))?;
         }
@@ -833,7 +898,7 @@ pub fn run_with(
             core.set_target(Some(*target))
                 .map_err(|e| fail(e.to_string()))?;
             let plan = core
-                .plan(PlannerChoice::Combined, &NoTickClock)
+                .plan(PlannerChoice::Combined, Objective::Distance, &NoTickClock)
                 .map_err(|e| fail(e.to_string()))?;
             planned_um = plan.path_um;
             core.set_mode(Mode::Combined)
@@ -847,8 +912,18 @@ pub fn run_with(
     let mut fault = None;
     let mut min_clearance = f64::INFINITY;
     let radius_um = core.config().particle.diameter_um * 0.5;
+    if let Some(r) = recorder {
+        let name = format!(
+            "reproduce {} / {} (seed {seed})",
+            experiment.key, setup.label
+        );
+        r.begin(&name, core.config()).map_err(fail)?;
+    }
     for _ in 0..ticks {
         let out = core.tick();
+        if let Some(r) = recorder {
+            r.tick(out.telemetry.clone(), out.frame.clone());
+        }
         let t = out.telemetry;
         let time = t.time_s - t0;
         if let Task::Combined {
@@ -897,6 +972,9 @@ pub fn run_with(
             break;
         }
     }
+    if let Some(r) = recorder {
+        r.end(fault.as_deref()).map_err(fail)?;
+    }
     if planned_um.is_empty() {
         planned_um = core.telemetry().planned_path_um;
     }
@@ -920,6 +998,7 @@ pub fn run_with(
         &limit_speeds(&experiment.task, &samples, &plant_model, map.limit_a),
     );
     metrics.insert("faulted".into(), if fault.is_some() { 1.0 } else { 0.0 });
+    metrics.extend(plan_figures.into_iter().map(|(k, v)| (k.to_string(), v)));
     Ok(RunResult {
         seed,
         experiment: experiment.key,
@@ -976,6 +1055,26 @@ fn ideal_shape<'a>(
         }
         _ => Box::new(path_distance(path)),
     }
+}
+
+/// The force-authority map of the suite's rig, as `serve` computes it (the camera view at
+/// [`crate::authority::SPEED_MAP_CELLS`], 72 directions, the CPU path): once per process, as it
+/// depends on the rig alone and every run's rig is the default one.
+fn speed_map(config: &Config) -> Result<std::sync::Arc<crate::authority::AuthorityMap>, String> {
+    use crate::authority::{AuthorityMap, CpuAuthority};
+    static MAP: std::sync::OnceLock<std::sync::Arc<AuthorityMap>> = std::sync::OnceLock::new();
+    if let Some(m) = MAP.get() {
+        return Ok(m.clone());
+    }
+    let model = crate::config::force_model(config).map_err(|e| e.to_string())?;
+    let map = AuthorityMap::over_camera_view(
+        &model,
+        &config.camera,
+        config.coils.max_current_a,
+        &CpuAuthority,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(MAP.get_or_init(|| std::sync::Arc::new(map)).clone())
 }
 
 /// Distance from `p` to a dense polyline of `path` (the shape, not its waypoints only).
@@ -1158,7 +1257,10 @@ pub fn run_all(
     threads: usize,
     only: Option<&[String]>,
     progress: &(dyn Fn(&str) + Sync),
+    recorder: Option<&dyn RunRecorder>,
 ) -> Result<Vec<RunResult>, SuiteError> {
+    // The recorder keeps one run at a time.
+    let threads = if recorder.is_some() { 1 } else { threads };
     let experiments: Vec<Experiment> = experiments()
         .into_iter()
         .filter(|e| only.is_none_or(|keys| keys.iter().any(|k| k == e.key)))
@@ -1179,7 +1281,7 @@ pub fn run_all(
                     break;
                 };
                 let started = std::time::Instant::now();
-                match run_with(e, s, *d, *seed, base, twin) {
+                match run_with(e, s, *d, *seed, base, twin, recorder) {
                     Ok(r) => {
                         progress(&format!(
                             "[{}/{}] {} with {}, seed {}: {:.0} s simulated in {:.1} s",

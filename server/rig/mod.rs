@@ -16,6 +16,7 @@
 //! Errors carry a [`RigErrorKind`] the loop can act on without knowing the backend.
 
 pub mod build;
+pub mod camera_deadline;
 pub mod clock;
 pub mod image_file;
 pub mod image_folder_camera;
@@ -75,6 +76,9 @@ pub enum RigError {
     WatchdogTripped { device: String, watchdog_ms: u64 },
     #[error("{device}: the firmware restarted (reset or power loss); the coils are off")]
     FirmwareRestarted { device: String },
+    /// The safety gate is tripped (an emergency stop): only zero passes until reset.
+    #[error("the safety gate is tripped ({reason}): only zero currents pass until reset")]
+    Stopped { reason: String },
 }
 
 impl RigError {
@@ -87,6 +91,7 @@ impl RigError {
             RigError::FirmwareLimit { .. } => RigErrorKind::Limit,
             RigError::WatchdogTripped { .. } => RigErrorKind::Timeout,
             RigError::FirmwareRestarted { .. } => RigErrorKind::Disconnected,
+            RigError::Stopped { .. } => RigErrorKind::Limit,
         }
     }
 }

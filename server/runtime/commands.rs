@@ -37,6 +37,14 @@ pub struct PlanPreview {
     pub expanded: Option<u32>,
     /// The potential streamline ends in a local minimum, not at the target.
     pub stuck: bool,
+    /// What the plan minimised (`distance` or `time`).
+    pub objective: crate::planning::Objective,
+    /// Length of the path [um].
+    pub length_um: f64,
+    /// Time the path follower will take along the path at its cruise speeds, capped by the
+    /// force-authority map (no acceleration, corners at speed) [s]; `null` before the map is
+    /// computed, and for the potential streamline.
+    pub predicted_time_s: Option<f64>,
     /// Planning time [ms].
     pub duration_ms: f64,
     /// Revision of the waypoints after the plan (A* replaces them).
@@ -171,11 +179,9 @@ pub enum Command {
     },
     Plan {
         planner: PlannerChoice,
+        /// What A* minimises (`astar` only; the others plan distance).
+        objective: crate::planning::Objective,
         reply: Reply<PlanPreview>,
-    },
-    /// The weight map for the obstacles where they are now.
-    CostMap {
-        reply: Reply<CostMap>,
     },
     SetController {
         control: ControlConfig,
@@ -183,6 +189,10 @@ pub enum Command {
     },
     SetMode {
         mode: Mode,
+        reply: Reply<u64>,
+    },
+    /// Go: follow the waypoints if there are any, else hold the target (the dashboard's Go).
+    Go {
         reply: Reply<u64>,
     },
     /// Hold the bead where it is now (mode hold at the estimate; the target stays).
@@ -204,6 +214,12 @@ pub enum Command {
     /// The operator holding the lease went silent: stop driving, latch a fault.
     OperatorLost {
         who: String,
+    },
+    /// The operator released the lease: if driving, stop (mode idle, coils zero); answers
+    /// whether it was driving.
+    LeaseReleased {
+        who: String,
+        reply: Reply<bool>,
     },
     StartCalibration {
         reply: Reply<()>,
@@ -231,5 +247,54 @@ pub enum Command {
         faults: crate::rig::sim::SimFaults,
         reply: Reply<()>,
     },
+    /// The force-authority map for the speed schedule, computed off the loop (once per server).
+    SpeedMap {
+        map: std::sync::Arc<crate::authority::AuthorityMap>,
+    },
     Shutdown,
+}
+
+impl Command {
+    /// Commands that stop or hold the rig: the loop takes them before any other, so a queue of
+    /// edits from a busy client cannot delay a stop.
+    pub fn is_safety(&self) -> bool {
+        matches!(
+            self,
+            Command::SetMode {
+                mode: Mode::Idle,
+                ..
+            } | Command::HoldHere { .. }
+                | Command::EmergencyStop { .. }
+                | Command::OperatorLost { .. }
+                | Command::LeaseReleased { .. }
+                | Command::Shutdown
+        )
+    }
+
+    /// Whoever asked has stopped waiting (its request timed out): the loop drops the command
+    /// rather than act on it late, when the operator has been told it failed.
+    pub fn abandoned(&self) -> bool {
+        match self {
+            Command::SetTarget { reply, .. }
+            | Command::EditWaypoints { reply, .. }
+            | Command::EditObstacles { reply, .. }
+            | Command::SetController { reply, .. }
+            | Command::SetMode { reply, .. }
+            | Command::Go { reply }
+            | Command::HoldHere { reply }
+            | Command::SelectParticle { reply, .. }
+            | Command::ApplyCalibration { reply, .. } => reply.is_closed(),
+            Command::Plan { reply, .. } => reply.is_closed(),
+            Command::EmergencyStop { reply, .. }
+            | Command::Reset { reply }
+            | Command::StartCalibration { reply }
+            | Command::CancelCalibration { reply }
+            | Command::SimFaults { reply, .. } => reply.is_closed(),
+            Command::LeaseReleased { reply, .. } => reply.is_closed(),
+            Command::SubmitCalibration { reply, .. } | Command::PendingCalibration { reply } => {
+                reply.is_closed()
+            }
+            Command::OperatorLost { .. } | Command::SpeedMap { .. } | Command::Shutdown => false,
+        }
+    }
 }

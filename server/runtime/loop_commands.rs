@@ -24,9 +24,21 @@ impl LoopCore {
                 closed,
                 reply,
             } => {
+                let max = self.config.server.max_waypoints;
                 let result = edit
                     .applied(&self.scene.waypoints.waypoints_um, "waypoints")
                     .and_then(|list| {
+                        // Checked here, where edits are applied one at a time: concurrent
+                        // additions cannot pass the cap together.
+                        if list.len() > max {
+                            return Err(CommandError::invalid(
+                                "waypoints",
+                                format!(
+                                    "{} waypoints, at most {max} (server.max_waypoints)",
+                                    list.len()
+                                ),
+                            ));
+                        }
                         self.set_waypoints(list, closed.unwrap_or(self.scene.waypoints.closed))
                     });
                 let _ = reply.send(result);
@@ -37,17 +49,21 @@ impl LoopCore {
                     .and_then(|list| self.set_obstacles(list));
                 let _ = reply.send(result);
             }
-            Command::Plan { planner, reply } => {
-                let _ = reply.send(self.plan(planner, clock));
-            }
-            Command::CostMap { reply } => {
-                let _ = reply.send(self.cost_map());
+            Command::Plan {
+                planner,
+                objective,
+                reply,
+            } => {
+                let _ = reply.send(self.plan(planner, objective, clock));
             }
             Command::SetController { control, reply } => {
                 let _ = reply.send(self.set_control(control));
             }
             Command::SetMode { mode, reply } => {
                 let _ = reply.send(self.set_mode(mode));
+            }
+            Command::Go { reply } => {
+                let _ = reply.send(self.go());
             }
             Command::HoldHere { reply } => {
                 let _ = reply.send(self.hold_here());
@@ -63,6 +79,7 @@ impl LoopCore {
                 self.reset();
                 let _ = reply.send(Ok(()));
             }
+            Command::SpeedMap { map } => self.set_speed_map(map),
             Command::OperatorLost { who } => {
                 if self.mode.drives() {
                     self.latch(
@@ -70,6 +87,17 @@ impl LoopCore {
                         format!("no heartbeat from the operator holding the lease ({who})"),
                     );
                 }
+            }
+            Command::LeaseReleased { who, reply } => {
+                let driving = self.mode.drives();
+                if driving {
+                    tracing::warn!(%who, "lease released while driving: mode idle, coils off");
+                    self.change_mode(Mode::Idle);
+                    if let Err(e) = self.coils_off() {
+                        self.latch(FaultKind::CoilDriverFailed, e.to_string());
+                    }
+                }
+                let _ = reply.send(Ok(driving));
             }
             Command::StartCalibration { reply } => {
                 let _ = reply.send(self.start_calibration());
@@ -140,17 +168,16 @@ impl LoopCore {
             if self.scene.waypoints.waypoints_um.is_empty() {
                 self.change_mode(Mode::Idle);
             } else {
-                self.steering.set_goal(Goal::Follow {
-                    path: self.scene.waypoints.clone(),
-                });
+                self.follow_waypoints();
             }
         }
         Ok(self.bump(Resource::Waypoints))
     }
 
     pub fn set_obstacles(&mut self, obstacles: Vec<Obstacle>) -> Result<u64, CommandError> {
-        crate::planning::validate_obstacles(&obstacles, &self.path_planner.limits())
-            .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+        crate::planning::validate_obstacles(&obstacles, &self.path_planner.limits()).map_err(
+            |e| CommandError::invalid(e.field().unwrap_or("obstacles".into()), e.to_string()),
+        )?;
         self.scene.obstacles = obstacles;
         Ok(self.bump(Resource::Obstacles))
     }
@@ -168,7 +195,70 @@ impl LoopCore {
             tracing::info!(controller = ?control.controller, "controller changed");
         }
         self.config.control = control;
+        self.refresh_time_model();
+        // The new controller (and margin) gets the schedule again.
+        if self.mode == Mode::Follow {
+            self.schedule_speeds();
+        }
         Ok(self.bump(Resource::Controller))
+    }
+
+    /// Follow the waypoints, with the speed schedule when there is one.
+    fn follow_waypoints(&mut self) {
+        self.steering.set_goal(Goal::Follow {
+            path: self.scene.waypoints.clone(),
+        });
+        self.schedule_speeds();
+    }
+
+    /// The force-authority map arrives (computed off the loop): the speed schedule
+    /// (`loop.speed_schedule`) and the planner's time objective use it from now on.
+    pub fn set_speed_map(&mut self, map: std::sync::Arc<crate::authority::AuthorityMap>) {
+        if self
+            .speed_map
+            .as_ref()
+            .is_some_and(|m| std::sync::Arc::ptr_eq(m, &map))
+        {
+            return;
+        }
+        self.speed_map = Some(map);
+        self.refresh_time_model();
+        if self.mode == Mode::Follow {
+            self.schedule_speeds();
+        }
+    }
+
+    /// The path planner's time model: the map, with the follower's cruise speed and margin.
+    pub(super) fn refresh_time_model(&mut self) {
+        let follower = &self.config.control.follower;
+        let model = self.speed_map.as_ref().map(|m| crate::planning::TimeModel {
+            field: m.clone(),
+            cruise_um_s: follower.cruise_um_s,
+            margin: follower.speed_margin,
+        });
+        self.path_planner.set_time_model(model);
+    }
+
+    /// The cruise caps of the waypoint path (the controller follows it), from the
+    /// force-authority map (`authority::speed_schedule`: the follower's speed margin times the
+    /// slowest speed along each segment, sampled every `SAMPLE_STEP_UM`); none without a map or
+    /// with `loop.speed_schedule` off.
+    fn schedule_speeds(&mut self) {
+        self.speed_caps.clear();
+        let Some(map) = &self.speed_map else {
+            return;
+        };
+        if !self.config.control_loop.speed_schedule {
+            return;
+        }
+        let margin = self.config.control.follower.speed_margin;
+        self.speed_caps = crate::authority::speed_schedule(
+            map,
+            &self.scene.waypoints,
+            margin,
+            crate::planning::time_objective::SAMPLE_STEP_UM,
+        );
+        self.steering.set_speed_caps(self.speed_caps.clone());
     }
 
     /// Driving needs no latched fault and no calibration in progress.
@@ -206,9 +296,7 @@ impl LoopCore {
                         "no waypoints: add waypoints or plan a path first",
                     ));
                 }
-                self.steering.set_goal(Goal::Follow {
-                    path: self.scene.waypoints.clone(),
-                });
+                self.follow_waypoints();
             }
             Mode::Potential | Mode::Combined => {
                 let t = self
@@ -233,6 +321,21 @@ impl LoopCore {
         self.steering.reset_allocator();
         self.change_mode(mode);
         Ok(self.revisions.mode)
+    }
+
+    /// Go with what is set: follow the waypoints if there are any, else hold the target. Decided
+    /// here, on the loop's own scene, so a page that has not yet seen its last edit come back in
+    /// telemetry still goes where it just said (a Go right after a preset follows the preset).
+    pub fn go(&mut self) -> Result<u64, CommandError> {
+        if !self.scene.waypoints.waypoints_um.is_empty() {
+            self.set_mode(Mode::Follow)
+        } else if self.scene.target_um.is_some() {
+            self.set_mode(Mode::Hold)
+        } else {
+            Err(CommandError::conflict(
+                "nothing to go to: set a target or add waypoints first",
+            ))
+        }
     }
 
     /// Stop moving: hold the bead at its current estimate. The target, the waypoints and the
@@ -283,6 +386,7 @@ impl LoopCore {
             });
             tracing::info!("faults reset");
         }
+        self.gate.reset();
         self.change_mode(Mode::Idle);
         self.steering.reset_allocator();
     }

@@ -22,6 +22,7 @@ use super::loop_state::{
     CalibrationState, Lap, SceneState, SteeringState, TickTimer, TrackingState,
 };
 use super::safety::{Fault, FaultKind, LimitedCoils};
+use super::safety_gate::SafetyGate;
 use super::telemetry::{Event, Resource, Revisions, Timing};
 use super::timing::{NoTickClock, PeriodStats, TickClock};
 use crate::config::Config;
@@ -46,6 +47,9 @@ pub enum LoopError {
     Planning(#[from] PlanError),
     #[error("calibration: {0}")]
     Calibration(#[from] marker_calibration::CalibrationError),
+    /// A thread of the loop could not be started.
+    #[error("could not start {0}")]
+    Thread(String),
 }
 
 /// What one tick produced.
@@ -62,6 +66,8 @@ pub struct LoopCore {
     pub(super) config: Config,
     pub(super) camera: Box<dyn Camera>,
     pub(super) coils: LimitedCoils,
+    /// The gate in front of the coil driver, shared with the API (its e-stop trips it).
+    pub(super) gate: SafetyGate,
     pub(super) sim: Option<Box<dyn TwinExtras>>,
     pub(super) steering: Steering,
     /// Plans on demand (`POST plan`, the cost map); the combined planner has its own.
@@ -75,6 +81,10 @@ pub struct LoopCore {
     pub(super) faults: Vec<Fault>,
     pub(super) revisions: Revisions,
     pub(super) events: Vec<Event>,
+    /// The force-authority map, once computed (`loop.speed_schedule`).
+    pub(super) speed_map: Option<std::sync::Arc<crate::authority::AuthorityMap>>,
+    /// The follower's cruise cap per segment of the waypoint path now followed [um/s].
+    pub(super) speed_caps: Vec<f64>,
 }
 
 pub(super) fn pair(v: Vector2<f64>) -> [f64; 2] {
@@ -118,9 +128,11 @@ impl LoopCore {
             config.control.allocator.build(),
             CombinedPlanner::new(&config.planning, &config.rig, bounds)?,
         );
+        let gate = SafetyGate::new(rig.coils);
         Ok(LoopCore {
             camera: rig.camera,
-            coils: LimitedCoils::new(rig.coils, config.coils.max_current_a),
+            coils: LimitedCoils::new(Box::new(gate.coils()), config.coils.max_current_a),
+            gate,
             sim: rig.sim,
             steering,
             path_planner: PathPlanner::from_settings(&config.planning, &config.rig, bounds)?,
@@ -167,12 +179,19 @@ impl LoopCore {
             faults: Vec::new(),
             revisions: Revisions::default(),
             events: Vec::new(),
+            speed_map: None,
+            speed_caps: Vec::new(),
             config,
         })
     }
 
     pub fn config(&self) -> &Config {
         &self.config
+    }
+
+    /// The safety gate in front of the coils (the API trips it without waiting for a tick).
+    pub fn gate(&self) -> SafetyGate {
+        self.gate.clone()
     }
 
     pub fn mode(&self) -> Mode {
@@ -364,6 +383,10 @@ impl LoopCore {
 
     /// Apply an allocation through the limit (zero while a fault is latched).
     pub(super) fn apply(&mut self, allocation: Allocation) {
+        if let Some(reason) = self.gate.tripped() {
+            // Tripped from outside the loop (the API's e-stop): latch it here too.
+            self.latch(FaultKind::EmergencyStop, reason);
+        }
         let currents = if self.faults.is_empty() {
             allocation.currents
         } else {
@@ -377,6 +400,10 @@ impl LoopCore {
                 } else {
                     allocation.force_n
                 };
+            }
+            Err(RigError::Stopped { reason }) => {
+                self.tracking.last_force_n = Vector2::zeros();
+                self.latch(FaultKind::EmergencyStop, reason);
             }
             Err(e) => {
                 self.tracking.last_force_n = Vector2::zeros();

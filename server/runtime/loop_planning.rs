@@ -1,49 +1,82 @@
 //! Planning on demand (`POST plan`, `GET costmap`): A* on the weight map from the bead to the
-//! target, the potential field's streamline, the weight map for display.
+//! target, the potential field's streamline, the weight map for display (built off the loop).
 
 use nalgebra::Vector2;
 
 use super::commands::{CommandError, CostMap, PlanPreview, PlannerChoice};
-use super::loop_core::{pair, LoopCore};
+use super::loop_core::{camera_bounds, pair, LoopCore};
+use super::telemetry::Telemetry;
 use super::timing::TickClock;
-use crate::planning::{PlanOptions, PotentialField};
+use crate::config::Config;
+use crate::planning::{Objective, Obstacle, PathPlanner, PlanOptions, PotentialField};
+
+/// The A* weight map (thesis Algorithm 1) a viewer sees, for the obstacles and the calibration
+/// of telemetry `t`, built on a planner of its own: nothing a viewer asks for is computed on the
+/// loop thread (issue 11), and the map is the one the loop's planner would build at that instant.
+pub fn cost_map_of(config: &Config, t: &Telemetry) -> Result<CostMap, CommandError> {
+    let bounds = camera_bounds(config, &t.calibration.transform);
+    let mut planner = PathPlanner::from_settings(&config.planning, &config.rig, bounds)
+        .map_err(|e| CommandError::conflict(e.to_string()))?;
+    let obstacles: Vec<Obstacle> = t
+        .obstacles
+        .iter()
+        .map(|o| Obstacle {
+            x_um: o.base_x_um,
+            y_um: o.base_y_um,
+            radius_um: o.radius_um,
+            boundary_um: o.boundary_um,
+            motion: o.motion,
+        })
+        .collect();
+    planner
+        .set_obstacles(&obstacles, t.time_s)
+        .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
+    let grid = planner.grid();
+    let (w, h) = (grid.width_cells(), grid.height_cells());
+    let b = grid.bounds();
+    let map = planner.map();
+    let mut weights = Vec::with_capacity((w * h) as usize);
+    for j in 0..h {
+        for i in 0..w {
+            weights.push(
+                map.weight(crate::planning::Cell::new(i, j))
+                    .map_or(-1, i16::from),
+            );
+        }
+    }
+    Ok(CostMap {
+        width_cells: w,
+        height_cells: h,
+        x_min_um: b.x_min_um,
+        y_min_um: b.y_min_um,
+        x_max_um: b.x_max_um,
+        y_max_um: b.y_max_um,
+        weights,
+        max_weight: config.planning.max_weight,
+    })
+}
 
 impl LoopCore {
-    pub fn cost_map(&mut self) -> Result<CostMap, CommandError> {
-        self.path_planner
-            .set_obstacles(&self.scene.obstacles, self.timer.time_s)
-            .map_err(|e| CommandError::invalid("obstacles", e.to_string()))?;
-        let grid = self.path_planner.grid();
-        let (w, h) = (grid.width_cells(), grid.height_cells());
-        let b = grid.bounds();
-        let map = self.path_planner.map();
-        let mut weights = Vec::with_capacity((w * h) as usize);
-        for j in 0..h {
-            for i in 0..w {
-                weights.push(
-                    map.weight(crate::planning::Cell::new(i, j))
-                        .map_or(-1, i16::from),
-                );
-            }
-        }
-        Ok(CostMap {
-            width_cells: w,
-            height_cells: h,
-            x_min_um: b.x_min_um,
-            y_min_um: b.y_min_um,
-            x_max_um: b.x_max_um,
-            y_max_um: b.y_max_um,
-            weights,
-            max_weight: self.config.planning.max_weight,
-        })
-    }
-
-    /// Plan from the bead to the target; `clock` times the planning for the reply.
+    /// Plan from the bead to the target minimising `objective` (`Time` for A* only); `clock`
+    /// times the planning for the reply.
     pub fn plan(
         &mut self,
         planner: PlannerChoice,
+        objective: Objective,
         clock: &dyn TickClock,
     ) -> Result<PlanPreview, CommandError> {
+        if objective == Objective::Time && planner != PlannerChoice::Astar {
+            return Err(CommandError::invalid(
+                "objective",
+                format!(
+                    "the time objective plans with astar only ({} plans distance)",
+                    serde_json::to_value(planner)
+                        .ok()
+                        .and_then(|v| v.as_str().map(str::to_owned))
+                        .unwrap_or_default()
+                ),
+            ));
+        }
         let from = self.position_um().ok_or_else(|| {
             CommandError::conflict("the bead is not tracked: select a particle first")
         })?;
@@ -60,6 +93,7 @@ impl LoopCore {
                 let options = PlanOptions {
                     heuristic: self.config.planning.heuristic,
                     smoothing: self.config.planning.smoothing,
+                    objective,
                 };
                 let plan = self
                     .path_planner
@@ -76,6 +110,9 @@ impl LoopCore {
                     cost: Some(plan.cost),
                     expanded: Some(plan.expanded),
                     stuck: false,
+                    objective,
+                    length_um: plan.length_um,
+                    predicted_time_s: plan.predicted_time_s,
                     duration_ms: (clock.monotonic_s() - started) * 1e3,
                     waypoints_revision: revision,
                 }
@@ -89,6 +126,9 @@ impl LoopCore {
                     cost: None,
                     expanded: None,
                     stuck,
+                    objective: Objective::Distance,
+                    length_um: path.windows(2).map(|w| (w[1] - w[0]).norm()).sum(),
+                    predicted_time_s: None,
                     duration_ms: (clock.monotonic_s() - started) * 1e3,
                     waypoints_revision: self.revisions.waypoints,
                 }

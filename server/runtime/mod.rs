@@ -11,12 +11,15 @@ mod loop_state;
 mod loop_telemetry;
 mod loop_tracking;
 pub mod safety;
+pub mod safety_gate;
 pub mod telemetry;
 pub mod timing;
 
 pub use commands::{Command, CommandError, ListEdit, Mode, PlanPreview, PlannerChoice};
-pub use control_loop::{spawn, EncodedFrame, LoopHandle};
+pub use control_loop::{spawn, EncodedFrame, LoopHandle, TickSink};
 pub use loop_core::{LoopCore, LoopError, Rig, TickOutcome};
+pub use loop_planning::cost_map_of;
 pub use safety::{Fault, FaultKind, LimitedCoils};
+pub use safety_gate::{SafetyGate, StopReport};
 pub use telemetry::{Event, Resource, Telemetry};
 pub use timing::{NoTickClock, TickClock, WallTickClock};

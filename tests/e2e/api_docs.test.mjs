@@ -19,29 +19,32 @@ test('the docs page lists every operation, and a call tried with the token works
 
     const doc = (await server.rest('GET', '/openapi.json')).body;
     let operations = 0;
-    for (const item of Object.values(doc.paths)) operations += Object.keys(item).filter((m) => ['get', 'put', 'post', 'delete'].includes(m)).length;
+    for (const item of Object.values(doc.paths)) operations += Object.keys(item).filter((m) => ['get', 'put', 'post', 'delete', 'patch'].includes(m)).length;
     await waitFor(async () => (await page.locator('.opblock').count()) === operations, { what: `${operations} operations on the page` });
     // The WebSocket schema is linked, and its messages are among the page's schemas.
     assert.equal(await page.getByRole('link', { name: /WebSocket messages' JSON Schema/ }).getAttribute('href'), '/api/v1/ws/schema.json');
     // (The page's Schemas section is built from the document's components, which carry them.)
     assert.ok(doc.components.schemas.ServerMessage && doc.components.schemas.ClientMessage, 'WebSocket schemas in the document');
 
-    // Authorize with the operator token.
+    // Authorize with the operator token (the dialog also offers the lease id, for commands).
     await page.getByRole('button', { name: /Authorize/ }).first().click();
-    await page.locator('.modal-ux input[type=text], .modal-ux input[type=password]').first().fill(TOKEN);
-    await page.locator('.modal-ux button.modal-btn.authorize').click();
-    await page.locator('.modal-ux button.btn-done').click();
+    const modal = page.locator('.modal-ux');
+    await modal.getByText('X-Microsteer-Lease').first().waitFor();
+    const operator = modal.locator('form').filter({ hasText: 'operator (http, Bearer)' });
+    await operator.locator('input[type=text], input[type=password]').first().fill(TOKEN);
+    await operator.locator('button.modal-btn.authorize').click();
+    await operator.locator('button.btn-done').click();
 
-    // Try PUT /api/v1/target from the page.
-    const op = page.locator('#operations-target-put_target');
+    // Try POST /api/v1/lease from the page: the token alone may take the control lease (every
+    // later command carries the lease id it answers with, in X-Microsteer-Lease).
+    const op = page.locator('#operations-lease-post_lease');
     await op.locator('.opblock-summary').click();
+    const tryIt = op.getByRole('button', { name: 'Try it out' });
+    if (await tryIt.count()) await tryIt.click();
     const body = op.locator('textarea.body-param__text');
-    await body.fill(JSON.stringify({ x_um: 120, y_um: -80 }));
+    if (await body.count()) await body.fill(JSON.stringify({ take_over: false }));
     await op.getByRole('button', { name: 'Execute' }).click();
-    await waitFor(async () => {
-      const t = (await server.status()).target_um;
-      return t && t[0] === 120 && t[1] === -80;
-    }, { what: 'the target set from the docs page' });
+    await waitFor(async () => (await server.rest('GET', '/lease')).body?.lease?.holder, { what: 'the lease taken from the docs page' });
     await op.locator('.live-responses-table .response-col_status').getByText('200').first().waitFor();
     await screenshot(page, 'api-docs');
 

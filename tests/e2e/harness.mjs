@@ -82,7 +82,7 @@ async function freePort() {
  * A microsteer server on the twin. `extra` is TOML appended to the test config (a modest loop
  * rate: the tests share two cores with everything else). Overruns never latch a fault here:
  * the tick measures its own processing on the wall clock, and on a busy machine a debug build
- * runs late without anything being wrong with what these tests check.
+ * runs late without anything being wrong with what these tests check; likewise a camera frame.
  */
 export async function startServer({ extra = '', rateHz = 30 } = {}) {
   const port = await freePort();
@@ -95,15 +95,20 @@ export async function startServer({ extra = '', rateHz = 30 } = {}) {
 rate_hz = ${rateHz}
 stream_fps = ${rateHz}
 overrun_limit = 10000
+# Nor does a frame late on a starved machine (the deadline itself is tested in tests/safety.rs).
+frame_deadline_ms = 5000
+# The speed schedule's map costs seconds of CPU per server; its own tests are in Rust.
+speed_schedule = false
 
 [server]
 lease_timeout_s = 5.0
 telemetry_hz = 30.0
-web_dir = ${JSON.stringify(path.join(ROOT, 'web'))}
-static_dir = ${JSON.stringify(path.join(ROOT, 'static'))}
 
 [calibration]
 file = ${JSON.stringify(path.join(dir, 'calibration.toml'))}
+
+[recording]
+data_dir = ${JSON.stringify(path.join(dir, 'data'))}
 ${extra}
 `,
   );
@@ -148,9 +153,10 @@ ${extra}
     server.child = null;
   };
   /** A REST call; `operator` sends the token. Resolves with {status, body}. */
-  server.rest = async (method, route, body, { operator = false, client = 'e2e-rest' } = {}) => {
+  server.rest = async (method, route, body, { operator = false, client = 'e2e-rest', lease } = {}) => {
     const headers = { 'x-microsteer-client': client };
     if (operator) headers.authorization = `Bearer ${TOKEN}`;
+    if (lease) headers['x-microsteer-lease'] = lease;
     if (body !== undefined) headers['content-type'] = 'application/json';
     const res = await fetch(`http://127.0.0.1:${port}/api/v1${route}`, {
       method,
@@ -349,6 +355,17 @@ export function distanceToSegment(p, a, b) {
 }
 
 export const estimateOf = (s) => [s.estimate.x_um, s.estimate.y_um];
+
+/** Drive the bead round the Circle preset from the page until the coils carry current. */
+export async function driveCircle(page, server) {
+  await page.getByRole('button', { name: 'Circle' }).click();
+  await waitFor(async () => (await server.status()).waypoints_um.length === 24, { what: 'circle waypoints' });
+  await page.getByRole('button', { name: 'Go', exact: true }).click();
+  await waitFor(async () => {
+    const s = await server.status();
+    return s.mode === 'follow' && s.currents_a.some((a) => Math.abs(a) > 0.1);
+  }, { what: 'the coils to carry current' });
+}
 
 /**
  * One test: a fresh server and page (operator by default) in the file's shared chromium, or in

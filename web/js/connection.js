@@ -1,12 +1,24 @@
 // The one WebSocket to the server: connects, says heartbeat every second, reconnects by
 // itself with a growing delay, and turns commands into promises answered by their replies.
+// It estimates the offset between the server's clock and this page's (from the heartbeats'
+// round trips), and calls a link lost when nothing has come from the server for
+// SILENCE_MS (the server sends a heartbeat every second): a half-open link, where the socket
+// stays "open" but no data flows, is shown as lost instead of as a frozen, "connected" page.
 //
 // Listeners: on('state', {state, attempt, retryInMs, reason}), on('hello', msg),
-// on('telemetry', msg), on('event', msg), on('heartbeat', msg), on('frame', decoded).
+// on('telemetry', msg), on('event', msg), on('heartbeat', msg), on('frame', decoded),
+// on('subscribed', msg). Telemetry comes with only what changed (by revision): the parts
+// left out are filled in from the last whole message, so listeners always get it whole.
 
-import { subprotocols, decodeBinary, heartbeat, command, OPCODE_FRAME, CHANNEL_CAMERA } from './protocol.js';
+import {
+  subprotocols, decodeBinary, heartbeat, subscribe, completeTelemetry, command, OPCODE_FRAME, CHANNEL_CAMERA,
+} from './protocol.js';
 
 const HEARTBEAT_MS = 1000;
+/** Nothing from the server for this long: the link is down [ms] (three missed heartbeats). */
+export const SILENCE_MS = 3500;
+/** Clock samples kept; the one with the shortest round trip gives the offset. */
+const CLOCK_SAMPLES = 16;
 const COMMAND_TIMEOUT_MS = 10000;
 const RETRY_MIN_MS = 500;
 const RETRY_MAX_MS = 5000;
@@ -34,7 +46,52 @@ export class Connection {
     this.listeners = new Map();
     this.heartbeatTimer = null;
     this.retryTimer = null;
-    this.stats = { framesReceived: 0, telemetryReceived: 0, connects: 0 };
+    this.stats = { framesReceived: 0, telemetryReceived: 0, telemetryShort: 0, telemetryChars: 0, connects: 0, silentDrops: 0 };
+    this.lastReceivedAt = 0;
+    this.clockSamples = [];
+    // Server clock minus this page's clock [ms]; null until the first sample.
+    this.clockOffsetMs = null;
+    this.clockRttMs = null;
+    // The frames this page asks for (sent again after each reconnect); null: the server's default.
+    this.frameRequest = null;
+    // The last whole telemetry (of this socket): what a message's `unchanged` parts were.
+    this.lastTelemetry = null;
+  }
+
+  /** A server wall-clock time [Unix ms] on this page's clock. */
+  toLocalMs(serverMs) {
+    return serverMs - (this.clockOffsetMs ?? 0);
+  }
+
+  /** Ask for frames `{max_fps, scale, quality}` now and after every reconnect. */
+  requestFrames(frames) {
+    this.frameRequest = { ...(this.frameRequest || {}), ...frames };
+    this.sendRaw(subscribe(this.frameRequest));
+  }
+
+  noteClock(msg, receivedMs) {
+    const rtt = receivedMs - msg.client_time_ms;
+    if (!(rtt >= 0)) return;
+    this.clockSamples.push({ rtt, offset: msg.server_time_ms - (msg.client_time_ms + receivedMs) / 2 });
+    if (this.clockSamples.length > CLOCK_SAMPLES) this.clockSamples.shift();
+    const best = this.clockSamples.reduce((a, b) => (b.rtt < a.rtt ? b : a));
+    this.clockOffsetMs = best.offset;
+    this.clockRttMs = best.rtt;
+  }
+
+  /** Give up on the present socket (it may never say "closed" on a half-open link). */
+  drop(reason) {
+    const ws = this.ws;
+    if (!ws) return;
+    this.ws = null;
+    clearInterval(this.heartbeatTimer);
+    try {
+      ws.close(4000, 'no data from the server');
+    } catch {
+      // closing a dead socket may throw; it is gone either way
+    }
+    this.failPending('the connection was lost');
+    this.scheduleRetry(reason);
   }
 
   on(kind, fn) {
@@ -71,10 +128,25 @@ export class Connection {
     ws.onopen = () => {
       this.stats.connects += 1;
       this.attempt = 0;
+      this.lastReceivedAt = Date.now();
       this.setState('open');
-      this.heartbeatTimer = setInterval(() => this.sendRaw(heartbeat()), HEARTBEAT_MS);
+      this.lastTelemetry = null;
+      this.sendRaw(subscribe(this.frameRequest));
+      this.sendRaw(heartbeat());
+      this.heartbeatTimer = setInterval(() => {
+        if (Date.now() - this.lastReceivedAt > SILENCE_MS) {
+          this.stats.silentDrops += 1;
+          this.drop(`nothing from the server for ${SILENCE_MS / 1000} s (the link is down)`);
+          return;
+        }
+        this.sendRaw(heartbeat());
+      }, HEARTBEAT_MS);
     };
-    ws.onmessage = (e) => this.receive(e.data);
+    ws.onmessage = (e) => {
+      if (this.ws !== ws) return;
+      this.lastReceivedAt = Date.now();
+      this.receive(e.data);
+    };
     ws.onclose = (e) => {
       if (this.ws !== ws) return;
       clearInterval(this.heartbeatTimer);
@@ -122,9 +194,18 @@ export class Connection {
         else p.reject(new CommandError(p.action, msg.error));
         break;
       }
-      case 'telemetry':
+      case 'telemetry': {
         this.stats.telemetryReceived += 1;
-        this.emit('telemetry', msg);
+        this.stats.telemetryChars += data.length;
+        if (msg.unchanged) this.stats.telemetryShort += 1;
+        const whole = completeTelemetry(msg, this.lastTelemetry);
+        if (!whole) break; // cannot happen: a session's first telemetry is whole
+        this.lastTelemetry = whole;
+        this.emit('telemetry', whole);
+        break;
+      }
+      case 'clock':
+        this.noteClock(msg, Date.now());
         break;
       default:
         this.emit(msg.type, msg);
@@ -137,8 +218,9 @@ export class Connection {
     return true;
   }
 
-  /** Send a command; resolves with its result, rejects with a CommandError. */
-  command(action, body) {
+  /** Send a command; resolves with its result, rejects with a CommandError (also when no reply
+   *  comes within timeoutMs). */
+  command(action, body, { timeoutMs = COMMAND_TIMEOUT_MS } = {}) {
     return new Promise((resolve, reject) => {
       if (!this.open) {
         reject(new CommandError(action, { error: 'disconnected', message: 'not connected to the server' }));
@@ -147,8 +229,8 @@ export class Connection {
       const id = this.nextId++;
       const timer = setTimeout(() => {
         this.pending.delete(id);
-        reject(new CommandError(action, { error: 'timeout', message: `no reply to ${action} within ${COMMAND_TIMEOUT_MS / 1000} s` }));
-      }, COMMAND_TIMEOUT_MS);
+        reject(new CommandError(action, { error: 'timeout', message: `no reply to ${action} within ${timeoutMs / 1000} s` }));
+      }, timeoutMs);
       this.pending.set(id, { resolve, reject, timer, action });
       this.ws.send(command(id, action, body));
     });

@@ -35,6 +35,11 @@ export class Controls {
     }
     $('estop').addEventListener('click', () => this.commands.estop('emergency stop button'));
     $('btn-reset').addEventListener('click', () => this.reset());
+    $('goto').addEventListener('submit', (e) => {
+      e.preventDefault();
+      this.goTo(Number($('goto-x').value), Number($('goto-y').value));
+    });
+    $('waypoint-add').addEventListener('click', () => this.addWaypoint(Number($('waypoint-x').value), Number($('waypoint-y').value)));
     $('show-costmap').addEventListener('change', (e) => this.setCostMap(e.target.checked));
     $('sel-apply').addEventListener('click', () => this.applySelection());
     $('sel-delete').addEventListener('click', () => this.modes.deleteSelection());
@@ -52,7 +57,9 @@ export class Controls {
     const blocker = s.commandBlocker;
     for (const el of document.querySelectorAll('[data-command]')) el.disabled = blocker !== null;
     const estop = this.$('estop');
-    estop.disabled = !(s.isOperator && s.connected);
+    // Always on for an operator page (it holds a token), connected or not: the stop goes over
+    // REST as well as the socket.
+    estop.disabled = !s.hasToken;
     estop.title = estop.disabled
       ? 'Only an operator page can stop the rig'
       : 'Emergency stop: all coil currents to zero now (Shift+Space, from anywhere)';
@@ -64,16 +71,32 @@ export class Controls {
   }
 
   go() {
-    const t = this.store.telemetry;
-    if (!t) return null;
-    let how = this.goWith.value;
-    if (how === 'auto') how = t.waypoints_um.length > 0 ? 'follow' : 'target';
+    const how = this.goWith.value;
     this.store.ui.planPreview = null;
+    // "auto" is the server's choice (waypoints if any, else the target) from its own scene: the
+    // telemetry here may not yet show the edit just made (a Go right after a preset).
+    if (how === 'auto') return this.commands.send('go');
     return this.commands.send('set_mode', { mode: GO_MODES[how] });
   }
 
   hold() {
     return this.commands.send('hold');
+  }
+
+  /** Numeric go-to: the target at (x, y) [um], then hold the bead there. */
+  async goTo(x, y) {
+    if (!(await this.commands.send('set_target', { x_um: x, y_um: y }))) return null;
+    this.store.ui.planPreview = null;
+    return this.commands.send('set_mode', { mode: 'hold' });
+  }
+
+  /** Numeric waypoint: appended at (x, y) [um]; the server checks it as a clicked one. */
+  addWaypoint(x, y) {
+    if (!Number.isFinite(x) || !Number.isFinite(y)) {
+      this.notices.error('Add waypoint: give x and y in um.');
+      return null;
+    }
+    return this.commands.send('add_waypoint', { x_um: x, y_um: y });
   }
 
   stop() {
@@ -86,10 +109,14 @@ export class Controls {
   }
 
   async plan(planner) {
-    if (!this.store.canCommand) return this.commands.send('plan', { planner }); // says why not
+    // The objective applies to A*; the other planners minimise nothing the page can choose.
+    const body = planner === 'astar' ? { planner, objective: this.$('plan-objective').value } : { planner };
+    if (!this.store.canCommand) return this.commands.send('plan', body); // says why not
     const out = this.$('plan-result');
-    out.textContent = `${PLANNER_NAMES[planner]}: planning…`;
-    const r = await this.commands.send('plan', { planner });
+    const quickest = body.objective === 'time';
+    // The first time plan waits for the force-authority map, computed once on the server.
+    out.textContent = `${PLANNER_NAMES[planner]}: planning…${quickest ? ' (the first quickest path waits for the force-authority map, computed once)' : ''}`;
+    const r = await this.commands.send('plan', body, quickest ? { timeoutMs: 120_000 } : {});
     if (!r) {
       out.textContent = `${PLANNER_NAMES[planner]}: no plan (see the message).`;
       return null;
@@ -99,11 +126,17 @@ export class Controls {
     const parts = [`${PLANNER_NAMES[planner]}: ${r.path_um.length} points`];
     if (r.cost != null) parts.push(`cost ${r.cost.toFixed(0)}`);
     if (r.expanded != null) parts.push(`${r.expanded} nodes expanded`);
+    if (planner === 'astar') parts.push(`minimises ${r.objective}`);
+    parts.push(`${(r.length_um / 1000).toFixed(2)} mm`);
+    if (r.predicted_time_s != null) parts.push(`about ${r.predicted_time_s.toFixed(1)} s to follow`);
     // Small maps plan in microseconds: say so rather than "0.0 ms".
     parts.push(r.duration_ms < 1 ? `${(r.duration_ms * 1000).toFixed(0)} us` : `${r.duration_ms.toFixed(1)} ms`);
     if (r.stuck) parts.push('stops in a local minimum before the target');
     out.textContent = `${parts.join(' · ')}. Press Go to ${planner === 'astar' ? 'follow it' : `drive with the ${PLANNER_NAMES[planner].toLowerCase()} planner`}.`;
     out.dataset.planner = planner;
+    out.dataset.objective = r.objective;
+    if (r.predicted_time_s != null) out.dataset.predictedTimeS = String(r.predicted_time_s);
+    else delete out.dataset.predictedTimeS;
     out.dataset.points = String(r.path_um.length);
     this.view.invalidate();
     return r;

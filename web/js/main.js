@@ -11,22 +11,35 @@ import { Notices } from './notices.js';
 import { Commands } from './commands.js';
 import { Modes } from './modes.js';
 import { Controls } from './controls.js';
+import { LayerToggles } from './layers.js';
 import { GainsForm } from './gains.js';
 import { CalibrationWizard } from './calibration_wizard.js';
 import { Plots } from './plots.js';
 import { StatusBar } from './status_bar.js';
 import { installShortcuts } from './shortcuts.js';
+import { StreamSettings } from './stream_settings.js';
+import { EventLog } from './event_log.js';
+import { RecordingCard } from './recording.js';
+import { FieldOverlay } from './fieldmap.js';
+import { AuthorityOverlay } from './authority_overlay.js';
+import { installZoomPan } from './zoom_pan.js';
 
 const $ = (id) => document.getElementById(id);
 
 const token = tokenFromLocation();
 const store = new Store();
+store.hasToken = token !== null;
 const notices = new Notices($('notices'));
 const wsUrl = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/api/v1/ws`;
 const connection = new Connection({ url: wsUrl, token });
 const commands = new Commands({ connection, store, notices, token });
+const eventLog = new EventLog({ root: $('event-log'), connection, notices, token });
 const canvas = $('camera');
-const view = new CameraView(canvas, store);
+const view = new CameraView(canvas, store, {
+  staleMark: $('stale'),
+  toLocalMs: (ms) => connection.toLocalMs(ms),
+});
+const streamSettings = new StreamSettings({ connection, scale: $('frame-scale'), fps: $('frame-fps') });
 
 const modes = new Modes({
   canvas,
@@ -44,11 +57,28 @@ const modes = new Modes({
   },
   boundaryInput: $('obstacle-boundary'),
 });
+const zoom = installZoomPan({
+  canvas,
+  view,
+  store,
+  buttons: { zoomIn: $('zoom-in'), zoomOut: $('zoom-out'), fit: $('zoom-fit') },
+});
 const controls = new Controls({ store, commands, notices, view, modes });
 new GainsForm({ root: $('controller'), store, commands, notices });
 const wizard = new CalibrationWizard({ root: $('calibration'), store, commands, notices, modes, view });
 const plots = new Plots($('plots'), store);
 const statusBar = new StatusBar({ root: $('statusbar'), store, connection, view, commands, notices });
+const fieldOverlay = new FieldOverlay({ box: $('show-field'), legend: $('field-legend'), store, view, notices });
+const authorityOverlay = new AuthorityOverlay({
+  box: $('show-authority'),
+  viewSelect: $('authority-view'),
+  legend: $('authority-legend'),
+  store,
+  view,
+  notices,
+});
+const recording = new RecordingCard({ root: $('recording'), commands, connection, notices });
+const layers = new LayerToggles({ root: $('layers'), store, view });
 $('readonly-take').addEventListener('click', () => statusBar.take());
 
 installShortcuts({
@@ -64,6 +94,9 @@ installShortcuts({
     hold: () => controls.hold(),
     stop: () => controls.stop(),
     plan: (p) => controls.plan(p),
+    zoomIn: zoom.zoomIn,
+    zoomOut: zoom.zoomOut,
+    fit: zoom.fit,
     toggleCostMap: () => {
       const box = $('show-costmap');
       box.checked = !box.checked;
@@ -84,6 +117,7 @@ connection.on('state', ({ state }) => {
 });
 connection.on('hello', (hello) => {
   store.setHello(hello);
+  streamSettings.show(hello.frames);
   const cam = hello.rig?.camera;
   if (cam) view.setImageSize(cam.width_px, cam.height_px);
   // An operator page starts in target mode, a viewer page only looks.
@@ -92,8 +126,13 @@ connection.on('hello', (hello) => {
     modes.set('target');
   }
 });
+const driveMode = $('drive-mode');
 connection.on('telemetry', (t) => {
   store.setTelemetry(t);
+  if (driveMode.dataset.mode !== t.mode) {
+    driveMode.dataset.mode = t.mode;
+    driveMode.textContent = t.mode.toUpperCase();
+  }
   noteTelemetry(t);
   view.invalidate();
 });
@@ -108,6 +147,30 @@ connection.on('event', (e) => {
   if (e.event === 'faults_cleared') notices.info('Faults cleared; the rig is idle.');
 });
 connection.on('frame', (f) => view.pushFrame(f));
+
+/** Save `blob` as `microsteer-<what>-<time>.<ext>`. */
+function download(blob, what, ext) {
+  if (!blob) return;
+  const a = document.createElement('a');
+  a.href = URL.createObjectURL(blob);
+  a.download = `microsteer-${what}-${new Date().toISOString().replace(/[:.]/g, '-')}.${ext}`;
+  a.click();
+  setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+}
+
+// A snapshot: the canvas as drawn (image and overlays) as a PNG download.
+$('snapshot').addEventListener('click', () => canvas.toBlob((blob) => download(blob, 'snapshot', 'png'), 'image/png'));
+
+// The plots: pause (and zoom while paused), the shown window as CSV or PNG.
+$('plots-pause').addEventListener('click', (e) => {
+  const paused = e.currentTarget.getAttribute('aria-pressed') !== 'true';
+  e.currentTarget.setAttribute('aria-pressed', String(paused));
+  e.currentTarget.textContent = paused ? 'Resume plots' : 'Pause plots';
+  $('plots-state').textContent = paused ? 'paused: drag across a plot to zoom, double-click to zoom out' : '';
+  plots.setPaused(paused);
+});
+$('plots-csv').addEventListener('click', () => download(new Blob([plots.csv()], { type: 'text/csv' }), 'plots', 'csv'));
+$('plots-png').addEventListener('click', async () => download(await plots.png(), 'plots', 'png'));
 
 // Light and dark follow the system.
 window.matchMedia('(prefers-color-scheme: dark)').addEventListener('change', () => {
@@ -124,6 +187,11 @@ window.microsteer = {
   view,
   plots,
   notices,
+  eventLog,
+  recording,
+  fieldOverlay,
+  authorityOverlay,
+  layers,
   stats: () => ({
     connection: connection.state,
     role: store.role,
@@ -132,9 +200,16 @@ window.microsteer = {
     plots: plots.stats(),
     framesReceived: connection.stats.framesReceived,
     telemetryReceived: connection.stats.telemetryReceived,
+    telemetryShort: connection.stats.telemetryShort,
+    telemetryChars: connection.stats.telemetryChars,
     connects: connection.stats.connects,
+    silentDrops: connection.stats.silentDrops,
+    clockOffsetMs: connection.clockOffsetMs,
+    frames: streamSettings.current,
     trail: trailLength(),
   }),
   /** Client coordinates of a camera pixel, for tests that click on the image. */
   imageToClient: (u, v) => view.toClient(u, v),
+  /** The camera pixel under client point (x, y). */
+  clientToImage: (x, y) => view.toImage({ clientX: x, clientY: y }),
 };

@@ -27,8 +27,30 @@ export function decodeBinary(buffer) {
   };
 }
 
-export function heartbeat() {
-  return JSON.stringify({ type: 'heartbeat' });
+/** A heartbeat with this page's clock: the server answers with a `clock` message. */
+export function heartbeat(clientTimeMs = Date.now()) {
+  return JSON.stringify({ type: 'heartbeat', client_time_ms: clientTimeMs });
+}
+
+/** Ask for frames: `{max_fps, scale, quality}`, any of them (0 fps: none). */
+/** Ask for `frames` (`{max_fps, scale, quality}`, null: as now) and telemetry with only what changed. */
+export function subscribe(frames) {
+  const msg = { type: 'subscribe', telemetry: { changes_only: true } };
+  if (frames) msg.frames = frames;
+  return JSON.stringify(msg);
+}
+
+/**
+ * The whole telemetry from `msg` and the last whole one: a message with `unchanged` left
+ * those keys out (their revisions did not move), so they are taken from `last`.
+ */
+export function completeTelemetry(msg, last) {
+  if (!msg.unchanged) return msg;
+  if (!last) return null;
+  const whole = { ...msg };
+  for (const k of msg.unchanged) whole[k] = last[k];
+  delete whole.unchanged;
+  return whole;
 }
 
 export function command(id, action, body) {
@@ -37,9 +59,28 @@ export function command(id, action, body) {
   return JSON.stringify(msg);
 }
 
-/** The operator token from the page address (`#token=...`), or null. */
-export function tokenFromLocation(loc = window.location) {
+/**
+ * The operator token from the page address (`#token=...`), or null. Once read it is taken out
+ * of the address (so it is not in the history, a shared screen or a copied link) and kept in
+ * this tab's sessionStorage, so a reload of the tab stays an operator page.
+ */
+export function tokenFromLocation(loc = window.location, storage = globalThis.sessionStorage, history = globalThis.history) {
   const hash = new URLSearchParams(loc.hash.replace(/^#/, ''));
   const token = hash.get('token');
-  return token && token.length > 0 ? token : null;
+  if (token && token.length > 0) {
+    hash.delete('token');
+    const rest = hash.toString();
+    try {
+      storage?.setItem('microsteer.token', token);
+    } catch {
+      // No storage: the page still works, a reload is a viewer page.
+    }
+    history?.replaceState(history.state, '', `${loc.pathname}${loc.search}${rest ? `#${rest}` : ''}`);
+    return token;
+  }
+  try {
+    return storage?.getItem('microsteer.token') || null;
+  } catch {
+    return null;
+  }
 }

@@ -15,6 +15,8 @@ export class Store {
     this.transformKey = '';
     this.lease = null;
     this.connection = 'connecting';
+    // The page was opened with an operator token (it may stop the rig even while disconnected).
+    this.hasToken = false;
     // UI state owned by the page.
     this.ui = {
       mode: 'look',
@@ -22,8 +24,12 @@ export class Store {
       drag: null, // a drag in progress, drawn as a preview
       showCostMap: false,
       costMap: null,
+      showField: false,
+      fieldMap: null,
       planPreview: null,
       calibrationClicks: [],
+      layers: {}, // overlay layers the operator hid ({name: false}), overlay.js LAYERS
+      drawnLayers: [], // what the last draw put on the image
     };
     this.topics = new Map();
   }
