@@ -451,6 +451,48 @@ fn largest_force_agrees_with_a_multi_start_search_every_degree_cold_and_warm() {
     }
 }
 
+/// Regression (issue 14 item 6): the whole 256 x 192 x 72 map on both backends disagreed on 129
+/// of its 3.5 million cell directions by more than 0.1 %, up to 24 % (cell (14, 96), 0 deg: the
+/// CPU path, which is the allocator's query, gave 282 um/s where its neighbours at 5 deg gave
+/// 342 and wgpu 350). At those cells the query must agree with the independent search.
+#[test]
+fn largest_force_agrees_with_the_search_where_the_whole_map_found_it_short() {
+    let m = model();
+    let grid = microsteer::planning::GridSpec::new(
+        microsteer::planning::GridBounds::camera_view(&Config::default().camera),
+        256,
+        192,
+    )
+    .unwrap();
+    let cases = [
+        (14, 96, 0.0),
+        (24, 179, 5.0),
+        (216, 36, 85.0),
+        (40, 28, 95.0),
+        (250, 177, 175.0),
+        (144, 2, 185.0),
+        (18, 2, 265.0),
+        (237, 3, 275.0),
+        (119, 1, 355.0),
+    ];
+    for (i, j, deg) in cases {
+        let p = grid.centre_um(microsteer::planning::Cell::new(i, j));
+        let map = map_at(&m, p.x, p.y);
+        let u = unit(deg);
+        let oracle = oracle_max_force_n(&map, u);
+        let mut cold = AllocatorKind::Optimal.build();
+        check_largest(
+            &cold.max_force(&map, u),
+            u,
+            oracle,
+            &format!(
+                "cell ({i}, {j}) at ({:.2}, {:.2}) um, {deg} deg, cold",
+                p.x, p.y
+            ),
+        );
+    }
+}
+
 #[test]
 fn a_feasible_request_is_never_reported_saturated() {
     let m = model();

@@ -100,6 +100,51 @@ fn wgpu_map_agrees_with_the_cpu_path_on_every_cell() {
     assert!(worst.0 < 1e-3, "{worst:?}");
 }
 
+/// Regression (issue 14 item 6): the whole 256 x 192 x 72 map, compared cell by cell between the
+/// backends, found 129 cell directions where they differed by more than 0.1 % (up to 24 %): the
+/// CPU path threw away a Lagrange point whose multiplier missed the constraint by 1.6e-9 (the
+/// shader polishes its roots onto the constraint, so it had the maximum). At those cells, the
+/// two agree now.
+#[test]
+fn both_backends_agree_where_the_whole_map_differed() {
+    let model = model();
+    let grid = view_grid(256, 192);
+    let cells: Vec<CellProblem> = [
+        (14, 96),
+        (24, 179),
+        (216, 36),
+        (40, 28),
+        (250, 177),
+        (144, 2),
+        (18, 2),
+        (237, 3),
+        (119, 1),
+    ]
+    .iter()
+    .map(|&(i, j)| {
+        CellProblem::at(
+            &model,
+            grid.centre_um(microsteer::planning::Cell::new(i, j)),
+            0.8,
+        )
+    })
+    .collect();
+    let dirs = directions(72).unwrap();
+    let cpu = CpuAuthority.max_speeds_um_s(&cells, &dirs).unwrap();
+    // Cell (14, 96) at 0 deg was 282 um/s, against 342 at 5 deg and 355 deg.
+    assert!(cpu[0] > 340.0, "{}", cpu[0]);
+    let Some(gpu) = gpu() else { return };
+    let wgpu = gpu.max_speeds_um_s(&cells, &dirs).unwrap();
+    for (k, (c, g)) in cpu.iter().zip(&wgpu).enumerate() {
+        assert!(
+            (g - c).abs() <= 1e-3 * c,
+            "cell {} at {} deg: cpu {c}, wgpu {g}",
+            k / 72,
+            (k % 72) * 5
+        );
+    }
+}
+
 #[test]
 fn field_map_matches_the_field_model_on_both_backends() {
     let model = model();

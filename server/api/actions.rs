@@ -513,7 +513,7 @@ async fn perform_inner(
         Action::ClearObstacles => edit_obstacles(state, ListEdit::Clear).await,
         Action::Plan { planner, objective } => {
             let objective = objective.unwrap_or(state.config.planning.objective);
-            if objective == crate::planning::Objective::Time {
+            if objective == crate::planning::Objective::Time && planner == PlannerChoice::Astar {
                 // The time objective needs the force-authority map: computed once, off the loop,
                 // and handed over before the plan (commands arrive in order).
                 let map = state

@@ -11,7 +11,6 @@ use super::error::ApiError;
 use crate::authority::{AuthorityMap, CpuAuthority};
 use crate::config::Config;
 
-
 #[derive(Default)]
 pub struct AuthorityMapCache {
     map: OnceCell<Arc<AuthorityMap>>,

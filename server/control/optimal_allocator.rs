@@ -684,7 +684,7 @@ fn search_face(face: &Face, a: &Matrix4<f64>, b: &Matrix4<f64>, best: &mut Best)
         let dv = d.eval(mu);
         let t: [f64; 3] = std::array::from_fn(|k| n[k].eval(mu) / dv);
         if dv != 0.0 && t[..face.m].iter().all(|v| v.is_finite()) {
-            best.consider(place(&t[..face.m]), Some(mu));
+            best.consider(onto_constraint(place(&t[..face.m]), b, free), Some(mu));
         }
     }
     // Points where the constraint is singular on the face.
@@ -696,8 +696,30 @@ fn search_face(face: &Face, a: &Matrix4<f64>, b: &Matrix4<f64>, best: &mut Best)
     let dv = d.eval(0.0);
     if dv != 0.0 {
         let t: [f64; 3] = std::array::from_fn(|k| n[k].eval(0.0) / dv);
-        best.consider(place(&t[..face.m]), None);
+        best.consider(onto_constraint(place(&t[..face.m]), b, free), None);
     }
+}
+
+/// A Lagrange point back onto the constraint x^T B x = 0: a few Newton steps along its gradient
+/// in the free coils. The multiplier is a root of a polynomial of degree 4 or 6 whose
+/// coefficients can span several decades, so t = N(mu) / d(mu) can miss the constraint by more
+/// than the feasibility test allows (1e-9), and a true maximum was thrown away (issue 14: 19 %
+/// short at (-1062, 5) um, 0 deg; the wgpu shader already polished its roots so).
+fn onto_constraint(mut x: Vector4<f64>, b: &Matrix4<f64>, free: &[usize]) -> Vector4<f64> {
+    for _ in 0..3 {
+        let bx = b * x;
+        let c = x.dot(&bx);
+        let mut grad = Vector4::zeros();
+        for &f in free {
+            grad[f] = 2.0 * bx[f];
+        }
+        let n2 = grad.norm_squared();
+        if c == 0.0 || n2 == 0.0 || !c.is_finite() {
+            break;
+        }
+        x -= grad * (c / n2);
+    }
+    x
 }
 
 /// The largest scaled force along unit `u` and its scaled currents, exactly (to rounding).

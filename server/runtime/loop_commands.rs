@@ -187,6 +187,9 @@ impl LoopCore {
             .validate()
             .map_err(|e| CommandError::invalid(e.key, e.message))?;
         let kind_changed = control.controller != self.config.control.controller;
+        let (old, new) = (&self.config.control.follower, &control.follower);
+        let speeds_changed =
+            (old.cruise_um_s, old.speed_margin) != (new.cruise_um_s, new.speed_margin);
         if control.allocator != self.config.control.allocator {
             self.steering.replace_allocator(control.allocator.build());
         }
@@ -195,7 +198,10 @@ impl LoopCore {
             tracing::info!(controller = ?control.controller, "controller changed");
         }
         self.config.control = control;
-        self.refresh_time_model();
+        if speeds_changed {
+            // The planner's move table (a few ms on the loop thread): only when it changes.
+            self.refresh_time_model();
+        }
         // The new controller (and margin) gets the schedule again.
         if self.mode == Mode::Follow {
             self.schedule_speeds();
