@@ -415,6 +415,12 @@ where
                 if !wait.is_zero() {
                     tokio::time::sleep(wait).await;
                 }
+                // A reply that is ready goes first: its command's effect is in this telemetry.
+                if let Some((reply, after)) = commands.finished_now() {
+                    actor.lease_id = after.lease_id;
+                    if tx.send(text(reply)).await.is_err() { break; }
+                    commands.start_next(&state, &actor);
+                }
                 let body: Arc<str> = telemetry_wanted.pick(&telemetry.borrow_and_update());
                 last_telemetry = tokio::time::Instant::now();
                 if tx.send(Message::Text(Utf8Bytes::from(&*body))).await.is_err() { break; }

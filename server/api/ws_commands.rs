@@ -6,6 +6,7 @@
 use std::collections::VecDeque;
 
 use futures_util::future::BoxFuture;
+use futures_util::FutureExt;
 use serde_json::{json, Value};
 
 use super::actions::{perform, Action};
@@ -58,6 +59,16 @@ impl CommandQueue {
         };
         self.running = None;
         out
+    }
+
+    /// The running command's reply and actor if it has finished by now, without waiting. The
+    /// session sends it before telemetry, so a reply comes before the telemetry that shows its
+    /// effect (as when commands ran inline): a client that reads telemetry once it has the
+    /// reply, subscribed to changes only, does not miss the one whole message.
+    pub fn finished_now(&mut self) -> Option<(Value, Actor)> {
+        let out = self.running.as_mut()?.now_or_never()?;
+        self.running = None;
+        Some(out)
     }
 
     /// Start the next waiting command, with the session's actor as the last one left it.
