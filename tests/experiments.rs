@@ -164,7 +164,7 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
     for key in [
         "sim.seed",
         "sim.extra_particles",
-        "control_loop.rate_hz",
+        "loop.rate_hz",
         "planning.repulsion",
     ] {
         assert!(stderr.contains(key), "{key} not printed: {stderr}");
@@ -225,10 +225,12 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
         let csv = recorder.samples_csv(run.id).unwrap();
         assert_eq!(csv.lines().count() as u64, run.ticks + 1);
     }
-    assert_ne!(
-        runs[0].config["control"]["controller"], runs[1].config["control"]["controller"],
-        "each run keeps its own setup"
-    );
+    // Each run keeps its own setup: both controllers are among the recorded runs.
+    let controllers: std::collections::BTreeSet<String> = runs
+        .iter()
+        .map(|r| r.config["control"]["controller"].to_string())
+        .collect();
+    assert_eq!(controllers.len(), 2, "{controllers:?}");
     let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
         .args(["reproduce", "--only", "triangle"])
         .output()

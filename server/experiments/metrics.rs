@@ -89,6 +89,24 @@ pub fn mean_speed_um_s(samples: &[Sample], path: &Path, from_s: f64, to_s: f64) 
     progress / (window[window.len() - 1].t_s - window[0].t_s)
 }
 
+/// Mean speed over ground between `from_s` and `to_s`: the length of the true trajectory over
+/// the time [um/s]. For a recorded run, whatever it did (a path, a hold, a potential-field run);
+/// the suite's path runs use [`mean_speed_um_s`], which Brownian jitter does not inflate.
+pub fn trajectory_speed_um_s(samples: &[Sample], from_s: f64, to_s: f64) -> f64 {
+    let window: Vec<&Sample> = samples
+        .iter()
+        .filter(|s| s.t_s >= from_s && s.t_s <= to_s)
+        .collect();
+    if window.len() < 2 {
+        return f64::NAN;
+    }
+    let length: f64 = window
+        .windows(2)
+        .map(|w| (w[1].truth() - w[0].truth()).norm())
+        .sum();
+    length / (window[window.len() - 1].t_s - window[0].t_s)
+}
+
 /// RMS distance of the true trajectory from `reference` over the window [um].
 pub fn rms_distance_um(
     samples: &[Sample],

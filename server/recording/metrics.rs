@@ -7,7 +7,7 @@ use serde_json::{json, Value};
 
 use super::tick_record::TickRecord;
 use crate::control::Path;
-use crate::experiments::metrics::{mean_speed_um_s, rms_distance_um, Sample};
+use crate::experiments::metrics::{rms_distance_um, trajectory_speed_um_s, Sample};
 use crate::runtime::Telemetry;
 
 #[derive(Default)]
@@ -83,9 +83,8 @@ impl RunMetrics {
         if let (Some(first), Some(last)) = (s.first(), s.last()) {
             let (t0, t1) = (first.t_s, last.t_s);
             put("duration_s", t1 - t0);
+            put("mean_speed_um_s", trajectory_speed_um_s(s, t0, t1));
             if let Some(path) = &self.path {
-                // As the suite measures it: progress along the commanded path over the time.
-                put("mean_speed_um_s", mean_speed_um_s(s, path, t0, t1));
                 put(
                     "rms_path_distance_um",
                     rms_distance_um(s, &|p| path.distance_um(p), t0, t1),
