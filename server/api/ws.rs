@@ -416,10 +416,9 @@ where
                     tokio::time::sleep(wait).await;
                 }
                 // A reply that is ready goes first: its command's effect is in this telemetry.
-                if let Some((reply, after)) = commands.finished_now() {
-                    actor.lease_id = after.lease_id;
+                if let Some(finished) = commands.finished_now() {
+                    let reply = commands.done(&state, &mut actor, finished);
                     if tx.send(text(reply)).await.is_err() { break; }
-                    commands.start_next(&state, &actor);
                 }
                 let body: Arc<str> = telemetry_wanted.pick(&telemetry.borrow_and_update());
                 last_telemetry = tokio::time::Instant::now();
@@ -453,11 +452,9 @@ where
                 });
                 if tx.send(text(beat)).await.is_err() { break; }
             }
-            (reply, after) = commands.finished() => {
-                // The lease a command took stays with the session.
-                actor.lease_id = after.lease_id;
+            finished = commands.finished() => {
+                let reply = commands.done(&state, &mut actor, finished);
                 if tx.send(text(reply)).await.is_err() { break; }
-                commands.start_next(&state, &actor);
             }
             incoming = rx.next() => {
                 let message = match incoming {

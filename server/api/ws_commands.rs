@@ -51,7 +51,7 @@ impl CommandQueue {
     }
 
     /// The running command's reply and actor (pending while none runs); cancel-safe, so it can
-    /// sit in a `select!`. Call [`start_next`](Self::start_next) after it.
+    /// sit in a `select!`. Hand the result to [`done`](Self::done).
     pub async fn finished(&mut self) -> (Value, Actor) {
         let out = match &mut self.running {
             Some(f) => f.await,
@@ -71,8 +71,17 @@ impl CommandQueue {
         Some(out)
     }
 
+    /// A finished command: the session keeps the lease it took, the next waiting command starts
+    /// (with that actor), and the reply to send is returned.
+    pub fn done(&mut self, state: &AppState, actor: &mut Actor, finished: (Value, Actor)) -> Value {
+        let (reply, after) = finished;
+        actor.lease_id = after.lease_id;
+        self.start_next(state, actor);
+        reply
+    }
+
     /// Start the next waiting command, with the session's actor as the last one left it.
-    pub fn start_next(&mut self, state: &AppState, actor: &Actor) {
+    fn start_next(&mut self, state: &AppState, actor: &Actor) {
         if self.running.is_none() {
             if let Some((id, action)) = self.waiting.pop_front() {
                 self.running = Some(run(state.clone(), actor.clone(), id, action));

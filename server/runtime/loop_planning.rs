@@ -68,13 +68,7 @@ impl LoopCore {
         if objective == Objective::Time && planner != PlannerChoice::Astar {
             return Err(CommandError::invalid(
                 "objective",
-                format!(
-                    "the time objective plans with astar only ({} plans distance)",
-                    serde_json::to_value(planner)
-                        .ok()
-                        .and_then(|v| v.as_str().map(str::to_owned))
-                        .unwrap_or_default()
-                ),
+                "the time objective plans with astar only (potential and combined plan distance)",
             ));
         }
         let from = self.position_um().ok_or_else(|| {
