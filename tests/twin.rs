@@ -195,6 +195,43 @@ fn induced_dipoles_chain_in_line_and_repel_side_by_side() {
     );
 }
 
+/// Found by the harder twin: a steered bead chained to a smaller one ran away from the
+/// target at ~100 um/s with the coils pulling it back. Internal forces (the dipoles' own,
+/// contacts) must not move a pair's centre of drag.
+#[test]
+fn a_chained_pair_of_unequal_beads_does_not_propel_itself() {
+    let mut c = quiet();
+    c.sim.extra_particles = 1;
+    c.sim.extra_diameter_min_um = 70.0;
+    c.sim.extra_diameter_max_um = 70.0;
+    for dir in [Vector2::new(1.0, 0.0), Vector2::new(0.0, 1.0)] {
+        let mut w = world(&c);
+        w.place_bead(0, -dir * 50e-6);
+        w.place_bead(1, dir * 40e-6);
+        // The field's gradient cancels at the centre (see above), along x or along y.
+        w.command(if dir.x != 0.0 {
+            Currents([0.8, -0.8, 0.0, 0.0])
+        } else {
+            Currents([0.0, 0.0, 0.8, -0.8])
+        });
+        let centre = |w: &SimWorld| {
+            let (a, b) = (&w.beads()[0], &w.beads()[1]);
+            let (ca, cb) = (a.model.drag_n_s_per_m, b.model.drag_n_s_per_m);
+            (a.position_m * ca + b.position_m * cb) / (ca + cb)
+        };
+        let before = centre(&w);
+        w.step(1.0);
+        let gap = (w.beads()[1].position_m - w.beads()[0].position_m).norm();
+        assert!((gap - 85e-6).abs() < 1e-6, "chained: gap {} um", gap * 1e6);
+        let moved = (centre(&w) - before).norm();
+        assert!(
+            moved < 5e-6,
+            "the pair's centre of drag moved {} um in 1 s along {dir:?}",
+            moved * 1e6
+        );
+    }
+}
+
 #[test]
 fn without_force_the_bead_moves_with_the_water() {
     let mut c = quiet();

@@ -233,6 +233,7 @@ impl SimWorld {
             self.actual_a.0[k] = c + (a - c) * full;
         }
         // 2. Forces.
+        let water = self.drift.value();
         self.scratch.clear();
         for bead in &self.beads {
             let field = superpose(&self.field.coil_fields(bead.position_m), &mid);
@@ -251,8 +252,8 @@ impl SimWorld {
                 }
             }
         }
+        self.add_contact_forces(water);
         // 3. Motion in the drifting water.
-        let water = self.drift.value();
         for (bead, (force, _)) in self.beads.iter_mut().zip(&self.scratch) {
             let step = match bead.step {
                 Some(s) if s.h_s == h => s,
@@ -292,8 +293,40 @@ impl SimWorld {
         self.time_s += h;
     }
 
+    /// The normal force of every contact: beads touching (within 0.1 % of their radii) and
+    /// driven together get equal and opposite forces that make their terminal velocities
+    /// along the line of centres equal. Without it the contacts were only a projection of
+    /// positions, and a pair of unequal beads pressed together by their dipoles propelled
+    /// itself (each bead's inertial lag differs, so the projection never balanced): ~2 mm/s.
+    fn add_contact_forces(&mut self, water: Vector2<f64>) {
+        let n = self.beads.len();
+        for i in 0..n {
+            for j in i + 1..n {
+                let (a, b) = (&self.beads[i], &self.beads[j]);
+                let r = b.position_m - a.position_m;
+                let d = r.norm();
+                let contact = a.model.radius_m + b.model.radius_m;
+                if d > contact * 1.001 || d == 0.0 {
+                    continue;
+                }
+                let normal = r / d;
+                let (ca, cb) = (a.model.drag_n_s_per_m, b.model.drag_n_s_per_m);
+                let va = water + self.scratch[i].0 / ca;
+                let vb = water + self.scratch[j].0 / cb;
+                let closing = (va - vb).dot(&normal);
+                if closing <= 0.0 {
+                    continue;
+                }
+                let push = normal * closing / (1.0 / ca + 1.0 / cb);
+                self.scratch[i].0 -= push;
+                self.scratch[j].0 += push;
+            }
+        }
+    }
+
     /// Push overlapping beads apart along their line of centres, each in proportion to the
-    /// other's drag, and cancel the velocity with which they approach.
+    /// other's drag (the pair's centre of drag stays), and cancel the velocity with which they
+    /// approach by an impulse each in proportion to the other's mass (momentum stays).
     fn resolve_contacts(&mut self) {
         let n = self.beads.len();
         for i in 0..n {
@@ -308,12 +341,14 @@ impl SimWorld {
                 let normal = r / d;
                 let (ca, cb) = (a.model.drag_n_s_per_m, b.model.drag_n_s_per_m);
                 let share_a = cb / (ca + cb);
+                let (ma, mb) = (a.model.effective_mass_kg, b.model.effective_mass_kg);
+                let impulse_a = mb / (ma + mb);
                 let overlap = contact - d;
                 let approach = (a.velocity_m_s - b.velocity_m_s).dot(&normal).max(0.0);
                 self.beads[i].position_m -= normal * overlap * share_a;
-                self.beads[i].velocity_m_s -= normal * approach * share_a;
+                self.beads[i].velocity_m_s -= normal * approach * impulse_a;
                 self.beads[j].position_m += normal * overlap * (1.0 - share_a);
-                self.beads[j].velocity_m_s += normal * approach * (1.0 - share_a);
+                self.beads[j].velocity_m_s += normal * approach * (1.0 - impulse_a);
             }
         }
     }
