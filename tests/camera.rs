@@ -5,7 +5,7 @@
 use microsteer::config::{Config, SimCameraConfig};
 use microsteer::frame::Frame;
 use microsteer::rig::image_file::{read_image, write_image};
-use microsteer::rig::sim::{Disc, SyntheticCamera};
+use microsteer::rig::sim::{Disc, SyntheticCamera, Travel, TRAVEL_POINTS};
 use nalgebra::Vector2;
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -71,7 +71,7 @@ fn a_disc_is_drawn_where_it_is_to_a_hundredth_of_a_pixel() {
             radius_px: 18.0 + k as f64 * 2.3,
             contrast: 0.55,
             lens: None,
-            smear_px: Vector2::zeros(),
+            travel: Travel::NONE,
         };
         let img = render(&cam, &[disc], None);
         let c = dark_centroid(&img, &empty, disc.centre_px, 30);
@@ -87,7 +87,7 @@ fn a_disc_is_drawn_where_it_is_to_a_hundredth_of_a_pixel() {
         radius_px: 3.0,
         contrast: 0.9,
         lens: None,
-        smear_px: Vector2::zeros(),
+        travel: Travel::NONE,
     };
     let img = render(&cam, &[disc], None);
     let darkest = (95..106)
@@ -164,7 +164,7 @@ fn shot_noise_makes_dark_areas_quieter() {
         radius_px: 120.0,
         contrast: 0.8,
         lens: None,
-        smear_px: Vector2::zeros(),
+        travel: Travel::NONE,
     };
     let img = render(&cam, &[dark], Some(4));
     let spread = |u0: u32, v0: u32| {
@@ -285,10 +285,10 @@ fn a_smeared_disc_is_centred_half_way_along_its_travel() {
         radius_px: 20.0,
         contrast: 0.55,
         lens: None,
-        smear_px: Vector2::zeros(),
+        travel: Travel::NONE,
     };
     let moving = Disc {
-        smear_px: Vector2::new(8.0, 0.0),
+        travel: Travel::straight(Vector2::new(8.0, 0.0)),
         ..still
     };
     let img = render(&cam, &[moving], None);
@@ -296,4 +296,32 @@ fn a_smeared_disc_is_centred_half_way_along_its_travel() {
     assert!((c - Vector2::new(296.5, 200.5)).norm() < 0.05, "{c:?}");
     // Darker in the middle of its travel than at its end's far edge would be for a still disc.
     assert!(img.at(297, 200) < 150);
+}
+
+/// Found by the estimator's blur model: the twin smeared a bead evenly between where it was
+/// when the exposure opened and where it ended, also when it only started to move half way
+/// through. The image is the mean over the exposure's time: still for the first half at 8 px
+/// back, then moving to the end, the centroid lies 6 px back, not 4.
+#[test]
+fn a_bead_that_starts_moving_during_the_exposure_is_imaged_as_the_mean_over_time() {
+    let cam = camera(&flat());
+    let empty = render(&cam, &[], None);
+    let half = (TRAVEL_POINTS - 1) / 2;
+    let travel = Travel(std::array::from_fn(|k| {
+        if k <= half {
+            Vector2::new(-8.0, 0.0)
+        } else {
+            Vector2::new(-8.0 * (1.0 - (k - half) as f64 / half as f64), 0.0)
+        }
+    }));
+    let disc = Disc {
+        centre_px: Vector2::new(300.5, 200.5),
+        radius_px: 20.0,
+        contrast: 0.55,
+        lens: None,
+        travel,
+    };
+    let img = render(&cam, &[disc], None);
+    let c = dark_centroid(&img, &empty, disc.centre_px, 40);
+    assert!((c - Vector2::new(294.5, 200.5)).norm() < 0.05, "{c:?}");
 }

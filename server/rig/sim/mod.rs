@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use nalgebra::Vector2;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
-pub use renderer::{Disc, SyntheticCamera};
+pub use renderer::{Disc, SyntheticCamera, Travel, TRAVEL_POINTS};
 pub use world::{SimBead, SimWorld};
 
 use super::{check_currents, Camera, Clock, CoilDriver, RigError};
@@ -122,7 +122,7 @@ impl SimRig {
             rng: world::stream_rng(self.seed, world::Stream::Camera),
             discs: Vec::new(),
             exposure_s: self.exposure_s,
-            opened_um: Vec::new(),
+            during_um: Vec::new(),
         }
     }
 
@@ -158,8 +158,8 @@ pub struct SimCamera {
     discs: Vec<Disc>,
     /// Exposure time (`sim.timing.exposure_s`) [s].
     exposure_s: f64,
-    /// Bead positions when the exposure opened [um].
-    opened_um: Vec<Vector2<f64>>,
+    /// Every bead's positions at the [`TRAVEL_POINTS`] instants of the exposure [um].
+    during_um: Vec<Vec<Vector2<f64>>>,
 }
 
 impl Camera for SimCamera {
@@ -199,13 +199,27 @@ impl SimCamera {
         let timestamp_s = {
             let mut shared = lock(&self.shared);
             // The world keeps moving whether or not the camera works. With an exposure time,
-            // where each bead was when it opened is kept for its motion blur.
+            // where each bead was at equal steps of it is kept for its motion blur.
             let opens_s = (time_s - self.exposure_s).max(shared.world.time_s());
             let now = shared.world.time_s();
             shared.world.step(opens_s - now);
-            self.opened_um.clear();
-            self.opened_um
-                .extend(shared.world.beads().iter().map(|b| b.position_m * 1e6));
+            self.during_um.clear();
+            if opens_s < time_s {
+                let last = TRAVEL_POINTS - 1;
+                for k in 0..=last {
+                    let at = opens_s + (time_s - opens_s) * k as f64 / last as f64;
+                    let now = shared.world.time_s();
+                    shared.world.step(at - now);
+                    self.during_um.push(
+                        shared
+                            .world
+                            .beads()
+                            .iter()
+                            .map(|b| b.position_m * 1e6)
+                            .collect(),
+                    );
+                }
+            }
             let now = shared.world.time_s();
             shared.world.step(time_s - now);
             if let Some(fault) = shared.faults.camera.clone() {
@@ -217,9 +231,11 @@ impl SimCamera {
                     for (k, bead) in shared.world.beads().iter().enumerate() {
                         let p_um = bead.position_m * 1e6;
                         let mut disc = self.renderer.bead_disc(p_um, bead.model.radius_m * 1e6);
-                        if let Some(&opened) = self.opened_um.get(k) {
-                            disc.smear_px =
-                                disc.centre_px - self.renderer.transform().rig_to_px(opened);
+                        if self.during_um.len() == TRAVEL_POINTS {
+                            let t = self.renderer.transform();
+                            disc.travel = Travel(std::array::from_fn(|i| {
+                                t.rig_to_px(self.during_um[i][k]) - disc.centre_px
+                            }));
                         }
                         self.discs.push(disc);
                     }

@@ -39,9 +39,55 @@ pub struct Disc {
     pub contrast: f64,
     /// Bright lensing centre: (Gaussian width [px], brightness relative to background).
     pub lens: Option<(f64, f64)>,
-    /// How far the disc moved during the exposure, ending at `centre_px` [px]: motion blur
-    /// (the image is the mean over the exposure). Zero for a still disc.
-    pub smear_px: Vector2<f64>,
+    /// Where the disc was during the exposure, ending at `centre_px`: motion blur (the image
+    /// is the mean over the exposure). [`Travel::NONE`] for a still disc.
+    pub travel: Travel,
+}
+
+/// Points of a [`Travel`]: 8 equal parts of the exposure (1.25 ms at 10 ms, finer than the
+/// coils' 2.1 ms lag, so a start or stop within the exposure is imaged as it happens).
+pub const TRAVEL_POINTS: usize = 9;
+
+/// A disc's positions during the exposure relative to where it ends [px], at equal steps of
+/// time from the opening (first) to the end (last, always zero). Between the points it moves
+/// in straight lines.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Travel(pub [Vector2<f64>; TRAVEL_POINTS]);
+
+impl Travel {
+    /// Still during the exposure.
+    pub const NONE: Travel = Travel([Vector2::new(0.0, 0.0); TRAVEL_POINTS]);
+
+    /// At constant velocity, `smear_px` in all, ending at the disc's centre.
+    pub fn straight(smear_px: Vector2<f64>) -> Travel {
+        let last = (TRAVEL_POINTS - 1) as f64;
+        Travel(std::array::from_fn(|k| -smear_px * (1.0 - k as f64 / last)))
+    }
+
+    fn length_px(&self) -> f64 {
+        self.0.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+    }
+
+    /// Where it was a fraction `f` (0..1) of the exposure after the opening.
+    fn at(&self, f: f64) -> Vector2<f64> {
+        let x = f.clamp(0.0, 1.0) * (TRAVEL_POINTS - 1) as f64;
+        let k = (x.floor() as usize).min(TRAVEL_POINTS - 2);
+        let t = x - k as f64;
+        self.0[k] * (1.0 - t) + self.0[k + 1] * t
+    }
+
+    /// The smallest circle about the middle of the bounding box that holds every point:
+    /// (centre offset, radius) [px].
+    fn bounds(&self) -> (Vector2<f64>, f64) {
+        let (mut lo, mut hi) = (self.0[0], self.0[0]);
+        for p in &self.0 {
+            lo = lo.inf(p);
+            hi = hi.sup(p);
+        }
+        let mid = 0.5 * (lo + hi);
+        let r = self.0.iter().map(|p| (p - mid).norm()).fold(0.0, f64::max);
+        (mid, r)
+    }
 }
 
 /// The renderer: fixed illumination and noise tables, built once.
@@ -138,7 +184,7 @@ impl SyntheticCamera {
             lens: p
                 .lensing
                 .then_some((p.lens_radius_fraction * radius_px, p.lens_peak)),
-            smear_px: Vector2::zeros(),
+            travel: Travel::NONE,
         }
     }
 
@@ -153,7 +199,7 @@ impl SyntheticCamera {
                 radius_px: plate.dot_diameter_um * 0.5 / self.transform.um_per_px,
                 contrast: plate.dot_contrast,
                 lens: None,
-                smear_px: Vector2::zeros(),
+                travel: Travel::NONE,
             })
             .collect()
     }
@@ -196,17 +242,18 @@ impl SyntheticCamera {
             let (mut lo, mut hi) = (w, 0);
             for disc in discs {
                 // A smeared disc: the circle about the middle of its travel that holds it.
-                let mid = disc.centre_px - 0.5 * disc.smear_px;
+                let (offset, spread) = disc.travel.bounds();
+                let mid = disc.centre_px + offset;
                 let dy = yc - mid.y;
-                let r = disc.radius_px + reach + 0.5 * disc.smear_px.norm();
+                let r = disc.radius_px + reach + spread;
                 if dy.abs() >= r {
                     continue;
                 }
                 let half = (r * r - dy * dy).sqrt();
                 let u0 = (mid.x - half).floor().max(0.0) as usize;
                 let u1 = ((mid.x + half).ceil().max(0.0) as usize).min(w);
-                // Samples along the travel, about two per pixel moved.
-                let samples = (2.0 * disc.smear_px.norm()).ceil().clamp(1.0, 32.0) as usize;
+                // Samples at equal steps of time, about two per pixel moved.
+                let samples = (2.0 * disc.travel.length_px()).ceil().clamp(1.0, 32.0) as usize;
                 for (u, t) in transmission.iter_mut().enumerate().take(u1).skip(u0) {
                     let pixel = Vector2::new(u as f64 + 0.5, yc);
                     let mean = if samples == 1 {
@@ -214,8 +261,8 @@ impl SyntheticCamera {
                     } else {
                         (0..samples)
                             .map(|k| {
-                                let back = 1.0 - (k as f64 + 0.5) / samples as f64;
-                                let c = disc.centre_px - disc.smear_px * back;
+                                let f = (k as f64 + 0.5) / samples as f64;
+                                let c = disc.centre_px + disc.travel.at(f);
                                 self.disc_transmission(disc, (pixel - c).norm())
                             })
                             .sum::<f64>()
