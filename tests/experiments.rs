@@ -20,6 +20,30 @@ fn the_best_controller_holds_a_step_target_within_the_goal() {
     assert_eq!(m["lost_ticks"], 0.0);
 }
 
+/// Found by the harder twin (issue 15): with commands acting one frame plus 5 ms after the
+/// exposure, and a 10 ms exposure, the Kalman filter predicted each start and stop a delay
+/// early and took the smear's middle for the bead's position; it refused the true positions as
+/// outliers and the bead was reported lost for 236 of 1000 ticks (max error 79 um). The filter
+/// now predicts with the force acting over each part of a frame interval, measures the
+/// smear's middle, and the controller steers the state predicted for when its command acts.
+#[test]
+fn the_step_holds_its_goal_with_the_actuation_delay_and_motion_blur() {
+    use microsteer::experiments::suite::{run_with, Twin};
+    let e = experiment("step");
+    let twin = Twin {
+        delay_frames: 1.0,
+        processing_delay_s: 0.005,
+        exposure_s: 0.01,
+        ..Twin::easy()
+    };
+    let config = microsteer::config::Config::default();
+    let r = run_with(&e, &Setup::best(), 6.0, 1, &config, &twin, None).unwrap();
+    assert!(r.fault.is_none(), "{:?}", r.fault);
+    let m = &r.metrics;
+    assert!(m["max_error_um"] <= 2.0, "{m:?}");
+    assert!(m["lost_ticks"] <= 3.0, "{m:?}");
+}
+
 /// Issue 14 item 3: across the view, the path A* plans for time beats the shortest path in
 /// travel time on the twin, as predicted, and both arrive without losing the bead (simulated).
 #[test]

@@ -360,6 +360,30 @@ fn a_second_particle_in_the_roi_corrupts_only_the_thesis_tracker() {
     }
 }
 
+/// Found by the harder twin's other beads: clicking a second bead kept the first one's area as
+/// the thesis tracker's reference, so a bigger bead was refused by the area gate.
+#[test]
+fn the_thesis_tracker_measures_the_reference_area_anew_at_each_click() {
+    let (config, cam) = camera_with(|_| {});
+    let mut noise = Xoshiro256PlusPlus::seed_from_u64(9);
+    let small = Vector2::new(300.3, 300.7);
+    let big = Vector2::new(700.6, 450.2);
+    let frame = render(
+        &cam,
+        &[bead_at(&cam, small, 60.0), bead_at(&cam, big, 110.0)],
+        &mut noise,
+    );
+    let mut thesis = Tracker::with_mode(&config.tracker, um_per_px(&config), TrackerMode::Thesis);
+    thesis.start_at(small.x, small.y);
+    let first = thesis.update(&frame, None).unwrap();
+    assert!((first.position_px() - small).norm() < 1.0, "{first:?}");
+    thesis.start_at(big.x, big.y);
+    let second = thesis
+        .update(&frame, None)
+        .expect("the clicked bigger bead is tracked, not refused by the smaller one's area");
+    assert!((second.position_px() - big).norm() < 1.0, "{second:?}");
+}
+
 #[test]
 fn a_lost_bead_is_recovered_by_a_full_frame_search_and_never_swapped_for_another() {
     let (config, cam) = camera_with(|_| {});

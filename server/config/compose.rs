@@ -53,7 +53,7 @@ pub fn plant(config: &Config) -> Result<(Config, Arc<dyn FieldModel>), FieldMode
     }
     // Its own stream of the seed, so the other random sources are unchanged.
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(
-        config.sim.seed ^ 0x5EED_0F_C011_u64.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        config.sim.seed ^ 0x005E_ED0F_C011_u64.wrapping_mul(0x9E37_79B9_7F4A_7C15),
     );
     let offsets_m = std::array::from_fn(|_| {
         let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);

@@ -696,6 +696,16 @@ pub fn overrides(setup: &Setup, seed: u64, base: &Config, twin: &Twin) -> Vec<Ov
             serde_json::json!(twin.exposure_s),
             "twin: exposure (motion blur)",
         ),
+        (
+            "estimator.actuation_delay_s",
+            serde_json::json!(twin.delay_frames / setup.rate_hz + twin.processing_delay_s),
+            "the loop knows its exposure-to-actuation delay (measured on a rig by a step of current)",
+        ),
+        (
+            "estimator.exposure_s",
+            serde_json::json!(twin.exposure_s),
+            "the loop knows its camera's exposure",
+        ),
         ("loop.rate_hz", serde_json::json!(setup.rate_hz), "the setup's rate"),
         (
             "loop.detect_all_every",
@@ -793,6 +803,13 @@ fn calibrate(core: &mut LoopCore, sim: &SimHandle) -> Result<(), String> {
     Ok(())
 }
 
+/// Choose the bead at `at_um` to steer, as the operator clicks it on the page.
+fn select_bead_at(core: &mut LoopCore, at_um: Vector2<f64>) -> Result<(), String> {
+    core.tick();
+    core.select_bead_near(at_um).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
 /// Run one experiment with one setup on the default configuration.
 pub fn run(
     experiment: &Experiment,
@@ -827,11 +844,15 @@ pub fn run_with(
         setup: setup.label,
         message,
     };
-    let config = config_for(setup, seed, base, twin)?;
+    let mut config = config_for(setup, seed, base, twin)?;
+    // The steered bead starts where the experiment does; the other beads are placed apart
+    // from it.
+    config.sim.start_x_um = experiment.start_um.x;
+    config.sim.start_y_um = experiment.start_um.y;
     let (rig, sim) = crate::rig::build_twin(&config, Box::new(VirtualClock::new()))?;
-    sim.place_bead(0, experiment.start_um.x, experiment.start_um.y);
     let mut core = LoopCore::new(config, rig)?;
     calibrate(&mut core, &sim).map_err(fail)?;
+    select_bead_at(&mut core, experiment.start_um).map_err(fail)?;
     if experiment.authority_map {
         core.set_speed_map(speed_map(core.config()).map_err(fail)?);
     }

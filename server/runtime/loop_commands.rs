@@ -375,6 +375,30 @@ impl LoopCore {
         Ok(self.bump(Resource::Particles))
     }
 
+    /// Steer the bead nearest `at_um` in the last frame (as clicking it would), starting the
+    /// tracker on it.
+    pub fn select_bead_near(&mut self, at_um: Vector2<f64>) -> Result<u64, CommandError> {
+        let frame = self
+            .tracking
+            .last_frame
+            .clone()
+            .ok_or_else(|| CommandError::NotFound {
+                message: "no camera frame yet to find a bead in".into(),
+            })?;
+        let near_px = self.calibration.transform.rig_to_px(at_um);
+        self.tracking
+            .tracker
+            .acquire(&frame, Some(near_px))
+            .map_err(|e| CommandError::NotFound {
+                message: format!("no bead near ({:.0}, {:.0}) um: {e}", at_um.x, at_um.y),
+            })?;
+        self.tracking.estimator.reset();
+        self.tracking.last_detection = None;
+        self.tracking.lost_since_s = None;
+        self.steering.reset_allocator();
+        Ok(self.bump(Resource::Particles))
+    }
+
     pub fn emergency_stop(&mut self, reason: &str) {
         let reason = if reason.trim().is_empty() {
             "emergency stop"

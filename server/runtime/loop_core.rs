@@ -35,7 +35,7 @@ use crate::physics::{Currents, FieldModelError};
 use crate::planning::{CombinedPlanner, GridBounds, PathPlanner, PlanError};
 use crate::rig::{Camera, CoilDriver, RigError, TwinExtras};
 use crate::vision::marker_calibration::{self, TransformSource};
-use crate::vision::{KalmanEstimator, MultiTracker, Tracker};
+use crate::vision::{ForceSchedule, KalmanEstimator, MultiTracker, StateEstimate, Tracker};
 
 pub use crate::rig::Rig;
 
@@ -151,7 +151,7 @@ impl LoopCore {
                 lost_since_s: None,
                 lost_message: None,
                 particles: Vec::new(),
-                last_force_n: Vector2::zeros(),
+                forces: ForceSchedule::default(),
             },
             scene: SceneState::default(),
             calibration: CalibrationState {
@@ -216,7 +216,7 @@ impl LoopCore {
     /// stopped bead as an outlier).
     pub(super) fn coils_off(&mut self) -> Result<(), RigError> {
         self.last.allocation = Allocation::zero();
-        self.tracking.last_force_n = Vector2::zeros();
+        self.tracking.forces.stop_now();
         self.coils.safe_off()
     }
 
@@ -356,7 +356,7 @@ impl LoopCore {
         }
         let bead = match lost_for {
             Some(_) => None,
-            None => self.tracking.estimator.estimate().map(|e| BeadState {
+            None => self.estimate_when_acting().map(|e| BeadState {
                 position_um: e.position_um,
                 velocity_um_s: e.velocity_um_s,
                 drift_um_s: e.unexplained_velocity_um_s,
@@ -381,6 +381,20 @@ impl LoopCore {
         decision
     }
 
+    /// The estimate carried on to when this tick's command will act (the actuation delay
+    /// later, with the commands still on their way): the state the command acts on.
+    fn estimate_when_acting(&self) -> Option<StateEstimate> {
+        let t = &self.tracking;
+        let delay = self.config.estimator.actuation_delay_s;
+        if delay <= 0.0 {
+            return t.estimator.estimate();
+        }
+        let now = self.timer.time_s;
+        let mut ahead = t.estimator.clone();
+        t.forces.predict(&mut ahead, now, now + delay).ok()?;
+        ahead.estimate()
+    }
+
     /// Apply an allocation through the limit (zero while a fault is latched).
     pub(super) fn apply(&mut self, allocation: Allocation) {
         if let Some(reason) = self.gate.tripped() {
@@ -395,18 +409,20 @@ impl LoopCore {
         match self.coils.apply(&currents) {
             Ok(()) => {
                 self.last.allocation = allocation;
-                self.tracking.last_force_n = if currents == Currents::ZERO {
+                let force = if currents == Currents::ZERO {
                     Vector2::zeros()
                 } else {
                     allocation.force_n
                 };
+                let acts_from = self.timer.time_s + self.config.estimator.actuation_delay_s;
+                self.tracking.forces.command(acts_from, force);
             }
             Err(RigError::Stopped { reason }) => {
-                self.tracking.last_force_n = Vector2::zeros();
+                self.tracking.forces.stop_now();
                 self.latch(FaultKind::EmergencyStop, reason);
             }
             Err(e) => {
-                self.tracking.last_force_n = Vector2::zeros();
+                self.tracking.forces.stop_now();
                 self.latch(FaultKind::CoilDriverFailed, e.to_string());
             }
         }

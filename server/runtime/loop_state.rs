@@ -12,7 +12,9 @@ use crate::frame::Frame;
 use crate::geometry::PixelTransform;
 use crate::planning::{Obstacle, PlanStep};
 use crate::vision::marker_calibration::TransformSource;
-use crate::vision::{Detection, KalmanEstimator, MarkerCalibration, MultiTracker, Tracker};
+use crate::vision::{
+    Detection, ForceSchedule, KalmanEstimator, MarkerCalibration, MultiTracker, Tracker,
+};
 
 /// The tracker, the estimator and what they last saw.
 pub(crate) struct TrackingState {
@@ -24,8 +26,9 @@ pub(crate) struct TrackingState {
     pub(crate) lost_since_s: Option<f64>,
     pub(crate) lost_message: Option<String>,
     pub(crate) particles: Vec<ParticleInfo>,
-    /// The force the estimator assumes acts on the bead [N] (zero whenever the coils are).
-    pub(crate) last_force_n: Vector2<f64>,
+    /// The forces commanded and when each acts on the bead, `estimator.actuation_delay_s`
+    /// after the frame it answers (zero from when the coils are zeroed).
+    pub(crate) forces: ForceSchedule,
 }
 
 /// What the operator set up: the goals and the obstacles.

@@ -9,11 +9,16 @@ impl LoopCore {
     pub(super) fn track(&mut self, frame: &Frame, dt: f64) {
         let transform = self.calibration.transform;
         let t = &mut self.tracking;
+        // From the last frame to this one with the forces that acted in between.
+        let now = frame.timestamp_s;
+        let _ = t.forces.predict(&mut t.estimator, now - dt, now);
+        let exposure = self.config.estimator.exposure_s;
+        // What acted during this frame's exposure is still wanted.
+        t.forces.forget_before(now - exposure);
         let prediction_px = t
             .estimator
-            .predicted_position_um(t.last_force_n, dt)
-            .map(|p| transform.rig_to_px(p));
-        let _ = t.estimator.predict(t.last_force_n, dt);
+            .estimate()
+            .map(|e| transform.rig_to_px(e.position_um));
         let found = match t.tracker.update(frame, prediction_px) {
             Err(crate::vision::TrackLost::NoStart) => t.tracker.acquire(frame, None),
             other => other,
@@ -22,7 +27,8 @@ impl LoopCore {
             Ok(detection) => {
                 let z = detection.position_um(&transform);
                 let sigma = detection.sigma_um(&transform).max(1e-3);
-                match t.estimator.update(z, sigma) {
+                let during = t.forces.pieces(now - exposure, now);
+                match t.estimator.update_exposed(z, sigma, &during) {
                     Ok(_) => {
                         if t.lost_since_s.take().is_some() {
                             self.events.push(Event::TrackRecovered {

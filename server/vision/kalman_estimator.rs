@@ -26,6 +26,12 @@
 //!   drags the estimate); after three refusals in a row the filter restarts at the measurement
 //!   (the bead really is there).
 //!
+//! - Motion blur: with an exposure `e` (`estimator.exposure_s`) the tracker measures the middle
+//!   of the smear, the mean position over the exposure, which ends at the frame's timestamp:
+//!   `z = p - (v_F + w) e / 2` (the velocity taken as constant over the exposure). Taking it as
+//!   `p` instead puts a lag of `v e / 2` (2 um at 400 um/s and 10 ms) into every innovation as
+//!   the speed changes, against a gate of a few tenths of a micrometre.
+//!
 //! Velocity out: `v_F + w`, with covariance `P_ww + (eps |v_F|)^2 I`.
 //!
 //! Pure: nalgebra only; imports nothing from tokio, axum, serialport or wgpu.
@@ -83,8 +89,14 @@ pub struct Innovation {
 /// Refused measurements in a row after which the filter restarts at the measurement.
 const RESTART_AFTER_OUTLIERS: u32 = 3;
 
+#[derive(Clone)]
 pub struct KalmanEstimator {
     drag_n_s_per_m: f64,
+    /// Half the exposure: how far before the timestamp the measured smear's middle is [s].
+    half_exposure_s: f64,
+    /// How far the force alone moved the bead from the smear's middle to the timestamp, for
+    /// the measurement being taken [um].
+    exposure_lag_um: Vector2<f64>,
     input_lag_s: f64,
     diffusion_um2_s: f64,
     drift_sigma_um_s: f64,
@@ -130,11 +142,17 @@ impl KalmanEstimator {
     pub fn new(config: &EstimatorConfig, bead: &BeadModel, input_lag_s: f64) -> Self {
         KalmanEstimator {
             drag_n_s_per_m: bead.drag_n_s_per_m,
+            half_exposure_s: if config.exposure_s.is_finite() {
+                0.5 * config.exposure_s.max(0.0)
+            } else {
+                0.0
+            },
             input_lag_s: if input_lag_s.is_finite() {
                 input_lag_s.max(0.0)
             } else {
                 0.0
             },
+            exposure_lag_um: Vector2::zeros(),
             diffusion_um2_s: bead.diffusion_m2_per_s() * 1e12,
             drift_sigma_um_s: config.drift_sigma_um_s,
             drift_correlation_s: config.drift_correlation_s,
@@ -171,9 +189,11 @@ impl KalmanEstimator {
     }
 
     fn start(&mut self, z_um: Vector2<f64>, sigma_um: f64) {
+        self.exposure_lag_um = self.force_velocity_um_s * self.half_exposure_s;
         let w_sigma =
             self.drift_sigma_um_s + self.force_uncertainty * self.force_velocity_um_s.norm();
-        self.x = Vector4::new(z_um.x, z_um.y, 0.0, 0.0);
+        let p = z_um + self.exposure_lag_um;
+        self.x = Vector4::new(p.x, p.y, 0.0, 0.0);
         self.p = Matrix4::from_diagonal(&Vector4::new(
             sigma_um * sigma_um,
             sigma_um * sigma_um,
@@ -241,29 +261,57 @@ impl KalmanEstimator {
         (f, q, Vector4::new(shift.x, shift.y, 0.0, 0.0))
     }
 
-    /// Where the bead will be after `dt_s` with `force_n`, without changing the filter (the
-    /// tracker's ROI prediction).
-    pub fn predicted_position_um(&self, force_n: Vector2<f64>, dt_s: f64) -> Option<Vector2<f64>> {
-        let usable = self.initialised
-            && dt_s.is_finite()
-            && dt_s > 0.0
-            && force_n.x.is_finite()
-            && force_n.y.is_finite();
-        if !usable {
-            return None;
-        }
-        let v_f = force_n / self.drag_n_s_per_m * 1e6;
-        let (f, _, u) = self.transition(dt_s, v_f - self.force_velocity_um_s, v_f);
-        let x = f * self.x + u;
-        Some(Vector2::new(x[0], x[1]))
-    }
-
     /// Correct with a measured position [um] of standard error `sigma_um` per axis.
     pub fn update(
         &mut self,
         z_um: Vector2<f64>,
         sigma_um: f64,
     ) -> Result<Innovation, EstimatorError> {
+        self.exposure_lag_um = self.force_velocity_um_s * self.half_exposure_s;
+        self.correct(z_um, sigma_um)
+    }
+
+    /// [`Self::update`] with the forces that acted during the exposure, oldest first:
+    /// (force [N], duration [s]) covering the exposure up to the timestamp. The smear's
+    /// middle then lags by the exact mean of the force-driven travel, also when the force
+    /// changed during the exposure (a start or a stop).
+    pub fn update_exposed(
+        &mut self,
+        z_um: Vector2<f64>,
+        sigma_um: f64,
+        exposure_forces: &[(Vector2<f64>, f64)],
+    ) -> Result<Innovation, EstimatorError> {
+        let e = 2.0 * self.half_exposure_s;
+        let covered: f64 = exposure_forces.iter().map(|p| p.1).sum();
+        if e <= 0.0 || (covered - e).abs() > 1e-6 * e.max(1e-3) {
+            return self.update(z_um, sigma_um);
+        }
+        // Mean over the exposure of the travel from then to its end:
+        // (1/e) int v(u) (u - t0) du from t0 = the opening, where the bead's velocity follows
+        // each piece's force through the input lag, v = v_F + (v_start - v_F) exp(-t / tau),
+        // starting at the first piece's force velocity (midpoint rule, 16 parts a piece).
+        let to_velocity = |f: Vector2<f64>| f / self.drag_n_s_per_m * 1e6;
+        let tau = self.input_lag_s;
+        let mut v = to_velocity(exposure_forces[0].0);
+        let mut lag = Vector2::zeros();
+        let mut a = 0.0;
+        for &(force_n, dt) in exposure_forces {
+            let v_f = to_velocity(force_n);
+            let parts = 16;
+            let h = dt / parts as f64;
+            let decay = |t: f64| if tau > 0.0 { (-t / tau).exp() } else { 0.0 };
+            for k in 0..parts {
+                let t = (k as f64 + 0.5) * h;
+                lag += (v_f + (v - v_f) * decay(t)) * (a + t) * h / e;
+            }
+            v = v_f + (v - v_f) * decay(dt);
+            a += dt;
+        }
+        self.exposure_lag_um = lag;
+        self.correct(z_um, sigma_um)
+    }
+
+    fn correct(&mut self, z_um: Vector2<f64>, sigma_um: f64) -> Result<Innovation, EstimatorError> {
         finite("measured x [um]", z_um.x)?;
         finite("measured y [um]", z_um.y)?;
         let sigma = positive("measurement sigma [um]", sigma_um)?;
@@ -275,9 +323,12 @@ impl KalmanEstimator {
                 restarted: true,
             });
         }
-        let h = Matrix2x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
+        // The smear's middle: half an exposure back along the velocity.
+        let back = self.half_exposure_s;
+        let h = Matrix2x4::new(1.0, 0.0, -back, 0.0, 0.0, 1.0, 0.0, -back);
         let r = Matrix2::identity() * (sigma * sigma);
-        let residual = z_um - Vector2::new(self.x[0], self.x[1]);
+        let predicted = h * self.x - self.exposure_lag_um;
+        let residual = z_um - predicted;
         let s = h * self.p * h.transpose() + r;
         let s_inv = s.try_inverse().ok_or(EstimatorError::BadInput {
             what: "innovation covariance",

@@ -13,6 +13,7 @@
 //! | [`background`] | the local background a dark object is measured against |
 //! | [`disc_fit`] | the subpixel disc-edge fit and its error estimate |
 //! | [`kalman_estimator`] | position and velocity with covariance, driven by the known force |
+//! | [`force_schedule`] | which commanded force acts when, with the actuation delay |
 //! | [`luenberger_observer`] | the thesis's observer (Part II II-D), matrices from physics |
 //! | [`moving_average_velocity`] | the thesis's baseline: differentiate a moving average |
 //! | [`marker_calibration`] | the camera-to-rig transform from the marker plate, persisted |
@@ -30,6 +31,7 @@ pub mod assignment;
 pub mod background;
 pub mod blob_finder;
 pub mod disc_fit;
+pub mod force_schedule;
 mod frame_mat;
 pub mod kalman_estimator;
 pub mod luenberger_observer;
@@ -44,6 +46,7 @@ pub mod vision_config;
 
 use nalgebra::Vector2;
 
+pub use force_schedule::ForceSchedule;
 pub use kalman_estimator::{EstimatorError, KalmanEstimator, StateEstimate};
 pub use luenberger_observer::LuenbergerObserver;
 pub use marker_calibration::{CalibrationError, MarkerCalibration};

@@ -37,6 +37,8 @@ pub struct ThesisTracker {
     erosions: i32,
     tolerance: f64,
     reference_area_px: f64,
+    /// `tracker.thesis_reference_area_px`: 0 = measured anew at every click.
+    configured_reference_px: f64,
     start: Option<Vector2<f64>>,
     last: Option<Detection>,
     binary: Mat,
@@ -50,6 +52,7 @@ impl ThesisTracker {
             erosions: config.thesis_erosions as i32,
             tolerance: config.thesis_area_tolerance,
             reference_area_px: config.thesis_reference_area_px,
+            configured_reference_px: config.thesis_reference_area_px,
             start: None,
             last: None,
             binary: Mat::default(),
@@ -57,10 +60,12 @@ impl ThesisTracker {
         }
     }
 
-    /// The ROI centre for the next frame is the clicked point.
+    /// The ROI centre for the next frame is the clicked point; the clicked bead's own area
+    /// becomes the reference (unless one is configured), not the last bead's.
     pub fn start_at(&mut self, p_px: Vector2<f64>) {
         self.start = Some(p_px);
         self.last = None;
+        self.reference_area_px = self.configured_reference_px;
     }
 
     pub fn last(&self) -> Option<&Detection> {

@@ -111,6 +111,17 @@ pub struct EstimatorConfig {
     /// within a tick), the position pole at 0.5. Slower velocity poles need gains of order
     /// 1 / (velocity time constant) and amplify the position noise a thousandfold.
     pub observer_poles: [f64; 2],
+    /// Time from a frame's exposure to when the command computed from it acts on the bead [s]:
+    /// camera readout, processing, the serial link, the amplifiers. The Kalman filter predicts
+    /// with the force acting over each part of a frame interval, and the controller steers the
+    /// state predicted for when its command acts ([`super::ForceSchedule`]). Default 0 (acts at
+    /// once: the twin without `sim.timing`); measure it on a rig with a step of current.
+    pub actuation_delay_s: f64,
+    /// The camera's exposure time [s]. A bead moving during it images as a smear whose centre
+    /// is where it was half an exposure before the frame's timestamp (which marks the
+    /// exposure's end); the filter measures that, not the position at the timestamp. Default 0
+    /// (an instantaneous exposure, as the twin without `sim.timing.exposure_s`).
+    pub exposure_s: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -121,6 +132,8 @@ impl Default for EstimatorConfig {
             force_uncertainty: 0.2,
             outlier_gate_sigma: 6.0,
             observer_poles: [0.0, 0.5],
+            actuation_delay_s: 0.0,
+            exposure_s: 0.0,
         }
     }
 }
@@ -219,6 +232,17 @@ impl EstimatorConfig {
         positive("drift_correlation_s", self.drift_correlation_s)?;
         non_negative("force_uncertainty", self.force_uncertainty)?;
         positive("outlier_gate_sigma", self.outlier_gate_sigma)?;
+        for (name, value) in [
+            ("actuation_delay_s", self.actuation_delay_s),
+            ("exposure_s", self.exposure_s),
+        ] {
+            if !(value.is_finite() && (0.0..1.0).contains(&value)) {
+                return Err(ParamError::new(
+                    name,
+                    format!("must lie in [0, 1) s, got {value}"),
+                ));
+            }
+        }
         for pole in self.observer_poles {
             if !(pole.is_finite() && (0.0..1.0).contains(&pole)) {
                 return Err(ParamError::new(
