@@ -39,8 +39,11 @@ use super::path::SegmentFrame;
 pub struct FollowerParams {
     /// Largest speed asked for along a path [um/s]. Default 5000: the coils set the limit.
     pub cruise_um_s: f64,
-    /// Share of the largest available speed that is planned for; the rest rejects
-    /// disturbances. Default 0.9.
+    /// Share of the largest available speed that is planned for. Default 1: the cross-track
+    /// correction and the drift cancelling are served first and the speed along the path is
+    /// what the force has left, so holding more back only slows the bead (issue 15, harder
+    /// twin, circle: 0.9 ran at 0.89 of the plant's limit, 1.0 at 0.99, with the same 0.3 um
+    /// RMS cross-track).
     pub speed_margin: f64,
     /// Cross-track feedback gain [1/s]. Default 15.
     pub cross_gain_per_s: f64,
@@ -102,7 +105,7 @@ impl Default for FollowerParams {
     fn default() -> Self {
         FollowerParams {
             cruise_um_s: 5000.0,
-            speed_margin: 0.9,
+            speed_margin: 1.0,
             cross_gain_per_s: 15.0,
             cross_ki_per_s2: 30.0,
             cross_max_um_s: 300.0,

@@ -45,11 +45,49 @@ impl Sample {
 /// The nearest point of `path` to `p`: its arc length from the first waypoint [um] and the
 /// unit tangent of its segment.
 pub fn nearest_on(path: &Path, p: Vector2<f64>) -> Option<(f64, Vector2<f64>)> {
+    nearest_within(path, p, None)
+}
+
+/// [`nearest_on`] among the points of the path within `window` = (arc, reach) [um] of an arc
+/// (wrapping on a closed path); `None` = anywhere.
+fn nearest_within(
+    path: &Path,
+    p: Vector2<f64>,
+    window: Option<(f64, f64)>,
+) -> Option<(f64, Vector2<f64>)> {
+    let total = path.length_um();
     let mut at = 0.0;
     let mut best: Option<(f64, f64, Vector2<f64>)> = None;
     for k in 0..path.segment_count() {
         let Some(f) = path.frame(k, p) else { continue };
-        let s = f.progress.clamp(0.0, 1.0);
+        let mut s = f.progress.clamp(0.0, 1.0);
+        if let Some((around, reach)) = window {
+            // The part of this segment within reach of `around`, along the path.
+            let gap = |arc: f64| {
+                let d = arc - around;
+                if path.closed && total > 0.0 {
+                    (d - total * (d / total).round()).abs()
+                } else {
+                    d.abs()
+                }
+            };
+            let steps = 32;
+            let candidates = (0..=steps)
+                .map(|i| i as f64 / steps as f64)
+                .chain(std::iter::once(s))
+                .filter(|&x| gap(at + x * f.length_um) <= reach);
+            let nearest = candidates.min_by(|a, b| {
+                let d = |x: f64| (f.from + f.tangent * (x * f.length_um) - p).norm();
+                d(*a).total_cmp(&d(*b))
+            });
+            match nearest {
+                Some(x) => s = x,
+                None => {
+                    at += f.length_um;
+                    continue;
+                }
+            }
+        }
         let d = (f.from + f.tangent * (s * f.length_um) - p).norm();
         if best.is_none_or(|(bd, _, _)| d < bd) {
             best = Some((d, at + s * f.length_um, f.tangent));
@@ -57,6 +95,59 @@ pub fn nearest_on(path: &Path, p: Vector2<f64>) -> Option<(f64, Vector2<f64>)> {
         at += f.length_um;
     }
     best.map(|(_, arc, tangent)| (arc, tangent))
+}
+
+/// Reach along the path within which the next sample's nearest point is looked for [um]: far
+/// more than a bead moves in a tick, far less than the figure-eight's branches are apart.
+const FOLLOW_REACH_UM: f64 = 150.0;
+
+/// Each sample's nearest point on `path` (arc [um], tangent), followed from sample to sample:
+/// after the first, only points within [`FOLLOW_REACH_UM`] along the path of the last one
+/// count, so where a path crosses itself (the figure-eight) the bead stays on its branch.
+/// The first point can sit where the path crosses itself (the figure-eight starts there): of
+/// the places within 5 um of the nearest, the one whose direction the bead then moves along.
+pub fn arcs_along(path: &Path, points: &[Vector2<f64>]) -> Vec<Option<(f64, Vector2<f64>)>> {
+    let mut last: Option<f64> = None;
+    let heading = points.first().and_then(|&p0| {
+        points
+            .iter()
+            .find(|p| (*p - p0).norm() > 20.0)
+            .map(|p| (p - p0).normalize())
+    });
+    let start = |p: Vector2<f64>| {
+        let Some(heading) = heading else {
+            return nearest_on(path, p);
+        };
+        // (distance, arc, tangent) of each segment's nearest point.
+        let mut at = 0.0;
+        let mut feet = Vec::new();
+        for k in 0..path.segment_count() {
+            let Some(f) = path.frame(k, p) else { continue };
+            let s = f.progress.clamp(0.0, 1.0);
+            let d = (f.from + f.tangent * (s * f.length_um) - p).norm();
+            feet.push((d, at + s * f.length_um, f.tangent));
+            at += f.length_um;
+        }
+        let d_best = feet.iter().map(|f| f.0).fold(f64::INFINITY, f64::min);
+        feet.into_iter()
+            .filter(|f| f.0 <= d_best + 5.0)
+            .max_by(|a, b| a.2.dot(&heading).total_cmp(&b.2.dot(&heading)))
+            .map(|(_, arc, tangent)| (arc, tangent))
+    };
+    points
+        .iter()
+        .map(|&p| {
+            let found = match last {
+                Some(arc) => nearest_within(path, p, Some((arc, FOLLOW_REACH_UM)))
+                    .or_else(|| nearest_on(path, p)),
+                None => start(p),
+            };
+            if let Some((arc, _)) = found {
+                last = Some(arc);
+            }
+            found
+        })
+        .collect()
 }
 
 /// Mean speed along the commanded path between `from_s` and `to_s`: the arc length the bead's
@@ -72,7 +163,8 @@ pub fn mean_speed_um_s(samples: &[Sample], path: &Path, from_s: f64, to_s: f64) 
         return f64::NAN;
     }
     let total = path.length_um();
-    let mut arcs = window.iter().filter_map(|s| nearest_on(path, s.truth()));
+    let points: Vec<Vector2<f64>> = window.iter().map(|s| s.truth()).collect();
+    let mut arcs = arcs_along(path, &points).into_iter().flatten();
     let Some((mut last, _)) = arcs.next() else {
         return f64::NAN;
     };
@@ -281,6 +373,37 @@ mod tests {
             .collect();
         let v = mean_speed_um_s(&samples, &square, 0.0, 6.0);
         assert!((v - 100.0).abs() < 1.0, "{v}");
+    }
+
+    /// Found on the harder twin: on the figure-eight the nearest point jumped to the other
+    /// branch where the curve crosses itself, and a run's mean speed came out negative.
+    #[test]
+    fn mean_speed_follows_the_branch_where_a_path_crosses_itself() {
+        let eight = presets::figure_eight(Vector2::zeros(), 1600.0, 1000.0, 48);
+        let total = eight.length_um();
+        // Once round at constant speed, sampled along the waypoints' polygon 1 um off it.
+        let n = 2000;
+        let samples: Vec<Sample> = (0..n)
+            .map(|k| {
+                let mut arc = total * k as f64 / n as f64;
+                let mut seg = 0;
+                while let Some((a, b)) = eight.segment(seg) {
+                    let l = (b - a).norm();
+                    if arc <= l {
+                        let along = (b - a) / l;
+                        let p = a + along * arc + Vector2::new(-along.y, along.x);
+                        return at(k as f64 * 0.01, p);
+                    }
+                    arc -= l;
+                    seg += 1;
+                }
+                unreachable!()
+            })
+            .collect();
+        let v = mean_speed_um_s(&samples, &eight, 0.0, 100.0);
+        // total / n um per 0.01 s sample.
+        let expected = total / n as f64 / 0.01;
+        assert!((v - expected).abs() < 0.01 * expected, "{v} vs {expected}");
     }
 
     #[test]

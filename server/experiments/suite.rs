@@ -20,7 +20,7 @@ use nalgebra::Vector2;
 use serde::Serialize;
 
 use super::metrics::{
-    max_outside_um, mean_speed_um_s, nearest_on, rms_distance_um, step_metrics, Sample,
+    arcs_along, max_outside_um, mean_speed_um_s, rms_distance_um, step_metrics, Sample,
 };
 use crate::config::{Config, TrackerMode};
 use crate::control::path::presets;
@@ -1047,10 +1047,13 @@ fn limit_speeds(
         return vec![f64::NAN; samples.len()];
     };
     let mut query = OptimalAllocator::default();
+    let points: Vec<Vector2<f64>> = samples.iter().map(|s| s.truth()).collect();
+    let along = arcs_along(path, &points);
     samples
         .iter()
-        .map(|x| {
-            let Some((_, tangent)) = nearest_on(path, x.truth()) else {
+        .zip(along)
+        .map(|(x, found)| {
+            let Some((_, tangent)) = found else {
                 return f64::NAN;
             };
             let map = ForceMap::at(model, x.truth(), limit_a);
