@@ -30,7 +30,8 @@
 //!   of the smear, the mean position over the exposure, which ends at the frame's timestamp:
 //!   `z = p - (v_F + w) e / 2` (the velocity taken as constant over the exposure). Taking it as
 //!   `p` instead puts a lag of `v e / 2` (2 um at 400 um/s and 10 ms) into every innovation as
-//!   the speed changes, against a gate of a few tenths of a micrometre.
+//!   the speed changes, against a gate of a few tenths of a micrometre. The lag comes from the
+//!   force model, so the measurement's variance gains `(eps |lag|)^2`.
 //!
 //! Velocity out: `v_F + w`, with covariance `P_ww + (eps |v_F|)^2 I`.
 //!
@@ -326,7 +327,9 @@ impl KalmanEstimator {
         // The smear's middle: half an exposure back along the velocity.
         let back = self.half_exposure_s;
         let h = Matrix2x4::new(1.0, 0.0, -back, 0.0, 0.0, 1.0, 0.0, -back);
-        let r = Matrix2::identity() * (sigma * sigma);
+        // The smear's lag is computed from the force model, uncertain by eps: so is the lag.
+        let lag_sigma = self.force_uncertainty * self.exposure_lag_um.norm();
+        let r = Matrix2::identity() * (sigma * sigma + lag_sigma * lag_sigma);
         let predicted = h * self.x - self.exposure_lag_um;
         let residual = z_um - predicted;
         let s = h * self.p * h.transpose() + r;
