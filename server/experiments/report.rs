@@ -319,7 +319,13 @@ const NOTES: &str = "\n## Notes\n\n\
   kp = 20 /s, at which the twin's step approach saturates as the thesis's Fig. 9 does. So: step\n\
   kp 20, ki 0.77; circle (Kp 3, Ki 1.8) kp 4.6, ki 2.8; figure-eight (Kp 15.5, Ki 1.2) kp 23.8,\n\
   ki 1.8. Ki is taken per second; if the thesis summed errors per 0.1 s frame, its Ki would be\n\
-  ten times larger here.\n\
+  ten times larger here. **This baseline is not the thesis's step**: at 10 Hz kp = 20 /s is\n\
+  kp dt = 2, the edge of stability for a bead that goes where it is pushed: on the twin (the\n\
+  easy one too) it rings about the target and does not settle in 40 s, where the thesis's\n\
+  settled in 15 s with 7 um. The thesis's PI set the coil current (force with the current squared, so its gain\n\
+  falls near the target); read as mA per pixel, or as 8-bit DAC counts at 0.8 A, its circle\n\
+  gains give 6 or 22 um/s on the twin against its 83, and its step winds up and does not settle\n\
+  either. Its units remain unknown.\n\
 - **Where the twin differs from the thesis's rig.** The twin's field comes from the coil model\n\
   fitted to the thesis's FEM figures, not from a measurement of its rig; its drift is a random\n\
   process (15 um/s, 3 s correlation) standing in for the heat- and air-driven flow the thesis\n\
