@@ -45,24 +45,30 @@ impl Sample {
 /// The nearest point of `path` to `p`: its arc length from the first waypoint [um] and the
 /// unit tangent of its segment.
 pub fn nearest_on(path: &Path, p: Vector2<f64>) -> Option<(f64, Vector2<f64>)> {
-    nearest_within(path, p, None)
+    nearest(feet(path, p, None))
 }
 
-/// [`nearest_on`] among the points of the path within `window` = (arc, reach) [um] of an arc
-/// (wrapping on a closed path); `None` = anywhere.
-fn nearest_within(
-    path: &Path,
-    p: Vector2<f64>,
-    window: Option<(f64, f64)>,
-) -> Option<(f64, Vector2<f64>)> {
+/// A point on the path: (distance from the bead [um], arc [um], unit tangent).
+type Foot = (f64, f64, Vector2<f64>);
+
+fn nearest(feet: Vec<Foot>) -> Option<(f64, Vector2<f64>)> {
+    feet.into_iter()
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, arc, tangent)| (arc, tangent))
+}
+
+/// Each segment's nearest point to `p`; with `window` = (arc, reach) [um], only among the
+/// segment's points within reach of that arc along the path (wrapping on a closed path), and
+/// segments with none are left out.
+fn feet(path: &Path, p: Vector2<f64>, window: Option<(f64, f64)>) -> Vec<Foot> {
     let total = path.length_um();
     let mut at = 0.0;
-    let mut best: Option<(f64, f64, Vector2<f64>)> = None;
+    let mut out = Vec::new();
     for k in 0..path.segment_count() {
         let Some(f) = path.frame(k, p) else { continue };
-        let mut s = f.progress.clamp(0.0, 1.0);
+        let point = |x: f64| f.from + f.tangent * (x * f.length_um);
+        let mut s = Some(f.progress.clamp(0.0, 1.0));
         if let Some((around, reach)) = window {
-            // The part of this segment within reach of `around`, along the path.
             let gap = |arc: f64| {
                 let d = arc - around;
                 if path.closed && total > 0.0 {
@@ -72,29 +78,18 @@ fn nearest_within(
                 }
             };
             let steps = 32;
-            let candidates = (0..=steps)
+            s = (0..=steps)
                 .map(|i| i as f64 / steps as f64)
-                .chain(std::iter::once(s))
-                .filter(|&x| gap(at + x * f.length_um) <= reach);
-            let nearest = candidates.min_by(|a, b| {
-                let d = |x: f64| (f.from + f.tangent * (x * f.length_um) - p).norm();
-                d(*a).total_cmp(&d(*b))
-            });
-            match nearest {
-                Some(x) => s = x,
-                None => {
-                    at += f.length_um;
-                    continue;
-                }
-            }
+                .chain(s)
+                .filter(|&x| gap(at + x * f.length_um) <= reach)
+                .min_by(|a, b| (point(*a) - p).norm().total_cmp(&(point(*b) - p).norm()));
         }
-        let d = (f.from + f.tangent * (s * f.length_um) - p).norm();
-        if best.is_none_or(|(bd, _, _)| d < bd) {
-            best = Some((d, at + s * f.length_um, f.tangent));
+        if let Some(s) = s {
+            out.push(((point(s) - p).norm(), at + s * f.length_um, f.tangent));
         }
         at += f.length_um;
     }
-    best.map(|(_, arc, tangent)| (arc, tangent))
+    out
 }
 
 /// Reach along the path within which the next sample's nearest point is looked for [um]: far
@@ -118,16 +113,7 @@ pub fn arcs_along(path: &Path, points: &[Vector2<f64>]) -> Vec<Option<(f64, Vect
         let Some(heading) = heading else {
             return nearest_on(path, p);
         };
-        // (distance, arc, tangent) of each segment's nearest point.
-        let mut at = 0.0;
-        let mut feet = Vec::new();
-        for k in 0..path.segment_count() {
-            let Some(f) = path.frame(k, p) else { continue };
-            let s = f.progress.clamp(0.0, 1.0);
-            let d = (f.from + f.tangent * (s * f.length_um) - p).norm();
-            feet.push((d, at + s * f.length_um, f.tangent));
-            at += f.length_um;
-        }
+        let feet = feet(path, p, None);
         let d_best = feet.iter().map(|f| f.0).fold(f64::INFINITY, f64::min);
         feet.into_iter()
             .filter(|f| f.0 <= d_best + 5.0)
@@ -138,7 +124,7 @@ pub fn arcs_along(path: &Path, points: &[Vector2<f64>]) -> Vec<Option<(f64, Vect
         .iter()
         .map(|&p| {
             let found = match last {
-                Some(arc) => nearest_within(path, p, Some((arc, FOLLOW_REACH_UM)))
+                Some(arc) => nearest(feet(path, p, Some((arc, FOLLOW_REACH_UM))))
                     .or_else(|| nearest_on(path, p)),
                 None => start(p),
             };
@@ -150,15 +136,20 @@ pub fn arcs_along(path: &Path, points: &[Vector2<f64>]) -> Vec<Option<(f64, Vect
         .collect()
 }
 
+/// The samples from `from_s` to `to_s` (both included).
+fn in_window(samples: &[Sample], from_s: f64, to_s: f64) -> Vec<&Sample> {
+    samples
+        .iter()
+        .filter(|s| s.t_s >= from_s && s.t_s <= to_s)
+        .collect()
+}
+
 /// Mean speed along the commanded path between `from_s` and `to_s`: the arc length the bead's
 /// nearest point on the path advanced, over the time [um/s] (thesis: "average velocity"; path
 /// length over time). Brownian jitter across the path adds nothing, unlike the length of the
 /// trajectory; on a closed path the arc wraps, so laps add up.
 pub fn mean_speed_um_s(samples: &[Sample], path: &Path, from_s: f64, to_s: f64) -> f64 {
-    let window: Vec<&Sample> = samples
-        .iter()
-        .filter(|s| s.t_s >= from_s && s.t_s <= to_s)
-        .collect();
+    let window = in_window(samples, from_s, to_s);
     if window.len() < 2 {
         return f64::NAN;
     }
@@ -185,10 +176,7 @@ pub fn mean_speed_um_s(samples: &[Sample], path: &Path, from_s: f64, to_s: f64) 
 /// the time [um/s]. For a recorded run, whatever it did (a path, a hold, a potential-field run);
 /// the suite's path runs use [`mean_speed_um_s`], which Brownian jitter does not inflate.
 pub fn trajectory_speed_um_s(samples: &[Sample], from_s: f64, to_s: f64) -> f64 {
-    let window: Vec<&Sample> = samples
-        .iter()
-        .filter(|s| s.t_s >= from_s && s.t_s <= to_s)
-        .collect();
+    let window = in_window(samples, from_s, to_s);
     if window.len() < 2 {
         return f64::NAN;
     }

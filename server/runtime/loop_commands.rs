@@ -368,11 +368,16 @@ impl LoopCore {
                 message: format!("no particle with id {id} in the last frame"),
             })?;
         self.tracking.tracker.start_at(particle.x_px, particle.y_px);
+        Ok(self.tracking_restarted())
+    }
+
+    /// A newly chosen bead: forget the estimate and loss of the last one.
+    fn tracking_restarted(&mut self) -> u64 {
         self.tracking.estimator.reset();
         self.tracking.last_detection = None;
         self.tracking.lost_since_s = None;
         self.steering.reset_allocator();
-        Ok(self.bump(Resource::Particles))
+        self.bump(Resource::Particles)
     }
 
     /// Steer the bead nearest `at_um` in the last frame (as clicking it would), starting the
@@ -392,11 +397,7 @@ impl LoopCore {
             .map_err(|e| CommandError::NotFound {
                 message: format!("no bead near ({:.0}, {:.0}) um: {e}", at_um.x, at_um.y),
             })?;
-        self.tracking.estimator.reset();
-        self.tracking.last_detection = None;
-        self.tracking.lost_since_s = None;
-        self.steering.reset_allocator();
-        Ok(self.bump(Resource::Particles))
+        Ok(self.tracking_restarted())
     }
 
     pub fn emergency_stop(&mut self, reason: &str) {

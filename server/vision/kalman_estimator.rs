@@ -189,8 +189,8 @@ impl KalmanEstimator {
         self.outliers_in_row = 0;
     }
 
+    /// Start at a measurement; `exposure_lag_um` is this measurement's, set by the caller.
     fn start(&mut self, z_um: Vector2<f64>, sigma_um: f64) {
-        self.exposure_lag_um = self.force_velocity_um_s * self.half_exposure_s;
         let w_sigma =
             self.drift_sigma_um_s + self.force_uncertainty * self.force_velocity_um_s.norm();
         let p = z_um + self.exposure_lag_um;

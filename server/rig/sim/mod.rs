@@ -158,8 +158,9 @@ pub struct SimCamera {
     discs: Vec<Disc>,
     /// Exposure time (`sim.timing.exposure_s`) [s].
     exposure_s: f64,
-    /// Every bead's positions at the [`TRAVEL_POINTS`] instants of the exposure [um].
-    during_um: Vec<Vec<Vector2<f64>>>,
+    /// Every bead's positions at the [`TRAVEL_POINTS`] instants of the exposure, instant by
+    /// instant (bead k at instant i: `[i * beads + k]`), empty without an exposure [um].
+    during_um: Vec<Vector2<f64>>,
 }
 
 impl Camera for SimCamera {
@@ -210,14 +211,8 @@ impl SimCamera {
                     let at = opens_s + (time_s - opens_s) * k as f64 / last as f64;
                     let now = shared.world.time_s();
                     shared.world.step(at - now);
-                    self.during_um.push(
-                        shared
-                            .world
-                            .beads()
-                            .iter()
-                            .map(|b| b.position_m * 1e6)
-                            .collect(),
-                    );
+                    self.during_um
+                        .extend(shared.world.beads().iter().map(|b| b.position_m * 1e6));
                 }
             }
             let now = shared.world.time_s();
@@ -228,13 +223,15 @@ impl SimCamera {
             self.discs.clear();
             match shared.scene {
                 Scene::Particles => {
-                    for (k, bead) in shared.world.beads().iter().enumerate() {
+                    let beads = shared.world.beads();
+                    let exposed = self.during_um.len() == TRAVEL_POINTS * beads.len();
+                    for (k, bead) in beads.iter().enumerate() {
                         let p_um = bead.position_m * 1e6;
                         let mut disc = self.renderer.bead_disc(p_um, bead.model.radius_m * 1e6);
-                        if self.during_um.len() == TRAVEL_POINTS {
+                        if exposed && !self.during_um.is_empty() {
                             let t = self.renderer.transform();
                             disc.travel = Travel(std::array::from_fn(|i| {
-                                t.rig_to_px(self.during_um[i][k]) - disc.centre_px
+                                t.rig_to_px(self.during_um[i * beads.len() + k]) - disc.centre_px
                             }));
                         }
                         self.discs.push(disc);

@@ -303,13 +303,9 @@ impl SimWorld {
         for i in 0..n {
             for j in i + 1..n {
                 let (a, b) = (&self.beads[i], &self.beads[j]);
-                let r = b.position_m - a.position_m;
-                let d = r.norm();
-                let contact = a.model.radius_m + b.model.radius_m;
-                if d > contact * 1.001 || d == 0.0 {
+                let Some((normal, _)) = contact(a, b, 1.001) else {
                     continue;
-                }
-                let normal = r / d;
+                };
                 let (ca, cb) = (a.model.drag_n_s_per_m, b.model.drag_n_s_per_m);
                 let va = water + self.scratch[i].0 / ca;
                 let vb = water + self.scratch[j].0 / cb;
@@ -332,18 +328,13 @@ impl SimWorld {
         for i in 0..n {
             for j in i + 1..n {
                 let (a, b) = (&self.beads[i], &self.beads[j]);
-                let r = b.position_m - a.position_m;
-                let d = r.norm();
-                let contact = a.model.radius_m + b.model.radius_m;
-                if d >= contact || d == 0.0 {
+                let Some((normal, overlap)) = contact(a, b, 1.0) else {
                     continue;
-                }
-                let normal = r / d;
+                };
                 let (ca, cb) = (a.model.drag_n_s_per_m, b.model.drag_n_s_per_m);
                 let share_a = cb / (ca + cb);
                 let (ma, mb) = (a.model.effective_mass_kg, b.model.effective_mass_kg);
                 let impulse_a = mb / (ma + mb);
-                let overlap = contact - d;
                 let approach = (a.velocity_m_s - b.velocity_m_s).dot(&normal).max(0.0);
                 self.beads[i].position_m -= normal * overlap * share_a;
                 self.beads[i].velocity_m_s -= normal * approach * impulse_a;
@@ -352,6 +343,15 @@ impl SimWorld {
             }
         }
     }
+}
+
+/// Beads `a` and `b` closer than `slack` times the sum of their radii: the unit normal from `a`
+/// to `b` and their overlap [m] (negative within the slack, short of touching).
+fn contact(a: &SimBead, b: &SimBead, slack: f64) -> Option<(Vector2<f64>, f64)> {
+    let r = b.position_m - a.position_m;
+    let d = r.norm();
+    let touching = a.model.radius_m + b.model.radius_m;
+    (d > 0.0 && d < touching * slack).then(|| (r / d, touching - d))
 }
 
 /// A random point in `fov` for a bead of `radius_m`, at least a bead diameter from the edge
