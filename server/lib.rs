@@ -20,6 +20,7 @@
 //! | [`rig`] | the hardware seams (`Camera`, `CoilDriver`, `Clock`) and the digital twin |
 //! | [`vision`] | tracker, all-particle detection and ids, state estimation, marker calibration |
 //! | [`recording`] | recorded runs: MCAP files, the SQLite catalog, CSV export, the waits' event log |
+//! | [`secret`] | secrets (the operator token) that serialise and print as `<redacted>` |
 //!
 //! Coil order is always `[+x, -x, +y, -y]` (see [`physics::CoilId`]).
 
@@ -37,4 +38,5 @@ pub mod planning;
 pub mod recording;
 pub mod rig;
 pub mod runtime;
+pub mod secret;
 pub mod vision;

@@ -20,6 +20,7 @@ use axum::http::HeaderMap;
 use serde::Serialize;
 
 use super::error::ApiError;
+use crate::secret::Secret;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -52,7 +53,7 @@ pub fn token_matches(given: &str, expected: &str) -> bool {
 }
 
 /// The actor of a REST request; a wrong token is an error, no token a viewer.
-pub fn actor_from_headers(headers: &HeaderMap, token: &str) -> Result<Actor, ApiError> {
+pub fn actor_from_headers(headers: &HeaderMap, token: &Secret) -> Result<Actor, ApiError> {
     let client = headers
         .get("x-microsteer-client")
         .and_then(|v| v.to_str().ok())
@@ -83,7 +84,7 @@ pub fn actor_from_headers(headers: &HeaderMap, token: &str) -> Result<Actor, Api
                 Some((scheme, rest)) if scheme.eq_ignore_ascii_case("bearer") => rest.trim(),
                 _ => "",
             };
-            if token_matches(given, token) {
+            if token_matches(given, token.expose()) {
                 Ok(Actor {
                     role: Role::Operator,
                     client,

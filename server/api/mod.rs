@@ -51,8 +51,8 @@ use ws::ServerMessage;
 pub struct AppState {
     pub loop_handle: LoopHandle,
     pub config: Arc<Config>,
-    /// The operator token.
-    pub token: Arc<str>,
+    /// The operator token (never serialised or printed: [`crate::secret::Secret`]).
+    pub token: crate::secret::Secret,
     pub lease: Arc<Lease>,
     pub audit: Arc<AuditLog>,
     /// The field model, for `GET field`.
@@ -84,7 +84,7 @@ impl AppState {
     pub fn new(
         config: Config,
         loop_handle: LoopHandle,
-        token: String,
+        token: crate::secret::Secret,
     ) -> Result<AppState, crate::physics::FieldModelError> {
         let field = crate::config::field_model(&config)?;
         let lease = Arc::new(Lease::new(Duration::from_secs_f64(
@@ -148,7 +148,7 @@ impl AppState {
         Ok(AppState {
             loop_handle,
             config: Arc::new(config),
-            token: Arc::from(token),
+            token,
             lease,
             audit: Arc::new(AuditLog::new(1000)),
             field,
@@ -446,7 +446,7 @@ pub async fn ws_upgrade(
         .collect();
     let role = match offered.iter().find_map(|p| p.strip_prefix("bearer.")) {
         None => Role::Viewer,
-        Some(token) if token_matches(token, &state.token) => Role::Operator,
+        Some(token) if token_matches(token, state.token.expose()) => Role::Operator,
         Some(_) => return Err(ApiError::forbidden("the operator token is wrong")),
     };
     let address = extensions

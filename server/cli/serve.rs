@@ -6,6 +6,7 @@ use std::path::Path;
 use anyhow::Context;
 use microsteer::config::Config;
 use microsteer::rig::RigKind;
+use microsteer::secret::Secret;
 
 use super::{load_config, usage};
 
@@ -45,14 +46,14 @@ pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
         config.recording.data_dir = d.display().to_string();
     }
     if let Some(t) = args.operator_token {
-        config.server.operator_token = t;
+        config.server.operator_token = Secret::new(t);
     } else if let Some(path) = args.operator_token_file {
         let text = std::fs::read_to_string(&path)
             .map_err(|e| usage(format!("--operator-token-file {}: {e}", path.display())))?;
-        config.server.operator_token = text.lines().next().unwrap_or("").trim().to_string();
+        config.server.operator_token = Secret::new(text.lines().next().unwrap_or("").trim());
     } else if config.server.operator_token.is_empty() {
         if let Ok(t) = std::env::var("MICROSTEER_OPERATOR_TOKEN") {
-            config.server.operator_token = t;
+            config.server.operator_token = Secret::new(t);
         }
     }
     config.validate().map_err(|e| usage(e.to_string()))?;
@@ -115,7 +116,7 @@ pub fn init_tracing() {
 fn serve(mut config: Config) -> anyhow::Result<()> {
     let generated = config.server.operator_token.is_empty();
     if generated {
-        config.server.operator_token = microsteer::api::auth::new_token();
+        config.server.operator_token = Secret::new(microsteer::api::auth::new_token());
     }
     let token = config.server.operator_token.clone();
     let built =
@@ -148,11 +149,20 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
             .with_recorder(recorder.clone());
         println!("microsteer on {what}, loop at {} Hz", config.control_loop.rate_hz);
         println!("  dashboard (viewers):   http://{addr}/");
-        println!("  dashboard (operator):  http://{addr}/#token={token}");
+        // The token is printed only when this start made it: one given by a file, the
+        // environment or the config is the user's, and stdout may be a shared log.
+        if generated {
+            println!("  dashboard (operator):  http://{addr}/#token={}", token.expose());
+        } else {
+            println!("  dashboard (operator):  http://{addr}/#token=<your operator token>");
+        }
         println!("  API docs:              http://{addr}/api/v1/docs");
         println!("  runs recorded in:      {}", data_dir.display());
         if generated {
-            println!("  operator token (new each start; set MICROSTEER_OPERATOR_TOKEN to fix it): {token}");
+            println!(
+                "  operator token (new each start; set MICROSTEER_OPERATOR_TOKEN to fix it): {}",
+                token.expose()
+            );
         }
         println!("Ctrl-C stops the loop and zeroes the coils.");
         // The first SIGINT/SIGTERM zeroes the coils at once through the safety gate (before

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::params::{count_in, positive, ParamError, ParamResult};
+use crate::secret::Secret;
 
 /// The web server.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -11,8 +12,9 @@ pub struct ServerConfig {
     /// Address to listen on. Default "127.0.0.1:8080" (this machine only).
     pub bind: String,
     /// Operator token; empty (the default) means: from MICROSTEER_OPERATOR_TOKEN, or a new
-    /// random one printed at start.
-    pub operator_token: String,
+    /// random one printed at start. A [`Secret`]: every snapshot of the configuration (runs,
+    /// recordings, logs, answers) carries `"<redacted>"` instead.
+    pub operator_token: Secret,
     /// The control lease lapses after this long without a request or heartbeat from its
     /// holder [s]. Default 5.
     pub lease_timeout_s: f64,
@@ -76,7 +78,7 @@ impl Default for ServerConfig {
     fn default() -> Self {
         ServerConfig {
             bind: "127.0.0.1:8080".into(),
-            operator_token: String::new(),
+            operator_token: Secret::default(),
             lease_timeout_s: 5.0,
             max_waypoints: 500,
             max_body_bytes: 65536,
@@ -112,10 +114,16 @@ impl ServerConfig {
                 ),
             ));
         }
-        if !self.operator_token.is_empty()
-            && (self.operator_token.len() < 16
-                || !self
-                    .operator_token
+        if self.operator_token.is_redacted_placeholder() {
+            return Err(ParamError::new(
+                "operator_token",
+                "is \"<redacted>\": this configuration is a recorded snapshot, whose secrets were removed; set the token again (or leave it empty for a new one)",
+            ));
+        }
+        let token = self.operator_token.expose();
+        if !token.is_empty()
+            && (token.len() < 16
+                || !token
                     .chars()
                     .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
         {
