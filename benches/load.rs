@@ -179,6 +179,171 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
     Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
 }
 
+/// The binary under test: this build's, or MICROSTEER_LOAD_BIN (a baseline).
+fn binary() -> String {
+    std::env::var("MICROSTEER_LOAD_BIN")
+        .unwrap_or_else(|_| env!("CARGO_BIN_EXE_microsteer").to_string())
+}
+
+/// The wall clock, Unix epoch [ns].
+fn unix_ns() -> u128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0)
+}
+
+/// Start `serve` on `port` with its stderr piped; wait until it answers.
+fn start_server(port: u16, stderr: Stdio) -> Child {
+    let child = Command::new(binary())
+        .args([
+            "serve",
+            "--bind",
+            &format!("127.0.0.1:{port}"),
+            "--operator-token",
+            TOKEN,
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .expect("start the server");
+    let started = Instant::now();
+    while http_get(port, "/api/v1/status").is_none() {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the server did not start"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    child
+}
+
+/// The anonymous floods of issue 24 until `deadline`: viewer sockets with their own frame
+/// settings, and field maps asked for as fast as they come. Returns the tasks.
+fn attack_floods(
+    runtime: &tokio::runtime::Handle,
+    port: u16,
+    deadline: Instant,
+    fieldmaps: Arc<AtomicU64>,
+) -> Vec<tokio::task::JoinHandle<()>> {
+    let mut tasks = Vec::new();
+    for k in 0..60u32 {
+        tasks.push(runtime.spawn(async move {
+            let Ok((mut ws, _)) =
+                tokio_tungstenite::connect_async(format!("ws://127.0.0.1:{port}/api/v1/ws")).await
+            else {
+                return;
+            };
+            use futures_util::SinkExt;
+            let scale = [1.0, 0.5, 0.25][k as usize % 3];
+            for fps in [0, 30] {
+                let ask = format!(
+                    r#"{{"type":"subscribe","frames":{{"scale":{scale},"quality":{},"max_fps":{fps}}}}}"#,
+                    20 + k
+                );
+                let _ = ws
+                    .send(tokio_tungstenite::tungstenite::Message::Text(ask.into()))
+                    .await;
+            }
+            while Instant::now() < deadline {
+                if tokio::time::timeout(Duration::from_millis(500), ws.next())
+                    .await
+                    .is_ok_and(|m| m.is_none())
+                {
+                    break;
+                }
+            }
+        }));
+    }
+    for c in 0..8u32 {
+        let fieldmaps = fieldmaps.clone();
+        tasks.push(runtime.spawn_blocking(move || {
+            let mut k = 0u32;
+            while Instant::now() < deadline {
+                k += 1;
+                let path = format!(
+                    "/api/v1/fieldmap?currents=0.{},0.{},0,0&grid=256,192",
+                    c % 9 + 1,
+                    k % 9 + 1
+                );
+                if let Some((200, _)) = http(port, "GET", &path, "", None) {
+                    fieldmaps.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }));
+    }
+    tasks
+}
+
+/// SIGTERM to the coils' zero, `n` times, each on a fresh server under the attack floods:
+/// (the stderr line read here [ms], the server's own stamp where it prints one [ms]).
+fn sigterm_latencies(n: usize) -> Vec<(f64, Option<f64>)> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let mut out = Vec::new();
+    for _ in 0..n {
+        let port = free_port();
+        let mut child = start_server(port, Stdio::piped());
+        let mut err = child.stderr.take().unwrap();
+        let (line_tx, line_rx) = std::sync::mpsc::channel::<(Instant, String)>();
+        std::thread::spawn(move || {
+            let mut text = String::new();
+            let mut buf = [0u8; 4096];
+            while let Ok(k) = err.read(&mut buf) {
+                if k == 0 {
+                    break;
+                }
+                text.push_str(&String::from_utf8_lossy(&buf[..k]));
+                if text.contains("coils zeroed") {
+                    let _ = line_tx.send((Instant::now(), text.clone()));
+                    text.clear();
+                }
+            }
+        });
+        let h = operator_headers(port, "sigterm-bench");
+        http(
+            port,
+            "PUT",
+            "/api/v1/target",
+            &h,
+            Some(r#"{"x_um":300,"y_um":200}"#),
+        );
+        http(port, "PUT", "/api/v1/mode", &h, Some(r#"{"mode":"hold"}"#));
+        let deadline = Instant::now() + Duration::from_secs(3);
+        let tasks = attack_floods(
+            runtime.handle(),
+            port,
+            deadline,
+            Arc::new(AtomicU64::new(0)),
+        );
+        std::thread::sleep(Duration::from_secs(2));
+        let sent = Instant::now();
+        let sent_ns = unix_ns();
+        let _ = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status();
+        if let Ok((seen, line)) = line_rx.recv_timeout(Duration::from_secs(10)) {
+            let stamped = line
+                .split("unix_ns=")
+                .nth(1)
+                .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
+                .and_then(|d| d.parse::<u128>().ok())
+                .map(|ns| ns.saturating_sub(sent_ns) as f64 / 1e6);
+            out.push((seen.duration_since(sent).as_secs_f64() * 1e3, stamped));
+        }
+        let _ = child.wait();
+        for t in tasks {
+            t.abort();
+        }
+    }
+    out
+}
+
 struct Server(Child);
 
 impl Drop for Server {
@@ -212,31 +377,14 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(20);
     let pollers = 4usize;
+    let attack = std::env::var("MICROSTEER_LOAD_ATTACK").is_ok_and(|v| v == "1");
+    let sigterms: usize = std::env::var("MICROSTEER_LOAD_SIGTERMS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
     let port = free_port();
-    let server = Server(
-        Command::new(env!("CARGO_BIN_EXE_microsteer"))
-            .args([
-                "serve",
-                "--bind",
-                &format!("127.0.0.1:{port}"),
-                "--operator-token",
-                TOKEN,
-            ])
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start the server"),
-    );
+    let server = Server(start_server(port, Stdio::null()));
     let pid = server.0.id();
-    let started = Instant::now();
-    while http_get(port, "/api/v1/status").is_none() {
-        assert!(
-            started.elapsed() < Duration::from_secs(60),
-            "the server did not start"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
     std::thread::sleep(Duration::from_secs(1));
     // The e-stop on an idle server first; again below under the load.
     let estop_idle = estop_latencies(port, estops);
@@ -262,8 +410,44 @@ fn main() {
     let mut timing_samples: Vec<Value> = Vec::new();
     let costmaps = Arc::new(AtomicU64::new(0));
     let estop_loaded = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let loop_faults = Arc::new(AtomicU64::new(0));
+    let fieldmaps = Arc::new(AtomicU64::new(0));
     runtime.block_on(async {
         let mut tasks = Vec::new();
+        // The loop's camera-deadline and overrun faults, as events on a watching socket.
+        let faults = loop_faults.clone();
+        tasks.push(tokio::spawn(async move {
+            let Ok((mut ws, _)) =
+                tokio_tungstenite::connect_async(format!("ws://127.0.0.1:{port}/api/v1/ws")).await
+            else {
+                return;
+            };
+            use futures_util::SinkExt;
+            let _ = ws
+                .send(tokio_tungstenite::tungstenite::Message::Text(
+                    r#"{"type":"subscribe","frames":{"max_fps":0}}"#.into(),
+                ))
+                .await;
+            while Instant::now() < deadline {
+                if let Ok(Some(Ok(tokio_tungstenite::tungstenite::Message::Text(t)))) =
+                    tokio::time::timeout(Duration::from_millis(500), ws.next()).await
+                {
+                    if t.contains("\"type\":\"event\"")
+                        && (t.contains("camera_failed") || t.contains("loop_overrun"))
+                    {
+                        faults.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+        }));
+        if attack {
+            tasks.extend(attack_floods(
+                &tokio::runtime::Handle::current(),
+                port,
+                deadline,
+                fieldmaps.clone(),
+            ));
+        }
         for v in 0..viewers {
             let (frames, telemetry, bytes, telemetry_bytes, per_viewer) = (
                 frames.clone(),
@@ -424,7 +608,12 @@ fn main() {
     } else {
         "the viewer default (half size, 10 fps) with changes-only telemetry"
     };
-    println!("load benchmark: {viewers} WebSocket viewers at {setting} + {operators} operators + {pollers} REST pollers (10 Hz each) + {flooders} clients flooding GET /costmap, {wall:.1} s, loop at 30 Hz on the twin (simulated)");
+    let attacks = if attack {
+        " + the anonymous attack floods (60 sockets with their own frame settings, 8 clients flooding 256x192 field maps)"
+    } else {
+        ""
+    };
+    println!("load benchmark ({}): {viewers} WebSocket viewers at {setting} + {operators} operators + {pollers} REST pollers (10 Hz each) + {flooders} clients flooding GET /costmap{attacks}, {wall:.1} s, loop at 30 Hz on the twin (simulated)", binary());
     println!("| measure | value |");
     println!("| --- | --- |");
     println!(
@@ -491,6 +680,16 @@ fn main() {
         "| server CPU (user + system) | {:.0} % of one core |",
         cpu / wall * 100.0
     );
+    println!(
+        "| camera-deadline and overrun faults latched by the loop, goal 0 | {} |",
+        loop_faults.load(Ordering::Relaxed)
+    );
+    if attack {
+        println!(
+            "| field maps answered per second (the flood) | {:.2} |",
+            fieldmaps.load(Ordering::Relaxed) as f64 / wall
+        );
+    }
     // Before the safety gate the e-stop went through the loop's queue: one tick, 33.3 ms at
     // 30 Hz, at best.
     let loaded = estop_loaded.lock().unwrap().clone();
@@ -508,5 +707,23 @@ fn main() {
             quantile(&trip, 0.5),
             quantile(&trip, 0.99)
         );
+    }
+    if sigterms > 0 {
+        let samples = sigterm_latencies(sigterms);
+        let seen: Vec<f64> = samples.iter().map(|s| s.0).collect();
+        let stamped: Vec<f64> = samples.iter().filter_map(|s| s.1).collect();
+        println!(
+            "| SIGTERM to the 'coils zeroed' line read here, under the attack floods, p50 / p99 ({} starts) | {:.1} / {:.1} ms |",
+            samples.len(),
+            quantile(&seen, 0.5),
+            quantile(&seen, 0.99)
+        );
+        if !stamped.is_empty() {
+            println!(
+                "| SIGTERM to the coils' zero by the server's own clock, p50 / p99, goal p99 <= 100 ms | {:.2} / {:.2} ms |",
+                quantile(&stamped, 0.5),
+                quantile(&stamped, 0.99)
+            );
+        }
     }
 }

@@ -69,15 +69,14 @@ pub(crate) type Ws =
 pub(crate) async fn listen(s: &Server) -> std::net::SocketAddr {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    let router = app(s.state.clone());
-    // As `serve` runs it: connections capped, and the peer's address kept (the caps count by
-    // address).
-    use axum::serve::ListenerExt;
-    let listener =
-        microsteer::api::session_caps::CappedListener::new(listener, &s.state.config.server)
-            .tap_io(|_| {});
-    let service = router.into_make_service_with_connect_info::<std::net::SocketAddr>();
-    tokio::spawn(async move { axum::serve(listener, service).await });
+    // As `serve` runs it: connections capped with the operator's reserve, the timeouts, and the
+    // peer's address kept (the limits count by network). It ends with the test's runtime.
+    let (_stop, stop) = tokio::sync::watch::channel(false);
+    let state = s.state.clone();
+    tokio::spawn(async move {
+        let _stop = _stop;
+        microsteer::api::http_server::serve(listener, state, stop, Duration::from_secs(1)).await
+    });
     addr
 }
 
@@ -1107,10 +1106,7 @@ async fn plan_with_the_time_objective_predicts_a_quicker_path() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_websocket_client_sees_frames_and_telemetry_and_steers_the_bead() {
     let s = start(test_config()).await;
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let router = app(s.state.clone());
-    tokio::spawn(async move { axum::serve(listener, router).await });
+    let addr = listen(&s).await;
 
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
     use tokio_tungstenite::tungstenite::Message;
@@ -1288,6 +1284,7 @@ async fn the_session_runs_over_any_sink_and_stream() {
         client: "duplex".into(),
         lease_id: None,
         takes_free_lease: true,
+        peer: microsteer::api::client_key::ClientKey::InProcess,
     };
     let task = tokio::spawn(microsteer::api::ws::session(
         Duplex {

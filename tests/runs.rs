@@ -439,6 +439,7 @@ async fn scripts_wait_for_arrival_and_the_end_of_a_run() {
         client: "alice".into(),
         lease_id: r.lease_id.lock().unwrap().clone(),
         takes_free_lease: false,
+        peer: microsteer::api::client_key::ClientKey::InProcess,
     };
     let stopped = microsteer::api::actions::perform(
         &r.state,

@@ -428,8 +428,10 @@ async fn tcp_connections_are_capped_per_address() {
 }
 
 /// Wrong tokens could be tried as fast as the network allows. After
-/// `server.max_failed_auth_per_min` of them from one address, its requests with a token are
-/// refused with 429 for the rest of the minute (the right token too); viewers are not held back.
+/// `server.max_failed_auth_per_min` of them from one address, its requests with a wrong token
+/// are refused with 429 for the rest of the minute; the right token still passes (issue 24:
+/// guesses from the operator's own machine must not lock the operator out), and viewers are not
+/// held back.
 #[tokio::test(flavor = "multi_thread")]
 async fn wrong_tokens_are_limited_per_address_and_viewers_still_watch() {
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
@@ -451,11 +453,14 @@ async fn wrong_tokens_are_limited_per_address_and_viewers_still_watch() {
         let (status, _) = ws_refusal(with_token("wrong-token-guess-0000")).await;
         assert_eq!(status, StatusCode::FORBIDDEN);
     }
-    let (status, body) = ws_refusal(with_token(TOKEN)).await;
+    let (status, body) = ws_refusal(with_token("wrong-token-guess-0001")).await;
     assert_eq!(status, StatusCode::TOO_MANY_REQUESTS, "{body}");
     assert_eq!(body["error"], "too_many_failed_auth");
     assert_says(&body, "server.max_failed_auth_per_min");
-    // A viewer from the same address is let in.
+    // The right token is let in all the same, and so is a viewer from the same address.
+    let (_op, _) = tokio_tungstenite::connect_async(with_token(TOKEN))
+        .await
+        .expect("the right token passes");
     let _viewer = open_ws(addr, false).await;
     s.handle.shutdown().await;
 }

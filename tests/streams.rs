@@ -105,15 +105,22 @@ async fn viewers_get_half_size_frames_and_may_subscribe_to_others() {
     assert_eq!(refusal["error"]["field"], "frames.max_fps", "{refusal}");
     assert_eq!(next_where(&mut viewer, jpeg_size).await, (512, 384));
 
-    // A quarter-size stream, then none at all (a hidden tab).
+    // Viewers get the fixed variants only: another quality is refused by name (issue 24).
     send(
         &mut viewer,
         json!({"type": "subscribe", "frames": {"scale": 0.25, "quality": 60}}),
     )
     .await;
+    let refusal = next_where(&mut viewer, |m| text_of_type(m, "reply")).await;
+    assert_eq!(refusal["error"]["field"], "frames.quality", "{refusal}");
+    // A quarter-size stream, then none at all (a hidden tab).
+    send(
+        &mut viewer,
+        json!({"type": "subscribe", "frames": {"scale": 0.25}}),
+    )
+    .await;
     let ack = next_where(&mut viewer, |m| text_of_type(m, "subscribed")).await;
     assert_eq!(ack["frames"]["scale"], 0.25);
-    assert_eq!(ack["frames"]["quality"], 60);
     assert_eq!(next_where(&mut viewer, jpeg_size).await, (256, 192));
     send(
         &mut viewer,
@@ -131,6 +138,21 @@ async fn viewers_get_half_size_frames_and_may_subscribe_to_others() {
         );
         telemetry += text_of_type(&msg, "telemetry").is_some() as usize;
     }
+
+    // An operator may ask for another quality (its own encode).
+    send(
+        &mut op,
+        json!({"type": "subscribe", "frames": {"scale": 0.5, "quality": 60}}),
+    )
+    .await;
+    let ack = next_where(&mut op, |m| text_of_type(m, "subscribed")).await;
+    assert_eq!(ack["frames"]["quality"], 60, "{ack}");
+    send(
+        &mut op,
+        json!({"type": "subscribe", "frames": {"scale": 1, "quality": 80}}),
+    )
+    .await;
+    next_where(&mut op, |m| text_of_type(m, "subscribed")).await;
 
     // The clock sample: the client's time echoed with the server's, read between two
     // readings of this test's own clock.

@@ -8,6 +8,7 @@
 
 mod allocation;
 mod api;
+mod attacks;
 mod authority;
 mod camera;
 mod cli;

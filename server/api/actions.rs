@@ -119,6 +119,10 @@ pub struct SimFaultsBody {
     /// stops answering; the loop's frame deadline turns it into a camera fault).
     #[serde(default)]
     pub camera_stall_ms: Option<u64>,
+    /// A job on the server's blocking pool hangs this long [ms], at most 600000 (a stuck file
+    /// read or computation): a stop signal must not wait for it.
+    #[serde(default)]
+    pub blocking_stall_ms: Option<u64>,
 }
 
 impl SimFaultsBody {
@@ -256,6 +260,17 @@ impl Action {
         })
     }
 
+    /// The stops: never rate-limited, never queued behind another command (issue 24 item 2).
+    pub fn never_limited(&self) -> bool {
+        matches!(
+            self,
+            Action::Estop { .. }
+                | Action::Hold
+                | Action::SetMode { mode: Mode::Idle }
+                | Action::LeaseRelease
+        )
+    }
+
     /// A short name for the audit log.
     pub fn name(&self) -> &'static str {
         match self {
@@ -322,35 +337,28 @@ fn merge(base: &mut Value, patch: Value) {
     }
 }
 
-/// Check the actor's right to `action`, apply it, and answer with its result.
+/// Check the actor's right to `action`, charge its budget, apply it, and answer with its result.
 pub async fn perform(
     state: &AppState,
     actor: &mut Actor,
     action: Action,
 ) -> Result<Value, ApiError> {
     let name = action.name();
-    // One busy client must not fill the loop's queue ahead of everyone; a stop always passes.
-    // Refusals are not audited (a flood must not push real actions out of the log).
-    if !matches!(action, Action::Estop { .. }) && !state.rate_limit.allow(&actor.client) {
-        tracing::debug!(target: "audit", client = %actor.client, action = name, "rate limited");
-        return Err(ApiError::new(
-            axum::http::StatusCode::TOO_MANY_REQUESTS,
-            "rate_limited",
-            format!(
-                "client {:?} sent more than {} commands a second (server.command_rate_per_s): slow down",
-                actor.client,
-                state.rate_limit.rate_per_s()
-            ),
-        ));
-    }
     let resource = action.resource();
     let detail = state.recorder.as_ref().map(|_| format!("{action:?}"));
-    let result = perform_inner(state, actor, action).await;
-    // Viewers' refused attempts are logged, not kept: anonymous clients must not be able to
-    // push the operators' actions out of the audit log.
+    // Identify and authorise first, then charge: a refused request spends no budget, and the
+    // budget is the authorised caller's own (issue 24 item 2).
+    let result = match authorize(state, actor, &action).and_then(|()| charge(state, actor, &action))
+    {
+        Ok(()) => perform_inner(state, actor, action).await,
+        Err(e) => Err(e),
+    };
+    // Viewers' refused attempts and rate-limited floods are logged, not kept: nobody may push
+    // the operators' actions out of the audit log.
+    let flood = result.as_ref().is_err_and(|e| e.error == "rate_limited");
     let viewer_refused = actor.role == Role::Viewer && result.is_err();
-    if viewer_refused {
-        tracing::debug!(target: "audit", client = %actor.client, action = name, "viewer refused");
+    if viewer_refused || flood {
+        tracing::debug!(target: "audit", client = %actor.client, action = name, "refused, not audited");
     } else {
         state.audit.record(actor, name, &result);
         if let (Some(recorder), Some(detail)) = (&state.recorder, detail) {
@@ -393,23 +401,54 @@ pub async fn perform(
     result
 }
 
-async fn perform_inner(
-    state: &AppState,
-    actor: &mut Actor,
-    action: Action,
-) -> Result<Value, ApiError> {
-    let handle = &state.loop_handle;
-    match &action {
+/// May `actor` ask for `action` at all: the role, and for anything but the stops and the lease
+/// itself, the lease (by its id).
+fn authorize(state: &AppState, actor: &mut Actor, action: &Action) -> Result<(), ApiError> {
+    match action {
         // Any operator may stop the rig, lease or not: safety comes first. Viewers only when
         // `server.viewer_estop` says so.
         Action::Estop { .. } => {
             if actor.role != Role::Operator && !state.config.server.viewer_estop {
                 return Err(ApiError::unauthorized());
             }
+            Ok(())
         }
-        Action::LeaseAcquire { .. } | Action::LeaseRelease => {}
-        _ => state.lease.authorize(actor)?,
+        Action::LeaseAcquire { .. } | Action::LeaseRelease => {
+            if actor.role != Role::Operator {
+                return Err(ApiError::unauthorized());
+            }
+            Ok(())
+        }
+        _ => state.lease.authorize(actor),
     }
+}
+
+/// Spend one command from the authorised caller's budget ([`Actor::budget`]); the stops never
+/// spend any.
+fn charge(state: &AppState, actor: &Actor, action: &Action) -> Result<(), ApiError> {
+    if action.never_limited() {
+        return Ok(());
+    }
+    let budget = actor.budget();
+    if state.rate_limit.allow(&budget) {
+        return Ok(());
+    }
+    Err(ApiError::new(
+        axum::http::StatusCode::TOO_MANY_REQUESTS,
+        "rate_limited",
+        format!(
+            "{budget} sent more than {} commands a second (server.command_rate_per_s): slow down (stops are never limited)",
+            state.rate_limit.rate_per_s()
+        ),
+    ))
+}
+
+async fn perform_inner(
+    state: &AppState,
+    actor: &mut Actor,
+    action: Action,
+) -> Result<Value, ApiError> {
+    let handle = &state.loop_handle;
     let max_waypoints = state.config.server.max_waypoints;
     let revision = |r: u64| json!({ "revision": r });
     match action {
@@ -664,16 +703,25 @@ async fn perform_inner(
             if body.camera == Some(InjectedFault::Panic) {
                 return Err(ApiError::invalid("camera", "panic is for the coils only"));
             }
-            if body.camera_stall_ms.is_some_and(|ms| ms > 600_000) {
-                return Err(ApiError::invalid(
-                    "camera_stall_ms",
-                    "at most 600000 ms (10 min)",
-                ));
+            for (field, ms) in [
+                ("camera_stall_ms", body.camera_stall_ms),
+                ("blocking_stall_ms", body.blocking_stall_ms),
+            ] {
+                if ms.is_some_and(|ms| ms > 600_000) {
+                    return Err(ApiError::invalid(field, "at most 600000 ms (10 min)"));
+                }
             }
+            let stall = body.blocking_stall_ms;
             let faults = body.faults();
             handle
                 .request(|reply| Command::SimFaults { faults, reply })
                 .await?;
+            // The twin took the faults (a real rig refuses them above): now the stuck job.
+            if let Some(ms) = stall.filter(|ms| *ms > 0) {
+                tokio::task::spawn_blocking(move || {
+                    std::thread::sleep(std::time::Duration::from_millis(ms))
+                });
+            }
             Ok(json!({ "injected": true }))
         }
         Action::StartRun(body) => super::runs::start(state, actor, body).await,

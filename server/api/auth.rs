@@ -19,6 +19,7 @@ use std::time::{Duration, Instant};
 use axum::http::HeaderMap;
 use serde::Serialize;
 
+use super::client_key::ClientKey;
 use super::error::ApiError;
 use crate::secret::Secret;
 
@@ -41,6 +42,42 @@ pub struct Actor {
     /// A command may take a free lease for this client (a WebSocket session, which keeps the
     /// id); a REST client acquires it with `POST /lease` first.
     pub takes_free_lease: bool,
+    /// The network the request came from (what anonymous budgets are counted by).
+    pub peer: ClientKey,
+}
+
+impl Actor {
+    /// The budget a command of this actor is charged to, once it is authorised: the lease it
+    /// holds (known only to its holder), else the operator's network, else the viewer's.
+    /// Never the client's label, which anyone can copy from `GET /lease`.
+    pub fn budget(&self) -> Budget {
+        match (&self.lease_id, self.role) {
+            (Some(id), Role::Operator) => Budget::Lease(id.clone()),
+            (_, Role::Operator) => Budget::Operator(self.peer),
+            (_, Role::Viewer) => Budget::Anonymous(self.peer),
+        }
+    }
+}
+
+/// Whose command budget a request spends ([`super::rate_limit::RateLimiter`]).
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub enum Budget {
+    /// The lease holder, by its lease id.
+    Lease(String),
+    /// An operator without the lease (taking it), by network.
+    Operator(ClientKey),
+    /// An anonymous client, by network.
+    Anonymous(ClientKey),
+}
+
+impl std::fmt::Display for Budget {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Budget::Lease(_) => f.write_str("the lease holder"),
+            Budget::Operator(k) => write!(f, "operators from {k}"),
+            Budget::Anonymous(k) => write!(f, "anonymous clients from {k}"),
+        }
+    }
 }
 
 /// Compare in constant time, so the token cannot be guessed byte by byte from timings.
@@ -52,8 +89,33 @@ pub fn token_matches(given: &str, expected: &str) -> bool {
     a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-/// The actor of a REST request; a wrong token is an error, no token a viewer.
+/// The actor of a REST request from inside the process (no peer address); a wrong token is an
+/// error, no token a viewer.
 pub fn actor_from_headers(headers: &HeaderMap, token: &Secret) -> Result<Actor, ApiError> {
+    actor_of(headers, ClientKey::InProcess, token)
+}
+
+/// The operator token a request presents, if any: `Authorization: Bearer <token>` (the scheme
+/// in any case, RFC 9110 section 11.1) or the WebSocket subprotocol `bearer.<token>`. `Some("")`
+/// for an Authorization header that is not a bearer token.
+pub fn presented_token(headers: &HeaderMap) -> Option<String> {
+    if let Some(value) = headers.get(axum::http::header::AUTHORIZATION) {
+        let text = value.to_str().unwrap_or("").trim();
+        return Some(match text.split_once(' ') {
+            Some((scheme, rest)) if scheme.eq_ignore_ascii_case("bearer") => rest.trim().into(),
+            _ => String::new(),
+        });
+    }
+    headers
+        .get_all(axum::http::header::SEC_WEBSOCKET_PROTOCOL)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .find_map(|p| p.trim().strip_prefix("bearer.").map(str::to_string))
+}
+
+/// The actor of a REST request from `peer`; a wrong token is an error, no token a viewer.
+pub fn actor_of(headers: &HeaderMap, peer: ClientKey, token: &Secret) -> Result<Actor, ApiError> {
     let client = headers
         .get("x-microsteer-client")
         .and_then(|v| v.to_str().ok())
@@ -70,31 +132,26 @@ pub fn actor_from_headers(headers: &HeaderMap, token: &Secret) -> Result<Actor, 
         .and_then(|v| v.to_str().ok())
         .map(|s| s.trim().to_string())
         .filter(|s| !s.is_empty());
-    match headers.get(axum::http::header::AUTHORIZATION) {
-        None => Ok(Actor {
+    if headers.get(axum::http::header::AUTHORIZATION).is_none() {
+        return Ok(Actor {
             role: Role::Viewer,
             client,
             lease_id: None,
             takes_free_lease: false,
-        }),
-        Some(value) => {
-            let text = value.to_str().unwrap_or("").trim();
-            // The scheme is case-insensitive (RFC 9110 section 11.1).
-            let given = match text.split_once(' ') {
-                Some((scheme, rest)) if scheme.eq_ignore_ascii_case("bearer") => rest.trim(),
-                _ => "",
-            };
-            if token_matches(given, token.expose()) {
-                Ok(Actor {
-                    role: Role::Operator,
-                    client,
-                    lease_id,
-                    takes_free_lease: false,
-                })
-            } else {
-                Err(ApiError::forbidden("the operator token is wrong"))
-            }
-        }
+            peer,
+        });
+    }
+    let given = presented_token(headers).unwrap_or_default();
+    if token_matches(&given, token.expose()) {
+        Ok(Actor {
+            role: Role::Operator,
+            client,
+            lease_id,
+            takes_free_lease: false,
+            peer,
+        })
+    } else {
+        Err(ApiError::forbidden("the operator token is wrong"))
     }
 }
 
@@ -312,6 +369,7 @@ mod tests {
             client: name.into(),
             lease_id: None,
             takes_free_lease: false,
+            peer: ClientKey::InProcess,
         }
     }
 

@@ -1,12 +1,17 @@
-//! Failed authentication, limited per client address (issue 11 item 5): after
-//! `server.max_failed_auth_per_min` wrong tokens from one address within a minute, requests from
-//! it that carry a token are refused with 429 until that minute is over, so a token cannot be
-//! guessed at the speed of the network. Requests without a token (viewers) are never held back.
+//! Failed authentication, limited per client network (issue 11 item 5, issue 24 item 2): after
+//! `server.max_failed_auth_per_min` wrong tokens from one network ([`ClientKey`]) within a
+//! minute, its requests that carry a *wrong* token are refused with 429 until that minute is
+//! over. The right token always passes (a flood of guesses from the operator's own machine must
+//! not lock the operator out of the e-stop), and requests without a token (viewers) are never
+//! held back. The token's strength is what stops guessing: at least 16 characters
+//! (`server.operator_token`), 128 random bits when `serve` makes it; this limit keeps the
+//! guesses out of the logs and the server's time.
 
 use std::collections::HashMap;
-use std::net::IpAddr;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
+
+use super::client_key::ClientKey;
 
 const WINDOW: Duration = Duration::from_secs(60);
 
@@ -17,7 +22,7 @@ pub struct AuthFailed;
 pub struct AuthFailures {
     limit: u32,
     /// Per address: failures in the window, and when the window started.
-    seen: Mutex<HashMap<Option<IpAddr>, (u32, Instant)>>,
+    seen: Mutex<HashMap<ClientKey, (u32, Instant)>>,
 }
 
 impl AuthFailures {
@@ -28,16 +33,16 @@ impl AuthFailures {
         }
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<Option<IpAddr>, (u32, Instant)>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<ClientKey, (u32, Instant)>> {
         self.seen.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// How long `address` must still wait, when it has used up its failures.
-    pub fn blocked(&self, address: Option<IpAddr>) -> Option<Duration> {
+    pub fn blocked(&self, address: ClientKey) -> Option<Duration> {
         self.blocked_at(address, Instant::now())
     }
 
-    fn blocked_at(&self, address: Option<IpAddr>, now: Instant) -> Option<Duration> {
+    fn blocked_at(&self, address: ClientKey, now: Instant) -> Option<Duration> {
         let seen = self.lock();
         let (count, since) = seen.get(&address)?;
         let left = WINDOW.checked_sub(now.duration_since(*since))?;
@@ -45,11 +50,11 @@ impl AuthFailures {
     }
 
     /// One more wrong token from `address`.
-    pub fn record(&self, address: Option<IpAddr>) {
+    pub fn record(&self, address: ClientKey) {
         self.record_at(address, Instant::now())
     }
 
-    fn record_at(&self, address: Option<IpAddr>, now: Instant) {
+    fn record_at(&self, address: ClientKey, now: Instant) {
         let mut seen = self.lock();
         if seen.len() > 4096 {
             seen.retain(|_, (_, since)| now.duration_since(*since) < WINDOW);
@@ -69,14 +74,17 @@ mod tests {
     #[test]
     fn an_address_is_held_back_after_its_failures_until_the_minute_is_over() {
         let f = AuthFailures::new(3);
-        let a: Option<IpAddr> = Some("10.0.0.9".parse().unwrap());
+        let a = ClientKey::of(Some("10.0.0.9".parse().unwrap()));
         let t0 = Instant::now();
         for _ in 0..3 {
             assert!(f.blocked_at(a, t0).is_none());
             f.record_at(a, t0);
         }
         assert!(f.blocked_at(a, t0 + Duration::from_secs(1)).is_some());
-        assert!(f.blocked_at(None, t0).is_none(), "others are not");
+        assert!(
+            f.blocked_at(ClientKey::Loopback, t0).is_none(),
+            "others are not"
+        );
         assert!(f.blocked_at(a, t0 + WINDOW).is_none(), "a new minute");
     }
 }

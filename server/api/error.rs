@@ -18,6 +18,9 @@ pub struct ApiError {
     /// The offending field, when one is to blame.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub field: Option<String>,
+    /// When to try again [s], sent as `Retry-After` (a busy server's 503).
+    #[serde(skip)]
+    pub retry_after_s: Option<u64>,
 }
 
 impl ApiError {
@@ -27,6 +30,15 @@ impl ApiError {
             error,
             message: message.into(),
             field: None,
+            retry_after_s: None,
+        }
+    }
+
+    /// Busy now (every worker or reader is taken): 503 `busy`, `Retry-After: retry_after_s`.
+    pub fn busy(message: impl Into<String>, retry_after_s: u64) -> Self {
+        ApiError {
+            retry_after_s: Some(retry_after_s),
+            ..ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", message)
         }
     }
 
@@ -121,7 +133,12 @@ impl IntoResponse for ApiError {
             tracing::error!(error = self.error, message = %self.message, "request failed");
         }
         let wrong_token = self.error == "forbidden";
+        let retry_after = self.retry_after_s;
         let mut res = (self.status, Json(self)).into_response();
+        if let Some(s) = retry_after {
+            res.headers_mut()
+                .insert(axum::http::header::RETRY_AFTER, s.into());
+        }
         if wrong_token {
             res.extensions_mut()
                 .insert(super::auth_failures::AuthFailed);

@@ -1,7 +1,8 @@
 //! The field and force-authority queries under `/api/v1` (`/field`, `/fieldmap`, `/authority`,
 //! `/authoritymap`): read-only physics for scripts and the page's overlays, computed from the
-//! field model the loop uses, the larger ones on the blocking pool so no request holds up the
-//! runtime's threads.
+//! field model the loop uses; the larger ones cached and computed by the compute workers
+//! (`api::compute_pool`), so no request holds up the runtime's threads and no flood of them
+//! takes the cores from the loop.
 
 use axum::extract::{Query, State};
 use axum::Json;
@@ -88,16 +89,6 @@ pub struct FieldMapQuery {
     pub grid: Option<String>,
 }
 
-/// Run a field or authority computation on the blocking pool; a failure is a 500 `internal`.
-async fn on_blocking_pool<T: Send + 'static, E: std::fmt::Display + Send + 'static>(
-    f: impl FnOnce() -> Result<T, E> + Send + 'static,
-) -> Result<T, ApiError> {
-    tokio::task::spawn_blocking(f)
-        .await
-        .map_err(|e| ApiError::internal(e.to_string()))?
-        .map_err(|e| ApiError::internal(e.to_string()))
-}
-
 /// Largest field-map grid the API computes in one answer (the display grid of issue 14).
 const FIELDMAP_MAX_CELLS: (u32, u32) = (256, 192);
 
@@ -178,16 +169,27 @@ pub async fn fieldmap(
         .map_err(|e| ApiError::invalid("grid", e.to_string()))?;
     let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
     let grid_reply = GridReply::of(&grid);
-    let cells = on_blocking_pool(move || {
-        crate::authority::field_map(&model, &grid, &currents, &crate::authority::CpuAuthority)
-    })
-    .await?;
-    Ok(Json(json!({
-        "currents_a": currents.0,
-        "grid": grid_reply,
-        "b_mt": cells.iter().map(|c| c.b_mt).collect::<Vec<_>>(),
-        "grad_b2_mt2_per_mm": cells.iter().map(|c| c.grad_b2_mt2_per_mm).collect::<Vec<_>>(),
-    })))
+    // Cached by the exact parameters; computed by a compute worker, or refused as busy.
+    let key = format!("fieldmap {:?} {w}x{h}", currents.0.map(f64::to_bits));
+    let answer = s
+        .compute
+        .get(key, move || {
+            let cells = crate::authority::field_map(
+                &model,
+                &grid,
+                &currents,
+                &crate::authority::CpuAuthority,
+            )
+            .map_err(|e| ApiError::internal(e.to_string()))?;
+            Ok(json!({
+                "currents_a": currents.0,
+                "grid": grid_reply,
+                "b_mt": cells.iter().map(|c| c.b_mt).collect::<Vec<_>>(),
+                "grad_b2_mt2_per_mm": cells.iter().map(|c| c.grad_b2_mt2_per_mm).collect::<Vec<_>>(),
+            }))
+        })
+        .await?;
+    Ok(Json(Value::clone(&answer)))
 }
 
 #[derive(Deserialize, utoipa::IntoParams)]
@@ -214,29 +216,35 @@ pub struct AuthorityQuery {
 pub async fn authority(
     State(s): State<AppState>,
     query: Result<Query<AuthorityQuery>, axum::extract::rejection::QueryRejection>,
-) -> Result<Json<AuthorityReply>, ApiError> {
+) -> Result<Json<Value>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let config = s.config.clone();
     check_point(&config, q.x_um, q.y_um)?;
     let model = crate::physics::ForceModel::new(s.field.clone(), &config.particle, &config.water);
     let (x_um, y_um) = (q.x_um, q.y_um);
     let limit = config.coils.max_current_a;
-    let speeds = on_blocking_pool(move || {
-        crate::authority::speeds_at(
-            &model,
-            nalgebra::Vector2::new(x_um, y_um),
-            limit,
-            crate::authority::DEFAULT_DIRECTIONS,
-            &crate::authority::CpuAuthority,
-        )
-    })
-    .await?;
-    Ok(Json(AuthorityReply {
-        backend: "cpu".into(),
-        x_um,
-        y_um,
-        max_speed_um_s: DegreeSpeeds(speeds),
-    }))
+    let key = format!("authority {} {}", x_um.to_bits(), y_um.to_bits());
+    let answer = s
+        .compute
+        .get(key, move || {
+            let speeds = crate::authority::speeds_at(
+                &model,
+                nalgebra::Vector2::new(x_um, y_um),
+                limit,
+                crate::authority::DEFAULT_DIRECTIONS,
+                &crate::authority::CpuAuthority,
+            )
+            .map_err(|e| ApiError::internal(e.to_string()))?;
+            serde_json::to_value(AuthorityReply {
+                backend: "cpu".into(),
+                x_um,
+                y_um,
+                max_speed_um_s: DegreeSpeeds(speeds),
+            })
+            .map_err(|e| ApiError::internal(e.to_string()))
+        })
+        .await?;
+    Ok(Json(Value::clone(&answer)))
 }
 
 #[derive(Deserialize, utoipa::IntoParams)]

@@ -6,6 +6,11 @@
 //! re-encodes the loop's newest frame on the blocking pool (never on the loop thread, never on
 //! an async worker), newest wins, and ends when its last client leaves. The rate is per client
 //! ([`RateGate`]), so ten viewers at 10 fps and one at 5 fps share one half-size encode.
+//!
+//! Viewers choose among fixed variants only: the three sizes of [`SCALES`] at the loop's JPEG
+//! quality, so all viewers together cost at most two encodes beside the loop's own (issue 24
+//! item 4: 60 anonymous sockets asking for distinct qualities had started 60). Operators may
+//! ask for another quality. A session asking for no frames (`max_fps` 0) starts none.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -32,15 +37,40 @@ pub fn scale_divisor(scale: f64) -> Result<u32, String> {
         .ok_or_else(|| format!("must be 1, 0.5 or 0.25 (of the camera image), got {scale}"))
 }
 
+/// The slowest rate a client may ask for, frames or telemetry, when it asks for any [Hz]: a
+/// slower one is refused by name (a rate of 1e-300 made a gap no clock holds, 1e-6 a session
+/// that slept for days).
+pub const MIN_RATE_HZ: f64 = 0.1;
+
+/// What a session may ask for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameLimits {
+    /// The stream rate: the most frames per second [Hz].
+    pub most_fps: f64,
+    /// The one quality viewers get (the loop's); `None`: any (operators).
+    pub fixed_quality: Option<u32>,
+}
+
+impl FrameLimits {
+    pub fn of(state: &super::AppState, role: super::auth::Role) -> FrameLimits {
+        let c = &state.config.control_loop;
+        FrameLimits {
+            most_fps: c.stream_fps,
+            fixed_quality: (role == super::auth::Role::Viewer).then_some(c.jpeg_quality),
+        }
+    }
+}
+
 /// What a client asks for; a field left out keeps its present value.
 #[derive(Clone, Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FrameRequest {
-    /// Frames per second at most, 0 for none (a hidden tab) [Hz].
+    /// Frames per second at most: 0 for none (a hidden tab), else from 0.1 to the stream rate
+    /// [Hz].
     pub max_fps: Option<f64>,
     /// Size relative to the camera image: 1, 0.5 or 0.25.
     pub scale: Option<f64>,
-    /// JPEG quality, 1 to 100.
+    /// JPEG quality, 1 to 100; viewers only the stream's own (hello's `frames.quality`).
     pub quality: Option<u32>,
 }
 
@@ -57,13 +87,18 @@ pub struct FrameSetting {
 
 impl FrameSetting {
     /// `request` applied over `self`, or what is wrong with it (the field's name first).
-    pub fn updated(&self, request: &FrameRequest, most_fps: f64) -> Result<Self, (String, String)> {
+    pub fn updated(
+        &self,
+        request: &FrameRequest,
+        limits: &FrameLimits,
+    ) -> Result<Self, (String, String)> {
+        let most_fps = limits.most_fps;
         let mut next = *self;
         if let Some(fps) = request.max_fps {
-            if !fps.is_finite() || !(0.0..=most_fps).contains(&fps) {
+            if !fps.is_finite() || !(fps == 0.0 || (MIN_RATE_HZ..=most_fps).contains(&fps)) {
                 return Err((
                     "frames.max_fps".into(),
-                    format!("must be from 0 (no frames) to {most_fps} (the stream rate) per second, got {fps}"),
+                    format!("must be 0 (no frames) or from {MIN_RATE_HZ} to {most_fps} (the stream rate) per second, got {fps}"),
                 ));
             }
             next.max_fps = fps;
@@ -77,6 +112,12 @@ impl FrameSetting {
                 return Err((
                     "frames.quality".into(),
                     format!("must be a JPEG quality from 1 to 100, got {q}"),
+                ));
+            }
+            if let Some(fixed) = limits.fixed_quality.filter(|f| *f != q) {
+                return Err((
+                    "frames.quality".into(),
+                    format!("viewers get the stream's own quality, {fixed}, at a size of 1, 0.5 or 0.25 (fixed variants, shared by every viewer); got {q}"),
                 ));
             }
             next.quality = q;
@@ -253,7 +294,15 @@ mod tests {
             scale: Some(0.3),
             quality: None,
         };
-        let (field, why) = now.updated(&bad, 30.0).unwrap_err();
+        let operator = FrameLimits {
+            most_fps: 30.0,
+            fixed_quality: None,
+        };
+        let viewer = FrameLimits {
+            fixed_quality: Some(80),
+            ..operator
+        };
+        let (field, why) = now.updated(&bad, &operator).unwrap_err();
         assert_eq!(field, "frames.scale");
         assert!(why.contains("0.3"));
         let too_fast = FrameRequest {
@@ -261,20 +310,38 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(
-            now.updated(&too_fast, 30.0).unwrap_err().0,
+            now.updated(&too_fast, &operator).unwrap_err().0,
             "frames.max_fps"
         );
+        for tiny in [1e-300, 1e-6, 0.09] {
+            let slow = FrameRequest {
+                max_fps: Some(tiny),
+                ..Default::default()
+            };
+            assert_eq!(
+                now.updated(&slow, &operator).unwrap_err().0,
+                "frames.max_fps",
+                "{tiny}"
+            );
+        }
         let q = FrameRequest {
             quality: Some(0),
             ..Default::default()
         };
-        assert_eq!(now.updated(&q, 30.0).unwrap_err().0, "frames.quality");
+        assert_eq!(now.updated(&q, &operator).unwrap_err().0, "frames.quality");
+        let other_quality = FrameRequest {
+            quality: Some(50),
+            ..Default::default()
+        };
+        let (field, why) = now.updated(&other_quality, &viewer).unwrap_err();
+        assert_eq!(field, "frames.quality");
+        assert!(why.contains("80"), "{why}");
         let fine = FrameRequest {
             max_fps: Some(0.0),
             scale: Some(0.25),
             quality: Some(50),
         };
-        let next = now.updated(&fine, 30.0).unwrap();
+        let next = now.updated(&fine, &operator).unwrap();
         assert_eq!((next.max_fps, next.scale, next.quality), (0.0, 0.25, 50));
     }
 

@@ -10,10 +10,15 @@ pub mod audit;
 pub mod auth;
 pub mod auth_failures;
 pub mod authority_cache;
+pub mod caller;
+pub mod client_key;
+pub mod compute_pool;
 pub mod cost_map_cache;
 pub mod error;
 pub mod field_rest;
 pub mod frame_streams;
+pub mod http_server;
+pub mod listener;
 pub mod openapi;
 pub mod rate_limit;
 pub mod replies;
@@ -41,7 +46,8 @@ use crate::config::Config;
 use crate::physics::FieldModel;
 use crate::runtime::{Command, LoopHandle};
 use audit::AuditLog;
-use auth::{token_matches, Actor, Lease, Role};
+use auth::{presented_token, token_matches, Actor, Lease, Role};
+use client_key::ClientKey;
 use error::ApiError;
 #[allow(unused_imports)]
 use ws::ServerMessage;
@@ -69,10 +75,14 @@ pub struct AppState {
     pub cost_maps: Arc<cost_map_cache::CostMapCache>,
     /// `GET /authoritymap`, computed once for the rig when first asked for.
     pub authority_maps: Arc<authority_cache::AuthorityMapCache>,
+    /// The anonymous physics (`/fieldmap`, `/authority`): cached, on `server.compute_workers`.
+    pub compute: Arc<compute_pool::ComputePool>,
     /// Commands per client (`server.command_rate_per_s`).
     pub rate_limit: Arc<rate_limit::RateLimiter>,
     /// Open WebSocket sessions per address and in all.
     pub session_caps: Arc<session_caps::SessionCaps>,
+    /// Operators' sessions beyond those caps (`server.operator_sessions`).
+    pub operator_sessions: Arc<session_caps::SessionCaps>,
     /// Wrong tokens per address (`server.max_failed_auth_per_min`).
     pub auth_failures: Arc<auth_failures::AuthFailures>,
     sessions: Arc<AtomicU64>,
@@ -98,7 +108,10 @@ impl AppState {
             config.control_loop.jpeg_quality,
         );
 
-        // A lease whose holder went silent lapses; if the loop was driving, it stops.
+        // A lease whose holder went silent lapses; if the loop was driving, it stops: through
+        // the safety gate at once, as the e-stop does (coils zero on this task, every current
+        // refused until a reset), and the loop is told with a send that waits for room in its
+        // queue rather than one that is lost when the queue is full (issue 24 item 6).
         let watch_lease = lease.clone();
         let watch_loop = loop_handle.clone();
         tokio::spawn(async move {
@@ -110,7 +123,16 @@ impl AppState {
                 }
                 if let Some(who) = watch_lease.expire() {
                     tracing::warn!(client = %who, "operator heartbeat lost: lease released");
-                    let _ = watch_loop.notify(Command::OperatorLost { who });
+                    let t = watch_loop.telemetry();
+                    if t.mode.drives() || t.currents_a.iter().any(|i| *i != 0.0) {
+                        watch_loop.gate().trip_as(
+                            crate::runtime::FaultKind::OperatorLost,
+                            &format!("no heartbeat from the operator holding the lease ({who})"),
+                        );
+                    }
+                    // The loop latches the fault if it drives (it decides: the telemetry read
+                    // above may be a tick old).
+                    let _ = watch_loop.send(Command::OperatorLost { who }).await;
                 }
             }
         });
@@ -145,6 +167,9 @@ impl AppState {
             config.server.max_ws_sessions,
             config.server.max_ws_sessions_per_address,
         );
+        let operator_sessions =
+            session_caps::SessionCaps::operator_sessions(config.server.operator_sessions);
+        let compute = compute_pool::ComputePool::new(config.server.compute_workers);
         Ok(AppState {
             loop_handle,
             config: Arc::new(config),
@@ -158,8 +183,10 @@ impl AppState {
             events,
             cost_maps: Default::default(),
             authority_maps,
+            compute,
             rate_limit,
             session_caps,
+            operator_sessions,
             auth_failures,
             sessions: Arc::new(AtomicU64::new(1)),
         })
@@ -270,9 +297,14 @@ pub fn app(state: AppState) -> Router {
     } else {
         router = router.fallback(embedded_file);
     }
+    let body_timeout = Duration::from_secs_f64(state.config.server.header_read_timeout_s);
     router
         .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .layer(DefaultBodyLimit::max(max_body))
+        // A body that trickles in is cut off like a head that does (server.header_read_timeout_s).
+        .layer(tower_http::timeout::RequestBodyTimeoutLayer::new(
+            body_timeout,
+        ))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
 }
@@ -328,8 +360,10 @@ pub fn origin_allowed(origin: &str, host: Option<&str>, allowed: &[String]) -> b
     matches!((authority, host), (Some(a), Some(h)) if a.eq_ignore_ascii_case(h.trim()))
 }
 
-/// Every request: the Host and Origin checks, and every 4xx under `/api/` answered as JSON
-/// (the router's own refusals, a path index that is not a number, a wrong method, are text).
+/// Every request: the Host and Origin checks, cross-site requests kept off the API, wrong
+/// tokens limited per network, every 4xx under `/api/` answered as JSON (the router's own
+/// refusals, a path index that is not a number, a wrong method, are text), and the security
+/// headers on every answer.
 async fn guard(
     State(s): State<AppState>,
     req: axum::extract::Request,
@@ -347,8 +381,10 @@ async fn guard(
             .into_response();
         }
     }
-    if let Some(origin) = headers.get(header::ORIGIN) {
-        let origin = origin.to_str().unwrap_or("");
+    let origin = headers
+        .get(header::ORIGIN)
+        .map(|o| o.to_str().unwrap_or(""));
+    if let Some(origin) = origin {
         if !origin_allowed(origin, host, &s.config.server.allowed_origins) {
             return ApiError::new(
                 axum::http::StatusCode::FORBIDDEN,
@@ -358,65 +394,161 @@ async fn guard(
             .into_response();
         }
     }
-    let address = req
-        .extensions()
-        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
-        .map(|c| c.0.ip());
-    let carries_token = headers.contains_key(header::AUTHORIZATION)
-        || headers
-            .get_all(header::SEC_WEBSOCKET_PROTOCOL)
-            .iter()
-            .any(|v| v.to_str().is_ok_and(|p| p.contains("bearer.")));
-    // Counted per network address (a request from inside the process has none).
-    if carries_token && address.is_some() {
-        if let Some(left) = s.auth_failures.blocked(address) {
+    let api = req.uri().path().starts_with("/api/");
+    // A page of another site may not make the server work for it: an <img> or a form reaches
+    // the API without an Origin header, but browsers say where it came from (Fetch Metadata).
+    // An origin the configuration allows (it sent Origin, checked above) may.
+    let cross_site = headers
+        .get("sec-fetch-site")
+        .is_some_and(|v| v.as_bytes().eq_ignore_ascii_case(b"cross-site"));
+    if api && cross_site && origin.is_none() {
+        return ApiError::new(
+            axum::http::StatusCode::FORBIDDEN,
+            "cross_site",
+            "requests from pages of other sites may not use the API (Sec-Fetch-Site: cross-site); open the dashboard itself, or list the page's origin in server.allowed_origins",
+        )
+        .into_response();
+    }
+    let peer = ClientKey::of(
+        req.extensions()
+            .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+            .map(|c| c.0.ip()),
+    );
+    // Counted per network (a request from inside the process has none). Only wrong tokens are
+    // held back: the right one always passes, so a flood of guesses from the operator's own
+    // machine cannot lock the operator out of the e-stop.
+    let wrong_token =
+        presented_token(headers).is_some_and(|t| !token_matches(&t, s.token.expose()));
+    if wrong_token && peer != ClientKey::InProcess {
+        if let Some(left) = s.auth_failures.blocked(peer) {
             return ApiError::new(
                 axum::http::StatusCode::TOO_MANY_REQUESTS,
                 "too_many_failed_auth",
                 format!(
-                    "too many wrong operator tokens from this address (server.max_failed_auth_per_min): try again in {} s",
+                    "too many wrong operator tokens from {peer} (server.max_failed_auth_per_min): try again in {} s",
                     left.as_secs() + 1
                 ),
             )
             .into_response();
         }
     }
-    let api = req.uri().path().starts_with("/api/");
+    let connect_src = host
+        .map(|h| format!("ws://{h} wss://{h}"))
+        .unwrap_or_default();
     let res = next.run(req).await;
-    if address.is_some()
+    if peer != ClientKey::InProcess
         && res
             .extensions()
             .get::<auth_failures::AuthFailed>()
             .is_some()
     {
-        s.auth_failures.record(address);
+        s.auth_failures.record(peer);
     }
     let status = res.status();
-    let json = res
+    let content_type = res
         .headers()
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .is_some_and(|c| c.starts_with("application/json"));
-    if api && status.is_client_error() && !json {
-        let bytes = axum::body::to_bytes(res.into_body(), 64 << 10)
-            .await
-            .unwrap_or_default();
-        let text = String::from_utf8_lossy(&bytes).trim().to_string();
-        let message = if text.is_empty() {
-            status.canonical_reason().unwrap_or("refused").to_string()
+        .unwrap_or("")
+        .to_string();
+    let mut res =
+        if api && status.is_client_error() && !content_type.starts_with("application/json") {
+            let bytes = axum::body::to_bytes(res.into_body(), 64 << 10)
+                .await
+                .unwrap_or_default();
+            let text = String::from_utf8_lossy(&bytes).trim().to_string();
+            let message = if text.is_empty() {
+                status.canonical_reason().unwrap_or("refused").to_string()
+            } else {
+                text
+            };
+            let code = match status.as_u16() {
+                405 => "method_not_allowed",
+                404 => "not_found",
+                413 => "too_large",
+                415 => "unsupported_media_type",
+                _ => "bad_request",
+            };
+            ApiError::new(status, code, message).into_response()
+        } else if content_type.starts_with("text/html") {
+            page_with_policy(res, &connect_src).await
         } else {
-            text
+            res
         };
-        let code = match status.as_u16() {
-            405 => "method_not_allowed",
-            404 => "not_found",
-            413 => "too_large",
-            415 => "unsupported_media_type",
-            _ => "bad_request",
-        };
-        return ApiError::new(status, code, message).into_response();
+    let h = res.headers_mut();
+    // Never inside another site's frame (clickjacking the e-stop or the lease), never sniffed
+    // as another type, no address of ours in another site's Referer.
+    h.insert(
+        header::X_FRAME_OPTIONS,
+        header::HeaderValue::from_static("DENY"),
+    );
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        header::HeaderValue::from_static("nosniff"),
+    );
+    h.insert(
+        header::REFERRER_POLICY,
+        header::HeaderValue::from_static("no-referrer"),
+    );
+    if api {
+        // Another site's page cannot read our answers even as an image.
+        h.insert(
+            header::HeaderName::from_static("cross-origin-resource-policy"),
+            header::HeaderValue::from_static("same-origin"),
+        );
     }
     res
+}
+
+/// An HTML page with its Content-Security-Policy: scripts from this server only (an inline
+/// script, the import map, named by its hash), connections to this server only, and never
+/// framed (`frame-ancestors 'none'`).
+async fn page_with_policy(res: Response, connect_src: &str) -> Response {
+    use sha2::Digest;
+    let (mut parts, body) = res.into_parts();
+    let Ok(bytes) = axum::body::to_bytes(body, 4 << 20).await else {
+        return ApiError::internal("the page could not be read").into_response();
+    };
+    let text = String::from_utf8_lossy(&bytes);
+    let mut hashes = String::new();
+    for inline in inline_scripts(&text) {
+        use base64::Engine;
+        let digest = sha2::Sha256::digest(inline.as_bytes());
+        hashes.push_str(&format!(
+            " 'sha256-{}'",
+            base64::engine::general_purpose::STANDARD.encode(digest)
+        ));
+    }
+    let policy = format!(
+        "default-src 'self'; script-src 'self'{hashes}; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; font-src 'self' data:; connect-src 'self' {connect_src}; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+    );
+    if let Ok(v) = header::HeaderValue::from_str(policy.trim()) {
+        parts.headers.insert(header::CONTENT_SECURITY_POLICY, v);
+    }
+    parts.headers.remove(header::CONTENT_LENGTH);
+    Response::from_parts(parts, axum::body::Body::from(bytes))
+}
+
+/// The text of each `<script>` element without a `src` (as the browser hashes it).
+fn inline_scripts(html: &str) -> Vec<&str> {
+    let mut out = Vec::new();
+    let mut rest = html;
+    while let Some(open) = rest.find("<script") {
+        let after = &rest[open..];
+        let Some(tag_end) = after.find('>') else {
+            break;
+        };
+        let tag = &after[..tag_end];
+        let body = &after[tag_end + 1..];
+        let Some(close) = body.find("</script>") else {
+            break;
+        };
+        if !tag.contains("src=") {
+            out.push(&body[..close]);
+        }
+        rest = &body[close..];
+    }
+    out
 }
 
 /// Upgrade to the WebSocket; the subprotocol `bearer.<token>` makes the client an operator.
@@ -449,10 +581,17 @@ pub async fn ws_upgrade(
         Some(token) if token_matches(token, state.token.expose()) => Role::Operator,
         Some(_) => return Err(ApiError::forbidden("the operator token is wrong")),
     };
-    let address = extensions
-        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
-        .map(|c| c.0.ip());
-    let slot = state.session_caps.admit(address)?;
+    let peer = ClientKey::of(
+        extensions
+            .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+            .map(|c| c.0.ip()),
+    );
+    // An operator over the caps takes a place from the operators' reserve.
+    let slot = match state.session_caps.admit(peer) {
+        Ok(slot) => slot,
+        Err(_) if role == Role::Operator => state.operator_sessions.admit(peer)?,
+        Err(refused) => return Err(refused),
+    };
     let n = state.sessions.fetch_add(1, Ordering::Relaxed);
     let actor = Actor {
         role,
@@ -460,6 +599,7 @@ pub async fn ws_upgrade(
         lease_id: None,
         // The session keeps the id of a lease it takes.
         takes_free_lease: true,
+        peer,
     };
     tracing::info!(client = %actor.client, ?role, "websocket session");
     let max = state.config.server.max_ws_message_bytes;

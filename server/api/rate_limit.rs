@@ -1,10 +1,18 @@
-//! Per-client command rate limits (issue 11 item 3): a token bucket per client name, refilled at
-//! `server.command_rate_per_s` and holding two seconds' worth, so one busy script cannot fill
-//! the loop's command queue ahead of everyone else. The e-stop is never limited.
+//! Command rate limits (issue 11 item 3, issue 24 item 2): a token bucket per [`Budget`],
+//! refilled at `server.command_rate_per_s` and holding two seconds' worth, so one busy script
+//! cannot fill the loop's command queue ahead of everyone else.
+//!
+//! A budget is charged only once the request is identified and authorised
+//! ([`super::actions::perform`]), and it is the lease holder's own (by lease id, which only the
+//! holder knows), an operator's network or an anonymous network — never a label the client
+//! chose, so nobody can spend another's budget. The stops (e-stop, hold, idle, releasing the
+//! lease) are never limited.
 
 use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::Instant;
+
+use super::auth::Budget;
 
 /// Buckets kept at most; past this, those idle for a minute are forgotten.
 const MAX_CLIENTS: usize = 4096;
@@ -17,7 +25,7 @@ struct Bucket {
 pub struct RateLimiter {
     rate_per_s: f64,
     burst: f64,
-    buckets: Mutex<HashMap<String, Bucket>>,
+    buckets: Mutex<HashMap<Budget, Bucket>>,
 }
 
 impl RateLimiter {
@@ -29,17 +37,17 @@ impl RateLimiter {
         }
     }
 
-    /// Take one command's token for `client`; `false` when its bucket is empty.
-    pub fn allow(&self, client: &str) -> bool {
-        self.allow_at(client, Instant::now())
+    /// Take one command's token from `budget`; `false` when its bucket is empty.
+    pub fn allow(&self, budget: &Budget) -> bool {
+        self.allow_at(budget, Instant::now())
     }
 
-    fn allow_at(&self, client: &str, now: Instant) -> bool {
+    fn allow_at(&self, budget: &Budget, now: Instant) -> bool {
         let mut buckets = self.buckets.lock().unwrap_or_else(|e| e.into_inner());
-        if buckets.len() >= MAX_CLIENTS && !buckets.contains_key(client) {
+        if buckets.len() >= MAX_CLIENTS && !buckets.contains_key(budget) {
             buckets.retain(|_, b| now.duration_since(b.at).as_secs_f64() < 60.0);
         }
-        let bucket = buckets.entry(client.to_string()).or_insert(Bucket {
+        let bucket = buckets.entry(budget.clone()).or_insert(Bucket {
             tokens: self.burst,
             at: now,
         });
@@ -65,18 +73,20 @@ mod tests {
     use std::time::Duration;
 
     #[test]
-    fn a_burst_passes_then_the_rate_and_clients_are_apart() {
+    fn a_burst_passes_then_the_rate_and_budgets_are_apart() {
+        use super::super::client_key::ClientKey;
         let limiter = RateLimiter::new(10.0);
+        let a = Budget::Lease("a".into());
         let t0 = Instant::now();
-        let passed = (0..50).filter(|_| limiter.allow_at("a", t0)).count();
+        let passed = (0..50).filter(|_| limiter.allow_at(&a, t0)).count();
         assert_eq!(passed, 20, "two seconds' worth at once");
         assert!(
-            limiter.allow_at("b", t0),
-            "another client has its own bucket"
+            limiter.allow_at(&Budget::Anonymous(ClientKey::Loopback), t0),
+            "another budget has its own bucket"
         );
         // Half a second later, five more.
         let t1 = t0 + Duration::from_millis(500);
-        let passed = (0..50).filter(|_| limiter.allow_at("a", t1)).count();
+        let passed = (0..50).filter(|_| limiter.allow_at(&a, t1)).count();
         assert_eq!(passed, 5);
     }
 }

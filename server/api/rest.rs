@@ -6,7 +6,7 @@
 
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Path, Request, State};
-use axum::http::{header, HeaderMap, StatusCode};
+use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde::de::DeserializeOwned;
@@ -17,7 +17,8 @@ use super::actions::{
     perform, Action, InsertWaypointBody, ObstaclesBody, PixelBody, PointBody, PresetBody,
     SimFaultsBody, WaypointsBody,
 };
-use super::auth::{actor_from_headers, Actor, Role};
+use super::auth::Role;
+use super::caller::Caller;
 use super::error::ApiError;
 use super::replies::*;
 use super::AppState;
@@ -74,26 +75,14 @@ impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Index {
     }
 }
 
-fn actor(state: &AppState, headers: &HeaderMap) -> Result<Actor, ApiError> {
-    actor_from_headers(headers, &state.token)
-}
-
-async fn act(
-    state: &AppState,
-    headers: &HeaderMap,
-    action: Action,
-) -> Result<Json<Value>, ApiError> {
-    let mut actor = actor(state, headers)?;
+async fn act(state: &AppState, caller: Caller, action: Action) -> Result<Json<Value>, ApiError> {
+    let Caller(mut actor) = caller;
     perform(state, &mut actor, action).await.map(Json)
 }
 
 /// `201 Created` for additions.
-async fn created(
-    state: &AppState,
-    headers: &HeaderMap,
-    action: Action,
-) -> Result<Response, ApiError> {
-    act(state, headers, action)
+async fn created(state: &AppState, caller: Caller, action: Action) -> Result<Response, ApiError> {
+    act(state, caller, action)
         .await
         .map(|body| (StatusCode::CREATED, body).into_response())
 }
@@ -105,11 +94,8 @@ async fn created(
     summary = "Everything at once: mode, bead and estimate, target, path and segment, currents_a (+x, -x, +y, -y), faults, lease, loop timing, revisions",
     responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop crashed (loop_crashed, with the reason): nothing here would be live", body = ApiError))
 )]
-pub async fn status(
-    State(s): State<AppState>,
-    headers: HeaderMap,
-) -> Result<Json<Value>, ApiError> {
-    let who = actor(&s, &headers)?;
+pub async fn status(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
+    let Caller(who) = caller;
     if let Some(reason) = s.loop_handle.crashed() {
         return Err(ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -160,10 +146,10 @@ pub struct SelectBody {
 )]
 pub async fn select_particle(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<SelectBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::SelectParticle { id: b.id }).await
+    act(&s, caller, Action::SelectParticle { id: b.id }).await
 }
 
 #[utoipa::path(
@@ -193,10 +179,10 @@ pub async fn get_target(State(s): State<AppState>) -> Json<Value> {
 )]
 pub async fn put_target(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<PointBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::SetTarget(b)).await
+    act(&s, caller, Action::SetTarget(b)).await
 }
 
 #[utoipa::path(
@@ -210,9 +196,9 @@ pub async fn put_target(
 )]
 pub async fn delete_target(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::ClearTarget).await
+    act(&s, caller, Action::ClearTarget).await
 }
 
 #[utoipa::path(
@@ -243,10 +229,10 @@ pub async fn get_waypoints(State(s): State<AppState>) -> Json<Value> {
 )]
 pub async fn put_waypoints(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<WaypointsBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::SetWaypoints(b)).await
+    act(&s, caller, Action::SetWaypoints(b)).await
 }
 
 #[utoipa::path(
@@ -261,10 +247,10 @@ pub async fn put_waypoints(
 )]
 pub async fn post_waypoint(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<InsertWaypointBody>,
 ) -> Result<Response, ApiError> {
-    created(&s, &headers, Action::AddWaypoint(b)).await
+    created(&s, caller, Action::AddWaypoint(b)).await
 }
 
 #[utoipa::path(
@@ -280,13 +266,13 @@ pub async fn post_waypoint(
 )]
 pub async fn put_waypoint(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     Index(index): Index,
     ValidJson(b): ValidJson<PointBody>,
 ) -> Result<Json<Value>, ApiError> {
     act(
         &s,
-        &headers,
+        caller,
         Action::MoveWaypoint {
             index,
             x_um: b.x_um,
@@ -308,10 +294,10 @@ pub async fn put_waypoint(
 )]
 pub async fn delete_waypoint(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     Index(index): Index,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::DeleteWaypoint { index }).await
+    act(&s, caller, Action::DeleteWaypoint { index }).await
 }
 
 #[utoipa::path(
@@ -325,9 +311,9 @@ pub async fn delete_waypoint(
 )]
 pub async fn delete_waypoints(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::ClearWaypoints).await
+    act(&s, caller, Action::ClearWaypoints).await
 }
 
 #[utoipa::path(
@@ -342,10 +328,10 @@ pub async fn delete_waypoints(
 )]
 pub async fn waypoint_preset(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<PresetBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::WaypointPreset(b)).await
+    act(&s, caller, Action::WaypointPreset(b)).await
 }
 
 #[utoipa::path(
@@ -372,10 +358,10 @@ pub async fn get_obstacles(State(s): State<AppState>) -> Json<Value> {
 )]
 pub async fn put_obstacles(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<ObstaclesBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::SetObstacles(b)).await
+    act(&s, caller, Action::SetObstacles(b)).await
 }
 
 #[utoipa::path(
@@ -390,10 +376,10 @@ pub async fn put_obstacles(
 )]
 pub async fn post_obstacle(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<Obstacle>,
 ) -> Result<Response, ApiError> {
-    created(&s, &headers, Action::AddObstacle(b)).await
+    created(&s, caller, Action::AddObstacle(b)).await
 }
 
 #[utoipa::path(
@@ -409,11 +395,11 @@ pub async fn post_obstacle(
 )]
 pub async fn put_obstacle(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     Index(index): Index,
     ValidJson(b): ValidJson<Obstacle>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::MoveObstacle { index, obstacle: b }).await
+    act(&s, caller, Action::MoveObstacle { index, obstacle: b }).await
 }
 
 #[utoipa::path(
@@ -428,10 +414,10 @@ pub async fn put_obstacle(
 )]
 pub async fn delete_obstacle(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     Index(index): Index,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::DeleteObstacle { index }).await
+    act(&s, caller, Action::DeleteObstacle { index }).await
 }
 
 #[utoipa::path(
@@ -445,9 +431,9 @@ pub async fn delete_obstacle(
 )]
 pub async fn delete_obstacles(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::ClearObstacles).await
+    act(&s, caller, Action::ClearObstacles).await
 }
 
 #[derive(Deserialize, utoipa::ToSchema)]
@@ -472,12 +458,12 @@ pub struct PlanBody {
 )]
 pub async fn plan(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<PlanBody>,
 ) -> Result<Json<Value>, ApiError> {
     act(
         &s,
-        &headers,
+        caller,
         Action::Plan {
             planner: b.planner,
             objective: b.objective,
@@ -530,12 +516,12 @@ pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
 )]
 pub async fn put_controller(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<Value>,
 ) -> Result<Json<Value>, ApiError> {
     act(
         &s,
-        &headers,
+        caller,
         Action::SetController(super::actions::ControllerPatch(b)),
     )
     .await
@@ -582,10 +568,10 @@ pub struct ModeBody {
 )]
 pub async fn put_mode(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<ModeBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::SetMode { mode: b.mode }).await
+    act(&s, caller, Action::SetMode { mode: b.mode }).await
 }
 
 #[derive(Deserialize, Default, utoipa::ToSchema)]
@@ -607,13 +593,13 @@ pub struct EstopBody {
 )]
 pub async fn estop(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     body: Bytes,
 ) -> Result<Json<Value>, ApiError> {
     // Stopping must never fail on a formality: whatever the body, it stops.
     act(
         &s,
-        &headers,
+        caller,
         Action::Estop {
             reason: estop_reason(&body),
         },
@@ -639,8 +625,8 @@ pub fn estop_reason(body: &[u8]) -> String {
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("go")))
 )]
-pub async fn go(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::Go).await
+pub async fn go(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
+    act(&s, caller, Action::Go).await
 }
 
 #[utoipa::path(
@@ -652,8 +638,8 @@ pub async fn go(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Va
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("hold")))
 )]
-pub async fn hold(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::Hold).await
+pub async fn hold(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
+    act(&s, caller, Action::Hold).await
 }
 
 #[utoipa::path(
@@ -665,8 +651,8 @@ pub async fn hold(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("reset")))
 )]
-pub async fn reset(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::Reset).await
+pub async fn reset(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
+    act(&s, caller, Action::Reset).await
 }
 
 #[utoipa::path(
@@ -700,9 +686,9 @@ pub async fn get_calibration(State(s): State<AppState>) -> Json<Value> {
 )]
 pub async fn calibration_start(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::CalibrationStart).await
+    act(&s, caller, Action::CalibrationStart).await
 }
 
 #[derive(Deserialize, utoipa::ToSchema)]
@@ -724,12 +710,12 @@ pub struct ClicksBody {
 )]
 pub async fn calibration_clicks(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<ClicksBody>,
 ) -> Result<Json<Value>, ApiError> {
     act(
         &s,
-        &headers,
+        caller,
         Action::CalibrationClicks {
             centre_px: b.centre_px,
             right_px: b.right_px,
@@ -749,9 +735,9 @@ pub async fn calibration_clicks(
 )]
 pub async fn calibration_accept(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::CalibrationAccept).await
+    act(&s, caller, Action::CalibrationAccept).await
 }
 
 #[utoipa::path(
@@ -765,9 +751,9 @@ pub async fn calibration_accept(
 )]
 pub async fn calibration_cancel(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::CalibrationCancel).await
+    act(&s, caller, Action::CalibrationCancel).await
 }
 
 #[utoipa::path(
@@ -800,7 +786,7 @@ pub struct LeaseBody {
 )]
 pub async fn post_lease(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     body: Bytes,
 ) -> Result<Json<Value>, ApiError> {
     let take_over = if body.is_empty() {
@@ -810,7 +796,7 @@ pub async fn post_lease(
             .map_err(|e| ApiError::bad_request(format!("the body is not valid: {e}")))?
             .take_over
     };
-    act(&s, &headers, Action::LeaseAcquire { take_over }).await
+    act(&s, caller, Action::LeaseAcquire { take_over }).await
 }
 
 #[utoipa::path(
@@ -824,9 +810,9 @@ pub async fn post_lease(
 )]
 pub async fn delete_lease(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::LeaseRelease).await
+    act(&s, caller, Action::LeaseRelease).await
 }
 
 #[utoipa::path(
@@ -839,9 +825,9 @@ pub async fn delete_lease(
 )]
 pub async fn lease_heartbeat(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<Value>, ApiError> {
-    let who = actor(&s, &headers)?;
+    let Caller(who) = caller;
     if who.role != Role::Operator {
         return Err(ApiError::unauthorized());
     }
@@ -858,8 +844,8 @@ pub async fn lease_heartbeat(
     responses((status = 200, description = "OK", body = AuditReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
     security(("operator" = []))
 )]
-pub async fn audit(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
-    if actor(&s, &headers)?.role != Role::Operator {
+pub async fn audit(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
+    if caller.0.role != Role::Operator {
         return Err(ApiError::unauthorized());
     }
     Ok(Json(json!({ "entries": s.audit.recent() })))
@@ -877,10 +863,10 @@ pub async fn audit(State(s): State<AppState>, headers: HeaderMap) -> Result<Json
 )]
 pub async fn sim_faults(
     State(s): State<AppState>,
-    headers: HeaderMap,
+    caller: Caller,
     ValidJson(b): ValidJson<SimFaultsBody>,
 ) -> Result<Json<Value>, ApiError> {
-    act(&s, &headers, Action::SimFaults(b)).await
+    act(&s, caller, Action::SimFaults(b)).await
 }
 
 #[utoipa::path(

@@ -1,16 +1,21 @@
-//! Caps on what clients hold open (issue 11 item 5), per client address and in all: TCP
-//! connections (`server.max_connections[_per_address]`, counted by [`CappedListener`]) and
+//! Caps on what clients hold open (issue 11 item 5), per client network ([`ClientKey`]: all of
+//! loopback is one, IPv6 by /64) and in all: TCP connections
+//! (`server.max_connections[_per_address]`, counted by [`super::listener::CappedListener`]) and
 //! WebSocket sessions (`server.max_ws_sessions[_per_address]`). Each holds a [`SessionSlot`]
 //! for as long as it lives, so one machine opening sockets in a loop cannot take every place
-//! the server has from the lab's other viewers.
+//! the server has from the lab's other viewers. Beside them, small reserves that only the
+//! operator token opens (`server.operator_connections`, `server.operator_sessions`): no number
+//! of anonymous sockets keeps an operator out (issue 24 item 3).
 
 use std::collections::HashMap;
-use std::net::IpAddr;
 use std::sync::{Arc, Mutex};
 
 use axum::http::StatusCode;
 
+use super::client_key::ClientKey;
 use super::error::ApiError;
+
+pub use super::listener::CappedListener;
 
 pub struct SessionCaps {
     total: usize,
@@ -20,13 +25,13 @@ pub struct SessionCaps {
     code: &'static str,
     keys: (&'static str, &'static str),
     /// Open sessions per address (`None`: a connection without a peer address, in-process).
-    open: Mutex<HashMap<Option<IpAddr>, usize>>,
+    open: Mutex<HashMap<ClientKey, usize>>,
 }
 
 /// One open session; dropping it frees its place.
 pub struct SessionSlot {
     caps: Arc<SessionCaps>,
-    address: Option<IpAddr>,
+    address: ClientKey,
 }
 
 impl SessionCaps {
@@ -58,6 +63,29 @@ impl SessionCaps {
         )
     }
 
+    /// The operator's reserve of TCP connections (`server.operator_connections`), for those
+    /// over the caps that present the operator token.
+    pub fn operator_connections(total: usize) -> Arc<SessionCaps> {
+        Self::new(
+            total,
+            total,
+            "operator connections over the caps",
+            "too_many_connections",
+            ("server.operator_connections", "server.operator_connections"),
+        )
+    }
+
+    /// The operator's reserve of WebSocket sessions (`server.operator_sessions`).
+    pub fn operator_sessions(total: usize) -> Arc<SessionCaps> {
+        Self::new(
+            total,
+            total,
+            "operator sessions over the caps",
+            "too_many_sessions",
+            ("server.operator_sessions", "server.operator_sessions"),
+        )
+    }
+
     fn new(
         total: usize,
         per_address: usize,
@@ -75,13 +103,13 @@ impl SessionCaps {
         })
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<Option<IpAddr>, usize>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<ClientKey, usize>> {
         self.open.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// A place for a new session from `address`, or why not: 429 when that address has its
     /// share open, 503 when the server has every session it takes.
-    pub fn admit(self: &Arc<Self>, address: Option<IpAddr>) -> Result<SessionSlot, ApiError> {
+    pub fn admit(self: &Arc<Self>, address: ClientKey) -> Result<SessionSlot, ApiError> {
         let mut open = self.lock();
         let in_all: usize = open.values().sum();
         if in_all >= self.total {
@@ -96,7 +124,7 @@ impl SessionCaps {
         }
         let mine = open.entry(address).or_insert(0);
         if *mine >= self.per_address {
-            let from = address.map_or("this client".to_string(), |a| a.to_string());
+            let from = address.to_string();
             return Err(ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
                 self.code,
@@ -131,111 +159,6 @@ impl Drop for SessionSlot {
     }
 }
 
-/// A TCP listener that counts its open connections per address and in all: one over a cap is
-/// answered with a JSON 429 or 503 and closed, before HTTP reads anything from it.
-pub struct CappedListener {
-    inner: tokio::net::TcpListener,
-    caps: Arc<SessionCaps>,
-}
-
-impl CappedListener {
-    /// `inner` with the caps `server` sets.
-    pub fn new(
-        inner: tokio::net::TcpListener,
-        server: &crate::config::ServerConfig,
-    ) -> CappedListener {
-        CappedListener {
-            inner,
-            caps: SessionCaps::connections(
-                server.max_connections,
-                server.max_connections_per_address,
-            ),
-        }
-    }
-}
-
-/// An accepted connection and its place under the caps (freed when it closes).
-pub struct CountedStream {
-    io: tokio::net::TcpStream,
-    _slot: SessionSlot,
-}
-
-impl axum::serve::Listener for CappedListener {
-    type Io = CountedStream;
-    type Addr = std::net::SocketAddr;
-
-    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
-        loop {
-            let (io, addr) = axum::serve::Listener::accept(&mut self.inner).await;
-            match self.caps.admit(Some(addr.ip())) {
-                Ok(slot) => return (CountedStream { io, _slot: slot }, addr),
-                Err(refused) => {
-                    tracing::warn!(%addr, message = %refused.message, "connection refused");
-                    let body = serde_json::to_string(&refused).unwrap_or_default();
-                    let reply = format!(
-                        "HTTP/1.1 {} {}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
-                        refused.status.as_u16(),
-                        refused.status.canonical_reason().unwrap_or(""),
-                        body.len()
-                    );
-                    // Best effort, without waiting: the connection closes either way.
-                    let _ = io.try_write(reply.as_bytes());
-                }
-            }
-        }
-    }
-
-    fn local_addr(&self) -> std::io::Result<Self::Addr> {
-        self.inner.local_addr()
-    }
-}
-
-impl tokio::io::AsyncRead for CountedStream {
-    fn poll_read(
-        mut self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-        buf: &mut tokio::io::ReadBuf<'_>,
-    ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.io).poll_read(cx, buf)
-    }
-}
-
-impl tokio::io::AsyncWrite for CountedStream {
-    fn poll_write(
-        mut self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-        buf: &[u8],
-    ) -> std::task::Poll<std::io::Result<usize>> {
-        std::pin::Pin::new(&mut self.io).poll_write(cx, buf)
-    }
-
-    fn poll_write_vectored(
-        mut self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-        bufs: &[std::io::IoSlice<'_>],
-    ) -> std::task::Poll<std::io::Result<usize>> {
-        std::pin::Pin::new(&mut self.io).poll_write_vectored(cx, bufs)
-    }
-
-    fn is_write_vectored(&self) -> bool {
-        self.io.is_write_vectored()
-    }
-
-    fn poll_flush(
-        mut self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-    ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.io).poll_flush(cx)
-    }
-
-    fn poll_shutdown(
-        mut self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-    ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.io).poll_shutdown(cx)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -243,8 +166,8 @@ mod tests {
     #[test]
     fn each_address_has_its_share_and_the_total_holds() {
         let caps = SessionCaps::sessions(3, 2);
-        let a: Option<IpAddr> = Some("10.0.0.1".parse().unwrap());
-        let b: Option<IpAddr> = Some("10.0.0.2".parse().unwrap());
+        let a = ClientKey::of(Some("10.0.0.1".parse().unwrap()));
+        let b = ClientKey::of(Some("10.0.0.2".parse().unwrap()));
         let a1 = caps.admit(a).unwrap();
         let _a2 = caps.admit(a).unwrap();
         assert_eq!(

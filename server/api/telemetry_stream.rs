@@ -134,11 +134,12 @@ impl TelemetrySetting {
             next.changes_only = c;
         }
         if let Some(hz) = request.max_hz {
-            if !(hz.is_finite() && hz > 0.0 && hz <= server_max_hz) {
+            let least = super::frame_streams::MIN_RATE_HZ;
+            if !(hz.is_finite() && hz >= least && hz <= server_max_hz) {
                 return Err((
                     "telemetry.max_hz".into(),
                     format!(
-                        "must be above 0 and at most {server_max_hz} Hz (server.telemetry_hz), got {hz}"
+                        "must be from {least} to {server_max_hz} Hz (server.telemetry_hz), got {hz}"
                     ),
                 ));
             }

@@ -382,20 +382,132 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
     serde_json::to_value(ServerMessage::Hello(hello)).unwrap_or(Value::Null)
 }
 
+/// Client messages read ahead of the session at most; a client that sends faster than its
+/// session can answer is closed (1008) rather than buffered without bound.
+pub const INBOX: usize = 256;
+
+/// What the reader hands the session.
+enum Inbound {
+    /// A text message (not an e-stop: the reader carried that out already).
+    Text(Utf8Bytes),
+    /// The reply to an e-stop the reader carried out.
+    Reply(Value),
+}
+
+/// Why the reader stopped.
+enum ReaderEnd {
+    Closed,
+    /// A message over `server.max_ws_message_bytes`: close with 1009.
+    TooBig,
+    /// More than [`INBOX`] messages waiting for the session: close with 1008.
+    Flooded,
+}
+
+/// Read the client's messages as they come, whatever the session is doing (a send to a slow
+/// client, a long telemetry gap): an e-stop is carried out here at once, so it never waits
+/// behind anything the session does (issue 24 item 5); heartbeats refresh the lease this
+/// session holds (`lease`) here too. Everything else goes to the session through `inbox`.
+async fn read_client<R>(
+    mut rx: R,
+    state: AppState,
+    mut actor: Actor,
+    lease: watch::Receiver<Option<String>>,
+    inbox: tokio::sync::mpsc::Sender<Inbound>,
+) -> ReaderEnd
+where
+    R: Stream<Item = Result<Message, axum::Error>> + Unpin,
+{
+    loop {
+        let message = match rx.next().await {
+            Some(Ok(m)) => m,
+            Some(Err(e)) => {
+                let text = e.to_string();
+                if text.contains("too long") || text.contains("Space limit") {
+                    // Larger than server.max_ws_message_bytes: never parsed.
+                    return ReaderEnd::TooBig;
+                }
+                return ReaderEnd::Closed;
+            }
+            None => return ReaderEnd::Closed,
+        };
+        let body = match message {
+            Message::Text(body) => body,
+            Message::Close(_) => return ReaderEnd::Closed,
+            _ => continue,
+        };
+        // Only the session that holds the lease (by its id) refreshes it.
+        if let Some(id) = lease.borrow().as_deref() {
+            state.lease.heartbeat(id);
+        }
+        let inbound = match estop_of(body.as_str()) {
+            Some((id, reason)) => {
+                actor.lease_id = lease.borrow().clone();
+                let result = perform(&state, &mut actor, Action::Estop { reason }).await;
+                Inbound::Reply(match result {
+                    Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
+                    Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
+                })
+            }
+            None => Inbound::Text(body),
+        };
+        if inbox.try_send(inbound).is_err() {
+            return ReaderEnd::Flooded;
+        }
+    }
+}
+
+/// An e-stop command's id and reason: `{"type": "command", "action": "estop", ...}` with any
+/// body (none, null, malformed: it stops all the same).
+fn estop_of(text: &str) -> Option<(Value, String)> {
+    // Cheap first: most messages are not e-stops.
+    if !text.contains("estop") {
+        return None;
+    }
+    let v: Value = serde_json::from_str(text).ok()?;
+    if v.get("type").and_then(Value::as_str) != Some("command")
+        || v.get("action").and_then(Value::as_str) != Some("estop")
+    {
+        return None;
+    }
+    let reason = v
+        .get("body")
+        .and_then(|b| b.get("reason"))
+        .and_then(Value::as_str)
+        .unwrap_or_default()
+        .to_string();
+    Some((v.get("id").cloned().unwrap_or(Value::Null), reason))
+}
+
 /// Run one client session until it closes.
 pub async fn session<S>(socket: S, state: AppState, mut actor: Actor)
 where
     S: Sink<Message> + Stream<Item = Result<Message, axum::Error>> + Send + Unpin + 'static,
 {
-    let (mut tx, mut rx) = socket.split();
+    let (mut tx, rx) = socket.split();
+    let (lease_tx, lease_rx) = watch::channel(actor.lease_id.clone());
+    let (inbox_tx, mut inbox) = tokio::sync::mpsc::channel(INBOX);
+    let mut reader = tokio::spawn(read_client(
+        rx,
+        state.clone(),
+        actor.clone(),
+        lease_rx,
+        inbox_tx,
+    ));
     let mut telemetry = state.telemetry_json.clone();
     let mut telemetry_wanted = TelemetrySubscription::new(default_telemetry(&state, actor.role));
     let mut frames = FrameSubscription::new(&state, default_frames(&state, actor.role));
     let mut events = state.loop_handle.subscribe_events();
     let mut heartbeat = tokio::time::interval(Duration::from_secs(1));
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    // Telemetry newest-wins at the session's rate: a change arms the timer for when the next
+    // message is due (never a sleep inside an arm: everything else goes on meanwhile).
     let mut last_telemetry = tokio::time::Instant::now() - telemetry_wanted.setting.gap();
+    let telemetry_due = tokio::time::sleep_until(tokio::time::Instant::now());
+    tokio::pin!(telemetry_due);
+    let mut telemetry_pending = false;
     let mut commands = CommandQueue::default();
+    // The stops other than the e-stop (hold, idle, lease release): never behind the queue.
+    let mut stops = futures_util::stream::FuturesUnordered::new();
 
     let text = |v: Value| Message::Text(Utf8Bytes::from(v.to_string()));
     if tx
@@ -403,31 +515,34 @@ where
         .await
         .is_err()
     {
+        reader.abort();
         return;
     }
     // Send what there is now, then follow the changes.
     telemetry.mark_changed();
-    loop {
+    let end = loop {
         tokio::select! {
-            changed = telemetry.changed() => {
-                if changed.is_err() { break; }
-                let wait = telemetry_wanted.setting.gap().saturating_sub(last_telemetry.elapsed());
-                if !wait.is_zero() {
-                    tokio::time::sleep(wait).await;
-                }
+            changed = telemetry.changed(), if !telemetry_pending => {
+                if changed.is_err() { break None; }
+                telemetry_pending = true;
+                telemetry_due.as_mut().reset(last_telemetry + telemetry_wanted.setting.gap());
+            }
+            () = &mut telemetry_due, if telemetry_pending => {
+                telemetry_pending = false;
                 // A reply that is ready goes first: its command's effect is in this telemetry.
                 if let Some(finished) = commands.finished_now() {
                     let reply = commands.done(&state, &mut actor, finished);
-                    if tx.send(text(reply)).await.is_err() { break; }
+                    let _ = lease_tx.send(actor.lease_id.clone());
+                    if tx.send(text(reply)).await.is_err() { break None; }
                 }
                 let body: Arc<str> = telemetry_wanted.pick(&telemetry.borrow_and_update());
                 last_telemetry = tokio::time::Instant::now();
-                if tx.send(Message::Text(Utf8Bytes::from(&*body))).await.is_err() { break; }
+                if tx.send(Message::Text(Utf8Bytes::from(&*body))).await.is_err() { break None; }
             }
             frame = frames.next() => {
-                let Some(frame) = frame else { break };
+                let Some(frame) = frame else { break None };
                 if let Some(bytes) = frame {
-                    if tx.send(Message::Binary(bytes)).await.is_err() { break; }
+                    if tx.send(Message::Binary(bytes)).await.is_err() { break None; }
                 }
             }
             event = events.recv() => {
@@ -435,11 +550,11 @@ where
                     Ok(e) => {
                         let mut v = serde_json::to_value(&e).unwrap_or(Value::Null);
                         if let Value::Object(m) = &mut v { m.insert("type".into(), json!("event")); }
-                        if tx.send(text(v)).await.is_err() { break; }
+                        if tx.send(text(v)).await.is_err() { break None; }
                     }
                     // A slow client misses events; it is not disconnected.
                     Err(RecvError::Lagged(_)) => continue,
-                    Err(RecvError::Closed) => break,
+                    Err(RecvError::Closed) => break None,
                 }
             }
             _ = heartbeat.tick() => {
@@ -450,71 +565,86 @@ where
                     "lease": state.lease.info(),
                     "server_time_ms": unix_ms_now(),
                 });
-                if tx.send(text(beat)).await.is_err() { break; }
+                if tx.send(text(beat)).await.is_err() { break None; }
             }
             finished = commands.finished() => {
                 let reply = commands.done(&state, &mut actor, finished);
-                if tx.send(text(reply)).await.is_err() { break; }
+                let _ = lease_tx.send(actor.lease_id.clone());
+                if tx.send(text(reply)).await.is_err() { break None; }
             }
-            incoming = rx.next() => {
-                let message = match incoming {
-                    Some(Ok(m)) => m,
-                    Some(Err(e)) => {
-                        let text = e.to_string();
-                        if text.contains("too long") || text.contains("Space limit") {
-                            // Larger than server.max_ws_message_bytes: never parsed.
-                            let _ = tx.send(Message::Close(Some(axum::extract::ws::CloseFrame {
-                                code: 1009,
-                                reason: Utf8Bytes::from("message too big"),
-                            }))).await;
-                            let _ = tx.flush().await;
-                        }
-                        break;
-                    }
-                    None => break,
+            Some((reply, after)) = stops.next(), if !stops.is_empty() => {
+                let (reply, after): (Value, Actor) = (reply, after);
+                actor.lease_id = after.lease_id;
+                let _ = lease_tx.send(actor.lease_id.clone());
+                if tx.send(text(reply)).await.is_err() { break None; }
+            }
+            inbound = inbox.recv() => {
+                let Some(inbound) = inbound else {
+                    // The reader ended: why.
+                    break (&mut reader).await.ok();
                 };
-                match message {
-                    Message::Text(body) => {
-                        if let Some(reply) = handle_client_text(&state, &mut actor, &mut frames, &mut telemetry_wanted, &mut commands, body.as_str()).await {
-                            if tx.send(text(reply)).await.is_err() { break; }
-                        }
-                    }
-                    Message::Close(_) => break,
-                    _ => {}
+                let reply = match inbound {
+                    Inbound::Reply(reply) => Some(reply),
+                    Inbound::Text(body) => handle_client_text(
+                        &state, &mut actor, &mut frames, &mut telemetry_wanted, &mut commands,
+                        &mut stops, body.as_str(),
+                    ),
+                };
+                if let Some(reply) = reply {
+                    if tx.send(text(reply)).await.is_err() { break None; }
                 }
             }
         }
+    };
+    reader.abort();
+    let close = match end {
+        Some(ReaderEnd::TooBig) => Some((1009, "message too big")),
+        Some(ReaderEnd::Flooded) => Some((1008, "too many messages waiting for their answers")),
+        _ => None,
+    };
+    if let Some((code, reason)) = close {
+        let _ = tx
+            .send(Message::Close(Some(axum::extract::ws::CloseFrame {
+                code,
+                reason: Utf8Bytes::from(reason),
+            })))
+            .await;
+        let _ = tx.flush().await;
     }
 }
 
-/// The frames one session gets: its setting, the shared stream of that size and quality, and
-/// its own rate gate.
+/// The frames one session gets: its setting, the shared stream of that size and quality (none
+/// at all while it asks for no frames: `max_fps` 0 starts no encode), and its own rate gate.
 struct FrameSubscription {
     setting: FrameSetting,
-    stream: watch::Receiver<Option<Bytes>>,
+    stream: Option<watch::Receiver<Option<Bytes>>>,
     gate: RateGate,
 }
 
 impl FrameSubscription {
     fn new(state: &AppState, setting: FrameSetting) -> Self {
-        let mut stream = state.frame_streams.subscribe(&setting);
-        // Send the newest frame at once.
-        stream.mark_changed();
+        let gate = RateGate::new(setting.max_fps);
+        let stream = (!gate.closed()).then(|| {
+            let mut stream = state.frame_streams.subscribe(&setting);
+            // Send the newest frame at once.
+            stream.mark_changed();
+            stream
+        });
         FrameSubscription {
             setting,
             stream,
-            gate: RateGate::new(setting.max_fps),
+            gate,
         }
     }
 
     /// The next frame to send (`Some(None)`: a frame skipped by the rate), `None` when the
     /// stream ended. Pending while the client asked for no frames.
     async fn next(&mut self) -> Option<Option<Bytes>> {
-        if self.gate.closed() {
+        let Some(stream) = self.stream.as_mut() else {
             return std::future::pending().await;
-        }
-        self.stream.changed().await.ok()?;
-        let frame = self.stream.borrow_and_update().clone();
+        };
+        stream.changed().await.ok()?;
+        let frame = stream.borrow_and_update().clone();
         Some(frame.filter(|_| self.gate.pass(std::time::Instant::now())))
     }
 
@@ -522,13 +652,12 @@ impl FrameSubscription {
     fn apply(
         &mut self,
         state: &AppState,
+        role: Role,
         request: &FrameRequest,
         telemetry: TelemetrySetting,
     ) -> Value {
-        match self
-            .setting
-            .updated(request, state.config.control_loop.stream_fps)
-        {
+        let limits = super::frame_streams::FrameLimits::of(state, role);
+        match self.setting.updated(request, &limits) {
             Ok(setting) => {
                 if setting != self.setting {
                     *self = FrameSubscription::new(state, setting);
@@ -547,18 +676,21 @@ impl FrameSubscription {
     }
 }
 
-async fn handle_client_text(
+/// A session's running stops (hold, idle, lease release): each resolves to its reply and the
+/// actor as it left it.
+type Stops = futures_util::stream::FuturesUnordered<
+    futures_util::future::BoxFuture<'static, (Value, Actor)>,
+>;
+
+fn handle_client_text(
     state: &AppState,
     actor: &mut Actor,
     frames: &mut FrameSubscription,
     telemetry: &mut TelemetrySubscription,
     queue: &mut CommandQueue,
+    stops: &mut Stops,
     body: &str,
 ) -> Option<Value> {
-    // Only the session that holds the lease (by its id) refreshes it.
-    if let Some(id) = &actor.lease_id {
-        state.lease.heartbeat(id);
-    }
     let message: ClientMessage = match serde_json::from_str(body) {
         Ok(m) => m,
         Err(e) => {
@@ -593,28 +725,38 @@ async fn handle_client_text(
                     );
                 }
             };
-            let answer = frames.apply(state, &frame_request.unwrap_or_default(), wanted);
+            let answer = frames.apply(
+                state,
+                actor.role,
+                &frame_request.unwrap_or_default(),
+                wanted,
+            );
             if answer["type"] == "subscribed" {
                 telemetry.setting = wanted;
             }
             Some(answer)
         }
         ClientMessage::Command { id, action } => {
-            if action.get("action").and_then(Value::as_str) == Some("estop") {
-                // Any body (none, null, malformed) stops.
-                let reason = action
-                    .get("body")
-                    .and_then(|b| b.get("reason"))
-                    .and_then(Value::as_str)
-                    .unwrap_or_default()
-                    .to_string();
-                let result = perform(state, actor, Action::Estop { reason }).await;
-                return Some(match result {
-                    Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
-                    Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
-                });
+            if is_stop(&action) {
+                stops.push(super::ws_commands::run(
+                    state.clone(),
+                    actor.clone(),
+                    id,
+                    action,
+                ));
+                return None;
             }
             queue.push(state, actor, id, action)
         }
+    }
+}
+
+/// Hold, idle and releasing the lease: run at once beside the queue, never behind a slow
+/// command (the loop takes them first too).
+fn is_stop(action: &Value) -> bool {
+    match action.get("action").and_then(Value::as_str) {
+        Some("hold" | "lease_release") => true,
+        Some("set_mode") => action.pointer("/body/mode").and_then(Value::as_str) == Some("idle"),
+        _ => false,
     }
 }

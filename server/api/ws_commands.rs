@@ -91,7 +91,7 @@ impl CommandQueue {
 }
 
 /// Parse and perform one command; the reply message.
-fn run(
+pub(crate) fn run(
     state: AppState,
     mut actor: Actor,
     id: Value,

@@ -13,6 +13,7 @@ pub mod render;
 pub mod reproduce;
 pub mod serve;
 pub mod simulate;
+pub mod stop_signals;
 pub mod track;
 
 use std::path::Path;

@@ -8,6 +8,7 @@ use microsteer::config::Config;
 use microsteer::rig::RigKind;
 use microsteer::secret::Secret;
 
+use super::stop_signals::{exit_now, StopSignals, EXIT_DEADLINE};
 use super::{load_config, usage};
 
 #[derive(clap::Args)]
@@ -34,6 +35,13 @@ pub struct ServeArgs {
 
 pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
     let mut config = load_config(config)?;
+    // First, before any thread starts: SIGINT and SIGTERM go to their own thread.
+    // It runs one real-time step above the loop (0: neither is real-time).
+    let priority = match config.control_loop.realtime_priority {
+        0 => 0,
+        p => p.saturating_add(1),
+    };
+    let signals = StopSignals::install(priority).context("install the SIGINT/SIGTERM thread")?;
     if let Some(b) = args.bind {
         config.server.bind = b;
     }
@@ -57,50 +65,14 @@ pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
         }
     }
     config.validate().map_err(|e| usage(e.to_string()))?;
-    serve(config)
+    serve(config, signals)
 }
 
-/// How long HTTP may drain after a stop signal before the server exits anyway.
-const DRAIN: std::time::Duration = std::time::Duration::from_secs(3);
-
-/// SIGINT and SIGTERM, registered once (so that a second signal is never missed).
-struct StopSignals {
-    #[cfg(unix)]
-    int: tokio::signal::unix::Signal,
-    #[cfg(unix)]
-    term: tokio::signal::unix::Signal,
-}
-
-impl StopSignals {
-    fn install() -> std::io::Result<StopSignals> {
-        #[cfg(unix)]
-        {
-            use tokio::signal::unix::{signal, SignalKind};
-            Ok(StopSignals {
-                int: signal(SignalKind::interrupt())?,
-                term: signal(SignalKind::terminate())?,
-            })
-        }
-        #[cfg(not(unix))]
-        Ok(StopSignals {})
-    }
-
-    /// The next one, by name.
-    async fn next(&mut self) -> &'static str {
-        #[cfg(unix)]
-        {
-            tokio::select! {
-                _ = self.int.recv() => "SIGINT",
-                _ = self.term.recv() => "SIGTERM",
-            }
-        }
-        #[cfg(not(unix))]
-        {
-            let _ = tokio::signal::ctrl_c().await;
-            "Ctrl-C"
-        }
-    }
-}
+/// How long HTTP may drain after a stop signal before the server closes what is left: the
+/// loop and the recorder then finish within the rest of [`EXIT_DEADLINE`].
+const DRAIN: std::time::Duration = std::time::Duration::from_millis(1500);
+/// How long the loop thread and the recorder each get to finish after HTTP.
+const FINISH: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// Log to stderr through `tracing` (`RUST_LOG`, default `info,tower_http=warn`).
 pub fn init_tracing() {
@@ -113,7 +85,10 @@ pub fn init_tracing() {
         .init();
 }
 
-fn serve(mut config: Config) -> anyhow::Result<()> {
+/// Serve until a stop signal or a crashed loop; then end the process with [`exit_now`] (see
+/// `stop_signals`: no C++ destructors while a thread may still be in OpenCV), within
+/// [`EXIT_DEADLINE`] of the signal whatever blocking work is in flight.
+fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
     let generated = config.server.operator_token.is_empty();
     if generated {
         config.server.operator_token = Secret::new(microsteer::api::auth::new_token());
@@ -132,8 +107,11 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         .enable_all()
         .thread_name("server")
         .build()?;
-    runtime.block_on(async move {
+    let result = runtime.block_on(async move {
         let handle = microsteer::runtime::spawn(config.clone(), rig)?;
+        // From here the first signal zeroes the coils through the gate, on its own thread.
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        signals.arm(handle.gate().clone(), stop_tx.clone());
         let listener = tokio::net::TcpListener::bind(&config.server.bind)
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
@@ -164,28 +142,11 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
                 token.expose()
             );
         }
-        println!("Ctrl-C stops the loop and zeroes the coils.");
-        // The first SIGINT/SIGTERM zeroes the coils at once through the safety gate (before
-        // HTTP drains), then HTTP drains for at most DRAIN; a second signal exits at once. A
-        // crashed loop stops the server the same way, and the exit status says so.
-        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-        let gate = handle.gate().clone();
-        let signals_stop = stop_tx.clone();
-        let mut signals = StopSignals::install().context("install the SIGINT/SIGTERM handlers")?;
-        tokio::spawn(async move {
-            let which = signals.next().await;
-            let report = gate.trip(&format!("shutdown ({which})"));
-            eprintln!(
-                "{which}: coils zeroed ({}; {:.2} ms); draining HTTP for at most {} s (again to exit at once)",
-                if report.coils_zero { "confirmed" } else { "NOT confirmed" },
-                report.latency_ms,
-                DRAIN.as_secs()
-            );
-            let _ = signals_stop.send(true);
-            let which = signals.next().await;
-            eprintln!("{which} again: exiting at once");
-            std::process::exit(130);
-        });
+        println!(
+            "Ctrl-C (or SIGTERM) zeroes the coils at once and stops within {} s; again to exit at once.",
+            EXIT_DEADLINE.as_secs()
+        );
+        // A crashed loop stops the server the same way, and the exit status says so.
         let crash_handle = handle.clone();
         let crash_stop = stop_tx.clone();
         let crashed = tokio::spawn(async move {
@@ -193,38 +154,43 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
             let _ = crash_stop.send(true);
             reason
         });
-        let mut drain_rx = stop_rx.clone();
-        let mut shutdown_rx = stop_rx;
-        // Connections counted per address and in all; `tap_io` keeps the peer's address.
-        use axum::serve::ListenerExt;
-        let listener = microsteer::api::session_caps::CappedListener::new(listener, &config.server)
-            .tap_io(|_| {});
-        let served = axum::serve(
-            listener,
-            microsteer::api::app(state).into_make_service_with_connect_info::<std::net::SocketAddr>(),
-        )
-        .with_graceful_shutdown(async move {
-            let _ = shutdown_rx.wait_for(|s| *s).await;
-        });
-        let served = tokio::select! {
-            r = served => r,
-            _ = async {
-                let _ = drain_rx.wait_for(|s| *s).await;
-                tokio::time::sleep(DRAIN).await;
-            } => {
-                eprintln!("HTTP did not drain within {} s: closing the remaining connections", DRAIN.as_secs());
-                Ok(())
-            }
-        };
-        // Every exit path: stop the loop, which zeroes the coils (again); finish a run recording.
-        handle.shutdown().await;
-        let _ = tokio::task::spawn_blocking(move || recorder.shutdown()).await;
+        let end = microsteer::api::http_server::serve(listener, state, stop_rx, DRAIN).await;
+        if end == microsteer::api::http_server::ServeEnd::DrainTimedOut {
+            eprintln!(
+                "HTTP did not drain within {:.1} s: closed the remaining connections",
+                DRAIN.as_secs_f64()
+            );
+        }
+        // Every exit path: stop the loop, which zeroes the coils (again); finish a run
+        // recording. Each bounded: the gate has zeroed the coils already, and an unfinished
+        // recording is repaired at the next start.
+        if tokio::time::timeout(FINISH, handle.shutdown()).await.is_err() {
+            eprintln!("the control loop did not end within {:.1} s (coils zeroed by the gate)", FINISH.as_secs_f64());
+        }
+        let finished = tokio::task::spawn_blocking(move || recorder.shutdown());
+        if tokio::time::timeout(FINISH, finished).await.is_err() {
+            eprintln!("the run recording did not finish within {:.1} s: it is repaired at the next start", FINISH.as_secs_f64());
+        }
         println!("stopped; coils zeroed");
+        crashed.abort();
         if let Some(reason) = handle.crashed() {
-            crashed.abort();
             anyhow::bail!("{reason} (the coils were zeroed)");
         }
-        crashed.abort();
-        served.map_err(anyhow::Error::from)
-    })
+        anyhow::Ok(())
+    });
+    // Blocking work still in flight (a viewer's field map, the start-up authority map) is not
+    // waited for.
+    runtime.shutdown_timeout(std::time::Duration::from_millis(200));
+    let code = match result {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if e.downcast_ref::<super::UsageError>().is_some() {
+                2
+            } else {
+                1
+            }
+        }
+    };
+    exit_now(code)
 }

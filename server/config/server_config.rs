@@ -70,8 +70,26 @@ pub struct ServerConfig {
     /// closed. Default 500.
     pub max_connections_per_address: usize,
     /// Wrong operator tokens one address may send in a minute; then its requests carrying a
-    /// token are refused with 429 until the minute is over. Default 10.
+    /// wrong token are refused with 429 until the minute is over (the right token always
+    /// passes). Default 10.
     pub max_failed_auth_per_min: u32,
+    /// The longest a client may take to send a request's head, and then its body [s]; also the
+    /// longest a keep-alive connection waits for its next request. Default 10.
+    pub header_read_timeout_s: f64,
+    /// A connection with no byte either way for this long, and no request being handled, is
+    /// closed (an idle keep-alive, a silent WebSocket peer, a client that stopped reading) [s].
+    /// Default 60.
+    pub idle_timeout_s: f64,
+    /// TCP connections beyond `max_connections[_per_address]` for clients that present the
+    /// operator token in their first request (the rest over the caps are refused): idle sockets
+    /// from anywhere never keep an operator's e-stop out. Default 16.
+    pub operator_connections: usize,
+    /// WebSocket sessions beyond `max_ws_sessions[_per_address]` for operators. Default 8.
+    pub operator_sessions: usize,
+    /// Threads that compute what anyone may ask for (`GET /fieldmap`, `/authority`), each at a
+    /// low CPU priority; when all are busy such a request is answered 503 with Retry-After.
+    /// Default 1 (the loop, the camera and the encoder keep the other cores).
+    pub compute_workers: usize,
 }
 
 impl Default for ServerConfig {
@@ -99,6 +117,11 @@ impl Default for ServerConfig {
             max_connections: 2000,
             max_connections_per_address: 500,
             max_failed_auth_per_min: 10,
+            header_read_timeout_s: 10.0,
+            idle_timeout_s: 60.0,
+            operator_connections: 16,
+            operator_sessions: 8,
+            compute_workers: 1,
         }
     }
 }
@@ -173,6 +196,20 @@ impl ServerConfig {
                 ));
             }
         }
+        for (key, v) in [
+            ("header_read_timeout_s", self.header_read_timeout_s),
+            ("idle_timeout_s", self.idle_timeout_s),
+        ] {
+            if !(v.is_finite() && (0.1..=3600.0).contains(&v)) {
+                return Err(ParamError::new(
+                    key,
+                    format!("must be from 0.1 to 3600 s, got {v}"),
+                ));
+            }
+        }
+        count_in("operator_connections", self.operator_connections, 1, 10_000)?;
+        count_in("operator_sessions", self.operator_sessions, 1, 10_000)?;
+        count_in("compute_workers", self.compute_workers, 1, 64)?;
         positive("viewer_frame_fps", self.viewer_frame_fps)?;
         positive("viewer_telemetry_hz", self.viewer_telemetry_hz)?;
         crate::api::frame_streams::scale_divisor(self.viewer_frame_scale)

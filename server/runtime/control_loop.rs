@@ -160,6 +160,15 @@ impl LoopHandle {
     }
 
     /// Send a command without waiting for an answer (fire and forget).
+    /// Send a command that needs no answer, waiting for room in its queue (never dropped
+    /// while the loop runs).
+    pub async fn send(&self, command: Command) -> Result<(), CommandError> {
+        self.queue(&command)
+            .send(command)
+            .await
+            .map_err(|_| CommandError::Stopped)
+    }
+
     pub fn notify(&self, command: Command) -> Result<(), CommandError> {
         self.queue(&command)
             .try_send(command)
@@ -257,7 +266,7 @@ impl LoopHandle {
 /// Put the calling thread in the SCHED_FIFO class at `priority` (Linux), so that other work on
 /// a busy machine does not delay the loop's ticks.
 #[cfg(target_os = "linux")]
-fn set_realtime_priority(priority: u32) -> std::io::Result<()> {
+pub fn set_realtime_priority(priority: u32) -> std::io::Result<()> {
     let param = libc::sched_param {
         sched_priority: priority.min(99) as libc::c_int,
     };
@@ -297,7 +306,7 @@ fn raise_thread_priority(_nice: i32) -> std::io::Result<()> {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn set_realtime_priority(_priority: u32) -> std::io::Result<()> {
+pub fn set_realtime_priority(_priority: u32) -> std::io::Result<()> {
     Err(std::io::Error::other(
         "real-time scheduling is only set up on Linux",
     ))

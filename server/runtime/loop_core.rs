@@ -397,9 +397,10 @@ impl LoopCore {
 
     /// Apply an allocation through the limit (zero while a fault is latched).
     pub(super) fn apply(&mut self, allocation: Allocation) {
-        if let Some(reason) = self.gate.tripped() {
-            // Tripped from outside the loop (the API's e-stop): latch it here too.
-            self.latch(FaultKind::EmergencyStop, reason);
+        if let Some((kind, reason)) = self.gate.tripped_as() {
+            // Tripped from outside the loop (the API's e-stop, the lease watchdog): latch it
+            // here too.
+            self.latch(kind, reason);
         }
         let currents = if self.faults.is_empty() {
             allocation.currents

@@ -16,7 +16,7 @@ pub mod telemetry;
 pub mod timing;
 
 pub use commands::{Command, CommandError, ListEdit, Mode, PlanPreview, PlannerChoice};
-pub use control_loop::{spawn, EncodedFrame, LoopHandle, TickSink};
+pub use control_loop::{set_realtime_priority, spawn, EncodedFrame, LoopHandle, TickSink};
 pub use loop_core::{LoopCore, LoopError, Rig, TickOutcome};
 pub use loop_planning::cost_map_of;
 pub use safety::{Fault, FaultKind, LimitedCoils};

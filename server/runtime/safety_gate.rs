@@ -13,13 +13,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Instant;
 
+use super::safety::FaultKind;
 use crate::physics::Currents;
 use crate::rig::{CoilDriver, RigError};
 
 struct GateInner {
     driver: Mutex<Box<dyn CoilDriver>>,
     tripped: AtomicBool,
-    reason: Mutex<String>,
+    /// Why, and as which fault the loop latches it.
+    reason: Mutex<(FaultKind, String)>,
 }
 
 /// The gate in front of the coil driver. Cheap to clone; every clone is the same gate.
@@ -45,7 +47,7 @@ impl SafetyGate {
             inner: Arc::new(GateInner {
                 driver: Mutex::new(driver),
                 tripped: AtomicBool::new(false),
-                reason: Mutex::new(String::new()),
+                reason: Mutex::new((FaultKind::EmergencyStop, String::new())),
             }),
         }
     }
@@ -55,13 +57,20 @@ impl SafetyGate {
         self.inner.driver.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Refuse every later non-zero write and zero the coils now, on the calling thread.
+    /// Refuse every later non-zero write and zero the coils now, on the calling thread (an
+    /// emergency stop).
     pub fn trip(&self, reason: &str) -> StopReport {
+        self.trip_as(FaultKind::EmergencyStop, reason)
+    }
+
+    /// [`trip`](Self::trip), latched by the loop as `kind` (the lease watchdog's dead-man is
+    /// an operator-lost fault, not an e-stop).
+    pub fn trip_as(&self, kind: FaultKind, reason: &str) -> StopReport {
         let started = Instant::now();
         {
             let mut r = self.inner.reason.lock().unwrap_or_else(|e| e.into_inner());
             if !self.inner.tripped.load(Ordering::SeqCst) {
-                *r = reason.to_string();
+                *r = (kind, reason.to_string());
             }
             // Set under the reason's lock and before the driver's: a write that takes the
             // driver after this point is refused.
@@ -84,6 +93,11 @@ impl SafetyGate {
 
     /// Why the gate is closed, while it is.
     pub fn tripped(&self) -> Option<String> {
+        self.tripped_as().map(|(_, reason)| reason)
+    }
+
+    /// Why the gate is closed and as which fault, while it is.
+    pub fn tripped_as(&self) -> Option<(FaultKind, String)> {
         if self.inner.tripped.load(Ordering::SeqCst) {
             Some(
                 self.inner
