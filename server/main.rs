@@ -88,6 +88,8 @@ fn main() -> ExitCode {
         Command::Reproduce(args) => cli::reproduce::run(args, config),
         Command::Simulate(args) => cli::simulate::run(args, config),
     };
+    // What the server queued for stderr (see cli::log_writer) is written before the exit.
+    cli::log_writer::drain(std::time::Duration::from_millis(500));
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -7,11 +7,11 @@
 //! | 1 the token in anonymous answers and recordings | `no_anonymous_answer_and_no_recorded_file_carries_the_operator_token` |
 //! | 2 a viewer empties the holder's budget | `an_anonymous_flood_under_the_holders_label_refuses_none_of_the_holders_commands` |
 //! | 3 wrong tokens lock out the right one | `the_right_tokens_estop_stops_after_a_flood_of_wrong_ones_from_its_address` |
-//! | 4 no timeouts, every slot held | `half_sent_and_idle_connections_are_closed_by_their_timeouts`, `the_estop_zeroes_the_coils_with_every_connection_slot_held` |
-//! | 5 replay reads whole files | `runs::` (the replay tests: memory of a dozen reads bounded by one) |
+//! | 4 no timeouts, every slot held | `half_sent_and_idle_connections_are_closed_by_their_timeouts`, `the_estop_zeroes_the_coils_with_every_connection_slot_held`, `viewers_holding_every_socket_leave_the_operators_reserve`, `api::listener` (the idle timer) |
+//! | 5 replay reads whole files | `replay::` and `runs::` (reads stream through the MCAP index; benches/replay.rs measures the memory of a dozen reads) |
 //! | 6 anonymous work without bound | `viewers_share_three_frame_variants_and_no_frames_start_no_encode`, `a_flood_of_field_maps_is_cached_and_bounded_by_the_workers`, `pages_of_other_sites_cannot_use_the_api_or_frame_the_page` |
 //! | 7 tiny rates | `a_tiny_rate_is_refused_by_name_and_the_session_lives_on` |
-//! | 8 the e-stop behind a slow subscription | `a_sockets_estop_acts_before_its_slow_telemetry_is_due` |
+//! | 8 the e-stop behind a slow subscription | `a_sockets_estop_acts_before_its_slow_telemetry_is_due`, `a_flooding_viewer_socket_is_closed_and_the_operators_estop_stands` |
 //! | 9 the dead-man dropped on a full queue | `a_lapsed_lease_zeroes_the_coils_while_the_loop_is_stuck` |
 //! | 10 the token printed | `process::serve_prints_the_token_only_when_it_made_it` |
 //! | 11 the exit | `process::a_second_signal_exits_at_once_and_cleanly`, `process::the_process_exits_whatever_blocking_work_is_in_flight` |
@@ -760,6 +760,91 @@ async fn a_sockets_estop_acts_before_its_slow_telemetry_is_due() {
     s.handle.shutdown().await;
 }
 
+/// Finding 8, the other side: a viewer socket that floods messages (faster than its budget of
+/// messages per second) is closed with 1008, and the operator's socket meanwhile answers and
+/// stops at once.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_flooding_viewer_socket_is_closed_and_the_operators_estop_stands() {
+    let s = start(test_config()).await;
+    let addr = listen(&s).await;
+    let (mut op, _) = operator_ws(addr).await;
+    let (viewer, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws"))
+        .await
+        .unwrap();
+    let (mut to_server, mut from_server) = viewer.split();
+    let flood = tokio::spawn(async move {
+        let ask = json!({"type": "subscribe", "telemetry": {"max_hz": 1}}).to_string();
+        for _ in 0..5000 {
+            if to_server
+                .send(Message::Text(ask.clone().into()))
+                .await
+                .is_err()
+            {
+                break;
+            }
+        }
+    });
+    let closed = tokio::time::timeout(DEADLINE, async {
+        while let Some(m) = from_server.next().await {
+            match m {
+                Ok(Message::Close(frame)) => return frame.map(|f| u16::from(f.code)),
+                Ok(_) => continue,
+                Err(_) => return None,
+            }
+        }
+        None
+    })
+    .await
+    .expect("the flooding socket was not closed");
+    assert_eq!(closed, Some(1008), "closed with {closed:?}");
+    flood.abort();
+    op.send(Message::Text(
+        json!({"type": "command", "id": "stop", "action": "estop"})
+            .to_string()
+            .into(),
+    ))
+    .await
+    .unwrap();
+    let reply = next_reply(&mut op, "stop").await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    assert_eq!(commanded(&s), 0.0);
+    s.handle.shutdown().await;
+}
+
+/// Finding 4, sockets: viewers holding every WebSocket place (server.max_ws_sessions and the
+/// per-address share) leave the operator's reserve (server.operator_sessions) free: the
+/// operator's socket opens and e-stops, and one more viewer is still refused.
+#[tokio::test(flavor = "multi_thread")]
+async fn viewers_holding_every_socket_leave_the_operators_reserve() {
+    let mut config = test_config();
+    config.server.max_ws_sessions = 6;
+    config.server.max_ws_sessions_per_address = 6;
+    let s = start(config).await;
+    let addr = listen(&s).await;
+    let mut viewers = Vec::new();
+    for _ in 0..6 {
+        let (ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws"))
+            .await
+            .expect("a viewer within the caps");
+        viewers.push(ws);
+    }
+    let refused = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws")).await;
+    assert!(refused.is_err(), "a seventh viewer was let in");
+    let (mut op, hello) = operator_ws(addr).await;
+    assert_eq!(hello["role"], "operator", "{hello}");
+    op.send(Message::Text(
+        json!({"type": "command", "id": "stop", "action": "estop"})
+            .to_string()
+            .into(),
+    ))
+    .await
+    .unwrap();
+    let reply = next_reply(&mut op, "stop").await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    drop(viewers);
+    s.handle.shutdown().await;
+}
+
 /// Finding 9: the lease watchdog's stop went into the loop's queue with `try_send`, lost when
 /// the queue was full. With the loop stuck on a stalled camera and its queue full, a lease
 /// whose holder went silent now zeroes the coils through the gate at once, as the e-stop does.
@@ -768,6 +853,8 @@ async fn a_lapsed_lease_zeroes_the_coils_while_the_loop_is_stuck() {
     let mut config = test_config();
     config.server.lease_timeout_s = 1.0;
     config.server.command_timeout_s = 600.0;
+    // The stalled camera must not be what stops the coils: only the lapsed lease may.
+    config.control_loop.frame_deadline_ms = 60_000;
     let s = start(config).await;
     let addr = listen(&s).await;
     let lease = take_lease(addr, "alice").await;
@@ -996,10 +1083,13 @@ mod process {
     fn a_second_signal_exits_at_once_and_cleanly() {
         for k in 0..3 {
             let mut s = serve("", &["--operator-token", TOKEN], &[]);
-            // Viewers streaming frames, so the encoders are busy when the signals come.
-            let viewers: Vec<_> = (0..3)
-                .map(|_| std::net::TcpStream::connect(&s.addr).unwrap())
-                .collect();
+            // Viewers streaming frames at full size, so the encoders are busy when the
+            // signals come, and a long-poll of the events waiting in a handler.
+            let viewers = stream_frames(&s.addr, 3);
+            let addr = s.addr.clone();
+            let long_poll = std::thread::spawn(move || {
+                raw_http(&addr, "GET /api/v1/events?types=path_done&wait_s=30 HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
+            });
             signal(&s, libc::SIGTERM);
             wait_until("the first signal to be taken", || {
                 s.stderr
@@ -1025,12 +1115,55 @@ mod process {
                 s.stderr.lock().unwrap()
             );
             let log = s.stderr.lock().unwrap().clone();
+            // The second signal ends it, not the ordinary shutdown the first one started
+            // (which the long-poll and the streams hold up to the drain's end).
             assert!(
-                status.code() == Some(130) || status.code() == Some(0),
+                status.code() == Some(130)
+                    || (status.code() == Some(0) && log.contains("did not drain")),
                 "{status:?}: {log}"
             );
+            assert!(
+                log.contains("again: exiting at once") || status.code() == Some(0),
+                "{log}"
+            );
             drop(viewers);
+            let _ = long_poll.join();
         }
+    }
+
+    /// `n` WebSocket viewers asking for every frame at full size, each read on a thread of
+    /// its own until the server goes away; once each has its first frame.
+    fn stream_frames(addr: &str, n: usize) -> Vec<std::thread::JoinHandle<()>> {
+        use tokio_tungstenite::tungstenite::{self, Message};
+        let (first_tx, first_rx) = std::sync::mpsc::channel();
+        let readers = (0..n)
+            .map(|_| {
+                let url = format!("ws://{addr}/api/v1/ws");
+                let first = first_tx.clone();
+                std::thread::spawn(move || {
+                    let Ok((mut ws, _)) = tungstenite::connect(url) else {
+                        return;
+                    };
+                    let ask = r#"{"type": "subscribe", "frames": {"scale": 1.0, "max_fps": 30}}"#;
+                    if ws.send(Message::Text(ask.into())).is_err() {
+                        return;
+                    }
+                    let mut told = false;
+                    while let Ok(m) = ws.read() {
+                        if !told && matches!(m, Message::Binary(_)) {
+                            let _ = first.send(());
+                            told = true;
+                        }
+                    }
+                })
+            })
+            .collect();
+        for _ in 0..n {
+            first_rx
+                .recv_timeout(crate::support::DEADLINE)
+                .expect("a viewer's first frame");
+        }
+        readers
     }
 
     /// Finding 11: dropping the runtime waited for blocking work (the start-up authority map,

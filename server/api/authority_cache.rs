@@ -1,19 +1,27 @@
 //! `GET /authoritymap`: the force-authority map over the camera view (issue 14 item 5), for the
 //! page's overlay. The map depends only on the rig (coils, bead, water, current limit), never
-//! on the scene, so it is computed once, on the blocking pool, when first asked for, and every
-//! client then gets the same map; clients asking while it is computed wait for that one.
+//! on the scene, so it is computed once, when first asked for, and every client then gets the
+//! same map; clients asking while it is computed wait for that one.
+//!
+//! The computation is one detached job on a thread of its own at nice +10 (its worker threads
+//! inherit that), not part of any request: a client that gives up does not cancel it, so a
+//! flood of abandoned requests cannot start one map each (issue 24 review: twelve abandoned
+//! requests had left 23 threads computing); one that failed is tried again by the next request.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
-use tokio::sync::OnceCell;
+use tokio::sync::watch;
 
 use super::error::ApiError;
 use crate::authority::{AuthorityMap, CpuAuthority};
 use crate::config::Config;
 
+type Outcome = Option<Result<Arc<AuthorityMap>, ApiError>>;
+
 #[derive(Default)]
 pub struct AuthorityMapCache {
-    map: OnceCell<Arc<AuthorityMap>>,
+    /// The computation's outcome, once started (`None` inside while it runs).
+    job: Mutex<Option<watch::Receiver<Outcome>>>,
 }
 
 impl AuthorityMapCache {
@@ -24,20 +32,52 @@ impl AuthorityMapCache {
         config: &Arc<Config>,
         field: &Arc<dyn crate::physics::FieldModel>,
     ) -> Result<Arc<AuthorityMap>, ApiError> {
-        let (config, field) = (config.clone(), field.clone());
-        self.map
-            .get_or_try_init(|| async move {
-                let model = crate::physics::ForceModel::new(field, &config.particle, &config.water);
-                let limit = config.coils.max_current_a;
-                tokio::task::spawn_blocking(move || {
-                    AuthorityMap::over_camera_view(&model, &config.camera, limit, &CpuAuthority)
-                })
-                .await
-                .map_err(|e| ApiError::internal(e.to_string()))?
-                .map(Arc::new)
-                .map_err(|e| ApiError::internal(e.to_string()))
-            })
+        let mut outcome = {
+            let mut job = self.job.lock().unwrap_or_else(|e| e.into_inner());
+            // Failed, or its thread died without an answer: start again.
+            let failed = job.as_ref().is_some_and(|rx| match &*rx.borrow() {
+                Some(Err(_)) => true,
+                None => rx.has_changed().is_err(),
+                Some(Ok(_)) => false,
+            });
+            if job.is_none() || failed {
+                *job = Some(start(config.clone(), field.clone()));
+            }
+            job.as_ref().map(watch::Receiver::clone)
+        }
+        .ok_or_else(|| ApiError::internal("the authority map was not started"))?;
+        let done = outcome
+            .wait_for(Option::is_some)
             .await
-            .cloned()
+            .map_err(|_| ApiError::internal("the authority map's computation ended"))?;
+        done.clone()
+            .unwrap_or_else(|| Err(ApiError::internal("no authority map")))
     }
+}
+
+/// Start the map's computation on a thread of its own; its outcome arrives on the receiver.
+fn start(
+    config: Arc<Config>,
+    field: Arc<dyn crate::physics::FieldModel>,
+) -> watch::Receiver<Outcome> {
+    let (tx, rx) = watch::channel(None);
+    let spawned = std::thread::Builder::new()
+        .name("authority-map".into())
+        .spawn(move || {
+            super::compute_pool::lower_priority();
+            let model = crate::physics::ForceModel::new(field, &config.particle, &config.water);
+            let limit = config.coils.max_current_a;
+            let map = AuthorityMap::over_camera_view(&model, &config.camera, limit, &CpuAuthority)
+                .map(Arc::new)
+                .map_err(|e| ApiError::internal(e.to_string()));
+            let _ = tx.send(Some(map));
+        });
+    if let Err(e) = spawned {
+        let (tx, rx) = watch::channel(Some(Err(ApiError::internal(format!(
+            "could not start the authority map's thread: {e}"
+        )))));
+        drop(tx);
+        return rx;
+    }
+    rx
 }

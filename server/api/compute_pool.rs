@@ -36,7 +36,11 @@ pub struct ComputePool {
     /// in hand, not whether a worker thread has been scheduled back to its queue yet.
     permits: Arc<tokio::sync::Semaphore>,
     workers: usize,
-    cache: Mutex<VecDeque<(String, Answer)>>,
+    /// Computed answers, least recently used first.
+    cache: Mutex<VecDeque<(String, Arc<Value>)>>,
+    /// Answers being computed: a request for one of them waits for it. Kept apart from the
+    /// cache, so a flood of refused questions evicts no answer.
+    pending: Mutex<std::collections::HashMap<String, Answer>>,
 }
 
 impl ComputePool {
@@ -71,6 +75,7 @@ impl ComputePool {
             permits: Arc::new(tokio::sync::Semaphore::new(workers)),
             workers,
             cache: Mutex::new(VecDeque::new()),
+            pending: Mutex::default(),
         })
     }
 
@@ -85,24 +90,41 @@ impl ComputePool {
         key: String,
         compute: impl FnOnce() -> Result<Value, ApiError> + Send + 'static,
     ) -> Result<Arc<Value>, ApiError> {
-        let cell = self.cell(key);
-        cell.get_or_try_init(|| self.run(compute))
-            .await
-            .map(Arc::clone)
+        if let Some(answer) = self.cached(&key) {
+            return Ok(answer);
+        }
+        let cell = self
+            .pending
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .entry(key.clone())
+            .or_default()
+            .clone();
+        let result = cell.get_or_try_init(|| self.run(compute)).await.cloned();
+        let mut pending = self.pending.lock().unwrap_or_else(|e| e.into_inner());
+        if let Ok(answer) = &result {
+            if pending.remove(&key).is_some() {
+                let mut cache = self.cache.lock().unwrap_or_else(|e| e.into_inner());
+                cache.push_back((key, answer.clone()));
+                while cache.len() > CACHED {
+                    cache.pop_front();
+                }
+            }
+        } else if cell.get().is_none() && Arc::strong_count(&cell) <= 2 {
+            // Refused, and nobody else waits on it: forget the question.
+            pending.remove(&key);
+        }
+        result
     }
 
-    /// The cache's cell for `key`, made most recently used (a new one when absent).
-    fn cell(&self, key: String) -> Answer {
+    /// A computed answer, made the most recently used.
+    fn cached(&self, key: &str) -> Option<Arc<Value>> {
         let mut cache = self.cache.lock().unwrap_or_else(|e| e.into_inner());
-        let cell = match cache.iter().position(|(k, _)| *k == key) {
-            Some(at) => cache.remove(at).map(|(_, c)| c).unwrap_or_default(),
-            None => Arc::default(),
-        };
-        cache.push_back((key, cell.clone()));
-        while cache.len() > CACHED {
-            cache.pop_front();
-        }
-        cell
+        let at = cache.iter().position(|(k, _)| k == key)?;
+        let entry = cache.remove(at)?;
+        let answer = entry.1.clone();
+        cache.push_back(entry);
+        Some(answer)
     }
 
     async fn run(
@@ -144,8 +166,9 @@ impl ComputePool {
     }
 }
 
-/// Nice +10 for the calling thread (Linux threads have their own), best effort.
-fn lower_priority() {
+/// Nice +10 for the calling thread (Linux threads have their own, and the threads it starts
+/// inherit it), best effort.
+pub(crate) fn lower_priority() {
     #[cfg(target_os = "linux")]
     // SAFETY: gettid has no preconditions; setpriority only reads its integer arguments.
     unsafe {

@@ -45,7 +45,12 @@ pub async fn serve(
 ) -> ServeEnd {
     let settings = ListenerSettings::of(&state.config.server);
     let header_timeout = settings.header_read_timeout;
-    let mut listener = CappedListener::new(tcp, settings, state.token.clone());
+    let mut listener = CappedListener::new(
+        tcp,
+        settings,
+        state.token.clone(),
+        state.auth_failures.clone(),
+    );
     let router = super::app(state);
     let (closing_tx, closing) = watch::channel(false);
     let mut connections = JoinSet::new();

@@ -8,9 +8,13 @@
 //! right operator token (`Authorization: Bearer` or the WebSocket subprotocol `bearer.`), it is
 //! served from the reserve (`server.operator_connections`), its head replayed to HTTP as if
 //! nothing had happened; anything else is answered 429/503 (JSON, naming the cap) and closed.
-//! Probation holds at most [`PROBATION_SLOTS`] connections; a new one pushes out the oldest, so
-//! an attacker holding probation open with half-sent heads must out-connect an operator's
-//! client that sends its head at once (a slow one is what it pushes out).
+//! A head already in the socket when the connection is accepted (an operator's client sends
+//! its request with the connection) is read and judged at once, without probation's task.
+//! Probation holds at most [`PROBATION_SLOTS`] connections; a new one pushes out the oldest if
+//! that has had [`PROBATION_MIN_AGE`] to send its head, else the new one is refused, so an
+//! attacker holding probation open with half-sent heads must out-connect an operator's client
+//! that sends its head at once. Wrong tokens on probation count against the peer's network as
+//! they do in a request (`server.max_failed_auth_per_min`).
 //!
 //! Every connection closes after `server.idle_timeout_s` without a byte either way while no
 //! request of it is being handled (a keep-alive connection left open, a WebSocket whose peer
@@ -41,6 +45,8 @@ use crate::secret::Secret;
 pub const PROBATION_SLOTS: usize = 64;
 /// The longest a connection over the caps may take to send its first request head.
 pub const PROBATION_MAX: Duration = Duration::from_secs(2);
+/// A connection on probation is not pushed out by a newer one before it had this long.
+pub const PROBATION_MIN_AGE: Duration = Duration::from_millis(100);
 /// The largest first request head read on probation [bytes].
 const PROBATION_HEAD_BYTES: usize = 16 << 10;
 
@@ -73,6 +79,7 @@ pub struct CappedListener {
     caps: Arc<SessionCaps>,
     reserve: Arc<SessionCaps>,
     token: Secret,
+    auth_failures: Arc<super::auth_failures::AuthFailures>,
     settings: ListenerSettings,
     probation: Arc<Probation>,
     admitted_tx: mpsc::Sender<(Connection, std::net::SocketAddr)>,
@@ -82,25 +89,32 @@ pub struct CappedListener {
 /// Connections waiting for their first head, oldest first.
 #[derive(Default)]
 struct Probation {
-    waiting: Mutex<VecDeque<(u64, tokio::task::AbortHandle)>>,
+    waiting: Mutex<VecDeque<(u64, std::time::Instant, tokio::task::AbortHandle)>>,
     next_id: std::sync::atomic::AtomicU64,
 }
 
 impl Probation {
-    /// Make room for one more, pushing out the oldest when full.
-    fn enter(&self, id: u64, task: tokio::task::AbortHandle) {
+    /// Make room for one more, pushing out the oldest when full and it has had its chance;
+    /// false when there is no room.
+    fn enter(&self, id: u64, task: tokio::task::AbortHandle) -> bool {
         let mut waiting = self.waiting.lock().unwrap_or_else(|e| e.into_inner());
-        while waiting.len() >= PROBATION_SLOTS {
-            if let Some((_, oldest)) = waiting.pop_front() {
-                oldest.abort();
+        if waiting.len() >= PROBATION_SLOTS {
+            match waiting.front() {
+                Some((_, since, _)) if since.elapsed() >= PROBATION_MIN_AGE => {
+                    if let Some((_, _, oldest)) = waiting.pop_front() {
+                        oldest.abort();
+                    }
+                }
+                _ => return false,
             }
         }
-        waiting.push_back((id, task));
+        waiting.push_back((id, std::time::Instant::now(), task));
+        true
     }
 
     fn leave(&self, id: u64) {
         let mut waiting = self.waiting.lock().unwrap_or_else(|e| e.into_inner());
-        waiting.retain(|(k, _)| *k != id);
+        waiting.retain(|(k, _, _)| *k != id);
     }
 
     pub fn len(&self) -> usize {
@@ -114,6 +128,7 @@ impl CappedListener {
         inner: tokio::net::TcpListener,
         settings: ListenerSettings,
         token: Secret,
+        auth_failures: Arc<super::auth_failures::AuthFailures>,
     ) -> CappedListener {
         let (admitted_tx, admitted_rx) = mpsc::channel(PROBATION_SLOTS);
         CappedListener {
@@ -124,6 +139,7 @@ impl CappedListener {
             ),
             reserve: SessionCaps::operator_connections(settings.operator_connections),
             token,
+            auth_failures,
             settings,
             probation: Arc::default(),
             admitted_tx,
@@ -164,49 +180,134 @@ impl CappedListener {
                             let c = Connection::new(io, Bytes::new(), slot, self.settings.idle_timeout);
                             return (c, addr);
                         }
-                        Err(refused) => self.on_probation(io, addr, refused),
+                        Err(refused) => {
+                            if let Some(admitted) = self.judge_at_once(io, addr, refused) {
+                                return admitted;
+                            }
+                        }
                     }
                 }
             }
         }
     }
 
+    /// A connection over the caps whose head is already in the socket: judged now (let in
+    /// from the reserve, or refused); else it goes on probation. `Some` when let in.
+    fn judge_at_once(
+        &self,
+        io: TcpStream,
+        addr: std::net::SocketAddr,
+        refused: ApiError,
+    ) -> Option<(Connection, std::net::SocketAddr)> {
+        let mut buf = vec![0u8; PROBATION_HEAD_BYTES];
+        let n = io.try_read(&mut buf).unwrap_or(0);
+        buf.truncate(n);
+        if !buf.windows(4).any(|w| w == b"\r\n\r\n") {
+            self.on_probation(io, addr, Bytes::from(buf), refused);
+            return None;
+        }
+        let key = ClientKey::of(Some(addr.ip()));
+        match self.verdict(&buf, key, refused) {
+            Ok(slot) => {
+                tracing::info!(%addr, "connection over the caps let in from the operator reserve");
+                Some((
+                    Connection::new(io, Bytes::from(buf), slot, self.settings.idle_timeout),
+                    addr,
+                ))
+            }
+            Err(refused) => {
+                tokio::spawn(refuse(io, addr, refused));
+                None
+            }
+        }
+    }
+
+    /// A whole first head over the caps: a place from the reserve when it carries the right
+    /// token, else the refusal (a wrong token is counted, and refused as such once the network
+    /// has used up its failures).
+    fn verdict(
+        &self,
+        head: &[u8],
+        key: ClientKey,
+        refused: ApiError,
+    ) -> Result<SessionSlot, ApiError> {
+        judge(
+            head,
+            key,
+            &self.token,
+            &self.reserve,
+            &self.auth_failures,
+            refused,
+        )
+    }
+
     /// Read the first head of a connection over the caps; let it in from the reserve when it
     /// carries the operator token, else answer `refused` and close it.
-    fn on_probation(&self, mut io: TcpStream, addr: std::net::SocketAddr, refused: ApiError) {
-        let (token, reserve, admitted) = (
+    fn on_probation(
+        &self,
+        mut io: TcpStream,
+        addr: std::net::SocketAddr,
+        read: Bytes,
+        refused: ApiError,
+    ) {
+        let (token, reserve, admitted, failures) = (
             self.token.clone(),
             self.reserve.clone(),
             self.admitted_tx.clone(),
+            self.auth_failures.clone(),
         );
         let probation = self.probation.clone();
         let id = probation.next_id.fetch_add(1, Ordering::Relaxed);
         let wait = self.settings.header_read_timeout.min(PROBATION_MAX);
         let idle = self.settings.idle_timeout;
+        let (registered_tx, registered) = tokio::sync::oneshot::channel::<()>();
         let task = tokio::spawn({
             let probation = probation.clone();
             async move {
-                let head = tokio::time::timeout(wait, read_head(&mut io)).await;
+                // Not before it is on the list (else a quick end would leave its entry behind).
+                if registered.await.is_err() {
+                    return refuse(io, addr, refused).await;
+                }
+                let head = tokio::time::timeout(wait, read_head(&mut io, read)).await;
                 probation.leave(id);
                 let head = match head {
                     Ok(Ok(head)) => head,
                     _ => return,
                 };
-                if carries_token(&head, &token) {
-                    match reserve.admit(ClientKey::of(Some(addr.ip()))) {
-                        Ok(slot) => {
-                            tracing::info!(%addr, "connection over the caps let in from the operator reserve");
-                            let c = Connection::new(io, head, slot, idle);
-                            let _ = admitted.send((c, addr)).await;
-                            return;
-                        }
-                        Err(full) => return refuse(io, addr, full).await,
+                let key = ClientKey::of(Some(addr.ip()));
+                match judge(&head, key, &token, &reserve, &failures, refused) {
+                    Ok(slot) => {
+                        tracing::info!(%addr, "connection over the caps let in from the operator reserve");
+                        let c = Connection::new(io, head, slot, idle);
+                        let _ = admitted.send((c, addr)).await;
                     }
+                    Err(refused) => refuse(io, addr, refused).await,
                 }
-                refuse(io, addr, refused).await
             }
         });
-        probation.enter(id, task.abort_handle());
+        if probation.enter(id, task.abort_handle()) {
+            let _ = registered_tx.send(());
+        }
+        // Else dropping `registered_tx` makes the task refuse the connection at once.
+    }
+}
+
+/// See [`CappedListener::verdict`].
+fn judge(
+    head: &[u8],
+    key: ClientKey,
+    token: &Secret,
+    reserve: &Arc<SessionCaps>,
+    failures: &super::auth_failures::AuthFailures,
+    refused: ApiError,
+) -> Result<SessionSlot, ApiError> {
+    match presented(head) {
+        Some(t) if !token.is_empty() && token_matches(&t, token.expose()) => reserve.admit(key),
+        Some(_) => {
+            failures.record(key);
+            Err(refused)
+        }
+        None => Err(refused),
     }
 }
 
@@ -224,9 +325,11 @@ async fn refuse(mut io: TcpStream, addr: std::net::SocketAddr, refused: ApiError
 }
 
 /// Read until the end of the first request head (`\r\n\r\n`), at most
-/// [`PROBATION_HEAD_BYTES`]; the bytes read (they are replayed to HTTP).
-async fn read_head(io: &mut TcpStream) -> io::Result<Bytes> {
+/// [`PROBATION_HEAD_BYTES`], after the bytes `read` already; all the bytes read (they are
+/// replayed to HTTP).
+async fn read_head(io: &mut TcpStream, read: Bytes) -> io::Result<Bytes> {
     let mut buf = BytesMut::with_capacity(2048);
+    buf.extend_from_slice(&read);
     loop {
         if buf.windows(4).any(|w| w == b"\r\n\r\n") {
             return Ok(buf.freeze());
@@ -240,12 +343,12 @@ async fn read_head(io: &mut TcpStream) -> io::Result<Bytes> {
     }
 }
 
-/// Whether a request head presents the operator token.
-fn carries_token(head: &[u8], token: &Secret) -> bool {
+/// The token a request head presents, if any.
+fn presented(head: &[u8]) -> Option<String> {
     let mut headers = [httparse::EMPTY_HEADER; 64];
     let mut request = httparse::Request::new(&mut headers);
     if !matches!(request.parse(head), Ok(httparse::Status::Complete(_))) {
-        return false;
+        return None;
     }
     let mut map = axum::http::HeaderMap::new();
     for h in request.headers.iter() {
@@ -256,7 +359,13 @@ fn carries_token(head: &[u8], token: &Secret) -> bool {
             map.append(name, value);
         }
     }
-    presented_token(&map).is_some_and(|t| !token.is_empty() && token_matches(&t, token.expose()))
+    presented_token(&map)
+}
+
+/// Whether a request head presents the operator token.
+#[cfg(test)]
+fn carries_token(head: &[u8], token: &Secret) -> bool {
+    presented(head).is_some_and(|t| !token.is_empty() && token_matches(&t, token.expose()))
 }
 
 /// One accepted connection: its place under the caps (freed when it closes), the bytes read on
@@ -403,5 +512,38 @@ mod tests {
         assert!(!carries_token(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n", &token));
         assert!(!carries_token(b"garbage\r\n\r\n", &token));
         assert!(!carries_token(bearer, &Secret::default()));
+    }
+
+    /// A connected pair over loopback: the server's side wrapped as a [`Connection`].
+    async fn pair(idle: Duration) -> (Connection, TcpStream, Arc<SessionCaps>) {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let client = TcpStream::connect(listener.local_addr().unwrap())
+            .await
+            .unwrap();
+        let (io, _) = listener.accept().await.unwrap();
+        let caps = SessionCaps::connections(4, 4);
+        let slot = caps.admit(ClientKey::InProcess).unwrap();
+        (Connection::new(io, Bytes::new(), slot, idle), client, caps)
+    }
+
+    /// The idle timer (idle time 200 ms; nothing here fails if the machine is slow, only
+    /// if the timer is wrong): silence past the idle time is an error and frees the place; a
+    /// request in flight (a long-poll) is not idleness, however long.
+    #[tokio::test]
+    async fn a_silent_connection_times_out_and_a_busy_one_does_not() {
+        let idle = Duration::from_millis(200);
+        let mut buf = [0u8; 16];
+
+        let (mut conn, _client, caps) = pair(idle).await;
+        assert_eq!(caps.open(), 1);
+        let err = conn.read(&mut buf).await.unwrap_err();
+        assert_eq!(err.kind(), io::ErrorKind::TimedOut);
+        drop(conn);
+        assert_eq!(caps.open(), 0, "the place is freed with the connection");
+
+        let (mut conn, _client, _caps) = pair(idle).await;
+        conn.in_flight().fetch_add(1, Ordering::Relaxed);
+        let waiting = tokio::time::timeout(10 * idle, conn.read(&mut buf)).await;
+        assert!(waiting.is_err(), "a long request was cut: {waiting:?}");
     }
 }

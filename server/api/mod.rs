@@ -122,7 +122,7 @@ impl AppState {
                     break;
                 }
                 if let Some(who) = watch_lease.expire() {
-                    tracing::warn!(client = %who, "operator heartbeat lost: lease released");
+                    // Stop first, then say so (a log line may wait on its reader).
                     let t = watch_loop.telemetry();
                     if t.mode.drives() || t.currents_a.iter().any(|i| *i != 0.0) {
                         watch_loop.gate().trip_as(
@@ -130,6 +130,7 @@ impl AppState {
                             &format!("no heartbeat from the operator holding the lease ({who})"),
                         );
                     }
+                    tracing::warn!(client = %who, "operator heartbeat lost: lease released");
                     // The loop latches the fault if it drives (it decides: the telemetry read
                     // above may be a tick old).
                     let _ = watch_loop.send(Command::OperatorLost { who }).await;
@@ -432,6 +433,20 @@ async fn guard(
             .into_response();
         }
     }
+    // A request that changes something, from a client that presents no token at all, is
+    // refused here, before its body is read: an anonymous client cannot make the server wait
+    // for a body or parse one (the e-stop is the one exception, when server.viewer_estop).
+    let changes = !matches!(
+        *req.method(),
+        axum::http::Method::GET | axum::http::Method::HEAD | axum::http::Method::OPTIONS
+    );
+    if api
+        && changes
+        && presented_token(headers).is_none()
+        && !(s.config.server.viewer_estop && req.uri().path() == "/api/v1/estop")
+    {
+        return ApiError::unauthorized().into_response();
+    }
     let connect_src = host
         .map(|h| format!("ws://{h} wss://{h}"))
         .unwrap_or_default();
@@ -601,8 +616,17 @@ pub async fn ws_upgrade(
         takes_free_lease: true,
         peer,
     };
-    tracing::info!(client = %actor.client, ?role, "websocket session");
-    let max = state.config.server.max_ws_message_bytes;
+    // Per session at debug only: anonymous clients must not be able to fill the log.
+    tracing::debug!(client = %actor.client, ?role, "websocket session");
+    // Viewers send heartbeats and subscriptions: a few hundred bytes.
+    let max = match role {
+        Role::Operator => state.config.server.max_ws_message_bytes,
+        Role::Viewer => state
+            .config
+            .server
+            .max_ws_message_bytes
+            .min(ws::VIEWER_MESSAGE_BYTES),
+    };
     Ok(ws
         .max_message_size(max)
         // A frame up to 4x the cap is read to its end (so the close frame 1009 reaches the

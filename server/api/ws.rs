@@ -385,51 +385,110 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
 /// Client messages read ahead of the session at most; a client that sends faster than its
 /// session can answer is closed (1008) rather than buffered without bound.
 pub const INBOX: usize = 256;
+/// ... and their bytes at most (256 operator messages of 1 MiB would be 256 MiB).
+pub const INBOX_BYTES: usize = 4 << 20;
+/// The largest message a viewer may send [bytes]: viewers send heartbeats and subscriptions,
+/// a few hundred bytes; `server.max_ws_message_bytes` is for operators' waypoint lists.
+pub const VIEWER_MESSAGE_BYTES: usize = 4096;
+/// Messages a session may send per second, on average, with bursts of twice that: viewers
+/// and operators. Past it the session is closed (1008): parsing a flood costs the threads the
+/// stops run on.
+pub const VIEWER_MESSAGES_PER_S: f64 = 20.0;
+pub const OPERATOR_MESSAGES_PER_S: f64 = 400.0;
+/// Stops (hold, idle, lease release) of one session being carried out at once, at most.
+pub const STOPS_IN_FLIGHT: usize = 4;
 
 /// What the reader hands the session.
 enum Inbound {
-    /// A text message (not an e-stop: the reader carried that out already).
+    /// A text message that is neither an e-stop nor a stop (the reader has those in hand).
     Text(Utf8Bytes),
     /// The reply to an e-stop the reader carried out.
     Reply(Value),
+    /// The reply to a stop, and the session's lease id as the stop left it.
+    Stop(Value, Option<String>),
 }
 
 /// Why the reader stopped.
 enum ReaderEnd {
     Closed,
-    /// A message over `server.max_ws_message_bytes`: close with 1009.
+    /// A message over the session's cap: close with 1009.
     TooBig,
-    /// More than [`INBOX`] messages waiting for the session: close with 1008.
+    /// More messages, or bytes, waiting for the session than it may have, or faster than the
+    /// session's rate: close with 1008.
     Flooded,
 }
 
+/// A session's inbound budget: messages per second (a token bucket) and bytes waiting.
+struct InboundBudget {
+    rate_per_s: f64,
+    tokens: f64,
+    at: std::time::Instant,
+    waiting_bytes: Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl InboundBudget {
+    fn new(role: Role) -> InboundBudget {
+        let rate_per_s = match role {
+            Role::Viewer => VIEWER_MESSAGES_PER_S,
+            Role::Operator => OPERATOR_MESSAGES_PER_S,
+        };
+        InboundBudget {
+            rate_per_s,
+            tokens: 2.0 * rate_per_s,
+            at: std::time::Instant::now(),
+            waiting_bytes: Arc::default(),
+        }
+    }
+
+    /// One more message: false when the session is over its rate.
+    fn take(&mut self) -> bool {
+        let now = std::time::Instant::now();
+        let refill = now.duration_since(self.at).as_secs_f64() * self.rate_per_s;
+        self.tokens = (self.tokens + refill).min(2.0 * self.rate_per_s);
+        self.at = now;
+        if self.tokens < 1.0 {
+            return false;
+        }
+        self.tokens -= 1.0;
+        true
+    }
+}
+
 /// Read the client's messages as they come, whatever the session is doing (a send to a slow
-/// client, a long telemetry gap): an e-stop is carried out here at once, so it never waits
-/// behind anything the session does (issue 24 item 5); heartbeats refresh the lease this
-/// session holds (`lease`) here too. Everything else goes to the session through `inbox`.
+/// client, a long telemetry gap): an e-stop is carried out here at once, and the other stops
+/// (hold, idle, lease release) are started here at once beside it, so no stop waits behind
+/// anything the session does (issue 24 item 5); heartbeats refresh the lease this session holds
+/// (`lease`) here too. Everything else goes to the session through `inbox`, within the
+/// session's budget of messages and bytes.
 async fn read_client<R>(
     mut rx: R,
     state: AppState,
     mut actor: Actor,
     lease: watch::Receiver<Option<String>>,
     inbox: tokio::sync::mpsc::Sender<Inbound>,
+    mut budget: InboundBudget,
 ) -> ReaderEnd
 where
     R: Stream<Item = Result<Message, axum::Error>> + Unpin,
 {
+    let stops = Arc::new(tokio::sync::Semaphore::new(STOPS_IN_FLIGHT));
     loop {
         let message = match rx.next().await {
             Some(Ok(m)) => m,
             Some(Err(e)) => {
                 let text = e.to_string();
                 if text.contains("too long") || text.contains("Space limit") {
-                    // Larger than server.max_ws_message_bytes: never parsed.
+                    // Larger than the session's cap: never parsed.
                     return ReaderEnd::TooBig;
                 }
                 return ReaderEnd::Closed;
             }
             None => return ReaderEnd::Closed,
         };
+        // Every message counts, pings and binary ones too.
+        if !budget.take() {
+            return ReaderEnd::Flooded;
+        }
         let body = match message {
             Message::Text(body) => body,
             Message::Close(_) => return ReaderEnd::Closed,
@@ -439,8 +498,8 @@ where
         if let Some(id) = lease.borrow().as_deref() {
             state.lease.heartbeat(id);
         }
-        let inbound = match estop_of(body.as_str()) {
-            Some((id, reason)) => {
+        let inbound = match stop_of(body.as_str()) {
+            Some(Stop::Estop { id, reason }) => {
                 actor.lease_id = lease.borrow().clone();
                 let result = perform(&state, &mut actor, Action::Estop { reason }).await;
                 Inbound::Reply(match result {
@@ -448,12 +507,76 @@ where
                     Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
                 })
             }
-            None => Inbound::Text(body),
+            Some(Stop::Other { id, action }) => {
+                let mut stopper = actor.clone();
+                stopper.lease_id = lease.borrow().clone();
+                let Ok(permit) = stops.clone().try_acquire_owned() else {
+                    let err = ApiError::bad_request(format!(
+                        "{STOPS_IN_FLIGHT} stops of this session are still being carried out: wait for their replies"
+                    ));
+                    let reply = json!({"type": "reply", "id": id, "ok": false, "error": err});
+                    if inbox.try_send(Inbound::Reply(reply)).is_err() {
+                        return ReaderEnd::Flooded;
+                    }
+                    continue;
+                };
+                let (state, inbox) = (state.clone(), inbox.clone());
+                tokio::spawn(async move {
+                    let (reply, after) = super::ws_commands::run(state, stopper, id, action).await;
+                    drop(permit);
+                    let _ = inbox.send(Inbound::Stop(reply, after.lease_id)).await;
+                });
+                continue;
+            }
+            None => {
+                let bytes = body.len();
+                let waiting = budget
+                    .waiting_bytes
+                    .fetch_add(bytes, std::sync::atomic::Ordering::Relaxed);
+                if waiting + bytes > INBOX_BYTES {
+                    return ReaderEnd::Flooded;
+                }
+                Inbound::Text(body)
+            }
         };
         if inbox.try_send(inbound).is_err() {
             return ReaderEnd::Flooded;
         }
     }
+}
+
+/// A stop among the client's messages.
+enum Stop {
+    /// Carried out in the reader itself: `{"type": "command", "action": "estop", ...}` with any
+    /// body (none, null, malformed: it stops all the same).
+    Estop { id: Value, reason: String },
+    /// Hold, idle, lease release: started beside the session (`{"id", "action", "body"}`).
+    Other { id: Value, action: Value },
+}
+
+/// The stop a text message is, if it is one.
+fn stop_of(text: &str) -> Option<Stop> {
+    // Cheap first: most messages are no stop.
+    if !["estop", "hold", "idle", "lease_release"]
+        .iter()
+        .any(|w| text.contains(w))
+    {
+        return None;
+    }
+    if let Some((id, reason)) = estop_of(text) {
+        return Some(Stop::Estop { id, reason });
+    }
+    let v: Value = serde_json::from_str(text).ok()?;
+    if v.get("type").and_then(Value::as_str) != Some("command") || !is_stop(&v) {
+        return None;
+    }
+    let id = v.get("id").cloned().unwrap_or(Value::Null);
+    let mut action = v;
+    if let Value::Object(m) = &mut action {
+        m.remove("type");
+        m.remove("id");
+    }
+    Some(Stop::Other { id, action })
 }
 
 /// An e-stop command's id and reason: `{"type": "command", "action": "estop", ...}` with any
@@ -486,12 +609,15 @@ where
     let (mut tx, rx) = socket.split();
     let (lease_tx, lease_rx) = watch::channel(actor.lease_id.clone());
     let (inbox_tx, mut inbox) = tokio::sync::mpsc::channel(INBOX);
+    let budget = InboundBudget::new(actor.role);
+    let waiting_bytes = budget.waiting_bytes.clone();
     let mut reader = tokio::spawn(read_client(
         rx,
         state.clone(),
         actor.clone(),
         lease_rx,
         inbox_tx,
+        budget,
     ));
     let mut telemetry = state.telemetry_json.clone();
     let mut telemetry_wanted = TelemetrySubscription::new(default_telemetry(&state, actor.role));
@@ -506,8 +632,6 @@ where
     tokio::pin!(telemetry_due);
     let mut telemetry_pending = false;
     let mut commands = CommandQueue::default();
-    // The stops other than the e-stop (hold, idle, lease release): never behind the queue.
-    let mut stops = futures_util::stream::FuturesUnordered::new();
 
     let text = |v: Value| Message::Text(Utf8Bytes::from(v.to_string()));
     if tx
@@ -572,12 +696,6 @@ where
                 let _ = lease_tx.send(actor.lease_id.clone());
                 if tx.send(text(reply)).await.is_err() { break None; }
             }
-            Some((reply, after)) = stops.next(), if !stops.is_empty() => {
-                let (reply, after): (Value, Actor) = (reply, after);
-                actor.lease_id = after.lease_id;
-                let _ = lease_tx.send(actor.lease_id.clone());
-                if tx.send(text(reply)).await.is_err() { break None; }
-            }
             inbound = inbox.recv() => {
                 let Some(inbound) = inbound else {
                     // The reader ended: why.
@@ -585,10 +703,18 @@ where
                 };
                 let reply = match inbound {
                     Inbound::Reply(reply) => Some(reply),
-                    Inbound::Text(body) => handle_client_text(
-                        &state, &mut actor, &mut frames, &mut telemetry_wanted, &mut commands,
-                        &mut stops, body.as_str(),
-                    ),
+                    Inbound::Stop(reply, lease_id) => {
+                        actor.lease_id = lease_id;
+                        let _ = lease_tx.send(actor.lease_id.clone());
+                        Some(reply)
+                    }
+                    Inbound::Text(body) => {
+                        waiting_bytes.fetch_sub(body.len(), std::sync::atomic::Ordering::Relaxed);
+                        handle_client_text(
+                            &state, &mut actor, &mut frames, &mut telemetry_wanted, &mut commands,
+                            body.as_str(),
+                        )
+                    }
                 };
                 if let Some(reply) = reply {
                     if tx.send(text(reply)).await.is_err() { break None; }
@@ -599,7 +725,10 @@ where
     reader.abort();
     let close = match end {
         Some(ReaderEnd::TooBig) => Some((1009, "message too big")),
-        Some(ReaderEnd::Flooded) => Some((1008, "too many messages waiting for their answers")),
+        Some(ReaderEnd::Flooded) => Some((
+            1008,
+            "too many messages: slow down and wait for the answers",
+        )),
         _ => None,
     };
     if let Some((code, reason)) = close {
@@ -676,19 +805,12 @@ impl FrameSubscription {
     }
 }
 
-/// A session's running stops (hold, idle, lease release): each resolves to its reply and the
-/// actor as it left it.
-type Stops = futures_util::stream::FuturesUnordered<
-    futures_util::future::BoxFuture<'static, (Value, Actor)>,
->;
-
 fn handle_client_text(
     state: &AppState,
     actor: &mut Actor,
     frames: &mut FrameSubscription,
     telemetry: &mut TelemetrySubscription,
     queue: &mut CommandQueue,
-    stops: &mut Stops,
     body: &str,
 ) -> Option<Value> {
     let message: ClientMessage = match serde_json::from_str(body) {
@@ -736,23 +858,12 @@ fn handle_client_text(
             }
             Some(answer)
         }
-        ClientMessage::Command { id, action } => {
-            if is_stop(&action) {
-                stops.push(super::ws_commands::run(
-                    state.clone(),
-                    actor.clone(),
-                    id,
-                    action,
-                ));
-                return None;
-            }
-            queue.push(state, actor, id, action)
-        }
+        ClientMessage::Command { id, action } => queue.push(state, actor, id, action),
     }
 }
 
-/// Hold, idle and releasing the lease: run at once beside the queue, never behind a slow
-/// command (the loop takes them first too).
+/// Hold, idle and releasing the lease: started at once by the reader, never behind a slow
+/// command or the session's sends (the loop takes them first too).
 fn is_stop(action: &Value) -> bool {
     match action.get("action").and_then(Value::as_str) {
         Some("hold" | "lease_release") => true,

@@ -7,6 +7,7 @@ pub mod calibrate;
 pub mod coils;
 pub mod field;
 pub mod fit_field;
+pub mod log_writer;
 pub mod parse;
 pub mod plan;
 pub mod render;

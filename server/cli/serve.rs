@@ -65,7 +65,71 @@ pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
         }
     }
     config.validate().map_err(|e| usage(e.to_string()))?;
+    open_files_for(&config.server)?;
     serve(config, signals)
+}
+
+/// Open files the server needs beside its client connections: the recorder's catalog and MCAP
+/// file, the camera and serial port, the runtime's and threads' descriptors.
+const OWN_FILES: u64 = 256;
+
+/// Raise the open-file limit to what the process may have (the soft limit up to the hard one)
+/// and refuse connection caps that do not fit under it: past the limit `accept` fails for
+/// everyone, the operator's reserve included, so a cap above it protects nothing.
+fn open_files_for(server: &microsteer::config::ServerConfig) -> anyhow::Result<()> {
+    let needed = server.max_connections as u64 + server.operator_connections as u64 + OWN_FILES;
+    let Some(limit) = raise_open_files_limit() else {
+        return Ok(());
+    };
+    if needed > limit.soft {
+        return Err(usage(format!(
+            "server.max_connections {} + server.operator_connections {} + {OWN_FILES} of the \
+             server's own need {needed} open files, and this process may open {} (ulimit -n; \
+             hard limit {}): lower server.max_connections or raise the limit",
+            server.max_connections, server.operator_connections, limit.soft, limit.hard
+        )));
+    }
+    Ok(())
+}
+
+struct FileLimit {
+    soft: u64,
+    hard: u64,
+}
+
+/// The soft limit raised to the hard one (at most 2^20, Linux's default `nr_open`); `None`
+/// where there is no such limit to read.
+#[cfg(unix)]
+fn raise_open_files_limit() -> Option<FileLimit> {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit writes the limit into the struct we own.
+    if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut lim) } != 0 {
+        return None;
+    }
+    let wanted = lim.rlim_max.min(1 << 20);
+    if wanted > lim.rlim_cur {
+        let raised = libc::rlimit {
+            rlim_cur: wanted,
+            rlim_max: lim.rlim_max,
+        };
+        // SAFETY: setrlimit reads the struct; raising the soft limit up to the hard one is
+        // allowed to any process.
+        if unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &raised) } == 0 {
+            lim.rlim_cur = wanted;
+        }
+    }
+    Some(FileLimit {
+        soft: lim.rlim_cur as u64,
+        hard: lim.rlim_max as u64,
+    })
+}
+
+#[cfg(not(unix))]
+fn raise_open_files_limit() -> Option<FileLimit> {
+    None
 }
 
 /// How long HTTP may drain after a stop signal before the server closes what is left: the
@@ -74,9 +138,11 @@ const DRAIN: std::time::Duration = std::time::Duration::from_millis(1500);
 /// How long the loop thread and the recorder each get to finish after HTTP.
 const FINISH: std::time::Duration = std::time::Duration::from_millis(500);
 
-/// Log to stderr through `tracing` (`RUST_LOG`, default `info,tower_http=warn`).
+/// Log to stderr through `tracing` (`RUST_LOG`, default `info,tower_http=warn`), by way of the
+/// log queue ([`super::log_writer`]): no thread of the server waits on a stalled stderr.
 pub fn init_tracing() {
     tracing_subscriber::fmt()
+        .with_writer(super::log_writer::LossyStderr)
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,tower_http=warn")),
@@ -108,10 +174,8 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
         .thread_name("server")
         .build()?;
     let result = runtime.block_on(async move {
-        let handle = microsteer::runtime::spawn(config.clone(), rig)?;
-        // From here the first signal zeroes the coils through the gate, on its own thread.
-        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-        signals.arm(handle.gate().clone(), stop_tx.clone());
+        // What can fail is done before the loop starts: a start that fails leaves nothing
+        // that drives the coils.
         let listener = tokio::net::TcpListener::bind(&config.server.bind)
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
@@ -123,8 +187,18 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
         };
         let recorder = microsteer::recording::Recorder::open(&data_dir, &config)
             .with_context(|| format!("cannot record runs in {}", data_dir.display()))?;
-        let state = microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone())?
-            .with_recorder(recorder.clone());
+        let handle = microsteer::runtime::spawn(config.clone(), rig)?;
+        // From here the first signal zeroes the coils through the gate, on its own thread.
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        signals.arm(handle.gate().clone(), stop_tx.clone());
+        let state = match microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone()) {
+            Ok(state) => state.with_recorder(recorder.clone()),
+            Err(e) => {
+                handle.gate().trip("the server did not start");
+                let _ = tokio::time::timeout(FINISH, handle.shutdown()).await;
+                return Err(anyhow::Error::from(e));
+            }
+        };
         println!("microsteer on {what}, loop at {} Hz", config.control_loop.rate_hz);
         println!("  dashboard (viewers):   http://{addr}/");
         // The token is printed only when this start made it: one given by a file, the
@@ -156,20 +230,20 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
         });
         let end = microsteer::api::http_server::serve(listener, state, stop_rx, DRAIN).await;
         if end == microsteer::api::http_server::ServeEnd::DrainTimedOut {
-            eprintln!(
+            super::log_writer::message(&format!(
                 "HTTP did not drain within {:.1} s: closed the remaining connections",
                 DRAIN.as_secs_f64()
-            );
+            ));
         }
         // Every exit path: stop the loop, which zeroes the coils (again); finish a run
         // recording. Each bounded: the gate has zeroed the coils already, and an unfinished
         // recording is repaired at the next start.
         if tokio::time::timeout(FINISH, handle.shutdown()).await.is_err() {
-            eprintln!("the control loop did not end within {:.1} s (coils zeroed by the gate)", FINISH.as_secs_f64());
+            super::log_writer::message(&format!("the control loop did not end within {:.1} s (coils zeroed by the gate)", FINISH.as_secs_f64()));
         }
         let finished = tokio::task::spawn_blocking(move || recorder.shutdown());
         if tokio::time::timeout(FINISH, finished).await.is_err() {
-            eprintln!("the run recording did not finish within {:.1} s: it is repaired at the next start", FINISH.as_secs_f64());
+            super::log_writer::message(&format!("the run recording did not finish within {:.1} s: it is repaired at the next start", FINISH.as_secs_f64()));
         }
         println!("stopped; coils zeroed");
         crashed.abort();
@@ -184,7 +258,7 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
     let code = match result {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            super::log_writer::message(&format!("error: {e:#}"));
             if e.downcast_ref::<super::UsageError>().is_some() {
                 2
             } else {

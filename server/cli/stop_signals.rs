@@ -41,12 +41,16 @@ fn unix_ns() -> u128 {
         .unwrap_or(0)
 }
 
-/// End the process now, without destructors (see the module doc), after flushing what was
-/// printed.
+/// How long the exit waits for the log queue to reach stderr (a stalled reader of stderr
+/// cannot hold the exit longer).
+const LOG_DRAIN: Duration = Duration::from_millis(200);
+
+/// End the process now, without destructors (see the module doc), once the log queue is
+/// written or [`LOG_DRAIN`] has passed. stdout is not flushed: every line printed to it ended
+/// with a newline (written then), and a flush waits for its lock, which a thread blocked on a
+/// full pipe holds.
 pub fn exit_now(code: i32) -> ! {
-    use std::io::Write;
-    let _ = std::io::stdout().flush();
-    let _ = std::io::stderr().flush();
+    super::log_writer::drain(LOG_DRAIN);
     // SAFETY: _exit(2) ends the process; it takes an integer and has no preconditions.
     unsafe { libc::_exit(code) }
 }
@@ -147,6 +151,11 @@ impl StopSignals {
     }
 }
 
+/// The signal thread's messages go through the log queue: it must never wait on stderr.
+fn log(text: &str) {
+    super::log_writer::message(text);
+}
+
 #[cfg(unix)]
 fn take_signals(armed: &Mutex<Option<Armed>>) -> ! {
     let first = wait_signal(None).unwrap_or(libc::SIGTERM);
@@ -156,18 +165,18 @@ fn take_signals(armed: &Mutex<Option<Armed>>) -> ! {
         let armed = armed.lock().unwrap_or_else(|e| e.into_inner());
         match armed.as_ref() {
             None => {
-                eprintln!("{which} before the control loop started: exiting");
+                log(&format!("{which} before the control loop started: exiting"));
                 exit_now(130);
             }
             Some(a) => {
                 let report = a.gate.trip(&format!("shutdown ({which})"));
                 let zeroed_ns = unix_ns();
-                eprintln!(
+                log(&format!(
                     "{which}: coils zeroed ({}; {:.2} ms; at unix_ns={zeroed_ns}); stopping within {} s (again to exit at once)",
                     if report.coils_zero { "confirmed" } else { "NOT confirmed" },
                     report.latency_ms,
                     EXIT_DEADLINE.as_secs()
-                );
+                ));
                 let _ = a.stop.send(true);
                 a.gate.clone()
             }
@@ -177,7 +186,7 @@ fn take_signals(armed: &Mutex<Option<Armed>>) -> ! {
         Some(second) => {
             // Zero again (the first may not have been confirmed); then out, at once.
             let report = gate.trip(&format!("shutdown ({} again)", name(second)));
-            eprintln!(
+            log(&format!(
                 "{} again: exiting at once (coils {})",
                 name(second),
                 if report.coils_zero {
@@ -185,12 +194,12 @@ fn take_signals(armed: &Mutex<Option<Armed>>) -> ! {
                 } else {
                     "NOT confirmed zero"
                 }
-            );
+            ));
             exit_now(130);
         }
         None => {
             let report = gate.trip("shutdown took too long");
-            eprintln!(
+            log(&format!(
                 "still running {} s after {which}: exiting now (coils {})",
                 EXIT_DEADLINE.as_secs(),
                 if report.coils_zero {
@@ -198,7 +207,7 @@ fn take_signals(armed: &Mutex<Option<Armed>>) -> ! {
                 } else {
                     "NOT confirmed zero"
                 }
-            );
+            ));
             exit_now(1);
         }
     }
