@@ -9,7 +9,9 @@
 //! viewer subscribe to full-size frames at 30 fps, what every client got before per-client
 //! streams; MICROSTEER_LOAD_ESTOPS, default 30 each idle and loaded; MICROSTEER_LOAD_COSTMAP_FLOOD,
 //! default 20 clients). Issue 16's figures: 200 viewers + 2 operators, with and without
-//! MICROSTEER_LOAD_VIEWER_FULL. Not a pass/fail test: it prints what it measured.
+//! MICROSTEER_LOAD_VIEWER_FULL. A baseline: MICROSTEER_LOAD_BIN (its binary) and MICROSTEER_LOAD_DIR
+//! (its checkout, where it finds its config/sim.toml). Not a pass/fail test: it prints what it
+//! measured.
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
@@ -203,7 +205,12 @@ fn start_server(port: u16, stderr: Stdio) -> Child {
             "--operator-token",
             TOKEN,
         ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        // A baseline binary runs in its own checkout (MICROSTEER_LOAD_DIR), with the
+        // config/sim.toml it knows.
+        .current_dir(
+            std::env::var("MICROSTEER_LOAD_DIR")
+                .unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string()),
+        )
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(stderr)

@@ -768,6 +768,7 @@ async fn a_flooding_viewer_socket_is_closed_and_the_operators_estop_stands() {
     let s = start(test_config()).await;
     let addr = listen(&s).await;
     let (mut op, _) = operator_ws(addr).await;
+    let sessions_before = s.state.session_caps.open();
     let (viewer, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws"))
         .await
         .unwrap();
@@ -784,20 +785,31 @@ async fn a_flooding_viewer_socket_is_closed_and_the_operators_estop_stands() {
             }
         }
     });
+    // The server closes with 1008; a client still writing may see the reset of the socket
+    // (its unread messages) before the close frame. Either way the session has ended.
     let closed = tokio::time::timeout(DEADLINE, async {
         while let Some(m) = from_server.next().await {
             match m {
-                Ok(Message::Close(frame)) => return frame.map(|f| u16::from(f.code)),
+                Ok(Message::Close(frame)) => return Ok(frame.map(|f| u16::from(f.code))),
                 Ok(_) => continue,
-                Err(_) => return None,
+                Err(e) => return Err(e.to_string()),
             }
         }
-        None
+        Err("ended without a close frame".to_string())
     })
     .await
     .expect("the flooding socket was not closed");
-    assert_eq!(closed, Some(1008), "closed with {closed:?}");
+    match &closed {
+        Ok(code) => assert_eq!(*code, Some(1008), "closed with {closed:?}"),
+        Err(e) => assert!(
+            e.contains("reset") || e.contains("Connection") || e.contains("close"),
+            "the socket ended so: {e}"
+        ),
+    }
     flood.abort();
+    crate::support::wait_until("the flooding session to end", || {
+        (s.state.session_caps.open() == sessions_before).then_some(())
+    });
     op.send(Message::Text(
         json!({"type": "command", "id": "stop", "action": "estop"})
             .to_string()
@@ -1086,10 +1098,18 @@ mod process {
             // Viewers streaming frames at full size, so the encoders are busy when the
             // signals come, and a long-poll of the events waiting in a handler.
             let viewers = stream_frames(&s.addr, 3);
-            let addr = s.addr.clone();
+            let mut poll = std::net::TcpStream::connect(&s.addr).unwrap();
+            {
+                use std::io::Write;
+                poll.write_all(b"GET /api/v1/events?types=path_done&wait_s=30 HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").unwrap();
+            }
             let long_poll = std::thread::spawn(move || {
-                raw_http(&addr, "GET /api/v1/events?types=path_done&wait_s=30 HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
+                let mut sink = Vec::new();
+                let _ = poll.read_to_end(&mut sink);
             });
+            // A round trip after it: the server has read the long-poll by now.
+            let status = raw_http(&s.addr, "GET /api/v1/status HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n");
+            assert!(status.starts_with("HTTP/1.1 200"), "{status}");
             signal(&s, libc::SIGTERM);
             wait_until("the first signal to be taken", || {
                 s.stderr
