@@ -1108,7 +1108,10 @@ mod process {
                 let _ = poll.read_to_end(&mut sink);
             });
             // A round trip after it: the server has read the long-poll by now.
-            let status = raw_http(&s.addr, "GET /api/v1/status HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n");
+            let status = raw_http(
+                &s.addr,
+                "GET /api/v1/status HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
+            );
             assert!(status.starts_with("HTTP/1.1 200"), "{status}");
             signal(&s, libc::SIGTERM);
             wait_until("the first signal to be taken", || {
