@@ -1021,7 +1021,11 @@ async fn field_and_plan_answer_like_the_cli() {
 /// The objective is checked by name.
 #[tokio::test(flavor = "multi_thread")]
 async fn plan_with_the_time_objective_predicts_a_quicker_path() {
-    let s = start(test_config()).await;
+    // The plans are compared from one start: no drift carrying the bead away between them
+    // (on a busy machine seconds pass between the calls).
+    let mut config = test_config();
+    config.sim.drift_sigma_um_s = 0.0;
+    let s = start(config).await;
     let op = || Who::Operator("alice");
     let (status, _) = call(
         &s,
@@ -1452,6 +1456,9 @@ async fn go_follows_the_waypoints_else_holds_the_target() {
 async fn following_a_path_the_cruise_speed_is_capped_by_the_authority_map() {
     let mut config = test_config();
     config.control_loop.speed_schedule = true;
+    // The test drives in long stretches without a command: on a busy machine they pass the
+    // 60 s lease (wall clock), and the dead-man would stop the run.
+    config.server.lease_timeout_s = 600.0;
     let s = start(config.clone()).await;
     let op = || Who::Operator("alice");
     let (status, _) = call(

@@ -933,9 +933,13 @@ async fn foreign_hosts_and_origins_are_refused_and_every_4xx_is_json() {
         (StatusCode::BAD_REQUEST, Some("index")),
         "{body}"
     );
-    let (status, body) = call(&s, "PATCH", "/api/v1/target", Who::Viewer, None).await;
+    let (status, body) = call(&s, "PATCH", "/api/v1/target", Who::Operator("alice"), None).await;
     assert_eq!(status, StatusCode::METHOD_NOT_ALLOWED);
     assert_eq!(body["error"], "method_not_allowed", "{body}");
+    // From a client without a token, anything that changes is refused before it is looked at.
+    let (status, body) = call(&s, "PATCH", "/api/v1/target", Who::Viewer, None).await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    assert_eq!(body["error"], "unauthorized", "{body}");
     s.handle.shutdown().await;
 }
 
