@@ -29,7 +29,11 @@ struct Rec {
 }
 
 async fn start(config: microsteer::config::Config) -> Rec {
-    let dir = tempfile::tempdir().unwrap();
+    start_in(config, tempfile::tempdir().unwrap()).await
+}
+
+/// The server with its data directory `dir` (as it is: a catalog and runs may be there).
+async fn start_in(config: microsteer::config::Config, dir: tempfile::TempDir) -> Rec {
     let (rig, _sim) = microsteer::rig::build_twin(&config, Box::new(VirtualClock::new())).unwrap();
     let handle = spawn(config.clone(), rig).unwrap();
     let recorder = Recorder::open(dir.path(), &config).unwrap();
@@ -639,5 +643,347 @@ async fn commands_are_recorded_even_when_the_tick_queue_is_full() {
     assert!(targets
         .iter()
         .all(|c| c["ok"] == true && c["client"] == "alice"));
+    r.handle.shutdown().await;
+}
+
+/// The token an earlier version ran with (any text: it is found by its key, not its value).
+const OLD_TOKEN: &str = "an-earlier-versions-token-7f3a9c01";
+
+/// Every file under `dir` whose bytes contain `needle`, SQLite's WAL and shared-memory files
+/// included.
+fn files_containing(dir: &std::path::Path, needle: &[u8]) -> Vec<std::path::PathBuf> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            found.extend(files_containing(&path, needle));
+        } else if std::fs::read(&path)
+            .unwrap()
+            .windows(needle.len())
+            .any(|w| w == needle)
+        {
+            found.push(path);
+        }
+    }
+    found
+}
+
+/// A run file as the recorder wrote it before secrets were redacted: its metadata holds the
+/// configuration with the token in clear. Finished, or (`cut`) left as a `kill -9` leaves it.
+fn old_run_file(path: &std::path::Path, id: i64, config: &Value, cut: bool) {
+    let metadata = std::collections::BTreeMap::from([
+        ("id".to_string(), id.to_string()),
+        ("name".to_string(), format!("old {id}")),
+        ("config".to_string(), config.to_string()),
+    ]);
+    let mut f = mcap_file::RunFile::create(path, metadata).unwrap();
+    for k in 0..40u64 {
+        let ns = 1_700_000_000_000_000_000 + k * 20_000_000;
+        let tick = json!({"tick": k, "time_s": k as f64 * 0.02, "mode": "follow"});
+        f.write(mcap_file::TICK, ns, tick.to_string().as_bytes())
+            .unwrap();
+        if k % 4 == 0 {
+            f.write_jpeg(ns, &[0xff, 0xd8, k as u8, 0xff, 0xd9])
+                .unwrap();
+        }
+        // Cut off: the last ten ticks' chunk is never written out.
+        if k % 10 == 9 && !(cut && k == 39) {
+            f.flush().unwrap();
+        }
+    }
+    if cut {
+        std::mem::forget(f);
+    } else {
+        f.finish().unwrap();
+    }
+}
+
+/// A data directory as an earlier version left it when it was killed: the catalog (its rows
+/// still in the write-ahead log) with the token in each run's configuration snapshot, a run
+/// deleted (its row's bytes left in a free page), a completed run and one cut off mid-run,
+/// their files' metadata holding the token too. Written with SQLite and the MCAP writer
+/// directly, as that version did.
+fn old_data_dir(dir: &std::path::Path) {
+    let writing = tempfile::tempdir().unwrap();
+    let mut config = serde_json::to_value(test_config()).unwrap();
+    config["server"]["operator_token"] = OLD_TOKEN.into();
+    let db = rusqlite::Connection::open(writing.path().join("runs.sqlite")).unwrap();
+    db.execute_batch(
+        "PRAGMA journal_mode = WAL;
+         CREATE TABLE runs (
+             id INTEGER PRIMARY KEY AUTOINCREMENT, name TEXT NOT NULL, operator TEXT NOT NULL,
+             started_unix_s REAL NOT NULL, ended_unix_s REAL, status TEXT NOT NULL,
+             stop_reason TEXT, config TEXT NOT NULL, software_version TEXT NOT NULL,
+             notes TEXT NOT NULL DEFAULT '', tags TEXT NOT NULL DEFAULT '[]',
+             metrics TEXT NOT NULL DEFAULT '{}', size_bytes INTEGER NOT NULL DEFAULT 0,
+             frame_every INTEGER NOT NULL DEFAULT 1, ticks INTEGER NOT NULL DEFAULT 0,
+             frames INTEGER NOT NULL DEFAULT 0, dropped INTEGER NOT NULL DEFAULT 0);",
+    )
+    .unwrap();
+    let insert = |name: &str, status: &str| {
+        db.execute(
+            "INSERT INTO runs (name, operator, started_unix_s, status, config, software_version,
+                 ticks, frames) VALUES (?1, 'alice', 1.7e9, ?2, ?3, 'microsteer 0.0.9', 40, 10)",
+            rusqlite::params![name, status, config.to_string()],
+        )
+        .unwrap();
+        db.last_insert_rowid()
+    };
+    let completed = insert("old circle", "completed");
+    let deleted = insert("deleted", "completed");
+    db.execute("DELETE FROM runs WHERE id = ?1", [deleted])
+        .unwrap();
+    let cut = insert("old cut", "recording");
+    let runs = dir.join("runs");
+    std::fs::create_dir_all(&runs).unwrap();
+    old_run_file(
+        &runs.join(format!("{completed}.mcap")),
+        completed,
+        &config,
+        false,
+    );
+    old_run_file(&runs.join(format!("{cut}.mcap")), cut, &config, true);
+    // Taken while the connection is open: the rows are in the write-ahead log.
+    for name in ["runs.sqlite", "runs.sqlite-wal", "runs.sqlite-shm"] {
+        let from = writing.path().join(name);
+        if from.exists() {
+            std::fs::copy(&from, dir.join(name)).unwrap();
+        }
+    }
+    drop(db);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn secrets_an_earlier_version_recorded_are_scrubbed_at_start_and_the_runs_still_read() {
+    let dir = tempfile::tempdir().unwrap();
+    old_data_dir(dir.path());
+    assert!(
+        files_containing(dir.path(), OLD_TOKEN.as_bytes()).len() >= 3,
+        "the old data directory holds the token: {:?}",
+        files_containing(dir.path(), OLD_TOKEN.as_bytes())
+    );
+    let path = dir.path().to_path_buf();
+    let r = start_in(test_config(), dir).await;
+    assert_eq!(
+        r.recorder.scrubbed(),
+        (2, 2),
+        "two catalog rows and two files"
+    );
+    assert_eq!(
+        files_containing(&path, OLD_TOKEN.as_bytes()),
+        Vec::<std::path::PathBuf>::new(),
+        "no file under the data directory holds the token's bytes"
+    );
+
+    // The runs list, read back and download as before, with the token redacted.
+    let (status, list) = call(&r, "GET", "/api/v1/runs", false, None).await;
+    assert_eq!(status, StatusCode::OK);
+    let runs = list["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2, "{list}");
+    for run in runs {
+        assert_eq!(run["config"]["server"]["operator_token"], "<redacted>");
+        assert_eq!(run["config"]["loop"]["rate_hz"], 50.0);
+    }
+    let cut = &runs[0];
+    assert_eq!(
+        (cut["status"].as_str(), cut["ticks"].as_u64()),
+        (Some("interrupted"), Some(30)),
+        "the cut run keeps its three flushed chunks: {cut}"
+    );
+    for run in runs {
+        let id = run["id"].as_i64().unwrap();
+        let ticks = run["ticks"].as_u64().unwrap() as usize;
+        let frames = run["frames"].as_u64().unwrap() as usize;
+        let (status, _, csv) = raw(
+            &r,
+            "GET",
+            &format!("/api/v1/runs/{id}/samples.csv"),
+            false,
+            None,
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK);
+        assert_eq!(String::from_utf8(csv).unwrap().lines().count(), ticks + 1);
+        let (status, tl) = call(
+            &r,
+            "GET",
+            &format!("/api/v1/runs/{id}/timeline"),
+            false,
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK);
+        assert_eq!(tl["ticks"].as_array().unwrap().len(), ticks);
+        assert_eq!(
+            tl["run"]["config"]["server"]["operator_token"],
+            "<redacted>"
+        );
+        let (status, _, jpeg) = raw(
+            &r,
+            "GET",
+            &format!("/api/v1/runs/{id}/frames/1.jpg"),
+            false,
+            None,
+            None,
+        )
+        .await;
+        assert_eq!(
+            (status, jpeg),
+            (StatusCode::OK, vec![0xff, 0xd8, 4, 0xff, 0xd9])
+        );
+        let (status, _, file) = raw(
+            &r,
+            "GET",
+            &format!("/api/v1/runs/{id}/recording.mcap"),
+            false,
+            None,
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK);
+        let summary = mcap::Summary::read(&file).unwrap().expect("a summary");
+        let meta = mcap::read::metadata(&file, &summary.metadata_indexes[0]).unwrap();
+        let config: Value = serde_json::from_str(&meta.metadata["config"]).unwrap();
+        assert_eq!(config["server"]["operator_token"], "<redacted>");
+        let mut messages = 0;
+        assert!(mcap_file::for_each_message(&file, |m| {
+            assert!(!m
+                .data
+                .windows(OLD_TOKEN.len())
+                .any(|w| w == OLD_TOKEN.as_bytes()));
+            messages += 1;
+            true
+        }));
+        assert_eq!(messages, ticks + frames);
+    }
+    r.handle.shutdown().await;
+    drop(r);
+    // A second start finds nothing to scrub.
+    let again = Recorder::open(&path, &test_config()).unwrap();
+    assert_eq!(again.scrubbed(), (0, 0));
+}
+
+/// An operator's commands (the lease taken over, a run started and stopped, a target) as the
+/// run records them, and every export of the run: none holds the operator token.
+#[tokio::test(flavor = "multi_thread")]
+async fn no_export_or_command_record_of_a_run_holds_the_token() {
+    let r = start(test_config()).await;
+    let (status, run) = call(&r, "POST", "/api/v1/runs", true, Some(json!({"name": "t"}))).await;
+    assert_eq!(status, StatusCode::CREATED);
+    let id = run["id"].as_i64().unwrap();
+    // A viewer's try (refused), and the operator's commands.
+    let (status, _) = call(
+        &r,
+        "PUT",
+        "/api/v1/mode",
+        false,
+        Some(json!({"mode": "idle"})),
+    )
+    .await;
+    assert!(status.is_client_error(), "{status}");
+    follow_circle(&r).await;
+    wait_json(&r, &format!("/api/v1/runs/{id}"), |v| {
+        v["flushed_ticks"].as_u64() >= Some(20)
+    })
+    .await;
+    let token = TOKEN.as_bytes();
+    let mut answers = Vec::new();
+    for path in [
+        "/samples.csv",
+        "/timeline",
+        "/recording.mcap",
+        "/frames/0.jpg",
+        "",
+    ] {
+        let (status, _, body) = raw(
+            &r,
+            "GET",
+            &format!("/api/v1/runs/{id}{path}"),
+            false,
+            None,
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK, "{path}");
+        answers.push((path, body));
+    }
+    let (_, stopped) = call(&r, "POST", &format!("/api/v1/runs/{id}/stop"), true, None).await;
+    assert_eq!(stopped["status"], "completed", "{stopped}");
+    let (_, _, list) = raw(&r, "GET", "/api/v1/runs", false, None, None).await;
+    let file = std::fs::read(r.recorder.path(id)).unwrap();
+    let mut commands = 0;
+    assert!(mcap_file::for_each_message(&file, |m| {
+        commands += (m.channel.topic == "/commands") as u32;
+        assert!(
+            !m.data.windows(token.len()).any(|w| w == token),
+            "{}",
+            m.channel.topic
+        );
+        true
+    }));
+    assert!(commands >= 3, "the commands are recorded");
+    answers.push(("the file", file));
+    answers.push(("the list", list));
+    for (what, body) in answers {
+        assert!(!body.windows(token.len()).any(|w| w == token), "{what}");
+    }
+    r.handle.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn replay_reads_beyond_the_bound_answer_503_busy_with_retry_after() {
+    let mut config = test_config();
+    config.recording.replay_reads = 1;
+    let r = start(config).await;
+    let (_, run) = call(&r, "POST", "/api/v1/runs", true, Some(json!({"name": "b"}))).await;
+    let id = run["id"].as_i64().unwrap();
+    wait_json(&r, &format!("/api/v1/runs/{id}"), |v| {
+        v["flushed_ticks"].as_u64() >= Some(5)
+    })
+    .await;
+    call(&r, "POST", &format!("/api/v1/runs/{id}/stop"), true, None).await;
+    // The one reader is taken (as by a read in progress).
+    let held = r.recorder.try_replay_permit().unwrap();
+    for path in ["samples.csv", "timeline", "frames/0.jpg"] {
+        let (status, headers, body) = raw(
+            &r,
+            "GET",
+            &format!("/api/v1/runs/{id}/{path}"),
+            false,
+            None,
+            None,
+        )
+        .await;
+        let v: Value = serde_json::from_slice(&body).unwrap();
+        assert_eq!(
+            (status, v["error"].as_str()),
+            (StatusCode::SERVICE_UNAVAILABLE, Some("busy")),
+            "{path}"
+        );
+        assert_eq!(headers["retry-after"], "1");
+    }
+    // A finished file downloads as it is, outside the bound.
+    let (status, _, _) = raw(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/recording.mcap"),
+        false,
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    drop(held);
+    let (status, _, _) = raw(
+        &r,
+        "GET",
+        &format!("/api/v1/runs/{id}/samples.csv"),
+        false,
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
     r.handle.shutdown().await;
 }

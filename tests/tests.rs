@@ -17,6 +17,7 @@ mod experiments;
 mod field;
 mod openapi;
 mod planning;
+mod replay;
 mod runs;
 mod runtime;
 mod safety;

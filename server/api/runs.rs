@@ -20,6 +20,7 @@ use super::error::ApiError;
 use super::replies::{BodylessRefusals, CommandRefusals};
 use super::rest::ValidJson;
 use super::AppState;
+use crate::recording::replay::Export;
 use crate::recording::{Recorder, RecordingError, RunFilter, RunInfo, StartRun};
 
 /// `POST /runs`: what to record.
@@ -119,6 +120,12 @@ impl From<RecordingError> for ApiError {
             RecordingError::DiskFull { .. } => {
                 ApiError::new(StatusCode::INSUFFICIENT_STORAGE, "disk_full", message)
             }
+            RecordingError::ReplayBusy { .. } => {
+                ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", message)
+            }
+            RecordingError::SnapshotUnavailable { .. } => {
+                ApiError::conflict("snapshot_unavailable", message)
+            }
             RecordingError::Catalog(_)
             | RecordingError::File(_)
             | RecordingError::DataDir { .. } => ApiError::new(
@@ -154,6 +161,131 @@ async fn blocking<T: Send + 'static>(
             )
         })?
         .map_err(ApiError::from)
+}
+
+/// A refusal of a replay read: the API's error, with `Retry-After` when every replay reader
+/// is busy (`503 busy`).
+pub struct ReplayRefusal(ApiError);
+
+/// How long a client is asked to wait when the replay readers are busy [s].
+const REPLAY_RETRY_AFTER_S: u32 = 1;
+
+/// How long a replay read waits for a free reader before it is answered 503 `busy`: long
+/// enough for the few frames a replaying page asks for at once, short enough that a flood is
+/// refused rather than queued for long (a waiting request holds no recording in memory).
+const REPLAY_QUEUE_WAIT: Duration = Duration::from_secs(2);
+
+impl From<ApiError> for ReplayRefusal {
+    fn from(e: ApiError) -> Self {
+        ReplayRefusal(e)
+    }
+}
+
+impl From<RecordingError> for ReplayRefusal {
+    fn from(e: RecordingError) -> Self {
+        ReplayRefusal(e.into())
+    }
+}
+
+impl IntoResponse for ReplayRefusal {
+    fn into_response(self) -> Response {
+        let busy = self.0.error == "busy";
+        let mut response = self.0.into_response();
+        if busy {
+            response.headers_mut().insert(
+                header::RETRY_AFTER,
+                header::HeaderValue::from(REPLAY_RETRY_AFTER_S),
+            );
+        }
+        response
+    }
+}
+
+/// How long a streamed answer waits for the client to take its next piece before it gives up
+/// (the client reads too slowly, or not at all): the connection is then cut, never left
+/// holding a blocking thread.
+const STREAM_STALL: Duration = Duration::from_secs(30);
+
+/// What a streamed answer's task hands the body.
+enum Piece {
+    Data(bytes::Bytes),
+    /// The answer is complete.
+    End,
+}
+
+/// Stream `export` as a response body, piece by piece: its first piece is made here (so that
+/// an error answers with its status before anything is sent), under `permit`; each later piece
+/// takes a replay permit of its own (waiting for one: the answer has begun), is made off the
+/// async workers, and is handed on only when the client has taken the one before. Memory holds
+/// about one piece per answer, and only `recording.replay_reads` pieces are being made at once.
+/// An error or a client that stalls past [`STREAM_STALL`] ends the body with an error, so the
+/// client sees a cut answer, never a short one that looks whole.
+async fn stream_export<E: Export>(
+    slots: Arc<tokio::sync::Semaphore>,
+    permit: tokio::sync::OwnedSemaphorePermit,
+    mut export: E,
+) -> Result<axum::body::Body, ApiError> {
+    let (export_back, first) = blocking(move || {
+        let first = export.next_piece().map_err(RecordingError::from)?;
+        Ok((export, first))
+    })
+    .await?;
+    drop(permit);
+    export = export_back;
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<Piece, String>>(1);
+    tokio::spawn(async move {
+        let mut next = first;
+        loop {
+            let piece = match next {
+                Some(bytes) => Ok(Piece::Data(bytes.into())),
+                None => Ok(Piece::End),
+            };
+            let end = matches!(piece, Ok(Piece::End));
+            match tokio::time::timeout(STREAM_STALL, tx.send(piece)).await {
+                Ok(Ok(())) if !end => {}
+                // Sent the end, the client went away, or it stalled.
+                _ => return,
+            }
+            let Ok(permit) = slots.clone().acquire_owned().await else {
+                return;
+            };
+            let made = tokio::task::spawn_blocking(move || {
+                let piece = export.next_piece();
+                drop(permit);
+                (export, piece)
+            })
+            .await;
+            match made {
+                Ok((back, Ok(piece))) => {
+                    export = back;
+                    next = piece;
+                }
+                Ok((_, Err(e))) => {
+                    let _ = tx.send(Err(e.to_string())).await;
+                    return;
+                }
+                Err(e) => {
+                    let _ = tx.send(Err(e.to_string())).await;
+                    return;
+                }
+            }
+        }
+    });
+    let body = futures_util::stream::unfold(Some(rx), |rx| async move {
+        let mut rx = rx?;
+        match rx.recv().await {
+            Some(Ok(Piece::Data(bytes))) => Some((Ok(bytes), Some(rx))),
+            Some(Ok(Piece::End)) => None,
+            Some(Err(message)) => Some((Err(std::io::Error::other(message)), None)),
+            None => Some((
+                Err(std::io::Error::other(
+                    "the answer was cut: the client took too long to read it",
+                )),
+                None,
+            )),
+        }
+    });
+    Ok(axum::body::Body::from_stream(body))
 }
 
 /// `start_run` (REST and WebSocket): called by [`perform`] after the lease check.
@@ -348,16 +480,24 @@ fn audit<T: Serialize>(
     get,
     path = "/runs/{id}/samples.csv",
     tag = "runs",
-    summary = "One row per tick; the header names every column with its unit, `key [unit]` (1: a count, -: a name or flag)",
+    summary = "One row per tick; the header names every column with its unit, `key [unit]` (1: a count, -: a name or flag). Streamed chunk by chunk (of a run still recording: what it has written out so far)",
     params(("id" = i64, Path, description = "The run")),
-    responses((status = 200, description = "CSV", body = String, content_type = "text/csv"), (status = 404, description = "No such run", body = ApiError))
+    responses(
+        (status = 200, description = "CSV", body = String, content_type = "text/csv"),
+        (status = 404, description = "No such run", body = ApiError),
+        (status = 409, description = "The run is recording and its file cannot be read as it is now (snapshot_unavailable)", body = ApiError),
+        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After", body = ApiError)
+    )
 )]
 pub async fn samples_csv(
     State(s): State<AppState>,
     Path(id): Path<i64>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ReplayRefusal> {
     let r = recorder(&s)?;
-    let csv = blocking(move || r.samples_csv(id)).await?;
+    let permit = r.replay_permit(REPLAY_QUEUE_WAIT).await?;
+    let slots = r.replay_slots();
+    let export = blocking(move || r.csv_export(id)).await?;
+    let body = stream_export(slots, permit, export).await?;
     Ok((
         [
             (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
@@ -366,7 +506,7 @@ pub async fn samples_csv(
                 format!("attachment; filename=\"run-{id}.csv\""),
             ),
         ],
-        csv,
+        body,
     )
         .into_response())
 }
@@ -375,22 +515,44 @@ pub async fn samples_csv(
     get,
     path = "/runs/{id}/recording.mcap",
     tag = "runs",
-    summary = "The run's MCAP file (opens in Foxglove); range requests answer 206",
+    summary = "The run's MCAP file (opens in Foxglove); range requests answer 206. Of a run still recording: a whole MCAP file of what it has written out so far (its chunks, with a summary and footer made for that moment; ranges are not served)",
     params(("id" = i64, Path, description = "The run")),
     responses(
         (status = 200, description = "The file (or, for a Range header, 206 with the range asked for)", body = [u8], content_type = "application/octet-stream"),
-        (status = 404, description = "No such run", body = ApiError)
+        (status = 404, description = "No such run", body = ApiError),
+        (status = 409, description = "The run is recording and its file cannot be read as it is now (snapshot_unavailable)", body = ApiError),
+        (status = 503, description = "A run still recording, and every replay reader is busy (busy, recording.replay_reads): try again after Retry-After", body = ApiError)
     )
 )]
 pub async fn recording_mcap(
     State(s): State<AppState>,
     Path(id): Path<i64>,
     request: Request,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ReplayRefusal> {
     use tower::ServiceExt;
     let r = recorder(&s)?;
     let check = r.clone();
     blocking(move || check.get(id)).await?;
+    let attachment = format!("attachment; filename=\"run-{id}.mcap\"");
+    if r.active_id() == Some(id) {
+        let permit = r.replay_permit(REPLAY_QUEUE_WAIT).await?;
+        let slots = r.replay_slots();
+        let live = r.clone();
+        if let Some(snapshot) = blocking(move || live.live_snapshot(id)).await? {
+            let len = snapshot.len();
+            let body = stream_export(slots, permit, snapshot).await?;
+            return Ok((
+                [
+                    (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+                    (header::CONTENT_LENGTH, len.to_string()),
+                    (header::CONTENT_DISPOSITION, attachment),
+                    (header::CACHE_CONTROL, "no-store".to_string()),
+                ],
+                body,
+            )
+                .into_response());
+        }
+    }
     let path = r.path(id);
     let served = tower_http::services::ServeFile::new_with_mime(
         &path,
@@ -406,7 +568,7 @@ pub async fn recording_mcap(
         )
     })?;
     let mut response = served.map(axum::body::Body::new);
-    if let Ok(v) = format!("attachment; filename=\"run-{id}.mcap\"").parse() {
+    if let Ok(v) = attachment.parse() {
         response
             .headers_mut()
             .insert(header::CONTENT_DISPOSITION, v);
@@ -426,24 +588,30 @@ pub struct TimelineQuery {
     get,
     path = "/runs/{id}/timeline",
     tag = "runs",
-    summary = "What the dashboard replays: the run, its tick records (every Nth), its scene changes (waypoints, path, obstacles, calibration) and its frames, each with the tick it belongs to",
+    summary = "What the dashboard replays: the run, its tick records (every Nth), its scene changes (waypoints, path, obstacles, calibration) and its frames, each with the tick it belongs to. Streamed chunk by chunk",
     params(("id" = i64, Path, description = "The run"), TimelineQuery),
-    responses((status = 200, description = "`{run, every, ticks: [tick record], scenes: [scene with tick], frames: [{n, tick}]}`", body = Object), (status = 404, description = "No such run", body = ApiError))
+    responses(
+        (status = 200, description = "`{run, every, ticks: [tick record], scenes: [scene with tick], frames: [{n, tick}]}`", body = Object),
+        (status = 404, description = "No such run", body = ApiError),
+        (status = 409, description = "The run is recording and its file cannot be read as it is now (snapshot_unavailable)", body = ApiError),
+        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After", body = ApiError)
+    )
 )]
 pub async fn timeline(
     State(s): State<AppState>,
     Path(id): Path<i64>,
     Query(q): Query<TimelineQuery>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Response, ReplayRefusal> {
     let every = q.every.unwrap_or(1);
     if every == 0 {
-        return Err(ApiError::invalid(
-            "every",
-            "every must be at least 1 (every tick)",
-        ));
+        return Err(ApiError::invalid("every", "every must be at least 1 (every tick)").into());
     }
     let r = recorder(&s)?;
-    Ok(Json(blocking(move || r.timeline(id, every)).await?))
+    let permit = r.replay_permit(REPLAY_QUEUE_WAIT).await?;
+    let slots = r.replay_slots();
+    let export = blocking(move || r.timeline_export(id, every)).await?;
+    let body = stream_export(slots, permit, export).await?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
 #[utoipa::path(
@@ -452,18 +620,29 @@ pub async fn timeline(
     tag = "runs",
     summary = "The run's nth recorded frame (from 0) as JPEG: GET /api/v1/runs/{id}/frames/{n}.jpg",
     params(("id" = i64, Path, description = "The run"), ("n" = String, Path, description = "The frame number with `.jpg`, e.g. `0.jpg`")),
-    responses((status = 200, description = "The JPEG", body = [u8], content_type = "image/jpeg"), (status = 404, description = "No such run or frame", body = ApiError))
+    responses(
+        (status = 200, description = "The JPEG", body = [u8], content_type = "image/jpeg"),
+        (status = 404, description = "No such run or frame", body = ApiError),
+        (status = 409, description = "The run is recording and its file cannot be read as it is now (snapshot_unavailable)", body = ApiError),
+        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After", body = ApiError)
+    )
 )]
 pub async fn frame(
     State(s): State<AppState>,
     Path((id, n)): Path<(i64, String)>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ReplayRefusal> {
     let number = n.strip_suffix(".jpg").unwrap_or(&n);
     let n: u64 = number
         .parse()
         .map_err(|_| ApiError::invalid("n", format!("`{n}` is not a frame number like 0.jpg")))?;
     let r = recorder(&s)?;
-    let jpeg = blocking(move || r.frame(id, n)).await?;
+    let permit = r.replay_permit(REPLAY_QUEUE_WAIT).await?;
+    let jpeg = blocking(move || {
+        let jpeg = r.frame(id, n);
+        drop(permit);
+        jpeg
+    })
+    .await?;
     Ok((
         [
             (header::CONTENT_TYPE, "image/jpeg"),

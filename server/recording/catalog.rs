@@ -92,6 +92,9 @@ pub struct Catalog {
     db: Connection,
 }
 
+/// The catalog's `user_version` once [`Catalog::scrub_secrets`] has rebuilt it.
+const SCRUBBED_VERSION: i64 = 1;
+
 const COLUMNS: &str = "id, name, operator, started_unix_s, ended_unix_s, status, stop_reason, \
     config, software_version, notes, tags, metrics, size_bytes, frame_every, ticks, frames, dropped";
 
@@ -123,9 +126,12 @@ impl Catalog {
     /// Open (or create) the catalog at `path`.
     pub fn open(path: &Path) -> Result<Catalog, CatalogError> {
         let db = Connection::open(path)?;
+        // secure_delete: what an update or a delete frees is overwritten with zeros, so a
+        // value replaced (a secret scrubbed, a run deleted) does not linger in free pages.
         db.execute_batch(
             "PRAGMA journal_mode = WAL;
              PRAGMA synchronous = NORMAL;
+             PRAGMA secure_delete = ON;
              CREATE TABLE IF NOT EXISTS runs (
                  id INTEGER PRIMARY KEY AUTOINCREMENT,
                  name TEXT NOT NULL,
@@ -150,6 +156,10 @@ impl Catalog {
     }
 
     pub fn insert(&self, run: &NewRun) -> Result<i64, CatalogError> {
+        // The snapshot serialises its secrets redacted; a snapshot built another way is
+        // redacted here all the same.
+        let mut config = run.config.clone();
+        super::scrub::redact(&mut config);
         self.db.execute(
             "INSERT INTO runs (name, operator, started_unix_s, status, config, software_version,
                  notes, tags, frame_every) VALUES (?1, ?2, ?3, 'recording', ?4, ?5, ?6, ?7, ?8)",
@@ -157,7 +167,7 @@ impl Catalog {
                 run.name,
                 run.operator,
                 run.started_unix_s,
-                run.config.to_string(),
+                config.to_string(),
                 run.software_version,
                 run.notes,
                 serde_json::to_string(run.tags).unwrap_or_else(|_| "[]".into()),
@@ -282,6 +292,44 @@ impl Catalog {
 
     pub fn delete(&self, id: i64) -> Result<bool, CatalogError> {
         Ok(self.db.execute("DELETE FROM runs WHERE id = ?1", [id])? > 0)
+    }
+
+    /// Rewrite every run's configuration snapshot that holds a secret in clear (as versions
+    /// before the secrets were redacted wrote them) with it redacted; how many runs changed.
+    /// The first time (the catalog's `user_version` below 1), and whenever a row changed, the
+    /// database is rebuilt (`VACUUM`) and its write-ahead log truncated: the old values' bytes
+    /// could otherwise survive in free pages, in a page's unused space (a run deleted by an
+    /// earlier version) or in the log.
+    pub fn scrub_secrets(&self) -> Result<usize, CatalogError> {
+        let rows: Vec<(i64, String)> = {
+            let mut stmt = self.db.prepare("SELECT id, config FROM runs")?;
+            let rows = stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?;
+            rows.collect::<Result<_, _>>()?
+        };
+        let mut changed = 0;
+        for (id, text) in rows {
+            let Ok(mut config) = serde_json::from_str::<Value>(&text) else {
+                continue;
+            };
+            if super::scrub::redact(&mut config) > 0 {
+                self.db.execute(
+                    "UPDATE runs SET config = ?2 WHERE id = ?1",
+                    params![id, config.to_string()],
+                )?;
+                changed += 1;
+            }
+        }
+        let version: i64 = self.db.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+        if changed > 0 || version < SCRUBBED_VERSION {
+            self.db.execute_batch("VACUUM;")?;
+            self.db
+                .query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |_| Ok(()))?;
+            self.db
+                .execute_batch(&format!("PRAGMA user_version = {SCRUBBED_VERSION};"))?;
+            self.db
+                .query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |_| Ok(()))?;
+        }
+        Ok(changed)
     }
 
     /// The size of every recording together [bytes].

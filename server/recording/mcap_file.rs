@@ -12,8 +12,8 @@
 //! | `/commands` | `microsteer.Command` (who sent what, and the answer) | as they come |
 //!
 //! Log times are wall-clock Unix nanoseconds. Chunks are LZ4-compressed and written out every
-//! `recording.flush_interval_s`, so a `kill -9` loses at most that much; [`recover`] rewrites
-//! what a cut-off file holds into a complete one.
+//! `recording.flush_interval_s`, so a `kill -9` loses at most that much;
+//! [`super::run_index::repair`] closes what a cut-off file holds into a complete one.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -41,6 +41,22 @@ pub enum McapFileError {
     },
     #[error("recording file: {0}")]
     Mcap(#[from] mcap::McapError),
+    /// The file's records do not say where its messages are as they should.
+    #[error("recording file: {0}")]
+    Index(String),
+    /// A file without its summary and footer (one a crash cut off, not yet repaired).
+    #[error("recording file: not finished (no summary and footer)")]
+    Unfinished,
+}
+
+impl McapFileError {
+    /// A read of a file already open (its path is in the error that opened it).
+    pub fn from_io(source: std::io::Error) -> McapFileError {
+        McapFileError::Io {
+            path: "<open run file>".into(),
+            source,
+        }
+    }
 }
 
 /// A file writer that knows how many bytes it has written.
@@ -105,6 +121,10 @@ pub struct RunFile {
     /// Bytes of messages since the last chunk went out (not yet on disk).
     pending: u64,
     end: Arc<AtomicU64>,
+    /// The file's length after the last flush: every byte before it is final (the writer only
+    /// appends after it) and in the operating system's hands, so a reader may take this prefix
+    /// while the run goes on.
+    durable: u64,
 }
 
 impl RunFile {
@@ -160,12 +180,14 @@ impl RunFile {
             metadata,
         })?;
         writer.flush()?;
+        let durable = end.load(Ordering::Relaxed);
         Ok(RunFile {
             writer,
             channels,
             sequence: 0,
             pending: 0,
             end,
+            durable,
         })
     }
 
@@ -208,7 +230,14 @@ impl RunFile {
     pub fn flush(&mut self) -> Result<(), McapFileError> {
         self.writer.flush()?;
         self.pending = 0;
+        self.durable = self.end.load(Ordering::Relaxed);
         Ok(())
+    }
+
+    /// The length of the file's flushed prefix: whole chunks with their message indexes, which
+    /// the writer never touches again ([`super::run_index::scan`] reads it as it is).
+    pub fn durable_bytes(&self) -> u64 {
+        self.durable
     }
 
     /// Bytes on disk plus those waiting in the current chunk (uncompressed): what the file will
@@ -263,60 +292,12 @@ pub fn jpeg_of(data: &[u8]) -> Option<Vec<u8>> {
         .ok()
 }
 
-/// What [`recover`] found.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Recovered {
-    pub messages: u64,
-    pub ticks: u64,
-    pub frames: u64,
-    pub size_bytes: u64,
-    /// Last log time [ns].
-    pub last_log_time_ns: u64,
-}
-
-/// Rewrite the messages a cut-off file at `path` holds into a complete file in its place (with
-/// `metadata`), so that every MCAP reader opens it.
-pub fn recover(
-    path: &Path,
-    metadata: BTreeMap<String, String>,
-) -> Result<Recovered, McapFileError> {
-    let io = |source| McapFileError::Io {
-        path: path.display().to_string(),
-        source,
-    };
-    let buf = std::fs::read(path).map_err(io)?;
-    let tmp = path.with_extension("mcap.recovering");
-    let mut out = RunFile::create(&tmp, metadata)?;
-    let mut found = Recovered::default();
-    let mut failed = None;
-    for_each_message(&buf, |m| {
-        let topic = m.channel.topic.as_str();
-        found.messages += 1;
-        found.ticks += (topic == TICK) as u64;
-        found.frames += (topic == CAMERA) as u64;
-        found.last_log_time_ns = found.last_log_time_ns.max(m.log_time);
-        match out.write(topic, m.log_time, &m.data) {
-            Ok(()) => true,
-            Err(e) => {
-                failed = Some(e);
-                false
-            }
-        }
-    });
-    if let Some(e) = failed {
-        return Err(e);
-    }
-    found.size_bytes = out.finish()?;
-    std::fs::rename(&tmp, path).map_err(io)?;
-    Ok(found)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn a_cut_off_file_is_read_up_to_the_cut_and_recovered_whole() {
+    fn a_cut_off_file_is_read_up_to_the_cut() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("1.mcap");
         let mut f = RunFile::create(&path, BTreeMap::new()).unwrap();
@@ -331,23 +312,15 @@ mod tests {
         // Killed before the second chunk went out: only the first 50 ticks are on disk.
         std::mem::forget(f);
         let buf = std::fs::read(&path).unwrap();
-        let mut ticks = 0;
+        let (mut ticks, mut jpeg) = (0, None);
         assert!(!for_each_message(&buf, |m| {
             ticks += (m.channel.topic == TICK) as u32;
-            true
-        }));
-        assert_eq!(ticks, 50);
-        let found = recover(&path, BTreeMap::new()).unwrap();
-        assert_eq!((found.ticks, found.frames), (50, 1));
-        let buf = std::fs::read(&path).unwrap();
-        let mut jpeg = None;
-        assert!(for_each_message(&buf, |m| {
             if m.channel.topic == CAMERA {
                 jpeg = jpeg_of(&m.data);
             }
             true
         }));
+        assert_eq!(ticks, 50);
         assert_eq!(jpeg.unwrap(), vec![0xff, 0xd8, 1, 2, 3]);
-        assert!(mcap::Summary::read(&buf).unwrap().is_some());
     }
 }

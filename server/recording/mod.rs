@@ -12,6 +12,9 @@ pub mod mcap_file;
 pub mod metrics;
 pub mod recorder;
 pub mod recording_config;
+pub mod replay;
+pub mod run_index;
+pub mod scrub;
 pub mod tick_record;
 
 pub use catalog::{RunFilter, RunInfo};

@@ -16,6 +16,8 @@ use serde_json::{json, Value};
 use super::catalog::{Catalog, CatalogError, NewRun, RunEnd, RunFilter, RunInfo};
 use super::mcap_file::{self, McapFileError, RunFile};
 use super::metrics::RunMetrics;
+use super::replay::{CsvExport, SnapshotExport, TimelineExport};
+use super::run_index::{self, RunReader};
 use super::tick_record::{self, TickRecord};
 use super::RecordingConfig;
 use crate::frame::Frame;
@@ -44,6 +46,10 @@ pub enum RecordingError {
     DiskFull { used_mb: f64, limit_mb: f64 },
     #[error("run {id} has no frame {n} (it recorded {frames})")]
     NoSuchFrame { id: i64, n: u64, frames: u64 },
+    #[error("all {limit} replay readers are busy (recording.replay_reads): try again shortly")]
+    ReplayBusy { limit: usize },
+    #[error("run {id} is recording and its file cannot be read as it is now ({reason}): try again, or stop the run first")]
+    SnapshotUnavailable { id: i64, reason: String },
 }
 
 /// What `POST /runs` asks for.
@@ -106,6 +112,11 @@ struct Shared {
     active: AtomicBool,
     dropped: AtomicU64,
     loop_handle: OnceLock<LoopHandle>,
+    /// Replay reads at once (frames, samples, timelines, live downloads): each holds one chunk
+    /// of a recording in memory while it works.
+    replay: Arc<tokio::sync::Semaphore>,
+    /// What the start's scrub rewrote: catalog rows, run files.
+    scrubbed: (usize, usize),
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -168,15 +179,10 @@ impl Recorder {
             source,
         })?;
         let catalog = Catalog::open(&dir.join("runs.sqlite"))?;
+        let scrubbed_rows = catalog.scrub_secrets()?;
         for run in catalog.recording()? {
             let path = runs.join(format!("{}.mcap", run.id));
-            let found = mcap_file::recover(&path, metadata_of(&run)).unwrap_or_else(|e| {
-                tracing::warn!(run = run.id, error = %e, "interrupted run not rewritten");
-                mcap_file::Recovered {
-                    size_bytes: std::fs::metadata(&path).map_or(0, |m| m.len()),
-                    ..Default::default()
-                }
-            });
+            let found = close_cut_file(&path);
             tracing::warn!(
                 run = run.id,
                 ticks = found.ticks,
@@ -200,6 +206,21 @@ impl Recorder {
                 },
             )?;
         }
+        let scrubbed_files = scrub_run_files(&runs, &catalog);
+        if scrubbed_rows + scrubbed_files > 0 {
+            tracing::warn!(
+                catalog_rows = scrubbed_rows,
+                mcap_files = scrubbed_files,
+                "recordings of an earlier version held the operator token in clear: rewritten \
+                 without it (change any token used with that version)"
+            );
+        } else {
+            tracing::info!(
+                catalog_rows = 0,
+                mcap_files = 0,
+                "recordings checked: no secret in clear"
+            );
+        }
         let shared = Arc::new(Shared {
             dir: dir.to_path_buf(),
             config: config.recording.clone(),
@@ -210,6 +231,8 @@ impl Recorder {
             active: AtomicBool::new(false),
             dropped: AtomicU64::new(0),
             loop_handle: OnceLock::new(),
+            replay: Arc::new(tokio::sync::Semaphore::new(config.recording.replay_reads)),
+            scrubbed: (scrubbed_rows, scrubbed_files),
         });
         let (tx, rx) = sync_channel(config.recording.queue_ticks);
         let (notes_tx, notes_rx) = sync_channel(NOTES_QUEUE);
@@ -231,6 +254,12 @@ impl Recorder {
 
     pub fn data_dir(&self) -> &Path {
         &self.shared.dir
+    }
+
+    /// How many catalog rows and run files the scrub at open rewrote (secrets an earlier
+    /// version wrote in clear).
+    pub fn scrubbed(&self) -> (usize, usize) {
+        self.shared.scrubbed
     }
 
     /// Record what `loop_handle` does: its ticks (through the loop's sink) and its events.
@@ -271,8 +300,10 @@ impl Recorder {
         }
     }
 
-    /// Record a command, who sent it and its answer (while a run records).
-    pub fn command(&self, record: Value) {
+    /// Record a command, who sent it and its answer (while a run records). A value under a
+    /// secret's key is redacted first, wherever it is in the record.
+    pub fn command(&self, mut record: Value) {
+        super::scrub::redact(&mut record);
         if self.shared.active.load(Ordering::Relaxed)
             && self
                 .notes_tx
@@ -432,105 +463,204 @@ impl Recorder {
         Ok(())
     }
 
-    /// The run's ticks as CSV: a header naming every column with its unit, one row per tick.
-    pub fn samples_csv(&self, id: i64) -> Result<String, RecordingError> {
-        self.get(id)?;
-        let buf = self.read(id)?;
-        let mut out = tick_record::csv_header();
-        out.push('\n');
-        mcap_file::for_each_message(&buf, |m| {
-            if m.channel.topic == mcap_file::TICK {
-                if let Ok(v) = serde_json::from_slice::<Value>(&m.data) {
-                    out.push_str(&tick_record::csv_row(&v));
-                    out.push('\n');
-                }
-            }
-            true
-        });
-        Ok(out)
+    /// The bound on concurrent replay reads: a permit for one now, or `ReplayBusy`.
+    pub fn try_replay_permit(&self) -> Result<tokio::sync::OwnedSemaphorePermit, RecordingError> {
+        self.shared
+            .replay
+            .clone()
+            .try_acquire_owned()
+            .map_err(|_| RecordingError::ReplayBusy {
+                limit: self.shared.config.replay_reads,
+            })
     }
 
-    /// What the dashboard replays: every `every`th tick record (the last one always), every
-    /// scene change with the tick it took effect at, and every recorded frame's number with
-    /// the tick it was taken at. Frames and scenes share their tick's log time.
-    pub fn timeline(&self, id: i64, every: u64) -> Result<Value, RecordingError> {
+    /// A permit for one replay read, waiting up to `wait` for one to be free (a page replaying
+    /// a run asks for frames a few at a time); then `ReplayBusy`.
+    pub async fn replay_permit(
+        &self,
+        wait: Duration,
+    ) -> Result<tokio::sync::OwnedSemaphorePermit, RecordingError> {
+        match tokio::time::timeout(wait, self.shared.replay.clone().acquire_owned()).await {
+            Ok(Ok(permit)) => Ok(permit),
+            _ => Err(RecordingError::ReplayBusy {
+                limit: self.shared.config.replay_reads,
+            }),
+        }
+    }
+
+    /// The replay readers' semaphore, for a stream that takes a permit for each piece.
+    pub fn replay_slots(&self) -> Arc<tokio::sync::Semaphore> {
+        self.shared.replay.clone()
+    }
+
+    /// A reader of run `id`'s file through its index (blocking: reads the summary, or, for a
+    /// run recording, scans what the writer has flushed so far).
+    pub fn reader(&self, id: i64) -> Result<(RunInfo, RunReader), RecordingError> {
         let run = self.get(id)?;
-        let buf = self.read(id)?;
-        let every = every.max(1);
-        let (mut ticks, mut scenes, mut frames) = (Vec::new(), Vec::new(), Vec::new());
-        let (mut last_tick, mut last_kept, mut pending_last) = (None::<u64>, None::<u64>, None);
-        let mut pending_scene: Option<Value> = None;
-        mcap_file::for_each_message(&buf, |m| {
-            match m.channel.topic.as_str() {
-                mcap_file::TICK => {
-                    if let Ok(v) = serde_json::from_slice::<Value>(&m.data) {
-                        let tick = v["tick"].as_u64().unwrap_or(0);
-                        last_tick = Some(tick);
-                        if let Some(mut scene) = pending_scene.take() {
-                            scene["tick"] = tick.into();
-                            scenes.push(scene);
-                        }
-                        if ticks.is_empty() || tick % every == 0 {
-                            ticks.push(v);
-                            last_kept = Some(tick);
-                            pending_last = None;
-                        } else {
-                            pending_last = Some(v);
-                        }
-                    }
-                }
-                // The scene is written just before the tick that carries it.
-                mcap_file::SCENE => {
-                    pending_scene = serde_json::from_slice::<Value>(&m.data).ok();
-                }
-                mcap_file::CAMERA => {
-                    frames.push(json!({"n": frames.len(), "tick": last_tick}));
-                }
-                _ => {}
-            }
-            true
-        });
-        if let Some(v) = pending_last {
-            if v["tick"].as_u64() != last_kept {
-                ticks.push(v);
+        let flushed = lock(&self.shared.slot)
+            .as_ref()
+            .filter(|a| a.id == id)
+            .map(|a| a.file.durable_bytes());
+        match RunReader::open(&self.path(id), flushed) {
+            Ok(reader) => Ok((run, reader)),
+            Err(e) if flushed.is_some() => Err(RecordingError::SnapshotUnavailable {
+                id,
+                reason: e.to_string(),
+            }),
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// The run's ticks as CSV, piece by piece: a header naming every column with its unit, one
+    /// row per tick.
+    pub fn csv_export(&self, id: i64) -> Result<CsvExport, RecordingError> {
+        let (_, reader) = self.reader(id)?;
+        Ok(CsvExport::new(reader))
+    }
+
+    /// The whole CSV in memory (tests, small runs; the API streams [`Self::csv_export`]).
+    pub fn samples_csv(&self, id: i64) -> Result<String, RecordingError> {
+        let bytes = super::replay::collect(self.csv_export(id)?)?;
+        Ok(String::from_utf8_lossy(&bytes).into_owned())
+    }
+
+    /// What the dashboard replays, piece by piece: every `every`th tick record (the last one
+    /// always), every scene change with the tick it took effect at, and every recorded frame's
+    /// number with the tick it was taken at.
+    pub fn timeline_export(&self, id: i64, every: u64) -> Result<TimelineExport, RecordingError> {
+        let (run, reader) = self.reader(id)?;
+        let run = serde_json::to_value(run).unwrap_or(Value::Null);
+        Ok(TimelineExport::new(reader, &run, every))
+    }
+
+    /// The run's `n`th recorded frame (from 0), a JPEG: the chunk that holds it is found by the
+    /// chunks' message counts, and only it is read.
+    pub fn frame(&self, id: i64, n: u64) -> Result<Vec<u8>, RecordingError> {
+        let (_, reader) = self.reader(id)?;
+        let Some(camera) = reader.index.channel_id(mcap_file::CAMERA) else {
+            return Err(RecordingError::NoSuchFrame { id, n, frames: 0 });
+        };
+        match reader.nth(camera, n)? {
+            Ok(data) => mcap_file::jpeg_of(&data).ok_or_else(|| {
+                RecordingError::File(McapFileError::Index(format!(
+                    "frame {n} of run {id} holds no JPEG"
+                )))
+            }),
+            Err(frames) => Err(RecordingError::NoSuchFrame { id, n, frames }),
+        }
+    }
+
+    /// The MCAP file of run `id` while it records: what the writer has flushed, with a summary
+    /// and footer for it (the file on disk untouched). `None` when the run is not recording
+    /// (its file is whole as it is).
+    pub fn live_snapshot(&self, id: i64) -> Result<Option<SnapshotExport>, RecordingError> {
+        if self.active_id() != Some(id) {
+            return Ok(None);
+        }
+        let (_, reader) = self.reader(id)?;
+        if !reader.live {
+            // The run stopped between the two looks: its file is whole now.
+            return Ok(None);
+        }
+        SnapshotExport::new(reader)
+            .map(Some)
+            .map_err(|e| RecordingError::SnapshotUnavailable {
+                id,
+                reason: e.to_string(),
+            })
+    }
+}
+
+/// What a cut-off file holds, once closed.
+#[derive(Default)]
+struct Found {
+    ticks: u64,
+    frames: u64,
+    size_bytes: u64,
+    last_log_time_ns: u64,
+}
+
+/// Close the file of a run a crash cut off ([`run_index::repair`]) and count what it holds.
+fn close_cut_file(path: &Path) -> Found {
+    let counted = |index: &run_index::RunIndex, size_bytes| {
+        let count = |topic| index.channel_id(topic).map_or(0, |id| index.count(id));
+        Found {
+            ticks: count(mcap_file::TICK),
+            frames: count(mcap_file::CAMERA),
+            size_bytes,
+            last_log_time_ns: index.last_log_time(),
+        }
+    };
+    let size = || std::fs::metadata(path).map_or(0, |m| m.len());
+    match run_index::repair(path) {
+        Ok(Some((repaired, index))) => {
+            tracing::info!(
+                path = %path.display(),
+                cut_bytes = repaired.cut_bytes,
+                "cut-off recording closed with a summary"
+            );
+            counted(&index, repaired.size_bytes)
+        }
+        // Finished after all (the crash came after the summary was written).
+        Ok(None) => match RunReader::open(path, None) {
+            Ok(reader) => counted(&reader.index, size()),
+            Err(_) => Found {
+                size_bytes: size(),
+                ..Found::default()
+            },
+        },
+        Err(e) => {
+            tracing::warn!(path = %path.display(), error = %e, "cut-off recording not repaired");
+            Found {
+                size_bytes: size(),
+                ..Found::default()
             }
         }
-        Ok(json!({
-            "run": run,
-            "every": every,
-            "ticks": ticks,
-            "scenes": scenes,
-            "frames": frames,
-        }))
     }
+}
 
-    /// The run's `n`th recorded frame (from 0), a JPEG.
-    pub fn frame(&self, id: i64, n: u64) -> Result<Vec<u8>, RecordingError> {
-        self.get(id)?;
-        let buf = self.read(id)?;
-        let (mut k, mut found) = (0u64, None);
-        mcap_file::for_each_message(&buf, |m| {
-            if m.channel.topic == mcap_file::CAMERA {
-                if k == n {
-                    found = mcap_file::jpeg_of(&m.data);
-                    return false;
+/// Rewrite every run file in `runs` whose metadata holds a secret in clear (an earlier version
+/// wrote the configuration so), and delete what a rewrite cut short left; how many files were
+/// rewritten. A file without its summary is repaired first. The catalog's sizes follow.
+fn scrub_run_files(runs: &Path, catalog: &Catalog) -> usize {
+    let Ok(entries) = std::fs::read_dir(runs) else {
+        return 0;
+    };
+    let mut scrubbed = 0;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        // A rewrite (or an earlier version's recovery) cut short: the original is whole.
+        if name.ends_with(".mcap.rewriting") || name.ends_with(".mcap.recovering") {
+            let _ = std::fs::remove_file(&path);
+            continue;
+        }
+        let Some(id) = name
+            .strip_suffix(".mcap")
+            .and_then(|stem| stem.parse::<i64>().ok())
+        else {
+            continue;
+        };
+        let edit = |m: &mut mcap::records::Metadata| super::scrub::redact_metadata(&mut m.metadata);
+        let mut result = run_index::rewrite_metadata(&path, edit);
+        if matches!(result, Err(McapFileError::Unfinished)) {
+            let _ = run_index::repair(&path);
+            result = run_index::rewrite_metadata(&path, edit);
+        }
+        match result {
+            Ok(true) => {
+                scrubbed += 1;
+                if let Ok(m) = std::fs::metadata(&path) {
+                    let _ = catalog.set_size(id, m.len());
                 }
-                k += 1;
             }
-            true
-        });
-        found.ok_or(RecordingError::NoSuchFrame { id, n, frames: k })
+            Ok(false) => {}
+            Err(e) => {
+                tracing::error!(path = %path.display(), error = %e, "run file not checked for secrets")
+            }
+        }
     }
-
-    fn read(&self, id: i64) -> Result<Vec<u8>, RecordingError> {
-        let path = self.path(id);
-        std::fs::read(&path).map_err(|source| {
-            RecordingError::File(McapFileError::Io {
-                path: path.display().to_string(),
-                source,
-            })
-        })
-    }
+    scrubbed
 }
 
 impl Drop for Recorder {

@@ -24,6 +24,10 @@ pub struct RecordingConfig {
     pub flush_interval_s: f64,
     /// `arrived` is sent when the estimate comes this close to the target [um]. Default 5.
     pub arrive_um: f64,
+    /// Replay reads served at once (frames, samples.csv, timelines, downloads of a run still
+    /// recording); each holds about one chunk of a recording in memory. More are answered 503
+    /// `busy` with `Retry-After`. Default 2.
+    pub replay_reads: usize,
 }
 
 impl Default for RecordingConfig {
@@ -35,6 +39,7 @@ impl Default for RecordingConfig {
             queue_ticks: 256,
             flush_interval_s: 0.5,
             arrive_um: 5.0,
+            replay_reads: 2,
         }
     }
 }
@@ -45,7 +50,8 @@ impl RecordingConfig {
         positive("max_total_mb", self.max_total_mb)?;
         count_in("queue_ticks", self.queue_ticks, 2, 1 << 20)?;
         positive("flush_interval_s", self.flush_interval_s)?;
-        positive("arrive_um", self.arrive_um)
+        positive("arrive_um", self.arrive_um)?;
+        count_in("replay_reads", self.replay_reads, 1, 64)
     }
 
     /// The data directory when none is configured: the user's data directory (XDG).
