@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 
 from microsteer_client import ApiError, Client, Obstacle
 
@@ -131,7 +131,36 @@ def test_kill_9_mid_run_leaves_it_interrupted_and_readable(fresh_server, tmp_pat
         assert len(ms.samples(run.id)) == again.ticks
         path = tmp_path / "killed.mcap"
         ms.download_recording(run.id, str(path))
+    # Repaired at the restart: a summary and footer, read through the index and front to back.
+    assert read_both_ways(path) == again.ticks
+
+
+def read_both_ways(path) -> int:
+    """Read an MCAP file as Foxglove does (the seeking reader, through the summary's chunk
+    indexes) and front to back (the non-seeking reader, to the footer); both must give the same
+    messages, as the summary's statistics count them. The ticks."""
     with open(path, "rb") as f:
         reader = make_reader(f)
-        ticks = sum(1 for _ in reader.iter_messages(topics=["/tick"]))
-        assert ticks == again.ticks
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, "a summary"
+        indexed = [(c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages(log_time_order=False)]
+    with open(path, "rb") as f:
+        streamed = [(c.topic, m.log_time, m.data) for _, c, m in NonSeekingReader(f).iter_messages(log_time_order=False)]
+    assert indexed == streamed
+    assert len(indexed) == summary.statistics.message_count
+    ticks = [json.loads(d)["tick"] for topic, _, d in indexed if topic == "/tick"]
+    assert ticks == sorted(ticks)
+    return len(ticks)
+
+
+def test_a_run_still_recording_downloads_as_a_whole_file(server, tmp_path):
+    with server.client() as ms:
+        ms.lease(take_over=True)
+        run = ms.start_run("growing", frame_decimation=1)
+        durable = wait("30 ticks on disk", lambda: ms.run(run.id).flushed_ticks >= 30 and ms.run(run.id).flushed_ticks)
+        path = tmp_path / "live.mcap"
+        size = ms.download_recording(run.id, str(path))
+        assert ms.run(run.id).status == "recording"
+        ms.stop_run(run.id)
+    assert size == path.stat().st_size
+    assert read_both_ways(path) >= durable
