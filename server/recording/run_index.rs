@@ -315,7 +315,9 @@ pub fn scan(file: &File, limit: u64) -> Result<Scan, McapFileError> {
     let mut data_end = pos;
     while pos + RECORD_PREFIX <= limit {
         let (opcode, len) = at.prefix(pos).map_err(McapFileError::from_io)?;
-        if len == UNFINISHED_LENGTH || len > limit - pos - RECORD_PREFIX {
+        // A chunk the writer had not finished, a record cut short, or no record at all (opcode
+        // 0 is no record's: zeros a crash left, say): the data section ends here.
+        if opcode == 0 || len == UNFINISHED_LENGTH || len > limit - pos - RECORD_PREFIX {
             break;
         }
         let total = RECORD_PREFIX + len;
@@ -1185,6 +1187,29 @@ mod tests {
             90
         );
         assert!(repair(&path).unwrap().is_none());
+    }
+
+    #[test]
+    fn zeros_a_crash_left_after_the_last_chunk_are_cut() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("1.mcap");
+        write_run(&path, 20, 10).finish().unwrap();
+        let file = File::open(&path).unwrap();
+        let data_end = scan(&file, file.metadata().unwrap().len())
+            .unwrap()
+            .data_end;
+        drop(file);
+        let f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+        f.set_len(data_end).unwrap();
+        f.set_len(data_end + 4096).unwrap();
+        let (repaired, index) = repair(&path).unwrap().unwrap();
+        assert_eq!(repaired.cut_bytes, 4096);
+        assert_eq!(index.count(index.channel_id(TICK).unwrap()), 20);
+        let buf = std::fs::read(&path).unwrap();
+        assert_eq!(
+            all_messages(&buf).iter().filter(|m| m.0 == TICK).count(),
+            20
+        );
     }
 
     #[test]
