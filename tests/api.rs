@@ -1024,7 +1024,7 @@ async fn plan_with_the_time_objective_predicts_a_quicker_path() {
     // The plans are compared from one start: no drift carrying the bead away between them
     // (on a busy machine seconds pass between the calls).
     let mut config = test_config();
-    config.sim.drift_sigma_um_s = 0.0;
+    config.sim.disturbances.drift_sigma_um_s = 0.0;
     let s = start(config).await;
     let op = || Who::Operator("alice");
     let (status, _) = call(
