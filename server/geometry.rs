@@ -128,16 +128,24 @@ pub fn check_in_reservoir(
             });
         }
     }
-    let half_width_um = reservoir_width_um * 0.5;
-    if x_um.abs() > half_width_um || y_um.abs() > half_width_um {
+    let axis = reservoir_axis_um(reservoir_width_um);
+    if !(axis.contains(x_um) && axis.contains(y_um)) {
         return Err(PointError::OutsideReservoir {
             field: field.to_string(),
             x_um,
             y_um,
-            half_width_um,
+            half_width_um: axis.max,
         });
     }
     Ok(())
+}
+
+/// The values one coordinate [um] of a point inside the reservoir may take: `[-width / 2,
+/// width / 2]`. [`check_in_reservoir`] checks both with it, and the OpenAPI document states it
+/// for every point the API takes.
+pub fn reservoir_axis_um(reservoir_width_um: f64) -> crate::params::Range {
+    let half_width_um = reservoir_width_um * 0.5;
+    crate::params::Range::closed(-half_width_um, half_width_um)
 }
 
 #[cfg(test)]

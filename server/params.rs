@@ -92,3 +92,155 @@ pub fn count_in(key: &str, v: usize, lo: usize, hi: usize) -> ParamResult {
         ))
     }
 }
+
+/// The values a number may take: `[min, max]`, or `(min, max]` when `min_exclusive`. One
+/// value of this type is both the check (`check`) and, for an API input, the JSON Schema
+/// keywords the OpenAPI document states (`schema`), so the two cannot disagree: a value the
+/// document allows is never refused, and one it forbids is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Range {
+    pub min: f64,
+    pub max: f64,
+    pub min_exclusive: bool,
+}
+
+impl Range {
+    /// `[min, max]`.
+    pub const fn closed(min: f64, max: f64) -> Range {
+        Range {
+            min,
+            max,
+            min_exclusive: false,
+        }
+    }
+
+    /// `(min, max]`: above `min`, at most `max`.
+    pub const fn above(min: f64, max: f64) -> Range {
+        Range {
+            min,
+            max,
+            min_exclusive: true,
+        }
+    }
+
+    /// Finite and within the range.
+    pub fn contains(&self, v: f64) -> bool {
+        let low = if self.min_exclusive {
+            v > self.min
+        } else {
+            v >= self.min
+        };
+        v.is_finite() && low && v <= self.max
+    }
+
+    /// `Err` naming `key` unless `v` is within the range.
+    pub fn check(&self, key: &str, v: f64) -> ParamResult {
+        if self.contains(v) {
+            Ok(())
+        } else {
+            Err(ParamError::new(
+                key,
+                format!("must be {}, got {v}", self.describe()),
+            ))
+        }
+    }
+
+    /// The range in words: "between -5000 and 5000", "above 0 and at most 10000".
+    pub fn describe(&self) -> String {
+        if self.min_exclusive {
+            format!("above {} and at most {}", self.min, self.max)
+        } else {
+            format!("between {} and {}", self.min, self.max)
+        }
+    }
+
+    /// The JSON Schema of a number in the range (`type`, `minimum` or `exclusiveMinimum`,
+    /// `maximum`).
+    pub fn schema(&self) -> serde_json::Value {
+        let low = if self.min_exclusive {
+            "exclusiveMinimum"
+        } else {
+            "minimum"
+        };
+        serde_json::json!({"type": "number", low: self.min, "maximum": self.max})
+    }
+}
+
+/// The values an integer may take, `[min, max]` (wide enough for every `i64` and `u64`): the
+/// check and the JSON Schema keywords, as [`Range`] for numbers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct IntRange {
+    pub min: i128,
+    pub max: i128,
+}
+
+impl IntRange {
+    pub const fn new(min: i128, max: i128) -> IntRange {
+        IntRange { min, max }
+    }
+
+    /// Every value of an unsigned or signed Rust integer type (what its parse accepts).
+    pub const U32: IntRange = IntRange::new(0, u32::MAX as i128);
+    pub const U64: IntRange = IntRange::new(0, u64::MAX as i128);
+    pub const I64: IntRange = IntRange::new(i64::MIN as i128, i64::MAX as i128);
+
+    pub fn contains(&self, v: i128) -> bool {
+        (self.min..=self.max).contains(&v)
+    }
+
+    /// `Err` naming `key` unless `v` is within the range.
+    pub fn check(&self, key: &str, v: i128) -> ParamResult {
+        if self.contains(v) {
+            Ok(())
+        } else {
+            Err(ParamError::new(
+                key,
+                format!("must be between {} and {}, got {v}", self.min, self.max),
+            ))
+        }
+    }
+
+    /// The JSON Schema of an integer in the range.
+    pub fn schema(&self) -> serde_json::Value {
+        serde_json::json!({"type": "integer", "minimum": json_int(self.min), "maximum": json_int(self.max)})
+    }
+}
+
+/// An integer as a JSON number (every bound of [`IntRange`]'s constants fits an i64 or a u64).
+fn json_int(v: i128) -> serde_json::Value {
+    match (i64::try_from(v), u64::try_from(v)) {
+        (Ok(i), _) => i.into(),
+        (_, Ok(u)) => u.into(),
+        _ => serde_json::Value::from(v as f64),
+    }
+}
+
+#[cfg(test)]
+mod range_tests {
+    use super::*;
+
+    #[test]
+    fn ranges_check_what_their_schema_states() {
+        let r = Range::above(0.0, 10.0);
+        assert!(!r.contains(0.0) && r.contains(1e-300) && r.contains(10.0) && !r.contains(10.1));
+        assert!(
+            !r.contains(f64::NAN) && !Range::closed(f64::MIN, f64::MAX).contains(f64::INFINITY)
+        );
+        assert_eq!(
+            r.schema(),
+            serde_json::json!({"type": "number", "exclusiveMinimum": 0.0, "maximum": 10.0})
+        );
+        let e = Range::closed(-1.0, 1.0).check("x_um", 2.0).unwrap_err();
+        assert_eq!(e.key, "x_um");
+        assert!(e.message.contains("between -1 and 1"), "{}", e.message);
+        assert_eq!(
+            IntRange::U64.schema()["maximum"],
+            serde_json::json!(u64::MAX)
+        );
+        assert_eq!(
+            IntRange::I64.schema()["minimum"],
+            serde_json::json!(i64::MIN)
+        );
+        assert!(IntRange::new(1, 3).check("n", 4).is_err());
+    }
+}

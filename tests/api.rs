@@ -485,6 +485,24 @@ async fn one_operator_holds_the_lease_until_it_is_handed_over() {
     assert_eq!(status, StatusCode::OK);
     let (_, lease) = call(&s, "GET", "/api/v1/lease", Who::Viewer, None).await;
     assert_eq!(lease["lease"]["holder"], "alice");
+    // Bob, who could not take it, has no lease id: a missing credential.
+    let (status, answer) = call(
+        &s,
+        "PUT",
+        "/api/v1/target",
+        Who::Operator("bob"),
+        Some(target.clone()),
+    )
+    .await;
+    assert_eq!(
+        (status, answer["error"].as_str()),
+        (StatusCode::UNAUTHORIZED, Some("lease_required"))
+    );
+    // With an id that is not alice's: the lease is held.
+    s.leases
+        .lock()
+        .unwrap()
+        .insert("bob", microsteer::api::auth::new_token());
     let (status, answer) = call(
         &s,
         "PUT",

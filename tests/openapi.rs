@@ -97,7 +97,7 @@ fn differences(
 fn the_routes_and_the_documented_operations_are_the_same_set() {
     let (router, _) = api_router();
     let routed = routes(&router);
-    let documented = operations(document());
+    let documented = operations(&document());
     assert!(routed.len() > 40, "{routed:?}");
     differences(&routed, &documented).unwrap();
 
@@ -109,7 +109,7 @@ fn the_routes_and_the_documented_operations_are_the_same_set() {
         "{err}"
     );
     // ...and an operation with no route.
-    let mut doc = document().clone();
+    let mut doc = (*document()).clone();
     doc["paths"]["/api/v1/ghost"] = json!({"delete": {"responses": {}}});
     let err = differences(&routed, &operations(&doc)).unwrap_err();
     assert!(
@@ -132,7 +132,7 @@ fn every_operation_documents_its_answers_and_refusals_with_schemas() {
         assert!(schemas.contains_key(name), "schema {name}");
     }
     let mut count = 0;
-    for (method, path) in operations(doc) {
+    for (method, path) in operations(&doc) {
         count += 1;
         let op = &doc["paths"][&path][method.to_lowercase()];
         let what = format!("{method} {path}");
@@ -446,13 +446,27 @@ async fn the_preset_endpoint_sets_the_rust_presets_in_view() {
         assert!(t.waypoints_closed);
         assert_eq!(r["count"], want.len());
     }
-    // Near the edge of the view, the shape moves inside it (40 px margin).
+    // Beyond the edge of the view (inside the reservoir), the shape moves inside it (40 px
+    // margin); a centre outside the reservoir is refused, as the document says.
     let (status, r) = call(
         &s,
         "POST",
         "/api/v1/waypoints/preset",
         op(),
         Some(json!({"name": "square", "size_um": 400, "centre_um": [100000, 0]})),
+    )
+    .await;
+    assert_eq!(
+        (status, r["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("centre_um")),
+        "{r}"
+    );
+    let (status, r) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        op(),
+        Some(json!({"name": "square", "size_um": 400, "centre_um": [4500, 0]})),
     )
     .await;
     assert_eq!(status, StatusCode::OK, "{r}");
@@ -558,8 +572,9 @@ async fn the_gain_spec_is_what_validation_checks() {
         }
     }
     // The OpenAPI schema of the controller carries the same ranges.
-    let kp = &document()["components"]["schemas"]["ControlConfig"]["properties"]["pi"]
-        ["properties"]["kp_per_s"];
+    let doc = document();
+    let kp = &doc["components"]["schemas"]["ControlConfig"]["properties"]["pi"]["properties"]
+        ["kp_per_s"];
     assert_eq!(
         (kp["minimum"].as_f64(), kp["maximum"].as_f64()),
         (Some(0.0), Some(1e4))
@@ -666,5 +681,306 @@ async fn websocket_messages_match_their_schema() {
         )
     );
     assert!(short_telemetry > 0, "a short telemetry message was checked");
+    s.handle.shutdown().await;
+}
+
+/// One request through the router with exactly these headers (no lease taken on the side).
+async fn raw(
+    s: &super::api::Server,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &str,
+) -> (StatusCode, Value) {
+    use tower::ServiceExt;
+    let mut req = axum::http::Request::builder().method(method).uri(path);
+    for (k, v) in headers {
+        req = req.header(*k, *v);
+    }
+    let req = req.body(axum::body::Body::from(body.to_string())).unwrap();
+    let res = microsteer::api::app(s.state.clone())
+        .oneshot(req)
+        .await
+        .unwrap();
+    let status = res.status();
+    let bytes = axum::body::to_bytes(res.into_body(), 16 << 20)
+        .await
+        .unwrap();
+    (
+        status,
+        serde_json::from_slice(&bytes).unwrap_or(Value::Null),
+    )
+}
+
+const BEARER: &str = "Bearer test-operator-token";
+
+#[test]
+fn every_input_range_is_stated_in_the_document() {
+    use microsteer::api::input_spec::{missing, InputSpec};
+    use microsteer::config::Config;
+    let doc = document();
+    let spec = InputSpec::of(&Config::default());
+    assert_eq!(missing(&doc, &spec), Vec::<String>::new());
+    let schemas = &doc["components"]["schemas"];
+    let x = &schemas["PointBody"]["properties"]["x_um"];
+    assert_eq!(
+        (x["minimum"].as_f64(), x["maximum"].as_f64()),
+        (Some(-5000.0), Some(5000.0))
+    );
+    assert_eq!(
+        schemas["Obstacle"]["properties"]["radius_um"]["exclusiveMinimum"],
+        json!(0.0)
+    );
+    assert_eq!(
+        schemas["WaypointsBody"]["properties"]["waypoints"]["maxItems"],
+        json!(500)
+    );
+    let camera = &schemas["SimFaultsBody"]["properties"]["camera"]["oneOf"][1]["enum"];
+    assert!(
+        !camera.as_array().unwrap().contains(&json!("panic")),
+        "{camera}"
+    );
+    // Every command needs the lease but the e-stop, taking the lease, and the catalog's edits.
+    let security = |path: &str, method: &str| doc["paths"][path][method]["security"].clone();
+    let both = json!([{"operator": [], "lease": []}]);
+    assert_eq!(security("/api/v1/target", "put"), both);
+    assert_eq!(security("/api/v1/lease", "delete"), both);
+    assert_eq!(security("/api/v1/lease/heartbeat", "post"), both);
+    for (path, method) in [
+        ("/api/v1/estop", "post"),
+        ("/api/v1/lease", "post"),
+        ("/api/v1/runs/{id}", "patch"),
+        ("/api/v1/runs/{id}", "delete"),
+    ] {
+        assert_eq!(
+            security(path, method),
+            json!([{"operator": []}]),
+            "{method} {path}"
+        );
+    }
+    // What the edge may answer is on every operation.
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            for status in ["403", "429", "503"] {
+                assert!(
+                    op["responses"].get(status).is_some(),
+                    "{method} {path} {status}"
+                );
+            }
+            let params = op["parameters"].as_array().map_or(0, Vec::len);
+            if params > 0 {
+                assert!(op["responses"].get("400").is_some(), "{method} {path} 400");
+            }
+        }
+    }
+    // The e-stop admits any body.
+    let estop = &doc["paths"]["/api/v1/estop"]["post"]["requestBody"];
+    assert_eq!(estop["content"]["*/*"]["schema"], json!({}));
+    assert_eq!(estop["content"]["application/json"]["schema"], json!({}));
+}
+
+/// The document a server serves states its own configuration's ranges, and the server refuses
+/// exactly past them: the bound is accepted, a step beyond refused with 422 naming the field.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_served_ranges_are_the_ones_the_server_checks() {
+    let mut config = test_config();
+    config.rig.reservoir_width_um = 8000.0;
+    config.coils.max_current_a = 1.5;
+    config.server.max_event_wait_s = 0.05;
+    let s = start(config).await;
+    let (status, doc) = raw(&s, "GET", "/api/v1/openapi.json", &[], "").await;
+    assert_eq!(status, StatusCode::OK);
+    let x = &doc["components"]["schemas"]["PointBody"]["properties"]["x_um"];
+    assert_eq!(x["maximum"].as_f64(), Some(4000.0));
+    let params = |path: &str| doc["paths"][path]["get"]["parameters"].clone();
+    let named = |path: &str, name: &str| {
+        params(path)
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == name)
+            .cloned()
+            .unwrap()
+    };
+    let currents = named("/api/v1/field", "currents");
+    assert_eq!(currents["schema"]["items"]["maximum"].as_f64(), Some(1.5));
+    assert_eq!(
+        (currents["style"].as_str(), currents["explode"].as_bool()),
+        (Some("form"), Some(false))
+    );
+    assert_eq!(
+        named("/api/v1/events", "wait_s")["schema"]["maximum"].as_f64(),
+        Some(0.05)
+    );
+
+    let (status, lease) = raw(
+        &s,
+        "POST",
+        "/api/v1/lease",
+        &[("authorization", BEARER)],
+        "",
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let id = lease["lease_id"].as_str().unwrap().to_string();
+    let op = [
+        ("authorization", BEARER),
+        ("x-microsteer-lease", id.as_str()),
+        ("content-type", "application/json"),
+    ];
+    let target = |x: f64| json!({"x_um": x, "y_um": -4000.0}).to_string();
+    assert_eq!(
+        raw(&s, "PUT", "/api/v1/target", &op, &target(4000.0))
+            .await
+            .0,
+        StatusCode::OK
+    );
+    let (status, refused) = raw(&s, "PUT", "/api/v1/target", &op, &target(4000.5)).await;
+    assert_eq!(
+        (status, refused["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("target"))
+    );
+    let obstacle =
+        |r: f64| json!({"x_um": 0, "y_um": 0, "radius_um": r, "boundary_um": 0}).to_string();
+    assert_eq!(
+        raw(&s, "POST", "/api/v1/obstacles", &op, &obstacle(8000.0))
+            .await
+            .0,
+        StatusCode::CREATED
+    );
+    assert_eq!(
+        raw(&s, "POST", "/api/v1/obstacles", &op, &obstacle(8000.5))
+            .await
+            .0,
+        StatusCode::UNPROCESSABLE_ENTITY
+    );
+    let field = |i: &str| format!("/api/v1/field?x_um=4000&y_um=0&currents={i},0,0,-1.5");
+    assert_eq!(
+        raw(&s, "GET", &field("1.5"), &[], "").await.0,
+        StatusCode::OK
+    );
+    let (status, refused) = raw(&s, "GET", &field("1.51"), &[], "").await;
+    assert_eq!(
+        (status, refused["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("currents"))
+    );
+    let (status, _) = raw(
+        &s,
+        "GET",
+        "/api/v1/events?wait_s=0.05&after=999999",
+        &[],
+        "",
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, refused) = raw(&s, "GET", "/api/v1/events?wait_s=0.06", &[], "").await;
+    assert_eq!(
+        (status, refused["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("wait_s"))
+    );
+    s.handle.shutdown().await;
+}
+
+/// What the fuzzer found the server refusing although the document allowed it, or accepting
+/// although the document forbade it.
+#[tokio::test(flavor = "multi_thread")]
+async fn bodies_are_read_as_the_document_states_them() {
+    let s = start(test_config()).await;
+    // A JSON null body is no body: it takes the lease (the schema allows null).
+    let (status, lease) = raw(
+        &s,
+        "POST",
+        "/api/v1/lease",
+        &[
+            ("authorization", BEARER),
+            ("content-type", "application/json"),
+        ],
+        "null",
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{lease}");
+    let id = lease["lease_id"].as_str().unwrap().to_string();
+    let op = [
+        ("authorization", BEARER),
+        ("x-microsteer-lease", id.as_str()),
+        ("content-type", "application/json"),
+    ];
+    // 1.0 is the integer 1 (JSON Schema's integer, and JSON's one kind of number).
+    let (status, body) = raw(
+        &s,
+        "POST",
+        "/api/v1/waypoints",
+        &op,
+        r#"{"x_um": 0, "y_um": 0, "index": 0.0}"#,
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED, "{body}");
+    // A body is an object, not the struct's fields by position.
+    let (status, body) = raw(&s, "POST", "/api/v1/sim/faults", &op, "[null, null]").await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+    // The e-stop takes any body, of any type.
+    for (kind, body) in [
+        ("application/json", r#"{"reason": {}}"#),
+        ("text/plain", "stop!"),
+        ("application/octet-stream", "\u{1}\u{2}"),
+    ] {
+        let (status, answer) = raw(
+            &s,
+            "POST",
+            "/api/v1/estop",
+            &[("authorization", BEARER), ("content-type", kind)],
+            body,
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK, "{kind}: {answer}");
+    }
+    // A frame number is digits, with or without .jpg: nothing else (no sign).
+    let (status, body) = raw(&s, "GET", "/api/v1/runs/1/frames/+0.jpg", &[], "").await;
+    assert_eq!(
+        (status, body["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("n"))
+    );
+    s.handle.shutdown().await;
+}
+
+/// The lease id is a credential: a command without it is 401 `lease_required` (as one without
+/// the token is 401), one with an id that is not the lease held now is 409.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_missing_lease_id_is_a_missing_credential() {
+    let s = start(test_config()).await;
+    let token = [
+        ("authorization", BEARER),
+        ("content-type", "application/json"),
+    ];
+    let target = r#"{"x_um": 0, "y_um": 0}"#;
+    for (method, path, body) in [
+        ("PUT", "/api/v1/target", target),
+        ("POST", "/api/v1/lease/heartbeat", ""),
+        ("DELETE", "/api/v1/lease", ""),
+    ] {
+        let (status, answer) = raw(&s, method, path, &token, body).await;
+        assert_eq!(
+            (status, answer["error"].as_str()),
+            (StatusCode::UNAUTHORIZED, Some("lease_required")),
+            "{method} {path}: {answer}"
+        );
+    }
+    let (_, lease) = raw(&s, "POST", "/api/v1/lease", &token, "").await;
+    let id = lease["lease_id"].as_str().unwrap().to_string();
+    let op = [token[0], token[1], ("x-microsteer-lease", id.as_str())];
+    assert_eq!(
+        raw(&s, "PUT", "/api/v1/target", &op, target).await.0,
+        StatusCode::OK
+    );
+    assert_eq!(
+        raw(&s, "DELETE", "/api/v1/lease", &op, "").await.0,
+        StatusCode::OK
+    );
+    let (status, answer) = raw(&s, "PUT", "/api/v1/target", &op, target).await;
+    assert_eq!(
+        (status, answer["error"].as_str()),
+        (StatusCode::CONFLICT, Some("lease_required")),
+        "a released id: {answer}"
+    );
     s.handle.shutdown().await;
 }

@@ -596,7 +596,13 @@ async fn commands_need_the_lease_id_and_releasing_while_driving_stops() {
         .oneshot(req)
         .await
         .unwrap();
-    assert_eq!(res.status(), StatusCode::CONFLICT);
+    // A missing credential (the lease id): 401 lease_required.
+    assert_eq!(res.status(), StatusCode::UNAUTHORIZED);
+    let body = axum::body::to_bytes(res.into_body(), 1 << 16)
+        .await
+        .unwrap();
+    let body: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(body["error"], "lease_required", "{body}");
     assert!(
         commanded(&s) > 0.0,
         "still driving: the refused command changed nothing"

@@ -108,6 +108,12 @@ pub enum InjectedFault {
     Panic,
 }
 
+impl InjectedFault {
+    /// The faults a camera may be given, by their wire names: all but `panic`, which is for
+    /// the coils only (`perform` refuses it for the camera; the document states this list).
+    pub const CAMERA: [&'static str; 3] = ["timeout", "disconnected", "protocol"];
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SimFaultsBody {
@@ -664,10 +670,14 @@ async fn perform_inner(
             if body.camera == Some(InjectedFault::Panic) {
                 return Err(ApiError::invalid("camera", "panic is for the coils only"));
             }
-            if body.camera_stall_ms.is_some_and(|ms| ms > 600_000) {
+            let stall = super::input_spec::CAMERA_STALL_MS;
+            if body
+                .camera_stall_ms
+                .is_some_and(|ms| !stall.contains(ms.into()))
+            {
                 return Err(ApiError::invalid(
                     "camera_stall_ms",
-                    "at most 600000 ms (10 min)",
+                    format!("at most {} ms (10 min)", stall.max),
                 ));
             }
             let faults = body.faults();
@@ -745,7 +755,7 @@ async fn edit_waypoints(
 /// Set the preset's waypoints, closed, moved so that the whole shape is in the camera's view.
 async fn waypoint_preset(state: &AppState, body: PresetBody) -> Result<Value, ApiError> {
     let width_um = state.config.rig.reservoir_width_um;
-    if !(body.size_um.is_finite() && body.size_um > 0.0 && body.size_um <= width_um) {
+    if !super::input_spec::preset_size_um(width_um).contains(body.size_um) {
         return Err(ApiError::invalid(
             "size_um",
             format!(
@@ -761,13 +771,11 @@ async fn waypoint_preset(state: &AppState, body: PresetBody) -> Result<Value, Ap
         state.config.camera.height_px as f64,
     );
     let centre = match body.centre_um {
-        Some(c) => point(
-            "centre_um",
-            PointBody {
-                x_um: c[0],
-                y_um: c[1],
-            },
-        )?,
+        Some(c) => {
+            crate::geometry::check_in_reservoir("centre_um", c[0], c[1], width_um)
+                .map_err(|e| ApiError::invalid("centre_um", e.to_string()))?;
+            Vector2::new(c[0], c[1])
+        }
         None => t
             .target_um
             .map(Vector2::from)
@@ -805,6 +813,26 @@ async fn waypoint_preset(state: &AppState, body: PresetBody) -> Result<Value, Ap
     let offset = Vector2::new(shift(u_lo, u_hi, w), shift(v_lo, v_hi, h));
     let moved = transform.px_to_rig(transform.rig_to_px(centre) + offset) - centre;
     let points: Vec<Vector2<f64>> = shape.iter().map(|p| p + moved).collect();
+    // A valid size and centre may still not fit: the shape moved into the view can reach past
+    // the reservoir's edge (a large shape where the view is off centre). That depends on the
+    // calibration in use, not on the request's values: a conflict, not an invalid value.
+    let axis = crate::geometry::reservoir_axis_um(width_um);
+    if let Some(p) = points
+        .iter()
+        .find(|p| !(axis.contains(p.x) && axis.contains(p.y)))
+    {
+        return Err(ApiError::conflict(
+            "does_not_fit",
+            format!(
+                "the {:?} of {} um placed in the camera's view reaches ({:.0}, {:.0}) um, outside the reservoir (|x|, |y| <= {} um): choose a smaller size",
+                body.name,
+                body.size_um,
+                p.x,
+                p.y,
+                axis.max
+            ),
+        ));
+    }
     let count = points.len();
     let centre = centre + moved;
     let r = state

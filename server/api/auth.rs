@@ -126,10 +126,21 @@ fn new_lease_id() -> String {
     new_token()
 }
 
-fn lease_required() -> ApiError {
-    ApiError::conflict(
+/// A command without the lease id: the credential is missing, so 401 (as a missing token is).
+pub fn lease_required() -> ApiError {
+    ApiError::new(
+        axum::http::StatusCode::UNAUTHORIZED,
         "lease_required",
         "take the control lease first (POST /api/v1/lease), then send its lease_id in X-Microsteer-Lease with every command",
+    )
+}
+
+/// A lease id that is not the lease held now, while nobody holds it (it lapsed or was
+/// released): the request conflicts with the lease's state, so 409, with the same code.
+fn lease_lapsed() -> ApiError {
+    ApiError::conflict(
+        "lease_required",
+        "this lease id is not the lease held now (it lapsed or was released): take the control lease again (POST /api/v1/lease)",
     )
 }
 
@@ -171,6 +182,9 @@ impl Lease {
         if actor.role != Role::Operator {
             return Err(ApiError::unauthorized());
         }
+        if actor.lease_id.is_none() && !actor.takes_free_lease {
+            return Err(lease_required());
+        }
         let mut held = self.lock();
         match held.as_mut() {
             Some(h) if actor.lease_id.as_deref().is_some_and(|id| token_matches(id, &h.id)) => {
@@ -196,7 +210,7 @@ impl Lease {
                 actor.lease_id = Some(id);
                 Ok(())
             }
-            None => Err(lease_required()),
+            None => Err(lease_lapsed()),
         }
     }
 
@@ -254,10 +268,14 @@ impl Lease {
         }
     }
 
-    /// Give the lease back; true when `actor` held it (false: it was free already).
+    /// Give the lease back; true when `actor` held it (false: it was free already). Without a
+    /// lease id there is nothing to give back: 401 `lease_required`.
     pub fn release(&self, actor: &Actor) -> Result<bool, ApiError> {
         if actor.role != Role::Operator {
             return Err(ApiError::unauthorized());
+        }
+        if actor.lease_id.is_none() {
+            return Err(lease_required());
         }
         let mut held = self.lock();
         match held.as_ref() {
@@ -319,12 +337,21 @@ mod tests {
     fn one_holder_at_a_time_known_by_its_id_with_take_over() {
         let lease = Lease::new(Duration::from_secs(5));
         let mut a = op("a");
-        assert_eq!(lease.authorize(&mut a).unwrap_err().error, "lease_required");
+        let missing = lease.authorize(&mut a).unwrap_err();
+        assert_eq!(
+            (missing.status.as_u16(), missing.error),
+            (401, "lease_required")
+        );
         let (_, id) = lease.acquire(&mut a, false).unwrap();
         assert_eq!(id.len(), 32);
         lease.authorize(&mut a).unwrap();
         // The holder's name is not enough.
         let mut impostor = op("a");
+        assert_eq!(
+            lease.authorize(&mut impostor).unwrap_err().error,
+            "lease_required"
+        );
+        impostor.lease_id = Some(new_token());
         assert_eq!(
             lease.authorize(&mut impostor).unwrap_err().error,
             "lease_held"
@@ -345,6 +372,22 @@ mod tests {
         );
         assert!(lease.release(&a).is_err());
         assert!(lease.release(&b).unwrap());
+        // A stale id while the lease is free: 409, the same code; no id at all: 401.
+        let stale = lease.authorize(&mut b).unwrap_err();
+        assert_eq!(
+            (stale.status.as_u16(), stale.error),
+            (409, "lease_required")
+        );
+        let held_elsewhere = {
+            lease.acquire(&mut op("c"), false).unwrap();
+            lease.authorize(&mut b).unwrap_err()
+        };
+        assert_eq!(
+            (held_elsewhere.status.as_u16(), held_elsewhere.error),
+            (409, "lease_held")
+        );
+        let none = lease.release(&op("d")).unwrap_err();
+        assert_eq!((none.status.as_u16(), none.error), (401, "lease_required"));
     }
 
     #[test]

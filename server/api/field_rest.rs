@@ -9,23 +9,11 @@ use serde::Deserialize;
 use serde_json::{json, Value};
 
 use super::error::ApiError;
+use super::input_spec::{
+    check_bead_diameter, check_directions, check_point, parse_currents, parse_grid,
+};
 use super::replies::*;
 use super::AppState;
-use crate::physics::{CoilId, Currents};
-
-/// Refuse a query point that is not finite or lies outside the reservoir; the field names the axis.
-fn check_point(config: &crate::config::Config, x_um: f64, y_um: f64) -> Result<(), ApiError> {
-    crate::geometry::check_in_reservoir("point", x_um, y_um, config.rig.reservoir_width_um).map_err(
-        |e| match &e {
-            crate::geometry::PointError::NotFinite { axis, .. } => {
-                ApiError::invalid(*axis, e.to_string())
-            }
-            crate::geometry::PointError::OutsideReservoir { .. } => {
-                ApiError::invalid("x_um", e.to_string())
-            }
-        },
-    )
-}
 
 #[derive(Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -60,12 +48,7 @@ pub async fn field(
     check_point(config, q.x_um, q.y_um)?;
     let currents = parse_currents(&q.currents, config.coils.max_current_a)?;
     let d_um = q.diameter_um.unwrap_or(config.particle.diameter_um);
-    if !(d_um.is_finite() && d_um > 0.0) {
-        return Err(ApiError::invalid(
-            "diameter_um",
-            format!("must be positive, got {d_um}"),
-        ));
-    }
+    check_bead_diameter(config, d_um)?;
     let bead = crate::physics::BeadModel::new(&config.particle, &config.water, d_um);
     Ok(Json(crate::physics::FieldReport::at(
         s.field.as_ref(),
@@ -98,70 +81,13 @@ async fn on_blocking_pool<T: Send + 'static, E: std::fmt::Display + Send + 'stat
         .map_err(|e| ApiError::internal(e.to_string()))
 }
 
-/// Largest field-map grid the API computes in one answer (the display grid of issue 14).
-const FIELDMAP_MAX_CELLS: (u32, u32) = (256, 192);
-
-/// Four currents "I1,I2,I3,I4" [A] (+x, -x, +y, -y), each finite and within `limit_a`; a
-/// refusal names `currents` (never clipped). For `GET /field` and `GET /fieldmap`.
-fn parse_currents(text: &str, limit_a: f64) -> Result<Currents, ApiError> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    if parts.len() != 4 {
-        return Err(ApiError::invalid(
-            "currents",
-            format!("expected 4 currents +x,-x,+y,-y, got {}", parts.len()),
-        ));
-    }
-    let mut currents = [0.0; 4];
-    for ((slot, part), coil) in currents.iter_mut().zip(&parts).zip(CoilId::ALL) {
-        *slot = part
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| {
-                ApiError::invalid(
-                    "currents",
-                    format!("current of coil {coil} is `{part}`, not a finite number"),
-                )
-            })?;
-    }
-    let currents = Currents(currents);
-    currents
-        .check_limit(limit_a)
-        .map_err(|e| ApiError::invalid("currents", e.to_string()))?;
-    Ok(currents)
-}
-
-fn parse_grid(text: Option<&str>) -> Result<(u32, u32), ApiError> {
-    let Some(text) = text else {
-        return Ok((64, 48));
-    };
-    let parsed = text
-        .split_once([',', 'x'])
-        .and_then(|(w, h)| Some((w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?)));
-    match parsed {
-        Some((w, h))
-            if (1..=FIELDMAP_MAX_CELLS.0).contains(&w)
-                && (1..=FIELDMAP_MAX_CELLS.1).contains(&h) =>
-        {
-            Ok((w, h))
-        }
-        _ => Err(ApiError::invalid(
-            "grid",
-            format!(
-                "`{text}` is not W,H with 1 <= W <= {} and 1 <= H <= {}",
-                FIELDMAP_MAX_CELLS.0, FIELDMAP_MAX_CELLS.1
-            ),
-        )),
-    }
-}
-
 #[utoipa::path(
     get,
     path = "/fieldmap",
     tag = "field",
     summary = "|B| and grad B^2 over the camera view for given currents: ?currents=0.8,0,0,0&grid=64,48",
     params(FieldMapQuery),
-    responses((status = 200, description = "Row by row from the cell at (x_min, y_min): `b_mt` [mT] and `grad_b2_mt2_per_mm` [mT^2/mm] per cell, with the grid's bounds [um]", body = Object), (status = 400, description = "`currents` is missing", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+    responses((status = 200, description = "Row by row from the cell at (x_min, y_min): `b_mt` [mT] and `grad_b2_mt2_per_mm` [mT^2/mm] per cell, with the grid's bounds [um]", body = Object), (status = 400, description = "`currents` is missing", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError))
 )]
 /// The field map for the page's overlay (issue 14 item 5): |B| and grad B² at every cell centre
 /// of a grid over the camera view, from the field model the loop uses (CPU path).
@@ -206,7 +132,7 @@ pub struct AuthorityQuery {
     tag = "field",
     summary = "The largest speed the coils give a bead in each direction at a point, every 5 deg: ?x_um=&y_um=",
     params(AuthorityQuery),
-    responses((status = 200, description = "OK", body = AuthorityReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
+    responses((status = 200, description = "OK", body = AuthorityReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError))
 )]
 /// The force-authority map at one point, as `microsteer authority --json`: the largest speed
 /// reachable exactly in each direction (every 5 deg from +x) with every current within
@@ -253,7 +179,7 @@ pub struct AuthorityMapQuery {
     tag = "field",
     summary = "The largest bead speed per cell and direction over the camera view, with each cell's slowest and fastest: ?directions=24",
     params(AuthorityMapQuery),
-    responses((status = 200, description = "OK", body = AuthorityMapReply), (status = 400, description = "A query parameter is not a number", body = ApiError), (status = 422, description = "`directions` does not divide 72", body = ApiError))
+    responses((status = 200, description = "OK", body = AuthorityMapReply), (status = 400, description = "A query parameter is not a number", body = ApiError), (status = 422, description = "`directions` does not divide 72", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError))
 )]
 /// The force-authority map for the page's overlay (issue 14 item 5): computed once for the rig
 /// (`authority_cache.rs`), 32 x 24 cells over the camera view, 72 directions, of which every
@@ -265,12 +191,7 @@ pub async fn authoritymap(
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let all = crate::authority::DEFAULT_DIRECTIONS;
     let directions = q.directions.unwrap_or(24);
-    if directions == 0 || all % directions != 0 {
-        return Err(ApiError::invalid(
-            "directions",
-            format!("{directions} does not divide the map's {all} directions"),
-        ));
-    }
+    check_directions(directions)?;
     let map = s.authority_maps.get(&s.config, &s.field).await?;
     let every = all / directions;
     let cells = map.speeds_um_s.chunks(all);

@@ -14,6 +14,7 @@ pub mod cost_map_cache;
 pub mod error;
 pub mod field_rest;
 pub mod frame_streams;
+pub mod input_spec;
 pub mod openapi;
 pub mod rate_limit;
 pub mod replies;
@@ -427,6 +428,8 @@ async fn guard(
     summary = "The WebSocket (subprotocols microsteer.v1, and bearer.<token> for an operator): messages as /api/v1/ws/schema.json",
     responses(
         (status = 101, description = "Switching protocols; then the server sends ServerMessage and the client ClientMessage", body = ServerMessage),
+        (status = 400, description = "Not a WebSocket upgrade: the Connection, Upgrade, Sec-WebSocket-Version or Sec-WebSocket-Key header is missing or wrong (bad_request)", body = ApiError),
+        (status = 426, description = "The connection cannot be upgraded (bad_request)", body = ApiError),
         (status = 403, description = "The operator token in the subprotocol is wrong", body = ApiError),
         (status = 429, description = "This address has server.max_ws_sessions_per_address sessions open (too_many_sessions)", body = ApiError),
         (status = 503, description = "The server has server.max_ws_sessions sessions open (too_many_sessions)", body = ApiError),

@@ -7,8 +7,9 @@
 //! `utoipa-axum`'s `routes!`); `tests/openapi.rs` checks that the router's routes and the
 //! document's operations are the same set, both ways, and that real answers match the schemas.
 
-use std::sync::OnceLock;
+use std::sync::{Arc, Mutex};
 
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{Html, IntoResponse};
 use serde_json::{json, Value};
@@ -16,7 +17,7 @@ use utoipa::openapi::security::{ApiKey, ApiKeyValue, HttpAuthScheme, HttpBuilder
 use utoipa::openapi::{RefOr, Schema};
 use utoipa::{Modify, OpenApi, PartialSchema, ToSchema};
 
-use crate::config::ControlConfig;
+use crate::config::{Config, ControlConfig};
 use crate::control::gain_spec::{self, ALLOCATORS, CONTROLLERS};
 use crate::control::ControllerKind;
 
@@ -32,7 +33,9 @@ status with `{\"error\", \"message\", \"field\"}` (schema `ApiError`), and nothi
 `MICROSTEER_OPERATOR_TOKEN`; enter it under **Authorize** to try the commands here) and may name \
 themselves with `X-Microsteer-Client`. One operator holds the control lease at a time: a command \
 from an operator takes a free lease; another operator's commands get `409 lease_held` until it is \
-released or taken over (`POST /api/v1/lease {\"take_over\": true}`). A lease lapses after \
+released or taken over (`POST /api/v1/lease {\"take_over\": true}`); a command without the lease \
+id is `401 lease_required`, one with an id that lapsed or was released `409 lease_required`. A \
+lease lapses after \
 `server.lease_timeout_s` without requests or heartbeats; if the rig was driving, that latches an \
 `operator_lost` fault. Any operator may emergency-stop, lease or not. `x-role` on each operation \
 says who may call it; `x-websocket-action` names the WebSocket command with the same effect.
@@ -149,9 +152,59 @@ impl PartialSchema for ControlConfig {
 
 impl ToSchema for ControlConfig {}
 
-/// Add the prefix to every path, and `x-role` to every operation (operator where it needs the
-/// token).
-fn finish(doc: utoipa::openapi::OpenApi) -> Value {
+/// Operations that need the operator token but not the lease id: taking the lease (a free one
+/// needs no id), the e-stop (any operator, lease or not), and the catalog's edits (notes, tags,
+/// deleting a run command nothing on the rig). Every other operator operation but the reads
+/// needs both.
+const TOKEN_ONLY: [(&str, &str); 4] = [
+    ("post", "/lease"),
+    ("post", "/estop"),
+    ("patch", "/runs/{id}"),
+    ("delete", "/runs/{id}"),
+];
+
+/// What any request may be answered before (or beside) its handler, by status: the guard
+/// (`api::guard`: Host, Origin and cross-site refusals, the failed-token lockout), the
+/// connection caps (`session_caps`), the router's refusal of a path or query parameter that
+/// is not of its type, and the body limit. Added to every operation that does not document
+/// the status itself (and to its description when it does).
+fn edge_refusals(op: &Value) -> Vec<(&'static str, &'static str)> {
+    let mut out = vec![
+        (
+            "403",
+            "Refused at the edge: a Host that is not this server's (host_refused), an Origin that may not use it (origin_refused), a cross-site request (Sec-Fetch-Site: cross-site, cross_site), or a wrong operator token (forbidden)",
+        ),
+        (
+            "429",
+            "Too many wrong operator tokens from this address (too_many_failed_auth), or too many connections open from it (too_many_connections); Retry-After says when to try again",
+        ),
+        (
+            "503",
+            "The server has every connection it takes open (too_many_connections): try again later",
+        ),
+    ];
+    let has_params = op["parameters"]
+        .as_array()
+        .is_some_and(|p| p.iter().any(|p| p["in"] == "path" || p["in"] == "query"));
+    if has_params {
+        out.push((
+            "400",
+            "A path or query parameter is missing or not of its type (bad_request)",
+        ));
+    }
+    if op.get("requestBody").is_some() {
+        out.push((
+            "413",
+            "The body is larger than server.max_body_bytes (too_large)",
+        ));
+    }
+    out
+}
+
+/// Add the prefix to every path, `x-role` to every operation (operator where it needs the
+/// token), the lease to the security of every command, the edge's refusals to every
+/// operation, and the inputs' ranges ([`super::input_spec::constrain`]).
+fn finish(doc: utoipa::openapi::OpenApi, spec: &super::input_spec::InputSpec) -> Value {
     let mut v = serde_json::to_value(doc).unwrap_or(Value::Null);
     v["info"]["version"] = json!(env!("CARGO_PKG_VERSION"));
     if let Some(paths) = v.get_mut("paths").and_then(Value::as_object_mut) {
@@ -161,23 +214,54 @@ fn finish(doc: utoipa::openapi::OpenApi) -> Value {
                 for (method, op) in ops.iter_mut().filter(|(_, o)| o.is_object()) {
                     let operator = op.get("security").is_some();
                     op["x-role"] = json!(if operator { "operator" } else { "viewer" });
-                    // A command needs the lease id beside the token; taking the lease and the
-                    // e-stop need the token alone.
-                    if operator && method != "get" && path != "/lease" && path != "/estop" {
+                    // A command needs the lease id beside the token.
+                    let token_only =
+                        method == "get" || TOKEN_ONLY.contains(&(method.as_str(), path.as_str()));
+                    if operator && !token_only {
                         op["security"] = json!([{"operator": [], "lease": []}]);
+                    }
+                    for (status, why) in edge_refusals(op) {
+                        let responses = &mut op["responses"];
+                        match responses.get_mut(status) {
+                            Some(r) => {
+                                let text = r["description"].as_str().unwrap_or("").to_string();
+                                r["description"] = json!(format!("{text}; or: {why}"));
+                            }
+                            None => {
+                                responses[status] = json!({
+                                    "description": why,
+                                    "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ApiError"}}},
+                                });
+                            }
+                        }
                     }
                 }
             }
             paths.insert(format!("{PREFIX}{path}"), item);
         }
     }
+    super::input_spec::constrain(&mut v, spec);
     v
 }
 
-/// The OpenAPI document, built once.
-pub fn document() -> &'static Value {
-    static DOC: OnceLock<Value> = OnceLock::new();
-    DOC.get_or_init(|| finish(super::api_router().1))
+/// The OpenAPI document for the default configuration (`config/sim.toml`'s values).
+pub fn document() -> Arc<Value> {
+    document_for(&Config::default())
+}
+
+/// The OpenAPI document for a server with `config`: the inputs' ranges (the reservoir, the
+/// current limit, the list caps) are the ones this configuration checks. Built once per set
+/// of ranges.
+pub fn document_for(config: &Config) -> Arc<Value> {
+    static DOCS: Mutex<Vec<(super::input_spec::InputSpec, Arc<Value>)>> = Mutex::new(Vec::new());
+    let spec = super::input_spec::InputSpec::of(config);
+    let mut docs = DOCS.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, doc)) = docs.iter().find(|(s, _)| *s == spec) {
+        return doc.clone();
+    }
+    let doc = Arc::new(finish(super::api_router().1, &spec));
+    docs.push((spec, doc.clone()));
+    doc
 }
 
 #[utoipa::path(
@@ -187,10 +271,10 @@ pub fn document() -> &'static Value {
     summary = "This document",
     responses((status = 200, description = "The OpenAPI 3.1 document", body = Object))
 )]
-pub async fn spec_handler() -> impl IntoResponse {
+pub async fn spec_handler(State(s): State<super::AppState>) -> impl IntoResponse {
     (
         [(header::CONTENT_TYPE, "application/json")],
-        document().to_string(),
+        document_for(&s.config).to_string(),
     )
 }
 

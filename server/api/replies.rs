@@ -198,7 +198,8 @@ pub enum CommandRefusals {
     /// The body is not JSON of this shape; `field` names where.
     #[response(status = 400)]
     BadRequest(ApiError),
-    /// No operator token: viewers may only watch.
+    /// No operator token (`unauthorized`): viewers may only watch; or no lease id in
+    /// `X-Microsteer-Lease` (`lease_required`): take the lease first.
     #[response(status = 401)]
     Unauthorized(ApiError),
     /// The operator token is wrong.
@@ -207,7 +208,8 @@ pub enum CommandRefusals {
     /// The index or id names nothing.
     #[response(status = 404)]
     NotFound(ApiError),
-    /// Another operator holds the lease (`lease_held`), or the rig's state does not allow it now.
+    /// Another operator holds the lease (`lease_held`), the lease id is not the lease held now
+    /// (`lease_required`: it lapsed or was released), or the rig's state does not allow it now.
     #[response(status = 409)]
     Conflict(ApiError),
     /// The body is larger than `server.max_body_bytes`.
@@ -229,7 +231,8 @@ pub enum CommandRefusals {
 #[allow(dead_code)]
 #[derive(IntoResponses)]
 pub enum BodylessRefusals {
-    /// No operator token: viewers may only watch.
+    /// No operator token (`unauthorized`): viewers may only watch; or no lease id in
+    /// `X-Microsteer-Lease` (`lease_required`): take the lease first.
     #[response(status = 401)]
     Unauthorized(ApiError),
     /// The operator token is wrong.
@@ -238,7 +241,8 @@ pub enum BodylessRefusals {
     /// The index names nothing.
     #[response(status = 404)]
     NotFound(ApiError),
-    /// Another operator holds the lease (`lease_held`), or the rig's state does not allow it now.
+    /// Another operator holds the lease (`lease_held`), the lease id is not the lease held now
+    /// (`lease_required`: it lapsed or was released), or the rig's state does not allow it now.
     #[response(status = 409)]
     Conflict(ApiError),
     /// This client sent more than `server.command_rate_per_s` commands a second (`rate_limited`).

@@ -21,7 +21,6 @@ use super::auth::{actor_from_headers, Actor, Role};
 use super::error::ApiError;
 use super::replies::*;
 use super::AppState;
-use crate::config::ControlConfig;
 use crate::control::ControlSpec;
 use crate::planning::Obstacle;
 use crate::runtime::commands::CostMap;
@@ -45,10 +44,43 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ValidJson<T> {
                 ApiError::bad_request(format!("could not read the body: {e}"))
             }
         })?;
-        let mut de = serde_json::Deserializer::from_slice(&bytes);
-        serde_path_to_error::deserialize(&mut de)
+        let value: Value = serde_json::from_slice(&bytes)
+            .map_err(|e| super::error::from_serde(".".into(), e.to_string()))?;
+        // Every body is an object (serde would also read a struct from an array, by position).
+        if !value.is_object() {
+            return Err(ApiError::bad_request(
+                "the body is not valid: expected a JSON object",
+            ));
+        }
+        serde_path_to_error::deserialize(whole_numbers_as_integers(value))
             .map(ValidJson)
             .map_err(|e| super::error::from_serde(e.path().to_string(), e.into_inner().to_string()))
+    }
+}
+
+/// JSON has one kind of number: `3.0` is the integer 3 (JSON Schema says so too, and the
+/// OpenAPI document's `integer` fields allow it), but serde refuses a float for an integer
+/// field. Every whole number that fits an `i64` or a `u64` becomes an integer before the body
+/// is read; a float field takes an integer as well, so nothing else changes.
+fn whole_numbers_as_integers(v: Value) -> Value {
+    match v {
+        Value::Number(n) if n.is_f64() => {
+            let f = n.as_f64().unwrap_or(f64::NAN);
+            // 2^63 and 2^64 are exact as f64; below them every whole f64 fits.
+            if f.fract() == 0.0 && f >= -(2f64.powi(63)) && f < 2f64.powi(63) {
+                json!(f as i64)
+            } else if f.fract() == 0.0 && f >= 0.0 && f < 2f64.powi(64) {
+                json!(f as u64)
+            } else {
+                Value::Number(n)
+            }
+        }
+        Value::Array(items) => items.into_iter().map(whole_numbers_as_integers).collect(),
+        Value::Object(map) => map
+            .into_iter()
+            .map(|(k, v)| (k, whole_numbers_as_integers(v)))
+            .collect(),
+        other => other,
     }
 }
 
@@ -523,7 +555,7 @@ pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
     path = "/controller",
     tag = "controller",
     summary = "Change any subset of controller, allocator and gains (ranges: GET /controller/spec)",
-    request_body = ControlConfig,
+    request_body = super::actions::ControllerPatch,
     responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("set_controller")))
@@ -803,11 +835,13 @@ pub async fn post_lease(
     headers: HeaderMap,
     body: Bytes,
 ) -> Result<Json<Value>, ApiError> {
-    let take_over = if body.is_empty() {
+    // No body, or JSON null (the document's schema allows both): take a free lease.
+    let take_over = if body.iter().all(u8::is_ascii_whitespace) {
         false
     } else {
-        serde_json::from_slice::<LeaseBody>(&body)
+        serde_json::from_slice::<Option<LeaseBody>>(&body)
             .map_err(|e| ApiError::bad_request(format!("the body is not valid: {e}")))?
+            .unwrap_or_default()
             .take_over
     };
     act(&s, &headers, Action::LeaseAcquire { take_over }).await
@@ -818,7 +852,7 @@ pub async fn post_lease(
     path = "/lease",
     tag = "lease",
     summary = "Release the control lease (X-Microsteer-Lease): if the rig was driving it stops first (mode idle, coils zero; stopped: true)",
-    responses((status = 200, description = "OK", body = LeaseReleasedReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease", body = ApiError)),
+    responses((status = 200, description = "OK", body = LeaseReleasedReply), (status = 401, description = "No operator token (unauthorized), or no lease id (lease_required)", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 409, description = "Another operator holds the lease (lease_held)", body = ApiError)),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("lease_release")))
 )]
@@ -834,7 +868,7 @@ pub async fn delete_lease(
     path = "/lease/heartbeat",
     tag = "lease",
     summary = "Keep the lease alive: the token and the lease id (X-Microsteer-Lease) together; holder says whether it is the lease held now (a command carrying the id refreshes it too)",
-    responses((status = 200, description = "OK", body = HeartbeatReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
+    responses((status = 200, description = "OK", body = HeartbeatReply), (status = 401, description = "No operator token (unauthorized), or no lease id (lease_required)", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
     security(("operator" = []))
 )]
 pub async fn lease_heartbeat(
@@ -845,8 +879,12 @@ pub async fn lease_heartbeat(
     if who.role != Role::Operator {
         return Err(ApiError::unauthorized());
     }
+    // A heartbeat is the lease id's: without it there is nothing to keep alive.
+    let Some(id) = who.lease_id.as_deref() else {
+        return Err(super::auth::lease_required());
+    };
     Ok(Json(
-        json!({ "lease": s.lease.info(), "holder": who.lease_id.as_deref().is_some_and(|id| s.lease.heartbeat(id)) }),
+        json!({ "lease": s.lease.info(), "holder": s.lease.heartbeat(id) }),
     ))
 }
 

@@ -88,7 +88,7 @@ pub struct RunsReply {
 pub struct EventsQuery {
     /// Only entries numbered above this (the `last` of a previous answer); default 0.
     pub after: Option<u64>,
-    /// Wait this long for one [s] (at most 60); default 0: answer at once.
+    /// Wait this long for one [s] (at most `server.max_event_wait_s`, default 60); default 0: answer at once.
     pub wait_s: Option<f64>,
     /// Comma-separated kinds: arrived, path_done, fault, faults_cleared, mode_changed,
     /// run_started, run_stopped; default all.
@@ -238,7 +238,7 @@ pub async fn stop_run(
     tag = "runs",
     summary = "The run catalog, newest first, filtered",
     params(RunQuery),
-    responses((status = 200, description = "OK", body = RunsReply))
+    responses((status = 200, description = "OK", body = RunsReply), (status = 500, description = "The catalog could not be read (recording_failed): an alarm, the log says why", body = ApiError))
 )]
 pub async fn list_runs(
     State(s): State<AppState>,
@@ -275,7 +275,7 @@ pub async fn list_runs(
     tag = "runs",
     summary = "One run: name, operator, start and end, status, configuration, version, notes, tags, metrics, size",
     params(("id" = i64, Path, description = "The run")),
-    responses((status = 200, description = "OK", body = RunInfo), (status = 404, description = "No such run", body = ApiError))
+    responses((status = 200, description = "OK", body = RunInfo), (status = 404, description = "No such run", body = ApiError), (status = 503, description = "Busy: replay reads in flight fill their workers (busy), try again after Retry-After seconds; or the server records no runs (recording_off)", body = ApiError), (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError))
 )]
 pub async fn get_run(
     State(s): State<AppState>,
@@ -350,7 +350,7 @@ fn audit<T: Serialize>(
     tag = "runs",
     summary = "One row per tick; the header names every column with its unit, `key [unit]` (1: a count, -: a name or flag)",
     params(("id" = i64, Path, description = "The run")),
-    responses((status = 200, description = "CSV", body = String, content_type = "text/csv"), (status = 404, description = "No such run", body = ApiError))
+    responses((status = 200, description = "CSV", body = String, content_type = "text/csv"), (status = 404, description = "No such run", body = ApiError), (status = 503, description = "Busy: replay reads in flight fill their workers (busy), try again after Retry-After seconds; or the server records no runs (recording_off)", body = ApiError), (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError))
 )]
 pub async fn samples_csv(
     State(s): State<AppState>,
@@ -380,7 +380,7 @@ pub async fn samples_csv(
     responses(
         (status = 200, description = "The file (or, for a Range header, 206 with the range asked for)", body = [u8], content_type = "application/octet-stream"),
         (status = 404, description = "No such run", body = ApiError)
-    )
+    , (status = 503, description = "Busy: replay reads in flight fill their workers (busy), try again after Retry-After seconds; or the server records no runs (recording_off)", body = ApiError), (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError), (status = 409, description = "The run is recording: its file is not finished yet", body = ApiError))
 )]
 pub async fn recording_mcap(
     State(s): State<AppState>,
@@ -428,7 +428,7 @@ pub struct TimelineQuery {
     tag = "runs",
     summary = "What the dashboard replays: the run, its tick records (every Nth), its scene changes (waypoints, path, obstacles, calibration) and its frames, each with the tick it belongs to",
     params(("id" = i64, Path, description = "The run"), TimelineQuery),
-    responses((status = 200, description = "`{run, every, ticks: [tick record], scenes: [scene with tick], frames: [{n, tick}]}`", body = Object), (status = 404, description = "No such run", body = ApiError))
+    responses((status = 200, description = "`{run, every, ticks: [tick record], scenes: [scene with tick], frames: [{n, tick}]}`", body = Object), (status = 404, description = "No such run", body = ApiError), (status = 503, description = "Busy: replay reads in flight fill their workers (busy), try again after Retry-After seconds; or the server records no runs (recording_off)", body = ApiError), (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError), (status = 422, description = "`every` is 0", body = ApiError))
 )]
 pub async fn timeline(
     State(s): State<AppState>,
@@ -436,7 +436,7 @@ pub async fn timeline(
     Query(q): Query<TimelineQuery>,
 ) -> Result<Json<Value>, ApiError> {
     let every = q.every.unwrap_or(1);
-    if every == 0 {
+    if !super::input_spec::TIMELINE_EVERY.contains(every.into()) {
         return Err(ApiError::invalid(
             "every",
             "every must be at least 1 (every tick)",
@@ -452,16 +452,13 @@ pub async fn timeline(
     tag = "runs",
     summary = "The run's nth recorded frame (from 0) as JPEG: GET /api/v1/runs/{id}/frames/{n}.jpg",
     params(("id" = i64, Path, description = "The run"), ("n" = String, Path, description = "The frame number with `.jpg`, e.g. `0.jpg`")),
-    responses((status = 200, description = "The JPEG", body = [u8], content_type = "image/jpeg"), (status = 404, description = "No such run or frame", body = ApiError))
+    responses((status = 200, description = "The JPEG", body = [u8], content_type = "image/jpeg"), (status = 404, description = "No such run or frame", body = ApiError), (status = 503, description = "Busy: replay reads in flight fill their workers (busy), try again after Retry-After seconds; or the server records no runs (recording_off)", body = ApiError), (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError), (status = 422, description = "`n` is not a frame number like 0.jpg", body = ApiError))
 )]
 pub async fn frame(
     State(s): State<AppState>,
     Path((id, n)): Path<(i64, String)>,
 ) -> Result<Response, ApiError> {
-    let number = n.strip_suffix(".jpg").unwrap_or(&n);
-    let n: u64 = number
-        .parse()
-        .map_err(|_| ApiError::invalid("n", format!("`{n}` is not a frame number like 0.jpg")))?;
+    let n = super::input_spec::parse_frame_name(&n)?;
     let r = recorder(&s)?;
     let jpeg = blocking(move || r.frame(id, n)).await?;
     Ok((
@@ -480,17 +477,18 @@ pub async fn frame(
     tag = "runs",
     summary = "Wait for events (long-poll): arrived, path_done, fault, run_started, run_stopped... numbered above `after`, waiting up to `wait_s`",
     params(EventsQuery),
-    responses((status = 200, description = "The events (none when the wait ran out)", body = EventsReply))
+    responses((status = 200, description = "The events (none when the wait ran out)", body = EventsReply), (status = 422, description = "`wait_s` is out of its range, or `types` names an unknown kind; field names it", body = ApiError))
 )]
 pub async fn events(
     State(s): State<AppState>,
     Query(q): Query<EventsQuery>,
 ) -> Result<Json<EventsReply>, ApiError> {
     let wait_s = q.wait_s.unwrap_or(0.0);
-    if !(wait_s.is_finite() && (0.0..=60.0).contains(&wait_s)) {
+    let range = super::input_spec::InputSpec::of(&s.config).event_wait_s;
+    if !range.contains(wait_s) {
         return Err(ApiError::invalid(
             "wait_s",
-            format!("must be 0 to 60 s, got {wait_s}"),
+            format!("must be {} to {} s, got {wait_s}", range.min, range.max),
         ));
     }
     let kinds = q.types.map(|t| {

@@ -18,6 +18,9 @@ pub struct ServerConfig {
     /// The control lease lapses after this long without a request or heartbeat from its
     /// holder [s]. Default 5.
     pub lease_timeout_s: f64,
+    /// Longest `GET /api/v1/events` may wait for an event (its `wait_s`) [s]. Default 60; a
+    /// proxy that cuts idle requests sooner wants less.
+    pub max_event_wait_s: f64,
     /// Most waypoints accepted. Default 500.
     pub max_waypoints: usize,
     /// Largest request body [bytes]. Default 65536.
@@ -80,6 +83,7 @@ impl Default for ServerConfig {
             bind: "127.0.0.1:8080".into(),
             operator_token: Secret::default(),
             lease_timeout_s: 5.0,
+            max_event_wait_s: 60.0,
             max_waypoints: 500,
             max_body_bytes: 65536,
             telemetry_hz: 30.0,
@@ -163,6 +167,7 @@ impl ServerConfig {
             self.max_ws_sessions,
         )?;
         for (key, v, max) in [
+            ("max_event_wait_s", self.max_event_wait_s, 3600.0),
             ("command_timeout_s", self.command_timeout_s, 600.0),
             ("command_rate_per_s", self.command_rate_per_s, 100_000.0),
         ] {

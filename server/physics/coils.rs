@@ -76,12 +76,19 @@ impl Currents {
         self.0.iter().fold(0.0, |m, i| m.max(i.abs()))
     }
 
+    /// The values one coil's current [A] may take under the limit `limit_a`: `[-limit_a,
+    /// limit_a]` (the check below, and the range the OpenAPI document states for currents).
+    pub fn range_a(limit_a: f64) -> crate::params::Range {
+        crate::params::Range::closed(-limit_a, limit_a)
+    }
+
     /// The first coil whose current is not a finite number within `±limit_a`, with its value.
     pub fn first_out_of_range(&self, limit_a: f64) -> Option<(CoilId, f64)> {
+        let range = Currents::range_a(limit_a);
         CoilId::ALL
             .into_iter()
             .map(|c| (c, self.get(c)))
-            .find(|(_, i)| !(i.is_finite() && i.abs() <= limit_a))
+            .find(|(_, i)| !range.contains(*i))
     }
 
     /// The one current-limit check: every coil's current a finite number within `±limit_a`

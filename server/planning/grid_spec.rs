@@ -72,6 +72,8 @@ pub struct GridSpec {
 }
 
 impl GridSpec {
+    /// Fewest cells along a side: a grid needs two to have a neighbour.
+    pub const MIN_SIDE_CELLS: u32 = 2;
     /// Widest grid supported: the camera's full 1024 px.
     pub const MAX_WIDTH_CELLS: u32 = 1024;
     /// Tallest grid supported: the camera's full 768 px.
@@ -79,8 +81,8 @@ impl GridSpec {
 
     /// A grid of `width_cells x height_cells` over `bounds`; 2 x 2 up to 1024 x 768 cells.
     pub fn new(bounds: GridBounds, width_cells: u32, height_cells: u32) -> Result<Self, PlanError> {
-        if !(2..=Self::MAX_WIDTH_CELLS).contains(&width_cells)
-            || !(2..=Self::MAX_HEIGHT_CELLS).contains(&height_cells)
+        if !(Self::MIN_SIDE_CELLS..=Self::MAX_WIDTH_CELLS).contains(&width_cells)
+            || !(Self::MIN_SIDE_CELLS..=Self::MAX_HEIGHT_CELLS).contains(&height_cells)
         {
             return Err(PlanError::GridSize {
                 width_cells,

@@ -12,6 +12,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::RigPointUm;
+use crate::params::Range;
 
 /// How an obstacle moves. Positions are evaluated at an explicit time, never from a clock.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -147,6 +148,29 @@ pub struct ObstacleLimits {
     pub max_count: usize,
 }
 
+/// The ranges of an obstacle's numbers: what [`Obstacle::validate`] checks, and what the
+/// OpenAPI document states for the API's obstacles (`api::input_spec`).
+impl ObstacleLimits {
+    /// `radius_um`: positive, at most the reservoir's width (a wider one covers everything, and
+    /// an absurd one, 1e308, overflows the weight map).
+    pub fn radius_um(&self) -> Range {
+        Range::above(0.0, 2.0 * self.half_width_um)
+    }
+
+    /// `boundary_um`: zero or positive, at most the reservoir's width.
+    pub fn boundary_um(&self) -> Range {
+        Range::closed(0.0, 2.0 * self.half_width_um)
+    }
+
+    /// Each coordinate of the centre: inside the reservoir.
+    pub fn centre_axis_um(&self) -> Range {
+        crate::geometry::reservoir_axis_um(2.0 * self.half_width_um)
+    }
+
+    /// `motion.period_s` of a sinusoidal motion: positive.
+    pub const PERIOD_S: Range = Range::above(0.0, f64::MAX);
+}
+
 /// Why an obstacle list was refused. Each variant names the obstacle (0-based index) and field.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum ObstacleError {
@@ -234,35 +258,39 @@ impl Obstacle {
                 });
             }
         }
-        if self.radius_um <= 0.0 {
+        let limits = ObstacleLimits {
+            half_width_um,
+            max_count: 0,
+        };
+        if self.radius_um <= limits.radius_um().min {
             return Err(ObstacleError::RadiusNotPositive {
                 index,
                 radius_um: self.radius_um,
             });
         }
-        if self.boundary_um < 0.0 {
+        if self.boundary_um < limits.boundary_um().min {
             return Err(ObstacleError::BoundaryNegative {
                 index,
                 boundary_um: self.boundary_um,
             });
         }
-        for (field, value) in [
-            ("radius_um", self.radius_um),
-            ("boundary_um", self.boundary_um),
+        for (field, value, range) in [
+            ("radius_um", self.radius_um, limits.radius_um()),
+            ("boundary_um", self.boundary_um, limits.boundary_um()),
         ] {
-            if value > 2.0 * half_width_um {
+            if !range.contains(value) {
                 return Err(ObstacleError::LargerThanReservoir {
                     index,
                     field,
                     value,
-                    max_um: 2.0 * half_width_um,
+                    max_um: range.max,
                 });
             }
         }
         crate::geometry::check_in_reservoir("centre", self.x_um, self.y_um, half_width_um * 2.0)
             .map_err(|source| ObstacleError::CentreOutsideReservoir { index, source })?;
         if let ObstacleMotion::Sinusoidal { period_s, .. } = self.motion {
-            if period_s <= 0.0 {
+            if !ObstacleLimits::PERIOD_S.contains(period_s) {
                 return Err(ObstacleError::PeriodNotPositive { index, period_s });
             }
         }

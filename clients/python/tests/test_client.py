@@ -57,6 +57,12 @@ def test_steering_waits_for_arrival_and_refusals_are_typed(server):
         with pytest.raises(ApiError) as e:
             viewer.target(0, 0)
         assert e.value.status == 401
+    # The token without the lease id: a missing credential too.
+    with server.client("no-lease") as op:
+        with pytest.raises(ApiError) as e:
+            op.target(0, 0)
+        assert (e.value.status, e.value.error) == (401, "lease_required")
+        op.release()  # holds none: nothing to give back
 
 
 def test_the_circle_example_records_a_run_and_its_metrics(server, capsys):

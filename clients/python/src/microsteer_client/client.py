@@ -135,7 +135,10 @@ class Client:
     `token` (the operator token) makes the client an operator; without it, it may only read.
     `name` is a label in the server's lease and audit log. Commands need the control lease:
     `lease()` takes it and keeps the lease id it is given, sent with every request after
-    (`X-Microsteer-Lease`); `heartbeat()` keeps it alive, `release()` gives it back.
+    (`X-Microsteer-Lease`); `heartbeat()` keeps it alive, `release()` gives it back. A command
+    sent before `lease()` raises `ApiError` 401 `lease_required` (the lease id is a credential,
+    like the token); one whose lease lapsed or was taken over, 409 (`lease_required` or
+    `lease_held`): take it again with `lease()`.
     """
 
     def __init__(self, url: str = "http://127.0.0.1:8080", token: Optional[str] = None,
@@ -213,6 +216,10 @@ class Client:
         return lease
 
     def release(self) -> None:
+        """Give the lease back; nothing to do when this client holds none (the server answers a
+        release without a lease id with 401 `lease_required`)."""
+        if self.lease_id is None:
+            return
         self._request("DELETE", "/lease")
         self.lease_id = None
         self.http.headers.pop("x-microsteer-lease", None)
