@@ -15,7 +15,7 @@ TEST_PACKAGES := chromium
 CARGO ?= cargo
 
 .PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean \
-	firmware firmware-deps hil hil-deps pytest py-deps
+	firmware firmware-deps hil hil-deps pytest py-deps fuzz-deps fuzz-api fuzz-api-quick
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
 E2E_TESTS := $(sort $(wildcard tests/e2e/*.test.mjs))
@@ -66,6 +66,7 @@ test: test-deps web-deps
 	$(MAKE) --no-print-directory hil
 	$(MAKE) --no-print-directory e2e
 	$(MAKE) --no-print-directory pytest
+	$(MAKE) --no-print-directory fuzz-api-quick
 
 # Browser tests only: screenshots and fps.json go to target/e2e/. The binary is the one
 # `cargo test` builds (same features as the test build), so after `cargo test` nothing is
@@ -91,6 +92,25 @@ py-deps:
 pytest: deps py-deps
 	$(CARGO) test --locked --no-run
 	$(PYENV)/bin/python -m pytest -q clients/python/tests
+
+# API fuzzing from the OpenAPI document (tests/fuzz/): Schemathesis, pinned in
+# tests/fuzz/requirements.txt, in the same venv, against the test build's server on the twin,
+# every operation, every check (--checks all, the stateful phase included). The bounded run
+# (15 examples per operation, seed 1, one worker; about 2-4 min on 2 cores) is part of
+# `make test`; `make fuzz-api` runs longer (200 examples, then fuzzing and stateful testing
+# repeat until 20 min are spent). Reports: target/fuzz-api/junit.xml.
+fuzz-deps: py-deps
+	@if [ ! -f $(PYENV)/.fuzz-installed ] || [ tests/fuzz/requirements.txt -nt $(PYENV)/.fuzz-installed ]; then \
+		$(PYENV)/bin/pip install -q --disable-pip-version-check -r tests/fuzz/requirements.txt && touch $(PYENV)/.fuzz-installed; \
+	fi
+
+fuzz-api-quick: deps fuzz-deps
+	$(CARGO) test --locked --no-run
+	$(PYENV)/bin/python tests/fuzz/run_schemathesis.py --max-examples 15 --seed 1 --budget-s 1200
+
+fuzz-api: deps fuzz-deps
+	$(CARGO) test --locked --no-run
+	$(PYENV)/bin/python tests/fuzz/run_schemathesis.py --max-examples 200 --seed 2 --max-time 1200 --budget-s 2400
 
 # ---- the coil firmware (firmware/microsteer_coils) for an Arduino Uno: ATmega328P, 16 MHz -------
 # Debian's avr-gcc, avr-libc and Arduino AVR core; the sketch is compiled with -Wall -Wextra
