@@ -200,9 +200,17 @@ impl IntRange {
         }
     }
 
-    /// The JSON Schema of an integer in the range.
+    /// The JSON Schema of an integer in the range, with the OpenAPI `format` (int32, int64)
+    /// that holds it, if one does (validators check a format's range too).
     pub fn schema(&self) -> serde_json::Value {
-        serde_json::json!({"type": "integer", "minimum": json_int(self.min), "maximum": json_int(self.max)})
+        let mut v = serde_json::json!({"type": "integer", "minimum": json_int(self.min), "maximum": json_int(self.max)});
+        let within = |lo: i128, hi: i128| lo <= self.min && self.max <= hi;
+        if within(i32::MIN.into(), i32::MAX.into()) {
+            v["format"] = "int32".into();
+        } else if within(i64::MIN.into(), i64::MAX.into()) {
+            v["format"] = "int64".into();
+        }
+        v
     }
 }
 
@@ -242,5 +250,8 @@ mod range_tests {
             serde_json::json!(i64::MIN)
         );
         assert!(IntRange::new(1, 3).check("n", 4).is_err());
+        // A u32 is no int32; a u64 fits no OpenAPI format.
+        assert_eq!(IntRange::U32.schema()["format"], "int64");
+        assert!(IntRange::U64.schema().get("format").is_none());
     }
 }

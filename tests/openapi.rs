@@ -984,3 +984,138 @@ async fn a_missing_lease_id_is_a_missing_credential() {
     );
     s.handle.shutdown().await;
 }
+
+/// A preset within its documented ranges that, moved into the camera's view, would leave the
+/// reservoir: that depends on where the view is (the calibration), not on the values, so it is
+/// a 409 `does_not_fit`, and nothing changes. Here the view (1024 px x 2.34 um/px, +-1198 um)
+/// is wider than a 2000 um reservoir: a 400 um square centred at x = 900 um stays where it is
+/// (inside the view) and reaches x = 1100 um.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_preset_that_cannot_fit_is_a_conflict() {
+    let mut config = test_config();
+    config.rig.reservoir_width_um = 2000.0;
+    config.sim.start_x_um = 0.0;
+    config.sim.start_y_um = 0.0;
+    config.sim.extra_particles = 0;
+    let s = start(config).await;
+    let op = || Who::Operator("alice");
+    let before = s.handle.telemetry().revisions.waypoints;
+    let (status, r) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        op(),
+        Some(json!({"name": "square", "size_um": 400, "centre_um": [900, 0]})),
+    )
+    .await;
+    assert_eq!(
+        (status, r["error"].as_str()),
+        (StatusCode::CONFLICT, Some("does_not_fit")),
+        "{r}"
+    );
+    assert_eq!(s.handle.telemetry().revisions.waypoints, before);
+    let (status, r) = call(
+        &s,
+        "POST",
+        "/api/v1/waypoints/preset",
+        op(),
+        Some(json!({"name": "square", "size_um": 400, "centre_um": [700, 0]})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{r}");
+    s.handle.shutdown().await;
+}
+
+/// What the long fuzz run (`make fuzz-api`) found: a lease body that is a JSON array was read
+/// as the struct's fields by position (accepted although the schema says object or null); a
+/// u64 query parameter documented as `format: int64` refused nothing past 2^63 - 1 (the format
+/// is now the one that holds the range, or none); one more obstacle on a full list is a
+/// conflict with the list (409), a whole list too long the invalid value (422).
+#[tokio::test(flavor = "multi_thread")]
+async fn what_the_long_fuzz_run_found() {
+    let mut config = test_config();
+    config.planning.max_obstacles = 2;
+    config.server.max_event_wait_s = 0.05;
+    let s = start(config).await;
+    let token = [
+        ("authorization", BEARER),
+        ("content-type", "application/json"),
+    ];
+    let (status, answer) = raw(&s, "POST", "/api/v1/lease", &token, "[]").await;
+    assert_eq!(
+        (status, answer["error"].as_str()),
+        (StatusCode::BAD_REQUEST, Some("bad_request")),
+        "{answer}"
+    );
+    let (status, answer) = raw(&s, "POST", "/api/v1/lease", &token, "[true]").await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{answer}");
+
+    let (_, doc) = raw(&s, "GET", "/api/v1/openapi.json", &[], "").await;
+    let param = |path: &str, name: &str| {
+        doc["paths"][path]["get"]["parameters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == name)
+            .unwrap()["schema"]
+            .clone()
+    };
+    let after = param("/api/v1/events", "after");
+    assert_eq!(after.get("format"), None, "{after}");
+    assert_eq!(after["maximum"], json!(u64::MAX), "{after}");
+    let limit = param("/api/v1/runs", "limit");
+    assert_eq!(limit["format"], "int64", "{limit}");
+    assert_eq!(limit["maximum"], json!(u32::MAX), "{limit}");
+    let (status, answer) = raw(
+        &s,
+        "GET",
+        "/api/v1/events?wait_s=0&after=9223372036854775808",
+        &[],
+        "",
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{answer}");
+
+    let (_, lease) = raw(&s, "POST", "/api/v1/lease", &token, "").await;
+    let id = lease["lease_id"].as_str().unwrap().to_string();
+    let op = [token[0], token[1], ("x-microsteer-lease", id.as_str())];
+    let obstacle = |x: f64| json!({"x_um": x, "y_um": 0, "radius_um": 10, "boundary_um": 0});
+    for x in [0.0, 100.0] {
+        let (status, answer) = raw(
+            &s,
+            "POST",
+            "/api/v1/obstacles",
+            &op,
+            &obstacle(x).to_string(),
+        )
+        .await;
+        assert_eq!(status, StatusCode::CREATED, "{answer}");
+    }
+    let before = s.handle.telemetry().revisions.obstacles;
+    let (status, answer) = raw(
+        &s,
+        "POST",
+        "/api/v1/obstacles",
+        &op,
+        &obstacle(200.0).to_string(),
+    )
+    .await;
+    assert_eq!(
+        (status, answer["error"].as_str()),
+        (StatusCode::CONFLICT, Some("conflict")),
+        "{answer}"
+    );
+    let three = json!({"obstacles": [obstacle(0.0), obstacle(100.0), obstacle(200.0)]});
+    let (status, answer) = raw(&s, "PUT", "/api/v1/obstacles", &op, &three.to_string()).await;
+    assert_eq!(
+        (status, answer["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("obstacles")),
+        "{answer}"
+    );
+    assert_eq!(s.handle.telemetry().revisions.obstacles, before);
+    assert_eq!(
+        doc["components"]["schemas"]["ObstaclesBody"]["properties"]["obstacles"]["maxItems"],
+        json!(2)
+    );
+    s.handle.shutdown().await;
+}

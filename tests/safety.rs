@@ -983,6 +983,13 @@ async fn obstacles_are_bounded_by_the_reservoir_and_the_waypoint_cap_holds_under
     let (_, w) = call(&s, "GET", "/api/v1/waypoints", Who::Viewer, None).await;
     assert_eq!(w["waypoints"].as_array().unwrap().len(), 5, "{w}");
     assert_eq!(created, 5);
+    // One more on a full list depends on the list, not on the value: 409 (a whole list that is
+    // too long is the invalid value, 422).
+    let full = answers
+        .iter()
+        .filter(|(st, _)| *st == StatusCode::CONFLICT)
+        .count();
+    assert_eq!(full, 15, "{answers:?}");
     // Viewers' refused attempts do not fill the audit log.
     let (_, before) = call(&s, "GET", "/api/v1/audit", Who::Operator("alice"), None).await;
     for _ in 0..50 {

@@ -458,11 +458,13 @@ async fn perform_inner(
         }
         Action::AddWaypoint(b) => {
             let count = handle.telemetry().waypoints_um.len();
+            // One more on a full list: a conflict with the list, not an invalid value (the
+            // loop checks it again where edits are applied one at a time).
             if count >= max_waypoints {
-                return Err(ApiError::invalid(
-                    "waypoints",
+                return Err(ApiError::conflict(
+                    "conflict",
                     format!(
-                        "already {count} waypoints, at most {max_waypoints} (server.max_waypoints)"
+                        "the list is full: already {count} waypoints, at most {max_waypoints} (server.max_waypoints)"
                     ),
                 ));
             }

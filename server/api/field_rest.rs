@@ -87,7 +87,7 @@ async fn on_blocking_pool<T: Send + 'static, E: std::fmt::Display + Send + 'stat
     tag = "field",
     summary = "|B| and grad B^2 over the camera view for given currents: ?currents=0.8,0,0,0&grid=64,48",
     params(FieldMapQuery),
-    responses((status = 200, description = "Row by row from the cell at (x_min, y_min): `b_mt` [mT] and `grad_b2_mt2_per_mm` [mT^2/mm] per cell, with the grid's bounds [um]", body = Object), (status = 400, description = "`currents` is missing", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError))
+    responses((status = 200, description = "Row by row from the cell at (x_min, y_min): `b_mt` [mT] and `grad_b2_mt2_per_mm` [mT^2/mm] per cell, with the grid's bounds [um]", body = Object), (status = 400, description = "`currents` is missing", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError), (status = 500, description = "The computation failed (internal): an alarm, the log says why", body = ApiError))
 )]
 /// The field map for the page's overlay (issue 14 item 5): |B| and grad B² at every cell centre
 /// of a grid over the camera view, from the field model the loop uses (CPU path).
@@ -132,7 +132,7 @@ pub struct AuthorityQuery {
     tag = "field",
     summary = "The largest speed the coils give a bead in each direction at a point, every 5 deg: ?x_um=&y_um=",
     params(AuthorityQuery),
-    responses((status = 200, description = "OK", body = AuthorityReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError))
+    responses((status = 200, description = "OK", body = AuthorityReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError), (status = 500, description = "The computation failed (internal): an alarm, the log says why", body = ApiError))
 )]
 /// The force-authority map at one point, as `microsteer authority --json`: the largest speed
 /// reachable exactly in each direction (every 5 deg from +x) with every current within
@@ -179,7 +179,7 @@ pub struct AuthorityMapQuery {
     tag = "field",
     summary = "The largest bead speed per cell and direction over the camera view, with each cell's slowest and fastest: ?directions=24",
     params(AuthorityMapQuery),
-    responses((status = 200, description = "OK", body = AuthorityMapReply), (status = 400, description = "A query parameter is not a number", body = ApiError), (status = 422, description = "`directions` does not divide 72", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError))
+    responses((status = 200, description = "OK", body = AuthorityMapReply), (status = 400, description = "A query parameter is not a number", body = ApiError), (status = 422, description = "`directions` does not divide 72", body = ApiError), (status = 503, description = "Busy: the computations of this kind in flight fill their workers (busy); try again after Retry-After seconds", body = ApiError), (status = 500, description = "The computation failed (internal): an alarm, the log says why", body = ApiError))
 )]
 /// The force-authority map for the page's overlay (issue 14 item 5): computed once for the rig
 /// (`authority_cache.rs`), 32 x 24 cells over the camera view, 72 directions, of which every

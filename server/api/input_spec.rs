@@ -405,6 +405,18 @@ fn merge(target: &mut Value, keywords: Value) {
         return;
     };
     let is_parameter = target.get("in").is_some();
+    // An integer range brings the format that holds it (or none): utoipa's (int32 for a u32,
+    // int64 for a u64) would forbid values the range allows.
+    if keywords.get("type") == Some(&json!("integer")) {
+        let schema = if is_parameter {
+            target.get_mut("schema")
+        } else {
+            Some(&mut *target)
+        };
+        if let Some(Value::Object(schema)) = schema {
+            schema.remove("format");
+        }
+    }
     for (k, v) in keywords {
         let schema = if is_parameter && k != "style" && k != "explode" {
             target

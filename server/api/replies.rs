@@ -209,7 +209,8 @@ pub enum CommandRefusals {
     #[response(status = 404)]
     NotFound(ApiError),
     /// Another operator holds the lease (`lease_held`), the lease id is not the lease held now
-    /// (`lease_required`: it lapsed or was released), or the rig's state does not allow it now.
+    /// (`lease_required`: it lapsed or was released), or the rig's state does not allow it now
+    /// (`conflict`: e.g. one more item on a list at its cap; `does_not_fit`: a preset).
     #[response(status = 409)]
     Conflict(ApiError),
     /// The body is larger than `server.max_body_bytes`.

@@ -498,7 +498,7 @@ pub struct PlanBody {
     tag = "planning",
     summary = "Run a planner from the bead to the target and return its path (A* also replaces the waypoints)",
     request_body = PlanBody,
-    responses((status = 200, description = "OK", body = PlanPreview), CommandRefusals),
+    responses((status = 200, description = "OK", body = PlanPreview), CommandRefusals, (status = 500, description = "The force-authority map the time objective needs could not be computed (internal): an alarm, the log says why", body = ApiError)),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("plan")))
 )]
@@ -523,7 +523,7 @@ pub async fn plan(
     path = "/costmap",
     tag = "planning",
     summary = "The A* weight map (Algorithm 1) for the obstacles where they are now: weights row by row from y_min, -1 inside an obstacle",
-    responses((status = 200, description = "OK (built off the control loop, once per change of the obstacles or the calibration, and shared by every client)", body = CostMap))
+    responses((status = 200, description = "OK (built off the control loop, once per change of the obstacles or the calibration, and shared by every client)", body = CostMap), (status = 500, description = "The map could not be built (internal): an alarm, the log says why", body = ApiError))
 )]
 /// The A* weight map for the obstacles now (viewers may see it).
 pub async fn cost_map(State(s): State<AppState>) -> Result<Response, ApiError> {
@@ -839,10 +839,17 @@ pub async fn post_lease(
     let take_over = if body.iter().all(u8::is_ascii_whitespace) {
         false
     } else {
-        serde_json::from_slice::<Option<LeaseBody>>(&body)
-            .map_err(|e| ApiError::bad_request(format!("the body is not valid: {e}")))?
-            .unwrap_or_default()
-            .take_over
+        let refused = |e: String| ApiError::bad_request(format!("the body is not valid: {e}"));
+        match serde_json::from_slice::<Value>(&body).map_err(|e| refused(e.to_string()))? {
+            Value::Null => false,
+            // An object only (serde would also read the struct from an array).
+            v @ Value::Object(_) => {
+                serde_json::from_value::<LeaseBody>(v)
+                    .map_err(|e| refused(e.to_string()))?
+                    .take_over
+            }
+            _ => return Err(refused("expected a JSON object or null".into())),
+        }
     };
     act(&s, &headers, Action::LeaseAcquire { take_over }).await
 }

@@ -3,7 +3,7 @@
 
 use nalgebra::Vector2;
 
-use super::commands::{Command, CommandError};
+use super::commands::{Command, CommandError, ListEdit};
 use super::loop_core::{camera_bounds, LoopCore};
 use super::safety::FaultKind;
 use super::telemetry::{Event, Resource};
@@ -25,28 +25,44 @@ impl LoopCore {
                 reply,
             } => {
                 let max = self.config.server.max_waypoints;
+                let adds_one = matches!(edit, ListEdit::Insert { .. });
                 let result = edit
                     .applied(&self.scene.waypoints.waypoints_um, "waypoints")
                     .and_then(|list| {
                         // Checked here, where edits are applied one at a time: concurrent
-                        // additions cannot pass the cap together.
+                        // additions cannot pass the cap together. A list given whole that is
+                        // too long is an invalid value (the document states the cap); one more
+                        // on a full list depends on the list: a conflict.
                         if list.len() > max {
-                            return Err(CommandError::invalid(
-                                "waypoints",
-                                format!(
-                                    "{} waypoints, at most {max} (server.max_waypoints)",
-                                    list.len()
-                                ),
-                            ));
+                            let message = format!(
+                                "{} waypoints, at most {max} (server.max_waypoints)",
+                                list.len()
+                            );
+                            return Err(if adds_one {
+                                CommandError::conflict(format!("the list is full: {message}"))
+                            } else {
+                                CommandError::invalid("waypoints", message)
+                            });
                         }
                         self.set_waypoints(list, closed.unwrap_or(self.scene.waypoints.closed))
                     });
                 let _ = reply.send(result);
             }
             Command::EditObstacles { edit, reply } => {
+                let max = self.path_planner.limits().max_count;
+                let adds_one = matches!(edit, ListEdit::Insert { .. });
                 let result = edit
                     .applied(&self.scene.obstacles, "obstacles")
-                    .and_then(|list| self.set_obstacles(list));
+                    .and_then(|list| {
+                        // One more on a full list: a conflict (as for the waypoints).
+                        if adds_one && list.len() > max {
+                            return Err(CommandError::conflict(format!(
+                                "the list is full: {} obstacles, at most {max} (planning.max_obstacles)",
+                                list.len()
+                            )));
+                        }
+                        self.set_obstacles(list)
+                    });
                 let _ = reply.send(result);
             }
             Command::Plan {

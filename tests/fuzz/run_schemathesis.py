@@ -61,7 +61,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--max-examples", type=int, default=15)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--max-time", type=float, default=None,
+    ap.add_argument("--max-time", type=int, default=None,
                     help="schemathesis --max-time [s]: fuzzing and stateful testing repeat until it is spent")
     ap.add_argument("--budget-s", type=float, default=None,
                     help="fail when schemathesis has not finished after this long [s] (a hang)")
