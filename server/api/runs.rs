@@ -89,7 +89,7 @@ pub struct RunsReply {
 pub struct EventsQuery {
     /// Only entries numbered above this (the `last` of a previous answer); default 0.
     pub after: Option<u64>,
-    /// Wait this long for one [s] (at most 60); default 0: answer at once.
+    /// Wait this long for one [s] (at most `server.max_event_wait_s`, default 60); default 0: answer at once.
     pub wait_s: Option<f64>,
     /// Comma-separated kinds: arrived, path_done, fault, faults_cleared, mode_changed,
     /// run_started, run_stopped; default all.
@@ -370,7 +370,7 @@ pub async fn stop_run(
     tag = "runs",
     summary = "The run catalog, newest first, filtered",
     params(RunQuery),
-    responses((status = 200, description = "OK", body = RunsReply))
+    responses((status = 200, description = "OK", body = RunsReply), (status = 500, description = "The catalog could not be read (recording_failed): an alarm, the log says why", body = ApiError))
 )]
 pub async fn list_runs(
     State(s): State<AppState>,
@@ -407,7 +407,7 @@ pub async fn list_runs(
     tag = "runs",
     summary = "One run: name, operator, start and end, status, configuration, version, notes, tags, metrics, size",
     params(("id" = i64, Path, description = "The run")),
-    responses((status = 200, description = "OK", body = RunInfo), (status = 404, description = "No such run", body = ApiError))
+    responses((status = 200, description = "OK", body = RunInfo), (status = 404, description = "No such run", body = ApiError), (status = 503, description = "Busy: replay reads in flight fill their workers (busy), try again after Retry-After seconds; or the server records no runs (recording_off)", body = ApiError), (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError))
 )]
 pub async fn get_run(
     State(s): State<AppState>,
@@ -486,7 +486,8 @@ fn audit<T: Serialize>(
         (status = 200, description = "CSV", body = String, content_type = "text/csv"),
         (status = 404, description = "No such run", body = ApiError),
         (status = 409, description = "The run is recording and its file cannot be read as it is now (snapshot_unavailable)", body = ApiError),
-        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After", body = ApiError)
+        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After; or the server records no runs (recording_off)", body = ApiError),
+        (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError)
     )
 )]
 pub async fn samples_csv(
@@ -521,7 +522,8 @@ pub async fn samples_csv(
         (status = 200, description = "The file (or, for a Range header, 206 with the range asked for)", body = [u8], content_type = "application/octet-stream"),
         (status = 404, description = "No such run", body = ApiError),
         (status = 409, description = "The run is recording and its file cannot be read as it is now (snapshot_unavailable)", body = ApiError),
-        (status = 503, description = "A run still recording, and every replay reader is busy (busy, recording.replay_reads): try again after Retry-After", body = ApiError)
+        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After; or the server records no runs (recording_off)", body = ApiError),
+        (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError)
     )
 )]
 pub async fn recording_mcap(
@@ -594,7 +596,9 @@ pub struct TimelineQuery {
         (status = 200, description = "`{run, every, ticks: [tick record], scenes: [scene with tick], frames: [{n, tick}]}`", body = Object),
         (status = 404, description = "No such run", body = ApiError),
         (status = 409, description = "The run is recording and its file cannot be read as it is now (snapshot_unavailable)", body = ApiError),
-        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After", body = ApiError)
+        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After; or the server records no runs (recording_off)", body = ApiError),
+        (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError),
+        (status = 422, description = "`every` is 0", body = ApiError)
     )
 )]
 pub async fn timeline(
@@ -603,7 +607,7 @@ pub async fn timeline(
     Query(q): Query<TimelineQuery>,
 ) -> Result<Response, ReplayRefusal> {
     let every = q.every.unwrap_or(1);
-    if every == 0 {
+    if !super::input_spec::TIMELINE_EVERY.contains(every.into()) {
         return Err(ApiError::invalid("every", "every must be at least 1 (every tick)").into());
     }
     let r = recorder(&s)?;
@@ -624,17 +628,16 @@ pub async fn timeline(
         (status = 200, description = "The JPEG", body = [u8], content_type = "image/jpeg"),
         (status = 404, description = "No such run or frame", body = ApiError),
         (status = 409, description = "The run is recording and its file cannot be read as it is now (snapshot_unavailable)", body = ApiError),
-        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After", body = ApiError)
+        (status = 503, description = "Every replay reader is busy (busy, recording.replay_reads): try again after Retry-After; or the server records no runs (recording_off)", body = ApiError),
+        (status = 500, description = "The catalog or the file could not be read (recording_failed): an alarm, the log says why", body = ApiError),
+        (status = 422, description = "`n` is not a frame number like 0.jpg", body = ApiError)
     )
 )]
 pub async fn frame(
     State(s): State<AppState>,
     Path((id, n)): Path<(i64, String)>,
 ) -> Result<Response, ReplayRefusal> {
-    let number = n.strip_suffix(".jpg").unwrap_or(&n);
-    let n: u64 = number
-        .parse()
-        .map_err(|_| ApiError::invalid("n", format!("`{n}` is not a frame number like 0.jpg")))?;
+    let n = super::input_spec::parse_frame_name(&n)?;
     let r = recorder(&s)?;
     let permit = r.replay_permit(REPLAY_QUEUE_WAIT).await?;
     let jpeg = blocking(move || {
@@ -659,17 +662,18 @@ pub async fn frame(
     tag = "runs",
     summary = "Wait for events (long-poll): arrived, path_done, fault, run_started, run_stopped... numbered above `after`, waiting up to `wait_s`",
     params(EventsQuery),
-    responses((status = 200, description = "The events (none when the wait ran out)", body = EventsReply))
+    responses((status = 200, description = "The events (none when the wait ran out)", body = EventsReply), (status = 422, description = "`wait_s` is out of its range, or `types` names an unknown kind; field names it", body = ApiError))
 )]
 pub async fn events(
     State(s): State<AppState>,
     Query(q): Query<EventsQuery>,
 ) -> Result<Json<EventsReply>, ApiError> {
     let wait_s = q.wait_s.unwrap_or(0.0);
-    if !(wait_s.is_finite() && (0.0..=60.0).contains(&wait_s)) {
+    let range = super::input_spec::InputSpec::of(&s.config).event_wait_s;
+    if !range.contains(wait_s) {
         return Err(ApiError::invalid(
             "wait_s",
-            format!("must be 0 to 60 s, got {wait_s}"),
+            format!("must be {} to {} s, got {wait_s}", range.min, range.max),
         ));
     }
     let kinds = q.types.map(|t| {
