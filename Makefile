@@ -7,15 +7,18 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 # Build: OpenCV and the libclang its bindings are generated with; libudev for serial ports;
 # Mesa's Vulkan drivers (with the Vulkan loader) for the authority map's wgpu shaders: lavapipe
-# runs them on the CPU when the machine has no GPU (run and test both use it).
-SYSTEM_PACKAGES := libopencv-dev clang libclang-dev pkg-config libudev-dev mesa-vulkan-drivers
-# Tests only: Debian's chromium for the browser tests (driven by playwright-core from npm).
-TEST_PACKAGES := chromium
+# runs them on the CPU when the machine has no GPU (run and test both use it); Aravis for GenICam
+# cameras (its pkg-config file requires libusb's).
+SYSTEM_PACKAGES := libopencv-dev clang libclang-dev pkg-config libudev-dev mesa-vulkan-drivers \
+	libaravis-dev libusb-1.0-0-dev
+# Tests only: Debian's chromium for the browser tests (driven by playwright-core from npm);
+# aravis-tools for Aravis's simulated GigE Vision camera (arv-fake-gv-camera-0.8, on loopback).
+TEST_PACKAGES := chromium aravis-tools
 
 CARGO ?= cargo
 
 .PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean \
-	firmware firmware-deps hil hil-deps pytest py-deps
+	firmware firmware-deps hil hil-deps pytest py-deps smoke
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
 E2E_TESTS := $(sort $(wildcard tests/e2e/*.test.mjs))
@@ -60,6 +63,13 @@ build: deps web-deps
 
 run: build
 	./target/release/microsteer serve
+
+# The release binary copied alone into an empty folder starts on its built-in configuration and
+# serves the page built into it (tests/anywhere.rs; `cargo test` runs the same test on the
+# debug build, which reads the page from web/). Not part of `make test`: it needs the release
+# build, which takes as long again as the test build.
+smoke: test-deps build
+	MICROSTEER_BIN=$(CURDIR)/target/release/microsteer $(CARGO) test --locked --test tests -- anywhere::
 
 test: test-deps web-deps
 	$(CARGO) test --locked

@@ -13,9 +13,10 @@ use clap::{Parser, Subcommand};
 #[derive(Parser)]
 #[command(name = "microsteer", version, about)]
 struct Cli {
-    /// Configuration file (TOML); every key is documented in config/sim.toml.
-    #[arg(long, global = true, default_value = "config/sim.toml")]
-    config: PathBuf,
+    /// Configuration file (TOML); every key is documented in config/sim.toml. Default: the
+    /// configuration built into the binary (`microsteer config --print-default` writes it).
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
@@ -54,6 +55,12 @@ enum Command {
     Reproduce(cli::reproduce::ReproduceArgs),
     /// Run the twin headless and print what the beads do.
     Simulate(cli::simulate::SimulateArgs),
+    /// The configuration: `--print-default` writes the built-in default (config/sim.toml).
+    Config(cli::config::ConfigArgs),
+    /// Check the rig as configured (camera, coil firmware, calibration files, data directory,
+    /// GPU) and print a table with a fix for each failure; exit status 2 when something needed
+    /// is missing.
+    Doctor(cli::doctor::DoctorArgs),
 }
 
 fn main() -> ExitCode {
@@ -72,7 +79,7 @@ fn main() -> ExitCode {
             libc::signal(libc::SIGPIPE, libc::SIG_DFL);
         }
     }
-    let config = config.as_path();
+    let config = config.as_deref();
     let result = match command {
         Command::Field(args) => cli::field::run(args, config),
         Command::Allocate(args) => cli::allocate::run(args, config),
@@ -87,6 +94,8 @@ fn main() -> ExitCode {
         Command::Coils(args) => cli::coils::run(args, config),
         Command::Reproduce(args) => cli::reproduce::run(args, config),
         Command::Simulate(args) => cli::simulate::run(args, config),
+        Command::Config(args) => cli::config::run(args),
+        Command::Doctor(args) => cli::doctor::run(args, config),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -7,20 +7,25 @@
 //! criterion benchmarks (benches/) or a report.
 
 mod allocation;
+mod anywhere;
 mod api;
 mod authority;
 mod camera;
 mod cli;
 mod config;
 mod control;
+mod doctor;
 mod experiments;
 mod field;
+#[cfg(feature = "genicam")]
+mod genicam;
 mod openapi;
 mod planning;
 mod runs;
 mod runtime;
 mod safety;
 mod serial;
+mod served;
 mod streams;
 mod support;
 mod twin;

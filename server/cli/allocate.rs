@@ -39,7 +39,7 @@ enum Request {
     Largest(f64),
 }
 
-pub fn run(args: AllocateArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: AllocateArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let request = match (args.force_n, args.direction_deg, args.max) {
         (Some(f), None, false) => Request::Force(f),

@@ -51,7 +51,7 @@ fn degrees_key(k: usize, count: usize) -> String {
     format!("{}", (deg * 1e6).round() / 1e6)
 }
 
-pub fn run(args: AuthorityArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: AuthorityArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let model = microsteer::config::force_model(&config).map_err(|e| usage(e.to_string()))?;
     let limit = config.coils.max_current_a;

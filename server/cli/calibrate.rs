@@ -24,7 +24,7 @@ pub struct CalibrateArgs {
     out: Option<PathBuf>,
 }
 
-pub fn run(args: CalibrateArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: CalibrateArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let frame = microsteer::rig::image_file::read_image(&args.image.to_string_lossy())
         .map_err(|e| usage(e.to_string()))?;

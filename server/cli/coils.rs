@@ -34,7 +34,7 @@ pub struct CoilsArgs {
     hold_s: f64,
 }
 
-pub fn run(args: CoilsArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: CoilsArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let mut settings = config.serial.clone();
     if let Some(port) = args.port {

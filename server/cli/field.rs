@@ -26,7 +26,7 @@ pub struct FieldArgs {
     json: bool,
 }
 
-pub fn run(args: FieldArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: FieldArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let FieldArgs {
         x_um,

@@ -30,7 +30,7 @@ pub struct FieldSamplesArgs {
     spacing_um: f64,
 }
 
-pub fn run_samples(args: FieldSamplesArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run_samples(args: FieldSamplesArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let FieldSamplesArgs {
         out,

@@ -5,6 +5,8 @@ pub mod allocate;
 pub mod authority;
 pub mod calibrate;
 pub mod coils;
+pub mod config;
+pub mod doctor;
 pub mod field;
 pub mod fit_field;
 pub mod parse;
@@ -36,9 +38,17 @@ pub fn usage(message: impl Into<String>) -> anyhow::Error {
     UsageError(message.into()).into()
 }
 
-/// The configuration file; a file that does not load is the user's to fix.
-pub fn load_config(path: &Path) -> anyhow::Result<Config> {
-    Config::load(path).map_err(|e| usage(e.to_string()))
+/// The configuration file `--config` names, else the built-in default; a file that does not
+/// load is the user's to fix.
+pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
+    Ok(load_config_from(path)?.0)
+}
+
+/// As [`load_config`], with where the configuration came from.
+pub fn load_config_from(
+    path: Option<&Path>,
+) -> anyhow::Result<(Config, microsteer::config::ConfigSource)> {
+    Config::load_or_built_in(path).map_err(|e| usage(e.to_string()))
 }
 
 /// Refuse a point that is not a finite position inside the reservoir.

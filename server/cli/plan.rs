@@ -46,7 +46,7 @@ pub struct PlanArgs {
     json: bool,
 }
 
-pub fn run(args: PlanArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: PlanArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let file = args.obstacles.display();
     let text = std::fs::read_to_string(&args.obstacles)

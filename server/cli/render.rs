@@ -21,7 +21,7 @@ pub struct RenderArgs {
     seed: Option<u64>,
 }
 
-pub fn run(args: RenderArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: RenderArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let mut config = load_config(config)?;
     if let Some(seed) = args.seed {
         config.sim.seed = seed;

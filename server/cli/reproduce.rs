@@ -10,7 +10,7 @@ use microsteer::config::Config;
 use microsteer::experiments::{report, suite};
 use microsteer::recording::{Recorder, RecordingConfig, StartRun};
 
-use super::{load_config, usage};
+use super::{load_config_from, usage};
 
 #[derive(clap::Args)]
 pub struct ReproduceArgs {
@@ -126,7 +126,7 @@ impl suite::RunRecorder for CatalogRecorder {
     }
 }
 
-pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
+pub fn run(args: ReproduceArgs, config_path: Option<&Path>) -> anyhow::Result<()> {
     let ReproduceArgs {
         out,
         json,
@@ -167,7 +167,11 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
     if let Some(n) = extra_beads {
         twin.extra_beads = n;
     }
-    let base = load_config(config_path)?;
+    let (base, source) = load_config_from(config_path)?;
+    let config_label = match &source {
+        microsteer::config::ConfigSource::File(path) => path.display().to_string(),
+        microsteer::config::ConfigSource::BuiltIn => "the built-in config/sim.toml".to_string(),
+    };
     let keys: Vec<&str> = suite::experiments().iter().map(|e| e.key).collect();
     let wanted: Option<Vec<String>> = only
         .as_deref()
@@ -195,7 +199,7 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
     };
     eprintln!(
         "reproducing the thesis's experiments on the digital twin (simulated) from {}, {} seeds, {threads} runs at a time",
-        config_path.display(),
+        config_label,
         seed_list.len()
     );
     // Every setting the suite changes, as applied: the common ones once, then each setup's.
@@ -216,7 +220,7 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
     }
     let common = common.unwrap_or_default();
     let line = |o: &suite::Override| format!("`{} = {}`: {}", o.key, o.value, o.why);
-    eprintln!("overrides on top of {} (every run):", config_path.display());
+    eprintln!("overrides on top of {config_label} (every run):");
     for o in &common {
         eprintln!("  {}", line(o));
     }
@@ -260,7 +264,7 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
     let info = report::ReportInfo {
         seeds: seed_list,
         wall_s: started.elapsed().as_secs_f64(),
-        config: config_path.display().to_string(),
+        config: config_label.clone(),
         overrides: common
             .iter()
             .map(|o| {

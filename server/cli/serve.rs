@@ -7,7 +7,7 @@ use anyhow::Context;
 use microsteer::config::Config;
 use microsteer::rig::RigKind;
 
-use super::{load_config, usage};
+use super::{load_config_from, usage};
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
@@ -31,8 +31,10 @@ pub struct ServeArgs {
     data_dir: Option<std::path::PathBuf>,
 }
 
-pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
-    let mut config = load_config(config)?;
+pub fn run(args: ServeArgs, config: Option<&Path>) -> anyhow::Result<()> {
+    let (mut config, source) = load_config_from(config)?;
+    // The first log line: which configuration this server runs on.
+    tracing::info!("configuration: {source}");
     if let Some(b) = args.bind {
         config.server.bind = b;
     }
@@ -137,11 +139,7 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
         let addr = listener.local_addr()?;
-        let data_dir = if config.recording.data_dir.is_empty() {
-            microsteer::recording::RecordingConfig::default_data_dir()
-        } else {
-            config.resolve(&config.recording.data_dir)
-        };
+        let data_dir = config.data_dir();
         let recorder = microsteer::recording::Recorder::open(&data_dir, &config)
             .with_context(|| format!("cannot record runs in {}", data_dir.display()))?;
         let state = microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone())?

@@ -25,7 +25,7 @@ pub struct SimulateArgs {
     print_every_s: f64,
 }
 
-pub fn run(args: SimulateArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: SimulateArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let SimulateArgs {
         duration_s,

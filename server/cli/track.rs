@@ -62,7 +62,7 @@ fn recording_ended(error: &RigError) -> bool {
     matches!(error, RigError::Disconnected { reason, .. } if reason.starts_with("end of"))
 }
 
-pub fn run(args: TrackArgs, config: &Path) -> anyhow::Result<()> {
+pub fn run(args: TrackArgs, config: Option<&Path>) -> anyhow::Result<()> {
     let config = load_config(config)?;
     let TrackArgs {
         path,

@@ -10,9 +10,17 @@ use crate::vision::marker_calibration::{
     from_toml_text, to_toml_text, CalibrationError, MarkerCalibration, TransformSource,
 };
 
-/// The path of the calibration file for `config` (`calibration.file`, relative to the config).
+/// The path of the calibration file for `config`: `calibration.file` (relative to the config
+/// file), else `calibration.toml` in the data directory ([`Config::data_dir`]: the XDG data home
+/// unless `recording.data_dir` names one).
 pub fn calibration_path(config: &Config) -> PathBuf {
-    config.resolve(&config.calibration.file)
+    if config.calibration.file.trim().is_empty() {
+        config
+            .data_dir()
+            .join(super::defaults::CALIBRATION_FILE_NAME)
+    } else {
+        config.resolve(&config.calibration.file)
+    }
 }
 
 fn file_error(path: &Path, message: impl Into<String>) -> CalibrationError {

@@ -22,10 +22,14 @@ pub enum CoilBackend {
 pub struct HardwareConfig {
     /// `"sim"` (default) or `"serial"` (the coil firmware on `serial.port`).
     pub coils: CoilBackend,
-    /// `"sim"` (default: the twin's camera), or what OpenCV opens: a device index (`"0"` is
+    /// `"sim"` (default: the twin's camera), `"genicam"` (a GigE Vision or USB3 Vision camera
+    /// through Aravis, set up by `[genicam]`), or what OpenCV opens: a device index (`"0"` is
     /// `/dev/video0`), a video file or a stream URL.
     pub camera: String,
 }
+
+/// `hardware.camera` for a GenICam camera through Aravis.
+pub const GENICAM_CAMERA: &str = "genicam";
 
 impl Default for HardwareConfig {
     fn default() -> Self {

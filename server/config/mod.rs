@@ -15,6 +15,8 @@
 
 pub mod calibration_file;
 pub mod compose;
+pub mod defaults;
+pub mod genicam_config;
 pub mod hardware_config;
 pub mod loop_config;
 pub mod server_config;
@@ -33,6 +35,8 @@ pub use crate::planning::PlanningConfig;
 pub use crate::recording::RecordingConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
 pub use compose::{field_model, force_model, plant};
+pub use defaults::{ConfigSource, DEFAULT_CONFIG_TOML};
+pub use genicam_config::GenicamConfig;
 pub use hardware_config::{CoilBackend, HardwareConfig, SerialConfig};
 pub use loop_config::LoopConfig;
 pub use server_config::ServerConfig;
@@ -86,6 +90,7 @@ pub struct Config {
     pub recording: RecordingConfig,
     pub hardware: HardwareConfig,
     pub serial: SerialConfig,
+    pub genicam: GenicamConfig,
     /// Directory the config file was read from; relative paths inside it resolve against this.
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -206,8 +211,18 @@ impl Config {
         if self.hardware.camera.trim().is_empty() {
             return Err(ConfigError::invalid(
                 "hardware.camera",
-                "must be \"sim\", a device index (\"0\"), a video file or a stream URL",
+                "must be \"sim\", \"genicam\", a device index (\"0\"), a video file or a stream URL",
             ));
+        }
+        if self.hardware.camera.trim() == crate::config::hardware_config::GENICAM_CAMERA {
+            let image = (self.camera.width_px, self.camera.height_px);
+            self.genicam.validate(image).map_err(|e| {
+                let e = e.within("genicam");
+                ConfigError::Invalid {
+                    key: e.key,
+                    message: e.message,
+                }
+            })?;
         }
         let serial_coils = self.hardware.coils == CoilBackend::Serial;
         self.serial.validate(serial_coils).map_err(|e| {

@@ -50,14 +50,6 @@ impl RecordingConfig {
 
     /// The data directory when none is configured: the user's data directory (XDG).
     pub fn default_data_dir() -> std::path::PathBuf {
-        let base = std::env::var_os("XDG_DATA_HOME")
-            .filter(|v| !v.is_empty())
-            .map(std::path::PathBuf::from)
-            .or_else(|| {
-                std::env::var_os("HOME")
-                    .map(|h| std::path::PathBuf::from(h).join(".local").join("share"))
-            })
-            .unwrap_or_else(|| std::path::PathBuf::from("."));
-        base.join("microsteer")
+        crate::config::defaults::xdg_data_home()
     }
 }

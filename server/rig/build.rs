@@ -1,6 +1,7 @@
 //! The rig `[hardware]` asks for, built in one place for `serve`, the tests and the experiments:
-//! the digital twin (default), a camera through OpenCV with the coil firmware on a serial port,
-//! or a dry run (a real camera with the twin's coils: tracking a live feed, nothing driven).
+//! the digital twin (default), a camera (through OpenCV, or a GenICam camera through Aravis)
+//! with the coil firmware on a serial port, or a dry run (a real camera with the twin's coils:
+//! tracking a live feed, nothing driven).
 
 use crate::config::{CoilBackend, Config};
 use crate::physics::FieldModelError;
@@ -62,6 +63,13 @@ pub enum BuildError {
     Twin(#[from] FieldModelError),
     #[error("hardware.camera: {0}")]
     Camera(RigError),
+    /// A `[genicam]` setting the camera refuses, or `[camera]`'s size that its image does not
+    /// have; `key` names it.
+    #[error("{key}: {message}")]
+    CameraSetting { key: String, message: String },
+    /// `hardware.camera = "genicam"` in a binary built without the `genicam` feature.
+    #[error("hardware.camera = \"genicam\": this microsteer was built without GenICam support (build with the default features, which need libaravis-dev: `make build`)")]
+    GenicamNotBuilt,
     #[error("serial coils: {0}")]
     SerialCoils(RigError),
 }
@@ -72,7 +80,10 @@ impl BuildError {
     pub fn is_config_error(&self) -> bool {
         matches!(
             self,
-            BuildError::SerialCoilsNeedCamera | BuildError::Twin(_)
+            BuildError::SerialCoilsNeedCamera
+                | BuildError::Twin(_)
+                | BuildError::CameraSetting { .. }
+                | BuildError::GenicamNotBuilt
         )
     }
 }
@@ -89,8 +100,7 @@ pub fn build_with_clock(config: &Config, clock: Box<dyn Clock>) -> Result<Rig, B
     if kind == RigKind::Twin {
         return Ok(build_twin(config, clock)?.0);
     }
-    let source = VideoSource::parse(&config.hardware.camera);
-    let camera = OpencvCamera::open(source, Default::default()).map_err(BuildError::Camera)?;
+    let camera = open_camera(config)?;
     let coils: Box<dyn CoilDriver> = match kind {
         RigKind::Real => {
             Box::new(SerialCoils::from_config(config).map_err(BuildError::SerialCoils)?)
@@ -98,9 +108,42 @@ pub fn build_with_clock(config: &Config, clock: Box<dyn Clock>) -> Result<Rig, B
         _ => Box::new(SimRig::new(config)?.coils()),
     };
     Ok(Rig {
-        camera: Box::new(camera),
+        camera,
         coils,
         sim: None,
+    })
+}
+
+/// The real camera `hardware.camera` names: a GenICam camera, or what OpenCV opens.
+pub fn open_camera(config: &Config) -> Result<Box<dyn Camera>, BuildError> {
+    let options = crate::rig::opencv_camera::CaptureOptions::default();
+    if config.hardware.camera.trim() == crate::config::hardware_config::GENICAM_CAMERA {
+        #[cfg(feature = "genicam")]
+        return Ok(Box::new(open_genicam(config)?));
+        #[cfg(not(feature = "genicam"))]
+        return Err(BuildError::GenicamNotBuilt);
+    }
+    let source = VideoSource::parse(&config.hardware.camera);
+    let camera = OpencvCamera::open(source, options).map_err(BuildError::Camera)?;
+    Ok(Box::new(camera))
+}
+
+/// The GenICam camera `[genicam]` describes, set up (`hardware.camera = "genicam"`).
+#[cfg(feature = "genicam")]
+pub fn open_genicam(
+    config: &Config,
+) -> Result<crate::rig::genicam_camera::GenicamCamera, BuildError> {
+    use crate::rig::genicam_camera::{GenicamCamera, GenicamError};
+    let options = crate::rig::opencv_camera::CaptureOptions::default();
+    GenicamCamera::open(
+        &config.genicam,
+        config.control_loop.rate_hz,
+        (config.camera.width_px, config.camera.height_px),
+        std::time::Duration::from_millis(options.frame_timeout_ms),
+    )
+    .map_err(|e| match e {
+        GenicamError::Setting { key, message } => BuildError::CameraSetting { key, message },
+        GenicamError::Rig(e) => BuildError::Camera(e),
     })
 }
 

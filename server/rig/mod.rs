@@ -6,7 +6,9 @@
 //! run on rendered frames unchanged.
 //!
 //! Recorded or live frames come from [`opencv_camera::OpencvCamera`] (device, video file,
-//! stream URL) and [`image_folder_camera::ImageFolderCamera`] (a folder of images).
+//! stream URL) and [`image_folder_camera::ImageFolderCamera`] (a folder of images); GenICam
+//! cameras (GigE Vision, USB3 Vision) from `genicam_camera::GenicamCamera` through Aravis (the
+//! `genicam` feature, on by default).
 //!
 //! Real coils are driven by [`serial_coils::SerialCoils`]: an Arduino firmware (`firmware/`) on a
 //! serial port.
@@ -18,6 +20,10 @@
 pub mod build;
 pub mod camera_deadline;
 pub mod clock;
+#[cfg(feature = "genicam")]
+pub mod genicam_camera;
+#[cfg(feature = "genicam")]
+pub mod genicam_fake;
 pub mod image_file;
 pub mod image_folder_camera;
 pub mod opencv_camera;

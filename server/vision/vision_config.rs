@@ -143,7 +143,8 @@ impl Default for EstimatorConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct CalibrationConfig {
     /// Where the calibration is persisted and reloaded at start (TOML, relative to the config
-    /// file). Default "../var/calibration.toml" (outside config/, whose files are all configurations). Without the file the nominal scale applies.
+    /// file). Default "": `calibration.toml` in the data directory (`recording.data_dir`, else
+    /// the XDG data home, `config::defaults`). Without the file the nominal scale applies.
     pub file: String,
     /// Distance between the plate's centre dot and its neighbours [um]. Default 300.
     pub dot_spacing_um: f64,
@@ -159,7 +160,7 @@ pub struct CalibrationConfig {
 impl Default for CalibrationConfig {
     fn default() -> Self {
         CalibrationConfig {
-            file: "../var/calibration.toml".to_string(),
+            file: String::new(),
             dot_spacing_um: 300.0,
             dot_diameter_um: 80.0,
             click_tolerance_px: 25.0,
@@ -257,12 +258,6 @@ impl EstimatorConfig {
 
 impl CalibrationConfig {
     pub fn validate(&self) -> ParamResult {
-        if self.file.trim().is_empty() {
-            return Err(ParamError::new(
-                "file",
-                "must name a file (the calibration is saved there and reloaded at start)",
-            ));
-        }
         check_marker_dots("calibration", self.dot_spacing_um, self.dot_diameter_um)?;
         positive("click_tolerance_px", self.click_tolerance_px)
     }

@@ -1,0 +1,65 @@
+//! The binary starts anywhere (issue 29 item 1): copied alone into an empty folder, with no
+//! config file, it serves the page on the built-in default configuration, says so in its first
+//! log line, and keeps its runs in the XDG data home, writing nothing where it was started.
+//!
+//! `cargo test` runs it on the test build's binary; `make smoke` on the release binary
+//! (`MICROSTEER_BIN=target/release/microsteer`), whose page is built in (a debug build reads
+//! web/ from the source tree).
+
+use std::path::PathBuf;
+
+use crate::served::Served;
+use crate::support::wait_until;
+
+#[test]
+fn the_binary_alone_in_an_empty_folder_serves_the_page_on_the_built_in_config() {
+    let binary = std::env::var_os("MICROSTEER_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_microsteer")));
+    let root = tempfile::tempdir().unwrap();
+    let empty = root.path().join("empty");
+    let home = root.path().join("home");
+    std::fs::create_dir_all(&empty).unwrap();
+    std::fs::create_dir_all(&home).unwrap();
+    let copy = empty.join("microsteer");
+    std::fs::copy(&binary, &copy).unwrap();
+    let served = Served::start(
+        &copy,
+        &[],
+        &empty,
+        &[
+            ("HOME", home.to_str().unwrap()),
+            ("XDG_DATA_HOME", ""),
+            ("RUST_LOG", "info"),
+        ],
+    );
+    let first = wait_until("the first log line", || {
+        served.log().lines().next().map(str::to_string)
+    });
+    assert!(
+        first.contains("configuration: the built-in default configuration"),
+        "{first}"
+    );
+    let (code, head, page) = served.get("/");
+    assert_eq!(code, 200, "{head}");
+    assert!(page.contains("<title>microsteer</title>"), "{page}");
+    for asset in ["/js/connection.js", "/vendor/uplot/dist/uPlot.esm.js"] {
+        let (code, head, _) = served.get(asset);
+        assert_eq!(code, 200, "{asset}: {head}");
+    }
+    let (code, status) = served.get_json("/api/v1/status");
+    assert_eq!(
+        (code, &status["simulated"]),
+        (200, &serde_json::json!(true))
+    );
+    // Runs go to the XDG default under HOME; nothing is written beside the binary.
+    let data = home.join(".local/share/microsteer");
+    wait_until("the run catalog in the data home", || {
+        data.join("runs.sqlite").exists().then_some(())
+    });
+    let beside: Vec<_> = std::fs::read_dir(&empty)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(beside, vec![std::ffi::OsString::from("microsteer")]);
+}
