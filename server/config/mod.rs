@@ -59,6 +59,17 @@ pub enum ConfigError {
     Invalid { key: String, message: String },
 }
 
+/// A section's [`ParamError`] as a [`ConfigError`] naming the key with its section.
+fn section(name: &str) -> impl Fn(ParamError) -> ConfigError + '_ {
+    move |e| {
+        let e = e.within(name);
+        ConfigError::Invalid {
+            key: e.key,
+            message: e.message,
+        }
+    }
+}
+
 impl ConfigError {
     fn invalid(key: &str, message: impl Into<String>) -> Self {
         ConfigError::Invalid {
@@ -145,15 +156,6 @@ impl Config {
     /// Check every value once, so the rest of the program can trust them: each section by its
     /// own `validate`, then what depends on more than one section.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        fn section(name: &str) -> impl Fn(ParamError) -> ConfigError + '_ {
-            move |e| {
-                let e = e.within(name);
-                ConfigError::Invalid {
-                    key: e.key,
-                    message: e.message,
-                }
-            }
-        }
         self.rig.validate().map_err(section("rig"))?;
         self.coils.validate().map_err(section("coils"))?;
         let half_width_mm = self.rig.reservoir_width_um * 0.5e-3;
@@ -216,22 +218,12 @@ impl Config {
         }
         if self.hardware.camera.trim() == crate::config::hardware_config::GENICAM_CAMERA {
             let image = (self.camera.width_px, self.camera.height_px);
-            self.genicam.validate(image).map_err(|e| {
-                let e = e.within("genicam");
-                ConfigError::Invalid {
-                    key: e.key,
-                    message: e.message,
-                }
-            })?;
+            self.genicam.validate(image).map_err(section("genicam"))?;
         }
         let serial_coils = self.hardware.coils == CoilBackend::Serial;
-        self.serial.validate(serial_coils).map_err(|e| {
-            let e = e.within("serial");
-            ConfigError::Invalid {
-                key: e.key,
-                message: e.message,
-            }
-        })?;
+        self.serial
+            .validate(serial_coils)
+            .map_err(section("serial"))?;
         if serial_coils {
             // The loop applies currents once per tick, and each apply keeps the firmware's
             // watchdog fed: a tick must come well within the watchdog period.

@@ -120,6 +120,64 @@ fn microsteer(args: &[&str]) -> std::process::Output {
         .expect("run microsteer")
 }
 
+/// `microsteer doctor` on a rig whose coils are the firmware on the simulated Uno: the firmware
+/// row names it and its version; the twin's camera behind real coils is the one failure.
+#[test]
+fn doctor_names_the_firmware_and_its_version() {
+    let mut b = Board::start(Speed::Realtime);
+    b.wait_booted();
+    let s = b.settings();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("rig.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[hardware]\ncoils = \"serial\"\ncamera = \"sim\"\n\
+             [serial]\nport = {:?}\nreply_timeout_ms = {}\nopen_timeout_ms = {}\nheartbeat_ms = {}\n\
+             firmware_watchdog_ms = 2000\n\
+             [recording]\ndata_dir = {:?}\n",
+            s.port,
+            s.reply_timeout_ms,
+            s.open_timeout_ms,
+            s.heartbeat_ms,
+            dir.path().join("data")
+        ),
+    )
+    .unwrap();
+    let out = microsteer(&["--config", config.to_str().unwrap(), "doctor", "--json"]);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    let row = |name: &str| {
+        report["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == name)
+            .unwrap_or_else(|| panic!("no {name} in {report}"))
+            .clone()
+    };
+    let firmware = row("coil firmware");
+    assert_eq!(firmware["status"], "ok", "{report}");
+    let detail = firmware["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("microsteer-coils 1.0.0 (protocol 1)") && detail.contains(&s.port),
+        "{detail}"
+    );
+    assert_eq!(row("camera")["status"], "fail", "{report}");
+    assert_eq!(row("field calibration")["status"], "warn", "{report}");
+    let failed: Vec<_> = report["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["status"] == "fail")
+        .map(|c| c["name"].clone())
+        .collect();
+    assert_eq!(failed, ["camera"], "{report}");
+    assert_eq!(out.status.code(), Some(2));
+    // The doctor left the coils at zero.
+    b.wait_outputs("the coils at zero after the doctor", all_zero);
+}
+
 // ---- currents ----------------------------------------------------------------------------
 
 #[test]
