@@ -9,7 +9,7 @@ use microsteer::rig::RigKind;
 use microsteer::secret::Secret;
 
 use super::stop_signals::{exit_now, StopSignals, EXIT_DEADLINE};
-use super::{load_config, usage};
+use super::{load_config_from, usage};
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
@@ -33,9 +33,11 @@ pub struct ServeArgs {
     data_dir: Option<std::path::PathBuf>,
 }
 
-pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
-    let mut config = load_config(config)?;
-    // First, before any thread starts: SIGINT and SIGTERM go to their own thread.
+pub fn run(args: ServeArgs, config: Option<&Path>) -> anyhow::Result<()> {
+    let (mut config, source) = load_config_from(config)?;
+    // The first log line: which configuration this server runs on.
+    tracing::info!("configuration: {source}");
+    // Then, before any thread starts: SIGINT and SIGTERM go to their own thread.
     // It runs one real-time step above the loop (0: neither is real-time).
     let priority = match config.control_loop.realtime_priority {
         0 => 0,
@@ -116,11 +118,7 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
         let addr = listener.local_addr()?;
-        let data_dir = if config.recording.data_dir.is_empty() {
-            microsteer::recording::RecordingConfig::default_data_dir()
-        } else {
-            config.resolve(&config.recording.data_dir)
-        };
+        let data_dir = config.data_dir();
         let recorder = microsteer::recording::Recorder::open(&data_dir, &config)
             .with_context(|| format!("cannot record runs in {}", data_dir.display()))?;
         let state = microsteer::api::AppState::new(config.clone(), handle.clone(), token.clone())?
