@@ -97,6 +97,8 @@ fn main() -> ExitCode {
         Command::Config(args) => cli::config::run(args),
         Command::Doctor(args) => cli::doctor::run(args, config),
     };
+    // What the server queued for stderr (see cli::log_writer) is written before the exit.
+    cli::log_writer::drain(std::time::Duration::from_millis(500));
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
