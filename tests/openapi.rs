@@ -325,6 +325,18 @@ async fn real_answers_match_the_documented_schemas() {
         ("GET", "/api/v1/mode", None, false),
         ("PUT", "/api/v1/mode", Some(json!({"mode": "hold"})), true),
         ("POST", "/api/v1/hold", None, true),
+        (
+            "PUT",
+            "/api/v1/jog",
+            Some(json!({"vx_um_s": 20, "vy_um_s": 0})),
+            true,
+        ),
+        (
+            "PUT",
+            "/api/v1/jog",
+            Some(json!({"vx_um_s": 1e4, "vy_um_s": 0})),
+            true,
+        ),
         ("PUT", "/api/v1/mode", Some(json!({"mode": "launch"})), true),
         (
             "GET",
@@ -596,12 +608,14 @@ async fn websocket_messages_match_their_schema() {
         json!({"type": "command", "id": 7, "action": "set_target", "body": {"x_um": 1, "y_um": 2}}),
         json!({"type": "command", "id": "a", "action": "reset"}),
         json!({"type": "command", "id": 8, "action": "waypoint_preset", "body": {"name": "square", "size_um": 100}}),
+        json!({"type": "command", "id": 9, "action": "jog", "body": {"vx_um_s": 10, "vy_um_s": -5}}),
     ] {
         assert!(client_msg.is_valid(&m), "{m}");
     }
     for m in [
         json!({"type": "command", "id": 7, "action": "launch"}),
         json!({"type": "shout"}),
+        json!({"type": "command", "id": 9, "action": "jog", "body": {"vx_um_s": 10}}),
     ] {
         assert!(!client_msg.is_valid(&m), "{m} is refused");
     }

@@ -8,7 +8,7 @@ use microsteer::rig::{RigError, VirtualClock};
 use microsteer::runtime::{Event, FaultKind, LoopCore, Mode};
 use nalgebra::Vector2;
 
-fn core(config: Config) -> (LoopCore, SimHandle) {
+pub(crate) fn core(config: Config) -> (LoopCore, SimHandle) {
     let (rig, sim) = microsteer::rig::build_twin(&config, Box::new(VirtualClock::new())).unwrap();
     let mut c = config;
     // Tests never read or write a calibration file.
@@ -23,12 +23,12 @@ fn one_bead() -> Config {
     c
 }
 
-fn truth(sim: &SimHandle) -> Vector2<f64> {
+pub(crate) fn truth(sim: &SimHandle) -> Vector2<f64> {
     let b = sim.beads()[0];
     Vector2::new(b.x_um, b.y_um)
 }
 
-fn run(core: &mut LoopCore, ticks: usize) {
+pub(crate) fn run(core: &mut LoopCore, ticks: usize) {
     for _ in 0..ticks {
         core.tick();
     }

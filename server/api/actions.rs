@@ -32,6 +32,15 @@ impl PointBody {
     }
 }
 
+/// A jog demand: the velocity through the water to move the bead at, rig frame [um/s]. It holds
+/// for `loop.jog_timeout_s` unless sent again; zero (the stick released) stops pushing.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JogBody {
+    pub vx_um_s: f64,
+    pub vy_um_s: f64,
+}
+
 /// A point of the pixel frame [px].
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -201,6 +210,9 @@ pub enum Action {
     Go,
     /// Stop moving and hold the bead where it is now (target, waypoints and obstacles stay).
     Hold,
+    /// Drive by hand (a gamepad): move through the water at this velocity until
+    /// `loop.jog_timeout_s` passes without another; switches to mode jog.
+    Jog(JogBody),
     SelectParticle {
         id: u32,
     },
@@ -249,7 +261,7 @@ impl Action {
             | Action::DeleteObstacle { .. }
             | Action::ClearObstacles => "obstacles",
             Action::SetController(_) => "controller",
-            Action::SetMode { .. } | Action::Go | Action::Hold => "mode",
+            Action::SetMode { .. } | Action::Go | Action::Hold | Action::Jog(_) => "mode",
             Action::SelectParticle { .. } => "particles",
             Action::CalibrationAccept => "calibration",
             _ => return None,
@@ -277,6 +289,7 @@ impl Action {
             Action::SetMode { .. } => "set_mode",
             Action::Go => "go",
             Action::Hold => "hold",
+            Action::Jog(_) => "jog",
             Action::SelectParticle { .. } => "select_particle",
             Action::Estop { .. } => "estop",
             Action::Reset => "reset",
@@ -349,10 +362,18 @@ pub async fn perform(
     // Viewers' refused attempts are logged, not kept: anonymous clients must not be able to
     // push the operators' actions out of the audit log.
     let viewer_refused = actor.role == Role::Viewer && result.is_err();
+    // A gamepad refreshes its jog ten times a second: the audit log keeps the jogs that
+    // started mode jog or were refused, not every refresh (the run recording keeps them all).
+    let jog_refresh = name == "jog"
+        && result
+            .as_ref()
+            .is_ok_and(|v| v["started"] != Value::Bool(true));
     if viewer_refused {
         tracing::debug!(target: "audit", client = %actor.client, action = name, "viewer refused");
     } else {
-        state.audit.record(actor, name, &result);
+        if !jog_refresh {
+            state.audit.record(actor, name, &result);
+        }
         if let (Some(recorder), Some(detail)) = (&state.recorder, detail) {
             recorder.command(json!({
                 "client": actor.client,
@@ -559,6 +580,18 @@ async fn perform_inner(
         Action::Hold => {
             let r = handle.request(|reply| Command::HoldHere { reply }).await?;
             Ok(revision(r))
+        }
+        Action::Jog(body) => {
+            finite("vx_um_s", body.vx_um_s)?;
+            finite("vy_um_s", body.vy_um_s)?;
+            let velocity_um_s = Vector2::new(body.vx_um_s, body.vy_um_s);
+            let answer = handle
+                .request(|reply| Command::Jog {
+                    velocity_um_s,
+                    reply,
+                })
+                .await?;
+            Ok(serde_json::to_value(answer).unwrap_or(Value::Null))
         }
         Action::SelectParticle { id } => {
             let r = handle

@@ -216,6 +216,7 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::go))
         .routes(routes!(rest::hold))
         .routes(routes!(rest::estop))
+        .routes(routes!(rest::put_jog))
         .routes(routes!(rest::reset))
         .routes(routes!(field_rest::field))
         .routes(routes!(field_rest::authority))

@@ -14,7 +14,7 @@ use serde::Deserialize;
 use serde_json::{json, Value};
 
 use super::actions::{
-    perform, Action, InsertWaypointBody, ObstaclesBody, PixelBody, PointBody, PresetBody,
+    perform, Action, InsertWaypointBody, JogBody, ObstaclesBody, PixelBody, PointBody, PresetBody,
     SimFaultsBody, WaypointsBody,
 };
 use super::auth::{actor_from_headers, Actor, Role};
@@ -25,7 +25,7 @@ use crate::config::ControlConfig;
 use crate::control::ControlSpec;
 use crate::planning::Obstacle;
 use crate::runtime::commands::CostMap;
-use crate::runtime::{Mode, PlanPreview, PlannerChoice};
+use crate::runtime::{JogAnswer, Mode, PlanPreview, PlannerChoice};
 
 /// A JSON body whose errors name the field: `{"error": "bad_request", "field": "waypoints[2].x_um"}`.
 pub struct ValidJson<T>(pub T);
@@ -574,7 +574,7 @@ pub struct ModeBody {
     put,
     path = "/mode",
     tag = "mode",
-    summary = "Set the mode: idle, hold, follow, potential, combined",
+    summary = "Set the mode: idle, hold, follow, potential, combined, jog (jog with no demand until PUT /jog)",
     request_body = ModeBody,
     responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
     security(("operator" = [])),
@@ -654,6 +654,24 @@ pub async fn go(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Va
 )]
 pub async fn hold(State(s): State<AppState>, headers: HeaderMap) -> Result<Json<Value>, ApiError> {
     act(&s, &headers, Action::Hold).await
+}
+
+#[utoipa::path(
+    put,
+    path = "/jog",
+    tag = "mode",
+    summary = "Drive by hand (the page's gamepad): move the bead through the water at {vx_um_s, vy_um_s} [um/s] (mode jog) until loop.jog_timeout_s passes without another; zero stops pushing. Refused (422, field velocity_um_s) above loop.jog_max_speed_um_s or above what the coils give in that direction at the bead, never clipped",
+    request_body = JogBody,
+    responses((status = 200, description = "OK: the demand in force and how long it holds", body = JogAnswer), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("jog")))
+)]
+pub async fn put_jog(
+    State(s): State<AppState>,
+    headers: HeaderMap,
+    ValidJson(b): ValidJson<JogBody>,
+) -> Result<Json<Value>, ApiError> {
+    act(&s, &headers, Action::Jog(b)).await
 }
 
 #[utoipa::path(

@@ -355,6 +355,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
                 Mode::Follow,
                 Mode::Potential,
                 Mode::Combined,
+                Mode::Jog,
             ],
             controllers: CONTROLLERS.iter().map(|c| c.1).collect(),
             allocators: ALLOCATORS.iter().map(|a| a.1).collect(),

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::params::{count_in, positive, ParamError, ParamResult};
+use crate::params::{count_in, in_range, positive, ParamError, ParamResult};
 
 /// The control loop.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -39,6 +39,14 @@ pub struct LoopConfig {
     /// starts; until it is ready (and with false) the follower is limited only by the force
     /// where the bead is. Default true.
     pub speed_schedule: bool,
+    /// Mode jog (a gamepad's stick on the page, `PUT /api/v1/jog`): the fastest velocity
+    /// through the water a jog demand may ask for; a faster one is refused, naming this key
+    /// [um/s]. Default 150 (about 64 px/s at the nominal 2.34 um/px).
+    pub jog_max_speed_um_s: f64,
+    /// A jog demand lasts this long on the loop's clock unless the operator sends it again;
+    /// then the demand is zero and so are the coils (a lost page does not keep the bead
+    /// moving) [s]. Default 0.5 (the page refreshes it ten times a second).
+    pub jog_timeout_s: f64,
 }
 
 impl Default for LoopConfig {
@@ -54,6 +62,8 @@ impl Default for LoopConfig {
             realtime_priority: 20,
             frame_deadline_ms: 400,
             speed_schedule: true,
+            jog_max_speed_um_s: 150.0,
+            jog_timeout_s: 0.5,
         }
     }
 }
@@ -88,6 +98,8 @@ impl LoopConfig {
             self.detect_all_every as usize,
             1,
             100_000,
-        )
+        )?;
+        in_range("jog_max_speed_um_s", self.jog_max_speed_um_s, 1e-3, 1e5)?;
+        in_range("jog_timeout_s", self.jog_timeout_s, 0.01, 5.0)
     }
 }

@@ -15,6 +15,7 @@ pub mod control_config;
 pub mod controller;
 pub mod force_map;
 pub mod gain_spec;
+pub mod jog;
 pub mod line_tracker;
 pub mod optimal_allocator;
 pub mod path;
@@ -31,6 +32,7 @@ pub use controller::{
 };
 pub use force_map::ForceMap;
 pub use gain_spec::{control_spec, ControlSpec, GainSpec};
+pub use jog::JogDemand;
 pub use line_tracker::{LineParams, LineTracker, SwitchRule};
 pub use optimal_allocator::OptimalAllocator;
 pub use path::Path;

@@ -16,6 +16,7 @@ use super::actuation::{actuate, MapReach};
 use super::allocator::{Allocation, Allocator};
 use super::controller::{ControlInput, ControlOutput, Controller, Demand, Goal};
 use super::force_map::ForceMap;
+use super::jog::JogDemand;
 use super::optimal_allocator::OptimalAllocator;
 use crate::physics::ForceModel;
 use crate::planning::{CombinedPlanner, Obstacle, PlanError, PlanStep, StepStatus};
@@ -35,6 +36,9 @@ pub enum Mode {
     Potential,
     /// A* waypoints as sub-targets of the potential field (thesis Part II III-C).
     Combined,
+    /// By hand: the velocity the operator's stick asks for, while it is refreshed
+    /// ([`super::jog`]).
+    Jog,
 }
 
 impl Mode {
@@ -103,6 +107,8 @@ pub struct Steering {
     /// whichever allocator drives the coils.
     reach: OptimalAllocator,
     planner: CombinedPlanner,
+    /// The operator's jog demand (mode jog); `None` until one is given.
+    jog: Option<JogDemand>,
 }
 
 impl Steering {
@@ -120,6 +126,7 @@ impl Steering {
             allocator,
             reach: OptimalAllocator::default(),
             planner,
+            jog: None,
         }
     }
 
@@ -162,6 +169,27 @@ impl Steering {
 
     pub fn replace_planner(&mut self, planner: CombinedPlanner) {
         self.planner = planner;
+    }
+
+    /// The jog demand mode jog acts on (`None`: nothing, the coils stay at zero).
+    pub fn set_jog(&mut self, jog: Option<JogDemand>) {
+        self.jog = jog;
+    }
+
+    pub fn jog(&self) -> Option<JogDemand> {
+        self.jog
+    }
+
+    /// The largest speed through the water the coils give the bead at `at_um` exactly along
+    /// `direction` [um/s] (the force-authority map's query at that point).
+    pub fn reach_um_s(&mut self, at_um: Vector2<f64>, direction: Vector2<f64>) -> f64 {
+        super::jog::reach_um_s(
+            &self.model,
+            &mut self.reach,
+            at_um,
+            direction,
+            self.max_current_a,
+        )
     }
 
     /// Forget the allocator's warm start (a new mode, a new bead).
@@ -215,6 +243,11 @@ impl Steering {
                             decision.plan_step = Some(plan);
                         }
                         Err(e) => decision.planner_error = Some(e),
+                    }
+                }
+                Mode::Jog => {
+                    if let Some(jog) = self.jog {
+                        decision.output = jog.output_at(input.time_s);
                     }
                 }
                 Mode::Idle => {}

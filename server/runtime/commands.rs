@@ -161,6 +161,21 @@ impl<T: Clone> ListEdit<T> {
     }
 }
 
+/// What the loop answers a jog with.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct JogAnswer {
+    /// The mode's revision (it goes up when this jog started mode jog).
+    pub revision: u64,
+    /// This jog switched the loop to mode jog (from another mode).
+    pub started: bool,
+    /// The velocity now demanded through the water [um/s].
+    pub velocity_um_s: [f64; 2],
+    /// The largest speed the coils give along it at the bead [um/s]; null for a zero demand.
+    pub reach_um_s: Option<f64>,
+    /// The demand holds this long unless sent again (`loop.jog_timeout_s`) [s].
+    pub expires_in_s: f64,
+}
+
 /// A request to the loop. Resource changes answer with the resource's new revision.
 pub enum Command {
     SetTarget {
@@ -194,6 +209,12 @@ pub enum Command {
     /// Go: follow the waypoints if there are any, else hold the target (the dashboard's Go).
     Go {
         reply: Reply<u64>,
+    },
+    /// Drive by hand: move through the water at this velocity [um/s] until
+    /// `loop.jog_timeout_s` passes without another (mode jog; `runtime::loop_jog`).
+    Jog {
+        velocity_um_s: Vector2<f64>,
+        reply: Reply<JogAnswer>,
     },
     /// Hold the bead where it is now (mode hold at the estimate; the target stays).
     HoldHere {
@@ -256,7 +277,9 @@ pub enum Command {
 
 impl Command {
     /// Commands that stop or hold the rig: the loop takes them before any other, so a queue of
-    /// edits from a busy client cannot delay a stop.
+    /// edits from a busy client cannot delay a stop. A jog is not one, even to zero: jogs keep
+    /// their order among themselves (a release must not overtake the demand before it); what
+    /// bounds a jog's motion is its expiry, and idle, hold and the e-stop still go first.
     pub fn is_safety(&self) -> bool {
         matches!(
             self,
@@ -285,6 +308,7 @@ impl Command {
             | Command::SelectParticle { reply, .. }
             | Command::ApplyCalibration { reply, .. } => reply.is_closed(),
             Command::Plan { reply, .. } => reply.is_closed(),
+            Command::Jog { reply, .. } => reply.is_closed(),
             Command::EmergencyStop { reply, .. }
             | Command::Reset { reply }
             | Command::StartCalibration { reply }

@@ -68,6 +68,12 @@ impl LoopCore {
             Command::HoldHere { reply } => {
                 let _ = reply.send(self.hold_here());
             }
+            Command::Jog {
+                velocity_um_s,
+                reply,
+            } => {
+                let _ = reply.send(self.jog(velocity_um_s));
+            }
             Command::SelectParticle { id, reply } => {
                 let _ = reply.send(self.select_particle(id));
             }
@@ -268,7 +274,7 @@ impl LoopCore {
     }
 
     /// Driving needs no latched fault and no calibration in progress.
-    fn may_drive(&self) -> Result<(), CommandError> {
+    pub(super) fn may_drive(&self) -> Result<(), CommandError> {
         if let Some(f) = self.faults.first() {
             return Err(CommandError::conflict(format!(
                 "a fault is latched ({:?}: {}): reset it first",
@@ -323,6 +329,7 @@ impl LoopCore {
                     .map_err(|e| CommandError::invalid("target", e.to_string()))?;
                 self.steering.replace_planner(planner);
             }
+            Mode::Jog => self.arm_jog(),
         }
         self.steering.reset_allocator();
         self.change_mode(mode);

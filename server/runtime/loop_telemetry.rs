@@ -75,6 +75,7 @@ impl LoopCore {
             finished: self.last.output.finished,
             cross_track_um: self.last.output.cross_track_um,
             speed_cap_um_s: self.speed_cap_now(),
+            jog: self.jog_info(),
             setpoint_um: self.last.output.setpoint_um.map(pair),
             obstacles: self
                 .scene

@@ -6,6 +6,7 @@ pub mod control_loop;
 mod loop_calibration;
 mod loop_commands;
 pub mod loop_core;
+mod loop_jog;
 mod loop_planning;
 mod loop_state;
 mod loop_telemetry;
@@ -15,7 +16,7 @@ pub mod safety_gate;
 pub mod telemetry;
 pub mod timing;
 
-pub use commands::{Command, CommandError, ListEdit, Mode, PlanPreview, PlannerChoice};
+pub use commands::{Command, CommandError, JogAnswer, ListEdit, Mode, PlanPreview, PlannerChoice};
 pub use control_loop::{spawn, EncodedFrame, LoopHandle, TickSink};
 pub use loop_core::{LoopCore, LoopError, Rig, TickOutcome};
 pub use loop_planning::cost_map_of;

@@ -179,6 +179,20 @@ pub struct CalibrationInfo {
     pub pending: Option<MarkerCalibration>,
 }
 
+/// Mode jog's bounds and the demand in force (`runtime::loop_jog`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct JogInfo {
+    /// The fastest jog demand accepted (`loop.jog_max_speed_um_s`) [um/s].
+    pub max_speed_um_s: f64,
+    /// How long a demand holds unless sent again (`loop.jog_timeout_s`) [s].
+    pub timeout_s: f64,
+    /// The velocity demanded through the water now, zero once it expired [um/s]; null outside
+    /// mode jog and before the first demand.
+    pub velocity_um_s: Option<[f64; 2]>,
+    /// Until the demand expires [s]; null when there is none or it is zero.
+    pub expires_in_s: Option<f64>,
+}
+
 /// The whole state after one tick.
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Telemetry {
@@ -206,6 +220,8 @@ pub struct Telemetry {
     /// The speed schedule's cruise cap on the present segment, while following a path with
     /// the force-authority map ready (`loop.speed_schedule`) [um/s].
     pub speed_cap_um_s: Option<f64>,
+    /// Mode jog: its bounds, and the demand in force.
+    pub jog: JogInfo,
     pub setpoint_um: Option<[f64; 2]>,
     pub obstacles: Vec<ObstacleInfo>,
     pub planner: Option<PlannerInfo>,
