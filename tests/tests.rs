@@ -15,6 +15,7 @@ mod config;
 mod control;
 mod experiments;
 mod field;
+mod foxglove;
 mod jog;
 mod openapi;
 mod planning;

@@ -13,6 +13,7 @@ pub mod authority_cache;
 pub mod cost_map_cache;
 pub mod error;
 pub mod field_rest;
+pub mod foxglove_live;
 pub mod frame_streams;
 pub mod openapi;
 pub mod rate_limit;
@@ -215,8 +216,8 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::get_mode, rest::put_mode))
         .routes(routes!(rest::go))
         .routes(routes!(rest::hold))
-        .routes(routes!(rest::estop))
         .routes(routes!(rest::put_jog))
+        .routes(routes!(rest::estop))
         .routes(routes!(rest::reset))
         .routes(routes!(field_rest::field))
         .routes(routes!(field_rest::authority))

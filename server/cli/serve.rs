@@ -29,12 +29,19 @@ pub struct ServeArgs {
     /// recording.data_dir, else $XDG_DATA_HOME/microsteer or ~/.local/share/microsteer).
     #[arg(long)]
     data_dir: Option<std::path::PathBuf>,
+    /// Serve Foxglove live (the Foxglove WebSocket protocol, read only) on this address, e.g.
+    /// 127.0.0.1:8765 (default server.foxglove_bind, "": off).
+    #[arg(long)]
+    foxglove_bind: Option<String>,
 }
 
 pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
     let mut config = load_config(config)?;
     if let Some(b) = args.bind {
         config.server.bind = b;
+    }
+    if let Some(f) = args.foxglove_bind {
+        config.server.foxglove_bind = f;
     }
     if let Some(s) = args.seed {
         config.sim.seed = s;
@@ -151,6 +158,18 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         println!("  dashboard (operator):  http://{addr}/#token={token}");
         println!("  API docs:              http://{addr}/api/v1/docs");
         println!("  runs recorded in:      {}", data_dir.display());
+        // Stops Foxglove live and HTTP (see below).
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        if !config.server.foxglove_bind.is_empty() {
+            let at = microsteer::api::foxglove_live::start(
+                &config.server.foxglove_bind,
+                state.clone(),
+                stop_rx.clone(),
+            )
+            .await
+            .with_context(|| format!("cannot listen on {} (Foxglove live)", config.server.foxglove_bind))?;
+            println!("  Foxglove live:         ws://{at}/ (Foxglove: Open connection, Foxglove WebSocket)");
+        }
         if generated {
             println!("  operator token (new each start; set MICROSTEER_OPERATOR_TOKEN to fix it): {token}");
         }
@@ -158,7 +177,6 @@ fn serve(mut config: Config) -> anyhow::Result<()> {
         // The first SIGINT/SIGTERM zeroes the coils at once through the safety gate (before
         // HTTP drains), then HTTP drains for at most DRAIN; a second signal exits at once. A
         // crashed loop stops the server the same way, and the exit status says so.
-        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let gate = handle.gate().clone();
         let signals_stop = stop_tx.clone();
         let mut signals = StopSignals::install().context("install the SIGINT/SIGTERM handlers")?;

@@ -70,6 +70,11 @@ pub struct ServerConfig {
     /// Wrong operator tokens one address may send in a minute; then its requests carrying a
     /// token are refused with 429 until the minute is over. Default 10.
     pub max_failed_auth_per_min: u32,
+    /// Address of the Foxglove live server (`api::foxglove_live`: the Foxglove WebSocket
+    /// protocol, read only, `/camera`, `/tick`, `/events`, `/scene` as in the recordings; its
+    /// clients get what viewers get, `viewer_frame_fps`, `viewer_frame_scale`,
+    /// `viewer_telemetry_hz`). Default "": off.
+    pub foxglove_bind: String,
 }
 
 impl Default for ServerConfig {
@@ -97,6 +102,7 @@ impl Default for ServerConfig {
             max_connections: 2000,
             max_connections_per_address: 500,
             max_failed_auth_per_min: 10,
+            foxglove_bind: String::new(),
         }
     }
 }
@@ -122,6 +128,17 @@ impl ServerConfig {
             return Err(ParamError::new(
                 "operator_token",
                 "must be at least 16 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
+            ));
+        }
+        if !self.foxglove_bind.is_empty()
+            && self.foxglove_bind.parse::<std::net::SocketAddr>().is_err()
+        {
+            return Err(ParamError::new(
+                "foxglove_bind",
+                format!(
+                    "must be empty (off) or an address like 127.0.0.1:8765, got {:?}",
+                    self.foxglove_bind
+                ),
             ));
         }
         positive("lease_timeout_s", self.lease_timeout_s)?;

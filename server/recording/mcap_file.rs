@@ -97,6 +97,40 @@ fn object_schema(title: &str, description: &str) -> Value {
     json!({"title": title, "description": description, "type": "object"})
 }
 
+/// Every channel's topic and JSON Schema (its `title` is the schema's name): the file's, and
+/// Foxglove live's (`api::foxglove_live`), so both speak the same schemas.
+pub fn channel_schemas() -> [(&'static str, Value); 5] {
+    [
+        (CAMERA, compressed_image_schema()),
+        (TICK, super::tick_record::tick_schema()),
+        (SCENE, super::tick_record::scene_schema()),
+        (
+            EVENTS,
+            object_schema(
+                "microsteer.Event",
+                "A loop event, as on the WebSocket (`event` names it)",
+            ),
+        ),
+        (
+            COMMANDS,
+            object_schema(
+                "microsteer.Command",
+                "A command: client, role, action, detail, ok, error",
+            ),
+        ),
+    ]
+}
+
+/// A JPEG as a `foxglove.CompressedImage` message taken at `log_time_ns` (Unix [ns]).
+pub fn compressed_image(log_time_ns: u64, jpeg: &[u8]) -> Value {
+    json!({
+        "timestamp": {"sec": log_time_ns / 1_000_000_000, "nsec": log_time_ns % 1_000_000_000},
+        "frame_id": "camera",
+        "format": "jpeg",
+        "data": base64::engine::general_purpose::STANDARD.encode(jpeg),
+    })
+}
+
 /// An open recording.
 pub struct RunFile {
     writer: mcap::Writer<CountingFile>,
@@ -131,26 +165,7 @@ impl RunFile {
             .create(counting)?;
         let mut channels = BTreeMap::new();
         let none = BTreeMap::new();
-        let schemas = [
-            (CAMERA, compressed_image_schema()),
-            (TICK, super::tick_record::tick_schema()),
-            (SCENE, super::tick_record::scene_schema()),
-            (
-                EVENTS,
-                object_schema(
-                    "microsteer.Event",
-                    "A loop event, as on the WebSocket (`event` names it)",
-                ),
-            ),
-            (
-                COMMANDS,
-                object_schema(
-                    "microsteer.Command",
-                    "A command: client, role, action, detail, ok, error",
-                ),
-            ),
-        ];
-        for (topic, schema) in schemas {
+        for (topic, schema) in channel_schemas() {
             let name = schema["title"].as_str().unwrap_or(topic).to_string();
             let id = writer.add_schema(&name, "jsonschema", schema.to_string().as_bytes())?;
             channels.insert(topic, writer.add_channel(id, topic, "json", &none)?);
@@ -195,12 +210,7 @@ impl RunFile {
 
     /// Write a JPEG as a `foxglove.CompressedImage`.
     pub fn write_jpeg(&mut self, log_time_ns: u64, jpeg: &[u8]) -> Result<(), McapFileError> {
-        let message = json!({
-            "timestamp": {"sec": log_time_ns / 1_000_000_000, "nsec": log_time_ns % 1_000_000_000},
-            "frame_id": "camera",
-            "format": "jpeg",
-            "data": base64::engine::general_purpose::STANDARD.encode(jpeg),
-        });
+        let message = compressed_image(log_time_ns, jpeg);
         self.write(CAMERA, log_time_ns, message.to_string().as_bytes())
     }
 
