@@ -23,6 +23,7 @@ import { RecordingCard } from './recording.js';
 import { FieldOverlay } from './fieldmap.js';
 import { AuthorityOverlay } from './authority_overlay.js';
 import { installZoomPan } from './zoom_pan.js';
+import { GamepadDrive } from './gamepad.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -79,6 +80,7 @@ const authorityOverlay = new AuthorityOverlay({
 });
 const recording = new RecordingCard({ root: $('recording'), commands, connection, notices });
 const layers = new LayerToggles({ root: $('layers'), store, view });
+const gamepad = new GamepadDrive({ root: $('gamepad'), store, connection, commands, notices });
 $('readonly-take').addEventListener('click', () => statusBar.take());
 
 installShortcuts({
@@ -192,6 +194,7 @@ window.microsteer = {
   fieldOverlay,
   authorityOverlay,
   layers,
+  gamepad,
   stats: () => ({
     connection: connection.state,
     role: store.role,
