@@ -67,12 +67,13 @@ test: test-deps web-deps
 	$(MAKE) --no-print-directory e2e
 	$(MAKE) --no-print-directory pytest
 
-# Browser tests only: screenshots and fps.json go to target/e2e/. The binary is the one
+# Browser tests only: screenshots and fps.json go to target/e2e/. Node's WebSocket (a flag on
+# Node 20) is for Foxglove's own protocol client in foxglove.test.mjs. The binary is the one
 # `cargo test` builds (same features as the test build), so after `cargo test` nothing is
 # rebuilt; a plain `cargo build` would recompile every dependency without the dev features.
 e2e: test-deps web-deps
 	$(CARGO) test --locked --no-run
-	node --test --test-concurrency=1 --test-timeout=600000 $(E2E_TESTS)
+	node --experimental-websocket --test --test-concurrency=1 --test-timeout=600000 $(E2E_TESTS)
 
 # The Python client (clients/python/) and its tests against the real server: a venv under
 # target/pyenv with the client and its test dependencies from PyPI (reinstalled when

@@ -294,6 +294,14 @@ fn scene_key(scene: &Value) -> Value {
     key
 }
 
+/// This server's session id for the protocol: when it started (Unix ms), so that a client that
+/// reconnects to the same server keeps its state and one that reaches a restarted server does
+/// not.
+fn session_id() -> &'static str {
+    static ID: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    ID.get_or_init(|| format!("microsteer-{}", unix_ns_now() / 1_000_000))
+}
+
 /// Send `m` unless the client takes no data for [`SEND_TIMEOUT`]; false when it is gone.
 async fn send(tx: &mut futures_util::stream::SplitSink<WebSocket, Message>, m: Message) -> bool {
     matches!(
@@ -314,7 +322,7 @@ async fn session(socket: WebSocket, state: AppState) {
             "simulated": state.loop_handle.telemetry().simulated.to_string(),
             "loop_rate_hz": state.config.control_loop.rate_hz.to_string(),
         },
-        "sessionId": format!("{}", state.loop_handle.telemetry().tick),
+        "sessionId": session_id(),
     });
     if !send(&mut tx, text(info)).await || !send(&mut tx, text(advertise())).await {
         return;
@@ -322,13 +330,12 @@ async fn session(socket: WebSocket, state: AppState) {
     let viewer = super::ws::default_frames(&state, super::auth::Role::Viewer);
     let mut subscriptions = Subscriptions::default();
     let mut telemetry = state.loop_handle.subscribe_telemetry();
-    let mut ticks = RateGate::new(
-        state
-            .config
-            .server
-            .viewer_telemetry_hz
-            .min(state.config.server.telemetry_hz),
-    );
+    let server = &state.config.server;
+    let tick_hz = server.viewer_telemetry_hz.min(server.telemetry_hz);
+    let mut ticks = RateGate::new(tick_hz);
+    // The scene is looked at no faster than ticks are sent (moving obstacles change it every
+    // tick); what changed in between comes with the next look.
+    let mut scene_gate = RateGate::new(tick_hz);
     let mut frames: Option<(watch::Receiver<Option<Bytes>>, RateGate)> = None;
     let mut events = state.loop_handle.subscribe_events();
     let mut last_scene: Option<Value> = None;
@@ -383,7 +390,8 @@ async fn session(socket: WebSocket, state: AppState) {
                 } else {
                     unix_ns_now()
                 };
-                if let Some(sub) = subscriptions.of(mcap_file::SCENE) {
+                let look = last_scene.is_none() || scene_gate.pass(Instant::now());
+                if let (Some(sub), true) = (subscriptions.of(mcap_file::SCENE), look) {
                     let scene = tick_record::scene(&t);
                     let key = scene_key(&scene);
                     if last_scene.as_ref() != Some(&key) {

@@ -66,7 +66,7 @@ export function nextPaint(page) {
   return page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(() => r()))));
 }
 
-async function freePort() {
+export async function freePort() {
   return new Promise((resolve, reject) => {
     const s = net.createServer();
     s.unref();
@@ -80,11 +80,12 @@ async function freePort() {
 
 /**
  * A microsteer server on the twin. `extra` is TOML appended to the test config (a modest loop
- * rate: the tests share two cores with everything else). Overruns never latch a fault here:
+ * rate: the tests share two cores with everything else), `args` more arguments of `serve`.
+ * Overruns never latch a fault here:
  * the tick measures its own processing on the wall clock, and on a busy machine a debug build
  * runs late without anything being wrong with what these tests check; likewise a camera frame.
  */
-export async function startServer({ extra = '', rateHz = 30 } = {}) {
+export async function startServer({ extra = '', rateHz = 30, args = [] } = {}) {
   const port = await freePort();
   const dir = fs.mkdtempSync(path.join(os.tmpdir(), 'microsteer-e2e-'));
   const config = path.join(dir, 'e2e.toml');
@@ -122,7 +123,7 @@ ${extra}
     log: [],
   };
   server.start = async () => {
-    const child = spawn(BIN, ['--config', config, 'serve', '--bind', `127.0.0.1:${port}`, '--operator-token', TOKEN], {
+    const child = spawn(BIN, ['--config', config, 'serve', '--bind', `127.0.0.1:${port}`, '--operator-token', TOKEN, ...args], {
       cwd: ROOT,
       stdio: ['ignore', 'pipe', 'pipe'],
       env: { ...process.env, RUST_LOG: process.env.RUST_LOG || 'warn' },
