@@ -59,6 +59,27 @@ def test_steering_waits_for_arrival_and_refusals_are_typed(server):
         assert e.value.status == 401
 
 
+def test_a_jog_moves_the_bead_while_sent_and_lapses_when_not(server):
+    with server.client("jogger") as ms:
+        ms.lease(take_over=True)
+        start = ms.status().position_um
+        assert ms.jog(60.0, 0.0)["started"]
+
+        def moved():
+            ms.jog(60.0, 0.0)  # sent again well within the timeout
+            time.sleep(0.1)
+            return ms.status().position_um[0] > start[0] + 20.0
+
+        wait("the bead to move along +x", moved)
+        # Not sent again: the demand lapses and the coils go to zero, mode jog stays.
+        s = wait("the demand to lapse", lambda: (st := ms.status()).currents_a == [0.0] * 4 and st)
+        assert s.mode == "jog" and s.raw["jog"]["velocity_um_s"] == [0.0, 0.0]
+        with pytest.raises(ApiError) as refused:
+            ms.jog(1e5, 0.0)
+        assert (refused.value.status, refused.value.field) == (422, "velocity_um_s")
+        ms.idle()
+
+
 def test_the_circle_example_records_a_run_and_its_metrics(server, capsys):
     code = circle_experiment.main(["--url", server.url, "--token", "pytest-operator-token",
                                    "--seconds", "12", "--frame-decimation", "3"])

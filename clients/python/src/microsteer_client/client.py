@@ -270,6 +270,14 @@ class Client:
         """Stop moving and hold the bead where it is."""
         return self._json("POST", "/hold")["revision"]
 
+    def jog(self, vx_um_s: float, vy_um_s: float) -> dict:
+        """Drive by hand (mode jog): move through the water at (vx, vy) [um/s]. The demand holds
+        for `loop.jog_timeout_s` (0.5 s by default): send it again sooner to keep moving; (0, 0)
+        stops pushing. Refused (422, field `velocity_um_s`) above `loop.jog_max_speed_um_s` or
+        above what the coils can give in that direction at the bead. The answer:
+        `{"revision", "started", "velocity_um_s", "reach_um_s", "expires_in_s"}`."""
+        return self._json("PUT", "/jog", {"vx_um_s": vx_um_s, "vy_um_s": vy_um_s})
+
     def estop(self, reason: str = "") -> dict:
         """Emergency stop: coils off, latched until `reset`. The answer says whether the
         driver confirmed zero: `{"stopped", "coils_zero", "latency_ms"}`."""
