@@ -787,16 +787,16 @@ async fn a_flooding_viewer_socket_is_closed_and_the_operators_estop_stands() {
     let closed = tokio::time::timeout(DEADLINE, async {
         while let Some(m) = from_server.next().await {
             match m {
-                Ok(Message::Close(frame)) => return frame.map(|f| u16::from(f.code)),
+                Ok(Message::Close(frame)) => return Ok(frame.map(|f| u16::from(f.code))),
                 Ok(_) => continue,
-                Err(_) => return None,
+                Err(e) => return Err(e.to_string()),
             }
         }
-        None
+        Err("the stream ended without a close frame".to_string())
     })
     .await
     .expect("the flooding socket was not closed");
-    assert_eq!(closed, Some(1008), "closed with {closed:?}");
+    assert_eq!(closed, Ok(Some(1008)), "closed with {closed:?}");
     flood.abort();
     op.send(Message::Text(
         json!({"type": "command", "id": "stop", "action": "estop"})

@@ -18,8 +18,10 @@ mod control;
 mod doctor;
 mod experiments;
 mod field;
+mod foxglove;
 #[cfg(feature = "genicam")]
 mod genicam;
+mod jog;
 mod openapi;
 mod planning;
 mod runs;

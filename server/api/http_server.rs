@@ -40,18 +40,31 @@ pub enum ServeEnd {
 pub async fn serve(
     tcp: tokio::net::TcpListener,
     state: AppState,
+    shutdown: watch::Receiver<bool>,
+    drain: Duration,
+) -> ServeEnd {
+    let router = super::app(state.clone());
+    serve_router(tcp, &state, router, shutdown, drain).await
+}
+
+/// Serve `router` on `tcp` as [`serve`] serves the API: the same timeouts, and connections
+/// counted in `state.connection_caps` with every other port of `state` (Foxglove live).
+pub async fn serve_router(
+    tcp: tokio::net::TcpListener,
+    state: &AppState,
+    router: axum::Router,
     mut shutdown: watch::Receiver<bool>,
     drain: Duration,
 ) -> ServeEnd {
     let settings = ListenerSettings::of(&state.config.server);
     let header_timeout = settings.header_read_timeout;
-    let mut listener = CappedListener::new(
+    let mut listener = CappedListener::sharing(
         tcp,
         settings,
+        &state.connection_caps,
         state.token.clone(),
         state.auth_failures.clone(),
     );
-    let router = super::app(state);
     let (closing_tx, closing) = watch::channel(false);
     let mut connections = JoinSet::new();
     loop {

@@ -72,6 +72,26 @@ impl ListenerSettings {
     }
 }
 
+/// The connection counts of one or more listeners: within `server.max_connections[_per_address]`
+/// and from the operators' reserve (`server.operator_connections`).
+#[derive(Clone)]
+pub struct ConnectionCaps {
+    within: Arc<SessionCaps>,
+    reserve: Arc<SessionCaps>,
+}
+
+impl ConnectionCaps {
+    pub fn of(settings: &ListenerSettings) -> ConnectionCaps {
+        ConnectionCaps {
+            within: SessionCaps::connections(
+                settings.max_connections,
+                settings.max_connections_per_address,
+            ),
+            reserve: SessionCaps::operator_connections(settings.operator_connections),
+        }
+    }
+}
+
 /// A TCP listener that counts its connections, keeps a reserve for the operator, and gives
 /// each connection its idle timeout.
 pub struct CappedListener {
@@ -130,14 +150,25 @@ impl CappedListener {
         token: Secret,
         auth_failures: Arc<super::auth_failures::AuthFailures>,
     ) -> CappedListener {
+        let caps = ConnectionCaps::of(&settings);
+        CappedListener::sharing(inner, settings, &caps, token, auth_failures)
+    }
+
+    /// As [`new`](Self::new), counting its connections in `caps`, which other listeners may
+    /// share: the caps are then on the connections of all of them together (the server's
+    /// Foxglove port shares the HTTP port's, so one open-file budget covers both).
+    pub fn sharing(
+        inner: tokio::net::TcpListener,
+        settings: ListenerSettings,
+        caps: &ConnectionCaps,
+        token: Secret,
+        auth_failures: Arc<super::auth_failures::AuthFailures>,
+    ) -> CappedListener {
         let (admitted_tx, admitted_rx) = mpsc::channel(PROBATION_SLOTS);
         CappedListener {
             inner,
-            caps: SessionCaps::connections(
-                settings.max_connections,
-                settings.max_connections_per_address,
-            ),
-            reserve: SessionCaps::operator_connections(settings.operator_connections),
+            caps: caps.within.clone(),
+            reserve: caps.reserve.clone(),
             token,
             auth_failures,
             settings,

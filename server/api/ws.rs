@@ -355,6 +355,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
                 Mode::Follow,
                 Mode::Potential,
                 Mode::Combined,
+                Mode::Jog,
             ],
             controllers: CONTROLLERS.iter().map(|c| c.1).collect(),
             allocators: ALLOCATORS.iter().map(|a| a.1).collect(),
@@ -418,8 +419,9 @@ enum ReaderEnd {
     Flooded,
 }
 
-/// A session's inbound budget: messages per second (a token bucket) and bytes waiting.
-struct InboundBudget {
+/// A session's inbound budget: messages per second (a token bucket) and bytes waiting. Foxglove
+/// live's sessions have a viewer's (`api::foxglove_live`).
+pub(crate) struct InboundBudget {
     rate_per_s: f64,
     tokens: f64,
     at: std::time::Instant,
@@ -427,7 +429,7 @@ struct InboundBudget {
 }
 
 impl InboundBudget {
-    fn new(role: Role) -> InboundBudget {
+    pub(crate) fn new(role: Role) -> InboundBudget {
         let rate_per_s = match role {
             Role::Viewer => VIEWER_MESSAGES_PER_S,
             Role::Operator => OPERATOR_MESSAGES_PER_S,
@@ -441,7 +443,7 @@ impl InboundBudget {
     }
 
     /// One more message: false when the session is over its rate.
-    fn take(&mut self) -> bool {
+    pub(crate) fn take(&mut self) -> bool {
         let now = std::time::Instant::now();
         let refill = now.duration_since(self.at).as_secs_f64() * self.rate_per_s;
         self.tokens = (self.tokens + refill).min(2.0 * self.rate_per_s);
@@ -460,7 +462,44 @@ impl InboundBudget {
 /// anything the session does (issue 24 item 5); heartbeats refresh the lease this session holds
 /// (`lease`) here too. Everything else goes to the session through `inbox`, within the
 /// session's budget of messages and bytes.
+/// The stream comes back with the end, for the closing handshake ([`linger`]).
 async fn read_client<R>(
+    mut rx: R,
+    state: AppState,
+    actor: Actor,
+    lease: watch::Receiver<Option<String>>,
+    inbox: tokio::sync::mpsc::Sender<Inbound>,
+    budget: InboundBudget,
+) -> (ReaderEnd, R)
+where
+    R: Stream<Item = Result<Message, axum::Error>> + Unpin,
+{
+    let end = read_messages(&mut rx, state, actor, lease, inbox, budget).await;
+    (end, rx)
+}
+
+/// How long a session closed by the server (1008, 1009) still reads, and drops, what the client
+/// sends, waiting for its Close: a socket closed with unread data in it is reset (RST), and a
+/// reset can destroy the Close frame on its way, so the client would never learn why.
+pub(crate) const CLOSE_LINGER: Duration = Duration::from_secs(1);
+
+/// After sending a Close: read and drop the client's messages until its Close, its end, or
+/// [`CLOSE_LINGER`] (a client that goes on sending holds its place no longer than that).
+pub(crate) async fn linger<R>(mut rx: R)
+where
+    R: Stream<Item = Result<Message, axum::Error>> + Unpin,
+{
+    let _ = tokio::time::timeout(CLOSE_LINGER, async {
+        while let Some(Ok(m)) = rx.next().await {
+            if matches!(m, Message::Close(_)) {
+                break;
+            }
+        }
+    })
+    .await;
+}
+
+async fn read_messages<R>(
     mut rx: R,
     state: AppState,
     mut actor: Actor,
@@ -724,14 +763,15 @@ where
     };
     reader.abort();
     let close = match end {
-        Some(ReaderEnd::TooBig) => Some((1009, "message too big")),
-        Some(ReaderEnd::Flooded) => Some((
+        Some((ReaderEnd::TooBig, rx)) => Some((1009, "message too big", rx)),
+        Some((ReaderEnd::Flooded, rx)) => Some((
             1008,
             "too many messages: slow down and wait for the answers",
+            rx,
         )),
         _ => None,
     };
-    if let Some((code, reason)) = close {
+    if let Some((code, reason, rx)) = close {
         let _ = tx
             .send(Message::Close(Some(axum::extract::ws::CloseFrame {
                 code,
@@ -739,6 +779,7 @@ where
             })))
             .await;
         let _ = tx.flush().await;
+        linger(rx).await;
     }
 }
 

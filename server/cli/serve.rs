@@ -31,6 +31,10 @@ pub struct ServeArgs {
     /// recording.data_dir, else $XDG_DATA_HOME/microsteer or ~/.local/share/microsteer).
     #[arg(long)]
     data_dir: Option<std::path::PathBuf>,
+    /// Serve Foxglove live (the Foxglove WebSocket protocol, read only) on this address, e.g.
+    /// 127.0.0.1:8765 (default server.foxglove_bind, "": off).
+    #[arg(long)]
+    foxglove_bind: Option<String>,
 }
 
 pub fn run(args: ServeArgs, config: Option<&Path>) -> anyhow::Result<()> {
@@ -47,6 +51,9 @@ pub fn run(args: ServeArgs, config: Option<&Path>) -> anyhow::Result<()> {
     tracing::info!("configuration: {source}");
     if let Some(b) = args.bind {
         config.server.bind = b;
+    }
+    if let Some(f) = args.foxglove_bind {
+        config.server.foxglove_bind = f;
     }
     if let Some(s) = args.seed {
         config.sim.seed = s;
@@ -124,6 +131,8 @@ fn raise_open_files_limit() -> Option<FileLimit> {
             lim.rlim_cur = wanted;
         }
     }
+    // rlim_t is u64 on Linux, not on every Unix.
+    #[allow(clippy::unnecessary_cast)]
     Some(FileLimit {
         soft: lim.rlim_cur as u64,
         hard: lim.rlim_max as u64,
@@ -183,6 +192,12 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
         let addr = listener.local_addr()?;
+        let foxglove = match config.server.foxglove_bind.as_str() {
+            "" => None,
+            at => Some(tokio::net::TcpListener::bind(at).await.with_context(|| {
+                format!("cannot listen on {at} (Foxglove live, server.foxglove_bind)")
+            })?),
+        };
         let data_dir = config.data_dir();
         let recorder = microsteer::recording::Recorder::open(&data_dir, &config)
             .with_context(|| format!("cannot record runs in {}", data_dir.display()))?;
@@ -209,6 +224,17 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
         }
         println!("  API docs:              http://{addr}/api/v1/docs");
         println!("  runs recorded in:      {}", data_dir.display());
+        if let Some(foxglove) = foxglove {
+            let at = foxglove.local_addr()?;
+            // Stopped by the same signal as HTTP; its sessions end with the loop.
+            tokio::spawn(microsteer::api::foxglove_live::serve(
+                foxglove,
+                state.clone(),
+                stop_rx.clone(),
+                DRAIN,
+            ));
+            println!("  Foxglove live:         ws://{at}/ (Foxglove: Open connection, Foxglove WebSocket)");
+        }
         if generated {
             println!(
                 "  operator token (new each start; set MICROSTEER_OPERATOR_TOKEN to fix it): {}",
