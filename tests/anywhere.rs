@@ -33,9 +33,7 @@ fn the_binary_alone_in_an_empty_folder_serves_the_page_on_the_built_in_config() 
             ("RUST_LOG", "info"),
         ],
     );
-    let first = wait_until("the first log line", || {
-        served.log().lines().next().map(str::to_string)
-    });
+    let first = wait_until("the first log line", || served.first_log_line());
     assert!(
         first.contains("configuration: the built-in default configuration"),
         "{first}"

@@ -1452,6 +1452,9 @@ async fn go_follows_the_waypoints_else_holds_the_target() {
 async fn following_a_path_the_cruise_speed_is_capped_by_the_authority_map() {
     let mut config = test_config();
     config.control_loop.speed_schedule = true;
+    // The REST lease lapses after lease_timeout_s without a command; on a busy machine the
+    // wait for the authority map and the path can take longer than the default 60 s.
+    config.server.lease_timeout_s = 600.0;
     let s = start(config.clone()).await;
     let op = || Who::Operator("alice");
     let (status, _) = call(

@@ -13,7 +13,8 @@ use serde_json::Value;
 pub struct Served {
     pub child: Child,
     pub addr: String,
-    /// Everything it wrote so far: its log (`tracing` writes to stdout) and what it prints.
+    /// Everything it wrote so far: what it prints (stdout) and its log (stderr: `tracing`
+    /// writes there, through the log queue, `cli::log_writer`).
     pub stdout: Arc<Mutex<String>>,
     pub stderr: Arc<Mutex<String>>,
 }
@@ -113,10 +114,15 @@ impl Served {
         (code, serde_json::from_str(&body).unwrap_or(Value::Null))
     }
 
-    /// Its log so far and what it printed (stdout, where `tracing` writes), then its stderr.
+    /// What it printed so far (stdout), then its log (stderr).
     pub fn log(&self) -> String {
         let out = self.stdout.lock().unwrap().clone();
         out + &self.stderr.lock().unwrap()
+    }
+
+    /// The first line of its log (stderr), once there is one.
+    pub fn first_log_line(&self) -> Option<String> {
+        self.stderr.lock().unwrap().lines().next().map(str::to_string)
     }
 }
 
