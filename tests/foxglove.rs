@@ -401,12 +401,14 @@ async fn pages_of_other_sites_may_not_read_foxglove_live() {
 }
 
 /// A client sends what a viewer may: past its budget of messages
-/// (`api::ws::VIEWER_MESSAGES_PER_S`, bursts of twice) it is closed with 1008, and the close
-/// frame reaches it (the server reads what it still sends before it lets the socket go).
+/// (`api::ws::VIEWER_MESSAGES_PER_S`, bursts of twice) it is closed with 1008 (the server reads
+/// what it still sends for a while, so the close frame arrives; a client starved past that may
+/// see the socket's reset first), and its session's place is free again.
 #[tokio::test(flavor = "multi_thread")]
 async fn a_client_sending_faster_than_a_viewer_may_is_closed_with_1008() {
     let s = start(test_config()).await;
     let (addr, _stop) = serve_foxglove(&s).await;
+    let sessions_before = s.state.session_caps.open();
     let mut ws = connect(addr).await;
     // 400 messages that need no answer: even spread over 15 s they are over the budget.
     let quiet = json!({"op": "unsubscribe", "subscriptionIds": []}).to_string();
@@ -427,6 +429,15 @@ async fn a_client_sending_faster_than_a_viewer_may_is_closed_with_1008() {
     })
     .await
     .expect("the flooding client was not closed");
-    assert_eq!(closed, Ok(Some(1008)));
+    match &closed {
+        Ok(code) => assert_eq!(*code, Some(1008), "closed with {closed:?}"),
+        Err(e) => assert!(
+            e.contains("reset") || e.contains("Connection") || e.contains("close"),
+            "the socket ended so: {e}"
+        ),
+    }
+    crate::support::wait_until("the flooding session to end", || {
+        (s.state.session_caps.open() == sessions_before).then_some(())
+    });
     s.handle.shutdown().await;
 }

@@ -122,7 +122,12 @@ impl Served {
 
     /// The first line of its log (stderr), once there is one.
     pub fn first_log_line(&self) -> Option<String> {
-        self.stderr.lock().unwrap().lines().next().map(str::to_string)
+        self.stderr
+            .lock()
+            .unwrap()
+            .lines()
+            .next()
+            .map(str::to_string)
     }
 }
 

@@ -24,6 +24,7 @@ mod genicam;
 mod jog;
 mod openapi;
 mod planning;
+mod replay;
 mod runs;
 mod runtime;
 mod safety;
