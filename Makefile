@@ -7,15 +7,18 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 # Build: OpenCV and the libclang its bindings are generated with; libudev for serial ports;
 # Mesa's Vulkan drivers (with the Vulkan loader) for the authority map's wgpu shaders: lavapipe
-# runs them on the CPU when the machine has no GPU (run and test both use it).
-SYSTEM_PACKAGES := libopencv-dev clang libclang-dev pkg-config libudev-dev mesa-vulkan-drivers
-# Tests only: Debian's chromium for the browser tests (driven by playwright-core from npm).
-TEST_PACKAGES := chromium
+# runs them on the CPU when the machine has no GPU (run and test both use it); Aravis for GenICam
+# cameras (its pkg-config file requires libusb's).
+SYSTEM_PACKAGES := libopencv-dev clang libclang-dev pkg-config libudev-dev mesa-vulkan-drivers \
+	libaravis-dev libusb-1.0-0-dev
+# Tests only: Debian's chromium for the browser tests (driven by playwright-core from npm);
+# aravis-tools for Aravis's simulated GigE Vision camera (arv-fake-gv-camera-0.8, on loopback).
+TEST_PACKAGES := chromium aravis-tools
 
 CARGO ?= cargo
 
 .PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean \
-	firmware firmware-deps hil hil-deps pytest py-deps fuzz-deps fuzz-api fuzz-api-quick
+	firmware firmware-deps hil hil-deps pytest py-deps fuzz-deps fuzz-api fuzz-api-quick smoke
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
 E2E_TESTS := $(sort $(wildcard tests/e2e/*.test.mjs))
@@ -61,6 +64,13 @@ build: deps web-deps
 run: build
 	./target/release/microsteer serve
 
+# The release binary copied alone into an empty folder starts on its built-in configuration and
+# serves the page built into it (tests/anywhere.rs; `cargo test` runs the same test on the
+# debug build, which reads the page from web/). Not part of `make test`: it needs the release
+# build, which takes as long again as the test build.
+smoke: test-deps build
+	MICROSTEER_BIN=$(CURDIR)/target/release/microsteer $(CARGO) test --locked --test tests -- anywhere::
+
 test: test-deps web-deps
 	$(CARGO) test --locked
 	$(MAKE) --no-print-directory hil
@@ -68,12 +78,13 @@ test: test-deps web-deps
 	$(MAKE) --no-print-directory pytest
 	$(MAKE) --no-print-directory fuzz-api-quick
 
-# Browser tests only: screenshots and fps.json go to target/e2e/. The binary is the one
+# Browser tests only: screenshots and fps.json go to target/e2e/. Node's WebSocket (a flag on
+# Node 20) is for Foxglove's own protocol client in foxglove.test.mjs. The binary is the one
 # `cargo test` builds (same features as the test build), so after `cargo test` nothing is
 # rebuilt; a plain `cargo build` would recompile every dependency without the dev features.
 e2e: test-deps web-deps
 	$(CARGO) test --locked --no-run
-	node --test --test-concurrency=1 --test-timeout=600000 $(E2E_TESTS)
+	node --experimental-websocket --test --test-concurrency=1 --test-timeout=600000 $(E2E_TESTS)
 
 # The Python client (clients/python/) and its tests against the real server: a venv under
 # target/pyenv with the client and its test dependencies from PyPI (reinstalled when

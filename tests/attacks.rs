@@ -785,8 +785,9 @@ async fn a_flooding_viewer_socket_is_closed_and_the_operators_estop_stands() {
             }
         }
     });
-    // The server closes with 1008; a client still writing may see the reset of the socket
-    // (its unread messages) before the close frame. Either way the session has ended.
+    // The server closes with 1008 and then reads, for up to ws::CLOSE_LINGER, what the client
+    // still sends, so the close frame normally arrives; a client starved past that may see the
+    // reset of the socket (its unread messages) first. Either way the session has ended.
     let closed = tokio::time::timeout(DEADLINE, async {
         while let Some(m) = from_server.next().await {
             match m {

@@ -7,6 +7,7 @@
 //! criterion benchmarks (benches/) or a report.
 
 mod allocation;
+mod anywhere;
 mod api;
 mod attacks;
 mod authority;
@@ -14,8 +15,13 @@ mod camera;
 mod cli;
 mod config;
 mod control;
+mod doctor;
 mod experiments;
 mod field;
+mod foxglove;
+#[cfg(feature = "genicam")]
+mod genicam;
+mod jog;
 mod openapi;
 mod planning;
 mod replay;
@@ -23,6 +29,7 @@ mod runs;
 mod runtime;
 mod safety;
 mod serial;
+mod served;
 mod streams;
 mod support;
 mod twin;

@@ -32,6 +32,23 @@ impl PointBody {
     }
 }
 
+/// A jog demand: the velocity through the water to move the bead at, rig frame [um/s]. It holds
+/// for `loop.jog_timeout_s` unless sent again; zero (the stick released) stops pushing.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JogBody {
+    pub vx_um_s: f64,
+    pub vy_um_s: f64,
+}
+
+impl JogBody {
+    /// Both components exactly zero (-0.0 too): no push at all. A NaN is not a release (it is
+    /// charged, then refused by name).
+    pub fn is_release(&self) -> bool {
+        self.vx_um_s == 0.0 && self.vy_um_s == 0.0
+    }
+}
+
 /// A point of the pixel frame [px].
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -211,6 +228,9 @@ pub enum Action {
     Go,
     /// Stop moving and hold the bead where it is now (target, waypoints and obstacles stay).
     Hold,
+    /// Drive by hand (a gamepad): move through the water at this velocity until
+    /// `loop.jog_timeout_s` passes without another; switches to mode jog.
+    Jog(JogBody),
     SelectParticle {
         id: u32,
     },
@@ -259,22 +279,33 @@ impl Action {
             | Action::DeleteObstacle { .. }
             | Action::ClearObstacles => "obstacles",
             Action::SetController(_) => "controller",
-            Action::SetMode { .. } | Action::Go | Action::Hold => "mode",
+            Action::SetMode { .. } | Action::Go | Action::Hold | Action::Jog(_) => "mode",
             Action::SelectParticle { .. } => "particles",
             Action::CalibrationAccept => "calibration",
             _ => return None,
         })
     }
 
-    /// The stops: never rate-limited, never queued behind another command (issue 24 item 2).
+    /// The stops: never rate-limited (issue 24 item 2). The e-stop, hold, idle and the lease
+    /// release are never queued behind another command either (the WebSocket reader starts them,
+    /// the loop takes them first).
+    ///
+    /// A zero jog (the stick released) is a stop in spirit: it is never rate-limited, so a
+    /// release is never refused with 429 while the demand before it holds for up to
+    /// `loop.jog_timeout_s`; it only ever takes force away, so exempting it gives a lease holder
+    /// nothing `hold` does not. But it keeps its place among the session's commands and the
+    /// loop's queue (it is no [`crate::runtime::Command::is_safety`]): started beside them, a release could
+    /// overtake the non-zero jog sent before it, and that demand would then push for another
+    /// `loop.jog_timeout_s`. A non-zero jog drives the coils and is charged like any command.
     pub fn never_limited(&self) -> bool {
-        matches!(
-            self,
+        match self {
             Action::Estop { .. }
-                | Action::Hold
-                | Action::SetMode { mode: Mode::Idle }
-                | Action::LeaseRelease
-        )
+            | Action::Hold
+            | Action::SetMode { mode: Mode::Idle }
+            | Action::LeaseRelease => true,
+            Action::Jog(j) => j.is_release(),
+            _ => false,
+        }
     }
 
     /// A short name for the audit log.
@@ -298,6 +329,7 @@ impl Action {
             Action::SetMode { .. } => "set_mode",
             Action::Go => "go",
             Action::Hold => "hold",
+            Action::Jog(_) => "jog",
             Action::SelectParticle { .. } => "select_particle",
             Action::Estop { .. } => "estop",
             Action::Reset => "reset",
@@ -363,10 +395,18 @@ pub async fn perform(
     // the operators' actions out of the audit log.
     let flood = result.as_ref().is_err_and(|e| e.error == "rate_limited");
     let viewer_refused = actor.role == Role::Viewer && result.is_err();
+    // A gamepad refreshes its jog ten times a second: the audit log keeps the jogs that
+    // started mode jog or were refused, not every refresh (the run recording keeps them all).
+    let jog_refresh = name == "jog"
+        && result
+            .as_ref()
+            .is_ok_and(|v| v["started"] != Value::Bool(true));
     if viewer_refused || flood {
         tracing::debug!(target: "audit", client = %actor.client, action = name, "refused, not audited");
     } else {
-        state.audit.record(actor, name, &result);
+        if !jog_refresh {
+            state.audit.record(actor, name, &result);
+        }
         if let (Some(recorder), Some(detail)) = (&state.recorder, detail) {
             recorder.command(json!({
                 "client": actor.client,
@@ -606,6 +646,18 @@ async fn perform_inner(
         Action::Hold => {
             let r = handle.request(|reply| Command::HoldHere { reply }).await?;
             Ok(revision(r))
+        }
+        Action::Jog(body) => {
+            finite("vx_um_s", body.vx_um_s)?;
+            finite("vy_um_s", body.vy_um_s)?;
+            let velocity_um_s = Vector2::new(body.vx_um_s, body.vy_um_s);
+            let answer = handle
+                .request(|reply| Command::Jog {
+                    velocity_um_s,
+                    reply,
+                })
+                .await?;
+            Ok(serde_json::to_value(answer).unwrap_or(Value::Null))
         }
         Action::SelectParticle { id } => {
             let r = handle

@@ -16,6 +16,7 @@ pub mod compute_pool;
 pub mod cost_map_cache;
 pub mod error;
 pub mod field_rest;
+pub mod foxglove_live;
 pub mod frame_streams;
 pub mod http_server;
 pub mod input_spec;
@@ -86,6 +87,9 @@ pub struct AppState {
     pub operator_sessions: Arc<session_caps::SessionCaps>,
     /// Wrong tokens per address (`server.max_failed_auth_per_min`).
     pub auth_failures: Arc<auth_failures::AuthFailures>,
+    /// TCP connections open, in all and per network, on every port this state is served on
+    /// ([`http_server::serve_router`]: the HTTP port and Foxglove live together).
+    pub connection_caps: listener::ConnectionCaps,
     sessions: Arc<AtomicU64>,
 }
 
@@ -172,6 +176,8 @@ impl AppState {
         let operator_sessions =
             session_caps::SessionCaps::operator_sessions(config.server.operator_sessions);
         let compute = compute_pool::ComputePool::new(config.server.compute_workers);
+        let connection_caps =
+            listener::ConnectionCaps::of(&listener::ListenerSettings::of(&config.server));
         Ok(AppState {
             loop_handle,
             config: Arc::new(config),
@@ -190,6 +196,7 @@ impl AppState {
             session_caps,
             operator_sessions,
             auth_failures,
+            connection_caps,
             sessions: Arc::new(AtomicU64::new(1)),
         })
     }
@@ -244,6 +251,7 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::get_mode, rest::put_mode))
         .routes(routes!(rest::go))
         .routes(routes!(rest::hold))
+        .routes(routes!(rest::put_jog))
         .routes(routes!(rest::estop))
         .routes(routes!(rest::reset))
         .routes(routes!(field_rest::field))

@@ -9,7 +9,7 @@ use microsteer::rig::RigKind;
 use microsteer::secret::Secret;
 
 use super::stop_signals::{exit_now, StopSignals, EXIT_DEADLINE};
-use super::{load_config, usage};
+use super::{load_config_from, usage};
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
@@ -31,19 +31,29 @@ pub struct ServeArgs {
     /// recording.data_dir, else $XDG_DATA_HOME/microsteer or ~/.local/share/microsteer).
     #[arg(long)]
     data_dir: Option<std::path::PathBuf>,
+    /// Serve Foxglove live (the Foxglove WebSocket protocol, read only) on this address, e.g.
+    /// 127.0.0.1:8765 (default server.foxglove_bind, "": off).
+    #[arg(long)]
+    foxglove_bind: Option<String>,
 }
 
-pub fn run(args: ServeArgs, config: &Path) -> anyhow::Result<()> {
-    let mut config = load_config(config)?;
-    // First, before any thread starts: SIGINT and SIGTERM go to their own thread.
-    // It runs one real-time step above the loop (0: neither is real-time).
+pub fn run(args: ServeArgs, config: Option<&Path>) -> anyhow::Result<()> {
+    let (mut config, source) = load_config_from(config)?;
+    // Before any thread starts (the log writer's too): SIGINT and SIGTERM go to their own
+    // thread, and every thread started after this has them blocked. It runs one real-time step
+    // above the loop (0: neither is real-time).
     let priority = match config.control_loop.realtime_priority {
         0 => 0,
         p => p.saturating_add(1),
     };
     let signals = StopSignals::install(priority).context("install the SIGINT/SIGTERM thread")?;
+    // The first log line: which configuration this server runs on.
+    tracing::info!("configuration: {source}");
     if let Some(b) = args.bind {
         config.server.bind = b;
+    }
+    if let Some(f) = args.foxglove_bind {
+        config.server.foxglove_bind = f;
     }
     if let Some(s) = args.seed {
         config.sim.seed = s;
@@ -121,6 +131,8 @@ fn raise_open_files_limit() -> Option<FileLimit> {
             lim.rlim_cur = wanted;
         }
     }
+    // rlim_t is u64 on Linux, not on every Unix.
+    #[allow(clippy::unnecessary_cast)]
     Some(FileLimit {
         soft: lim.rlim_cur as u64,
         hard: lim.rlim_max as u64,
@@ -180,11 +192,13 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
         let addr = listener.local_addr()?;
-        let data_dir = if config.recording.data_dir.is_empty() {
-            microsteer::recording::RecordingConfig::default_data_dir()
-        } else {
-            config.resolve(&config.recording.data_dir)
+        let foxglove = match config.server.foxglove_bind.as_str() {
+            "" => None,
+            at => Some(tokio::net::TcpListener::bind(at).await.with_context(|| {
+                format!("cannot listen on {at} (Foxglove live, server.foxglove_bind)")
+            })?),
         };
+        let data_dir = config.data_dir();
         let recorder = microsteer::recording::Recorder::open(&data_dir, &config)
             .with_context(|| format!("cannot record runs in {}", data_dir.display()))?;
         let handle = microsteer::runtime::spawn(config.clone(), rig)?;
@@ -210,6 +224,17 @@ fn serve(mut config: Config, signals: StopSignals) -> anyhow::Result<()> {
         }
         println!("  API docs:              http://{addr}/api/v1/docs");
         println!("  runs recorded in:      {}", data_dir.display());
+        if let Some(foxglove) = foxglove {
+            let at = foxglove.local_addr()?;
+            // Stopped by the same signal as HTTP; its sessions end with the loop.
+            tokio::spawn(microsteer::api::foxglove_live::serve(
+                foxglove,
+                state.clone(),
+                stop_rx.clone(),
+                DRAIN,
+            ));
+            println!("  Foxglove live:         ws://{at}/ (Foxglove: Open connection, Foxglove WebSocket)");
+        }
         if generated {
             println!(
                 "  operator token (new each start; set MICROSTEER_OPERATOR_TOKEN to fix it): {}",

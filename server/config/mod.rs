@@ -15,6 +15,8 @@
 
 pub mod calibration_file;
 pub mod compose;
+pub mod defaults;
+pub mod genicam_config;
 pub mod hardware_config;
 pub mod loop_config;
 pub mod server_config;
@@ -33,6 +35,8 @@ pub use crate::planning::PlanningConfig;
 pub use crate::recording::RecordingConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
 pub use compose::{field_model, force_model, plant};
+pub use defaults::{ConfigSource, DEFAULT_CONFIG_TOML};
+pub use genicam_config::GenicamConfig;
 pub use hardware_config::{CoilBackend, HardwareConfig, SerialConfig};
 pub use loop_config::LoopConfig;
 pub use server_config::ServerConfig;
@@ -53,6 +57,17 @@ pub enum ConfigError {
     Parse { path: PathBuf, message: String },
     #[error("config key `{key}`: {message}")]
     Invalid { key: String, message: String },
+}
+
+/// A section's [`ParamError`] as a [`ConfigError`] naming the key with its section.
+fn section(name: &str) -> impl Fn(ParamError) -> ConfigError + '_ {
+    move |e| {
+        let e = e.within(name);
+        ConfigError::Invalid {
+            key: e.key,
+            message: e.message,
+        }
+    }
 }
 
 impl ConfigError {
@@ -86,6 +101,7 @@ pub struct Config {
     pub recording: RecordingConfig,
     pub hardware: HardwareConfig,
     pub serial: SerialConfig,
+    pub genicam: GenicamConfig,
     /// Directory the config file was read from; relative paths inside it resolve against this.
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -140,15 +156,6 @@ impl Config {
     /// Check every value once, so the rest of the program can trust them: each section by its
     /// own `validate`, then what depends on more than one section.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        fn section(name: &str) -> impl Fn(ParamError) -> ConfigError + '_ {
-            move |e| {
-                let e = e.within(name);
-                ConfigError::Invalid {
-                    key: e.key,
-                    message: e.message,
-                }
-            }
-        }
         self.rig.validate().map_err(section("rig"))?;
         self.coils.validate().map_err(section("coils"))?;
         let half_width_mm = self.rig.reservoir_width_um * 0.5e-3;
@@ -206,17 +213,17 @@ impl Config {
         if self.hardware.camera.trim().is_empty() {
             return Err(ConfigError::invalid(
                 "hardware.camera",
-                "must be \"sim\", a device index (\"0\"), a video file or a stream URL",
+                "must be \"sim\", \"genicam\", a device index (\"0\"), a video file or a stream URL",
             ));
         }
+        if self.hardware.camera.trim() == crate::config::hardware_config::GENICAM_CAMERA {
+            let image = (self.camera.width_px, self.camera.height_px);
+            self.genicam.validate(image).map_err(section("genicam"))?;
+        }
         let serial_coils = self.hardware.coils == CoilBackend::Serial;
-        self.serial.validate(serial_coils).map_err(|e| {
-            let e = e.within("serial");
-            ConfigError::Invalid {
-                key: e.key,
-                message: e.message,
-            }
-        })?;
+        self.serial
+            .validate(serial_coils)
+            .map_err(section("serial"))?;
         if serial_coils {
             // The loop applies currents once per tick, and each apply keeps the firmware's
             // watchdog fed: a tick must come well within the watchdog period.

@@ -93,6 +93,12 @@ pub struct ServerConfig {
     /// low CPU priority; when all are busy such a request is answered 503 with Retry-After.
     /// Default 1 (the loop, the camera and the encoder keep the other cores).
     pub compute_workers: usize,
+    /// Address of the Foxglove live server (`api::foxglove_live`: the Foxglove WebSocket
+    /// protocol, read only, `/camera`, `/tick`, `/events`, `/scene` as in the recordings; its
+    /// clients get what viewers get, `viewer_frame_fps`, `viewer_frame_scale`,
+    /// `viewer_telemetry_hz`). A browser's page is served only from an origin `allowed_origins`
+    /// lists (the Foxglove web app: `https://app.foxglove.dev`). Default "": off.
+    pub foxglove_bind: String,
 }
 
 impl Default for ServerConfig {
@@ -126,6 +132,7 @@ impl Default for ServerConfig {
             operator_connections: 16,
             operator_sessions: 8,
             compute_workers: 1,
+            foxglove_bind: String::new(),
         }
     }
 }
@@ -157,6 +164,17 @@ impl ServerConfig {
             return Err(ParamError::new(
                 "operator_token",
                 "must be at least 16 characters of letters, digits, - or _ (it travels in a WebSocket subprotocol)",
+            ));
+        }
+        if !self.foxglove_bind.is_empty()
+            && self.foxglove_bind.parse::<std::net::SocketAddr>().is_err()
+        {
+            return Err(ParamError::new(
+                "foxglove_bind",
+                format!(
+                    "must be empty (off) or an address like 127.0.0.1:8765, got {:?}",
+                    self.foxglove_bind
+                ),
             ));
         }
         positive("lease_timeout_s", self.lease_timeout_s)?;
