@@ -111,6 +111,7 @@ pub(crate) async fn wait_for(
     }
 }
 
+#[derive(Clone, Copy)]
 pub(crate) enum Who {
     Viewer,
     Operator(&'static str),
@@ -147,7 +148,17 @@ pub(crate) async fn call_raw(
         Who::Operator(name) => Some(*name),
         _ => None,
     };
-    let answer = send(s, method, path, who, body.clone()).await;
+    let mut answer = send(s, method, path, who, body.clone()).await;
+    // 503 `busy` (a computation done once, e.g. the force-authority map, still running; every
+    // worker taken): ask again, as a client honouring Retry-After would, until the deadline.
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    while answer.0 == StatusCode::SERVICE_UNAVAILABLE
+        && answer.1["error"] == "busy"
+        && tokio::time::Instant::now() < deadline
+    {
+        tokio::time::sleep(std::time::Duration::from_millis(250)).await;
+        answer = send(s, method, path, who, body.clone()).await;
+    }
     match operator {
         // The lease lapsed (a short lease_timeout_s on a busy machine): take it again and
         // retry once, as a script would.

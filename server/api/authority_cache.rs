@@ -53,7 +53,30 @@ impl AuthorityMapCache {
         done.clone()
             .unwrap_or_else(|| Err(ApiError::internal("no authority map")))
     }
+
+    /// The map for a request: [`get`](Self::get), waiting at most [`REQUEST_WAIT`]; while it
+    /// is still being computed, 503 `busy` with `Retry-After` (the computation goes on), so no
+    /// request hangs on it (on a busy machine the first map takes tens of seconds).
+    pub async fn get_for_request(
+        &self,
+        config: &Arc<Config>,
+        field: &Arc<dyn crate::physics::FieldModel>,
+    ) -> Result<Arc<AuthorityMap>, ApiError> {
+        tokio::time::timeout(REQUEST_WAIT, self.get(config, field))
+            .await
+            .unwrap_or_else(|_| {
+                Err(ApiError::busy(
+                    "the force-authority map is still being computed (once per start, off the loop): try again after Retry-After",
+                    RETRY_AFTER_S,
+                ))
+            })
+    }
 }
+
+/// How long a request waits for a map being computed before it is answered `busy`.
+pub const REQUEST_WAIT: std::time::Duration = std::time::Duration::from_secs(3);
+/// The `Retry-After` of that answer [s].
+const RETRY_AFTER_S: u64 = 5;
 
 /// Start the map's computation on a thread of its own; its outcome arrives on the receiver.
 fn start(

@@ -200,7 +200,10 @@ pub async fn authoritymap(
     let all = crate::authority::DEFAULT_DIRECTIONS;
     let directions = q.directions.unwrap_or(24);
     check_directions(directions)?;
-    let map = s.authority_maps.get(&s.config, &s.field).await?;
+    let map = s
+        .authority_maps
+        .get_for_request(&s.config, &s.field)
+        .await?;
     let every = all / directions;
     let cells = map.speeds_um_s.chunks(all);
     let min = |c: &[f64]| c.iter().copied().fold(f64::INFINITY, f64::min);

@@ -105,10 +105,21 @@ export class AuthorityOverlay {
     this.viewSelect.disabled = !on;
     if (on && !this.map) {
       try {
-        const res = await fetch('/api/v1/authoritymap?directions=24', { cache: 'no-store' });
-        const body = await res.json();
-        if (!res.ok) throw new Error(body.message || `HTTP ${res.status}`);
-        this.map = body;
+        // While the server computes the map (once per start) it answers 503 busy with
+        // Retry-After: ask again then, for up to two minutes.
+        const until = Date.now() + 120_000;
+        for (;;) {
+          const res = await fetch('/api/v1/authoritymap?directions=24', { cache: 'no-store' });
+          const body = await res.json();
+          const againMs = 1000 * (Number(res.headers.get('retry-after')) || 2);
+          if (res.status === 503 && body.error === 'busy' && Date.now() + againMs < until) {
+            await new Promise((resolve) => setTimeout(resolve, againMs));
+            continue;
+          }
+          if (!res.ok) throw new Error(body.message || `HTTP ${res.status}`);
+          this.map = body;
+          break;
+        }
       } catch (e) {
         this.notices.error(`Force authority map: ${e.message}`);
         this.box.checked = false;

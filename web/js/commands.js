@@ -22,13 +22,28 @@ export class Commands {
       if (!quiet) this.notices.error(blocker);
       return null;
     }
-    try {
-      return await this.connection.command(action, body, { timeoutMs });
-    } catch (e) {
-      const field = e.field ? ` (${e.field})` : '';
-      this.notices.error(`${action.replace(/_/g, ' ')} refused: ${e.message}${field}`);
-      return null;
+    const patientUntil = timeoutMs ? Date.now() + timeoutMs : 0;
+    for (;;) {
+      try {
+        return await this.connection.command(action, body, { timeoutMs });
+      } catch (e) {
+        // `busy`: the server is computing what this needs (the force-authority map, once per
+        // start); a caller that said how long it waits asks again when the server says.
+        const againMs = 1000 * (e.retryAfterS ?? 2);
+        if (e.code === 'busy' && Date.now() + againMs < patientUntil) {
+          await new Promise((resolve) => setTimeout(resolve, againMs));
+          continue;
+        }
+        return this.refused(action, e);
+      }
     }
+  }
+
+  /** Show why `action` was refused; null, as send's refusal. */
+  refused(action, e) {
+    const field = e.field ? ` (${e.field})` : '';
+    this.notices.error(`${action.replace(/_/g, ' ')} refused: ${e.message}${field}`);
+    return null;
   }
 
   /**

@@ -31,6 +31,8 @@ export class CommandError extends Error {
     this.action = action;
     this.code = error?.error || 'failed';
     this.field = error?.field;
+    // With `busy`: when to ask again [s].
+    this.retryAfterS = error?.retry_after_s;
   }
 }
 
