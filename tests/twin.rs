@@ -403,3 +403,473 @@ fn the_plant_differs_from_the_model_by_the_configured_errors() {
     // The bigger bead is faster (force ~ d^3, drag ~ d), so the errors partly cancel.
     assert!(speed(&plant, field) > speed(&p2, microsteer::config::plant(&no_diameter).unwrap().1));
 }
+
+// ---- issue 25: a twin that does not tell the controller the truth ---------------------------
+
+/// A small image, for tests of the camera's timing that need many frames.
+fn small_camera(mut c: Config) -> Config {
+    c.camera.width_px = 160;
+    c.camera.height_px = 120;
+    c
+}
+
+/// The force factor is applied over the model exactly (the coil force is linear in alpha below
+/// saturation), on every bead, in both directions.
+#[test]
+fn the_force_factor_scales_the_plants_force_over_the_models() {
+    use microsteer::physics::{superpose, BeadModel};
+    for factor in [0.6, 1.4] {
+        let mut c = quiet();
+        c.sim.plant.force_factor = factor;
+        let (plant, field) = microsteer::config::plant(&c).unwrap();
+        let model_field = microsteer::config::field_model(&c).unwrap();
+        let p = Vector2::new(2e-4, -3e-4);
+        let currents = Currents([0.5, 0.0, -0.3, 0.2]);
+        let force = |config: &Config, field: &dyn microsteer::physics::FieldModel, d_um| {
+            let bead = BeadModel::new(&config.particle, &config.water, d_um);
+            bead.magnetic_force(&superpose(&field.coil_fields(p), &currents))
+        };
+        for d_um in [100.0, 70.0] {
+            let ratio = force(&plant, field.as_ref(), d_um).norm()
+                / force(&c, model_field.as_ref(), d_um).norm();
+            assert!((ratio - factor).abs() < 1e-12, "{factor}: {ratio}");
+        }
+    }
+}
+
+/// PHYSICS.md: per-coil gains of 3 % alone give force-direction errors of median 1.4 deg and
+/// p95 4.5 deg over the view; with tilts (1.5 deg) and offsets (0.5 mm) p95 about 5.7 deg, and
+/// |F| 0.88-1.15 of the model. Checked here by taking the model's largest-force currents (the
+/// patterns a bead at full speed is driven with) in each of 24 directions at 35 points over the
+/// view and evaluating them on the seeded plant (the mismatch's own field), over 25 seeds, each
+/// statistic within 25 % of PHYSICS.md's. (Measured: 1.2 and 3.6 deg; 5.3 deg and 0.89-1.14.
+/// Least-current currents for a small force, mostly one or two coils, give about half.)
+#[test]
+fn per_coil_gains_and_tilts_give_the_force_direction_errors_physics_md_quotes() {
+    use microsteer::control::{Allocator, ForceMap, OptimalAllocator};
+    use microsteer::physics::ForceModel;
+    let stats = |gain: f64, tilt_deg: f64, offset_um: f64, seeds: u64| {
+        let (mut angles, mut ratios) = (Vec::new(), Vec::new());
+        for seed in 1..=seeds {
+            let mut c = quiet();
+            c.sim.seed = seed;
+            c.sim.plant.coil_gain_sigma = gain;
+            c.sim.plant.coil_tilt_sigma_deg = tilt_deg;
+            c.sim.plant.coil_offset_sigma_um = offset_um;
+            let model = microsteer::config::force_model(&c).unwrap();
+            let (plant, field) = microsteer::config::plant(&c).unwrap();
+            let truth = ForceModel::new(field, &plant.particle, &plant.water);
+            let mut allocator = OptimalAllocator::default();
+            for ix in -3..=3 {
+                for iy in -2..=2 {
+                    let p_um = Vector2::new(ix as f64 * 350.0, iy as f64 * 380.0);
+                    let map = ForceMap::at(&model, p_um, c.coils.max_current_a);
+                    let real = ForceMap::at(&truth, p_um, c.coils.max_current_a);
+                    for k in 0..24 {
+                        let a = k as f64 * std::f64::consts::TAU / 24.0;
+                        let best = allocator.max_force(&map, Vector2::new(a.cos(), a.sin()));
+                        let (want, got) = (best.force_n, real.force(&best.currents));
+                        angles.push(got.angle(&want).to_degrees());
+                        ratios.push(got.norm() / want.norm());
+                    }
+                }
+            }
+        }
+        angles.sort_by(f64::total_cmp);
+        ratios.sort_by(f64::total_cmp);
+        let q = |v: &[f64], p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        (
+            q(&angles, 0.5),
+            q(&angles, 0.95),
+            q(&ratios, 0.025),
+            q(&ratios, 0.975),
+        )
+    };
+    let (median, p95, _, _) = stats(0.03, 0.0, 0.0, 25);
+    assert!(
+        (median - 1.4).abs() < 0.4,
+        "gains alone: median {median} deg"
+    );
+    assert!((p95 - 4.5).abs() < 1.2, "gains alone: p95 {p95} deg");
+    let (_, p95, low, high) = stats(0.03, 1.5, 500.0 / std::f64::consts::SQRT_2, 25);
+    assert!(
+        (p95 - 5.7).abs() < 1.5,
+        "gains, tilts, offsets: p95 {p95} deg"
+    );
+    assert!(
+        low > 0.8 && low < 0.95 && high > 1.07 && high < 1.25,
+        "|F| {low} to {high}"
+    );
+    // Without any spread, the plant is the model.
+    let (_, p95, low, high) = stats(0.0, 0.0, 0.0, 2);
+    assert!(p95 < 1e-5 && (low - 1.0).abs() < 1e-9 && (high - 1.0).abs() < 1e-9);
+}
+
+/// The seeded draws have the spread they are set to, both signs, and the same standard draws
+/// at any spread (so a scenario scales one plant rather than drawing another).
+#[test]
+fn the_plants_seeded_draws_have_their_spread() {
+    let mut c = quiet();
+    c.sim.plant.coil_gain_sigma = 0.03;
+    c.sim.plant.coil_tilt_sigma_deg = 1.5;
+    c.sim.plant.coil_offset_sigma_um = 400.0;
+    c.sim.plant.diameter_sigma = 0.05;
+    let (mut gains, mut tilts, mut offsets, mut diameters) = (vec![], vec![], vec![], vec![]);
+    for seed in 0..500u64 {
+        c.sim.seed = seed;
+        let d = microsteer::config::plant_draws(&c);
+        gains.extend(d.gains.map(|g| g - 1.0));
+        tilts.extend(d.tilts_rad.map(f64::to_degrees));
+        offsets.extend(d.offsets_m.iter().flat_map(|o| [o.x * 1e6, o.y * 1e6]));
+        diameters.push(d.diameter_factor - 1.0);
+        let (plant, _) = microsteer::config::plant(&c).unwrap();
+        assert!((plant.particle.diameter_um - 100.0 * d.diameter_factor).abs() < 1e-9);
+    }
+    let spread = |v: &[f64]| {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        (
+            mean,
+            (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt(),
+        )
+    };
+    // 2000 draws (1000 for the diameter... 500): the standard error of a sigma is sigma / sqrt(2n).
+    for (name, v, sigma) in [
+        ("gain", &gains, 0.03),
+        ("tilt", &tilts, 1.5),
+        ("offset", &offsets, 400.0),
+        ("diameter", &diameters, 0.05),
+    ] {
+        let (mean, s) = spread(v);
+        let se = sigma / (2.0 * v.len() as f64).sqrt();
+        assert!(
+            (s - sigma).abs() < 5.0 * se,
+            "{name}: sigma {s}, set {sigma}"
+        );
+        assert!(
+            mean.abs() < 5.0 * sigma / (v.len() as f64).sqrt(),
+            "{name}: mean {mean}"
+        );
+        assert!(v.iter().any(|x| *x > 0.0) && v.iter().any(|x| *x < 0.0));
+    }
+    // The same seed at twice the spread: twice the draws.
+    c.sim.seed = 7;
+    let one = microsteer::config::plant_draws(&c);
+    c.sim.plant.coil_gain_sigma = 0.06;
+    let two = microsteer::config::plant_draws(&c);
+    for k in 0..4 {
+        assert!(((two.gains[k] - 1.0) - 2.0 * (one.gains[k] - 1.0)).abs() < 1e-15);
+    }
+}
+
+/// A bead pulled through the water entrains it: a second bead nearby with no force of its own
+/// (a non-magnetic one) moves with the Stokeslet far field of the first,
+/// u = (3a / 4r)(U + (U . r^) r^), along and across the motion.
+#[test]
+fn a_moving_bead_entrains_the_water_at_another_by_the_stokeslet() {
+    use microsteer::physics::BeadModel;
+    use microsteer::rig::sim::SimBead;
+    for (offset, along) in [
+        (Vector2::new(600e-6, 0.0), true),
+        (Vector2::new(0.0, 800e-6), false),
+    ] {
+        let mut c = quiet();
+        c.sim.dipole_interaction = false;
+        c.sim.hydrodynamic_coupling = true;
+        let mut w = world(&c);
+        let driven = BeadModel::new(&c.particle, &c.water, 100.0);
+        let mut passive = BeadModel::new(&c.particle, &c.water, 80.0);
+        passive.alpha = 0.0;
+        let a = Vector2::new(-300e-6, 0.0);
+        w.set_beads(vec![
+            SimBead::new(driven, a),
+            SimBead::new(passive, a + offset),
+        ]);
+        w.command(plus_x(0.8));
+        w.step(0.03);
+        let (p0, q0) = (w.beads()[0].position_m, w.beads()[1].position_m);
+        w.step(0.02);
+        let (p1, q1) = (w.beads()[0].position_m, w.beads()[1].position_m);
+        let u = (p1 - p0) / 0.02;
+        let moved = (q1 - q0) / 0.02;
+        // The far field at the midpoint of the step, from the driven bead's own velocity.
+        let r = (q0 + q1) / 2.0 - (p0 + p1) / 2.0;
+        let n = r / r.norm();
+        let expected = (u + n * u.dot(&n)) * (0.75 * driven.radius_m / r.norm());
+        assert!(
+            (moved - expected).norm() < 0.02 * expected.norm(),
+            "moved {} um/s, Stokeslet {} um/s",
+            moved * 1e6,
+            expected * 1e6
+        );
+        // 1.5 a/r along the motion, 0.75 a/r across it.
+        let share = if along { 1.5 } else { 0.75 } * driven.radius_m / r.norm();
+        assert!(
+            (moved.x / u.x - share).abs() < 0.02 * share,
+            "{}",
+            moved.x / u.x
+        );
+        // Switched off, the passive bead stays where it is.
+        c.sim.hydrodynamic_coupling = false;
+        let mut w = world(&c);
+        w.set_beads(vec![
+            SimBead::new(driven, a),
+            SimBead::new(passive, a + offset),
+        ]);
+        w.command(plus_x(0.8));
+        w.step(0.05);
+        assert!((w.beads()[1].position_m - (a + offset)).norm() < 1e-12);
+    }
+}
+
+/// A sunk bead has the floor's drag (Goldman, Cox & Brenner's lubrication asymptote, computed
+/// here from the formula) and Coulomb stiction: it slides at (F - F_s) / (f c) above the
+/// threshold and stays below it.
+#[test]
+fn a_sunk_bead_has_the_floors_drag_and_stiction() {
+    use microsteer::physics::{superpose, BeadModel};
+    let mut c = quiet();
+    c.sim.floor.sunk = true;
+    c.sim.floor.gap_um = 1.0;
+    c.sim.floor.stiction_n = 5e-11;
+    let bead = BeadModel::new(&c.particle, &c.water, 100.0);
+    let gcb = 0.9588 - (8.0 / 15.0) * (1.0f64 / 50.0).ln();
+    assert!((gcb - 3.045).abs() < 1e-3, "{gcb}");
+    let field = microsteer::config::field_model(&c).unwrap();
+    for current in [0.8, 0.6] {
+        let mut w = world(&c);
+        assert!((w.floor_drag_factor().unwrap() - gcb).abs() < 1e-12);
+        w.place_bead(0, Vector2::new(-50e-6, 0.0));
+        w.command(plus_x(current));
+        w.step(0.03);
+        let x0 = w.beads()[0].position_m;
+        w.step(0.2);
+        let v = (w.beads()[0].position_m - x0).x / 0.2;
+        let mid = Vector2::new((x0.x + w.beads()[0].position_m.x) / 2.0, 0.0);
+        let f = bead
+            .magnetic_force(&superpose(&field.coil_fields(mid), &plus_x(current)))
+            .norm();
+        let expected = (f - 5e-11) / (gcb * bead.drag_n_s_per_m);
+        assert!(
+            (v / expected - 1.0).abs() < 0.01,
+            "{current} A: {v} vs {expected}"
+        );
+    }
+    // A force below the stiction: not a nanometre.
+    let mut w = world(&c);
+    w.place_bead(0, Vector2::zeros());
+    w.command(plus_x(0.3));
+    w.step(0.5);
+    let f = bead.magnetic_force(&superpose(
+        &field.coil_fields(Vector2::zeros()),
+        &plus_x(0.3),
+    ));
+    assert!(f.norm() < 5e-11, "the test's force {f}");
+    assert!(w.beads()[0].position_m.norm() < 1e-9);
+}
+
+/// The coils' heat raises the water's temperature towards k P with its time constant, exactly,
+/// and the bead speeds up as the viscosity falls, exp(0.024 dT).
+#[test]
+fn coil_heating_warms_the_water_and_lowers_its_viscosity() {
+    let mut c = quiet();
+    c.sim.thermal.enabled = true;
+    c.sim.thermal.kelvin_per_watt = 2.0;
+    c.sim.thermal.time_constant_s = 0.5;
+    let mut w = world(&c);
+    w.command(plus_x(0.8));
+    w.step(0.03);
+    // The speed at one point (the field the same each time), and the temperature meanwhile.
+    let at = Vector2::new(-200e-6, 0.0);
+    let speed = |w: &mut SimWorld| {
+        w.place_bead(0, at);
+        w.step(0.005);
+        let (x0, r0) = (w.beads()[0].position_m.x, w.water_rise_k());
+        w.step(0.01);
+        let (x1, r1) = (w.beads()[0].position_m.x, w.water_rise_k());
+        ((x1 - x0) / 0.01, 0.5 * (r0 + r1))
+    };
+    let (cold, cold_rise) = speed(&mut w);
+    w.step(0.955);
+    let rise = w.water_rise_k();
+    // 7.68 W in one coil at 0.8 A: 2 K/W (1 - e^(-t / 0.5 s)), t = 1 s (less the 2 ms rise of
+    // the current).
+    let power = 0.8 * 0.8 * c.coils.resistance_ohm;
+    let expected = 2.0 * power * (1.0 - (-w.time_s() / 0.5).exp());
+    assert!(
+        (rise - expected).abs() < 0.01 * expected,
+        "{rise} K vs {expected}"
+    );
+    assert!((w.viscosity_ratio() - (-0.024 * rise).exp()).abs() < 1e-12);
+    let (warm, warm_rise) = speed(&mut w);
+    let ratio = warm / cold;
+    let viscosity = (0.024 * (warm_rise - cold_rise)).exp();
+    assert!(
+        (ratio / viscosity - 1.0).abs() < 0.005,
+        "{ratio} against {viscosity}"
+    );
+    // Off by default: no temperature, the model's viscosity.
+    let w = world(&quiet());
+    assert_eq!((w.water_rise_k(), w.viscosity_ratio()), (0.0, 1.0));
+}
+
+/// The surface flow's vortex turns a force-free bead as a solid body inside its core (angle
+/// U t / R) and at U R / r outside it; its shear moves it along x at g y.
+#[test]
+fn the_surface_flow_carries_a_bead_as_its_closed_form_says() {
+    let mut c = quiet();
+    c.sim.disturbances.flow_vortex_um_s = 40.0;
+    c.sim.disturbances.flow_vortex_radius_um = 800.0;
+    c.sim.disturbances.flow_vortex_x_um = 0.0;
+    c.sim.disturbances.flow_vortex_y_um = 0.0;
+    let mut w = world(&c);
+    w.place_bead(0, Vector2::new(400e-6, 0.0));
+    w.step(5.0);
+    let p = w.beads()[0].position_m;
+    // Inside the core: omega = U / R = 0.05 rad/s, the radius kept.
+    assert!((p.y.atan2(p.x) - 40.0 / 800.0 * 5.0).abs() < 1e-4, "{p}");
+    assert!((p.norm() - 400e-6).abs() < 1e-8);
+    // Outside: speed U R / r = 32 um/s at r = 1000 um.
+    w.place_bead(0, Vector2::new(0.0, 1000e-6));
+    w.step(0.5);
+    let q = w.beads()[0].position_m;
+    let arc = 1000e-6 * (-q.x).atan2(q.y);
+    // Less the first millisecond, in which the bead, placed at rest, takes up the water's
+    // speed (its velocity time constant, 1.06 ms).
+    let tau = w.beads()[0].model.velocity_time_constant_s();
+    let expected = 32e-6 * (1.0 - tau / 0.5);
+    assert!(
+        (arc / 0.5 - expected).abs() < 0.01e-6,
+        "{} um/s",
+        arc / 0.5 * 1e6
+    );
+    let mut c = quiet();
+    c.sim.disturbances.flow_shear_per_s = 0.02;
+    let mut w = world(&c);
+    w.place_bead(0, Vector2::new(0.0, 500e-6));
+    w.step(2.0);
+    let p = w.beads()[0].position_m;
+    // Less its velocity time constant's worth at the start, as above.
+    let tau = w.beads()[0].model.velocity_time_constant_s();
+    assert!(
+        (p.x - 0.02 * 500e-6 * (2.0 - tau)).abs() < 1e-11 && (p.y - 500e-6).abs() < 1e-12,
+        "{p}"
+    );
+}
+
+/// Camera timing jitter: each frame is exposed off its nominal time by a normal draw of the set
+/// spread (clipped at 0.45 of a period), and carries the nominal timestamp: the loop is not
+/// told.
+#[test]
+fn camera_jitter_moves_the_exposure_and_not_the_timestamp() {
+    let mut c = small_camera(quiet());
+    c.control_loop.rate_hz = 30.0;
+    c.sim.timing.jitter_s = 0.005;
+    let rig = SimRig::new(&c).unwrap();
+    let mut camera = rig.camera(Box::new(VirtualClock::new()));
+    let mut offsets = Vec::new();
+    for k in 0..1500u64 {
+        let f = camera.next_frame().unwrap();
+        let nominal = (k + 1) as f64 / 30.0;
+        assert!(
+            (f.timestamp_s - nominal).abs() < 1e-9,
+            "frame {k}: {}",
+            f.timestamp_s
+        );
+        offsets.push(rig.handle().time_s() - nominal);
+    }
+    let n = offsets.len() as f64;
+    let mean = offsets.iter().sum::<f64>() / n;
+    let sd = (offsets.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    assert!(mean.abs() < 5.0 * 0.005 / n.sqrt(), "mean {mean}");
+    assert!(
+        (sd - 0.005).abs() < 5.0 * 0.005 / (2.0 * n).sqrt(),
+        "sd {sd}"
+    );
+    assert!(offsets.iter().all(|o| o.abs() <= 0.45 / 30.0 + 1e-12));
+}
+
+/// A dropped frame is exposed (the world moves on through it) but never delivered: the loop
+/// gets the next frame, its `seq` and timestamp a period later, and never the dropped one.
+#[test]
+fn a_dropped_frame_never_reaches_the_loop() {
+    let mut c = small_camera(quiet());
+    c.sim.timing.drop_fraction = 0.2;
+    let rig = SimRig::new(&c).unwrap();
+    let mut camera = rig.camera(Box::new(VirtualClock::new()));
+    let period = 1.0 / c.control_loop.rate_hz;
+    let (mut delivered, mut last) = (0u64, None::<u64>);
+    let mut gaps = 0u64;
+    while delivered < 1500 {
+        let f = camera.next_frame().unwrap();
+        assert!((f.timestamp_s - (f.seq + 1) as f64 * period).abs() < 1e-9);
+        assert!((rig.handle().time_s() - f.timestamp_s).abs() < 1e-9);
+        if let Some(prev) = last {
+            assert!(f.seq > prev);
+            gaps += f.seq - prev - 1;
+        }
+        last = Some(f.seq);
+        delivered += 1;
+    }
+    let exposed = last.unwrap() + 1;
+    let share = gaps as f64 / exposed as f64;
+    // Binomial: 0.2 +- 5 standard errors.
+    let se = (0.2f64 * 0.8 / exposed as f64).sqrt();
+    assert!(
+        (share - 0.2).abs() < 5.0 * se,
+        "dropped {share} of {exposed}"
+    );
+    // The loop ticks once per delivered frame and sees the gap as a longer interval.
+    let mut c = small_camera(quiet());
+    c.sim.timing.drop_fraction = 0.3;
+    let (rig, _sim) = microsteer::rig::build_twin(&c, Box::new(VirtualClock::new())).unwrap();
+    let mut core = microsteer::runtime::LoopCore::new(c.clone(), rig).unwrap();
+    let mut seen = Vec::new();
+    for _ in 0..200 {
+        let out = core.tick();
+        seen.push(out.frame.unwrap().seq);
+    }
+    assert!(seen.windows(2).all(|w| w[1] > w[0]));
+    let skipped = seen.windows(2).filter(|w| w[1] - w[0] > 1).count();
+    assert!(skipped > 20, "{skipped} gaps in 200 ticks at 30 % drops");
+}
+
+/// Every new effect on at once: the same seed still gives the same world, bit for bit.
+#[test]
+fn the_honest_twin_is_deterministic_with_every_effect_on() {
+    let mut c = small_camera(Config::default());
+    c.sim.hydrodynamic_coupling = true;
+    c.sim.floor.sunk = true;
+    c.sim.thermal.enabled = true;
+    c.sim.thermal.start_rise_k = 3.0;
+    c.sim.timing.jitter_s = 0.003;
+    c.sim.timing.drop_fraction = 0.1;
+    c.sim.disturbances.flow_vortex_um_s = 20.0;
+    c.sim.disturbances.flow_shear_per_s = 0.01;
+    c.sim.plant.coil_gain_sigma = 0.03;
+    c.sim.plant.coil_tilt_sigma_deg = 1.5;
+    c.sim.plant.coil_offset_sigma_um = 300.0;
+    c.sim.plant.diameter_sigma = 0.05;
+    c.sim.plant.force_factor = 1.2;
+    let run = || {
+        let rig = SimRig::new(&c).unwrap();
+        let mut camera = rig.camera(Box::new(VirtualClock::new()));
+        let mut coils = rig.coils();
+        let mut seqs = Vec::new();
+        for k in 0..60 {
+            coils
+                .apply(&Currents([
+                    0.6,
+                    0.0,
+                    if k % 2 == 0 { 0.4 } else { 0.0 },
+                    0.0,
+                ]))
+                .unwrap();
+            seqs.push(camera.next_frame().unwrap().seq);
+        }
+        (seqs, rig.handle().beads())
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.0, b.0);
+    assert_eq!(format!("{:?}", a.1), format!("{:?}", b.1));
+}

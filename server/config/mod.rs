@@ -32,13 +32,13 @@ pub use crate::physics::{CoilConfig, FieldConfig, FieldModelKind, ParticleConfig
 pub use crate::planning::PlanningConfig;
 pub use crate::recording::RecordingConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
-pub use compose::{field_model, force_model, plant};
+pub use compose::{field_model, force_model, plant, plant_draws, PlantDraws};
 pub use hardware_config::{CoilBackend, HardwareConfig, SerialConfig};
 pub use loop_config::LoopConfig;
 pub use server_config::ServerConfig;
 pub use sim_config::{
-    DisturbanceConfig, MarkerPlateConfig, PlantMismatchConfig, SimCameraConfig, SimConfig,
-    SimTimingConfig,
+    DisturbanceConfig, FloorConfig, MarkerPlateConfig, PlantMismatchConfig, SimCameraConfig,
+    SimConfig, SimTimingConfig, ThermalConfig,
 };
 
 /// Why a configuration was refused. Messages name the offending key.

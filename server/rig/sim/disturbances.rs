@@ -3,6 +3,9 @@
 //! - Fluid drift (heating by the microscope lamp, air moving over the surface): an
 //!   Ornstein–Uhlenbeck velocity per axis, u' = u e^{-h/T} + sigma sqrt(1 - e^{-2h/T}) xi,
 //!   stationary standard deviation sigma and correlation time T (PHYSICS.md: 15 um/s, 3 s).
+//! - A steady surface flow structured in space (PHYSICS.md: "surface flows are structured in
+//!   space"): a Rankine vortex (solid-body rotation inside its core radius R, u_theta = U r / R;
+//!   outside u_theta = U R / r) plus a plane shear u_x = g y. Exact per position, no state.
 //! - The bead's own motion under a constant force over a step, with Brownian forcing: the
 //!   Langevin equation m dv = (F - c (v - u)) dt + sqrt(2 c k T) dW, solved exactly (Gillespie,
 //!   "Exact numerical simulation of the Ornstein–Uhlenbeck process and its integral",
@@ -46,6 +49,50 @@ impl OrnsteinUhlenbeck {
         let spread = self.sigma * (1.0 - decay * decay).max(0.0).sqrt();
         let xi = Vector2::new(rng.sample(StandardNormal), rng.sample(StandardNormal));
         self.value = self.value * decay + xi * spread;
+    }
+}
+
+/// The steady, spatially varying part of the surface flow (`[sim.disturbances]` `flow_*`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceFlow {
+    /// Azimuthal speed at the core radius, counter-clockwise [m/s].
+    pub vortex_m_s: f64,
+    pub vortex_radius_m: f64,
+    pub vortex_centre_m: Vector2<f64>,
+    /// u_x = shear y [1/s].
+    pub shear_per_s: f64,
+}
+
+impl SurfaceFlow {
+    pub fn new(config: &crate::config::DisturbanceConfig) -> Self {
+        SurfaceFlow {
+            vortex_m_s: config.flow_vortex_um_s * 1e-6,
+            vortex_radius_m: config.flow_vortex_radius_um * 1e-6,
+            vortex_centre_m: Vector2::new(config.flow_vortex_x_um, config.flow_vortex_y_um) * 1e-6,
+            shear_per_s: config.flow_shear_per_s,
+        }
+    }
+
+    pub fn is_still(&self) -> bool {
+        self.vortex_m_s == 0.0 && self.shear_per_s == 0.0
+    }
+
+    /// The water's velocity at `p_m` [m/s].
+    pub fn velocity(&self, p_m: Vector2<f64>) -> Vector2<f64> {
+        let mut u = Vector2::new(self.shear_per_s * p_m.y, 0.0);
+        if self.vortex_m_s != 0.0 {
+            let r = p_m - self.vortex_centre_m;
+            let d = r.norm();
+            if d > 0.0 {
+                let speed = if d <= self.vortex_radius_m {
+                    self.vortex_m_s * d / self.vortex_radius_m
+                } else {
+                    self.vortex_m_s * self.vortex_radius_m / d
+                };
+                u += Vector2::new(-r.y, r.x) / d * speed;
+            }
+        }
+        u
     }
 }
 

@@ -8,12 +8,14 @@
 //! clock (real time for the dashboard, no wait in virtual time) and renders the frame.
 
 pub mod disturbances;
+pub mod hydrodynamics;
 pub mod renderer;
 pub mod world;
 
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use nalgebra::Vector2;
+use rand::Rng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 pub use renderer::{Disc, SyntheticCamera, Travel, TRAVEL_POINTS};
@@ -77,7 +79,7 @@ pub struct SimRig {
     period_s: f64,
     max_current_a: f64,
     seed: u64,
-    exposure_s: f64,
+    timing: crate::config::SimTimingConfig,
 }
 
 fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -106,7 +108,7 @@ impl SimRig {
             period_s: 1.0 / config.control_loop.rate_hz,
             max_current_a: config.coils.max_current_a,
             seed: config.sim.seed,
-            exposure_s: config.sim.timing.exposure_s,
+            timing: config.sim.timing.clone(),
         })
     }
 
@@ -121,7 +123,10 @@ impl SimRig {
             frames: 0,
             rng: world::stream_rng(self.seed, world::Stream::Camera),
             discs: Vec::new(),
-            exposure_s: self.exposure_s,
+            exposure_s: self.timing.exposure_s,
+            jitter_s: self.timing.jitter_s,
+            drop_fraction: self.timing.drop_fraction,
+            timing_rng: world::stream_rng(self.seed, world::Stream::Timing),
             during_um: Vec::new(),
         }
     }
@@ -158,6 +163,12 @@ pub struct SimCamera {
     discs: Vec<Disc>,
     /// Exposure time (`sim.timing.exposure_s`) [s].
     exposure_s: f64,
+    /// Standard deviation of the exposure instant about its nominal time (`sim.timing.jitter_s`)
+    /// [s].
+    jitter_s: f64,
+    /// Share of frames exposed but never delivered (`sim.timing.drop_fraction`).
+    drop_fraction: f64,
+    timing_rng: Xoshiro256PlusPlus,
     /// Every bead's positions at the [`TRAVEL_POINTS`] instants of the exposure, instant by
     /// instant (bead k at instant i: `[i * beads + k]`), empty without an exposure [um].
     during_um: Vec<Vector2<f64>>,
@@ -170,13 +181,32 @@ impl Camera for SimCamera {
     /// world stepped to the exposure time now is the world at that time. As with a real
     /// camera's readout, the render's duration (and its variation on a busy machine) then
     /// does not delay the frame or jitter the loop.
+    ///
+    /// With `sim.timing.jitter_s` the frame is exposed off its nominal time but carries the
+    /// nominal timestamp; with `sim.timing.drop_fraction` a frame is exposed (the world moves on
+    /// through it) and never delivered: the loop gets the next one, whose `seq` and timestamp
+    /// show the gap, and the dropped one is never rendered.
     fn next_frame(&mut self) -> Result<Frame, RigError> {
-        self.stall();
-        let due_s = (self.frames + 1) as f64 * self.period_s;
-        let frame = self.expose(due_s);
-        self.frames += 1;
-        self.clock.wait_until_s(due_s);
-        frame
+        loop {
+            self.stall();
+            let due_s = (self.frames + 1) as f64 * self.period_s;
+            let jitter_s = if self.jitter_s > 0.0 {
+                let xi: f64 = self.timing_rng.sample(rand_distr::StandardNormal);
+                (xi * self.jitter_s).clamp(-0.45 * self.period_s, 0.45 * self.period_s)
+            } else {
+                0.0
+            };
+            let deliver =
+                self.drop_fraction <= 0.0 || self.timing_rng.random::<f64>() >= self.drop_fraction;
+            let frame = self.expose(due_s + jitter_s, jitter_s, deliver);
+            self.frames += 1;
+            self.clock.wait_until_s(due_s);
+            match frame {
+                Ok(None) => continue,
+                Ok(Some(frame)) => return Ok(frame),
+                Err(e) => return Err(e),
+            }
+        }
     }
 }
 
@@ -195,8 +225,14 @@ impl SimCamera {
         }
     }
 
-    /// Step the world to `time_s` and render what the camera sees then.
-    fn expose(&mut self, time_s: f64) -> Result<Frame, RigError> {
+    /// Step the world to `time_s` and render what the camera sees then (`None`: a dropped
+    /// frame, not rendered), timestamped `jitter_s` before that (its nominal time).
+    fn expose(
+        &mut self,
+        time_s: f64,
+        jitter_s: f64,
+        deliver: bool,
+    ) -> Result<Option<Frame>, RigError> {
         let timestamp_s = {
             let mut shared = lock(&self.shared);
             // The world keeps moving whether or not the camera works. With an exposure time,
@@ -220,6 +256,9 @@ impl SimCamera {
             if let Some(fault) = shared.faults.camera.clone() {
                 return Err(fault);
             }
+            if !deliver {
+                return Ok(None);
+            }
             self.discs.clear();
             match shared.scene {
                 Scene::Particles => {
@@ -241,14 +280,14 @@ impl SimCamera {
                     self.discs = self.renderer.marker_plate_discs(&self.marker_plate);
                 }
             }
-            shared.world.time_s()
+            shared.world.time_s() - jitter_s
         };
         let mut frame = Frame::filled(0, 0, 0);
         self.renderer
             .render(&self.discs, Some(&mut self.rng), &mut frame);
         frame.seq = self.frames;
         frame.timestamp_s = timestamp_s;
-        Ok(frame)
+        Ok(Some(frame))
     }
 }
 

@@ -11,9 +11,14 @@
 //!    [`crate::physics::particle`]) and, when enabled, the induced dipole–dipole force of every
 //!    other bead (the moments induced by the coil field; the small field of the neighbours on
 //!    the moment itself is neglected).
-//! 3. The bead moves by the exact Langevin step with the fluid drift as the water velocity
-//!    ([`super::disturbances`]): overdamped with its ~1 ms velocity time constant, stable at any h.
-//! 4. Beads do not overlap (contacts push them apart and cancel their approach velocity) and
+//! 3. The water at each bead: the fluid drift, the steady surface flow at its position
+//!    ([`super::disturbances`]) and, with `sim.hydrodynamic_coupling`, the water every other bead
+//!    entrains as it moves through it (the Stokeslet far field, [`super::hydrodynamics`]).
+//! 4. The bead moves by the exact Langevin step in that water: overdamped with its ~1 ms
+//!    velocity time constant, stable at any h. Its drag is Stokes's with the water's viscosity
+//!    (which falls as the coils warm the water, `[sim.thermal]`); a bead that has sunk
+//!    (`[sim.floor]`) has the floor's drag and is held by its stiction.
+//! 5. Beads do not overlap (contacts push them apart and cancel their approach velocity) and
 //!    stop at the reservoir walls.
 //!
 //! Same seed and same sequence of steps and commands give the same world, bit for bit.
@@ -24,7 +29,8 @@ use nalgebra::Vector2;
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
-use super::disturbances::{LangevinStep, OrnsteinUhlenbeck};
+use super::disturbances::{LangevinStep, OrnsteinUhlenbeck, SurfaceFlow};
+use super::hydrodynamics::{floor_drag_factor, floor_velocity, stokeslet_velocity, WaterHeating};
 use crate::config::Config;
 use crate::physics::particle::dipole_force;
 use crate::physics::{superpose, BeadModel, Currents, FieldModel};
@@ -36,6 +42,8 @@ pub enum Stream {
     Drift = 2,
     Thermal = 3,
     Camera = 4,
+    /// Camera timing: jitter and dropped frames.
+    Timing = 5,
 }
 
 /// A generator for one stream of the master seed.
@@ -49,7 +57,8 @@ pub struct SimBead {
     pub model: BeadModel,
     pub position_m: Vector2<f64>,
     pub velocity_m_s: Vector2<f64>,
-    step: Option<LangevinStep>,
+    /// The Langevin step last used, with the drag it was made for.
+    step: Option<(f64, LangevinStep)>,
 }
 
 impl SimBead {
@@ -86,8 +95,19 @@ pub struct SimWorld {
     dipoles: bool,
     drift_rng: Xoshiro256PlusPlus,
     thermal_rng: Xoshiro256PlusPlus,
+    /// The steady surface flow (`flow_*`).
+    flow: SurfaceFlow,
+    /// Each moving bead entrains the water at the others.
+    hydrodynamic_coupling: bool,
+    /// The steered bead (bead 0) lies on the floor: (drag factor, stiction [N]).
+    floor: Option<(f64, f64)>,
+    /// The coils warm the water (`[sim.thermal]`), and the coils' resistance [ohm].
+    heating: Option<(WaterHeating, f64)>,
     /// Scratch per bead: force and moment.
     scratch: Vec<(Vector2<f64>, Vector2<f64>)>,
+    /// Scratch per bead: the water's velocity there [m/s] and the bead's drag [N s/m].
+    water: Vec<Vector2<f64>>,
+    drag: Vec<f64>,
 }
 
 impl SimWorld {
@@ -135,7 +155,21 @@ impl SimWorld {
             dipoles: sim.dipole_interaction,
             drift_rng,
             thermal_rng: stream_rng(sim.seed, Stream::Thermal),
+            flow: SurfaceFlow::new(&sim.disturbances),
+            hydrodynamic_coupling: sim.hydrodynamic_coupling,
+            floor: sim.floor.sunk.then(|| {
+                (
+                    floor_drag_factor(sim.floor.gap_um * 1e-6, main.radius_m),
+                    sim.floor.stiction_n,
+                )
+            }),
+            heating: sim
+                .thermal
+                .enabled
+                .then(|| (WaterHeating::new(&sim.thermal), config.coils.resistance_ohm)),
             scratch: Vec::new(),
+            water: Vec::new(),
+            drag: Vec::new(),
         }
     }
 
@@ -198,6 +232,29 @@ impl SimWorld {
         self.drift.value()
     }
 
+    /// The water's velocity at `p_m` without the beads' own entrainment: drift and surface
+    /// flow [m/s].
+    pub fn water_velocity_at(&self, p_m: Vector2<f64>) -> Vector2<f64> {
+        self.drift.value() + self.flow.velocity(p_m)
+    }
+
+    /// The water's temperature above what the model assumes [K] (0 without `[sim.thermal]`).
+    pub fn water_rise_k(&self) -> f64 {
+        self.heating.as_ref().map_or(0.0, |(h, _)| h.rise_k)
+    }
+
+    /// The water's viscosity over the model's (1 without `[sim.thermal]`).
+    pub fn viscosity_ratio(&self) -> f64 {
+        self.heating
+            .as_ref()
+            .map_or(1.0, |(h, _)| h.viscosity_ratio())
+    }
+
+    /// The floor's drag factor on the steered bead, when it has sunk (`[sim.floor]`).
+    pub fn floor_drag_factor(&self) -> Option<f64> {
+        self.floor.map(|(f, _)| f)
+    }
+
     pub fn field_model(&self) -> &Arc<dyn FieldModel> {
         &self.field
     }
@@ -233,7 +290,6 @@ impl SimWorld {
             self.actual_a.0[k] = c + (a - c) * full;
         }
         // 2. Forces.
-        let water = self.drift.value();
         self.scratch.clear();
         for bead in &self.beads {
             let field = superpose(&self.field.coil_fields(bead.position_m), &mid);
@@ -252,24 +308,60 @@ impl SimWorld {
                 }
             }
         }
-        self.add_contact_forces(water);
-        // 3. Motion in the drifting water.
-        for (bead, (force, _)) in self.beads.iter_mut().zip(&self.scratch) {
+        // 3. The water at each bead, and each bead's drag in it.
+        let viscosity = match &mut self.heating {
+            Some((heating, resistance_ohm)) => {
+                let power_w: f64 = mid.0.iter().map(|i| *resistance_ohm * i * i).sum();
+                let ratio = heating.viscosity_ratio();
+                heating.step(h, power_w);
+                ratio
+            }
+            None => 1.0,
+        };
+        let drift = self.drift.value();
+        self.water.clear();
+        self.drag.clear();
+        for (k, bead) in self.beads.iter().enumerate() {
+            self.water.push(if self.flow.is_still() {
+                drift
+            } else {
+                drift + self.flow.velocity(bead.position_m)
+            });
+            let floor = match self.floor {
+                Some((factor, _)) if k == 0 => factor,
+                _ => 1.0,
+            };
+            self.drag
+                .push(bead.model.drag_n_s_per_m * viscosity * floor);
+        }
+        self.add_contact_forces();
+        if self.hydrodynamic_coupling {
+            self.add_entrained_water();
+        }
+        // 4. Motion in the water.
+        for (k, (bead, (force, _))) in self.beads.iter_mut().zip(&self.scratch).enumerate() {
+            let drag = self.drag[k];
             let step = match bead.step {
-                Some(s) if s.h_s == h => s,
+                Some((c, s)) if s.h_s == h && c == drag => s,
                 _ => {
                     let m = &bead.model;
                     let s = LangevinStep::new(
                         h,
-                        1.0 / m.velocity_time_constant_s(),
-                        m.diffusion_m2_per_s(),
+                        // As 1 / velocity_time_constant_s(), bit for bit.
+                        1.0 / (m.effective_mass_kg / drag),
+                        crate::physics::particle::BOLTZMANN * m.temperature_k / drag,
                         self.brownian,
                     );
-                    bead.step = Some(s);
+                    bead.step = Some((drag, s));
                     s
                 }
             };
-            let v_inf = water + bead.model.terminal_velocity(*force);
+            let v_inf = match self.floor {
+                Some((_, stiction_n)) if k == 0 => {
+                    floor_velocity(*force + self.water[k] * drag, drag, stiction_n)
+                }
+                _ => self.water[k] + *force / drag,
+            };
             step.apply(
                 &mut bead.position_m,
                 &mut bead.velocity_m_s,
@@ -278,7 +370,7 @@ impl SimWorld {
             );
         }
         self.drift.step(h, &mut self.drift_rng);
-        // 4. Contacts and walls.
+        // 5. Contacts and walls.
         self.resolve_contacts();
         for bead in &mut self.beads {
             let limit = self.half_width_m - bead.model.radius_m;
@@ -293,12 +385,37 @@ impl SimWorld {
         self.time_s += h;
     }
 
+    /// The water each bead entrains at the others (`sim.hydrodynamic_coupling`): bead j moves
+    /// through its water at U_j = F_j / c_j and adds the Stokeslet far field
+    /// u = (3 a_j / 4 r)(U_j + (U_j . r^) r^) at bead i, held at its contact value inside
+    /// contact. First order in a / r: the entrained water's own drag on j is not fed back.
+    fn add_entrained_water(&mut self) {
+        let n = self.beads.len();
+        let through: Vec<Vector2<f64>> = (0..n).map(|j| self.scratch[j].0 / self.drag[j]).collect();
+        for i in 0..n {
+            let mut u = Vector2::zeros();
+            for (j, through_j) in through.iter().enumerate() {
+                if i == j {
+                    continue;
+                }
+                let (a, b) = (&self.beads[i], &self.beads[j]);
+                u += stokeslet_velocity(
+                    *through_j,
+                    b.model.radius_m,
+                    a.position_m - b.position_m,
+                    a.model.radius_m + b.model.radius_m,
+                );
+            }
+            self.water[i] += u;
+        }
+    }
+
     /// The normal force of every contact: beads touching (within 0.1 % of their radii) and
     /// driven together get equal and opposite forces that make their terminal velocities
     /// along the line of centres equal. Without it the contacts were only a projection of
     /// positions, and a pair of unequal beads pressed together by their dipoles propelled
     /// itself (each bead's inertial lag differs, so the projection never balanced): ~2 mm/s.
-    fn add_contact_forces(&mut self, water: Vector2<f64>) {
+    fn add_contact_forces(&mut self) {
         let n = self.beads.len();
         for i in 0..n {
             for j in i + 1..n {
@@ -306,9 +423,9 @@ impl SimWorld {
                 let Some((normal, _)) = contact(a, b, 1.001) else {
                     continue;
                 };
-                let (ca, cb) = (a.model.drag_n_s_per_m, b.model.drag_n_s_per_m);
-                let va = water + self.scratch[i].0 / ca;
-                let vb = water + self.scratch[j].0 / cb;
+                let (ca, cb) = (self.drag[i], self.drag[j]);
+                let va = self.water[i] + self.scratch[i].0 / ca;
+                let vb = self.water[j] + self.scratch[j].0 / cb;
                 let closing = (va - vb).dot(&normal);
                 if closing <= 0.0 {
                     continue;
@@ -331,7 +448,7 @@ impl SimWorld {
                 let Some((normal, overlap)) = contact(a, b, 1.0) else {
                     continue;
                 };
-                let (ca, cb) = (a.model.drag_n_s_per_m, b.model.drag_n_s_per_m);
+                let (ca, cb) = (self.drag[i], self.drag[j]);
                 let share_a = cb / (ca + cb);
                 let (ma, mb) = (a.model.effective_mass_kg, b.model.effective_mass_kg);
                 let impulse_a = mb / (ma + mb);
