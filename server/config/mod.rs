@@ -179,6 +179,15 @@ impl Config {
         self.server.validate().map_err(section("server"))?;
         self.recording.validate().map_err(section("recording"))?;
         self.control.validate().map_err(section("control"))?;
+        if self.control.pi_current.full_scale_a > self.coils.max_current_a {
+            return Err(ConfigError::invalid(
+                "control.pi_current.full_scale_a",
+                format!(
+                    "must be at most coils.max_current_a ({} A), got {}",
+                    self.coils.max_current_a, self.control.pi_current.full_scale_a
+                ),
+            ));
+        }
         self.sim.validate().map_err(section("sim"))?;
         let limit_um = self.rig.reservoir_width_um * 0.5 - self.particle.diameter_um * 0.5;
         for (key, v) in [

@@ -31,6 +31,22 @@ pub fn actuate(demand: &Demand, map: &ForceMap, allocator: &mut dyn Allocator) -
             let currents = Currents(full.currents.0.map(|i| i * s));
             Allocation::evaluate(map, direction, full.target_n * f, currents, false)
         }
+        Demand::Currents { currents_a } => {
+            // The controller keeps within the limit; anything beyond (or not a number) is
+            // marked saturated and held at the limit (or zero), never passed on.
+            let limit = map.limit_a;
+            let within = currents_a.map(|i| {
+                if i.is_finite() {
+                    i.clamp(-limit, limit)
+                } else {
+                    0.0
+                }
+            });
+            let saturated = within != currents_a;
+            let currents = Currents(within);
+            let force = map.force(&currents);
+            Allocation::evaluate(map, force, force, currents, saturated)
+        }
     }
 }
 

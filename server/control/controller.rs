@@ -28,6 +28,9 @@ pub enum Demand {
         direction: Vector2<f64>,
         fraction: f64,
     },
+    /// These coil currents, `[+x, -x, +y, -y]` [A], with no allocation (thesis Part I: its PI
+    /// set each axis's coil current itself, [`super::PiCurrentController`]).
+    Currents { currents_a: [f64; 4] },
 }
 
 /// The largest speed the coils can give the bead through the water here.
@@ -148,6 +151,9 @@ pub enum ControllerKind {
     /// Ours: the path follower.
     #[default]
     Follower,
+    /// Thesis Part I as built: PI per axis on the pixel error, its output the coil current in
+    /// DAC counts.
+    PiCurrent,
 }
 
 impl std::str::FromStr for ControllerKind {
@@ -157,8 +163,9 @@ impl std::str::FromStr for ControllerKind {
             "pi" => Ok(ControllerKind::Pi),
             "line" => Ok(ControllerKind::Line),
             "follower" => Ok(ControllerKind::Follower),
+            "pi_current" => Ok(ControllerKind::PiCurrent),
             other => Err(format!(
-                "unknown controller `{other}`: use pi, line or follower"
+                "unknown controller `{other}`: use pi, pi_current, line or follower"
             )),
         }
     }

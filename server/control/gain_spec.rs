@@ -13,6 +13,7 @@ use super::controller::{check_param, ControllerKind, ParamError};
 use super::line_tracker::{LineParams, SwitchRule};
 use super::path_follower::FollowerParams;
 use super::pi_controller::PiParams;
+use super::pi_current_controller::PiCurrentParams;
 use super::AllocatorKind;
 
 /// What a setting holds, and for numbers the range `validate` allows (inclusive).
@@ -167,6 +168,33 @@ pub const PI: &[GainSpec<PiParams>] = &[
         |p| json!(p.saturation_um_s)),
 ];
 
+/// The current-output PI's settings ([`PiCurrentParams`], thesis Part I as built).
+#[rustfmt::skip]
+pub const PI_CURRENT: &[GainSpec<PiCurrentParams>] = &[
+    number("kp_counts_per_px", "Kp", "counts/px", 0.0, 1e4,
+        "Proportional gain: DAC counts per pixel of error", |p| json!(p.kp_counts_per_px)),
+    number("ki_counts_per_px", "Ki", "counts/px", 0.0, 1e4,
+        "Integral gain: DAC counts per pixel of the sum of each frame's error",
+        |p| json!(p.ki_counts_per_px)),
+    number("um_per_px", "Pixel size", "um/px", 0.01, 100.0,
+        "Pixel size the error is measured in", |p| json!(p.um_per_px)),
+    number("full_scale_counts", "DAC full scale", "counts", 1.0, 65535.0,
+        "The DAC's largest count (8 bits: 255)", |p| json!(p.full_scale_counts)),
+    number("full_scale_a", "Full-scale current", "A", 0.0, 10.0,
+        "Coil current at full scale (at most coils.max_current_a)", |p| json!(p.full_scale_a)),
+    number("switch_radius_um", "Switch radius", "um", 0.1, 1e4,
+        "Distance at which the next waypoint is given (thesis: 10 px)",
+        |p| json!(p.switch_radius_um)),
+    GainSpec {
+        name: "clamp_integral",
+        label: "Clamp the integral",
+        unit: "",
+        kind: GainKind::Flag,
+        description: "Hold the integral term within the DAC's full scale",
+        get: |p| json!(p.clamp_integral),
+    },
+];
+
 /// One setting as served: the table entry with its default.
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct GainInfo {
@@ -238,14 +266,23 @@ pub struct ControlSpec {
 }
 
 /// The controllers in the order a form shows them.
-pub const CONTROLLERS: [(ControllerKind, &str, &str); 3] = [
+pub const CONTROLLERS: [(ControllerKind, &str, &str); 4] = [
     (ControllerKind::Follower, "follower", "Path follower (ours)"),
     (
         ControllerKind::Line,
         "line",
         "Line tracking (thesis Part II)",
     ),
-    (ControllerKind::Pi, "pi", "PI per axis (thesis Part I)"),
+    (
+        ControllerKind::PiCurrent,
+        "pi_current",
+        "PI per axis setting the coil current (thesis Part I)",
+    ),
+    (
+        ControllerKind::Pi,
+        "pi",
+        "PI per axis, velocity output (thesis Part I's gains, an ablation)",
+    ),
 ];
 
 /// The allocators in the order a form shows them.
@@ -265,6 +302,7 @@ pub fn params_of(kind: ControllerKind) -> Vec<GainInfo> {
         ControllerKind::Follower => GainInfo::of(FOLLOWER),
         ControllerKind::Line => GainInfo::of(LINE),
         ControllerKind::Pi => GainInfo::of(PI),
+        ControllerKind::PiCurrent => GainInfo::of(PI_CURRENT),
     }
 }
 
@@ -319,6 +357,7 @@ mod tests {
         covers(FOLLOWER);
         covers(LINE);
         covers(PI);
+        covers(PI_CURRENT);
     }
 
     #[test]

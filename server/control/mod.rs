@@ -4,7 +4,8 @@
 //!
 //! | controller | source |
 //! | --- | --- |
-//! | [`PiController`] | thesis Part I: PI per axis, waypoints switched within 10 px |
+//! | [`PiController`] | thesis Part I's gains read as a velocity gain through the allocator (an ablation) |
+//! | [`PiCurrentController`] | thesis Part I as built: PI per axis on the pixel error, its output the coil current in 8-bit DAC counts |
 //! | [`LineTracker`] | thesis Part II eq. 1-5: line tracking with a boundary, smooth switching |
 //! | [`PathFollower`] | ours: speed feed-forward from the available force, cross-track feedback, drift cancelling, planned corner speeds, point hold |
 
@@ -20,6 +21,7 @@ pub mod optimal_allocator;
 pub mod path;
 pub mod path_follower;
 pub mod pi_controller;
+pub mod pi_current_controller;
 pub mod steering;
 pub mod thesis_lm_allocator;
 
@@ -36,4 +38,5 @@ pub use optimal_allocator::OptimalAllocator;
 pub use path::Path;
 pub use path_follower::{FollowerParams, PathFollower};
 pub use pi_controller::{PiController, PiParams};
+pub use pi_current_controller::{PiCurrentController, PiCurrentParams};
 pub use steering::{BeadState, Decision, Mode, Steering, SteeringInput, SteeringStep};

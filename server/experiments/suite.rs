@@ -210,6 +210,7 @@ impl Setup {
     pub fn what_it_runs(&self, task: &Task) -> String {
         let controller = match self.controller {
             ControllerKind::Pi => "PI per axis",
+            ControllerKind::PiCurrent => "PI per axis, output the coil current in DAC counts",
             ControllerKind::Line => "line tracker (thesis Part II eq. 1-5)",
             ControllerKind::Follower => "path follower",
         };
