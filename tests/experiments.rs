@@ -13,11 +13,18 @@ fn the_best_controller_holds_a_step_target_within_the_goal() {
     let e = experiment("step");
     let r = run(&e, &Setup::best(), 6.0, 1).unwrap();
     assert!(r.fault.is_none(), "{:?}", r.fault);
-    let m = &r.metrics;
-    // Goal (issue 4): steady-state maximum error at most 3 um (thesis 8.4 um).
-    assert!(m["max_error_um"] <= 3.0, "{m:?}");
-    assert!(m["settling_time_s"] < 4.0, "{m:?}");
-    assert_eq!(m["lost_ticks"], 0.0);
+    let m = r.metrics.step().unwrap().truth;
+    // Goal (issue 4): steady-state maximum error at most 3 um (thesis 8.4 um, in the plane).
+    assert!(m.max_error_2d_um <= 3.0, "{m:?}");
+    assert!(m.max_error_x_um.max(m.max_error_y_um) <= m.max_error_2d_um);
+    assert!(m.settling_time_s < 4.0, "{m:?}");
+    assert_eq!(r.metrics.lost_ticks, 0.0);
+    // The tracker's estimate, through the calibrated camera, tells about the same.
+    let seen = r.metrics.step().unwrap().tracker;
+    assert!(
+        (seen.max_error_2d_um - m.max_error_2d_um).abs() < 1.0,
+        "{seen:?}"
+    );
 }
 
 /// Found by the harder twin (issue 15): with commands acting one frame plus 5 ms after the
@@ -39,9 +46,9 @@ fn the_step_holds_its_goal_with_the_actuation_delay_and_motion_blur() {
     let config = microsteer::config::Config::default();
     let r = run_with(&e, &Setup::best(), 6.0, 1, &config, &twin, None).unwrap();
     assert!(r.fault.is_none(), "{:?}", r.fault);
-    let m = &r.metrics;
-    assert!(m["max_error_um"] <= 2.0, "{m:?}");
-    assert!(m["lost_ticks"] <= 3.0, "{m:?}");
+    let m = r.metrics.step().unwrap().truth;
+    assert!(m.max_error_x_um.max(m.max_error_y_um) <= 2.0, "{m:?}");
+    assert!(r.metrics.lost_ticks <= 3.0, "{:?}", r.metrics);
 }
 
 /// Issue 14 item 3: across the view, the path A* plans for time beats the shortest path in
@@ -51,42 +58,43 @@ fn the_quickest_path_beats_the_shortest_one_on_the_twin() {
     let e = experiment("time_objective");
     let shortest = run(&e, &Setup::best(), 10.0, 1).unwrap();
     let quickest = run(&e, &Setup::best_time(), 10.0, 1).unwrap();
+    let plan = |r: &microsteer::experiments::suite::RunResult| *r.metrics.plan().unwrap();
     for r in [&shortest, &quickest] {
         assert!(r.fault.is_none(), "{}: {:?}", r.setup.label, r.fault);
-        assert_eq!(
-            r.metrics["reached"], 1.0,
-            "{}: {:?}",
-            r.setup.label, r.metrics
-        );
-        assert_eq!(r.metrics["lost_ticks"], 0.0, "{}", r.setup.label);
+        assert!(plan(r).reached, "{}: {:?}", r.setup.label, r.metrics);
+        assert_eq!(r.metrics.lost_ticks, 0.0, "{}", r.setup.label);
         // The prediction (cruise speeds, no acceleration) is within 10 % of the run.
-        let (predicted, measured) = (r.metrics["predicted_time_s"], r.metrics["time_to_target_s"]);
+        let (predicted, measured) = (plan(r).predicted_time_s.unwrap(), plan(r).time_to_target_s);
         assert!(
             (predicted - measured).abs() <= 0.1 * measured,
             "{}: predicted {predicted} s, measured {measured} s",
             r.setup.label
         );
     }
-    let (s, q) = (&shortest.metrics, &quickest.metrics);
+    let (s, q) = (plan(&shortest), plan(&quickest));
     assert!(
-        q["time_to_target_s"] < s["time_to_target_s"],
+        q.time_to_target_s < s.time_to_target_s,
         "quickest {q:?} vs shortest {s:?}"
     );
-    assert!(q["predicted_time_s"] < s["predicted_time_s"]);
-    assert!(s["planned_length_um"] <= q["planned_length_um"] + 1e-6);
+    assert!(q.predicted_time_s < s.predicted_time_s);
+    assert!(s.planned_length_um.unwrap() <= q.planned_length_um.unwrap() + 1e-6);
 }
 
 #[test]
 fn the_thesis_pi_drives_one_coil_per_axis_and_smooth_switching_helps() {
     let step = experiment("step");
-    let r = run(&step, &Setup::thesis_pi(), 12.0, 1).unwrap();
-    assert!(
-        r.metrics["speed_x_um_s"] < 215.0 && r.metrics["speed_y_um_s"] < 215.0,
-        "{:?}",
-        r.metrics
-    );
-    for s in &r.samples {
-        assert!(s.i_px_a == 0.0 || s.i_mx_a == 0.0, "both x coils on");
+    for setup in [Setup::thesis_pi(), Setup::thesis_pi_current()] {
+        let r = run(&step, &setup, 12.0, 1).unwrap();
+        let m = r.metrics.step().unwrap().truth;
+        assert!(
+            m.speed_x_um_s < 215.0 && m.speed_y_um_s < 215.0,
+            "{}: {m:?}",
+            setup.label
+        );
+        for s in &r.samples {
+            assert!(s.i_px_a == 0.0 || s.i_mx_a == 0.0, "both x coils on");
+            assert!(s.i_py_a == 0.0 || s.i_my_a == 0.0, "both y coils on");
+        }
     }
     let simple = run(
         &experiment("square_simple"),
@@ -102,11 +110,14 @@ fn the_thesis_pi_drives_one_coil_per_axis_and_smooth_switching_helps() {
         1,
     )
     .unwrap();
+    let overshoot = |r: &microsteer::experiments::suite::RunResult| {
+        r.metrics.follow().unwrap().max_overshoot_um.unwrap()
+    };
     assert!(
-        smooth.metrics["max_overshoot_um"] < simple.metrics["max_overshoot_um"],
+        overshoot(&smooth) < overshoot(&simple),
         "smooth {} vs simple {}",
-        smooth.metrics["max_overshoot_um"],
-        simple.metrics["max_overshoot_um"]
+        overshoot(&smooth),
+        overshoot(&simple)
     );
 }
 
@@ -120,11 +131,11 @@ fn the_potential_field_gets_stuck_where_the_thesis_did_and_ours_does_not() {
         1,
     )
     .unwrap();
-    assert_eq!(thesis.metrics["stuck"], 1.0, "{:?}", thesis.metrics);
-    assert_eq!(thesis.metrics["reached"], 0.0);
+    let t = thesis.metrics.plan().unwrap();
+    assert!(t.stuck && !t.reached, "{t:?}");
     let best = run(&e, &Setup::best(), 10.0, 1).unwrap();
-    assert_eq!(best.metrics["reached"], 1.0, "{:?}", best.metrics);
-    assert_eq!(best.metrics["collisions"], 0.0);
+    let b = best.metrics.plan().unwrap();
+    assert!(b.reached && !b.collisions, "{b:?}");
 }
 
 #[test]
@@ -169,7 +180,10 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
     for who in ["thesis", "best"] {
         let s = &v["square_smooth"][who];
         assert_eq!(s["seeds"], 2, "{s}");
-        for k in ["median", "worst"] {
+        let rate = s["pass_rate"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&rate), "{s}");
+        for k in ["median", "p90", "worst"] {
+            assert!(s[k]["max_corner_cut_um"].as_f64().unwrap() >= 0.0, "{s}");
             let overshoot = s[k]["max_overshoot_um"].as_f64().unwrap();
             assert!(overshoot.is_finite() && overshoot >= 0.0);
             assert!(s[k]["mean_speed_um_s"].as_f64().unwrap() > 60.0, "{s}");
@@ -298,11 +312,12 @@ fn fair_gains_and_every_override_reach_the_config() {
     let base = Config::default();
     let gains = |key: &str| {
         let e = experiment(key);
-        let (setup, _) = e
+        let setup = &e
             .runs
             .iter()
-            .find(|(s, _)| s.controller == microsteer::control::ControllerKind::Pi)
-            .unwrap();
+            .find(|r| r.setup.controller == microsteer::control::ControllerKind::Pi)
+            .unwrap()
+            .setup;
         let c = config_for(setup, 3, &base, &Twin::easy()).unwrap();
         (c.control.pi.kp_per_s, c.control.pi.ki_per_s2)
     };
@@ -316,6 +331,33 @@ fn fair_gains_and_every_override_reach_the_config() {
         assert!((kp / ki - ti).abs() < 1e-9, "{key}: {kp} / {ki}");
     }
     assert!((gains("step").0 - 20.0).abs() < 1e-9);
+    // The thesis's controller as built gets its gains as they are, in DAC counts per pixel.
+    for (key, kp, ki) in [
+        ("step", 13.0, 0.5),
+        ("circle", 3.0, 1.8),
+        ("figure_eight", 15.5, 1.2),
+    ] {
+        let e = experiment(key);
+        let setup = &e
+            .runs
+            .iter()
+            .find(|r| r.setup.label == "thesis_pi_current")
+            .unwrap()
+            .setup;
+        let c = config_for(setup, 3, &base, &Twin::easy()).unwrap();
+        assert_eq!(
+            c.control.controller,
+            microsteer::control::ControllerKind::PiCurrent
+        );
+        assert_eq!(
+            (
+                c.control.pi_current.kp_counts_per_px,
+                c.control.pi_current.ki_counts_per_px
+            ),
+            (kp, ki),
+            "{key}"
+        );
+    }
     let best = Setup::best();
     let twin = Twin::harder();
     let c = config_for(&best, 5, &base, &twin).unwrap();
@@ -339,4 +381,46 @@ fn fair_gains_and_every_override_reach_the_config() {
     assert!(!c.control.follower.drift_compensation);
     let e = experiment("potential");
     assert!(best.what_it_runs(&e.task).contains("planner: combined"));
+}
+
+/// Issue 25: Table I of the thesis (settling about 15 s, steady-state std 1.8 and 2.0 um and
+/// largest error 4.7 and 7.0 um per axis), reproduced by the thesis's controller as built at the
+/// thesis's drift: one seed here (the report runs ten), checked within Table I's spread.
+#[test]
+fn the_thesis_pi_as_built_reproduces_table_one() {
+    use microsteer::experiments::suite::{run_with, Twin};
+    let e = experiment("table1");
+    let run = &e.runs[0];
+    assert_eq!(run.setup.label, "thesis_pi_current");
+    let config = microsteer::config::Config::default();
+    let r = run_with(
+        &e,
+        &run.setup,
+        run.duration_s,
+        2,
+        &config,
+        &Twin::harder(),
+        None,
+    )
+    .unwrap();
+    assert!(r.fault.is_none(), "{:?}", r.fault);
+    let m = r.metrics.step().unwrap().tracker;
+    assert!(m.settling_time_s <= 20.0, "{m:?}");
+    for (std, max) in [
+        (m.std_error_x_um, m.max_error_x_um),
+        (m.std_error_y_um, m.max_error_y_um),
+    ] {
+        assert!(
+            (1.0..=4.0).contains(&std) && (3.0..=10.0).contains(&max),
+            "{m:?}"
+        );
+    }
+    // One coil per axis, each at whole DAC counts of 0.8 A / 255.
+    for s in &r.samples {
+        assert!(s.i_px_a == 0.0 || s.i_mx_a == 0.0);
+        for i in [s.i_px_a, s.i_mx_a, s.i_py_a, s.i_my_a] {
+            let counts = i / 0.8 * 255.0;
+            assert!((counts - counts.round()).abs() < 1e-3, "{i} A");
+        }
+    }
 }

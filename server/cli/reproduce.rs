@@ -1,6 +1,6 @@
 //! `microsteer reproduce`: the thesis's experiments on the twin, over several seeds, as a
-//! markdown report, CSV samples and SVG plots (or one JSON object of every metric's median and
-//! worst seed).
+//! markdown report, CSV samples and SVG plots (or one JSON object of every metric's median, p90,
+//! worst seed and pass rate).
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -17,7 +17,8 @@ pub struct ReproduceArgs {
     /// Output folder.
     #[arg(long, default_value = "out/reproduce")]
     out: PathBuf,
-    /// Print `{experiment: {setup: {"median": {..}, "worst": {..}, "seeds": N}}}` on stdout.
+    /// Print `{experiment: {setup: {"median": {..}, "p90": {..}, "worst": {..}, "pass_rate": r,
+    /// "seeds": N}}}` on stdout.
     #[arg(long)]
     json: bool,
     /// First seed of the twin; the runs use `seeds` seeds from it.
@@ -29,9 +30,9 @@ pub struct ReproduceArgs {
     /// Runs at a time (default: every core).
     #[arg(long)]
     jobs: Option<usize>,
-    /// Only these experiments (comma-separated keys: step, circle, figure_eight,
+    /// Only these experiments (comma-separated keys: step, table1, circle, figure_eight,
     /// square_simple, square_smooth, ablation, allocation, potential, local_minimum, astar,
-    /// combined).
+    /// time_objective, combined).
     #[arg(long)]
     only: Option<String>,
     /// The twin: `harder` (the plant differs from the controller's model, actuation one frame
@@ -205,8 +206,9 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
         .iter()
         .filter(|e| wanted.as_ref().is_none_or(|w| w.iter().any(|k| k == e.key)))
     {
-        for (setup, _) in &e.runs {
-            let o = suite::overrides(setup, seed, &base, &twin);
+        for run in &e.runs {
+            let setup = &run.setup;
+            let o = suite::overrides_for(e, setup, seed, &base, &twin);
             per_setup.push((e.key, setup.label, o.clone()));
             common = Some(match common {
                 None => o,

@@ -1,14 +1,22 @@
 //! The experiment suite: the thesis's experiments on the twin, with the thesis's controllers
-//! and with the best one, and the report they make. Everything here is simulated.
+//! and with the best one, and the reports they make. Everything here is simulated.
 //!
 //! | module | owns |
 //! | --- | --- |
-//! | [`suite`] | the experiments, the setups, one run through the whole loop in virtual time |
-//! | [`metrics`] | what the thesis measured, computed from a run's samples |
+//! | [`table`] | the experiments: task, ideal shape, setups and durations, the thesis's figures, goals |
+//! | [`setups`] | how a run is controlled: the thesis's controllers, `best`, the ablation |
+//! | [`twin`] | how hard the twin is, and what the loop is told of it |
+//! | [`runner`] | one run through the whole loop in virtual time; many on every core |
+//! | [`metrics`] | what the thesis measured and what a lab should, per task, from a run's samples |
 //! | [`report`] | markdown table, CSV per run, SVG plots, JSON |
+//! | [`suite`] | the above as one namespace |
 //! | [`ideal_loop`] | a loop with perfect measurement, for testing the control laws alone |
 
 pub mod ideal_loop;
 pub mod metrics;
 pub mod report;
+pub mod runner;
+pub mod setups;
 pub mod suite;
+pub mod table;
+pub mod twin;

@@ -8,7 +8,8 @@ use std::path::Path as FsPath;
 use plotters::prelude::*;
 use serde_json::{json, Value};
 
-use super::suite::{experiments, Experiment, RunResult, Task};
+use super::runner::RunResult;
+use super::table::{experiments, Experiment, Goal, Task};
 use crate::planning::Obstacle;
 
 /// Is a larger value of `metric` better? (Speeds, reaching, clearance, efficiency.) Every
@@ -25,10 +26,15 @@ pub fn higher_is_better(metric: &str) -> bool {
 pub struct Summary {
     /// Per metric: the median over seeds (NaN if the middle seeds have none).
     pub median: BTreeMap<String, f64>,
+    /// Per metric: the 90th percentile from best to worst (nearest rank: the 9th best of 10
+    /// seeds), NaN counting as worst.
+    pub p90: BTreeMap<String, f64>,
     /// Per metric: the worst seed's value; NaN (null) counts as worst (never settled, never
     /// reached).
     pub worst: BTreeMap<String, f64>,
     pub seeds: usize,
+    /// Share of seeds that met the experiment's goal (`None` without a goal).
+    pub pass_rate: Option<f64>,
     /// Faults that ended a run early, with their seed.
     pub faults: Vec<String>,
 }
@@ -44,17 +50,28 @@ fn rank(metric: &str, v: f64) -> f64 {
     }
 }
 
-fn summary_of(runs: &[&RunResult]) -> Summary {
+/// The summary of `runs` (one setup of one experiment, over seeds) against `goal`.
+pub fn summary_of(runs: &[&RunResult], goal: Option<Goal>) -> Summary {
     let mut out = Summary {
         seeds: runs.len(),
         ..Summary::default()
     };
-    let names: std::collections::BTreeSet<&String> =
-        runs.iter().flat_map(|r| r.metrics.keys()).collect();
+    if runs.is_empty() {
+        return out;
+    }
+    let named: Vec<Vec<(&'static str, f64)>> = runs.iter().map(|r| r.metrics.named()).collect();
+    let names: std::collections::BTreeSet<&'static str> = named
+        .iter()
+        .flat_map(|m| m.iter().map(|(k, _)| *k))
+        .collect();
     for name in names {
-        let mut v: Vec<f64> = runs
+        let mut v: Vec<f64> = named
             .iter()
-            .map(|r| r.metrics.get(name).copied().unwrap_or(f64::NAN))
+            .map(|m| {
+                m.iter()
+                    .find(|(k, _)| *k == name)
+                    .map_or(f64::NAN, |(_, v)| *v)
+            })
             .collect();
         v.sort_by(|a, b| rank(name, *a).total_cmp(&rank(name, *b)));
         let n = v.len();
@@ -63,9 +80,13 @@ fn summary_of(runs: &[&RunResult]) -> Summary {
         } else {
             0.5 * (v[n / 2 - 1] + v[n / 2])
         };
-        out.median.insert(name.clone(), median);
-        out.worst.insert(name.clone(), v[n - 1]);
+        let p90 = v[((0.9 * n as f64).ceil() as usize).clamp(1, n) - 1];
+        out.median.insert(name.to_string(), median);
+        out.p90.insert(name.to_string(), p90);
+        out.worst.insert(name.to_string(), v[n - 1]);
     }
+    out.pass_rate = goal
+        .map(|g| runs.iter().filter(|r| g.passes(&r.metrics)).count() as f64 / runs.len() as f64);
     for r in runs {
         if let Some(f) = &r.fault {
             out.faults.push(format!("seed {}: {f}", r.seed));
@@ -76,15 +97,23 @@ fn summary_of(runs: &[&RunResult]) -> Summary {
 
 /// Every (experiment, setup label) with its runs' summary, in the suite's order.
 pub fn summarise(results: &[RunResult]) -> Vec<(&'static str, &'static str, Summary)> {
+    summarise_over(&experiments(), results)
+}
+
+/// [`summarise`] over a table of experiments of one's own (the robustness sweep's).
+pub fn summarise_over(
+    table: &[Experiment],
+    results: &[RunResult],
+) -> Vec<(&'static str, &'static str, Summary)> {
     let mut out = Vec::new();
-    for e in experiments() {
-        for (setup, _) in &e.runs {
+    for e in table {
+        for run in &e.runs {
             let runs: Vec<&RunResult> = results
                 .iter()
-                .filter(|r| r.experiment == e.key && r.setup.label == setup.label)
+                .filter(|r| r.experiment == e.key && r.setup.label == run.setup.label)
                 .collect();
             if !runs.is_empty() {
-                out.push((e.key, setup.label, summary_of(&runs)));
+                out.push((e.key, run.setup.label, summary_of(&runs, e.goal)));
             }
         }
     }
@@ -104,17 +133,43 @@ fn json_metrics(m: &BTreeMap<String, f64>) -> Value {
     )
 }
 
-/// Every metric as `{experiment: {setup: {"median": {metric: v}, "worst": {metric: v},
-/// "seeds": N}}}` (NaN as null).
+/// One summary as JSON: `{"median": {metric: v}, "p90": {..}, "worst": {..}, "pass_rate": r
+/// (null without a goal), "seeds": N}` (NaN as null).
+pub fn summary_json(s: &Summary) -> Value {
+    json!({
+        "median": json_metrics(&s.median),
+        "p90": json_metrics(&s.p90),
+        "worst": json_metrics(&s.worst),
+        "pass_rate": s.pass_rate,
+        "seeds": s.seeds,
+    })
+}
+
+/// Every metric as `{experiment: {setup: {"median": {metric: v}, "p90": {..}, "worst": {..},
+/// "pass_rate": r, "seeds": N}}}` (NaN as null). A setup that was renamed is written under its
+/// earlier names too (`thesis_pi_velocity` also as `thesis_pi`, and as `thesis` in the step).
 pub fn metrics_json(results: &[RunResult]) -> Value {
+    metrics_json_over(&experiments(), results)
+}
+
+/// [`metrics_json`] over a table of one's own.
+pub fn metrics_json_over(table: &[Experiment], results: &[RunResult]) -> Value {
     let mut out = serde_json::Map::new();
-    for (experiment, label, s) in summarise(results) {
-        out.entry(experiment.to_string())
-            .or_insert_with(|| json!({}))[label] = json!({
-            "median": json_metrics(&s.median),
-            "worst": json_metrics(&s.worst),
-            "seeds": s.seeds,
-        });
+    for (experiment, label, s) in summarise_over(table, results) {
+        let entry = out
+            .entry(experiment.to_string())
+            .or_insert_with(|| json!({}));
+        let v = summary_json(&s);
+        let aliases = table
+            .iter()
+            .filter(|e| e.key == experiment)
+            .flat_map(|e| e.runs.iter())
+            .filter(|r| r.setup.label == label)
+            .flat_map(|r| r.setup.aliases.iter().copied());
+        for alias in aliases {
+            entry[alias] = v.clone();
+        }
+        entry[label] = v;
     }
     Value::Object(out)
 }
@@ -134,34 +189,47 @@ fn shown(key: &str) -> &'static [&'static str] {
     const FOLLOW: &[&str] = &[
         "mean_speed_um_s",
         "speed_to_limit",
+        "accurate_speed_um_s",
         "mean_limit_speed_um_s",
         "rms_cross_track_um",
         "max_cross_track_um",
+        "tracker_rms_cross_track_um",
         "rms_shape_error_um",
         "max_shape_error_um",
+        "tracker_rms_shape_error_um",
+        "lost_ticks",
+    ];
+    const STEP: &[&str] = &[
+        "mean_speed_um_s",
+        "speed_x_um_s",
+        "speed_y_um_s",
+        "settling_time_s",
+        "std_error_x_um",
+        "std_error_y_um",
+        "max_error_x_um",
+        "max_error_y_um",
+        "max_error_um",
+        "max_error_2d_um",
+        "tracker_std_error_x_um",
+        "tracker_std_error_y_um",
+        "tracker_max_error_x_um",
+        "tracker_max_error_y_um",
+        "tracker_max_error_2d_um",
+        "max_overshoot_um",
         "lost_ticks",
     ];
     match key {
-        "step" => &[
-            "mean_speed_um_s",
-            "speed_x_um_s",
-            "speed_y_um_s",
-            "settling_time_s",
-            "std_error_x_um",
-            "std_error_y_um",
-            "max_error_x_um",
-            "max_error_y_um",
-            "max_error_um",
-            "max_overshoot_um",
-            "lost_ticks",
-        ],
+        k if k.starts_with("step") || k == "table1" => STEP,
         "circle" | "figure_eight" | "ablation" => FOLLOW,
-        "square_simple" | "square_smooth" => &[
+        k if k.starts_with("square") => &[
             "max_overshoot_um",
+            "max_corner_cut_um",
             "mean_speed_um_s",
             "speed_to_limit",
+            "accurate_speed_um_s",
             "rms_cross_track_um",
             "max_cross_track_um",
+            "tracker_rms_cross_track_um",
             "lost_ticks",
         ],
         "allocation" => &[
@@ -219,7 +287,8 @@ pub fn markdown(results: &[RunResult], info: &ReportInfo) -> String {
          **Simulated.** Every number in the twin columns comes from the digital twin (configuration\n\
          `{}`), run in virtual time through the whole loop: rendered frames, the tracker, the\n\
          estimator, the controller, the allocator. Each cell is the median over {} seeds ({seeds}),\n\
-         the worst seed in brackets (a dash in brackets: some seed has no value, e.g. never settled).\n\
+         then in brackets the 90th percentile and the worst seed (a dash: that seed has no value,\n\
+         e.g. never settled). `pass rate` is the share of seeds that met the experiment's goal.\n\
          The thesis column is Keuning's measurement on the real rig. The suite took {:.0} s.\n",
         info.config,
         info.seeds.len(),
@@ -239,23 +308,47 @@ pub fn markdown(results: &[RunResult], info: &ReportInfo) -> String {
         let labels: Vec<&str> = e
             .runs
             .iter()
-            .map(|(s, _)| s.label)
+            .map(|r| r.setup.label)
             .filter(|l| by_key.contains_key(&(e.key, *l)))
             .collect();
         if labels.is_empty() {
             continue;
         }
         let _ = writeln!(md, "\n## {} (`{}`; {})\n", e.title, e.key, e.source);
-        for (setup, duration) in &e.runs {
+        for run in &e.runs {
+            let setup = &run.setup;
             if labels.contains(&setup.label) {
+                let aka = if setup.aliases.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        " (called {} before issue 25; still written so in the JSON)",
+                        setup
+                            .aliases
+                            .iter()
+                            .map(|a| format!("`{a}`"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                };
                 let _ = writeln!(
                     md,
-                    "- `{}` ({duration:.0} s): {}. Runs: {}.",
+                    "- `{}`{aka} ({:.1} s): {}. Runs: {}.",
                     setup.label,
+                    run.duration_s,
                     setup.description,
                     setup.what_it_runs(&e.task)
                 );
             }
+        }
+        for (key, value, why) in &e.world {
+            let _ = writeln!(
+                md,
+                "- In this experiment's world: `{key} = {value}`: {why}."
+            );
+        }
+        if let Some(goal) = e.goal {
+            let _ = writeln!(md, "- Goal of a run: {}.", goal.describe());
         }
         let _ = writeln!(md);
         let mut header = String::from("| metric | thesis, real rig |");
@@ -282,14 +375,21 @@ pub fn markdown(results: &[RunResult], info: &ReportInfo) -> String {
             );
             for l in &labels {
                 let s = by_key[&(e.key, *l)];
-                let _ = write!(
-                    row,
-                    " {} ({}) |",
-                    fmt(s.median.get(*metric).copied()),
-                    fmt(s.worst.get(*metric).copied())
-                );
+                let _ = write!(row, " {} |", cell(s, metric));
             }
             let _ = writeln!(md, "{row}");
+        }
+        if e.goal.is_some() {
+            let mut row = String::from("| pass rate | — |");
+            for l in &labels {
+                let _ = write!(row, " {} |", fmt(by_key[&(e.key, *l)].pass_rate));
+            }
+            let _ = writeln!(md, "{row}");
+        }
+        if e.key == "table1" {
+            if let Some(s) = by_key.get(&("table1", "thesis_pi_current")) {
+                md.push_str(&table_one(s));
+            }
         }
         for l in &labels {
             for f in &by_key[&(e.key, *l)].faults {
@@ -309,23 +409,75 @@ pub fn markdown(results: &[RunResult], info: &ReportInfo) -> String {
     md
 }
 
+/// A metric's cell: median (p90, worst).
+fn cell(s: &Summary, metric: &str) -> String {
+    format!(
+        "{} ({}, {})",
+        fmt(s.median.get(metric).copied()),
+        fmt(s.p90.get(metric).copied()),
+        fmt(s.worst.get(metric).copied())
+    )
+}
+
+/// Table I of the thesis beside `thesis_pi_current`'s reproduction of it.
+fn table_one(s: &Summary) -> String {
+    let mut md = String::from(
+        "\nThesis Table I (the real rig, its tracker's output, steady state after 15 s) beside \
+         `thesis_pi_current` on the twin (median (p90, worst) over the seeds; from the tracker's \
+         estimate, as the thesis's, and from the true position):\n\n\
+         | axis | std, thesis | std, twin tracker | std, twin truth | max, thesis | max, twin tracker | max, twin truth |\n\
+         | --- | --- | --- | --- | --- | --- | --- |\n",
+    );
+    for (axis, std, max) in [("X", 1.8, 4.7), ("Y", 2.0, 7.0)] {
+        let a = axis.to_lowercase();
+        let _ = writeln!(
+            md,
+            "| {axis} | {std} | {} | {} | {max} | {} | {} |",
+            cell(s, &format!("tracker_std_error_{a}_um")),
+            cell(s, &format!("std_error_{a}_um")),
+            cell(s, &format!("tracker_max_error_{a}_um")),
+            cell(s, &format!("max_error_{a}_um")),
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nSettling (the thesis: about 15 s): {} s from the tracker, {} s from the truth.",
+        cell(s, "tracker_settling_time_s"),
+        cell(s, "settling_time_s")
+    );
+    md
+}
+
 /// The notes under the tables: the fair gains and where the twin differs from the thesis's rig.
 const NOTES: &str = "\n## Notes\n\n\
-- **The thesis's PI gains, converted.** The thesis gives Kp and Ki per experiment in its own\n\
-  units (its output set the coil current, its input was the tracker's error) and does not state\n\
-  them. Both gains share that unit, so the integral time Kp / Ki carries over exactly (26 s for\n\
-  the step, 1.7 s for the circle, 12.9 s for the figure-eight) and one factor converts both:\n\
-  kp = 20/13 Kp [1/s], ki = 20/13 Ki [1/s^2], chosen once so that the step's Kp = 13 gives\n\
-  kp = 20 /s, at which the twin's step approach saturates as the thesis's Fig. 9 does. So: step\n\
-  kp 20, ki 0.77; circle (Kp 3, Ki 1.8) kp 4.6, ki 2.8; figure-eight (Kp 15.5, Ki 1.2) kp 23.8,\n\
-  ki 1.8. Ki is taken per second; if the thesis summed errors per 0.1 s frame, its Ki would be\n\
-  ten times larger here. **This baseline is not the thesis's step**: at 10 Hz kp = 20 /s is\n\
-  kp dt = 2, the edge of stability for a bead that goes where it is pushed: on the twin (the\n\
-  easy one too) it rings about the target and does not settle in 40 s, where the thesis's\n\
-  settled in 15 s with 7 um. The thesis's PI set the coil current (force with the current squared, so its gain\n\
-  falls near the target); read as mA per pixel, or as 8-bit DAC counts at 0.8 A, its circle\n\
-  gains give 6 or 22 um/s on the twin against its 83, and its step winds up and does not settle\n\
-  either. Its units remain unknown.\n\
+- **The thesis's PI, as built (`thesis_pi_current`).** The thesis (Part I II-E, II-F) runs one PI\n\
+  per axis on the tracker's error, at 10 Hz, and its output is the current of the one coil on\n\
+  that axis's side, sent by an Arduino to the Elmo current sources. It states neither unit of its\n\
+  gains. `thesis_pi_current` reads them as **8-bit DAC counts per pixel** of error (full scale 255\n\
+  counts = 0.8 A, 2.34 um/px), with the integral **summed once per frame** (counts per pixel and\n\
+  frame), no anti-windup, one frame of actuation delay (the harder twin's), no prediction across\n\
+  it: Kp = 13, Ki = 0.5 for the step, 3 and 1.8 for the circle, 15.5 and 1.2 for the figure-eight.\n\
+  Why this reading: the output is a current (the thesis says so), the Arduino's DAC is 8-bit, the\n\
+  error comes from the tracker in pixels, and the loop runs once per frame, so a summed error is\n\
+  what \"Ki\" is in such a loop; and it is the reading under which the thesis's own step gains\n\
+  reproduce its Table I on the twin. **Table I's drift** (the `table1` experiment): sigma 3 um/s,\n\
+  the level PHYSICS.md says the thesis's figures are consistent with, with a 10 s correlation\n\
+  time (a slow heat- and air-driven flow; PHYSICS.md gives no time), one bead in view (the\n\
+  thesis prepared its experiments so; a second bead in its tracker's ROI corrupts the centroid),\n\
+  on the harder twin otherwise. At the twin's default 3 s correlation time the same sigma gives\n\
+  a steady state somewhat rougher than Table I's (median std 3.9 and 3.2 um, max 8.5 and 7.6 um\n\
+  over 10 seeds), at sigma 2 um/s and 3 s about Table I's again. The other experiments keep the\n\
+  twin's 15 um/s, 3 s. The force goes with the current squared, so the loop gain falls to zero at\n\
+  the target and the integral does the last micrometres: the slow final approach of Fig. 9. The\n\
+  integral term is held within the DAC's full scale (`control.pi_current.clamp_integral`, the\n\
+  usual implementation; the thesis does not say): without it the sum winds up over the whole\n\
+  approach and the bead overshoots by about the step itself. Read as mA per pixel the gains give\n\
+  a bead that barely moves.\n\
+- **The old reading (`thesis_pi_velocity`, an ablation; it was `thesis_pi`, and `thesis` in the\n\
+  step).** The gains read as a velocity gain, kp = 20/13 Kp [1/s], ki = 20/13 Ki [1/s^2], linearised\n\
+  by the axis allocator. It is not the thesis's controller: at 10 Hz the step's kp = 20 /s is\n\
+  kp dt = 2 with a frame of delay, a limit cycle about the target. Kept to show what the reading of\n\
+  the units does.\n\
 - **Where the twin differs from the thesis's rig.** The twin's field comes from the coil model\n\
   fitted to the thesis's FEM figures, not from a measurement of its rig; its drift is a random\n\
   process (15 um/s, 3 s correlation) standing in for the heat- and air-driven flow the thesis\n\
@@ -340,13 +492,24 @@ const NOTES: &str = "\n## Notes\n\n\
   commanded path (the waypoint polygon); `rms_shape_error_um` / `max_shape_error_um`: from the\n\
   ideal shape the waypoints stand for (the circle itself, the figure-eight's curve). The 36-gon\n\
   lies up to 2.3 um inside its circle, so a perfect follower shows about 1.6 um RMS shape error.\n\
+  `tracker_*`: the same errors from the tracker's estimate through the camera calibration, what a\n\
+  lab can report (the thesis's figures are its tracker's output); the plain names are from the\n\
+  twin's true position, which a lab never has.\n\
   `mean_speed_um_s` of a path run: the arc length its nearest point on the path advanced, over\n\
   the time (after the first 2 s); of the step: start-to-target distance over the time to first\n\
-  come within 10 um. `speed_to_limit`: that mean speed over the mean largest speed along the\n\
-  path's direction at the bead (`mean_limit_speed_um_s`: the allocator's largest-force query on\n\
-  the plant, the twin's true bead and field, so on the harder twin what physics allows, not what\n\
-  the controller's model believes).\n\
+  come within 10 um. `speed_to_limit` (issue 25, honest): the bead's progress along the commanded\n\
+  path (its displacement along the path's tangent) over the progress the plant's largest speed\n\
+  along the path would make at the same points and times (`mean_limit_speed_um_s`: the\n\
+  allocator's largest-force query on the plant, the twin's true bead and field, at the foot on\n\
+  the path); cutting inside a curve or a corner earns nothing, so it stays at or below about 1.\n\
+  Before issue 25 it was the arc speed over the limit at the bead, which exceeded 1 when the bead\n\
+  cut inside. `accurate_speed_um_s`: that progress counted only while within 5 um of the path, over\n\
+  the whole time: a controller that saturates and wanders earns little.\n\
   `settling_time_s`: last time outside 10 um of the target, empty when the bead ends outside.\n\
+  `max_error_um`: the larger per-axis steady-state maximum; `max_error_2d_um`: the largest\n\
+  distance in the plane (the thesis's 8.4 um is this one, from its 4.7 and 7.0 um per axis).\n\
+  Squares: `max_overshoot_um` the largest excursion outside the square, `max_corner_cut_um`\n\
+  the largest inside it (a corner cut inwards).\n\
   `lost_ticks`: ticks the tracker reported the bead lost.\n\
 - The planning scenes use a repulsion of twice the attraction (80 against 40): with equal\n\
   gains the field's equilibrium lies on the obstacle's surface and the bead touches it.\n\
@@ -408,7 +571,9 @@ fn reference_path(e: &Experiment) -> Vec<(f64, f64)> {
             }
             pts
         }
-        Task::Step { target } => vec![(e.start_um.x, e.start_um.y), (target.x, target.y)],
+        Task::Step { target, .. } => {
+            vec![(e.start_um.x, e.start_um.y), (target.x, target.y)]
+        }
         Task::Potential { target, .. }
         | Task::Astar { target, .. }
         | Task::Combined { target, .. } => {
@@ -521,25 +686,9 @@ pub fn write_path_plot(path: &FsPath, e: &Experiment, runs: &[&RunResult]) -> st
 
 /// Error against time: distance from the target (step, planning) or from the path.
 pub fn write_error_plot(path: &FsPath, e: &Experiment, runs: &[&RunResult]) -> std::io::Result<()> {
-    let error = |r: &RunResult, s: &super::metrics::Sample| -> f64 {
-        let p = s.truth();
-        match &e.task {
-            Task::Step { target } => (p - target).norm(),
-            Task::Follow { path } => {
-                if matches!(e.key, "circle" | "allocation" | "ablation") {
-                    p.norm() - 600.0
-                } else {
-                    path.distance_um(p)
-                }
-            }
-            Task::Potential { target, .. }
-            | Task::Astar { target, .. }
-            | Task::Combined { target, .. } => {
-                let _ = r;
-                (p - target).norm()
-            }
-        }
-    };
+    // The distance from the target, or from the ideal shape (a circle's radius error signed).
+    let error =
+        |_: &RunResult, s: &super::metrics::Sample| -> f64 { e.ideal.signed_error_um(s.truth()) };
     let t_max = runs.iter().map(|r| r.duration_s).fold(1.0, f64::max);
     let (mut lo, mut hi) = (0.0f64, 1.0f64);
     for r in runs {
@@ -632,4 +781,61 @@ pub fn write_all(dir: &FsPath, results: &[RunResult], info: &ReportInfo) -> std:
         serde_json::to_string_pretty(&metrics_json(results)).unwrap_or_default(),
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiments::metrics::{RunMetrics, StepMetrics, StepResult, TaskMetrics};
+    use crate::experiments::setups::Setup;
+
+    fn step_run(seed: u64, max_error_2d_um: f64, settled: bool) -> RunResult {
+        let truth = StepMetrics {
+            max_error_2d_um,
+            settling_time_s: if settled { 2.0 } else { f64::NAN },
+            ..StepMetrics::default()
+        };
+        RunResult {
+            experiment: "step",
+            seed,
+            setup: Setup::best(),
+            duration_s: 6.0,
+            samples: Vec::new(),
+            metrics: RunMetrics {
+                lost_ticks: 0.0,
+                faulted: false,
+                task: TaskMetrics::Step(StepResult {
+                    truth,
+                    tracker: truth,
+                }),
+            },
+            planned_um: Vec::new(),
+            fault: None,
+        }
+    }
+
+    /// Issue 25: medians of ten seeds hide up to four bad ones; the p90 (the 9th best of 10),
+    /// the worst and the pass rate show them.
+    #[test]
+    fn a_summary_has_the_median_p90_worst_and_pass_rate() {
+        let errors = [1.0, 1.2, 0.9, 1.1, 1.3, 8.0, 9.0, 1.0, 12.0, 20.0];
+        let runs: Vec<RunResult> = errors
+            .iter()
+            .enumerate()
+            .map(|(k, e)| step_run(k as u64, *e, k != 9))
+            .collect();
+        let refs: Vec<&RunResult> = runs.iter().collect();
+        let s = summary_of(&refs, Some(crate::experiments::table::STEP_GOAL));
+        assert_eq!(s.median["max_error_2d_um"], 1.25);
+        assert_eq!(s.p90["max_error_2d_um"], 12.0);
+        assert_eq!(s.worst["max_error_2d_um"], 20.0);
+        // Six seeds within 3 um (the last one never settled either).
+        assert_eq!(s.pass_rate, Some(0.6));
+        // Never settled counts as worst.
+        assert!(s.worst["settling_time_s"].is_nan());
+        let v = summary_json(&s);
+        for key in ["median", "p90", "worst", "pass_rate", "seeds"] {
+            assert!(!v[key].is_null(), "{key}: {v}");
+        }
+    }
 }
