@@ -14,7 +14,7 @@ TEST_PACKAGES := chromium
 
 CARGO ?= cargo
 
-.PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean \
+.PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean robustness \
 	firmware firmware-deps hil hil-deps pytest py-deps
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
@@ -66,6 +66,15 @@ test: test-deps web-deps
 	$(MAKE) --no-print-directory hil
 	$(MAKE) --no-print-directory e2e
 	$(MAKE) --no-print-directory pytest
+
+# The whole robustness sweep (issue 25): every scenario x the step at 10, 30 and 100 Hz, the
+# circle, the figure-eight and the smooth square, 10 seeds each, on every core, with the
+# release build; report, JSON and pass-rate heat maps in out/robustness/. `make test` runs a
+# bounded version (tests/experiments.rs). ROBUSTNESS_ARGS narrows it (--scenarios, --only,
+# --seeds).
+ROBUSTNESS_ARGS ?=
+robustness: build
+	./target/release/microsteer reproduce --robustness --out out/robustness $(ROBUSTNESS_ARGS)
 
 # Browser tests only: screenshots and fps.json go to target/e2e/. The binary is the one
 # `cargo test` builds (same features as the test build), so after `cargo test` nothing is

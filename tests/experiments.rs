@@ -299,6 +299,35 @@ fn the_same_seed_gives_the_same_run_bit_for_bit() {
     }
     // NaN metrics (never reached) compare by their text, like the samples.
     assert_eq!(format!("{:?}", a.metrics), format!("{:?}", b.metrics));
+    // And the robustness sweep's harshest twins too: the same seed, the same run.
+    use microsteer::experiments::robustness::scenarios;
+    let step = experiment("step");
+    for name in ["crowd", "timing", "heating"] {
+        let twin = scenarios()
+            .into_iter()
+            .find(|s| s.name == name)
+            .unwrap()
+            .twin;
+        let config = microsteer::config::Config::default();
+        let go = || {
+            microsteer::experiments::suite::run_with(
+                &step,
+                &Setup::best(),
+                2.0,
+                3,
+                &config,
+                &twin,
+                None,
+            )
+            .unwrap()
+        };
+        let (a, b) = (go(), go());
+        assert_eq!(
+            format!("{:?}", a.samples),
+            format!("{:?}", b.samples),
+            "{name}"
+        );
+    }
     assert_eq!(a.planned_um, b.planned_um);
 }
 
@@ -422,5 +451,203 @@ fn the_thesis_pi_as_built_reproduces_table_one() {
             let counts = i / 0.8 * 255.0;
             assert!((counts - counts.round()).abs() < 1e-3, "{i} A");
         }
+    }
+}
+
+/// Issue 25: every scenario of the sweep changes what the controller faces, against `nominal`
+/// with the same seed: the plant moves the bead elsewhere under the same currents, or the
+/// camera's timing differs, or the loop is told a wrong delay; and what it is not told stays
+/// as it was (the estimator's drift statistics).
+#[test]
+fn every_robustness_scenario_changes_what_the_controller_faces() {
+    use microsteer::config::Config;
+    use microsteer::experiments::robustness::scenarios;
+    use microsteer::experiments::suite::config_for;
+    use microsteer::physics::Currents;
+    use microsteer::rig::sim::{SimRig, SimWorld};
+    use microsteer::rig::{Camera, VirtualClock};
+    use nalgebra::Vector2;
+    let base = Config::default();
+    let all = scenarios();
+    let names: Vec<&str> = all.iter().map(|s| s.name).collect();
+    for want in [
+        "nominal",
+        "weaker",
+        "stronger",
+        "delay_low",
+        "delay_high",
+        "drift_fast",
+        "coils",
+        "crowd",
+        "sunk",
+        "timing",
+        "heating",
+    ] {
+        assert!(names.contains(&want), "{want} missing from {names:?}");
+    }
+    let config = |twin| config_for(&Setup::best(), 4, &base, twin).unwrap();
+    // The steered bead after 1.5 s of a fixed current pattern.
+    let open_loop = |c: &Config| {
+        let (plant, field) = microsteer::config::plant(c).unwrap();
+        let fov = (Vector2::new(-1.2e-3, -0.9e-3), Vector2::new(1.2e-3, 0.9e-3));
+        let mut w = SimWorld::new(&plant, field, fov);
+        w.command(Currents([0.7, 0.0, 0.4, 0.0]));
+        w.step(1.5);
+        w.beads()[0].position_m * 1e6
+    };
+    // The world's time against the frames' timestamps, and the last frame's number after 500
+    // delivered (at 1 % drops, none dropped in 500 has a chance of 0.7 %; the seed is fixed).
+    let camera = |c: &Config| {
+        let mut c = c.clone();
+        (c.camera.width_px, c.camera.height_px) = (160, 120);
+        let rig = SimRig::new(&c).unwrap();
+        let mut camera = rig.camera(Box::new(VirtualClock::new()));
+        let (mut off, mut last_seq) = (0.0f64, 0);
+        for _ in 0..500 {
+            let f = camera.next_frame().unwrap();
+            off = off.max((rig.handle().time_s() - f.timestamp_s).abs());
+            last_seq = f.seq;
+        }
+        (off, last_seq)
+    };
+    let nominal = config(&all[0].twin);
+    let (p0, t0) = (open_loop(&nominal), camera(&nominal));
+    let delay0 = nominal.estimator.actuation_delay_s;
+    for s in &all[1..] {
+        let c = config(&s.twin);
+        // Never told: the estimator keeps the nominal drift statistics.
+        assert_eq!(
+            c.estimator.drift_sigma_um_s,
+            nominal.estimator.drift_sigma_um_s
+        );
+        assert_eq!(
+            c.estimator.drift_correlation_s,
+            nominal.estimator.drift_correlation_s
+        );
+        let moved = (open_loop(&c) - p0).norm();
+        let timing = camera(&c);
+        let told = c.estimator.actuation_delay_s / delay0;
+        let changed = match s.name {
+            "delay_low" => (told - 0.7).abs() < 1e-12,
+            "delay_high" => (told - 1.3).abs() < 1e-12,
+            "timing" => timing.0 > 1e-4 && timing.1 > t0.1,
+            _ => moved > 2.0,
+        };
+        assert!(
+            changed,
+            "{}: the bead {moved} um off nominal's, timing {timing:?} (nominal {t0:?}), told {told} of the delay",
+            s.name
+        );
+        // The sim's true delay is the nominal's in every scenario.
+        assert_eq!(
+            c.sim.timing.actuation_delay_frames,
+            nominal.sim.timing.actuation_delay_frames
+        );
+    }
+}
+
+/// Issue 25 (bounded; `make robustness` runs the whole sweep): a few scenarios x one seed x
+/// short experiments through the sweep, its JSON `{scenario: {experiment: {setup: {"median",
+/// "p90", "worst", "pass_rate", "seeds"}}}}`, its report and its heat maps.
+#[test]
+fn the_robustness_sweep_writes_its_table_json_and_heat_map() {
+    use microsteer::experiments::robustness::{
+        experiments_for, run_sweep, scenarios, sweep_json, write_all, SweepInfo,
+    };
+    let plan: Vec<_> = scenarios()
+        .into_iter()
+        .filter(|s| ["nominal", "stronger", "timing"].contains(&s.name))
+        .map(|s| {
+            let experiments: Vec<_> = experiments_for(&s)
+                .into_iter()
+                .filter(|e| ["step_30hz", "circle"].contains(&e.key))
+                .map(|mut e| {
+                    e.runs
+                        .retain(|r| ["best", "thesis"].contains(&r.setup.label));
+                    // Long enough for the step to arrive (1000 um at about 300 um/s), so
+                    // its approach speed is defined; the circle's three seconds suffice.
+                    for r in &mut e.runs {
+                        r.duration_s = if e.key == "circle" { 3.0 } else { 5.0 };
+                    }
+                    e
+                })
+                .collect();
+            (s, experiments)
+        })
+        .collect();
+    let base = microsteer::config::Config::default();
+    let sweep = run_sweep(&base, plan, &[1], 2, &|_| {}).unwrap();
+    let v = sweep_json(&sweep);
+    let scenarios_in = v.as_object().unwrap();
+    assert_eq!(scenarios_in.len(), 3, "{v}");
+    for (scenario, experiments) in scenarios_in {
+        for (experiment, setups) in [
+            ("step_30hz", &["best"][..]),
+            ("circle", &["best", "thesis"]),
+        ] {
+            for setup in setups {
+                let s = &experiments[experiment][setup];
+                for key in ["median", "p90", "worst"] {
+                    assert!(s[key].is_object(), "{scenario}/{experiment}/{setup}: {s}");
+                }
+                assert_eq!(s["seeds"], 1);
+                let rate = s["pass_rate"].as_f64().unwrap();
+                assert!(rate == 0.0 || rate == 1.0, "{s}");
+            }
+        }
+        assert!(experiments["circle"]["best"]["median"]["speed_to_limit"].is_number());
+    }
+    // The plant changed: the stronger one is faster on the step.
+    let speed = |s: &str| {
+        v[s]["step_30hz"]["best"]["median"]["mean_speed_um_s"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(speed("stronger") > speed("nominal"), "{v}");
+    let dir = tempfile::tempdir().unwrap();
+    let info = SweepInfo {
+        seeds: vec![1],
+        wall_s: 1.0,
+        threads: 2,
+        config: "default".into(),
+    };
+    write_all(dir.path(), &sweep, &info).unwrap();
+    let md = std::fs::read_to_string(dir.path().join("robustness.md")).unwrap();
+    assert!(
+        md.contains("Simulated") && md.contains("`timing`") && md.contains("robustness_best.svg")
+    );
+    let svg = std::fs::read_to_string(dir.path().join("robustness_best.svg")).unwrap();
+    assert!(
+        svg.contains("<svg") && svg.contains("stronger") && svg.contains("circle"),
+        "{svg}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("robustness.json")).unwrap())
+            .unwrap();
+    assert_eq!(json, v);
+}
+
+/// `reproduce --robustness`'s arguments: a scenario it does not know, an experiment that is not
+/// in the sweep, `--scenarios` without `--robustness`: exit status 2, the name in the message.
+#[test]
+fn reproduce_robustness_refuses_what_it_does_not_know() {
+    for (args, needle) in [
+        (
+            &["--robustness", "--scenarios", "nominal,tsunami"][..],
+            "tsunami",
+        ),
+        (&["--robustness", "--only", "table1"], "table1"),
+        (&["--scenarios", "nominal"], "--robustness"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
+            .arg("reproduce")
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains(needle),
+            "{args:?}"
+        );
     }
 }

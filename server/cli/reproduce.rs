@@ -1,13 +1,14 @@
 //! `microsteer reproduce`: the thesis's experiments on the twin, over several seeds, as a
 //! markdown report, CSV samples and SVG plots (or one JSON object of every metric's median, p90,
-//! worst seed and pass rate).
+//! worst seed and pass rate); with `--robustness`, the same over the named scenarios of a twin
+//! that does not tell the controller the truth.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 use microsteer::config::Config;
-use microsteer::experiments::{report, suite};
+use microsteer::experiments::{report, robustness, suite};
 use microsteer::recording::{Recorder, RecordingConfig, StartRun};
 
 use super::{load_config, usage};
@@ -18,9 +19,18 @@ pub struct ReproduceArgs {
     #[arg(long, default_value = "out/reproduce")]
     out: PathBuf,
     /// Print `{experiment: {setup: {"median": {..}, "p90": {..}, "worst": {..}, "pass_rate": r,
-    /// "seeds": N}}}` on stdout.
+    /// "seeds": N}}}` on stdout (with `--robustness`: `{scenario: {experiment: {setup: ..}}}`).
     #[arg(long)]
     json: bool,
+    /// The robustness sweep: every scenario (`--scenarios`) x the step at 10, 30 and 100 Hz,
+    /// the circle, the figure-eight and the smooth square, with `best` and the thesis's
+    /// baselines; writes robustness.md, robustness.json and a pass-rate heat map per setup.
+    #[arg(long)]
+    robustness: bool,
+    /// With `--robustness`: only these scenarios (comma-separated: nominal, weaker, stronger,
+    /// delay_low, delay_high, drift_fast, coils, crowd, sunk, timing, heating).
+    #[arg(long)]
+    scenarios: Option<String>,
     /// First seed of the twin; the runs use `seeds` seeds from it.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -32,7 +42,8 @@ pub struct ReproduceArgs {
     jobs: Option<usize>,
     /// Only these experiments (comma-separated keys: step, table1, circle, figure_eight,
     /// square_simple, square_smooth, ablation, allocation, potential, local_minimum, astar,
-    /// time_objective, combined).
+    /// time_objective, combined; with `--robustness`: step_10hz, step_30hz, step_100hz, circle,
+    /// figure_eight, square_smooth).
     #[arg(long)]
     only: Option<String>,
     /// The twin: `harder` (the plant differs from the controller's model, actuation one frame
@@ -131,6 +142,8 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
     let ReproduceArgs {
         out,
         json,
+        robustness,
+        scenarios,
         seed,
         seeds,
         jobs,
@@ -169,17 +182,33 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
         twin.extra_beads = n;
     }
     let base = load_config(config_path)?;
-    let keys: Vec<&str> = suite::experiments().iter().map(|e| e.key).collect();
-    let wanted: Option<Vec<String>> = only
-        .as_deref()
-        .map(|o| o.split(',').map(|k| k.trim().to_string()).collect());
+    let list = |s: &Option<String>| -> Option<Vec<String>> {
+        s.as_deref()
+            .map(|o| o.split(',').map(|k| k.trim().to_string()).collect())
+    };
+    let wanted = list(&only);
+    let keys: Vec<&str> = if robustness {
+        robustness::experiments_for(&robustness::scenarios()[0])
+            .iter()
+            .map(|e| e.key)
+            .collect()
+    } else {
+        suite::experiments().iter().map(|e| e.key).collect()
+    };
     if let Some(w) = &wanted {
         if let Some(bad) = w.iter().find(|k| !keys.contains(&k.as_str())) {
             return Err(usage(format!(
-                "unknown experiment `{bad}`: use {}",
+                "unknown experiment `{bad}`{}: use {}",
+                if robustness { " for --robustness" } else { "" },
                 keys.join(", ")
             )));
         }
+    }
+    if scenarios.is_some() && !robustness {
+        return Err(usage("--scenarios needs --robustness"));
+    }
+    if robustness && record {
+        return Err(usage("--record does not go with --robustness"));
     }
     if seeds == 0 {
         return Err(usage("--seeds must be at least 1"));
@@ -188,6 +217,20 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
         return Err(usage("--jobs must be at least 1"));
     }
     let seed_list: Vec<u64> = (seed..seed.saturating_add(seeds)).collect();
+    if robustness {
+        let threads =
+            jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        return run_robustness(RobustnessRun {
+            base: &base,
+            config_path,
+            out: &out,
+            json,
+            scenarios: list(&scenarios),
+            only: wanted,
+            seeds: seed_list,
+            threads,
+        });
+    }
     // The run catalog records one run at a time.
     let threads = if record {
         1
@@ -284,6 +327,86 @@ pub fn run(args: ReproduceArgs, config_path: &Path) -> anyhow::Result<()> {
     eprintln!(
         "wrote {}/report.md, runs/*.csv, plots/*.svg in {:.0} s",
         out.display(),
+        info.wall_s
+    );
+    Ok(())
+}
+
+/// What `--robustness` runs.
+struct RobustnessRun<'a> {
+    base: &'a Config,
+    config_path: &'a Path,
+    out: &'a Path,
+    json: bool,
+    scenarios: Option<Vec<String>>,
+    only: Option<Vec<String>>,
+    seeds: Vec<u64>,
+    threads: usize,
+}
+
+/// `reproduce --robustness`: the sweep, its report and its JSON.
+fn run_robustness(r: RobustnessRun) -> anyhow::Result<()> {
+    let all = robustness::scenarios();
+    let names: Vec<&str> = all.iter().map(|s| s.name).collect();
+    if let Some(w) = &r.scenarios {
+        if let Some(bad) = w.iter().find(|k| !names.contains(&k.as_str())) {
+            return Err(usage(format!(
+                "unknown scenario `{bad}`: use {}",
+                names.join(", ")
+            )));
+        }
+    }
+    let plan: Vec<_> = all
+        .into_iter()
+        .filter(|s| {
+            r.scenarios
+                .as_ref()
+                .is_none_or(|w| w.iter().any(|k| k == s.name))
+        })
+        .map(|s| {
+            let experiments = robustness::experiments_for(&s)
+                .into_iter()
+                .filter(|e| r.only.as_ref().is_none_or(|w| w.iter().any(|k| k == e.key)))
+                .collect();
+            (s, experiments)
+        })
+        .collect();
+    eprintln!(
+        "robustness sweep on the digital twin (simulated) from {}: {} scenarios, {} seeds, {} runs at a time",
+        r.config_path.display(),
+        plan.len(),
+        r.seeds.len(),
+        r.threads
+    );
+    for (s, _) in &plan {
+        let setup = suite::Setup::best();
+        let own: Vec<String> = suite::overrides(&setup, r.seeds[0], r.base, &s.twin)
+            .iter()
+            .filter(|o| o.key.starts_with("sim.") || o.key.starts_with("estimator."))
+            .map(|o| format!("{} = {}", o.key, o.value))
+            .collect();
+        eprintln!("  {}: {}", s.name, own.join(", "));
+    }
+    let started = std::time::Instant::now();
+    let sweep = robustness::run_sweep(r.base, plan, &r.seeds, r.threads, &|line| {
+        eprintln!("{line}")
+    })?;
+    let info = robustness::SweepInfo {
+        seeds: r.seeds,
+        wall_s: started.elapsed().as_secs_f64(),
+        threads: r.threads,
+        config: r.config_path.display().to_string(),
+    };
+    robustness::write_all(r.out, &sweep, &info)
+        .with_context(|| format!("writing {}", r.out.display()))?;
+    if r.json {
+        println!("{}", robustness::sweep_json(&sweep));
+    } else {
+        println!("{}", robustness::markdown(&sweep, &info));
+    }
+    eprintln!(
+        "wrote {}/robustness.md, robustness.json, robustness_*.svg in {:.0} s",
+        r.out.display(),
         info.wall_s
     );
     Ok(())

@@ -1,5 +1,6 @@
 //! The experiment suite: the thesis's experiments on the twin, with the thesis's controllers
-//! and with the best one, and the reports they make. Everything here is simulated.
+//! and with the best one, the robustness sweep over twins that do not tell the controller the
+//! truth, and the reports they make. Everything here is simulated.
 //!
 //! | module | owns |
 //! | --- | --- |
@@ -8,13 +9,15 @@
 //! | [`twin`] | how hard the twin is, and what the loop is told of it |
 //! | [`runner`] | one run through the whole loop in virtual time; many on every core |
 //! | [`metrics`] | what the thesis measured and what a lab should, per task, from a run's samples |
-//! | [`report`] | markdown table, CSV per run, SVG plots, JSON |
+//! | [`robustness`] | the named scenarios and the sweep of `reproduce --robustness` |
+//! | [`report`] | markdown table, CSV per run, SVG plots, JSON; the sweep's heat map |
 //! | [`suite`] | the above as one namespace |
 //! | [`ideal_loop`] | a loop with perfect measurement, for testing the control laws alone |
 
 pub mod ideal_loop;
 pub mod metrics;
 pub mod report;
+pub mod robustness;
 pub mod runner;
 pub mod setups;
 pub mod suite;
