@@ -94,6 +94,39 @@ pub enum Goal {
     Follow { path: Path },
 }
 
+impl Goal {
+    /// The setpoint of a controller that steers at one waypoint at a time (thesis Part I: the
+    /// next waypoint once within `switch_radius_um` of this one), and whether an open path is
+    /// finished; `waypoint` is the controller's progress, moved on here. `None`: demand off
+    /// (idle, or a path without waypoints).
+    pub fn waypoint_setpoint(
+        &self,
+        waypoint: &mut usize,
+        position_um: Vector2<f64>,
+        switch_radius_um: f64,
+    ) -> Option<(Vector2<f64>, bool)> {
+        match self {
+            Goal::Idle => None,
+            Goal::Hold { target_um } => Some((*target_um, false)),
+            Goal::Follow { path } => {
+                let n = path.waypoints_um.len();
+                if n == 0 {
+                    return None;
+                }
+                let mut finished = false;
+                if (path.waypoints_um[*waypoint % n] - position_um).norm() < switch_radius_um {
+                    if path.closed || *waypoint + 1 < n {
+                        *waypoint += 1;
+                    } else {
+                        finished = true;
+                    }
+                }
+                Some((path.waypoints_um[*waypoint % n], finished))
+            }
+        }
+    }
+}
+
 pub trait Controller: Send {
     fn name(&self) -> &'static str;
 

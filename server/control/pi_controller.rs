@@ -84,25 +84,11 @@ impl Controller for PiController {
 
     fn update(&mut self, input: &mut ControlInput) -> ControlOutput {
         let p = input.position_um;
-        let (setpoint, finished) = match &self.goal {
-            Goal::Idle => return ControlOutput::off(),
-            Goal::Hold { target_um } => (*target_um, false),
-            Goal::Follow { path } => {
-                let n = path.waypoints_um.len();
-                if n == 0 {
-                    return ControlOutput::off();
-                }
-                let mut finished = false;
-                if (path.waypoints_um[self.waypoint % n] - p).norm() < self.params.switch_radius_um
-                {
-                    if path.closed || self.waypoint + 1 < n {
-                        self.waypoint += 1;
-                    } else {
-                        finished = true;
-                    }
-                }
-                (path.waypoints_um[self.waypoint % n], finished)
-            }
+        let Some((setpoint, finished)) =
+            self.goal
+                .waypoint_setpoint(&mut self.waypoint, p, self.params.switch_radius_um)
+        else {
+            return ControlOutput::off();
         };
         let e = setpoint - p;
         let v = e * self.params.kp_per_s + self.integral * self.params.ki_per_s2;

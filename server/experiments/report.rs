@@ -174,7 +174,8 @@ pub fn metrics_json_over(table: &[Experiment], results: &[RunResult]) -> Value {
     Value::Object(out)
 }
 
-fn fmt(v: Option<f64>) -> String {
+/// A table cell: a dash for none or NaN, three significant figures or so otherwise.
+pub(crate) fn fmt(v: Option<f64>) -> String {
     match v {
         None => "—".into(),
         Some(x) if x.is_nan() => "—".into(),

@@ -13,7 +13,7 @@ use std::path::Path as FsPath;
 use plotters::prelude::*;
 use serde_json::{json, Value};
 
-use super::report::{summarise_over, summary_json, Summary};
+use super::report::{fmt, summarise_over, summary_json, Summary};
 use super::runner::{run_jobs, Job, RunResult, SuiteError};
 use super::setups::Setup;
 use super::table::{
@@ -291,16 +291,6 @@ pub struct SweepInfo {
     pub wall_s: f64,
     pub threads: usize,
     pub config: String,
-}
-
-fn fmt(v: Option<f64>) -> String {
-    match v {
-        None => "—".into(),
-        Some(x) if x.is_nan() => "—".into(),
-        Some(x) if x.abs() >= 100.0 => format!("{x:.0}"),
-        Some(x) if x.abs() >= 10.0 => format!("{x:.1}"),
-        Some(x) => format!("{x:.2}"),
-    }
 }
 
 /// The metrics of each experiment the sweep's tables show: what its goal is made of.
