@@ -17,7 +17,7 @@ TEST_PACKAGES := chromium aravis-tools
 
 CARGO ?= cargo
 
-.PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean \
+.PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean robustness \
 	firmware firmware-deps hil hil-deps pytest py-deps fuzz-deps fuzz-api fuzz-api-quick smoke
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
@@ -77,6 +77,15 @@ test: test-deps web-deps
 	$(MAKE) --no-print-directory e2e
 	$(MAKE) --no-print-directory pytest
 	$(MAKE) --no-print-directory fuzz-api-quick
+
+# The whole robustness sweep (issue 25): every scenario x the step at 10, 30 and 100 Hz, the
+# circle, the figure-eight and the smooth square, 10 seeds each, on every core, with the
+# release build; report, JSON and pass-rate heat maps in out/robustness/. `make test` runs a
+# bounded version (tests/experiments.rs). ROBUSTNESS_ARGS narrows it (--scenarios, --only,
+# --seeds).
+ROBUSTNESS_ARGS ?=
+robustness: build
+	./target/release/microsteer reproduce --robustness --out out/robustness $(ROBUSTNESS_ARGS)
 
 # Browser tests only: screenshots and fps.json go to target/e2e/. Node's WebSocket (a flag on
 # Node 20) is for Foxglove's own protocol client in foxglove.test.mjs. The binary is the one

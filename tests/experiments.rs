@@ -13,11 +13,18 @@ fn the_best_controller_holds_a_step_target_within_the_goal() {
     let e = experiment("step");
     let r = run(&e, &Setup::best(), 6.0, 1).unwrap();
     assert!(r.fault.is_none(), "{:?}", r.fault);
-    let m = &r.metrics;
-    // Goal (issue 4): steady-state maximum error at most 3 um (thesis 8.4 um).
-    assert!(m["max_error_um"] <= 3.0, "{m:?}");
-    assert!(m["settling_time_s"] < 4.0, "{m:?}");
-    assert_eq!(m["lost_ticks"], 0.0);
+    let m = r.metrics.step().unwrap().truth;
+    // Goal (issue 4): steady-state maximum error at most 3 um (thesis 8.4 um, in the plane).
+    assert!(m.max_error_2d_um <= 3.0, "{m:?}");
+    assert!(m.max_error_x_um.max(m.max_error_y_um) <= m.max_error_2d_um);
+    assert!(m.settling_time_s < 4.0, "{m:?}");
+    assert_eq!(r.metrics.lost_ticks, 0.0);
+    // The tracker's estimate, through the calibrated camera, tells about the same.
+    let seen = r.metrics.step().unwrap().tracker;
+    assert!(
+        (seen.max_error_2d_um - m.max_error_2d_um).abs() < 1.0,
+        "{seen:?}"
+    );
 }
 
 /// Found by the harder twin (issue 15): with commands acting one frame plus 5 ms after the
@@ -39,9 +46,9 @@ fn the_step_holds_its_goal_with_the_actuation_delay_and_motion_blur() {
     let config = microsteer::config::Config::default();
     let r = run_with(&e, &Setup::best(), 6.0, 1, &config, &twin, None).unwrap();
     assert!(r.fault.is_none(), "{:?}", r.fault);
-    let m = &r.metrics;
-    assert!(m["max_error_um"] <= 2.0, "{m:?}");
-    assert!(m["lost_ticks"] <= 3.0, "{m:?}");
+    let m = r.metrics.step().unwrap().truth;
+    assert!(m.max_error_x_um.max(m.max_error_y_um) <= 2.0, "{m:?}");
+    assert!(r.metrics.lost_ticks <= 3.0, "{:?}", r.metrics);
 }
 
 /// Issue 14 item 3: across the view, the path A* plans for time beats the shortest path in
@@ -51,42 +58,43 @@ fn the_quickest_path_beats_the_shortest_one_on_the_twin() {
     let e = experiment("time_objective");
     let shortest = run(&e, &Setup::best(), 10.0, 1).unwrap();
     let quickest = run(&e, &Setup::best_time(), 10.0, 1).unwrap();
+    let plan = |r: &microsteer::experiments::suite::RunResult| *r.metrics.plan().unwrap();
     for r in [&shortest, &quickest] {
         assert!(r.fault.is_none(), "{}: {:?}", r.setup.label, r.fault);
-        assert_eq!(
-            r.metrics["reached"], 1.0,
-            "{}: {:?}",
-            r.setup.label, r.metrics
-        );
-        assert_eq!(r.metrics["lost_ticks"], 0.0, "{}", r.setup.label);
+        assert!(plan(r).reached, "{}: {:?}", r.setup.label, r.metrics);
+        assert_eq!(r.metrics.lost_ticks, 0.0, "{}", r.setup.label);
         // The prediction (cruise speeds, no acceleration) is within 10 % of the run.
-        let (predicted, measured) = (r.metrics["predicted_time_s"], r.metrics["time_to_target_s"]);
+        let (predicted, measured) = (plan(r).predicted_time_s.unwrap(), plan(r).time_to_target_s);
         assert!(
             (predicted - measured).abs() <= 0.1 * measured,
             "{}: predicted {predicted} s, measured {measured} s",
             r.setup.label
         );
     }
-    let (s, q) = (&shortest.metrics, &quickest.metrics);
+    let (s, q) = (plan(&shortest), plan(&quickest));
     assert!(
-        q["time_to_target_s"] < s["time_to_target_s"],
+        q.time_to_target_s < s.time_to_target_s,
         "quickest {q:?} vs shortest {s:?}"
     );
-    assert!(q["predicted_time_s"] < s["predicted_time_s"]);
-    assert!(s["planned_length_um"] <= q["planned_length_um"] + 1e-6);
+    assert!(q.predicted_time_s < s.predicted_time_s);
+    assert!(s.planned_length_um.unwrap() <= q.planned_length_um.unwrap() + 1e-6);
 }
 
 #[test]
 fn the_thesis_pi_drives_one_coil_per_axis_and_smooth_switching_helps() {
     let step = experiment("step");
-    let r = run(&step, &Setup::thesis_pi(), 12.0, 1).unwrap();
-    assert!(
-        r.metrics["speed_x_um_s"] < 215.0 && r.metrics["speed_y_um_s"] < 215.0,
-        "{:?}",
-        r.metrics
-    );
-    for s in &r.samples {
-        assert!(s.i_px_a == 0.0 || s.i_mx_a == 0.0, "both x coils on");
+    for setup in [Setup::thesis_pi(), Setup::thesis_pi_current()] {
+        let r = run(&step, &setup, 12.0, 1).unwrap();
+        let m = r.metrics.step().unwrap().truth;
+        assert!(
+            m.speed_x_um_s < 215.0 && m.speed_y_um_s < 215.0,
+            "{}: {m:?}",
+            setup.label
+        );
+        for s in &r.samples {
+            assert!(s.i_px_a == 0.0 || s.i_mx_a == 0.0, "both x coils on");
+            assert!(s.i_py_a == 0.0 || s.i_my_a == 0.0, "both y coils on");
+        }
     }
     let simple = run(
         &experiment("square_simple"),
@@ -102,11 +110,14 @@ fn the_thesis_pi_drives_one_coil_per_axis_and_smooth_switching_helps() {
         1,
     )
     .unwrap();
+    let overshoot = |r: &microsteer::experiments::suite::RunResult| {
+        r.metrics.follow().unwrap().max_overshoot_um.unwrap()
+    };
     assert!(
-        smooth.metrics["max_overshoot_um"] < simple.metrics["max_overshoot_um"],
+        overshoot(&smooth) < overshoot(&simple),
         "smooth {} vs simple {}",
-        smooth.metrics["max_overshoot_um"],
-        simple.metrics["max_overshoot_um"]
+        overshoot(&smooth),
+        overshoot(&simple)
     );
 }
 
@@ -120,11 +131,11 @@ fn the_potential_field_gets_stuck_where_the_thesis_did_and_ours_does_not() {
         1,
     )
     .unwrap();
-    assert_eq!(thesis.metrics["stuck"], 1.0, "{:?}", thesis.metrics);
-    assert_eq!(thesis.metrics["reached"], 0.0);
+    let t = thesis.metrics.plan().unwrap();
+    assert!(t.stuck && !t.reached, "{t:?}");
     let best = run(&e, &Setup::best(), 10.0, 1).unwrap();
-    assert_eq!(best.metrics["reached"], 1.0, "{:?}", best.metrics);
-    assert_eq!(best.metrics["collisions"], 0.0);
+    let b = best.metrics.plan().unwrap();
+    assert!(b.reached && !b.collisions, "{b:?}");
 }
 
 #[test]
@@ -169,7 +180,10 @@ fn reproduce_writes_the_report_csv_plots_and_json() {
     for who in ["thesis", "best"] {
         let s = &v["square_smooth"][who];
         assert_eq!(s["seeds"], 2, "{s}");
-        for k in ["median", "worst"] {
+        let rate = s["pass_rate"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&rate), "{s}");
+        for k in ["median", "p90", "worst"] {
+            assert!(s[k]["max_corner_cut_um"].as_f64().unwrap() >= 0.0, "{s}");
             let overshoot = s[k]["max_overshoot_um"].as_f64().unwrap();
             assert!(overshoot.is_finite() && overshoot >= 0.0);
             assert!(s[k]["mean_speed_um_s"].as_f64().unwrap() > 60.0, "{s}");
@@ -285,6 +299,35 @@ fn the_same_seed_gives_the_same_run_bit_for_bit() {
     }
     // NaN metrics (never reached) compare by their text, like the samples.
     assert_eq!(format!("{:?}", a.metrics), format!("{:?}", b.metrics));
+    // And the robustness sweep's harshest twins too: the same seed, the same run.
+    use microsteer::experiments::robustness::scenarios;
+    let step = experiment("step");
+    for name in ["crowd", "timing", "heating"] {
+        let twin = scenarios()
+            .into_iter()
+            .find(|s| s.name == name)
+            .unwrap()
+            .twin;
+        let config = microsteer::config::Config::default();
+        let go = || {
+            microsteer::experiments::suite::run_with(
+                &step,
+                &Setup::best(),
+                2.0,
+                3,
+                &config,
+                &twin,
+                None,
+            )
+            .unwrap()
+        };
+        let (a, b) = (go(), go());
+        assert_eq!(
+            format!("{:?}", a.samples),
+            format!("{:?}", b.samples),
+            "{name}"
+        );
+    }
     assert_eq!(a.planned_um, b.planned_um);
 }
 
@@ -298,11 +341,12 @@ fn fair_gains_and_every_override_reach_the_config() {
     let base = Config::default();
     let gains = |key: &str| {
         let e = experiment(key);
-        let (setup, _) = e
+        let setup = &e
             .runs
             .iter()
-            .find(|(s, _)| s.controller == microsteer::control::ControllerKind::Pi)
-            .unwrap();
+            .find(|r| r.setup.controller == microsteer::control::ControllerKind::Pi)
+            .unwrap()
+            .setup;
         let c = config_for(setup, 3, &base, &Twin::easy()).unwrap();
         (c.control.pi.kp_per_s, c.control.pi.ki_per_s2)
     };
@@ -316,6 +360,33 @@ fn fair_gains_and_every_override_reach_the_config() {
         assert!((kp / ki - ti).abs() < 1e-9, "{key}: {kp} / {ki}");
     }
     assert!((gains("step").0 - 20.0).abs() < 1e-9);
+    // The thesis's controller as built gets its gains as they are, in DAC counts per pixel.
+    for (key, kp, ki) in [
+        ("step", 13.0, 0.5),
+        ("circle", 3.0, 1.8),
+        ("figure_eight", 15.5, 1.2),
+    ] {
+        let e = experiment(key);
+        let setup = &e
+            .runs
+            .iter()
+            .find(|r| r.setup.label == "thesis_pi_current")
+            .unwrap()
+            .setup;
+        let c = config_for(setup, 3, &base, &Twin::easy()).unwrap();
+        assert_eq!(
+            c.control.controller,
+            microsteer::control::ControllerKind::PiCurrent
+        );
+        assert_eq!(
+            (
+                c.control.pi_current.kp_counts_per_px,
+                c.control.pi_current.ki_counts_per_px
+            ),
+            (kp, ki),
+            "{key}"
+        );
+    }
     let best = Setup::best();
     let twin = Twin::harder();
     let c = config_for(&best, 5, &base, &twin).unwrap();
@@ -339,4 +410,244 @@ fn fair_gains_and_every_override_reach_the_config() {
     assert!(!c.control.follower.drift_compensation);
     let e = experiment("potential");
     assert!(best.what_it_runs(&e.task).contains("planner: combined"));
+}
+
+/// Issue 25: Table I of the thesis (settling about 15 s, steady-state std 1.8 and 2.0 um and
+/// largest error 4.7 and 7.0 um per axis), reproduced by the thesis's controller as built at the
+/// thesis's drift: one seed here (the report runs ten), checked within Table I's spread.
+#[test]
+fn the_thesis_pi_as_built_reproduces_table_one() {
+    use microsteer::experiments::suite::{run_with, Twin};
+    let e = experiment("table1");
+    let run = &e.runs[0];
+    assert_eq!(run.setup.label, "thesis_pi_current");
+    let config = microsteer::config::Config::default();
+    let r = run_with(
+        &e,
+        &run.setup,
+        run.duration_s,
+        2,
+        &config,
+        &Twin::harder(),
+        None,
+    )
+    .unwrap();
+    assert!(r.fault.is_none(), "{:?}", r.fault);
+    let m = r.metrics.step().unwrap().tracker;
+    assert!(m.settling_time_s <= 20.0, "{m:?}");
+    for (std, max) in [
+        (m.std_error_x_um, m.max_error_x_um),
+        (m.std_error_y_um, m.max_error_y_um),
+    ] {
+        assert!(
+            (1.0..=4.0).contains(&std) && (3.0..=10.0).contains(&max),
+            "{m:?}"
+        );
+    }
+    // One coil per axis, each at whole DAC counts of 0.8 A / 255.
+    for s in &r.samples {
+        assert!(s.i_px_a == 0.0 || s.i_mx_a == 0.0);
+        for i in [s.i_px_a, s.i_mx_a, s.i_py_a, s.i_my_a] {
+            let counts = i / 0.8 * 255.0;
+            assert!((counts - counts.round()).abs() < 1e-3, "{i} A");
+        }
+    }
+}
+
+/// Issue 25: every scenario of the sweep changes what the controller faces, against `nominal`
+/// with the same seed: the plant moves the bead elsewhere under the same currents, or the
+/// camera's timing differs, or the loop is told a wrong delay; and what it is not told stays
+/// as it was (the estimator's drift statistics).
+#[test]
+fn every_robustness_scenario_changes_what_the_controller_faces() {
+    use microsteer::config::Config;
+    use microsteer::experiments::robustness::scenarios;
+    use microsteer::experiments::suite::config_for;
+    use microsteer::physics::Currents;
+    use microsteer::rig::sim::{SimRig, SimWorld};
+    use microsteer::rig::{Camera, VirtualClock};
+    use nalgebra::Vector2;
+    let base = Config::default();
+    let all = scenarios();
+    let names: Vec<&str> = all.iter().map(|s| s.name).collect();
+    for want in [
+        "nominal",
+        "weaker",
+        "stronger",
+        "delay_low",
+        "delay_high",
+        "drift_fast",
+        "coils",
+        "crowd",
+        "sunk",
+        "timing",
+        "heating",
+    ] {
+        assert!(names.contains(&want), "{want} missing from {names:?}");
+    }
+    let config = |twin| config_for(&Setup::best(), 4, &base, twin).unwrap();
+    // The steered bead after 1.5 s of a fixed current pattern.
+    let open_loop = |c: &Config| {
+        let (plant, field) = microsteer::config::plant(c).unwrap();
+        let fov = (Vector2::new(-1.2e-3, -0.9e-3), Vector2::new(1.2e-3, 0.9e-3));
+        let mut w = SimWorld::new(&plant, field, fov);
+        w.command(Currents([0.7, 0.0, 0.4, 0.0]));
+        w.step(1.5);
+        w.beads()[0].position_m * 1e6
+    };
+    // The world's time against the frames' timestamps, and the last frame's number after 500
+    // delivered (at 1 % drops, none dropped in 500 has a chance of 0.7 %; the seed is fixed).
+    let camera = |c: &Config| {
+        let mut c = c.clone();
+        (c.camera.width_px, c.camera.height_px) = (160, 120);
+        let rig = SimRig::new(&c).unwrap();
+        let mut camera = rig.camera(Box::new(VirtualClock::new()));
+        let (mut off, mut last_seq) = (0.0f64, 0);
+        for _ in 0..500 {
+            let f = camera.next_frame().unwrap();
+            off = off.max((rig.handle().time_s() - f.timestamp_s).abs());
+            last_seq = f.seq;
+        }
+        (off, last_seq)
+    };
+    let nominal = config(&all[0].twin);
+    let (p0, t0) = (open_loop(&nominal), camera(&nominal));
+    let delay0 = nominal.estimator.actuation_delay_s;
+    for s in &all[1..] {
+        let c = config(&s.twin);
+        // Never told: the estimator keeps the nominal drift statistics.
+        assert_eq!(
+            c.estimator.drift_sigma_um_s,
+            nominal.estimator.drift_sigma_um_s
+        );
+        assert_eq!(
+            c.estimator.drift_correlation_s,
+            nominal.estimator.drift_correlation_s
+        );
+        let moved = (open_loop(&c) - p0).norm();
+        let timing = camera(&c);
+        let told = c.estimator.actuation_delay_s / delay0;
+        let changed = match s.name {
+            "delay_low" => (told - 0.7).abs() < 1e-12,
+            "delay_high" => (told - 1.3).abs() < 1e-12,
+            "timing" => timing.0 > 1e-4 && timing.1 > t0.1,
+            _ => moved > 2.0,
+        };
+        assert!(
+            changed,
+            "{}: the bead {moved} um off nominal's, timing {timing:?} (nominal {t0:?}), told {told} of the delay",
+            s.name
+        );
+        // The sim's true delay is the nominal's in every scenario.
+        assert_eq!(
+            c.sim.timing.actuation_delay_frames,
+            nominal.sim.timing.actuation_delay_frames
+        );
+    }
+}
+
+/// Issue 25 (bounded; `make robustness` runs the whole sweep): a few scenarios x one seed x
+/// short experiments through the sweep, its JSON `{scenario: {experiment: {setup: {"median",
+/// "p90", "worst", "pass_rate", "seeds"}}}}`, its report and its heat maps.
+#[test]
+fn the_robustness_sweep_writes_its_table_json_and_heat_map() {
+    use microsteer::experiments::robustness::{
+        experiments_for, run_sweep, scenarios, sweep_json, write_all, SweepInfo,
+    };
+    let plan: Vec<_> = scenarios()
+        .into_iter()
+        .filter(|s| ["nominal", "stronger", "timing"].contains(&s.name))
+        .map(|s| {
+            let experiments: Vec<_> = experiments_for(&s)
+                .into_iter()
+                .filter(|e| ["step_30hz", "circle"].contains(&e.key))
+                .map(|mut e| {
+                    e.runs
+                        .retain(|r| ["best", "thesis"].contains(&r.setup.label));
+                    // Long enough for the step to arrive (1000 um at about 300 um/s), so
+                    // its approach speed is defined; the circle's three seconds suffice.
+                    for r in &mut e.runs {
+                        r.duration_s = if e.key == "circle" { 3.0 } else { 5.0 };
+                    }
+                    e
+                })
+                .collect();
+            (s, experiments)
+        })
+        .collect();
+    let base = microsteer::config::Config::default();
+    let sweep = run_sweep(&base, plan, &[1], 2, &|_| {}).unwrap();
+    let v = sweep_json(&sweep);
+    let scenarios_in = v.as_object().unwrap();
+    assert_eq!(scenarios_in.len(), 3, "{v}");
+    for (scenario, experiments) in scenarios_in {
+        for (experiment, setups) in [
+            ("step_30hz", &["best"][..]),
+            ("circle", &["best", "thesis"]),
+        ] {
+            for setup in setups {
+                let s = &experiments[experiment][setup];
+                for key in ["median", "p90", "worst"] {
+                    assert!(s[key].is_object(), "{scenario}/{experiment}/{setup}: {s}");
+                }
+                assert_eq!(s["seeds"], 1);
+                let rate = s["pass_rate"].as_f64().unwrap();
+                assert!(rate == 0.0 || rate == 1.0, "{s}");
+            }
+        }
+        assert!(experiments["circle"]["best"]["median"]["speed_to_limit"].is_number());
+    }
+    // The plant changed: the stronger one is faster on the step.
+    let speed = |s: &str| {
+        v[s]["step_30hz"]["best"]["median"]["mean_speed_um_s"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(speed("stronger") > speed("nominal"), "{v}");
+    let dir = tempfile::tempdir().unwrap();
+    let info = SweepInfo {
+        seeds: vec![1],
+        wall_s: 1.0,
+        threads: 2,
+        config: "default".into(),
+    };
+    write_all(dir.path(), &sweep, &info).unwrap();
+    let md = std::fs::read_to_string(dir.path().join("robustness.md")).unwrap();
+    assert!(
+        md.contains("Simulated") && md.contains("`timing`") && md.contains("robustness_best.svg")
+    );
+    let svg = std::fs::read_to_string(dir.path().join("robustness_best.svg")).unwrap();
+    assert!(
+        svg.contains("<svg") && svg.contains("stronger") && svg.contains("circle"),
+        "{svg}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("robustness.json")).unwrap())
+            .unwrap();
+    assert_eq!(json, v);
+}
+
+/// `reproduce --robustness`'s arguments: a scenario it does not know, an experiment that is not
+/// in the sweep, `--scenarios` without `--robustness`: exit status 2, the name in the message.
+#[test]
+fn reproduce_robustness_refuses_what_it_does_not_know() {
+    for (args, needle) in [
+        (
+            &["--robustness", "--scenarios", "nominal,tsunami"][..],
+            "tsunami",
+        ),
+        (&["--robustness", "--only", "table1"], "table1"),
+        (&["--scenarios", "nominal"], "--robustness"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
+            .arg("reproduce")
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains(needle),
+            "{args:?}"
+        );
+    }
 }

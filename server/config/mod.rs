@@ -34,15 +34,15 @@ pub use crate::physics::{CoilConfig, FieldConfig, FieldModelKind, ParticleConfig
 pub use crate::planning::PlanningConfig;
 pub use crate::recording::RecordingConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
-pub use compose::{field_model, force_model, plant};
+pub use compose::{field_model, force_model, plant, plant_draws, PlantDraws};
 pub use defaults::{ConfigSource, DEFAULT_CONFIG_TOML};
 pub use genicam_config::GenicamConfig;
 pub use hardware_config::{CoilBackend, HardwareConfig, SerialConfig};
 pub use loop_config::LoopConfig;
 pub use server_config::ServerConfig;
 pub use sim_config::{
-    DisturbanceConfig, MarkerPlateConfig, PlantMismatchConfig, SimCameraConfig, SimConfig,
-    SimTimingConfig,
+    DisturbanceConfig, FloorConfig, MarkerPlateConfig, PlantMismatchConfig, SimCameraConfig,
+    SimConfig, SimTimingConfig, ThermalConfig,
 };
 
 /// Why a configuration was refused. Messages name the offending key.
@@ -186,6 +186,15 @@ impl Config {
         self.server.validate().map_err(section("server"))?;
         self.recording.validate().map_err(section("recording"))?;
         self.control.validate().map_err(section("control"))?;
+        if self.control.pi_current.full_scale_a > self.coils.max_current_a {
+            return Err(ConfigError::invalid(
+                "control.pi_current.full_scale_a",
+                format!(
+                    "must be at most coils.max_current_a ({} A), got {}",
+                    self.coils.max_current_a, self.control.pi_current.full_scale_a
+                ),
+            ));
+        }
         self.sim.validate().map_err(section("sim"))?;
         let limit_um = self.rig.reservoir_width_um * 0.5 - self.particle.diameter_um * 0.5;
         for (key, v) in [

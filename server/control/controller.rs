@@ -28,6 +28,9 @@ pub enum Demand {
         direction: Vector2<f64>,
         fraction: f64,
     },
+    /// These coil currents, `[+x, -x, +y, -y]` [A], with no allocation (thesis Part I: its PI
+    /// set each axis's coil current itself, [`super::PiCurrentController`]).
+    Currents { currents_a: [f64; 4] },
 }
 
 /// The largest speed the coils can give the bead through the water here.
@@ -91,6 +94,39 @@ pub enum Goal {
     Follow { path: Path },
 }
 
+impl Goal {
+    /// The setpoint of a controller that steers at one waypoint at a time (thesis Part I: the
+    /// next waypoint once within `switch_radius_um` of this one), and whether an open path is
+    /// finished; `waypoint` is the controller's progress, moved on here. `None`: demand off
+    /// (idle, or a path without waypoints).
+    pub fn waypoint_setpoint(
+        &self,
+        waypoint: &mut usize,
+        position_um: Vector2<f64>,
+        switch_radius_um: f64,
+    ) -> Option<(Vector2<f64>, bool)> {
+        match self {
+            Goal::Idle => None,
+            Goal::Hold { target_um } => Some((*target_um, false)),
+            Goal::Follow { path } => {
+                let n = path.waypoints_um.len();
+                if n == 0 {
+                    return None;
+                }
+                let mut finished = false;
+                if (path.waypoints_um[*waypoint % n] - position_um).norm() < switch_radius_um {
+                    if path.closed || *waypoint + 1 < n {
+                        *waypoint += 1;
+                    } else {
+                        finished = true;
+                    }
+                }
+                Some((path.waypoints_um[*waypoint % n], finished))
+            }
+        }
+    }
+}
+
 pub trait Controller: Send {
     fn name(&self) -> &'static str;
 
@@ -148,6 +184,9 @@ pub enum ControllerKind {
     /// Ours: the path follower.
     #[default]
     Follower,
+    /// Thesis Part I as built: PI per axis on the pixel error, its output the coil current in
+    /// DAC counts.
+    PiCurrent,
 }
 
 impl std::str::FromStr for ControllerKind {
@@ -157,8 +196,9 @@ impl std::str::FromStr for ControllerKind {
             "pi" => Ok(ControllerKind::Pi),
             "line" => Ok(ControllerKind::Line),
             "follower" => Ok(ControllerKind::Follower),
+            "pi_current" => Ok(ControllerKind::PiCurrent),
             other => Err(format!(
-                "unknown controller `{other}`: use pi, line or follower"
+                "unknown controller `{other}`: use pi, pi_current, line or follower"
             )),
         }
     }
