@@ -3,8 +3,10 @@
 //! on the scene, so it is computed once, when first asked for, and every client then gets the
 //! same map; clients asking while it is computed wait for that one.
 //!
-//! The computation is one detached job on a thread of its own at nice +10 (its worker threads
-//! inherit that), not part of any request: a client that gives up does not cancel it, so a
+//! The computation is one detached job on a thread of its own, at the server's priority (not
+//! nice +10 as the viewers' field maps: the one map per start must finish; at nice +10 on a busy
+//! machine it took over a minute; on a rig the loop runs real-time above it), not part of any
+//! request: a client that gives up does not cancel it, so a
 //! flood of abandoned requests cannot start one map each (issue 24 review: twelve abandoned
 //! requests had left 23 threads computing); one that failed is tried again by the next request.
 
@@ -74,7 +76,7 @@ impl AuthorityMapCache {
 }
 
 /// How long a request waits for a map being computed before it is answered `busy`.
-pub const REQUEST_WAIT: std::time::Duration = std::time::Duration::from_secs(3);
+pub const REQUEST_WAIT: std::time::Duration = std::time::Duration::from_secs(8);
 /// The `Retry-After` of that answer [s].
 const RETRY_AFTER_S: u64 = 5;
 
@@ -87,7 +89,6 @@ fn start(
     let spawned = std::thread::Builder::new()
         .name("authority-map".into())
         .spawn(move || {
-            super::compute_pool::lower_priority();
             let model = crate::physics::ForceModel::new(field, &config.particle, &config.water);
             let limit = config.coils.max_current_a;
             let map = AuthorityMap::over_camera_view(&model, &config.camera, limit, &CpuAuthority)
