@@ -61,3 +61,19 @@ fn the_binary_alone_in_an_empty_folder_serves_the_page_on_the_built_in_config() 
         .collect();
     assert_eq!(beside, vec![std::ffi::OsString::from("microsteer")]);
 }
+
+/// `microsteer config --print-default` writes the configuration the binary runs on without a
+/// file: config/sim.toml as it was built in, which parses and validates as it is.
+#[test]
+fn config_print_default_writes_the_built_in_configuration() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_microsteer"))
+        .args(["config", "--print-default"])
+        .current_dir(std::env::temp_dir())
+        .output()
+        .expect("run microsteer config --print-default");
+    assert!(out.status.success(), "{out:?}");
+    let text = String::from_utf8(out.stdout).expect("UTF-8");
+    assert_eq!(text, include_str!("../config/sim.toml"));
+    let config: microsteer::config::Config = toml::from_str(&text).expect("it parses");
+    config.validate().expect("it validates");
+}

@@ -189,14 +189,20 @@ async fn jog_over_rest_takes_the_lease_and_refusals_name_the_field() {
     assert_eq!(status, 200, "{answer}");
     assert_eq!(answer["started"], true);
     assert_eq!(s.handle.telemetry().mode, Mode::Jog);
-    // Another operator is refused while alice holds the lease.
+    // Another operator is refused while alice holds the lease: bob could not take it, so his
+    // jog carries no lease id (401 lease_required, as any command without one).
     let (status, answer) = put_jog(&s, Who::Operator("bob"), body.clone()).await;
-    assert_eq!(status, 409, "{answer}");
+    assert_eq!(
+        (status, &answer["error"]),
+        (401, &json!("lease_required")),
+        "{answer}"
+    );
     for _ in 0..5 {
         let (status, answer) = put_jog(&s, Who::Operator("alice"), body.clone()).await;
         assert_eq!((status, &answer["started"]), (200, &json!(false)));
     }
-    // The audit log keeps the jog that started (and bob's refused one), not every refresh.
+    // The audit log keeps the jog that started (and bob's refused ones: the tests' client, as
+    // a script would, tries once more after lease_required), not every refresh.
     let (_, audit) = call(&s, "GET", "/api/v1/audit", Who::Operator("alice"), None).await;
     let jogs = |client: &str, ok: bool| {
         audit["entries"]
@@ -206,7 +212,7 @@ async fn jog_over_rest_takes_the_lease_and_refusals_name_the_field() {
             .filter(|e| e["action"] == "jog" && e["client"] == client && e["ok"] == ok)
             .count()
     };
-    assert_eq!((jogs("alice", true), jogs("bob", false)), (1, 1), "{audit}");
+    assert_eq!((jogs("alice", true), jogs("bob", false)), (1, 2), "{audit}");
     let too_fast = json!({"vx_um_s": 1e4, "vy_um_s": 0.0});
     let (status, answer) = put_jog(&s, Who::Operator("alice"), too_fast).await;
     assert_eq!(
