@@ -56,15 +56,16 @@ impl AuthorityMapCache {
             .unwrap_or_else(|| Err(ApiError::internal("no authority map")))
     }
 
-    /// The map for a request: [`get`](Self::get), waiting at most [`REQUEST_WAIT`]; while it
-    /// is still being computed, 503 `busy` with `Retry-After` (the computation goes on), so no
+    /// The map for a request: [`get`](Self::get), waiting at most `wait`; while it is still
+    /// being computed then, 503 `busy` with `Retry-After` (the computation goes on), so no
     /// request hangs on it (on a busy machine the first map takes tens of seconds).
     pub async fn get_for_request(
         &self,
         config: &Arc<Config>,
         field: &Arc<dyn crate::physics::FieldModel>,
+        wait: std::time::Duration,
     ) -> Result<Arc<AuthorityMap>, ApiError> {
-        tokio::time::timeout(REQUEST_WAIT, self.get(config, field))
+        tokio::time::timeout(wait, self.get(config, field))
             .await
             .unwrap_or_else(|_| {
                 Err(ApiError::busy(
@@ -75,8 +76,13 @@ impl AuthorityMapCache {
     }
 }
 
-/// How long a request waits for a map being computed before it is answered `busy`.
+/// How long a command (a plan with the time objective) waits for a map being computed before
+/// it is answered `busy`: under a client's usual 10 s read timeout.
 pub const REQUEST_WAIT: std::time::Duration = std::time::Duration::from_secs(8);
+/// How long `GET /authoritymap` waits: the page asks for the map when the overlay is switched
+/// on and waits for it (a browser logs every 503 as an error); waiters share the one
+/// computation and cost nothing more.
+pub const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
 /// The `Retry-After` of that answer [s].
 const RETRY_AFTER_S: u64 = 5;
 

@@ -202,7 +202,7 @@ pub async fn authoritymap(
     check_directions(directions)?;
     let map = s
         .authority_maps
-        .get_for_request(&s.config, &s.field)
+        .get_for_request(&s.config, &s.field, super::authority_cache::MAP_WAIT)
         .await?;
     let every = all / directions;
     let cells = map.speeds_um_s.chunks(all);
