@@ -97,11 +97,25 @@ fn a_jog_beyond_its_bounds_is_refused_by_name_and_changes_nothing() {
     let (field, message) = invalid_field(&e);
     assert_eq!(field, "velocity_um_s");
     assert!(message.contains("loop.jog_max_speed_um_s"), "{message}");
-    // Within the setting but beyond the coils' reach in that direction at the bead.
+    // Components within the setting, the vector longer than it: a conflict naming the field.
+    let e = core.jog(Vector2::new(4000.0, 4000.0)).unwrap_err();
+    let CommandError::Conflict { message } = &e else {
+        panic!("{e:?}")
+    };
+    assert!(
+        message.starts_with("velocity_um_s") && message.contains("loop.jog_max_speed_um_s"),
+        "{message}"
+    );
+    // Within the setting but beyond the coils' reach in that direction at the bead: it depends
+    // on where the bead is, a conflict naming the field.
     let e = core.jog(Vector2::new(0.0, 3000.0)).unwrap_err();
-    let (field, message) = invalid_field(&e);
-    assert_eq!(field, "velocity_um_s");
-    assert!(message.contains("force-authority"), "{message}");
+    let CommandError::Conflict { message } = &e else {
+        panic!("{e:?}")
+    };
+    assert!(
+        message.starts_with("velocity_um_s") && message.contains("force-authority"),
+        "{message}"
+    );
     assert_eq!(core.mode(), Mode::Idle, "a refused jog changes nothing");
     assert_eq!(core.telemetry().jog.velocity_um_s, None);
     // The reach a jog is checked against is the force-authority map's value at the bead,

@@ -39,6 +39,8 @@ pub struct InputSpec {
     pub bead_diameter_um: Range,
     /// `GET /events?wait_s=`: how long a long-poll may wait [s] (`server.max_event_wait_s`).
     pub event_wait_s: Range,
+    /// One component of a jog's velocity [um/s] (`loop.jog_max_speed_um_s`).
+    pub jog_component_um_s: Range,
 }
 
 impl InputSpec {
@@ -52,6 +54,10 @@ impl InputSpec {
             current_a: Currents::range_a(config.coils.max_current_a),
             bead_diameter_um: Range::closed(0.01, width_um),
             event_wait_s: Range::closed(0.0, config.server.max_event_wait_s),
+            jog_component_um_s: Range::closed(
+                -config.control_loop.jog_max_speed_um_s,
+                config.control_loop.jog_max_speed_um_s,
+            ),
         }
     }
 }
@@ -305,6 +311,14 @@ fn keyword_table(spec: &InputSpec) -> Vec<(String, Value)> {
         (
             schema("SimFaultsBody", "camera_stall_ms"),
             CAMERA_STALL_MS.schema(),
+        ),
+        (
+            schema("JogBody", "vx_um_s"),
+            spec.jog_component_um_s.schema(),
+        ),
+        (
+            schema("JogBody", "vy_um_s"),
+            spec.jog_component_um_s.schema(),
         ),
         (
             schema("SimFaultsBody", "blocking_stall_ms"),

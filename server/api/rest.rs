@@ -678,7 +678,7 @@ pub async fn hold(State(s): State<AppState>, caller: Caller) -> Result<Json<Valu
     put,
     path = "/jog",
     tag = "mode",
-    summary = "Drive by hand (the page's gamepad): move the bead through the water at {vx_um_s, vy_um_s} [um/s] (mode jog) until loop.jog_timeout_s passes without another; zero stops pushing. Refused (422, field velocity_um_s) above loop.jog_max_speed_um_s or above what the coils give in that direction at the bead, never clipped",
+    summary = "Drive by hand (the page's gamepad): move the bead through the water at {vx_um_s, vy_um_s} [um/s] (mode jog) until loop.jog_timeout_s passes without another; zero stops pushing. Refused, never clipped: 422 (field velocity_um_s) for a component beyond ±loop.jog_max_speed_um_s; 409 (naming velocity_um_s) for a vector longer than that limit or faster than the coils give in that direction at the bead",
     request_body = JogBody,
     responses((status = 200, description = "OK: the demand in force and how long it holds", body = JogAnswer), CommandRefusals),
     security(("operator" = [])),

@@ -22,13 +22,21 @@ impl LoopCore {
         }
         let speed = velocity_um_s.norm();
         let most = self.config.control_loop.jog_max_speed_um_s;
-        if speed > most {
+        // A component beyond the limit is a value out of its documented range (422); a vector
+        // of components within it but longer than the limit, or beyond the coils' reach where
+        // the bead is, depends on the pair and on the rig's state: 409, naming the field.
+        if velocity_um_s.x.abs() > most || velocity_um_s.y.abs() > most {
             return Err(CommandError::invalid(
                 field,
                 format!(
                     "{speed:.1} um/s is faster than the jog limit of {most} um/s (loop.jog_max_speed_um_s)"
                 ),
             ));
+        }
+        if speed > most {
+            return Err(CommandError::conflict(format!(
+                "velocity_um_s: {speed:.1} um/s is faster than the jog limit of {most} um/s (loop.jog_max_speed_um_s)"
+            )));
         }
         let timeout_s = self.config.control_loop.jog_timeout_s;
         let answer = |core: &LoopCore, started, reach_um_s| JogAnswer {
@@ -55,13 +63,10 @@ impl LoopCore {
         let reach = self.steering.reach_um_s(at, velocity_um_s);
         if speed > reach {
             let d = velocity_um_s / speed;
-            return Err(CommandError::invalid(
-                field,
-                format!(
-                    "{speed:.1} um/s along ({:.2}, {:.2}) is more than the {reach:.1} um/s the coils can give the bead at ({:.0}, {:.0}) um in that direction (the force-authority map, coils.max_current_a)",
-                    d.x, d.y, at.x, at.y
-                ),
-            ));
+            return Err(CommandError::conflict(format!(
+                "velocity_um_s: {speed:.1} um/s along ({:.2}, {:.2}) is more than the {reach:.1} um/s the coils can give the bead at ({:.0}, {:.0}) um in that direction (the force-authority map, coils.max_current_a)",
+                d.x, d.y, at.x, at.y
+            )));
         }
         let started = self.mode != Mode::Jog;
         if started {
