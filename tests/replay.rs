@@ -391,7 +391,7 @@ fn replay_read(port: u16, run: &BigRun, what: ReplayRead) -> u32 {
             assert_eq!(a.json()["error"], "busy", "{path}");
             assert!(a.header("retry-after").is_some(), "503 without Retry-After");
             refused += 1;
-            std::thread::sleep(Duration::from_millis(20));
+            // wait_until polls again after its own interval.
             return None;
         }
         Some(a)
