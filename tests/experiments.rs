@@ -627,8 +627,85 @@ fn the_robustness_sweep_writes_its_table_json_and_heat_map() {
     assert_eq!(json, v);
 }
 
-/// `reproduce --robustness`'s arguments: a scenario it does not know, an experiment that is not
-/// in the sweep, `--scenarios` without `--robustness`: exit status 2, the name in the message.
+/// Issue 25: `speed_to_limit` is progress over what the plant allows in the water the bead was
+/// in. Measured against the model's still water the circle scored 1.14 in warmed water
+/// (`heating`) and 1.12 among beads that entrain the water (`crowd`), faster than physics
+/// allows; with the twin's own water it stays at or below 1 (2 % for the foot on the path
+/// standing in for the bead). The warmed water's drag follows the closed form exp(c dT) of its
+/// first-order heating.
+#[test]
+fn the_limit_speed_is_the_plants_in_the_water_the_bead_was_in() {
+    use microsteer::experiments::robustness::{experiments_for, run_sweep, scenarios};
+    let plan: Vec<_> = scenarios()
+        .into_iter()
+        .filter(|s| ["heating", "crowd"].contains(&s.name))
+        .map(|s| {
+            let experiments: Vec<_> = experiments_for(&s)
+                .into_iter()
+                .filter(|e| e.key == "circle")
+                .map(|mut e| {
+                    e.runs.retain(|r| r.setup.label == "best");
+                    e.runs[0].duration_s = 4.0;
+                    e
+                })
+                .collect();
+            (s, experiments)
+        })
+        .collect();
+    let base = microsteer::config::Config::default();
+    let sweep = run_sweep(&base, plan, &[1], 2, &|_| {}).unwrap();
+    for s in &sweep {
+        let run = &s.results[0];
+        let microsteer::experiments::metrics::TaskMetrics::Follow(f) = &run.metrics.task else {
+            panic!("{}: not a path run", s.scenario.name);
+        };
+        assert!(
+            f.speed_to_limit <= 1.02 && f.speed_to_limit > 0.5,
+            "{}: speed_to_limit {}",
+            s.scenario.name,
+            f.speed_to_limit
+        );
+        if s.scenario.name == "heating" {
+            // The rise relaxes towards k P (P between 0 and the four coils at full current)
+            // with time constant tau, so after t it is within (1 - e^(-t/tau)) of the way from
+            // the starting rise to 0 or to k P_max. The run's clock starts after calibration
+            // and the half-second settle, within 1 s of the twin's.
+            let thermal = &base.sim.thermal;
+            let start_k = s.scenario.twin.heating.unwrap();
+            let power_w = 4.0 * base.coils.resistance_ohm * base.coils.max_current_a.powi(2);
+            let hottest_k = thermal.kelvin_per_watt * power_w;
+            assert!(hottest_k > start_k);
+            for x in &run.samples {
+                let way = 1.0 - (-(x.t_s + 1.0) / thermal.time_constant_s).exp();
+                let (lo_k, hi_k) = (start_k * (1.0 - way), start_k + (hottest_k - start_k) * way);
+                let (lo, hi) = (
+                    (thermal.viscosity_per_k * hi_k).exp(),
+                    (thermal.viscosity_per_k * lo_k).exp(),
+                );
+                assert!(
+                    x.drag_ratio >= lo && x.drag_ratio <= hi && hi - lo < 0.05,
+                    "drag ratio {} at {} s outside [{lo}, {hi}]",
+                    x.drag_ratio,
+                    x.t_s
+                );
+            }
+        } else {
+            // The water's velocity at the bead is recorded; off the floor and in the model's
+            // water the drag is Stokes's.
+            let most = run
+                .samples
+                .iter()
+                .map(|x| x.water_x_um_s.hypot(x.water_y_um_s))
+                .fold(0.0, f64::max);
+            assert!(most > 0.0, "no water velocity recorded");
+            assert!(run.samples.iter().all(|x| x.drag_ratio == 1.0));
+        }
+    }
+}
+
+/// `reproduce --robustness`'s arguments: a scenario or setup it does not know, an experiment that
+/// is not in the sweep, `--scenarios` or `--setups` without `--robustness`: exit status 2, the
+/// name in the message.
 #[test]
 fn reproduce_robustness_refuses_what_it_does_not_know() {
     for (args, needle) in [

@@ -64,6 +64,7 @@ pub fn run_ideal(
         let (out, a) = (step.output, step.allocation);
         world.command(a.currents);
         let sp = out.setpoint_um.unwrap_or(Vector2::repeat(f64::NAN));
+        let medium = world.steered_medium();
         samples.push(Sample {
             t_s: k as f64 * dt,
             x_um: p.x,
@@ -83,6 +84,9 @@ pub fn run_ideal(
             i_py_a: a.currents.0[2],
             i_my_a: a.currents.0[3],
             lost: false,
+            water_x_um_s: medium.water_m_s.x * 1e6,
+            water_y_um_s: medium.water_m_s.y * 1e6,
+            drag_ratio: medium.drag_ratio,
         });
         world.step(dt);
     }

@@ -38,6 +38,12 @@ pub struct Sample {
     pub i_my_a: f64,
     /// The tracker lost the bead this tick.
     pub lost: bool,
+    /// The water at the steered bead (simulated truth, from the twin; still water where there
+    /// is none): its velocity [um/s] and the bead's drag over Stokes's in the model's water.
+    /// What the plant allows along a path depends on them (the honest `speed_to_limit`).
+    pub water_x_um_s: f64,
+    pub water_y_um_s: f64,
+    pub drag_ratio: f64,
 }
 
 impl Sample {
@@ -48,6 +54,40 @@ impl Sample {
     /// The tracker's estimate [um] (NaN while there is none).
     pub fn measured(&self) -> Vector2<f64> {
         Vector2::new(self.x_um, self.y_um)
+    }
+
+    /// The water at the bead this tick.
+    pub fn medium(&self) -> Medium {
+        Medium {
+            water_um_s: Vector2::new(self.water_x_um_s, self.water_y_um_s),
+            drag_ratio: self.drag_ratio,
+        }
+    }
+}
+
+/// The water a bead moves through (simulated truth): what, beside the force, sets how fast it
+/// can go.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Medium {
+    /// The water's own velocity at the bead [um/s].
+    pub water_um_s: Vector2<f64>,
+    /// The bead's drag over Stokes's drag in the model's water (1: the model's water).
+    pub drag_ratio: f64,
+}
+
+impl Medium {
+    /// The model's water, still.
+    pub const STILL: Medium = Medium {
+        water_um_s: Vector2::new(0.0, 0.0),
+        drag_ratio: 1.0,
+    };
+
+    /// The mean of two (the water over an interval from its ends).
+    pub fn mean(a: Medium, b: Medium) -> Medium {
+        Medium {
+            water_um_s: 0.5 * (a.water_um_s + b.water_um_s),
+            drag_ratio: 0.5 * (a.drag_ratio + b.drag_ratio),
+        }
     }
 }
 
@@ -348,6 +388,7 @@ pub fn progress_along(
                 dt_s: window[k + 1].t_s - window[k].t_s,
                 foot,
                 accurate: close[k] && close[k + 1],
+                medium: Medium::mean(window[k].medium(), window[k + 1].medium()),
             })
         })
         .collect()
@@ -363,6 +404,8 @@ pub struct Progress {
     pub foot: PathFoot,
     /// Both ends within the accuracy band of the path.
     pub accurate: bool,
+    /// The water over the interval (the mean of its ends).
+    pub medium: Medium,
 }
 
 fn inside_convex(vertices: &[Vector2<f64>], p: Vector2<f64>) -> bool {
@@ -676,8 +719,13 @@ pub const ACCURATE_BAND_UM: f64 = 5.0;
 /// A path run's metrics start this long after the start [s] (the bead gets going).
 const FOLLOW_FROM_S: f64 = 2.0;
 
-/// A run's metrics for its task: `limit_um_s(p, tangent)` is the plant's largest speed along
-/// `tangent` at `p` [um/s]; `min_clearance_um` the closest the bead's edge came to an
+/// The plant's largest speed along a path [um/s]: `limit(p, tangent, medium)` at the path's
+/// point `p` along its unit `tangent`, in the water `medium` the bead was in (the twin's truth:
+/// a warmer water or water entrained by other beads lets it go faster, and the limit with it).
+pub type LimitSpeed<'a> = dyn Fn(Vector2<f64>, Vector2<f64>, Medium) -> f64 + 'a;
+
+/// A run's metrics for its task: `limit_um_s` is the plant's largest speed along the path
+/// ([`LimitSpeed`]); `min_clearance_um` the closest the bead's edge came to an
 /// obstacle's; `one_coil_n_per_a2` the force per A^2 of one coil alone at the centre.
 pub fn run_metrics(
     experiment: &super::table::Experiment,
@@ -685,7 +733,7 @@ pub fn run_metrics(
     duration_s: f64,
     min_clearance_um: f64,
     one_coil_n_per_a2: f64,
-    limit_um_s: &dyn Fn(Vector2<f64>, Vector2<f64>) -> f64,
+    limit_um_s: &LimitSpeed<'_>,
 ) -> RunMetrics {
     use super::table::Task;
     let lost_ticks = s.iter().filter(|x| x.lost).count() as f64;
@@ -734,7 +782,7 @@ fn follow_result(
     s: &[Sample],
     duration_s: f64,
     one_coil_n_per_a2: f64,
-    limit_um_s: &dyn Fn(Vector2<f64>, Vector2<f64>) -> f64,
+    limit_um_s: &LimitSpeed<'_>,
 ) -> FollowResult {
     let from = FOLLOW_FROM_S;
     let commanded = |p: Vector2<f64>| path.distance_um(p);
@@ -744,7 +792,7 @@ fn follow_result(
     let (mut along, mut accurate, mut at_limit, mut time) = (0.0, 0.0, 0.0, 0.0);
     let mut limits = Vec::with_capacity(progress.len());
     for p in &progress {
-        let limit = limit_um_s(p.foot.point_um, p.foot.tangent);
+        let limit = limit_um_s(p.foot.point_um, p.foot.tangent, p.medium);
         along += p.along_um;
         if p.accurate {
             accurate += p.along_um;
@@ -885,6 +933,9 @@ mod tests {
             i_py_a: 0.0,
             i_my_a: 0.0,
             lost: false,
+            water_x_um_s: 0.0,
+            water_y_um_s: 0.0,
+            drag_ratio: 1.0,
         }
     }
 

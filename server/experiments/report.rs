@@ -502,7 +502,10 @@ const NOTES: &str = "\n## Notes\n\n\
   path (its displacement along the path's tangent) over the progress the plant's largest speed\n\
   along the path would make at the same points and times (`mean_limit_speed_um_s`: the\n\
   allocator's largest-force query on the plant, the twin's true bead and field, at the foot on\n\
-  the path); cutting inside a curve or a corner earns nothing, so it stays at or below about 1.\n\
+  the path, moving the bead through the water it was in: the warmed water's lower viscosity,\n\
+  the floor's drag and stiction, and the water's own velocity along the path, drift and what the\n\
+  other beads entrain included); cutting inside a curve or a corner earns nothing, so it stays at\n\
+  or below about 1.\n\
   Before issue 25 it was the arc speed over the limit at the bead, which exceeded 1 when the bead\n\
   cut inside. `accurate_speed_um_s`: that progress counted only while within 5 um of the path, over\n\
   the whole time: a controller that saturates and wanders earns little.\n\

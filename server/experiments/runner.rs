@@ -416,6 +416,7 @@ pub fn run_with(
         }
         let measured = t.estimate.map_or([f64::NAN; 2], |e| [e.x_um, e.y_um]);
         let sp = t.setpoint_um.unwrap_or([f64::NAN; 2]);
+        let medium = sim.with_world(|w| w.steered_medium());
         samples.push(Sample {
             t_s: time,
             x_um: measured[0],
@@ -435,6 +436,9 @@ pub fn run_with(
             i_py_a: t.currents_a[2],
             i_my_a: t.currents_a[3],
             lost: t.tracking.state == crate::runtime::telemetry::TrackState::Lost,
+            water_x_um_s: medium.water_m_s.x * 1e6,
+            water_y_um_s: medium.water_m_s.y * 1e6,
+            drag_ratio: medium.drag_ratio,
         });
         if let Some(f) = t.faults.first() {
             fault = Some(format!("{:?} at {:.1} s: {}", f.kind, time, f.message));
@@ -454,16 +458,20 @@ pub fn run_with(
         crate::control::ForceMap::at(&model, Vector2::zeros(), core.config().coils.max_current_a);
     let one_coil_n_per_a2 = map.one_coil_force_n() / map.limit_a.powi(2);
     // The physical limit is the plant's (the twin's true bead and field), which the harder twin
-    // makes differ from the controller's model.
+    // makes differ from the controller's model, in the water the bead was in.
     let (plant, plant_field) = crate::config::plant(core.config())?;
     let plant_model = crate::physics::ForceModel::new(plant_field, &plant.particle, &plant.water);
+    let floor = &core.config().sim.floor;
+    let stiction_n = if floor.sunk { floor.stiction_n } else { 0.0 };
     let mut metrics = run_metrics(
         experiment,
         &samples,
         duration_s,
         min_clearance,
         one_coil_n_per_a2,
-        &|p, tangent| limit_speed_um_s(&plant_model, map.limit_a, p, tangent),
+        &|p, tangent, medium| {
+            limit_speed_um_s(&plant_model, map.limit_a, p, tangent, medium, stiction_n)
+        },
     );
     metrics.faulted = fault.is_some();
     if let super::metrics::TaskMetrics::Plan(p) = &mut metrics.task {
@@ -482,19 +490,29 @@ pub fn run_with(
     })
 }
 
-/// The largest speed along `tangent` at `p_um` [um/s], from the optimal allocator's
-/// largest-force query on `model` (the plant's: what physics allows, whatever the controller
-/// believes).
+/// The largest speed along `tangent` at `p_um` [um/s]: the optimal allocator's largest force
+/// along it on `model` (the plant's: what physics allows, whatever the controller believes),
+/// moving the bead through the water it was in. With drag c = c0 r (c0 Stokes's in the
+/// model's water, r the `medium`'s drag ratio: warmer water, the floor) the force F along the
+/// tangent moves it at (F - stiction) / c, and the water carries it on at its own velocity
+/// u: v = max(F - s + c u.t, 0) / c, the twin's own motion law along the tangent
+/// (`rig::sim::world`, step 4; the stiction acts against the whole drive there, here along
+/// the tangent only, which can only raise the limit).
 fn limit_speed_um_s(
     model: &crate::physics::ForceModel,
     limit_a: f64,
     p_um: Vector2<f64>,
     tangent: Vector2<f64>,
+    medium: super::metrics::Medium,
+    stiction_n: f64,
 ) -> f64 {
     use crate::control::{Allocator, ForceMap, OptimalAllocator};
     let map = ForceMap::at(model, p_um, limit_a);
     let best = OptimalAllocator::default().max_force(&map, tangent);
-    map.velocity_um_s(best.force_n).dot(&tangent)
+    let drag_n_s_per_um = map.drag_n_s_per_m * 1e-6 * medium.drag_ratio;
+    let drive_n =
+        best.force_n.dot(&tangent) - stiction_n + drag_n_s_per_um * medium.water_um_s.dot(&tangent);
+    drive_n.max(0.0) / drag_n_s_per_um
 }
 
 /// The force-authority map of the suite's rig, as `serve` computes it (the camera view at

@@ -68,6 +68,10 @@ impl RunMetrics {
             i_py_a: r.current_py_a,
             i_my_a: r.current_my_a,
             lost: r.tracking == "lost",
+            // Not measured here: the model's still water.
+            water_x_um_s: 0.0,
+            water_y_um_s: 0.0,
+            drag_ratio: 1.0,
         });
     }
 

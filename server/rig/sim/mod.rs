@@ -19,7 +19,7 @@ use rand::Rng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 pub use renderer::{Disc, SyntheticCamera, Travel, TRAVEL_POINTS};
-pub use world::{SimBead, SimWorld};
+pub use world::{SimBead, SimWorld, SteeredMedium};
 
 use super::{check_currents, Camera, Clock, CoilDriver, RigError};
 use crate::config::{Config, MarkerPlateConfig};

@@ -76,6 +76,25 @@ impl SimBead {
     }
 }
 
+/// The water at the steered bead: see [`SimWorld::steered_medium`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SteeredMedium {
+    /// The water's velocity at the bead [m/s].
+    pub water_m_s: Vector2<f64>,
+    /// The bead's drag over Stokes's drag in the model's water (1 in still, model water off
+    /// the floor).
+    pub drag_ratio: f64,
+}
+
+impl Default for SteeredMedium {
+    fn default() -> Self {
+        SteeredMedium {
+            water_m_s: Vector2::zeros(),
+            drag_ratio: 1.0,
+        }
+    }
+}
+
 /// The simulated rig's physical state.
 pub struct SimWorld {
     time_s: f64,
@@ -248,6 +267,27 @@ impl SimWorld {
         self.heating
             .as_ref()
             .map_or(1.0, |(h, _)| h.viscosity_ratio())
+    }
+
+    /// The water the steered bead (bead 0) moved through in the last sub-step, as the twin had
+    /// it (simulated truth; issue 25's honest limit speed): the water's velocity there (drift,
+    /// surface flow and what the other beads entrain) and the bead's drag over Stokes's drag in
+    /// the model's water (the warmed water's viscosity ratio times the floor's factor). Before
+    /// the first step: the drift and surface flow, and the starting viscosity and floor.
+    pub fn steered_medium(&self) -> SteeredMedium {
+        let Some(bead) = self.beads.first() else {
+            return SteeredMedium::default();
+        };
+        match (self.water.first(), self.drag.first()) {
+            (Some(&water_m_s), Some(&drag)) => SteeredMedium {
+                water_m_s,
+                drag_ratio: drag / bead.model.drag_n_s_per_m,
+            },
+            _ => SteeredMedium {
+                water_m_s: self.water_velocity_at(bead.position_m),
+                drag_ratio: self.viscosity_ratio() * self.floor_drag_factor().unwrap_or(1.0),
+            },
+        }
     }
 
     /// The floor's drag factor on the steered bead, when it has sunk (`[sim.floor]`).
