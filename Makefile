@@ -82,7 +82,7 @@ test: test-deps web-deps
 # circle, the figure-eight and the smooth square, 10 seeds each, on every core, with the
 # release build; report, JSON and pass-rate heat maps in out/robustness/. `make test` runs a
 # bounded version (tests/experiments.rs). ROBUSTNESS_ARGS narrows it (--scenarios, --only,
-# --seeds).
+# --setups, --seeds).
 ROBUSTNESS_ARGS ?=
 robustness: build
 	./target/release/microsteer reproduce --robustness --out out/robustness $(ROBUSTNESS_ARGS)

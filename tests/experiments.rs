@@ -715,6 +715,8 @@ fn reproduce_robustness_refuses_what_it_does_not_know() {
         ),
         (&["--robustness", "--only", "table1"], "table1"),
         (&["--scenarios", "nominal"], "--robustness"),
+        (&["--robustness", "--setups", "best,thesis_pi"], "thesis_pi"),
+        (&["--setups", "best"], "--robustness"),
     ] {
         let o = Command::new(env!("CARGO_BIN_EXE_microsteer"))
             .arg("reproduce")

@@ -31,6 +31,10 @@ pub struct ReproduceArgs {
     /// delay_low, delay_high, drift_fast, coils, crowd, sunk, timing, heating).
     #[arg(long)]
     scenarios: Option<String>,
+    /// With `--robustness`: only these setups (comma-separated: best, thesis,
+    /// thesis_pi_current); an experiment none of them runs is left out.
+    #[arg(long)]
+    setups: Option<String>,
     /// First seed of the twin; the runs use `seeds` seeds from it.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -144,6 +148,7 @@ pub fn run(args: ReproduceArgs, config_path: Option<&Path>) -> anyhow::Result<()
         json,
         robustness,
         scenarios,
+        setups,
         seed,
         seeds,
         jobs,
@@ -211,6 +216,9 @@ pub fn run(args: ReproduceArgs, config_path: Option<&Path>) -> anyhow::Result<()
     if scenarios.is_some() && !robustness {
         return Err(usage("--scenarios needs --robustness"));
     }
+    if setups.is_some() && !robustness {
+        return Err(usage("--setups needs --robustness"));
+    }
     if robustness && record {
         return Err(usage("--record does not go with --robustness"));
     }
@@ -230,6 +238,7 @@ pub fn run(args: ReproduceArgs, config_path: Option<&Path>) -> anyhow::Result<()
             out: &out,
             json,
             scenarios: list(&scenarios),
+            setups: list(&setups),
             only: wanted,
             seeds: seed_list,
             threads,
@@ -344,6 +353,7 @@ struct RobustnessRun<'a> {
     out: &'a Path,
     json: bool,
     scenarios: Option<Vec<String>>,
+    setups: Option<Vec<String>>,
     only: Option<Vec<String>>,
     seeds: Vec<u64>,
     threads: usize,
@@ -361,6 +371,19 @@ fn run_robustness(r: RobustnessRun) -> anyhow::Result<()> {
             )));
         }
     }
+    if let Some(w) = &r.setups {
+        if let Some(bad) = w.iter().find(|k| !robustness::SETUPS.contains(&k.as_str())) {
+            return Err(usage(format!(
+                "unknown setup `{bad}` for --robustness: use {}",
+                robustness::SETUPS.join(", ")
+            )));
+        }
+    }
+    let keep_setup = |label: &str| {
+        r.setups
+            .as_ref()
+            .is_none_or(|w| w.iter().any(|k| k == label))
+    };
     let plan: Vec<_> = all
         .into_iter()
         .filter(|s| {
@@ -372,6 +395,11 @@ fn run_robustness(r: RobustnessRun) -> anyhow::Result<()> {
             let experiments = robustness::experiments_for(&s)
                 .into_iter()
                 .filter(|e| r.only.as_ref().is_none_or(|w| w.iter().any(|k| k == e.key)))
+                .map(|mut e| {
+                    e.runs.retain(|run| keep_setup(run.setup.label));
+                    e
+                })
+                .filter(|e| !e.runs.is_empty())
                 .collect();
             (s, experiments)
         })
