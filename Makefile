@@ -72,6 +72,7 @@ smoke: test-deps build
 	MICROSTEER_BIN=$(CURDIR)/target/release/microsteer $(CARGO) test --locked --test tests -- anywhere::
 
 test: test-deps web-deps
+	$(MAKE) --no-print-directory lint
 	$(CARGO) test --locked
 	$(MAKE) --no-print-directory hil
 	$(MAKE) --no-print-directory e2e
@@ -205,7 +206,14 @@ hil: deps hil-deps firmware
 bench: deps
 	$(CARGO) bench --locked
 
-lint:
+# Formatting and clippy with warnings as errors (the library, the CLI, every test and bench, and
+# the hil test, which --all-targets leaves out as `test = false`). `make test` runs it first:
+# it fails in minutes where the tests take twenty. rustfmt and clippy come with rustup's default
+# profile; added when missing.
+lint: deps
+	@if command -v rustup >/dev/null; then \
+		for c in rustfmt clippy; do rustup component list --installed | grep -q "^$$c" || rustup component add $$c; done; \
+	fi
 	$(CARGO) fmt --check
 	$(CARGO) clippy --all-targets --locked -- -D warnings
 	$(CARGO) clippy --test hil --locked -- -D warnings
