@@ -2,7 +2,7 @@
 //! commands both build an [`Action`] and call [`perform`], so both get the same checks (role,
 //! lease, values) and the same answers.
 //!
-//! About 680 lines without its tests: one dispatch for every action, so REST and the socket
+//! Long on purpose: one dispatch for every action, so REST and the socket
 //! cannot drift apart.
 
 use nalgebra::Vector2;

@@ -1,7 +1,7 @@
 //! REST handlers under `/api/v1`: reads answer from the latest telemetry; writes build an
 //! [`Action`] and go through [`perform`], exactly as the WebSocket's commands do.
 //!
-//! Longer than most files (about 950 lines) on purpose: each of the ~45 handlers carries the
+//! Longer than most files on purpose: each handler carries the
 //! `utoipa` annotation the OpenAPI document is generated from, next to the code it describes.
 
 use axum::body::Bytes;

@@ -35,7 +35,7 @@
 //! `Limit`. A `! WDOG` event is returned once as [`RigError::WatchdogTripped`] (kind `Timeout`)
 //! and a `! BOOT` as [`RigError::FirmwareRestarted`] (kind `Disconnected`).
 //!
-//! About 880 lines without its tests: the protocol (framing, CRC, sequence numbers), the
+//! Long on purpose: the protocol (framing, CRC, sequence numbers), the
 //! handshake, the watchdog feed and reconnect-with-safe-off belong together; splitting them
 //! would spread one state machine over files.
 

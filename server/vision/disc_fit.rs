@@ -28,7 +28,7 @@
 //!
 //! Pure: plain Rust on the frame's bytes; imports nothing from tokio, axum, serialport or wgpu.
 //!
-//! About 620 lines without its tests: the Gauss–Newton edge fit and its area-sampled model are
+//! Long on purpose: the Gauss–Newton edge fit and its area-sampled model are
 //! one algorithm.
 
 use nalgebra::{SMatrix, SVector, Vector2};
