@@ -100,6 +100,21 @@ pub enum PointError {
 }
 
 impl PointError {
+    /// The coordinate that is wrong, `"x_um"` or `"y_um"`: the one not finite, or outside the
+    /// reservoir of side `reservoir_width_um` (`x_um` when both are).
+    pub fn axis(&self, reservoir_width_um: f64) -> &'static str {
+        match self {
+            PointError::NotFinite { axis, .. } => axis,
+            PointError::OutsideReservoir { x_um, .. } => {
+                if reservoir_axis_um(reservoir_width_um).contains(*x_um) {
+                    "y_um"
+                } else {
+                    "x_um"
+                }
+            }
+        }
+    }
+
     /// What the refused point was (the `field` given to [`check_in_reservoir`]).
     pub fn field(&self) -> &str {
         match self {

@@ -1097,12 +1097,7 @@ async fn plan_with_the_time_objective_predicts_a_quicker_path() {
     );
     assert!(l_short <= l_quick * (1.0 + 1e-9), "{l_short} vs {l_quick}");
     // predicted_time_s is the follower's time along the path at the schedule's speeds.
-    let map = s
-        .state
-        .authority_maps
-        .get(&s.state.config, &s.state.field)
-        .await
-        .unwrap();
+    let map = s.state.authority_maps.get(&s.state.config).await.unwrap();
     let model = microsteer::planning::TimeModel {
         field: map,
         cruise_um_s: s.state.config.control.follower.cruise_um_s,
@@ -1506,12 +1501,7 @@ async fn following_a_path_the_cruise_speed_is_capped_by_the_authority_map() {
     assert_eq!(status, StatusCode::OK);
     let (status, body) = call(&s, "POST", "/api/v1/go", op(), None).await;
     assert_eq!(status, StatusCode::OK, "{body}");
-    let map = s
-        .state
-        .authority_maps
-        .get(&s.state.config, &s.state.field)
-        .await
-        .unwrap();
+    let map = s.state.authority_maps.get(&s.state.config).await.unwrap();
     let t = s.handle.telemetry();
     let path = microsteer::control::Path::new(
         t.waypoints_um

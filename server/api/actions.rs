@@ -605,11 +605,7 @@ async fn perform_inner(
                 // and handed over before the plan (commands arrive in order).
                 let map = state
                     .authority_maps
-                    .get_for_request(
-                        &state.config,
-                        &state.field,
-                        super::authority_cache::REQUEST_WAIT,
-                    )
+                    .get_for_request(&state.config, super::authority_cache::REQUEST_WAIT)
                     .await?;
                 let _ = handle.notify(Command::SpeedMap { map });
             }

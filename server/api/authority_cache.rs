@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 use tokio::sync::watch;
 
 use super::error::ApiError;
-use crate::authority::{AuthorityMap, CpuAuthority};
+use crate::authority::AuthorityMap;
 use crate::config::Config;
 
 type Outcome = Option<Result<Arc<AuthorityMap>, ApiError>>;
@@ -27,13 +27,9 @@ pub struct AuthorityMapCache {
 }
 
 impl AuthorityMapCache {
-    /// The map (72 directions), computed on first use on the CPU path (the reference; lavapipe,
-    /// the wgpu adapter here, is slower on this size).
-    pub async fn get(
-        &self,
-        config: &Arc<Config>,
-        field: &Arc<dyn crate::physics::FieldModel>,
-    ) -> Result<Arc<AuthorityMap>, ApiError> {
+    /// The map of the server's configuration (`config::authority_map`, the one provider),
+    /// computed on first use.
+    pub async fn get(&self, config: &Arc<Config>) -> Result<Arc<AuthorityMap>, ApiError> {
         let mut outcome = {
             let mut job = self.job.lock().unwrap_or_else(|e| e.into_inner());
             // Failed, or its thread died without an answer: start again.
@@ -43,7 +39,7 @@ impl AuthorityMapCache {
                 Some(Ok(_)) => false,
             });
             if job.is_none() || failed {
-                *job = Some(start(config.clone(), field.clone()));
+                *job = Some(start(config.clone()));
             }
             job.as_ref().map(watch::Receiver::clone)
         }
@@ -62,10 +58,9 @@ impl AuthorityMapCache {
     pub async fn get_for_request(
         &self,
         config: &Arc<Config>,
-        field: &Arc<dyn crate::physics::FieldModel>,
         wait: std::time::Duration,
     ) -> Result<Arc<AuthorityMap>, ApiError> {
-        tokio::time::timeout(wait, self.get(config, field))
+        tokio::time::timeout(wait, self.get(config))
             .await
             .unwrap_or_else(|_| {
                 Err(ApiError::busy(
@@ -87,18 +82,12 @@ pub const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
 const RETRY_AFTER_S: u64 = 5;
 
 /// Start the map's computation on a thread of its own; its outcome arrives on the receiver.
-fn start(
-    config: Arc<Config>,
-    field: Arc<dyn crate::physics::FieldModel>,
-) -> watch::Receiver<Outcome> {
+fn start(config: Arc<Config>) -> watch::Receiver<Outcome> {
     let (tx, rx) = watch::channel(None);
     let spawned = std::thread::Builder::new()
         .name("authority-map".into())
         .spawn(move || {
-            let model = crate::physics::ForceModel::new(field, &config.particle, &config.water);
-            let limit = config.coils.max_current_a;
-            let map = AuthorityMap::over_camera_view(&model, &config.camera, limit, &CpuAuthority)
-                .map(Arc::new)
+            let map = crate::config::authority_map(&config)
                 .map_err(|e| ApiError::internal(e.to_string()));
             let _ = tx.send(Some(map));
         });

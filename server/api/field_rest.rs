@@ -11,15 +11,16 @@ use serde_json::{json, Value};
 
 use super::error::ApiError;
 use super::input_spec::{
-    check_bead_diameter, check_directions, check_point, parse_currents, parse_grid,
+    check_directions, check_point, field_query_error, parse_currents, parse_grid,
 };
 use super::replies::*;
 use super::AppState;
 
+/// `GET /field`'s query string, as it arrives; [`crate::physics::FieldQuery`] once checked.
 #[derive(Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
-pub struct FieldQuery {
+pub struct FieldParams {
     /// Rig frame x [um].
     pub x_um: f64,
     /// Rig frame y [um].
@@ -36,28 +37,32 @@ pub struct FieldQuery {
     path = "/field",
     tag = "field",
     summary = "Field, grad(B^2), force and velocity at a point: ?x_um=&y_um=&currents=I1,I2,I3,I4[&diameter_um=]",
-    params(FieldQuery),
+    params(FieldParams),
     responses((status = 200, description = "OK", body = FieldReply), (status = 400, description = "A query parameter is missing or not a number", body = ApiError), (status = 422, description = "A value is out of range; field names it", body = ApiError))
 )]
 /// Field, grad(B^2), force and velocity at a point, as `microsteer field --json`.
 pub async fn field(
     State(s): State<AppState>,
-    query: Result<Query<FieldQuery>, axum::extract::rejection::QueryRejection>,
+    query: Result<Query<FieldParams>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Json<crate::physics::FieldReport>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let config = &s.config;
+    // The point first, then the currents' text, then their limit and the diameter: the
+    // order the checks have always named the first wrong value in.
     check_point(config, q.x_um, q.y_um)?;
-    let currents = parse_currents(&q.currents, config.coils.max_current_a)?;
-    let d_um = q.diameter_um.unwrap_or(config.particle.diameter_um);
-    check_bead_diameter(config, d_um)?;
-    let bead = crate::physics::BeadModel::new(&config.particle, &config.water, d_um);
-    Ok(Json(crate::physics::FieldReport::at(
+    let currents = q
+        .currents
+        .parse()
+        .map_err(|e: crate::physics::CurrentsSyntaxError| {
+            ApiError::invalid("currents", e.to_string())
+        })?;
+    let limits = crate::config::field_query_limits(config);
+    let query = crate::physics::FieldQuery::new(q.x_um, q.y_um, currents, q.diameter_um, &limits)
+        .map_err(|e| field_query_error(config, e))?;
+    Ok(Json(query.report(
         s.field.as_ref(),
-        &bead,
-        d_um,
-        q.x_um,
-        q.y_um,
-        &currents,
+        &config.particle,
+        &config.water,
     )))
 }
 
@@ -88,7 +93,7 @@ pub async fn fieldmap(
 ) -> Result<Json<Value>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let config = s.config.clone();
-    let currents = parse_currents(&q.currents, config.coils.max_current_a)?;
+    let currents = parse_currents(&config, &q.currents)?;
     let (w, h) = parse_grid(q.grid.as_deref())?;
     let bounds = crate::planning::GridBounds::camera_view(&config.camera);
     let grid = crate::planning::GridSpec::new(bounds, w, h)
@@ -202,7 +207,7 @@ pub async fn authoritymap(
     check_directions(directions)?;
     let map = s
         .authority_maps
-        .get_for_request(&s.config, &s.field, super::authority_cache::MAP_WAIT)
+        .get_for_request(&s.config, super::authority_cache::MAP_WAIT)
         .await?;
     let every = all / directions;
     let cells = map.speeds_um_s.chunks(all);

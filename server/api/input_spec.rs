@@ -9,15 +9,16 @@
 //! a preset that does not fit where the view is, a full list) are 409, not 422: no schema can
 //! state them.
 //!
-//! The checks of query strings that used to live in `field_rest.rs` (currents, grid, point) are
-//! here, beside the ranges they check against.
+//! The query strings' values are parsed and checked by the Core types the CLI uses too
+//! (`physics::FieldQuery`, `FromStr for Currents`, `planning::parse_cells`); here they are
+//! mapped to the API's answers, beside the ranges the document states.
 
 use serde_json::{json, Value};
 
 use super::error::ApiError;
 use crate::config::Config;
 use crate::params::{IntRange, Range};
-use crate::physics::{CoilId, Currents};
+use crate::physics::Currents;
 use crate::planning::ObstacleLimits;
 
 /// The configuration-dependent bounds of the API's inputs.
@@ -33,9 +34,7 @@ pub struct InputSpec {
     pub preset_size_um: Range,
     /// One coil's current [A] in a field query (`coils.max_current_a`).
     pub current_a: Range,
-    /// A bead's diameter in a field query [um]: from 10 nm (smaller is no bead the model
-    /// describes, and a diameter of 1e-300 um underflows its drag to 0/0) to the reservoir's
-    /// width.
+    /// A bead's diameter in a field query [um] (`physics::FieldQueryLimits::bead_diameter_um`).
     pub bead_diameter_um: Range,
     /// `GET /events?wait_s=`: how long a long-poll may wait [s] (`server.max_event_wait_s`).
     pub event_wait_s: Range,
@@ -52,7 +51,7 @@ impl InputSpec {
             max_waypoints: config.server.max_waypoints,
             preset_size_um: preset_size_um(width_um),
             current_a: Currents::range_a(config.coils.max_current_a),
-            bead_diameter_um: Range::closed(0.01, width_um),
+            bead_diameter_um: crate::config::field_query_limits(config).bead_diameter_um(),
             event_wait_s: Range::closed(0.0, config.server.max_event_wait_s),
             jog_component_um_s: Range::closed(
                 -config.control_loop.jog_max_speed_um_s,
@@ -128,75 +127,40 @@ pub fn check_directions(directions: usize) -> Result<(), ApiError> {
 /// Refuse a query point that is not finite or lies outside the reservoir; the field names the
 /// axis (`geometry::check_in_reservoir`, the range [`InputSpec::coordinate_um`]).
 pub fn check_point(config: &Config, x_um: f64, y_um: f64) -> Result<(), ApiError> {
-    crate::geometry::check_in_reservoir("point", x_um, y_um, config.rig.reservoir_width_um).map_err(
-        |e| match &e {
-            crate::geometry::PointError::NotFinite { axis, .. } => {
-                ApiError::invalid(*axis, e.to_string())
-            }
-            crate::geometry::PointError::OutsideReservoir { x_um, .. } => {
-                let axis = if crate::geometry::reservoir_axis_um(config.rig.reservoir_width_um)
-                    .contains(*x_um)
-                {
-                    "y_um"
-                } else {
-                    "x_um"
-                };
-                ApiError::invalid(axis, e.to_string())
-            }
-        },
-    )
+    let width_um = config.rig.reservoir_width_um;
+    crate::geometry::check_in_reservoir("point", x_um, y_um, width_um)
+        .map_err(|e| ApiError::invalid(e.axis(width_um), e.to_string()))
 }
 
-/// Refuse a bead diameter outside [`InputSpec::bead_diameter_um`].
-pub fn check_bead_diameter(config: &Config, d_um: f64) -> Result<(), ApiError> {
-    InputSpec::of(config)
-        .bead_diameter_um
-        .check("diameter_um", d_um)
-        .map_err(|e| ApiError::invalid("diameter_um", e.message))
+/// A field query's refusal as the API answers it: 422 naming the value.
+pub fn field_query_error(config: &Config, e: crate::physics::FieldQueryError) -> ApiError {
+    ApiError::invalid(e.field(config.rig.reservoir_width_um), e.message())
 }
 
-/// Four currents "I1,I2,I3,I4" [A] (+x, -x, +y, -y), each finite and within `limit_a`
-/// ([`Currents::range_a`]); a refusal names `currents` (never clipped). For `GET /field` and
-/// `GET /fieldmap`.
-pub fn parse_currents(text: &str, limit_a: f64) -> Result<Currents, ApiError> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    if parts.len() != 4 {
-        return Err(ApiError::invalid(
-            "currents",
-            format!("expected 4 currents +x,-x,+y,-y, got {}", parts.len()),
-        ));
-    }
-    let mut currents = [0.0; 4];
-    for ((slot, part), coil) in currents.iter_mut().zip(&parts).zip(CoilId::ALL) {
-        *slot = part
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| {
-                ApiError::invalid(
-                    "currents",
-                    format!("current of coil {coil} is `{part}`, not a finite number"),
-                )
-            })?;
-    }
-    let currents = Currents(currents);
-    currents
-        .check_limit(limit_a)
+/// Four currents "I1,I2,I3,I4" [A] (+x, -x, +y, -y), each finite (`FromStr for Currents`) and
+/// within the coils' limit (`FieldQueryLimits::check_currents`); a refusal names `currents`
+/// (never clipped). For `GET /fieldmap` (`GET /field` checks them in its `FieldQuery`).
+pub fn parse_currents(config: &Config, text: &str) -> Result<Currents, ApiError> {
+    let currents: Currents = text
+        .parse()
+        .map_err(|e: crate::physics::CurrentsSyntaxError| {
+            ApiError::invalid("currents", e.to_string())
+        })?;
+    crate::config::field_query_limits(config)
+        .check_currents(&currents)
         .map_err(|e| ApiError::invalid("currents", e.to_string()))?;
     Ok(currents)
 }
 
-/// `W,H` cells within [`FIELDMAP_CELLS`]; [`FIELDMAP_DEFAULT_CELLS`] when left out.
+/// `W,H` cells (`planning::parse_cells`) within [`FIELDMAP_CELLS`]; [`FIELDMAP_DEFAULT_CELLS`]
+/// when left out.
 pub fn parse_grid(text: Option<&str>) -> Result<(u32, u32), ApiError> {
     let Some(text) = text else {
         return Ok(FIELDMAP_DEFAULT_CELLS);
     };
     let (across, down) = FIELDMAP_CELLS;
-    let parsed = text
-        .split_once([',', 'x'])
-        .and_then(|(w, h)| Some((w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?)));
-    match parsed {
-        Some((w, h)) if across.contains(w.into()) && down.contains(h.into()) => Ok((w, h)),
+    match crate::planning::parse_cells(text) {
+        Ok((w, h)) if across.contains(w.into()) && down.contains(h.into()) => Ok((w, h)),
         _ => Err(ApiError::invalid(
             "grid",
             format!(

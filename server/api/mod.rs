@@ -146,14 +146,13 @@ impl AppState {
         // The speed schedule's map: computed once, off the loop, then handed to the loop.
         let authority_maps = Arc::new(authority_cache::AuthorityMapCache::default());
         if config.control_loop.speed_schedule {
-            let (maps, config, field, to_loop) = (
+            let (maps, config, to_loop) = (
                 authority_maps.clone(),
                 Arc::new(config.clone()),
-                field.clone(),
                 loop_handle.clone(),
             );
             tokio::spawn(async move {
-                match maps.get(&config, &field).await {
+                match maps.get(&config).await {
                     Ok(map) => {
                         let _ = to_loop.notify(crate::runtime::Command::SpeedMap { map });
                     }

@@ -10,7 +10,7 @@ use microsteer::physics::Currents;
 use microsteer::planning::{GridBounds, GridSpec};
 use nalgebra::Vector2;
 
-use super::{check_currents, check_point, load_config, parse, usage};
+use super::{check_currents, check_point, load_config, usage};
 
 #[derive(clap::Args)]
 pub struct AuthorityArgs {
@@ -26,7 +26,7 @@ pub struct AuthorityArgs {
     #[arg(long, allow_hyphen_values = true, requires = "x_um")]
     y_um: Option<f64>,
     /// The whole map over the camera view: WxH cells (with --out).
-    #[arg(long, value_parser = parse::grid, requires = "out")]
+    #[arg(long, value_parser = microsteer::planning::parse_cells, requires = "out")]
     grid: Option<(u32, u32)>,
     /// Where the whole map goes (JSON).
     #[arg(long)]
@@ -35,7 +35,7 @@ pub struct AuthorityArgs {
     #[arg(long, default_value_t = DEFAULT_DIRECTIONS)]
     directions: usize,
     /// With --grid: also |B| and grad(B^2) per cell for these currents [A] (+x,-x,+y,-y).
-    #[arg(long, allow_hyphen_values = true, value_parser = parse::currents, requires = "grid")]
+    #[arg(long, allow_hyphen_values = true, requires = "grid")]
     currents: Option<Currents>,
     /// auto (wgpu if an adapter exists, else the CPU), wgpu or cpu.
     #[arg(long, default_value = "auto")]

@@ -8,7 +8,7 @@ use microsteer::physics::Currents;
 use microsteer::rig::serial_coils::SerialCoils;
 use microsteer::rig::CoilDriver;
 
-use super::{check_currents, load_config, parse, usage};
+use super::{check_currents, load_config, usage};
 
 #[derive(clap::Args)]
 #[command(group(clap::ArgGroup::new("action").required(true).args(["ping", "currents", "zero"])))]
@@ -24,7 +24,7 @@ pub struct CoilsArgs {
     ping: bool,
     /// Apply four currents [A] in the order +x,-x,+y,-y, hold them for --hold-s with
     /// heartbeats, then zero them.
-    #[arg(long, allow_hyphen_values = true, value_parser = parse::currents)]
+    #[arg(long, allow_hyphen_values = true)]
     currents: Option<Currents>,
     /// Zero all four coils.
     #[arg(long)]

@@ -1,11 +1,12 @@
-//! `microsteer field`: field, grad(B^2), force and terminal velocity at a point
-//! ([`FieldReport`], the same report as `GET /api/v1/field`).
+//! `microsteer field`: field, grad(B^2), force and terminal velocity at a point: a
+//! [`FieldQuery`] checked and answered as `GET /api/v1/field` checks and answers it (the same
+//! [`microsteer::physics::FieldReport`]).
 
 use std::path::Path;
 
-use microsteer::physics::{BeadModel, Currents, FieldReport};
+use microsteer::physics::{Currents, FieldQuery};
 
-use super::{check_currents, check_point, load_config, parse, usage};
+use super::{load_config, usage};
 
 #[derive(clap::Args)]
 pub struct FieldArgs {
@@ -16,7 +17,7 @@ pub struct FieldArgs {
     #[arg(long, allow_hyphen_values = true)]
     y_um: f64,
     /// Four coil currents [A] in the order +x,-x,+y,-y.
-    #[arg(long, allow_hyphen_values = true, value_parser = parse::currents)]
+    #[arg(long, allow_hyphen_values = true)]
     currents: Currents,
     /// Bead diameter [um] (default: particle.diameter_um of the config).
     #[arg(long, allow_hyphen_values = true)]
@@ -35,15 +36,12 @@ pub fn run(args: FieldArgs, config: Option<&Path>) -> anyhow::Result<()> {
         diameter_um,
         json,
     } = args;
-    check_point(&config, x_um, y_um)?;
-    check_currents(&config, &currents)?;
-    let d_um = diameter_um.unwrap_or(config.particle.diameter_um);
-    if !(d_um.is_finite() && d_um > 0.0) {
-        return Err(usage(format!("--diameter-um must be positive, got {d_um}")));
-    }
+    let limits = microsteer::config::field_query_limits(&config);
+    let query = FieldQuery::new(x_um, y_um, currents, diameter_um, &limits)
+        .map_err(|e| usage(e.to_string()))?;
     let model = microsteer::config::force_model(&config).map_err(|e| usage(e.to_string()))?;
-    let bead = BeadModel::new(&config.particle, &config.water, d_um);
-    let r = FieldReport::at(model.field.as_ref(), &bead, d_um, x_um, y_um, &currents);
+    let r = query.report(model.field.as_ref(), &config.particle, &config.water);
+    let d_um = query.diameter_um;
     if json {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());

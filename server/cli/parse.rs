@@ -1,31 +1,8 @@
-//! Value parsers for the command line: each names the value that is wrong.
+//! Value parsers for the command line: each names the value that is wrong. Currents and grid
+//! sizes are parsed by the library's own parsers (`FromStr for Currents`,
+//! `planning::parse_cells`), the ones the API uses.
 
-use microsteer::physics::{CoilId, Currents};
 use nalgebra::Vector2;
-
-/// Four currents [A], `+x,-x,+y,-y`.
-pub fn currents(text: &str) -> Result<Currents, String> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    if parts.len() != 4 {
-        return Err(format!(
-            "expected 4 currents in the order +x,-x,+y,-y, got {}",
-            parts.len()
-        ));
-    }
-    let mut out = [0.0; 4];
-    for ((slot, part), coil) in out.iter_mut().zip(&parts).zip(CoilId::ALL) {
-        let v: f64 = part
-            .parse()
-            .map_err(|_| format!("current of coil {coil} is `{part}`, not a number"))?;
-        if !v.is_finite() {
-            return Err(format!(
-                "current of coil {coil} is {v}, not a finite number"
-            ));
-        }
-        *slot = v;
-    }
-    Ok(Currents(out))
-}
 
 /// Two finite numbers separated by a comma; `axes` name them in errors.
 fn pair(text: &str, axes: [&str; 2]) -> Result<[f64; 2], String> {
@@ -77,20 +54,4 @@ pub fn point_px(text: &str) -> Result<[f64; 2], String> {
         *slot = v;
     }
     Ok(out)
-}
-
-/// A grid size `WxH` (or `W,H`) in cells.
-pub fn grid(text: &str) -> Result<(u32, u32), String> {
-    let (w, h) = text
-        .split_once(['x', 'X', ','])
-        .ok_or_else(|| format!("expected WxH in cells (e.g. 64x48), got `{text}`"))?;
-    let w: u32 = w
-        .trim()
-        .parse()
-        .map_err(|_| format!("grid width `{w}` is not a whole number"))?;
-    let h: u32 = h
-        .trim()
-        .parse()
-        .map_err(|_| format!("grid height `{h}` is not a whole number"))?;
-    Ok((w, h))
 }

@@ -1,14 +1,12 @@
 //! `microsteer plan`: a path around circular obstacles (A* on the camera view's grid, thesis
-//! Part II section III), optionally timed over repeats.
+//! Part II section III), optionally timed over repeats. `--json` prints the
+//! [`PlanReport`] that `POST /api/v1/plan` answers inside its preview, plus `median_ms`.
 
 use std::path::{Path, PathBuf};
 
-use std::sync::Arc;
-
-use microsteer::authority::{AuthorityMap, CpuAuthority};
 use microsteer::planning::{
     obstacle_limits, GridBounds, GridSpec, Heuristic, Objective, Obstacle, PathPlanner, Plan,
-    PlanOptions, Smoothing, TimeModel,
+    PlanOptions, PlanReport, Smoothing, TimeModel,
 };
 use nalgebra::Vector2;
 
@@ -26,7 +24,7 @@ pub struct PlanArgs {
     #[arg(long, allow_hyphen_values = true, value_parser = parse::point_um)]
     to: [f64; 2],
     /// Grid WxH in cells (default planning.grid_width_cells x planning.grid_height_cells).
-    #[arg(long, value_parser = parse::grid)]
+    #[arg(long, value_parser = microsteer::planning::parse_cells)]
     grid: Option<(u32, u32)>,
     /// manhattan, chebyshev, euclidean or octile (default planning.heuristic).
     #[arg(long)]
@@ -99,27 +97,18 @@ pub fn run(args: PlanArgs, config: Option<&Path>) -> anyhow::Result<()> {
             Some(times[times.len() / 2])
         }
     };
-    let path: Vec<[f64; 2]> = result.waypoints_um.iter().map(|p| [p.x, p.y]).collect();
+    let report = PlanReport::of_plan(&result, options, planner.grid());
     if args.json {
-        let mut out = serde_json::json!({
-            "path_um": path,
-            "cost": result.cost,
-            "expanded": result.expanded,
-            "grid_cost": result.grid_cost,
-            "start_moved": result.start_moved,
-            "grid": [w, h],
-            "heuristic": options.heuristic.name(),
-            "smooth": options.smoothing.name(),
-            "objective": options.objective.name(),
-            "length_um": result.length_um,
-            "predicted_time_s": result.predicted_time_s,
-        });
+        // The API's report (`POST /api/v1/plan` answers the same keys inside its preview),
+        // with the repeat's median.
+        let mut out = serde_json::to_value(&report)?;
         if let Some(ms) = median_ms {
             out["median_ms"] = serde_json::json!(ms);
         }
         println!("{out}");
         return Ok(());
     }
+    let path = &report.path_um;
     let points: Vec<String> = path
         .iter()
         .map(|p| format!("[{:.1}, {:.1}]", p[0], p[1]))
@@ -148,19 +137,13 @@ pub fn run(args: PlanArgs, config: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The time objective's model: the force-authority map over the camera view (the server's grid
-/// and directions, on the CPU path) with the follower's cruise speed and margin.
+/// The time objective's model: the force-authority map over the camera view as the server
+/// uses it (`config::authority_map`) with the follower's cruise speed and margin.
 fn time_model(config: &microsteer::config::Config) -> anyhow::Result<TimeModel> {
-    let model = microsteer::config::force_model(config).map_err(|e| usage(e.to_string()))?;
-    let map = AuthorityMap::over_camera_view(
-        &model,
-        &config.camera,
-        config.coils.max_current_a,
-        &CpuAuthority,
-    )?;
+    let map = microsteer::config::authority_map(config).map_err(|e| usage(e.to_string()))?;
     let follower = &config.control.follower;
     Ok(TimeModel {
-        field: Arc::new(map),
+        field: map,
         cruise_um_s: follower.cruise_um_s,
         margin: follower.speed_margin,
     })

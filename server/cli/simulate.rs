@@ -7,7 +7,7 @@ use microsteer::physics::Currents;
 use microsteer::rig::sim::SimRig;
 use microsteer::rig::{Camera, Clock, CoilDriver, VirtualClock, WallClock};
 
-use super::{check_currents, load_config, parse, usage};
+use super::{check_currents, load_config, usage};
 
 #[derive(clap::Args)]
 pub struct SimulateArgs {
@@ -18,7 +18,7 @@ pub struct SimulateArgs {
     #[arg(long = "virtual")]
     virtual_time: bool,
     /// Hold these currents [A] (+x,-x,+y,-y) instead of the demo (each coil in turn).
-    #[arg(long, allow_hyphen_values = true, value_parser = parse::currents)]
+    #[arg(long, allow_hyphen_values = true)]
     currents: Option<Currents>,
     /// Seconds between printed lines.
     #[arg(long, allow_hyphen_values = true, default_value_t = 0.5)]

@@ -37,6 +37,77 @@ pub fn force_model(config: &Config) -> Result<ForceModel, FieldModelError> {
     ))
 }
 
+/// Why a configuration's force-authority map could not be computed.
+#[derive(Debug, thiserror::Error)]
+pub enum AuthorityMapError {
+    #[error(transparent)]
+    FieldModel(#[from] FieldModelError),
+    #[error(transparent)]
+    Authority(#[from] crate::authority::AuthorityError),
+}
+
+/// The one provider of a configuration's force-authority map: the nominal camera view at
+/// `authority::SPEED_MAP_CELLS`, 72 directions, on the CPU path (the reference; lavapipe is
+/// slower on this size), from the configuration's field model and bead
+/// (`AuthorityMap::over_camera_view`). The loop's speed schedule, `POST /plan` with the time
+/// objective, `GET /authoritymap`, `microsteer plan` and the experiment suite all take it
+/// from here.
+///
+/// The map depends only on the rig (coils, field model, bead, water, camera, current limit),
+/// never on the scene, and takes tens of seconds on a busy machine, so it is computed once per
+/// such rig in a process and shared: keyed by those sections (and a Poly55 file's path), so
+/// two configurations that differ in them never share a map. Callers asking for a map being
+/// computed wait for that one computation; a failure is not kept (the next caller tries again).
+/// The cache holds one map per distinct rig asked for (a few hundred kB each).
+pub fn authority_map(
+    config: &Config,
+) -> Result<Arc<crate::authority::AuthorityMap>, AuthorityMapError> {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    type Slot = Arc<Mutex<Option<Arc<crate::authority::AuthorityMap>>>>;
+    static MAPS: OnceLock<Mutex<HashMap<String, Slot>>> = OnceLock::new();
+    let key = serde_json::json!({
+        "rig": config.rig,
+        "coils": config.coils,
+        "field": config.field,
+        "poly55_path": config.resolve(&config.field.poly55_file),
+        "particle": config.particle,
+        "water": config.water,
+        "camera": config.camera,
+    })
+    .to_string();
+    let slot = MAPS
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .entry(key)
+        .or_default()
+        .clone();
+    let mut slot = slot.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(map) = slot.as_ref() {
+        return Ok(map.clone());
+    }
+    let model = force_model(config)?;
+    let map = Arc::new(crate::authority::AuthorityMap::over_camera_view(
+        &model,
+        &config.camera,
+        config.coils.max_current_a,
+        &crate::authority::CpuAuthority,
+    )?);
+    *slot = Some(map.clone());
+    Ok(map)
+}
+
+/// What a field query (`microsteer field`, `GET /api/v1/field`, `/fieldmap`) is checked
+/// against: the reservoir, the coils' current limit, the configured bead.
+pub fn field_query_limits(config: &Config) -> crate::physics::FieldQueryLimits {
+    crate::physics::FieldQueryLimits {
+        reservoir_width_um: config.rig.reservoir_width_um,
+        max_current_a: config.coils.max_current_a,
+        default_diameter_um: config.particle.diameter_um,
+    }
+}
+
 /// The seeded draws of `[sim.plant]` for one seed: what makes this plant differ from the model
 /// beyond the fixed errors.
 #[derive(Clone, Debug, PartialEq)]

@@ -34,7 +34,10 @@ pub use crate::physics::{CoilConfig, FieldConfig, FieldModelKind, ParticleConfig
 pub use crate::planning::PlanningConfig;
 pub use crate::recording::RecordingConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
-pub use compose::{field_model, force_model, plant, plant_draws, PlantDraws};
+pub use compose::{
+    authority_map, field_model, field_query_limits, force_model, plant, plant_draws,
+    AuthorityMapError, PlantDraws,
+};
 pub use defaults::{ConfigSource, DEFAULT_CONFIG_TOML};
 pub use genicam_config::GenicamConfig;
 pub use hardware_config::{CoilBackend, HardwareConfig, SerialConfig};

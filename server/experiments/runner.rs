@@ -311,7 +311,10 @@ pub fn run_with(
     calibrate(&mut core, &sim).map_err(fail)?;
     select_bead_at(&mut core, experiment.start_um).map_err(fail)?;
     if experiment.authority_map {
-        core.set_speed_map(speed_map(core.config()).map_err(fail)?);
+        // The map `serve` uses for this rig (`config::authority_map`: one per rig per process).
+        core.set_speed_map(
+            crate::config::authority_map(core.config()).map_err(|e| fail(e.to_string()))?,
+        );
     }
     let settle = (0.5 * setup.rate_hz).ceil() as usize;
     for _ in 0..settle {
@@ -353,9 +356,9 @@ pub fn run_with(
             let plan = core
                 .plan(PlannerChoice::Astar, setup.objective, &NoTickClock)
                 .map_err(|e| fail(e.to_string()))?;
-            planned_um = plan.path_um;
-            planned_length_um = Some(plan.length_um);
-            predicted_time_s = plan.predicted_time_s;
+            planned_um = plan.plan.path_um;
+            planned_length_um = Some(plan.plan.length_um);
+            predicted_time_s = plan.plan.predicted_time_s;
             core.set_mode(Mode::Follow)
                 .map_err(|e| fail(e.to_string()))?;
         }
@@ -369,7 +372,7 @@ pub fn run_with(
             let plan = core
                 .plan(PlannerChoice::Combined, Objective::Distance, &NoTickClock)
                 .map_err(|e| fail(e.to_string()))?;
-            planned_um = plan.path_um;
+            planned_um = plan.plan.path_um;
             core.set_mode(Mode::Combined)
                 .map_err(|e| fail(e.to_string()))?;
         }
@@ -495,26 +498,6 @@ fn limit_speed_um_s(
     let map = ForceMap::at(model, p_um, limit_a);
     let best = OptimalAllocator::default().max_force(&map, tangent);
     map.velocity_um_s(best.force_n).dot(&tangent)
-}
-
-/// The force-authority map of the suite's rig, as `serve` computes it (the camera view at
-/// [`crate::authority::SPEED_MAP_CELLS`], 72 directions, the CPU path): once per process, as it
-/// depends on the rig alone and every run's rig is the default one.
-fn speed_map(config: &Config) -> Result<std::sync::Arc<crate::authority::AuthorityMap>, String> {
-    use crate::authority::{AuthorityMap, CpuAuthority};
-    static MAP: std::sync::OnceLock<std::sync::Arc<AuthorityMap>> = std::sync::OnceLock::new();
-    if let Some(m) = MAP.get() {
-        return Ok(m.clone());
-    }
-    let model = crate::config::force_model(config).map_err(|e| e.to_string())?;
-    let map = AuthorityMap::over_camera_view(
-        &model,
-        &config.camera,
-        config.coils.max_current_a,
-        &CpuAuthority,
-    )
-    .map_err(|e| e.to_string())?;
-    Ok(MAP.get_or_init(|| std::sync::Arc::new(map)).clone())
 }
 
 /// One run to make: an experiment, a setup and how long, a seed, on a base config and a twin.

@@ -8,6 +8,7 @@ pub mod coils;
 pub mod current_loop;
 pub mod elliptic;
 pub mod field_model;
+pub mod field_query;
 pub mod field_report;
 pub mod gauss_legendre;
 pub mod grid_field;
@@ -21,6 +22,7 @@ use std::sync::Arc;
 
 pub use coils::{CoilGeometry, CoilId, CurrentLimitError, Currents};
 pub use field_model::{superpose, CoilFields, FieldModel, FieldSample, UnitField};
+pub use field_query::{CurrentsSyntaxError, FieldQuery, FieldQueryError, FieldQueryLimits};
 pub use field_report::FieldReport;
 pub use grid_field::GridField;
 pub use particle::BeadModel;

@@ -61,6 +61,21 @@ impl Cell {
     }
 }
 
+/// Why a text is not a grid size in cells.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("`{0}` is not W,H (or WxH) in whole cells")]
+pub struct CellsSyntaxError(pub String);
+
+/// The one parser of a grid size in cells: `W,H` or `WxH` (`X` too; spaces around the numbers
+/// allowed), two whole numbers. Used by `microsteer plan --grid`, `microsteer authority --grid`
+/// and `GET /api/v1/fieldmap?grid=`; each checks the range it allows ([`GridSpec::new`], or the
+/// field map's display grid).
+pub fn parse_cells(text: &str) -> Result<(u32, u32), CellsSyntaxError> {
+    text.split_once([',', 'x', 'X'])
+        .and_then(|(w, h)| Some((w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?)))
+        .ok_or_else(|| CellsSyntaxError(text.to_string()))
+}
+
 /// The grid: bounds and cell counts.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GridSpec {
@@ -190,6 +205,16 @@ impl GridSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cells_parse_with_a_comma_or_an_x() {
+        assert_eq!(parse_cells("64,48"), Ok((64, 48)));
+        assert_eq!(parse_cells("64x48"), Ok((64, 48)));
+        assert_eq!(parse_cells(" 9 X 7 "), Ok((9, 7)));
+        for bad in ["ten", "64", "64,-1", "1.5,2", "64,48,1", ""] {
+            assert!(parse_cells(bad).is_err(), "{bad}");
+        }
+    }
 
     fn grid() -> GridSpec {
         let b = GridBounds {

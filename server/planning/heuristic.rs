@@ -15,7 +15,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Which distance estimate A* uses.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Heuristic {
     /// Thesis eq. 25; inadmissible with diagonal moves.

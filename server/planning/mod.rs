@@ -33,6 +33,7 @@ pub mod heuristic;
 pub mod obstacle;
 pub mod path_planner;
 pub mod plan_error;
+pub mod plan_report;
 pub mod planning_config;
 pub mod potential_field;
 pub mod smoothing;
@@ -44,13 +45,14 @@ pub mod weight_map;
 
 pub use astar::{AStar, SearchStats, Unreachable};
 pub use combined_planner::{CombinedPlanner, PlanStep, PlannerMode, StepStatus};
-pub use grid_spec::{Cell, GridBounds, GridSpec};
+pub use grid_spec::{parse_cells, Cell, CellsSyntaxError, GridBounds, GridSpec};
 pub use heuristic::Heuristic;
 pub use obstacle::{
     validate_obstacles, Circle, Obstacle, ObstacleError, ObstacleLimits, ObstacleMotion,
 };
 pub use path_planner::{obstacle_limits, PathPlanner, Plan, PlanOptions};
 pub use plan_error::PlanError;
+pub use plan_report::PlanReport;
 pub use planning_config::PlanningConfig;
 pub use potential_field::{PotentialField, PotentialRequest};
 pub use smoothing::{smooth_keeping, smooth_line_of_sight, Smoothing};

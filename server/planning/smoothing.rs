@@ -19,7 +19,7 @@ use super::grid_spec::Cell;
 use super::weight_map::WeightMap;
 
 /// How the A* path is turned into waypoints.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub enum Smoothing {
     /// Every cell of the A* path.
     #[serde(rename = "none")]

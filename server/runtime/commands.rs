@@ -26,25 +26,15 @@ pub enum PlannerChoice {
     Combined,
 }
 
-/// A planner's answer, shown before Go.
+/// A planner's answer, shown before Go: the plan as `microsteer plan --json` reports it
+/// ([`crate::planning::PlanReport`], its keys inline) with what only the loop knows.
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct PlanPreview {
     pub planner: PlannerChoice,
-    pub path_um: Vec<[f64; 2]>,
-    /// Cost in the thesis's units (A* and combined).
-    pub cost: Option<f64>,
-    /// Nodes expanded (A* and combined).
-    pub expanded: Option<u32>,
+    #[serde(flatten)]
+    pub plan: crate::planning::PlanReport,
     /// The potential streamline ends in a local minimum, not at the target.
     pub stuck: bool,
-    /// What the plan minimised (`distance` or `time`).
-    pub objective: crate::planning::Objective,
-    /// Length of the path [um].
-    pub length_um: f64,
-    /// Time the path follower will take along the path at its cruise speeds, capped by the
-    /// force-authority map (no acceleration, corners at speed) [s]; `null` before the map is
-    /// computed, and for the potential streamline.
-    pub predicted_time_s: Option<f64>,
     /// Planning time [ms].
     pub duration_ms: f64,
     /// Revision of the waypoints after the plan (A* replaces them).

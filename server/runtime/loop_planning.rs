@@ -4,11 +4,11 @@
 use nalgebra::Vector2;
 
 use super::commands::{CommandError, CostMap, PlanPreview, PlannerChoice};
-use super::loop_core::{camera_bounds, pair, LoopCore};
+use super::loop_core::{camera_bounds, LoopCore};
 use super::telemetry::Telemetry;
 use super::timing::TickClock;
 use crate::config::Config;
-use crate::planning::{Objective, Obstacle, PathPlanner, PlanOptions, PotentialField};
+use crate::planning::{Objective, Obstacle, PathPlanner, PlanOptions, PlanReport, PotentialField};
 
 /// The A* weight map (thesis Algorithm 1) a viewer sees, for the obstacles and the calibration
 /// of telemetry `t`, built on a planner of its own: nothing a viewer asks for is computed on the
@@ -100,13 +100,8 @@ impl LoopCore {
                 }
                 PlanPreview {
                     planner,
-                    path_um: plan.waypoints_um.iter().map(|p| pair(*p)).collect(),
-                    cost: Some(plan.cost),
-                    expanded: Some(plan.expanded),
+                    plan: PlanReport::of_plan(&plan, options, self.path_planner.grid()),
                     stuck: false,
-                    objective,
-                    length_um: plan.length_um,
-                    predicted_time_s: plan.predicted_time_s,
                     duration_ms: (clock.monotonic_s() - started) * 1e3,
                     waypoints_revision: revision,
                 }
@@ -116,13 +111,8 @@ impl LoopCore {
                 self.scene.planned_path_um = path.clone();
                 PlanPreview {
                     planner,
-                    path_um: path.iter().map(|p| pair(*p)).collect(),
-                    cost: None,
-                    expanded: None,
+                    plan: PlanReport::of_path(&path),
                     stuck,
-                    objective: Objective::Distance,
-                    length_um: path.windows(2).map(|w| (w[1] - w[0]).norm()).sum(),
-                    predicted_time_s: None,
                     duration_ms: (clock.monotonic_s() - started) * 1e3,
                     waypoints_revision: self.revisions.waypoints,
                 }
