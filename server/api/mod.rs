@@ -15,6 +15,7 @@ pub mod client_key;
 pub mod compute_pool;
 pub mod cost_map_cache;
 pub mod error;
+pub mod extract;
 pub mod field_rest;
 pub mod foxglove_live;
 pub mod frame_streams;
