@@ -2,7 +2,7 @@
 //! commands both build an [`Action`] and call [`perform`], so both get the same checks (role,
 //! lease, values) and the same answers.
 //!
-//! About 680 lines without its tests: one dispatch for every action, so REST and the socket
+//! Long on purpose: one dispatch for every action, so REST and the socket
 //! cannot drift apart.
 
 use nalgebra::Vector2;
@@ -605,11 +605,7 @@ async fn perform_inner(
                 // and handed over before the plan (commands arrive in order).
                 let map = state
                     .authority_maps
-                    .get_for_request(
-                        &state.config,
-                        &state.field,
-                        super::authority_cache::REQUEST_WAIT,
-                    )
+                    .get_for_request(&state.config, super::authority_cache::REQUEST_WAIT)
                     .await?;
                 let _ = handle.notify(Command::SpeedMap { map });
             }

@@ -15,6 +15,7 @@ pub mod client_key;
 pub mod compute_pool;
 pub mod cost_map_cache;
 pub mod error;
+pub mod extract;
 pub mod field_rest;
 pub mod foxglove_live;
 pub mod frame_streams;
@@ -146,14 +147,13 @@ impl AppState {
         // The speed schedule's map: computed once, off the loop, then handed to the loop.
         let authority_maps = Arc::new(authority_cache::AuthorityMapCache::default());
         if config.control_loop.speed_schedule {
-            let (maps, config, field, to_loop) = (
+            let (maps, config, to_loop) = (
                 authority_maps.clone(),
                 Arc::new(config.clone()),
-                field.clone(),
                 loop_handle.clone(),
             );
             tokio::spawn(async move {
-                match maps.get(&config, &field).await {
+                match maps.get(&config).await {
                     Ok(map) => {
                         let _ = to_loop.notify(crate::runtime::Command::SpeedMap { map });
                     }
