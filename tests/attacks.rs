@@ -921,6 +921,7 @@ mod process {
     use std::process::{Child, Command, Stdio};
     use std::sync::{Arc, Mutex};
 
+    use crate::served::drain;
     use crate::support::wait_until;
 
     struct Serving {
@@ -936,23 +937,6 @@ mod process {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
-    }
-
-    fn pipe(mut from: impl Read + Send + 'static) -> Arc<Mutex<String>> {
-        let text = Arc::new(Mutex::new(String::new()));
-        let sink = text.clone();
-        std::thread::spawn(move || {
-            let mut buf = [0u8; 4096];
-            while let Ok(n) = from.read(&mut buf) {
-                if n == 0 {
-                    break;
-                }
-                sink.lock()
-                    .unwrap()
-                    .push_str(&String::from_utf8_lossy(&buf[..n]));
-            }
-        });
-        text
     }
 
     /// `serve` on the twin with `extra` config lines and `args`; waits until it listens.
@@ -986,7 +970,8 @@ mod process {
             cmd.env(k, v);
         }
         let mut child = cmd.spawn().expect("run microsteer serve");
-        let stderr = pipe(child.stderr.take().unwrap());
+        let stderr = Arc::new(Mutex::new(String::new()));
+        drain(child.stderr.take().unwrap(), stderr.clone());
         let mut out = BufReader::new(child.stdout.take().unwrap());
         let stdout = Arc::new(Mutex::new(String::new()));
         let mut addr = None;
@@ -1008,12 +993,7 @@ mod process {
                 );
             }
         }
-        let sink = stdout.clone();
-        std::thread::spawn(move || {
-            for l in out.lines().map_while(Result::ok) {
-                sink.lock().unwrap().push_str(&l);
-            }
-        });
+        drain(out, stdout.clone());
         Serving {
             child,
             stdout,

@@ -20,7 +20,7 @@ pub struct Served {
 }
 
 /// Copy a child's pipe into `sink` on a thread of its own.
-fn drain(mut from: impl Read + Send + 'static, sink: Arc<Mutex<String>>) {
+pub fn drain(mut from: impl Read + Send + 'static, sink: Arc<Mutex<String>>) {
     std::thread::spawn(move || {
         let mut buf = [0u8; 4096];
         while let Ok(n) = from.read(&mut buf) {
