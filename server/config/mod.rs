@@ -96,6 +96,8 @@ pub struct Config {
     pub control: ControlConfig,
     pub tracker: TrackerConfig,
     pub estimator: EstimatorConfig,
+    /// Online force-gain identification (issue 26).
+    pub identification: crate::control::IdentificationConfig,
     pub calibration: CalibrationConfig,
     pub server: ServerConfig,
     pub recording: RecordingConfig,
@@ -211,6 +213,9 @@ impl Config {
         self.planning.validate().map_err(section("planning"))?;
         self.tracker.validate().map_err(section("tracker"))?;
         self.estimator.validate().map_err(section("estimator"))?;
+        self.identification
+            .validate()
+            .map_err(section("identification"))?;
         self.calibration
             .validate()
             .map_err(section("calibration"))?;

@@ -16,6 +16,7 @@ pub mod control_config;
 pub mod controller;
 pub mod force_map;
 pub mod gain_spec;
+pub mod identification;
 pub mod jog;
 pub mod line_tracker;
 pub mod optimal_allocator;
@@ -34,6 +35,7 @@ pub use controller::{
 };
 pub use force_map::ForceMap;
 pub use gain_spec::{control_spec, ControlSpec, GainSpec};
+pub use identification::{ForceGainIdentifier, GainEstimate, GainSample, IdentificationConfig};
 pub use jog::JogDemand;
 pub use line_tracker::{LineParams, LineTracker, SwitchRule};
 pub use optimal_allocator::OptimalAllocator;
