@@ -85,6 +85,7 @@ fn control_tick(c: &mut Criterion) {
             let mut reach = MapReach {
                 map: &map,
                 solver: &mut reach_solver,
+                speed_scale: None,
             };
             let mut input = ControlInput {
                 time_s: k as f64 * 0.01,

@@ -54,6 +54,7 @@ fn cpu_map_is_the_allocators_largest_force_query() {
             let want = MapReach {
                 map: &cell.map,
                 solver: &mut solver,
+                speed_scale: None,
             }
             .max_speed_um_s(*u);
             assert!(

@@ -13,15 +13,38 @@ use crate::physics::Currents;
 /// A direction demand at `fraction` < 1 scales the largest-force currents by sqrt(fraction)
 /// (F(sI) = s^2 F(I)), which keeps the direction exactly.
 pub fn actuate(demand: &Demand, map: &ForceMap, allocator: &mut dyn Allocator) -> Allocation {
+    actuate_with_gain(demand, map, allocator, None)
+}
+
+/// [`actuate`] through an identified force gain `M` (issue 26: the bead moves `M F / c`): a
+/// velocity demand asks for the model force `M^-1 c v`, a direction demand for the largest
+/// force along `M^-1 u` (so that the bead moves along `u`). A singular `M` (never within the
+/// identification's bounds) or `None` takes the model as it is; currents are passed on.
+pub fn actuate_with_gain(
+    demand: &Demand,
+    map: &ForceMap,
+    allocator: &mut dyn Allocator,
+    gain: Option<nalgebra::Matrix2<f64>>,
+) -> Allocation {
+    let inverse = gain.and_then(|m| m.try_inverse());
     match *demand {
         Demand::Off => Allocation::zero(),
         Demand::Velocity { through_water_um_s } => {
-            allocator.allocate(map, map.force_for_velocity(through_water_um_s))
+            let force = map.force_for_velocity(through_water_um_s);
+            let force = match inverse {
+                None => force,
+                Some(inv) => inv * force,
+            };
+            allocator.allocate(map, force)
         }
         Demand::Direction {
             direction,
             fraction,
         } => {
+            let direction = match inverse.map(|inv| inv * direction) {
+                Some(d) if d.norm() > 0.0 && d.norm().is_finite() => d / d.norm(),
+                _ => direction,
+            };
             let full = allocator.max_force(map, direction);
             let f = fraction.clamp(0.0, 1.0);
             if f >= 1.0 {
@@ -55,6 +78,9 @@ pub fn actuate(demand: &Demand, map: &ForceMap, allocator: &mut dyn Allocator) -
 pub struct MapReach<'a> {
     pub map: &'a ForceMap,
     pub solver: &'a mut OptimalAllocator,
+    /// The identified force gain's scalar (issue 26): the bead moves this much faster than
+    /// the model says; `None` takes the model as it is.
+    pub speed_scale: Option<f64>,
 }
 
 impl ForceReach for MapReach<'_> {
@@ -64,6 +90,10 @@ impl ForceReach for MapReach<'_> {
             return 0.0;
         }
         let best = self.solver.max_force(self.map, direction);
-        self.map.velocity_um_s(best.force_n).norm()
+        let speed = self.map.velocity_um_s(best.force_n).norm();
+        match self.speed_scale {
+            None => speed,
+            Some(g) => speed * g,
+        }
     }
 }

@@ -69,7 +69,12 @@ pub fn reach_um_s(
 ) -> f64 {
     use super::controller::ForceReach;
     let map = ForceMap::at(model, at_um, limit_a);
-    MapReach { map: &map, solver }.max_speed_um_s(direction)
+    MapReach {
+        map: &map,
+        solver,
+        speed_scale: None,
+    }
+    .max_speed_um_s(direction)
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
-use super::actuation::{actuate, MapReach};
+use super::actuation::{actuate_with_gain, MapReach};
 use super::allocator::{Allocation, Allocator};
 use super::controller::{ControlInput, ControlOutput, Controller, Demand, Goal};
 use super::force_map::ForceMap;
@@ -109,6 +109,10 @@ pub struct Steering {
     planner: CombinedPlanner,
     /// The operator's jog demand (mode jog); `None` until one is given.
     jog: Option<JogDemand>,
+    /// The identified force gain the allocation divides by (issue 26); `None`: the model.
+    force_gain: Option<nalgebra::Matrix2<f64>>,
+    /// The identified gain's scalar the reach is scaled by; `None`: the model's reach.
+    speed_scale: Option<f64>,
 }
 
 impl Steering {
@@ -127,7 +131,20 @@ impl Steering {
             reach: OptimalAllocator::default(),
             planner,
             jog: None,
+            force_gain: None,
+            speed_scale: None,
         }
+    }
+
+    /// Allocate through the identified force gain `M` (the bead's velocity over the model's),
+    /// or through the model as it is (`None`).
+    pub fn set_force_gain(&mut self, gain: Option<nalgebra::Matrix2<f64>>) {
+        self.force_gain = gain;
+    }
+
+    /// Scale every reach (the follower's, the jog's) by the identified gain, or not (`None`).
+    pub fn set_speed_scale(&mut self, scale: Option<f64>) {
+        self.speed_scale = scale;
     }
 
     pub fn model(&self) -> &ForceModel {
@@ -183,13 +200,17 @@ impl Steering {
     /// The largest speed through the water the coils give the bead at `at_um` exactly along
     /// `direction` [um/s] (the force-authority map's query at that point).
     pub fn reach_um_s(&mut self, at_um: Vector2<f64>, direction: Vector2<f64>) -> f64 {
-        super::jog::reach_um_s(
+        let speed = super::jog::reach_um_s(
             &self.model,
             &mut self.reach,
             at_um,
             direction,
             self.max_current_a,
-        )
+        );
+        match self.speed_scale {
+            None => speed,
+            Some(g) => speed * g,
+        }
     }
 
     /// Forget the allocator's warm start (a new mode, a new bead).
@@ -222,6 +243,7 @@ impl Steering {
                     let mut reach = MapReach {
                         map: &map,
                         solver: &mut self.reach,
+                        speed_scale: self.speed_scale,
                     };
                     let mut control = ControlInput {
                         time_s: input.time_s,
@@ -260,7 +282,12 @@ impl Steering {
     /// The second half of a step: the currents for the decided demand.
     pub fn allocate(&mut self, decision: Decision) -> SteeringStep {
         let allocation = match &decision.map {
-            Some(map) => actuate(&decision.output.demand, map, self.allocator.as_mut()),
+            Some(map) => actuate_with_gain(
+                &decision.output.demand,
+                map,
+                self.allocator.as_mut(),
+                self.force_gain,
+            ),
             None => Allocation::zero(),
         };
         SteeringStep {

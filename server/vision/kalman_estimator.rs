@@ -111,6 +111,9 @@ pub struct KalmanEstimator {
     force_velocity_um_s: Vector2<f64>,
     initialised: bool,
     outliers_in_row: u32,
+    /// The identified force gain (issue 26): the bead moves `M F / c`, not `F / c`; `None`
+    /// takes the model as it is.
+    force_gain: Option<Matrix2<f64>>,
 }
 
 fn finite(what: &'static str, value: f64) -> Result<f64, EstimatorError> {
@@ -164,6 +167,7 @@ impl KalmanEstimator {
             force_velocity_um_s: Vector2::zeros(),
             initialised: false,
             outliers_in_row: 0,
+            force_gain: None,
         }
     }
 
@@ -177,6 +181,32 @@ impl KalmanEstimator {
         let bead = BeadModel::new(particle, water, particle.diameter_um);
         let lag = bead.velocity_time_constant_s() + coils.time_constant_s();
         Self::new(estimator, &bead, lag)
+    }
+
+    /// Predict with the identified force gain `M` (the bead's velocity over the model's), or
+    /// with the model as it is (`None`).
+    pub fn set_force_gain(&mut self, gain: Option<Matrix2<f64>>) {
+        self.force_gain = gain;
+    }
+
+    /// The velocity a force gives the bead, through the identified gain when there is one
+    /// [um/s].
+    fn force_velocity(&self, force_n: Vector2<f64>) -> Vector2<f64> {
+        let v = force_n / self.drag_n_s_per_m * 1e6;
+        match self.force_gain {
+            None => v,
+            Some(m) => m * v,
+        }
+    }
+
+    /// How long a changed force takes to act (bead velocity time constant plus coil L/R) [s].
+    pub fn input_lag_s(&self) -> f64 {
+        self.input_lag_s
+    }
+
+    /// The model's Stokes drag of the bead [N s/m].
+    pub fn drag_n_s_per_m(&self) -> f64 {
+        self.drag_n_s_per_m
     }
 
     pub fn is_initialised(&self) -> bool {
@@ -210,7 +240,7 @@ impl KalmanEstimator {
         finite("force x [N]", force_n.x)?;
         finite("force y [N]", force_n.y)?;
         let dt = positive("dt_s", dt_s)?;
-        let v_f = force_n / self.drag_n_s_per_m * 1e6;
+        let v_f = self.force_velocity(force_n);
         let dv = v_f - self.force_velocity_um_s;
         self.force_velocity_um_s = v_f;
         if !self.initialised {
@@ -291,7 +321,7 @@ impl KalmanEstimator {
         // (1/e) int v(u) (u - t0) du from t0 = the opening, where the bead's velocity follows
         // each piece's force through the input lag, v = v_F + (v_start - v_F) exp(-t / tau),
         // starting at the first piece's force velocity (midpoint rule, 16 parts a piece).
-        let to_velocity = |f: Vector2<f64>| f / self.drag_n_s_per_m * 1e6;
+        let to_velocity = |f: Vector2<f64>| self.force_velocity(f);
         let tau = self.input_lag_s;
         let mut v = to_velocity(exposure_forces[0].0);
         let mut lag = Vector2::zeros();
