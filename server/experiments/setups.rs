@@ -68,6 +68,8 @@ impl Setup {
                 ("estimator.exposure_s", serde_json::json!(0.0)),
                 ("estimator.force_uncertainty", serde_json::json!(1.0)),
                 ("estimator.outlier_gate_sigma", serde_json::json!(1e6)),
+                // The thesis identified nothing online (issue 26 is ours).
+                ("identification.enabled", serde_json::json!(false)),
             ],
             objective: Objective::Distance,
         }
@@ -96,6 +98,7 @@ impl Setup {
             changes: vec![
                 ("control.pi.kp_per_s", serde_json::json!(PI_UNIT * kp)),
                 ("control.pi.ki_per_s2", serde_json::json!(PI_UNIT * ki)),
+                ("identification.enabled", serde_json::json!(false)),
             ],
             objective: Objective::Distance,
         }
@@ -121,7 +124,8 @@ impl Setup {
             allocator: AllocatorKind::Optimal,
             switching,
             replan_online: false,
-            changes: Vec::new(),
+            // The thesis identified nothing online (issue 26 is ours).
+            changes: vec![("identification.enabled", serde_json::json!(false))],
             objective: Objective::Distance,
         }
     }

@@ -86,6 +86,7 @@ impl LoopCore {
         self.tracking.tracker = Tracker::new(&self.config.tracker, um_per_px);
         self.tracking.multi = MultiTracker::new(&self.config.tracker, um_per_px);
         self.tracking.estimator.reset();
+        self.reset_identification();
         self.tracking.last_detection = None;
         if let Ok(p) = CombinedPlanner::new(&self.config.planning, &self.config.rig, bounds) {
             self.steering.replace_planner(p);

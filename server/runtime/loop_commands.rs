@@ -262,7 +262,8 @@ impl LoopCore {
         let model = self.speed_map.as_ref().map(|m| crate::planning::TimeModel {
             field: m.clone(),
             cruise_um_s: follower.cruise_um_s,
-            margin: follower.speed_margin,
+            // The identified gain scales every reachable speed (issue 26).
+            margin: follower.speed_margin * self.speed_scale(),
         });
         self.path_planner.set_time_model(model);
     }
@@ -286,7 +287,9 @@ impl LoopCore {
             margin,
             crate::planning::time_objective::SAMPLE_STEP_UM,
         );
-        self.steering.set_speed_caps(self.speed_caps.clone());
+        let scale = self.speed_scale();
+        self.steering
+            .set_speed_caps(self.speed_caps.iter().map(|c| c * scale).collect());
     }
 
     /// Driving needs no latched fault and no calibration in progress.
@@ -397,6 +400,7 @@ impl LoopCore {
     /// A newly chosen bead: forget the estimate and loss of the last one.
     fn tracking_restarted(&mut self) -> u64 {
         self.tracking.estimator.reset();
+        self.reset_identification();
         self.tracking.last_detection = None;
         self.tracking.lost_since_s = None;
         self.steering.reset_allocator();

@@ -152,6 +152,15 @@ impl LoopCore {
                 lost_message: None,
                 particles: Vec::new(),
                 forces: ForceSchedule::default(),
+                gain: config.identification.enabled.then(|| {
+                    crate::control::ForceGainIdentifier::new(
+                        &config.identification,
+                        config.estimator.drift_sigma_um_s,
+                        config.estimator.drift_correlation_s,
+                    )
+                }),
+                gain_last: None,
+                speeds_scaled_by: 1.0,
             },
             scene: SceneState::default(),
             calibration: CalibrationState {
@@ -217,6 +226,8 @@ impl LoopCore {
     pub(super) fn coils_off(&mut self) -> Result<(), RigError> {
         self.last.allocation = Allocation::zero();
         self.tracking.forces.stop_now();
+        // The schedule forgot what acted before: no frame pair across the stop.
+        self.tracking.gain_last = None;
         self.coils.safe_off()
     }
 
@@ -308,6 +319,7 @@ impl LoopCore {
         } else {
             let mut lap = Lap::new(clock);
             self.track(&frame, dt);
+            self.apply_identification();
             self.timer.timing.track_ms = lap.next();
             if self.timer.tick % self.config.control_loop.detect_all_every as u64 == 0 {
                 self.detect_all(&frame);

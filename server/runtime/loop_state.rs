@@ -29,6 +29,12 @@ pub(crate) struct TrackingState {
     /// The forces commanded and when each acts on the bead, `estimator.actuation_delay_s`
     /// after the frame it answers (zero from when the coils are zeroed).
     pub(crate) forces: ForceSchedule,
+    /// The force-gain identification (issue 26); `None` with `identification.enabled` off.
+    pub(crate) gain: Option<crate::control::ForceGainIdentifier>,
+    /// The last accepted measurement it saw: (timestamp [s], position [um], sigma [um]).
+    pub(crate) gain_last: Option<(f64, Vector2<f64>, f64)>,
+    /// The gain's scalar the speed caps and the time model were last scaled by.
+    pub(crate) speeds_scaled_by: f64,
 }
 
 /// What the operator set up: the goals and the obstacles.

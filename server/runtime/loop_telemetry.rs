@@ -110,6 +110,7 @@ impl LoopCore {
             force_n: pair(self.last.allocation.force_n),
             saturated: self.last.allocation.saturated,
             control: self.config.control.clone(),
+            identification: self.identification_info(),
             timing: self.timer.timing,
             revisions: self.revisions,
             calibration: CalibrationInfo {
@@ -132,7 +133,7 @@ impl LoopCore {
         let k = self.last.output.segment?;
         let n = self.speed_caps.len();
         (self.mode == crate::control::Mode::Follow && n > 0)
-            .then(|| self.speed_caps[k % n])
+            .then(|| self.speed_caps[k % n] * self.speed_scale())
             .filter(|c| c.is_finite())
     }
 }

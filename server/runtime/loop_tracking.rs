@@ -13,8 +13,11 @@ impl LoopCore {
         let now = frame.timestamp_s;
         let _ = t.forces.predict(&mut t.estimator, now - dt, now);
         let exposure = self.config.estimator.exposure_s;
-        // What acted during this frame's exposure is still wanted.
-        t.forces.forget_before(now - exposure);
+        // What acted during this frame's exposure is still wanted (and, identifying the
+        // force gain, since the previous frame).
+        let needed_from = self.forces_needed_from(now, dt);
+        let t = &mut self.tracking;
+        t.forces.forget_before(needed_from);
         let prediction_px = t
             .estimator
             .estimate()
@@ -30,6 +33,8 @@ impl LoopCore {
                 let during = t.forces.pieces(now - exposure, now);
                 match t.estimator.update_exposed(z, sigma, &during) {
                     Ok(_) => {
+                        self.identify(&detection, z, sigma, now, dt);
+                        let t = &mut self.tracking;
                         if t.lost_since_s.take().is_some() {
                             self.events.push(Event::TrackRecovered {
                                 time_s: self.timer.time_s,
@@ -45,6 +50,7 @@ impl LoopCore {
             Err(lost) => Some(lost.to_string()),
         };
         if let Some(message) = lost {
+            self.identification_gap();
             self.lose(message);
         }
     }

@@ -193,6 +193,37 @@ pub struct JogInfo {
     pub expires_in_s: Option<f64>,
 }
 
+/// The online force-gain identification of the steered bead (issue 26,
+/// [`crate::control::identification`]); the telemetry's `identification`, null with
+/// `identification.enabled` off.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct IdentificationInfo {
+    /// The bead's speed over the model's for the same force (scalar least squares).
+    pub force_gain: f64,
+    /// Its standard deviation.
+    pub force_gain_sigma: f64,
+    /// The identified 2x2 gain divided by `force_gain`, rows: identity when the model's error
+    /// is a pure scale.
+    pub direction_correction: [[f64; 2]; 2],
+    /// The exposure-to-actuation delay the loop compares with [s].
+    pub delay_s: f64,
+    /// Where `delay_s` comes from: `configured` (`estimator.actuation_delay_s`).
+    pub delay_source: &'static str,
+    /// The gain it started from: (measured diameter / model diameter)^2, or 1.
+    pub prior_gain: f64,
+    /// The steered bead's mean measured diameter (refined tracker) [um].
+    pub measured_diameter_um: Option<f64>,
+    /// Frame pairs seen, and those with enough motion to move the gain.
+    pub samples: u64,
+    pub excited_samples: u64,
+    /// Where the gain is applied (`[identification]`).
+    pub applied_to_allocation: bool,
+    pub applied_to_estimator: bool,
+    pub applied_to_speeds: bool,
+    /// The allocation goes through the 2x2 now (else the scalar): it is on and determined.
+    pub direction_corrected: bool,
+}
+
 /// The whole state after one tick.
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Telemetry {
@@ -233,6 +264,8 @@ pub struct Telemetry {
     pub force_n: [f64; 2],
     pub saturated: bool,
     pub control: ControlConfig,
+    /// The force-gain identification; null when it is off.
+    pub identification: Option<IdentificationInfo>,
     pub timing: Timing,
     pub revisions: Revisions,
     pub calibration: CalibrationInfo,
