@@ -21,6 +21,7 @@ mod field;
 mod foxglove;
 #[cfg(feature = "genicam")]
 mod genicam;
+mod identification;
 mod jog;
 mod openapi;
 mod planning;
