@@ -1,6 +1,7 @@
 // The status bar: connection (with the automatic reconnect's countdown), role, who holds the
 // control lease (take it / release it), data fps vs display fps, end-to-end latency (frame
-// capture to paint), and the control loop's period and jitter. Refreshed four times a second.
+// capture to paint), the control loop's period and jitter, and the identified force gain.
+// Refreshed four times a second.
 
 export class StatusBar {
   constructor({ root, store, connection, view, commands, notices }) {
@@ -19,6 +20,7 @@ export class StatusBar {
       fps: $('#st-fps'),
       latency: $('#st-latency'),
       loop: $('#st-loop'),
+      ident: $('#st-ident'),
       time: $('#st-time'),
     };
     this.conn = { state: 'connecting' };
@@ -93,6 +95,39 @@ export class StatusBar {
     el.loop.title = tm
       ? `median period ${tm.period_p50_ms.toFixed(2)} ms, p99 ${tm.period_p99_ms.toFixed(2)} ms; processing ${tm.processing_ms.toFixed(2)} ms (track ${tm.track_ms.toFixed(2)}, detect ${tm.detect_ms.toFixed(2)}, control ${tm.control_ms.toFixed(2)})`
       : '';
+    this.renderIdentification(s.telemetry);
     el.time.textContent = s.telemetry ? `t ${s.telemetry.time_s.toFixed(0)} s` : "";
+  }
+
+  /** The identified force gain with its sigma, where it started and how much motion it saw;
+   * the 2x2 correction and the delay in the tooltip. Null telemetry: identification off. */
+  renderIdentification(t) {
+    const el = this.el.ident;
+    if (!el) return;
+    if (!t) {
+      el.textContent = '';
+      return;
+    }
+    const id = t.identification;
+    el.dataset.state = id ? 'on' : 'off';
+    if (!id) {
+      el.textContent = 'force gain: model (identification off)';
+      el.title = 'identification.enabled is off: the force model is used as it is';
+      return;
+    }
+    const learning = id.excited_samples === 0 ? ', not moved yet' : '';
+    el.textContent = `force gain ${id.force_gain.toFixed(3)} ± ${id.force_gain_sigma.toFixed(3)}${learning}`;
+    const [[a, b], [c, d]] = id.direction_correction;
+    const diameter = id.measured_diameter_um == null ? 'not measured' : `${id.measured_diameter_um.toFixed(1)} um`;
+    const applied = [
+      id.applied_to_allocation ? 'allocation' : null,
+      id.applied_to_estimator ? 'estimator' : null,
+      id.applied_to_speeds ? 'speeds' : null,
+    ].filter(Boolean).join(', ') || 'nothing';
+    el.title = `the bead's speed over the model's for the same force${t.simulated ? ' (simulated: the digital twin)' : ''}\n`
+      + `prior ${id.prior_gain.toFixed(3)} from the measured diameter ${diameter}\n`
+      + `2x2 correction [[${a.toFixed(3)}, ${b.toFixed(3)}], [${c.toFixed(3)}, ${d.toFixed(3)}]]${id.direction_corrected ? ' (allocated through)' : ''}\n`
+      + `delay ${(id.delay_s * 1e3).toFixed(1)} ms (${id.delay_source})\n`
+      + `${id.excited_samples} of ${id.samples} frame pairs moved the gain; applied to ${applied}`;
   }
 }
