@@ -1544,7 +1544,9 @@ async fn following_a_path_the_cruise_speed_is_capped_by_the_authority_map() {
         let (Some(k), Some(cap)) = (t.segment, t.speed_cap_um_s) else {
             continue;
         };
-        let want = caps[k % caps.len()];
+        // Scaled by the identified force gain (issue 26), as the telemetry says.
+        let scale = t.identification.map_or(1.0, |i| i.speed_scale);
+        let want = caps[k % caps.len()] * scale;
         assert!(
             (cap - want).abs() <= 1e-9 * want,
             "segment {k}: {cap} vs {want}"

@@ -155,6 +155,7 @@ impl LoopCore {
             applied_to_allocation: self.config.identification.apply_to_allocation,
             applied_to_estimator: self.config.identification.apply_to_estimator,
             applied_to_speeds: self.config.identification.apply_to_speeds,
+            speed_scale: self.speed_scale(),
             direction_corrected: self.config.identification.direction_correction
                 && id.direction_determined(),
         })

@@ -220,6 +220,9 @@ pub struct IdentificationInfo {
     pub applied_to_allocation: bool,
     pub applied_to_estimator: bool,
     pub applied_to_speeds: bool,
+    /// The factor the follower's speed caps and the time model's speeds are scaled by now (the
+    /// gain's scalar when it last moved by 1 %; 1 with `apply_to_speeds` off).
+    pub speed_scale: f64,
     /// The allocation goes through the 2x2 now (else the scalar): it is on and determined.
     pub direction_corrected: bool,
 }
