@@ -40,6 +40,12 @@ test('the page connects and shows live frames with overlays', async (t) => {
     await page.getByText(/data \d+\.\d fps · display \d+\.\d fps/).waitFor();
     await page.getByText(/latency \d+ ms/).waitFor();
     await page.getByText(/loop \d+\.\d ms \(nominal 33\.3\)/).waitFor();
+    // The identified force gain (issue 26) beside them, with the telemetry's figures.
+    const ident = page.locator('#st-ident');
+    await ident.getByText(/force gain \d+\.\d{3} ± \d+\.\d{3}/).waitFor();
+    const telemetry = await server.status();
+    assert.ok(telemetry.identification, 'telemetry carries identification');
+    assert.match(await ident.getAttribute('title'), /prior \d+\.\d{3} from the measured diameter/);
   });
 });
 
