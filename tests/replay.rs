@@ -289,6 +289,7 @@ fn tick_record(k: u64) -> TickRecord {
         processing_ms: 3.0,
         period_ms: 33.3,
         faults: Vec::new(),
+        model_mismatch: false,
     }
 }
 

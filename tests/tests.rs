@@ -23,6 +23,7 @@ mod foxglove;
 mod genicam;
 mod identification;
 mod jog;
+mod mismatch;
 mod openapi;
 mod planning;
 mod replay;

@@ -82,6 +82,16 @@ pub struct IdentificationConfig {
     /// Displacement noise beyond the tracker's own estimate, per sample (other beads' flow,
     /// blur) [um].
     pub extra_noise_um: f64,
+    /// Watch the state estimator's normalised innovations and say when its model no longer
+    /// describes the bead (`model_mismatch`; [`crate::vision::innovation_monitor`]).
+    pub mismatch_monitor: bool,
+    /// The innovations' mean is taken over this long [s].
+    pub mismatch_window_s: f64,
+    /// The chi-square band's half-width, in standard normal deviations.
+    pub mismatch_band_sigma: f64,
+    /// Above the band this long without a break raises `model_mismatch` (back inside as long
+    /// clears it) [s].
+    pub mismatch_hold_s: f64,
 }
 
 impl Default for IdentificationConfig {
@@ -103,6 +113,10 @@ impl Default for IdentificationConfig {
             max_cross: 0.3,
             min_speed_um_s: 30.0,
             extra_noise_um: 0.3,
+            mismatch_monitor: true,
+            mismatch_window_s: 3.0,
+            mismatch_band_sigma: 3.3,
+            mismatch_hold_s: 2.0,
         }
     }
 }
@@ -119,6 +133,9 @@ impl IdentificationConfig {
         in_range("max_cross", self.max_cross, 0.0, 1.0)?;
         in_range("min_speed_um_s", self.min_speed_um_s, 0.0, 1e4)?;
         in_range("extra_noise_um", self.extra_noise_um, 0.0, 100.0)?;
+        in_range("mismatch_window_s", self.mismatch_window_s, 0.1, 600.0)?;
+        in_range("mismatch_band_sigma", self.mismatch_band_sigma, 0.5, 10.0)?;
+        in_range("mismatch_hold_s", self.mismatch_hold_s, 0.0, 600.0)?;
         if !(1..=10_000).contains(&self.diameter_samples) {
             return Err(ParamError::new(
                 "diameter_samples",
@@ -126,6 +143,17 @@ impl IdentificationConfig {
             ));
         }
         Ok(())
+    }
+
+    /// The innovation monitor's settings at a loop of `rate_hz`: a window judges once it
+    /// holds a third of the frames it would at that rate.
+    pub fn monitor_settings(&self, rate_hz: f64) -> crate::vision::MonitorSettings {
+        crate::vision::MonitorSettings {
+            window_s: self.mismatch_window_s,
+            band_sigma: self.mismatch_band_sigma,
+            hold_s: self.mismatch_hold_s,
+            min_samples: ((self.mismatch_window_s * rate_hz / 3.0).ceil() as usize).max(5),
+        }
     }
 }
 

@@ -1,4 +1,5 @@
-//! What a script waits for: `arrived`, `path_done`, `fault`, `run_started`, `run_stopped`
+//! What a script waits for: `arrived`, `path_done`, `fault`, `run_started`, `run_stopped`,
+//! `model_mismatch` / `model_matched` (the estimator's model stopped or started fitting again)
 //! (and mode changes), numbered, kept for `GET /api/v1/events?after=N&wait_s=S`.
 //!
 //! `arrived` and `path_done` are derived here from the telemetry and published to every
@@ -35,6 +36,8 @@ pub const KINDS: &[&str] = &[
     "mode_changed",
     "run_started",
     "run_stopped",
+    "model_mismatch",
+    "model_matched",
 ];
 
 impl EventLog {

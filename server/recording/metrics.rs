@@ -1,6 +1,8 @@
 //! A run's summary metrics, as the experiment suite computes them
 //! ([`crate::experiments::metrics`]): mean speed over ground, RMS and largest distance from the
-//! path, tracking error and lost ticks. Pure.
+//! path, tracking error and lost ticks; the fraction of ticks the estimator's model did not
+//! fit (`model_mismatch_fraction`) and what was not calibrated (`uncalibrated`: `camera`,
+//! `timing`, `field`). Pure.
 
 use nalgebra::Vector2;
 use serde_json::{json, Value};
@@ -19,6 +21,11 @@ pub struct RunMetrics {
     /// Squared estimate-minus-truth distance summed, and its count (simulated) [um^2].
     estimate_error_sq_um2: f64,
     estimate_error_n: u64,
+    /// Ticks seen, and those with `model_mismatch` raised.
+    ticks: u64,
+    mismatch_ticks: u64,
+    /// What was not calibrated at any tick of the run (`calibration_status.uncalibrated`).
+    uncalibrated: std::collections::BTreeSet<&'static str>,
 }
 
 fn or_nan(v: Option<f64>) -> f64 {
@@ -38,7 +45,16 @@ impl RunMetrics {
         });
     }
 
+    /// What the run's telemetry says of its calibration: a figure of the run is only as
+    /// calibrated as its least calibrated tick.
+    pub fn note_calibration(&mut self, t: &Telemetry) {
+        self.uncalibrated
+            .extend(t.calibration_status.uncalibrated.iter().copied());
+    }
+
     pub fn push(&mut self, r: &TickRecord) {
+        self.ticks += 1;
+        self.mismatch_ticks += r.model_mismatch as u64;
         let (Some(x), Some(y)) = (r.estimate_x_um, r.estimate_y_um) else {
             self.lost_ticks += 1;
             return;
@@ -119,6 +135,14 @@ impl RunMetrics {
             );
         }
         put("lost_ticks", self.lost_ticks as f64);
+        if self.ticks > 0 {
+            put(
+                "model_mismatch_fraction",
+                self.mismatch_ticks as f64 / self.ticks as f64,
+            );
+        }
+        // Not a number: what the figures above are not calibrated for.
+        m.insert("uncalibrated".into(), json!(self.uncalibrated));
         Value::Object(m)
     }
 }

@@ -351,7 +351,16 @@ impl Recorder {
             frame_every: req.frame_decimation,
         })?;
         let run = catalog.get(id)?.ok_or(RecordingError::NoSuchRun { id })?;
-        let file = match RunFile::create(&self.path(id), metadata_of(&run)) {
+        let mut metadata = metadata_of(&run);
+        // What the run starts uncalibrated (its metrics say what any tick was).
+        if let Some(h) = self.shared.loop_handle.get() {
+            let status = h.telemetry().calibration_status.clone();
+            metadata.insert("uncalibrated".into(), status.uncalibrated.join(","));
+            metadata.insert("calibration_camera".into(), status.camera.into());
+            metadata.insert("calibration_timing".into(), status.timing.into());
+            metadata.insert("calibration_field".into(), status.field.into());
+        }
+        let file = match RunFile::create(&self.path(id), metadata) {
             Ok(f) => f,
             Err(e) => {
                 let _ = catalog.delete(id);
@@ -810,6 +819,7 @@ impl Shared {
             run.last_scene = Some(scene);
         }
         let record = TickRecord::from_telemetry(t);
+        run.metrics.note_calibration(t);
         run.metrics.push(&record);
         let data = serde_json::to_vec(&record).unwrap_or_default();
         run.file.write(mcap_file::TICK, time_ns, &data)?;

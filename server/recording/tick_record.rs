@@ -54,6 +54,10 @@ pub struct TickRecord {
     pub period_ms: f64,
     /// Latched faults, `kind: message`.
     pub faults: Vec<String>,
+    /// The estimator's model did not describe the bead (the telemetry's `model_mismatch`);
+    /// false in runs recorded before it existed.
+    #[serde(default)]
+    pub model_mismatch: bool,
 }
 
 fn name<T: Serialize>(v: &T) -> String {
@@ -107,6 +111,7 @@ impl TickRecord {
                 .iter()
                 .map(|f| format!("{}: {}", name(&f.kind), f.message))
                 .collect(),
+            model_mismatch: t.model_mismatch,
         }
     }
 }
@@ -148,6 +153,7 @@ pub const COLUMNS: &[(&str, &str, &str)] = &[
     ("processing_ms", "ms", "number"),
     ("period_ms", "ms", "number"),
     ("faults", "-", "array"),
+    ("model_mismatch", "-", "boolean"),
 ];
 
 /// The `/tick` channel's JSON Schema.

@@ -161,6 +161,13 @@ impl LoopCore {
                 }),
                 gain_last: None,
                 speeds_scaled_by: 1.0,
+                monitor: config.identification.mismatch_monitor.then(|| {
+                    crate::vision::InnovationMonitor::new(
+                        config
+                            .identification
+                            .monitor_settings(config.control_loop.rate_hz),
+                    )
+                }),
             },
             scene: SceneState::default(),
             calibration: CalibrationState {

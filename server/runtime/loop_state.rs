@@ -35,6 +35,8 @@ pub(crate) struct TrackingState {
     pub(crate) gain_last: Option<(f64, Vector2<f64>, f64)>,
     /// The gain's scalar the speed caps and the time model were last scaled by.
     pub(crate) speeds_scaled_by: f64,
+    /// The model-mismatch monitor; `None` with `identification.mismatch_monitor` off.
+    pub(crate) monitor: Option<crate::vision::InnovationMonitor>,
 }
 
 /// What the operator set up: the goals and the obstacles.

@@ -111,6 +111,9 @@ impl LoopCore {
             saturated: self.last.allocation.saturated,
             control: self.config.control.clone(),
             identification: self.identification_info(),
+            model_mismatch: self.model_mismatch(),
+            innovations: self.innovations_info(),
+            calibration_status: self.calibration_status(),
             timing: self.timer.timing,
             revisions: self.revisions,
             calibration: CalibrationInfo {

@@ -31,7 +31,9 @@ impl LoopCore {
                 let z = detection.position_um(&transform);
                 let sigma = detection.sigma_um(&transform).max(1e-3);
                 let during = t.forces.pieces(now - exposure, now);
-                match t.estimator.update_exposed(z, sigma, &during) {
+                let result = t.estimator.update_exposed(z, sigma, &during);
+                self.watch_innovation(&result, now);
+                match result {
                     Ok(_) => {
                         self.identify(&detection, z, sigma, now, dt);
                         let t = &mut self.tracking;

@@ -8,6 +8,7 @@ mod loop_commands;
 pub mod loop_core;
 mod loop_identification;
 mod loop_jog;
+mod loop_mismatch;
 mod loop_planning;
 mod loop_state;
 mod loop_telemetry;

@@ -227,6 +227,46 @@ pub struct IdentificationInfo {
     pub direction_corrected: bool,
 }
 
+/// The model-mismatch monitor (issue 26, item 4; [`crate::vision::innovation_monitor`]): the
+/// state estimator's normalised innovations squared (NIS) against their chi-square band; the
+/// telemetry's `innovations`, null with `identification.mismatch_monitor` off.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct InnovationsInfo {
+    /// Mean NIS over the window: 2 when the estimator's model describes the bead; null until
+    /// the window holds enough frames.
+    pub mean_nis: Option<f64>,
+    /// The band the mean stays in with a right model, [low, high].
+    pub band: Option<[f64; 2]>,
+    /// Frames in the window.
+    pub samples: usize,
+    /// The window (`identification.mismatch_window_s`) [s].
+    pub window_s: f64,
+    /// Where the mean is now: `consistent` (in the band), `optimistic` (above it: the bead does
+    /// worse than the model allows; held for `identification.mismatch_hold_s` it is
+    /// `model_mismatch`) or `pessimistic` (below it: the estimate is better than it claims);
+    /// null until judged.
+    pub verdict: Option<&'static str>,
+    /// How long the mean has been above the band [s]; null while not.
+    pub outside_s: Option<f64>,
+    /// The verdict, as the telemetry's `model_mismatch`.
+    pub model_mismatch: bool,
+}
+
+/// What is calibrated and what is still the nominal guess: a figure measured with an
+/// uncalibrated camera is in nominal micrometres.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct CalibrationStatus {
+    /// The pixel-to-rig transform: `calibrated` (marker plate) or `nominal`.
+    pub camera: &'static str,
+    /// The actuation delay and exposure: `configured` (`[estimator]`) or `identified`.
+    pub timing: &'static str,
+    /// The field model: `fitted` (a Poly55 fit of measured samples) or `nominal` (the solenoid
+    /// model of the coils' drawings).
+    pub field: &'static str,
+    /// Those of `camera`, `timing`, `field` that are not calibrated.
+    pub uncalibrated: Vec<&'static str>,
+}
+
 /// The whole state after one tick.
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Telemetry {
@@ -269,6 +309,11 @@ pub struct Telemetry {
     pub control: ControlConfig,
     /// The force-gain identification; null when it is off.
     pub identification: Option<IdentificationInfo>,
+    /// The state estimator's model no longer describes the bead (the innovations have been
+    /// above their chi-square band for `identification.mismatch_hold_s`): identify again.
+    pub model_mismatch: bool,
+    pub innovations: Option<InnovationsInfo>,
+    pub calibration_status: CalibrationStatus,
     pub timing: Timing,
     pub revisions: Revisions,
     pub calibration: CalibrationInfo,
@@ -317,6 +362,17 @@ pub enum Event {
     },
     /// Following an open path, the controller reached its end.
     PathDone {
+        time_s: f64,
+    },
+    /// The estimator's innovations left their chi-square band for the hold time: the model
+    /// (force gain, delay, drift) no longer describes the bead.
+    ModelMismatch {
+        time_s: f64,
+        mean_nis: f64,
+        band: [f64; 2],
+    },
+    /// The innovations have been back in their band for the hold time.
+    ModelMatched {
         time_s: f64,
     },
     /// A recorded run started.

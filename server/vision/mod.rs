@@ -14,6 +14,7 @@
 //! | [`disc_fit`] | the subpixel disc-edge fit and its error estimate |
 //! | [`kalman_estimator`] | position and velocity with covariance, driven by the known force |
 //! | [`force_schedule`] | which commanded force acts when, with the actuation delay |
+//! | [`innovation_monitor`] | the NIS consistency test: does the filter's model still fit? |
 //! | [`luenberger_observer`] | the thesis's observer (Part II II-D), matrices from physics |
 //! | [`moving_average_velocity`] | the thesis's baseline: differentiate a moving average |
 //! | [`marker_calibration`] | the camera-to-rig transform from the marker plate, persisted |
@@ -33,6 +34,7 @@ pub mod blob_finder;
 pub mod disc_fit;
 pub mod force_schedule;
 mod frame_mat;
+pub mod innovation_monitor;
 pub mod kalman_estimator;
 pub mod luenberger_observer;
 pub mod marker_calibration;
@@ -47,6 +49,7 @@ pub mod vision_config;
 use nalgebra::Vector2;
 
 pub use force_schedule::ForceSchedule;
+pub use innovation_monitor::{InnovationMonitor, MonitorSettings, MonitorState, Verdict};
 pub use kalman_estimator::{EstimatorError, KalmanEstimator, StateEstimate};
 pub use luenberger_observer::LuenbergerObserver;
 pub use marker_calibration::{CalibrationError, MarkerCalibration};

@@ -46,6 +46,11 @@ test('the page connects and shows live frames with overlays', async (t) => {
     const telemetry = await server.status();
     assert.ok(telemetry.identification, 'telemetry carries identification');
     assert.match(await ident.getAttribute('title'), /prior \d+\.\d{3} from the measured diameter/);
+    // What is not calibrated, as the telemetry says (a fresh twin: the nominal camera).
+    assert.ok(telemetry.calibration_status.uncalibrated.includes('camera'));
+    await page.locator('#st-calib').getByText(/uncalibrated: camera/).waitFor();
+    // The model-mismatch monitor's verdict, with its chi-square figures once judged.
+    await page.locator('#st-model').getByText(/^(model fits|MODEL MISMATCH|model: –)$/).waitFor();
   });
 });
 

@@ -147,6 +147,12 @@ connection.on('event', (e) => {
     notices.error(`Bead lost: ${e.message}`);
   }
   if (e.event === 'faults_cleared') notices.info('Faults cleared; the rig is idle.');
+  if (e.event === 'model_mismatch') {
+    const nominal = store.telemetry?.calibration_status?.uncalibrated ?? [];
+    const calibrate = nominal.length ? ` Calibrate: ${nominal.join(', ')}.` : '';
+    notices.error(`Model mismatch: the bead does not move as the model predicts (mean NIS ${e.mean_nis.toFixed(1)}, band ${e.band[0].toFixed(1)}–${e.band[1].toFixed(1)}).${calibrate}`);
+  }
+  if (e.event === 'model_matched') notices.info('The model fits the bead again.');
 });
 connection.on('frame', (f) => view.pushFrame(f));
 

@@ -1,7 +1,8 @@
 // The status bar: connection (with the automatic reconnect's countdown), role, who holds the
 // control lease (take it / release it), data fps vs display fps, end-to-end latency (frame
-// capture to paint), the control loop's period and jitter, and the identified force gain.
-// Refreshed four times a second.
+// capture to paint), the control loop's period and jitter, the identified force gain, whether
+// the estimator's model still fits the bead and what is not calibrated. Refreshed four times a
+// second.
 
 export class StatusBar {
   constructor({ root, store, connection, view, commands, notices }) {
@@ -21,6 +22,8 @@ export class StatusBar {
       latency: $('#st-latency'),
       loop: $('#st-loop'),
       ident: $('#st-ident'),
+      model: $('#st-model'),
+      calib: $('#st-calib'),
       time: $('#st-time'),
     };
     this.conn = { state: 'connecting' };
@@ -96,7 +99,39 @@ export class StatusBar {
       ? `median period ${tm.period_p50_ms.toFixed(2)} ms, p99 ${tm.period_p99_ms.toFixed(2)} ms; processing ${tm.processing_ms.toFixed(2)} ms (track ${tm.track_ms.toFixed(2)}, detect ${tm.detect_ms.toFixed(2)}, control ${tm.control_ms.toFixed(2)})`
       : '';
     this.renderIdentification(s.telemetry);
+    this.renderModel(s.telemetry);
     el.time.textContent = s.telemetry ? `t ${s.telemetry.time_s.toFixed(0)} s` : "";
+  }
+
+  /** The model-mismatch monitor's verdict, and what is still nominal. */
+  renderModel(t) {
+    const { model, calib } = this.el;
+    if (!model || !calib) return;
+    if (!t) {
+      model.textContent = '';
+      calib.textContent = '';
+      return;
+    }
+    const inn = t.innovations;
+    if (!inn) {
+      model.dataset.state = 'off';
+      model.textContent = 'model: not watched';
+    } else {
+      model.dataset.state = t.model_mismatch ? 'mismatch' : (inn.mean_nis == null ? 'waiting' : 'ok');
+      const nis = inn.mean_nis == null ? 'too few frames yet' : `mean NIS ${inn.mean_nis.toFixed(2)}, band ${inn.band[0].toFixed(2)}–${inn.band[1].toFixed(2)}`;
+      model.textContent = t.model_mismatch ? 'MODEL MISMATCH' : (inn.mean_nis == null ? 'model: –' : 'model fits');
+      model.title = `the state estimator's normalised innovations over ${inn.window_s} s: ${nis} (2 when the model describes the bead)`
+        + (t.model_mismatch ? '\nThe bead does not move as the model predicts: calibrate what is uncalibrated, or let the force-gain identification settle.' : '');
+    }
+    const cs = t.calibration_status;
+    if (!cs) {
+      calib.textContent = '';
+      return;
+    }
+    calib.dataset.state = cs.uncalibrated.length ? 'uncalibrated' : 'calibrated';
+    calib.textContent = cs.uncalibrated.length ? `uncalibrated: ${cs.uncalibrated.join(', ')}` : 'calibrated';
+    calib.title = `camera ${cs.camera}, timing ${cs.timing}, field ${cs.field}`
+      + (cs.uncalibrated.length ? '\nFigures measured now are in nominal units: calibrate before you publish one.' : '');
   }
 
   /** The identified force gain with its sigma, where it started and how much motion it saw;

@@ -2,6 +2,11 @@
 is on it (after a lead-in of `--lead-in` s of loop time from wherever it was), and print the
 run's metrics (the server's, and the RMS radius error computed here from the CSV).
 
+Before it reports a figure it says what the server has not calibrated (the camera from the
+marker plate, the timing, the field): with any of them nominal it prints UNCALIBRATED, and
+with `--require-calibrated` it refuses to run (exit 3). Calibrate the camera on the page's
+marker-plate wizard first: an uncalibrated camera's micrometres are nominal ones.
+
     python circle_experiment.py --url http://127.0.0.1:8080 --token TOKEN [--seconds 15]
 """
 
@@ -53,10 +58,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=15.0, help="loop time to follow the circle [s]")
     p.add_argument("--frame-decimation", type=int, default=1, help="record every Nth frame (0: none)")
     p.add_argument("--lead-in", type=float, default=3.0, help="loop time to reach the circle first [s]")
+    p.add_argument("--require-calibrated", action="store_true",
+                   help="refuse to run (exit 3) while the camera, timing or field is uncalibrated")
     a = p.parse_args(argv)
     with Client.connect(a.url, a.token, name="circle-example") as ms:
+        uncalibrated = ms.status().uncalibrated
+        if uncalibrated and a.require_calibrated:
+            print(f"refused: uncalibrated: {', '.join(uncalibrated)}", file=sys.stderr)
+            return 3
         run, metrics = run_circle(ms, a.seconds, frame_decimation=a.frame_decimation,
                                   lead_in_s=a.lead_in)
+        mismatch = metrics.get("model_mismatch_fraction", 0.0)
+    if uncalibrated:
+        print(f"UNCALIBRATED: {', '.join(uncalibrated)}: every figure below is in nominal units "
+              "(calibrate the camera from the marker plate first)")
+    if mismatch:
+        print(f"MODEL MISMATCH for {100 * mismatch:.0f} % of the run: the bead did not move as the "
+              "estimator's model predicts")
     print(f"run {run.id} ({run.name}): {run.status}, {run.stop_reason}")
     for k, v in sorted(metrics.items()):
         print(f"  {k:24s} {v:.3f}" if isinstance(v, float) else f"  {k:24s} {v}")

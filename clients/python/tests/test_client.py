@@ -92,6 +92,10 @@ def test_the_circle_example_records_a_run_and_its_metrics(server, capsys):
     assert code == 0
     out = capsys.readouterr().out
     assert "mean_speed_um_s" in out and "rms_radius_error_um" in out, out
+    # A fresh server's camera is the nominal one: the figures say so.
+    assert "UNCALIBRATED: camera" in out, out
+    assert circle_experiment.main(["--url", server.url, "--token", "pytest-operator-token",
+                                   "--require-calibrated"]) == 3
     with server.client() as ms:
         runs = ms.runs(name="circle")
         assert len(runs) >= 1

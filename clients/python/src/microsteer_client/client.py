@@ -53,6 +53,11 @@ class Status:
     currents_a: list[float]
     faults: list[dict]
     raw: dict = field(repr=False)
+    # What is still the nominal guess (`calibration_status.uncalibrated`: camera, timing,
+    # field): a figure measured so is in nominal units.
+    uncalibrated: list[str] = field(default_factory=list)
+    # The estimator's model does not describe the bead (`model_mismatch`).
+    model_mismatch: bool = False
 
     @staticmethod
     def from_json(v: dict) -> "Status":
@@ -70,6 +75,8 @@ class Status:
             currents_a=list(v["currents_a"]),
             faults=list(v["faults"]),
             raw=v,
+            uncalibrated=list((v.get("calibration_status") or {}).get("uncalibrated", [])),
+            model_mismatch=bool(v.get("model_mismatch", False)),
         )
 
 
