@@ -452,6 +452,7 @@ async fn scripts_wait_for_arrival_and_the_end_of_a_run() {
     )
     .await
     .unwrap();
+    let stopped = serde_json::to_value(stopped).unwrap();
     assert_eq!(stopped["id"], id);
     let (_, got) = call(
         &r,

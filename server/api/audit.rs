@@ -5,7 +5,6 @@ use std::collections::VecDeque;
 use std::sync::Mutex;
 
 use serde::Serialize;
-use serde_json::Value;
 
 use super::auth::Actor;
 use super::error::ApiError;
@@ -36,7 +35,7 @@ impl AuditLog {
         }
     }
 
-    pub fn record(&self, actor: &Actor, action: &'static str, result: &Result<Value, ApiError>) {
+    pub fn record<T>(&self, actor: &Actor, action: &'static str, result: &Result<T, ApiError>) {
         let unix_time_s = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0.0, |d| d.as_secs_f64());

@@ -116,6 +116,7 @@ impl From<CommandError> for ApiError {
         match e {
             CommandError::Invalid { field, message } => ApiError::invalid(field, message),
             CommandError::Conflict { .. } => ApiError::conflict("conflict", message),
+            CommandError::DoesNotFit { .. } => ApiError::conflict("does_not_fit", message),
             CommandError::NotFound { .. } => ApiError::not_found(message),
             CommandError::Unavailable { .. } => {
                 ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "unavailable", message)

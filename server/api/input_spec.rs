@@ -64,7 +64,7 @@ impl InputSpec {
 /// A waypoint preset's size [um]: the circle's diameter, the figure-eight's width and height,
 /// the square's side; positive, at most the reservoir's width.
 pub fn preset_size_um(reservoir_width_um: f64) -> Range {
-    Range::above(0.0, reservoir_width_um)
+    crate::control::path::presets::size_range_um(reservoir_width_um)
 }
 
 /// A position in a list (`/waypoints/{index}`, `/obstacles/{index}`, an insert's `index`):

@@ -10,15 +10,26 @@ use super::audit::AuditEntry;
 use super::auth::{LeaseInfo, Role};
 use super::error::ApiError;
 use crate::config::ControlConfig;
-use crate::geometry::PixelTransform;
+use crate::recording::RunInfo;
 use crate::rig::sim::BeadTruth;
+pub use crate::runtime::requests::{
+    CalibratingReply, ClicksReply, LoopReply, PresetReply, ResetReply, RevisionReply,
+};
 use crate::runtime::telemetry::{CalibrationInfo, ObstacleInfo, ParticleInfo};
 use crate::runtime::{Mode, Telemetry};
 
-/// The changed resource's revision: the state published now carries the change.
-#[derive(Clone, Debug, Serialize, ToSchema)]
-pub struct RevisionReply {
-    pub revision: u64,
+/// The answer to any command ([`super::actions::perform`]): what REST answers with, and a
+/// WebSocket `reply`'s `result`. Each endpoint's own shape is in the document.
+#[derive(Clone, Debug, Serialize)]
+#[serde(untagged)]
+pub enum Reply {
+    /// The loop's answer.
+    Loop(LoopReply),
+    Stopped(StoppedReply),
+    LeaseTaken(LeaseTakenReply),
+    LeaseReleased(LeaseReleasedReply),
+    Injected(InjectedReply),
+    Run(RunInfo),
 }
 
 /// Everything at once: the latest telemetry, with the lease and who is asking.
@@ -85,18 +96,6 @@ pub struct StoppedReply {
     pub latency_ms: f64,
 }
 
-/// The latched faults are cleared.
-#[derive(Clone, Debug, Serialize, ToSchema)]
-pub struct ResetReply {
-    pub reset: bool,
-}
-
-/// Whether the marker-plate view is up now.
-#[derive(Clone, Debug, Serialize, ToSchema)]
-pub struct CalibratingReply {
-    pub calibrating: bool,
-}
-
 /// The faults are injected into the twin.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct InjectedReply {
@@ -126,17 +125,6 @@ pub struct CalibrationReply {
     pub calibration: CalibrationInfo,
     pub rotation_deg: f64,
     pub revision: u64,
-}
-
-/// The calibration the clicks give, waiting to be accepted.
-#[derive(Clone, Debug, Serialize, ToSchema)]
-pub struct ClicksReply {
-    pub transform: PixelTransform,
-    pub rotation_deg: f64,
-    pub centre_dot_px: [f64; 2],
-    pub right_dot_px: [f64; 2],
-    pub dots_used: usize,
-    pub residual_rms_px: f64,
 }
 
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -179,16 +167,6 @@ pub struct TruthReply {
     pub simulated: bool,
     pub time_s: f64,
     pub beads: Vec<BeadTruth>,
-}
-
-/// The preset's waypoints are set (closed).
-#[derive(Clone, Debug, Serialize, ToSchema)]
-pub struct PresetReply {
-    pub revision: u64,
-    /// How many waypoints.
-    pub count: usize,
-    /// The centre used [um]: the one asked for, moved so that the whole shape is in view.
-    pub centre_um: [f64; 2],
 }
 
 /// How an operator command may be refused; nothing changed. The body is always the error.

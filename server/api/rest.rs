@@ -9,11 +9,11 @@ use axum::extract::State;
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use serde::Deserialize;
-use serde_json::{json, Value};
+use serde_json::Value;
 
 use super::actions::{
-    perform, Action, InsertWaypointBody, JogBody, ObstaclesBody, PixelBody, PointBody, PresetBody,
+    perform, Action, ClicksBody, ControllerPatch, EstopBody, InsertWaypointBody, JogBody,
+    LeaseBody, ModeBody, ObstaclesBody, PlanBody, PointBody, PresetBody, SelectBody, ServerAction,
     SimFaultsBody, WaypointsBody,
 };
 use super::auth::Role;
@@ -25,15 +25,23 @@ use super::AppState;
 use crate::control::ControlSpec;
 use crate::planning::Obstacle;
 use crate::runtime::commands::CostMap;
-use crate::runtime::{JogAnswer, Mode, PlanPreview, PlannerChoice};
+use crate::runtime::{JogAnswer, PlanPreview, Request};
 
-async fn act(state: &AppState, caller: Caller, action: Action) -> Result<Json<Value>, ApiError> {
+async fn act(
+    state: &AppState,
+    caller: Caller,
+    action: impl Into<Action>,
+) -> Result<Json<Reply>, ApiError> {
     let Caller(mut actor) = caller;
-    perform(state, &mut actor, action).await.map(Json)
+    perform(state, &mut actor, action.into()).await.map(Json)
 }
 
 /// `201 Created` for additions.
-async fn created(state: &AppState, caller: Caller, action: Action) -> Result<Response, ApiError> {
+async fn created(
+    state: &AppState,
+    caller: Caller,
+    action: impl Into<Action>,
+) -> Result<Response, ApiError> {
     act(state, caller, action)
         .await
         .map(|body| (StatusCode::CREATED, body).into_response())
@@ -46,7 +54,10 @@ async fn created(state: &AppState, caller: Caller, action: Action) -> Result<Res
     summary = "Everything at once: mode, bead and estimate, target, path and segment, currents_a (+x, -x, +y, -y), faults, lease, loop timing, revisions",
     responses((status = 200, description = "OK", body = StatusReply), (status = 403, description = "The operator token is wrong", body = ApiError), (status = 503, description = "The control loop crashed (loop_crashed, with the reason): nothing here would be live", body = ApiError))
 )]
-pub async fn status(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
+pub async fn status(
+    State(s): State<AppState>,
+    caller: Caller,
+) -> Result<Json<StatusReply>, ApiError> {
     let Caller(who) = caller;
     if let Some(reason) = s.loop_handle.crashed() {
         return Err(ApiError::new(
@@ -55,13 +66,12 @@ pub async fn status(State(s): State<AppState>, caller: Caller) -> Result<Json<Va
             reason,
         ));
     }
-    let mut v = serde_json::to_value(&*s.loop_handle.telemetry()).unwrap_or(Value::Null);
-    if let Value::Object(m) = &mut v {
-        m.insert("lease".into(), json!(s.lease.info()));
-        m.insert("role".into(), json!(who.role));
-        m.insert("client".into(), json!(who.client));
-    }
-    Ok(Json(v))
+    Ok(Json(StatusReply {
+        telemetry: (*s.loop_handle.telemetry()).clone(),
+        lease: s.lease.info(),
+        role: who.role,
+        client: who.client,
+    }))
 }
 
 #[utoipa::path(
@@ -71,19 +81,13 @@ pub async fn status(State(s): State<AppState>, caller: Caller) -> Result<Json<Va
     summary = "Every tracked bead with its stable id; which one is steered",
     responses((status = 200, description = "OK", body = ParticlesReply))
 )]
-pub async fn particles(State(s): State<AppState>) -> Json<Value> {
+pub async fn particles(State(s): State<AppState>) -> Json<ParticlesReply> {
     let t = s.loop_handle.telemetry();
-    Json(json!({
-        "particles": t.particles,
-        "selected": t.particles.iter().find(|p| p.steered).map(|p| p.id),
-        "revision": t.revisions.particles,
-    }))
-}
-
-#[derive(Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct SelectBody {
-    pub id: u32,
+    Json(ParticlesReply {
+        particles: t.particles.clone(),
+        selected: t.particles.iter().find(|p| p.steered).map(|p| p.id),
+        revision: t.revisions.particles,
+    })
 }
 
 #[utoipa::path(
@@ -100,8 +104,8 @@ pub async fn select_particle(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<SelectBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::SelectParticle { id: b.id }).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::SelectParticle(b)).await
 }
 
 #[utoipa::path(
@@ -111,12 +115,12 @@ pub async fn select_particle(
     summary = "The target [um]",
     responses((status = 200, description = "OK", body = TargetReply))
 )]
-pub async fn get_target(State(s): State<AppState>) -> Json<Value> {
+pub async fn get_target(State(s): State<AppState>) -> Json<TargetReply> {
     let t = s.loop_handle.telemetry();
-    Json(json!({
-        "target": t.target_um.map(|p| json!({"x_um": p[0], "y_um": p[1]})),
-        "revision": t.revisions.target,
-    }))
+    Json(TargetReply {
+        target: t.target_um.map(point_body),
+        revision: t.revisions.target,
+    })
 }
 
 #[utoipa::path(
@@ -133,8 +137,8 @@ pub async fn put_target(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<PointBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::SetTarget(b)).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::SetTarget(b)).await
 }
 
 #[utoipa::path(
@@ -149,8 +153,8 @@ pub async fn put_target(
 pub async fn delete_target(
     State(s): State<AppState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::ClearTarget).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::ClearTarget).await
 }
 
 #[utoipa::path(
@@ -160,13 +164,13 @@ pub async fn delete_target(
     summary = "The waypoints [um] and whether the path is closed",
     responses((status = 200, description = "OK", body = WaypointsReply))
 )]
-pub async fn get_waypoints(State(s): State<AppState>) -> Json<Value> {
+pub async fn get_waypoints(State(s): State<AppState>) -> Json<WaypointsReply> {
     let t = s.loop_handle.telemetry();
-    Json(json!({
-        "waypoints": t.waypoints_um.iter().map(|p| json!({"x_um": p[0], "y_um": p[1]})).collect::<Vec<_>>(),
-        "closed": t.waypoints_closed,
-        "revision": t.revisions.waypoints,
-    }))
+    Json(WaypointsReply {
+        waypoints: t.waypoints_um.iter().copied().map(point_body).collect(),
+        closed: t.waypoints_closed,
+        revision: t.revisions.waypoints,
+    })
 }
 
 #[utoipa::path(
@@ -183,8 +187,8 @@ pub async fn put_waypoints(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<WaypointsBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::SetWaypoints(b)).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::SetWaypoints(b)).await
 }
 
 #[utoipa::path(
@@ -202,7 +206,7 @@ pub async fn post_waypoint(
     caller: Caller,
     ValidJson(b): ValidJson<InsertWaypointBody>,
 ) -> Result<Response, ApiError> {
-    created(&s, caller, Action::AddWaypoint(b)).await
+    created(&s, caller, Request::AddWaypoint(b)).await
 }
 
 #[utoipa::path(
@@ -221,11 +225,11 @@ pub async fn put_waypoint(
     caller: Caller,
     Index(index): Index,
     ValidJson(b): ValidJson<PointBody>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<Reply>, ApiError> {
     act(
         &s,
         caller,
-        Action::MoveWaypoint {
+        Request::MoveWaypoint {
             index,
             x_um: b.x_um,
             y_um: b.y_um,
@@ -248,8 +252,8 @@ pub async fn delete_waypoint(
     State(s): State<AppState>,
     caller: Caller,
     Index(index): Index,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::DeleteWaypoint { index }).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::DeleteWaypoint { index }).await
 }
 
 #[utoipa::path(
@@ -264,8 +268,8 @@ pub async fn delete_waypoint(
 pub async fn delete_waypoints(
     State(s): State<AppState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::ClearWaypoints).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::ClearWaypoints).await
 }
 
 #[utoipa::path(
@@ -282,8 +286,8 @@ pub async fn waypoint_preset(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<PresetBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::WaypointPreset(b)).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::WaypointPreset(b)).await
 }
 
 #[utoipa::path(
@@ -293,9 +297,12 @@ pub async fn waypoint_preset(
     summary = "The virtual obstacles, where they are now",
     responses((status = 200, description = "OK", body = ObstaclesReply))
 )]
-pub async fn get_obstacles(State(s): State<AppState>) -> Json<Value> {
+pub async fn get_obstacles(State(s): State<AppState>) -> Json<ObstaclesReply> {
     let t = s.loop_handle.telemetry();
-    Json(json!({ "obstacles": t.obstacles, "revision": t.revisions.obstacles }))
+    Json(ObstaclesReply {
+        obstacles: t.obstacles.clone(),
+        revision: t.revisions.obstacles,
+    })
 }
 
 #[utoipa::path(
@@ -312,8 +319,8 @@ pub async fn put_obstacles(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<ObstaclesBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::SetObstacles(b)).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::SetObstacles(b)).await
 }
 
 #[utoipa::path(
@@ -331,7 +338,7 @@ pub async fn post_obstacle(
     caller: Caller,
     ValidJson(b): ValidJson<Obstacle>,
 ) -> Result<Response, ApiError> {
-    created(&s, caller, Action::AddObstacle(b)).await
+    created(&s, caller, Request::AddObstacle(b)).await
 }
 
 #[utoipa::path(
@@ -350,8 +357,8 @@ pub async fn put_obstacle(
     caller: Caller,
     Index(index): Index,
     ValidJson(b): ValidJson<Obstacle>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::MoveObstacle { index, obstacle: b }).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::MoveObstacle { index, obstacle: b }).await
 }
 
 #[utoipa::path(
@@ -368,8 +375,8 @@ pub async fn delete_obstacle(
     State(s): State<AppState>,
     caller: Caller,
     Index(index): Index,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::DeleteObstacle { index }).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::DeleteObstacle { index }).await
 }
 
 #[utoipa::path(
@@ -384,18 +391,8 @@ pub async fn delete_obstacle(
 pub async fn delete_obstacles(
     State(s): State<AppState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::ClearObstacles).await
-}
-
-#[derive(Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct PlanBody {
-    pub planner: PlannerChoice,
-    /// What A* minimises: `distance` (default: `planning.objective`) or `time`, the travel time at
-    /// the speeds the force-authority map gives (A* only).
-    #[serde(default)]
-    pub objective: Option<crate::planning::Objective>,
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::ClearObstacles).await
 }
 
 #[utoipa::path(
@@ -412,16 +409,8 @@ pub async fn plan(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<PlanBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(
-        &s,
-        caller,
-        Action::Plan {
-            planner: b.planner,
-            objective: b.objective,
-        },
-    )
-    .await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::Plan(b)).await
 }
 
 #[utoipa::path(
@@ -447,13 +436,12 @@ pub async fn cost_map(State(s): State<AppState>) -> Result<Response, ApiError> {
     summary = "Controller kind, allocator and every gain",
     responses((status = 200, description = "OK", body = ControllerReply))
 )]
-pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
+pub async fn get_controller(State(s): State<AppState>) -> Json<ControllerReply> {
     let t = s.loop_handle.telemetry();
-    let mut v = serde_json::to_value(&t.control).unwrap_or(Value::Null);
-    if let Value::Object(m) = &mut v {
-        m.insert("revision".into(), json!(t.revisions.controller));
-    }
-    Json(v)
+    Json(ControllerReply {
+        control: t.control.clone(),
+        revision: t.revisions.controller,
+    })
 }
 
 #[utoipa::path(
@@ -461,7 +449,7 @@ pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
     path = "/controller",
     tag = "controller",
     summary = "Change any subset of controller, allocator and gains (ranges: GET /controller/spec)",
-    request_body = super::actions::ControllerPatch,
+    request_body = ControllerPatch,
     responses((status = 200, description = "OK", body = RevisionReply), CommandRefusals),
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("set_controller")))
@@ -469,14 +457,9 @@ pub async fn get_controller(State(s): State<AppState>) -> Json<Value> {
 pub async fn put_controller(
     State(s): State<AppState>,
     caller: Caller,
-    ValidJson(b): ValidJson<Value>,
-) -> Result<Json<Value>, ApiError> {
-    act(
-        &s,
-        caller,
-        Action::SetController(super::actions::ControllerPatch(b)),
-    )
-    .await
+    ValidJson(b): ValidJson<ControllerPatch>,
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::SetController(b)).await
 }
 
 #[utoipa::path(
@@ -497,15 +480,12 @@ pub async fn controller_spec() -> Json<ControlSpec> {
     summary = "The mode",
     responses((status = 200, description = "OK", body = ModeReply))
 )]
-pub async fn get_mode(State(s): State<AppState>) -> Json<Value> {
+pub async fn get_mode(State(s): State<AppState>) -> Json<ModeReply> {
     let t = s.loop_handle.telemetry();
-    Json(json!({ "mode": t.mode, "revision": t.revisions.mode }))
-}
-
-#[derive(Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct ModeBody {
-    pub mode: Mode,
+    Json(ModeReply {
+        mode: t.mode,
+        revision: t.revisions.mode,
+    })
 }
 
 #[utoipa::path(
@@ -522,15 +502,8 @@ pub async fn put_mode(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<ModeBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::SetMode { mode: b.mode }).await
-}
-
-#[derive(Deserialize, Default, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct EstopBody {
-    #[serde(default)]
-    pub reason: String,
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::SetMode(b)).await
 }
 
 #[utoipa::path(
@@ -547,16 +520,10 @@ pub async fn estop(
     State(s): State<AppState>,
     caller: Caller,
     body: Bytes,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<Reply>, ApiError> {
     // Stopping must never fail on a formality: whatever the body, it stops.
-    act(
-        &s,
-        caller,
-        Action::Estop {
-            reason: estop_reason(&body),
-        },
-    )
-    .await
+    let reason = estop_reason(&body);
+    act(&s, caller, ServerAction::Estop(EstopBody { reason })).await
 }
 
 /// The reason of an e-stop body: `{"reason": "..."}`, else nothing (an empty, malformed or
@@ -577,8 +544,8 @@ pub fn estop_reason(body: &[u8]) -> String {
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("go")))
 )]
-pub async fn go(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::Go).await
+pub async fn go(State(s): State<AppState>, caller: Caller) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::Go).await
 }
 
 #[utoipa::path(
@@ -590,8 +557,8 @@ pub async fn go(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("hold")))
 )]
-pub async fn hold(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::Hold).await
+pub async fn hold(State(s): State<AppState>, caller: Caller) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::Hold).await
 }
 
 #[utoipa::path(
@@ -608,8 +575,8 @@ pub async fn put_jog(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<JogBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::Jog(b)).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::Jog(b)).await
 }
 
 #[utoipa::path(
@@ -621,8 +588,8 @@ pub async fn put_jog(
     security(("operator" = [])),
     extensions(("x-websocket-action" = json!("reset")))
 )]
-pub async fn reset(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::Reset).await
+pub async fn reset(State(s): State<AppState>, caller: Caller) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::Reset).await
 }
 
 #[utoipa::path(
@@ -632,17 +599,13 @@ pub async fn reset(State(s): State<AppState>, caller: Caller) -> Result<Json<Val
     summary = "The camera-to-rig transform in use, and a pending result",
     responses((status = 200, description = "OK", body = CalibrationReply))
 )]
-pub async fn get_calibration(State(s): State<AppState>) -> Json<Value> {
+pub async fn get_calibration(State(s): State<AppState>) -> Json<CalibrationReply> {
     let t = s.loop_handle.telemetry();
-    let mut v = serde_json::to_value(&t.calibration).unwrap_or(Value::Null);
-    if let Value::Object(m) = &mut v {
-        m.insert(
-            "rotation_deg".into(),
-            json!(t.calibration.transform.rotation_rad.to_degrees()),
-        );
-        m.insert("revision".into(), json!(t.revisions.calibration));
-    }
-    Json(v)
+    Json(CalibrationReply {
+        calibration: t.calibration.clone(),
+        rotation_deg: t.calibration.transform.rotation_rad.to_degrees(),
+        revision: t.revisions.calibration,
+    })
 }
 
 #[utoipa::path(
@@ -657,15 +620,8 @@ pub async fn get_calibration(State(s): State<AppState>) -> Json<Value> {
 pub async fn calibration_start(
     State(s): State<AppState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::CalibrationStart).await
-}
-
-#[derive(Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct ClicksBody {
-    pub centre_px: PixelBody,
-    pub right_px: PixelBody,
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::CalibrationStart).await
 }
 
 #[utoipa::path(
@@ -682,16 +638,8 @@ pub async fn calibration_clicks(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<ClicksBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(
-        &s,
-        caller,
-        Action::CalibrationClicks {
-            centre_px: b.centre_px,
-            right_px: b.right_px,
-        },
-    )
-    .await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::CalibrationClicks(b)).await
 }
 
 #[utoipa::path(
@@ -706,8 +654,8 @@ pub async fn calibration_clicks(
 pub async fn calibration_accept(
     State(s): State<AppState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::CalibrationAccept).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, ServerAction::CalibrationAccept).await
 }
 
 #[utoipa::path(
@@ -722,8 +670,8 @@ pub async fn calibration_accept(
 pub async fn calibration_cancel(
     State(s): State<AppState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::CalibrationCancel).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::CalibrationCancel).await
 }
 
 #[utoipa::path(
@@ -733,15 +681,10 @@ pub async fn calibration_cancel(
     summary = "Who holds the control lease",
     responses((status = 200, description = "OK", body = LeaseReply))
 )]
-pub async fn get_lease(State(s): State<AppState>) -> Json<Value> {
-    Json(json!({ "lease": s.lease.info() }))
-}
-
-#[derive(Deserialize, Default, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct LeaseBody {
-    #[serde(default)]
-    pub take_over: bool,
+pub async fn get_lease(State(s): State<AppState>) -> Json<LeaseReply> {
+    Json(LeaseReply {
+        lease: s.lease.info(),
+    })
 }
 
 #[utoipa::path(
@@ -758,7 +701,7 @@ pub async fn post_lease(
     State(s): State<AppState>,
     caller: Caller,
     body: Bytes,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<Reply>, ApiError> {
     // No body, or JSON null (the document's schema allows both): take a free lease.
     let take_over = if body.iter().all(u8::is_ascii_whitespace) {
         false
@@ -775,7 +718,12 @@ pub async fn post_lease(
             _ => return Err(refused("expected a JSON object or null".into())),
         }
     };
-    act(&s, caller, Action::LeaseAcquire { take_over }).await
+    act(
+        &s,
+        caller,
+        ServerAction::LeaseAcquire(LeaseBody { take_over }),
+    )
+    .await
 }
 
 #[utoipa::path(
@@ -790,8 +738,8 @@ pub async fn post_lease(
 pub async fn delete_lease(
     State(s): State<AppState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::LeaseRelease).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, ServerAction::LeaseRelease).await
 }
 
 #[utoipa::path(
@@ -805,7 +753,7 @@ pub async fn delete_lease(
 pub async fn lease_heartbeat(
     State(s): State<AppState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<HeartbeatReply>, ApiError> {
     let Caller(who) = caller;
     if who.role != Role::Operator {
         return Err(ApiError::unauthorized());
@@ -814,9 +762,10 @@ pub async fn lease_heartbeat(
     let Some(id) = who.lease_id.as_deref() else {
         return Err(super::auth::lease_required());
     };
-    Ok(Json(
-        json!({ "lease": s.lease.info(), "holder": s.lease.heartbeat(id) }),
-    ))
+    Ok(Json(HeartbeatReply {
+        lease: s.lease.info(),
+        holder: s.lease.heartbeat(id),
+    }))
 }
 
 #[utoipa::path(
@@ -827,11 +776,16 @@ pub async fn lease_heartbeat(
     responses((status = 200, description = "OK", body = AuditReply), (status = 401, description = "No operator token", body = ApiError), (status = 403, description = "The operator token is wrong", body = ApiError)),
     security(("operator" = []))
 )]
-pub async fn audit(State(s): State<AppState>, caller: Caller) -> Result<Json<Value>, ApiError> {
+pub async fn audit(
+    State(s): State<AppState>,
+    caller: Caller,
+) -> Result<Json<AuditReply>, ApiError> {
     if caller.0.role != Role::Operator {
         return Err(ApiError::unauthorized());
     }
-    Ok(Json(json!({ "entries": s.audit.recent() })))
+    Ok(Json(AuditReply {
+        entries: s.audit.recent(),
+    }))
 }
 
 #[utoipa::path(
@@ -848,8 +802,8 @@ pub async fn sim_faults(
     State(s): State<AppState>,
     caller: Caller,
     ValidJson(b): ValidJson<SimFaultsBody>,
-) -> Result<Json<Value>, ApiError> {
-    act(&s, caller, Action::SimFaults(b)).await
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, ServerAction::SimFaults(b)).await
 }
 
 #[utoipa::path(
@@ -860,12 +814,14 @@ pub async fn sim_faults(
     responses((status = 200, description = "OK", body = TruthReply), (status = 404, description = "A real rig: no ground truth", body = ApiError))
 )]
 /// The twin's ground truth (simulated).
-pub async fn sim_truth(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
+pub async fn sim_truth(State(s): State<AppState>) -> Result<Json<TruthReply>, ApiError> {
     let t = s.loop_handle.telemetry();
     match &t.truth {
-        Some(beads) => Ok(Json(
-            json!({ "simulated": true, "time_s": t.time_s, "beads": beads }),
-        )),
+        Some(beads) => Ok(Json(TruthReply {
+            simulated: true,
+            time_s: t.time_s,
+            beads: beads.clone(),
+        })),
         None => Err(ApiError::not_found("no ground truth: this is a real rig")),
     }
 }
@@ -894,6 +850,14 @@ pub async fn frame_jpeg(State(s): State<AppState>) -> Result<Response, ApiError>
         frame.jpeg.clone(),
     )
         .into_response())
+}
+
+/// A rig-frame pair [um] as the API's point.
+fn point_body(p: [f64; 2]) -> PointBody {
+    PointBody {
+        x_um: p[0],
+        y_um: p[1],
+    }
 }
 
 pub async fn not_found() -> ApiError {

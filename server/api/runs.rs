@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use utoipa::{IntoParams, ToSchema};
 
-use super::actions::{perform, Action};
+use super::actions::{perform, ServerAction};
 use super::auth::{actor_from_headers, Actor, Role};
 use super::error::ApiError;
 use super::extract::ValidJson;
@@ -289,7 +289,11 @@ async fn stream_export<E: Export>(
 }
 
 /// `start_run` (REST and WebSocket): called by [`perform`] after the lease check.
-pub async fn start(state: &AppState, actor: &Actor, body: StartRunBody) -> Result<Value, ApiError> {
+pub async fn start(
+    state: &AppState,
+    actor: &Actor,
+    body: StartRunBody,
+) -> Result<RunInfo, ApiError> {
     let r = recorder(state)?;
     let operator = actor.client.clone();
     let req = StartRun {
@@ -299,15 +303,13 @@ pub async fn start(state: &AppState, actor: &Actor, body: StartRunBody) -> Resul
         frame_decimation: body.frame_decimation,
         config: None,
     };
-    let run = blocking(move || r.start(req, &operator)).await?;
-    Ok(serde_json::to_value(run).unwrap_or(Value::Null))
+    blocking(move || r.start(req, &operator)).await
 }
 
 /// `stop_run`: the run `id`, or the one recording.
-pub async fn stop(state: &AppState, id: Option<i64>) -> Result<Value, ApiError> {
+pub async fn stop(state: &AppState, id: Option<i64>) -> Result<RunInfo, ApiError> {
     let r = recorder(state)?;
-    let run = blocking(move || r.stop(id, "requested")).await?;
-    Ok(serde_json::to_value(run).unwrap_or(Value::Null))
+    blocking(move || r.stop(id, "requested")).await
 }
 
 /// An operator (any: editing the catalog does not need the control lease).
@@ -339,7 +341,7 @@ pub async fn post_run(
     ValidJson(b): ValidJson<StartRunBody>,
 ) -> Result<Response, ApiError> {
     let mut actor = actor_from_headers(&headers, &s.token)?;
-    let run = perform(&s, &mut actor, Action::StartRun(b)).await?;
+    let run = perform(&s, &mut actor, ServerAction::StartRun(b).into()).await?;
     Ok((StatusCode::CREATED, Json(run)).into_response())
 }
 
@@ -357,11 +359,15 @@ pub async fn stop_run(
     State(s): State<AppState>,
     headers: HeaderMap,
     Path(id): Path<i64>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<super::replies::Reply>, ApiError> {
     let mut actor = actor_from_headers(&headers, &s.token)?;
-    perform(&s, &mut actor, Action::StopRun { id: Some(id) })
-        .await
-        .map(Json)
+    perform(
+        &s,
+        &mut actor,
+        ServerAction::StopRun { id: Some(id) }.into(),
+    )
+    .await
+    .map(Json)
 }
 
 #[utoipa::path(

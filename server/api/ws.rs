@@ -43,10 +43,11 @@ use tokio::sync::broadcast::error::RecvError;
 use tokio::sync::watch;
 use utoipa::{OpenApi, ToSchema};
 
-use super::actions::{perform, Action};
+use super::actions::{perform, EstopBody, ServerAction};
 use super::auth::{Actor, LeaseInfo, Role};
 use super::error::ApiError;
 use super::frame_streams::{FrameRequest, FrameSetting, RateGate};
+use super::replies::Reply;
 use super::telemetry_stream::{
     TelemetryRequest, TelemetrySetting, TelemetrySubscription, SLOW_KEYS,
 };
@@ -99,7 +100,7 @@ pub enum ClientMessage {
         #[schema(schema_with = any_json)]
         id: Value,
         #[serde(flatten)]
-        #[schema(value_type = Action)]
+        #[schema(value_type = super::actions::Action)]
         action: Value,
     },
 }
@@ -243,9 +244,43 @@ pub struct ReplyMessage {
     pub ok: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
     #[schema(schema_with = any_json)]
-    pub result: Option<Value>,
+    pub result: Option<Reply>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<ApiError>,
+}
+
+impl ReplyMessage {
+    /// The reply to the command `id`: its answer, or its refusal.
+    pub fn answer(id: Value, result: Result<Reply, ApiError>) -> ReplyMessage {
+        match result {
+            Ok(reply) => ReplyMessage {
+                id,
+                ok: true,
+                result: Some(reply),
+                error: None,
+            },
+            Err(error) => ReplyMessage::refusal(id, error),
+        }
+    }
+
+    /// A refusal of the command `id` (null: a message that could not be read).
+    pub fn refusal(id: Value, error: ApiError) -> ReplyMessage {
+        ReplyMessage {
+            id,
+            ok: false,
+            result: None,
+            error: Some(error),
+        }
+    }
+}
+
+/// A text message, serialised once.
+fn text(message: &ServerMessage) -> Message {
+    let body = serde_json::to_string(message).unwrap_or_else(|e| {
+        tracing::error!(error = %e, "a server message could not be serialised");
+        String::from("{}")
+    });
+    Message::Text(Utf8Bytes::from(body))
 }
 
 #[derive(OpenApi)]
@@ -329,7 +364,7 @@ pub fn default_telemetry(state: &AppState, role: Role) -> TelemetrySetting {
 }
 
 /// The hello message for this session.
-pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
+pub fn hello(state: &AppState, session: &str, role: Role) -> ServerMessage {
     let c = &state.config;
     let t = state.loop_handle.telemetry();
     let hello = Hello {
@@ -380,7 +415,7 @@ pub fn hello(state: &AppState, session: &str, role: Role) -> Value {
         frames: default_frames(state, role),
         telemetry: default_telemetry(state, role),
     };
-    serde_json::to_value(ServerMessage::Hello(hello)).unwrap_or(Value::Null)
+    ServerMessage::Hello(hello)
 }
 
 /// Client messages read ahead of the session at most; a client that sends faster than its
@@ -404,9 +439,9 @@ enum Inbound {
     /// A text message that is neither an e-stop nor a stop (the reader has those in hand).
     Text(Utf8Bytes),
     /// The reply to an e-stop the reader carried out.
-    Reply(Value),
+    Reply(ReplyMessage),
     /// The reply to a stop, and the session's lease id as the stop left it.
-    Stop(Value, Option<String>),
+    Stop(ReplyMessage, Option<String>),
 }
 
 /// Why the reader stopped.
@@ -540,11 +575,9 @@ where
         let inbound = match stop_of(body.as_str()) {
             Some(Stop::Estop { id, reason }) => {
                 actor.lease_id = lease.borrow().clone();
-                let result = perform(&state, &mut actor, Action::Estop { reason }).await;
-                Inbound::Reply(match result {
-                    Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
-                    Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
-                })
+                let estop = ServerAction::Estop(EstopBody { reason }).into();
+                let result = perform(&state, &mut actor, estop).await;
+                Inbound::Reply(ReplyMessage::answer(id, result))
             }
             Some(Stop::Other { id, action }) => {
                 let mut stopper = actor.clone();
@@ -553,7 +586,7 @@ where
                     let err = ApiError::bad_request(format!(
                         "{STOPS_IN_FLIGHT} stops of this session are still being carried out: wait for their replies"
                     ));
-                    let reply = json!({"type": "reply", "id": id, "ok": false, "error": err});
+                    let reply = ReplyMessage::refusal(id, err);
                     if inbox.try_send(Inbound::Reply(reply)).is_err() {
                         return ReaderEnd::Flooded;
                     }
@@ -672,9 +705,8 @@ where
     let mut telemetry_pending = false;
     let mut commands = CommandQueue::default();
 
-    let text = |v: Value| Message::Text(Utf8Bytes::from(v.to_string()));
     if tx
-        .send(text(hello(&state, &actor.client, actor.role)))
+        .send(text(&hello(&state, &actor.client, actor.role)))
         .await
         .is_err()
     {
@@ -696,7 +728,7 @@ where
                 if let Some(finished) = commands.finished_now() {
                     let reply = commands.done(&state, &mut actor, finished);
                     let _ = lease_tx.send(actor.lease_id.clone());
-                    if tx.send(text(reply)).await.is_err() { break None; }
+                    if tx.send(text(&ServerMessage::Reply(reply))).await.is_err() { break None; }
                 }
                 let body: Arc<str> = telemetry_wanted.pick(&telemetry.borrow_and_update());
                 last_telemetry = tokio::time::Instant::now();
@@ -711,9 +743,7 @@ where
             event = events.recv() => {
                 match event {
                     Ok(e) => {
-                        let mut v = serde_json::to_value(&e).unwrap_or(Value::Null);
-                        if let Value::Object(m) = &mut v { m.insert("type".into(), json!("event")); }
-                        if tx.send(text(v)).await.is_err() { break None; }
+                        if tx.send(text(&ServerMessage::Event(e))).await.is_err() { break None; }
                     }
                     // A slow client misses events; it is not disconnected.
                     Err(RecvError::Lagged(_)) => continue,
@@ -721,19 +751,17 @@ where
                 }
             }
             _ = heartbeat.tick() => {
-                let t = state.loop_handle.telemetry();
-                let beat = json!({
-                    "type": "heartbeat",
-                    "time_s": t.time_s,
-                    "lease": state.lease.info(),
-                    "server_time_ms": unix_ms_now(),
+                let beat = ServerMessage::Heartbeat(HeartbeatMessage {
+                    time_s: state.loop_handle.telemetry().time_s,
+                    lease: state.lease.info(),
+                    server_time_ms: unix_ms_now(),
                 });
-                if tx.send(text(beat)).await.is_err() { break None; }
+                if tx.send(text(&beat)).await.is_err() { break None; }
             }
             finished = commands.finished() => {
                 let reply = commands.done(&state, &mut actor, finished);
                 let _ = lease_tx.send(actor.lease_id.clone());
-                if tx.send(text(reply)).await.is_err() { break None; }
+                if tx.send(text(&ServerMessage::Reply(reply))).await.is_err() { break None; }
             }
             inbound = inbox.recv() => {
                 let Some(inbound) = inbound else {
@@ -741,11 +769,11 @@ where
                     break (&mut reader).await.ok();
                 };
                 let reply = match inbound {
-                    Inbound::Reply(reply) => Some(reply),
+                    Inbound::Reply(reply) => Some(ServerMessage::Reply(reply)),
                     Inbound::Stop(reply, lease_id) => {
                         actor.lease_id = lease_id;
                         let _ = lease_tx.send(actor.lease_id.clone());
-                        Some(reply)
+                        Some(ServerMessage::Reply(reply))
                     }
                     Inbound::Text(body) => {
                         waiting_bytes.fetch_sub(body.len(), std::sync::atomic::Ordering::Relaxed);
@@ -756,7 +784,7 @@ where
                     }
                 };
                 if let Some(reply) = reply {
-                    if tx.send(text(reply)).await.is_err() { break None; }
+                    if tx.send(text(&reply)).await.is_err() { break None; }
                 }
             }
         }
@@ -825,23 +853,22 @@ impl FrameSubscription {
         role: Role,
         request: &FrameRequest,
         telemetry: TelemetrySetting,
-    ) -> Value {
+    ) -> ServerMessage {
         let limits = super::frame_streams::FrameLimits::of(state, role);
         match self.setting.updated(request, &limits) {
             Ok(setting) => {
                 if setting != self.setting {
                     *self = FrameSubscription::new(state, setting);
                 }
-                serde_json::to_value(ServerMessage::Subscribed(SubscribedMessage {
+                ServerMessage::Subscribed(SubscribedMessage {
                     frames: self.setting,
                     telemetry,
-                }))
-                .unwrap_or(Value::Null)
+                })
             }
-            Err((field, why)) => {
-                let err = ApiError::invalid(&field, why);
-                json!({"type": "reply", "id": Value::Null, "ok": false, "error": err})
-            }
+            Err((field, why)) => ServerMessage::Reply(ReplyMessage::refusal(
+                Value::Null,
+                ApiError::invalid(&field, why),
+            )),
         }
     }
 }
@@ -853,23 +880,25 @@ fn handle_client_text(
     telemetry: &mut TelemetrySubscription,
     queue: &mut CommandQueue,
     body: &str,
-) -> Option<Value> {
+) -> Option<ServerMessage> {
     let message: ClientMessage = match serde_json::from_str(body) {
         Ok(m) => m,
         Err(e) => {
             let err = ApiError::bad_request(format!("not a client message: {e}"));
-            return Some(json!({"type": "reply", "id": Value::Null, "ok": false, "error": err}));
+            return Some(ServerMessage::Reply(ReplyMessage::refusal(
+                Value::Null,
+                err,
+            )));
         }
     };
     match message {
         ClientMessage::Heartbeat { client_time_ms } => client_time_ms
             .filter(|t| t.is_finite())
             .map(|client_time_ms| {
-                serde_json::to_value(ServerMessage::Clock(ClockMessage {
+                ServerMessage::Clock(ClockMessage {
                     client_time_ms,
                     server_time_ms: unix_ms_now(),
-                }))
-                .unwrap_or(Value::Null)
+                })
             }),
         ClientMessage::Subscribe {
             frames: frame_request,
@@ -883,9 +912,10 @@ fn handle_client_text(
                 Ok(w) => w,
                 Err((field, why)) => {
                     let err = ApiError::invalid(&field, why);
-                    return Some(
-                        json!({"type": "reply", "id": Value::Null, "ok": false, "error": err}),
-                    );
+                    return Some(ServerMessage::Reply(ReplyMessage::refusal(
+                        Value::Null,
+                        err,
+                    )));
                 }
             };
             let answer = frames.apply(
@@ -894,12 +924,14 @@ fn handle_client_text(
                 &frame_request.unwrap_or_default(),
                 wanted,
             );
-            if answer["type"] == "subscribed" {
+            if matches!(answer, ServerMessage::Subscribed(_)) {
                 telemetry.setting = wanted;
             }
             Some(answer)
         }
-        ClientMessage::Command { id, action } => queue.push(state, actor, id, action),
+        ClientMessage::Command { id, action } => queue
+            .push(state, actor, id, action)
+            .map(ServerMessage::Reply),
     }
 }
 

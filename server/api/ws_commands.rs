@@ -12,6 +12,7 @@ use serde_json::{json, Value};
 use super::actions::{perform, Action};
 use super::auth::Actor;
 use super::error::ApiError;
+use super::ws::ReplyMessage;
 use super::AppState;
 
 /// Commands a session may have waiting behind the running one; more are refused by name.
@@ -23,7 +24,7 @@ pub struct CommandQueue {
     waiting: VecDeque<(Value, Value)>,
     /// Resolves to the reply and the actor as the command left it (a command may take the
     /// lease, which the session then keeps).
-    running: Option<BoxFuture<'static, (Value, Actor)>>,
+    running: Option<BoxFuture<'static, (ReplyMessage, Actor)>>,
 }
 
 impl CommandQueue {
@@ -35,7 +36,7 @@ impl CommandQueue {
         actor: &Actor,
         id: Value,
         action: Value,
-    ) -> Option<Value> {
+    ) -> Option<ReplyMessage> {
         if self.running.is_none() {
             self.running = Some(run(state.clone(), actor.clone(), id, action));
             return None;
@@ -44,7 +45,7 @@ impl CommandQueue {
             let err = ApiError::bad_request(format!(
                 "too many commands in flight: {MAX_WAITING} wait behind the running one; wait for their replies"
             ));
-            return Some(json!({"type": "reply", "id": id, "ok": false, "error": err}));
+            return Some(ReplyMessage::refusal(id, err));
         }
         self.waiting.push_back((id, action));
         None
@@ -52,7 +53,7 @@ impl CommandQueue {
 
     /// The running command's reply and actor (pending while none runs); cancel-safe, so it can
     /// sit in a `select!`. Hand the result to [`done`](Self::done).
-    pub async fn finished(&mut self) -> (Value, Actor) {
+    pub async fn finished(&mut self) -> (ReplyMessage, Actor) {
         let out = match &mut self.running {
             Some(f) => f.await,
             None => std::future::pending().await,
@@ -65,7 +66,7 @@ impl CommandQueue {
     /// session sends it before telemetry, so a reply comes before the telemetry that shows its
     /// effect (as when commands ran inline): a client that reads telemetry once it has the
     /// reply, subscribed to changes only, does not miss the one whole message.
-    pub fn finished_now(&mut self) -> Option<(Value, Actor)> {
+    pub fn finished_now(&mut self) -> Option<(ReplyMessage, Actor)> {
         let out = self.running.as_mut()?.now_or_never()?;
         self.running = None;
         Some(out)
@@ -73,7 +74,12 @@ impl CommandQueue {
 
     /// A finished command: the session keeps the lease it took, the next waiting command starts
     /// (with that actor), and the reply to send is returned.
-    pub fn done(&mut self, state: &AppState, actor: &mut Actor, finished: (Value, Actor)) -> Value {
+    pub fn done(
+        &mut self,
+        state: &AppState,
+        actor: &mut Actor,
+        finished: (ReplyMessage, Actor),
+    ) -> ReplyMessage {
         let (reply, after) = finished;
         actor.lease_id = after.lease_id;
         self.start_next(state, actor);
@@ -96,27 +102,20 @@ pub(crate) fn run(
     mut actor: Actor,
     id: Value,
     mut action: Value,
-) -> BoxFuture<'static, (Value, Actor)> {
+) -> BoxFuture<'static, (ReplyMessage, Actor)> {
     Box::pin(async move {
-        let mut parsed = serde_path_to_error::deserialize::<_, Action>(action.clone());
+        let mut parsed = Action::parse(action.clone());
         if parsed.is_err() && action.get("body").is_none() {
             // Actions whose fields all have defaults may leave the body out.
             action["body"] = json!({});
-            if let Ok(a) = serde_path_to_error::deserialize::<_, Action>(action) {
+            if let Ok(a) = Action::parse(action) {
                 parsed = Ok(a);
             }
         }
         let result = match parsed {
             Ok(action) => perform(&state, &mut actor, action).await,
-            Err(e) => Err(super::error::from_serde(
-                e.path().to_string(),
-                e.into_inner().to_string(),
-            )),
+            Err(e) => Err(e),
         };
-        let reply = match result {
-            Ok(result) => json!({"type": "reply", "id": id, "ok": true, "result": result}),
-            Err(error) => json!({"type": "reply", "id": id, "ok": false, "error": error}),
-        };
-        (reply, actor)
+        (ReplyMessage::answer(id, result), actor)
     })
 }

@@ -148,6 +148,55 @@ pub mod presets {
         }
     }
 
+    /// How far inside the camera's view a preset's waypoints are kept [px].
+    pub const VIEW_MARGIN_PX: f64 = 40.0;
+
+    /// A preset's size [um]: the circle's diameter, the figure-eight's width and height, the
+    /// square's side; positive, at most the reservoir's width.
+    pub fn size_range_um(reservoir_width_um: f64) -> crate::params::Range {
+        crate::params::Range::above(0.0, reservoir_width_um)
+    }
+
+    /// The shift [um] that moves `shape` (placed around `centre` [um]) as a whole until every
+    /// point is at least `margin_px` inside the camera's view of `view_px` (width, height) [px],
+    /// seen through `transform`; a shape larger than the view is centred in it on that axis.
+    /// Pure: the loop applies it with the calibration in use.
+    ///
+    /// The transform is a similarity: moving the centre by a pixel offset moves every point by
+    /// it, so one shift per axis puts the shape inside [m, w - m] x [m, h - m].
+    pub fn fit_in_view(
+        shape: &[Vector2<f64>],
+        centre: Vector2<f64>,
+        transform: &crate::geometry::PixelTransform,
+        view_px: Vector2<f64>,
+        margin_px: f64,
+    ) -> Vector2<f64> {
+        let px: Vec<Vector2<f64>> = shape.iter().map(|p| transform.rig_to_px(*p)).collect();
+        let m = margin_px;
+        let shift = |lo: f64, hi: f64, size: f64| {
+            let (room_lo, room_hi) = (m - lo, size - m - hi);
+            if room_lo > 0.0 && room_hi < 0.0 || hi - lo > size - 2.0 * m {
+                0.5 * (room_lo + room_hi)
+            } else if room_lo > 0.0 {
+                room_lo
+            } else if room_hi < 0.0 {
+                room_hi
+            } else {
+                0.0
+            }
+        };
+        let span = |coord: fn(&Vector2<f64>) -> f64| {
+            px.iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| {
+                    (a.min(coord(q)), b.max(coord(q)))
+                })
+        };
+        let (u_lo, u_hi) = span(|q| q.x);
+        let (v_lo, v_hi) = span(|q| q.y);
+        let offset = Vector2::new(shift(u_lo, u_hi, view_px.x), shift(v_lo, v_hi, view_px.y));
+        transform.px_to_rig(transform.rig_to_px(centre) + offset) - centre
+    }
+
     /// A circle of `radius_um` with `points` waypoints, counter-clockwise, closed.
     pub fn circle(centre: Vector2<f64>, radius_um: f64, points: usize) -> Path {
         let points = points.max(3);
@@ -227,5 +276,26 @@ mod tests {
         assert_eq!(open.segment_count(), 3);
         assert!(open.segment(3).is_none() && open.is_last(2));
         assert!((sq.distance_um(Vector2::new(0.0, 130.0)) - 30.0).abs() < 1e-9);
+    }
+
+    /// A square hanging off the view's right edge is moved left until it is `margin` inside;
+    /// one inside stays; one larger than the view is centred in it.
+    #[test]
+    fn presets_are_fitted_into_the_view() {
+        // 1 um per px, rig origin at pixel (500, 400), y up in the rig, down in the image.
+        let t = crate::geometry::PixelTransform::centred(1000, 800, 1.0);
+        let view = Vector2::new(1000.0, 800.0);
+        let centre = Vector2::new(400.0, 0.0);
+        let sq = presets::square(centre, 200.0).waypoints_um;
+        // Its right side at x = 500 um is pixel 1000: 40 px too far right.
+        let moved = presets::fit_in_view(&sq, centre, &t, view, 40.0);
+        assert!((moved - Vector2::new(-40.0, 0.0)).norm() < 1e-9, "{moved}");
+        let inside = presets::square(Vector2::zeros(), 200.0).waypoints_um;
+        let moved = presets::fit_in_view(&inside, Vector2::zeros(), &t, view, 40.0);
+        assert!(moved.norm() < 1e-9, "{moved}");
+        // 900 um tall in an 800 px view: centred vertically (the view's middle is y = 0).
+        let tall = presets::square(Vector2::new(0.0, 300.0), 900.0).waypoints_um;
+        let moved = presets::fit_in_view(&tall, Vector2::new(0.0, 300.0), &t, view, 40.0);
+        assert!((moved.y + 300.0).abs() < 1e-9, "{moved}");
     }
 }

@@ -1,14 +1,13 @@
 //! What handlers may ask of the loop, and how the loop answers.
 //!
 //! Commands arrive on a bounded channel and are applied between ticks; each carries a oneshot
-//! reply so a REST handler returns the real result or error.
+//! reply so a REST handler returns the real result or error. A client's requests are data
+//! ([`super::requests`]); the commands here wrap them.
 
-use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 use tokio::sync::oneshot;
 
-use crate::config::ControlConfig;
-use crate::planning::Obstacle;
+pub use super::requests::{Answer, Request};
 use crate::vision::MarkerCalibration;
 
 pub use crate::control::Mode;
@@ -66,6 +65,10 @@ pub enum CommandError {
     /// The loop's state does not allow it now (no target, a latched fault...).
     #[error("{message}")]
     Conflict { message: String },
+    /// A preset that, moved into the camera's view, would leave the reservoir: it depends on
+    /// the calibration in use, not on the request's values.
+    #[error("{message}")]
+    DoesNotFit { message: String },
     /// It refers to something that does not exist.
     #[error("{message}")]
     NotFound { message: String },
@@ -166,60 +169,17 @@ pub struct JogAnswer {
     pub expires_in_s: f64,
 }
 
-/// A request to the loop. Resource changes answer with the resource's new revision.
+/// What the loop is sent: a client's [`Request`] (data, as the socket names it) with its reply,
+/// or one of the steps only the server itself takes (the e-stop's latch, the lease's end, the
+/// calibration's save-then-apply, the twin's faults, the map computed off the loop).
 pub enum Command {
-    SetTarget {
-        target_um: Option<Vector2<f64>>,
-        reply: Reply<u64>,
-    },
-    EditWaypoints {
-        edit: ListEdit<Vector2<f64>>,
-        /// Change whether the path closes on itself (unchanged when `None`).
-        closed: Option<bool>,
-        reply: Reply<u64>,
-    },
-    EditObstacles {
-        edit: ListEdit<Obstacle>,
-        reply: Reply<u64>,
-    },
-    Plan {
-        planner: PlannerChoice,
-        /// What A* minimises (`astar` only; the others plan distance).
-        objective: crate::planning::Objective,
-        reply: Reply<PlanPreview>,
-    },
-    SetController {
-        control: ControlConfig,
-        reply: Reply<u64>,
-    },
-    SetMode {
-        mode: Mode,
-        reply: Reply<u64>,
-    },
-    /// Go: follow the waypoints if there are any, else hold the target (the dashboard's Go).
-    Go {
-        reply: Reply<u64>,
-    },
-    /// Drive by hand: move through the water at this velocity [um/s] until
-    /// `loop.jog_timeout_s` passes without another (mode jog; `runtime::loop_jog`).
-    Jog {
-        velocity_um_s: Vector2<f64>,
-        reply: Reply<JogAnswer>,
-    },
-    /// Hold the bead where it is now (mode hold at the estimate; the target stays).
-    HoldHere {
-        reply: Reply<u64>,
-    },
-    SelectParticle {
-        id: u32,
-        reply: Reply<u64>,
+    /// A client's request, answered with the loop's reply and what it wrote.
+    Request {
+        request: Request,
+        reply: Reply<Answer>,
     },
     EmergencyStop {
         reason: String,
-        reply: Reply<()>,
-    },
-    /// Clear latched faults (mode stays idle).
-    Reset {
         reply: Reply<()>,
     },
     /// The operator holding the lease went silent: stop driving, latch a fault.
@@ -232,14 +192,6 @@ pub enum Command {
         who: String,
         reply: Reply<bool>,
     },
-    StartCalibration {
-        reply: Reply<()>,
-    },
-    SubmitCalibration {
-        centre_click_px: Vector2<f64>,
-        right_click_px: Vector2<f64>,
-        reply: Reply<MarkerCalibration>,
-    },
     /// The result waiting to be accepted (the handler saves it, then applies it).
     PendingCalibration {
         reply: Reply<MarkerCalibration>,
@@ -249,9 +201,6 @@ pub enum Command {
         calibration: MarkerCalibration,
         saved_to: Option<std::path::PathBuf>,
         reply: Reply<u64>,
-    },
-    CancelCalibration {
-        reply: Reply<()>,
     },
     /// Twin only: inject or clear faults (tests and demonstrations).
     SimFaults {
@@ -271,43 +220,30 @@ impl Command {
     /// their order among themselves (a release must not overtake the demand before it); what
     /// bounds a jog's motion is its expiry, and idle, hold and the e-stop still go first.
     pub fn is_safety(&self) -> bool {
-        matches!(
-            self,
-            Command::SetMode {
-                mode: Mode::Idle,
-                ..
-            } | Command::HoldHere { .. }
-                | Command::EmergencyStop { .. }
-                | Command::OperatorLost { .. }
-                | Command::LeaseReleased { .. }
-                | Command::Shutdown
-        )
+        match self {
+            Command::Request { request, .. } => request.is_stop(),
+            Command::EmergencyStop { .. }
+            | Command::OperatorLost { .. }
+            | Command::LeaseReleased { .. }
+            | Command::Shutdown => true,
+            Command::PendingCalibration { .. }
+            | Command::ApplyCalibration { .. }
+            | Command::SimFaults { .. }
+            | Command::SpeedMap { .. } => false,
+        }
     }
 
     /// Whoever asked has stopped waiting (its request timed out): the loop drops the command
     /// rather than act on it late, when the operator has been told it failed.
     pub fn abandoned(&self) -> bool {
         match self {
-            Command::SetTarget { reply, .. }
-            | Command::EditWaypoints { reply, .. }
-            | Command::EditObstacles { reply, .. }
-            | Command::SetController { reply, .. }
-            | Command::SetMode { reply, .. }
-            | Command::Go { reply }
-            | Command::HoldHere { reply }
-            | Command::SelectParticle { reply, .. }
-            | Command::ApplyCalibration { reply, .. } => reply.is_closed(),
-            Command::Plan { reply, .. } => reply.is_closed(),
-            Command::Jog { reply, .. } => reply.is_closed(),
-            Command::EmergencyStop { reply, .. }
-            | Command::Reset { reply }
-            | Command::StartCalibration { reply }
-            | Command::CancelCalibration { reply }
-            | Command::SimFaults { reply, .. } => reply.is_closed(),
-            Command::LeaseReleased { reply, .. } => reply.is_closed(),
-            Command::SubmitCalibration { reply, .. } | Command::PendingCalibration { reply } => {
+            Command::Request { reply, .. } => reply.is_closed(),
+            Command::ApplyCalibration { reply, .. } => reply.is_closed(),
+            Command::EmergencyStop { reply, .. } | Command::SimFaults { reply, .. } => {
                 reply.is_closed()
             }
+            Command::LeaseReleased { reply, .. } => reply.is_closed(),
+            Command::PendingCalibration { reply } => reply.is_closed(),
             Command::OperatorLost { .. } | Command::SpeedMap { .. } | Command::Shutdown => false,
         }
     }

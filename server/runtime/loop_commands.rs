@@ -1,9 +1,10 @@
 //! The loop's commands: what handlers may change between ticks, each checked before anything
 //! changes (a refused command changes nothing) and answered with the resource's new revision.
+//! A client's request is applied by [`super::loop_requests`].
 
 use nalgebra::Vector2;
 
-use super::commands::{Command, CommandError, ListEdit};
+use super::commands::{Command, CommandError};
 use super::loop_core::{camera_bounds, LoopCore};
 use super::safety::FaultKind;
 use super::telemetry::{Event, Resource};
@@ -16,89 +17,11 @@ impl LoopCore {
     /// Apply a command and send its reply. `Shutdown` is the caller's business.
     pub fn handle(&mut self, command: Command, clock: &dyn TickClock) {
         match command {
-            Command::SetTarget { target_um, reply } => {
-                let _ = reply.send(self.set_target(target_um));
-            }
-            Command::EditWaypoints {
-                edit,
-                closed,
-                reply,
-            } => {
-                let max = self.config.server.max_waypoints;
-                let adds_one = matches!(edit, ListEdit::Insert { .. });
-                let result = edit
-                    .applied(&self.scene.waypoints.waypoints_um, "waypoints")
-                    .and_then(|list| {
-                        // Checked here, where edits are applied one at a time: concurrent
-                        // additions cannot pass the cap together. A list given whole that is
-                        // too long is an invalid value (the document states the cap); one more
-                        // on a full list depends on the list: a conflict.
-                        if list.len() > max {
-                            let message = format!(
-                                "{} waypoints, at most {max} (server.max_waypoints)",
-                                list.len()
-                            );
-                            return Err(if adds_one {
-                                CommandError::conflict(format!("the list is full: {message}"))
-                            } else {
-                                CommandError::invalid("waypoints", message)
-                            });
-                        }
-                        self.set_waypoints(list, closed.unwrap_or(self.scene.waypoints.closed))
-                    });
-                let _ = reply.send(result);
-            }
-            Command::EditObstacles { edit, reply } => {
-                let max = self.path_planner.limits().max_count;
-                let adds_one = matches!(edit, ListEdit::Insert { .. });
-                let result = edit
-                    .applied(&self.scene.obstacles, "obstacles")
-                    .and_then(|list| {
-                        // One more on a full list: a conflict (as for the waypoints).
-                        if adds_one && list.len() > max {
-                            return Err(CommandError::conflict(format!(
-                                "the list is full: {} obstacles, at most {max} (planning.max_obstacles)",
-                                list.len()
-                            )));
-                        }
-                        self.set_obstacles(list)
-                    });
-                let _ = reply.send(result);
-            }
-            Command::Plan {
-                planner,
-                objective,
-                reply,
-            } => {
-                let _ = reply.send(self.plan(planner, objective, clock));
-            }
-            Command::SetController { control, reply } => {
-                let _ = reply.send(self.set_control(control));
-            }
-            Command::SetMode { mode, reply } => {
-                let _ = reply.send(self.set_mode(mode));
-            }
-            Command::Go { reply } => {
-                let _ = reply.send(self.go());
-            }
-            Command::HoldHere { reply } => {
-                let _ = reply.send(self.hold_here());
-            }
-            Command::Jog {
-                velocity_um_s,
-                reply,
-            } => {
-                let _ = reply.send(self.jog(velocity_um_s));
-            }
-            Command::SelectParticle { id, reply } => {
-                let _ = reply.send(self.select_particle(id));
+            Command::Request { request, reply } => {
+                let _ = reply.send(self.request(request, clock));
             }
             Command::EmergencyStop { reason, reply } => {
                 self.emergency_stop(&reason);
-                let _ = reply.send(Ok(()));
-            }
-            Command::Reset { reply } => {
-                self.reset();
                 let _ = reply.send(Ok(()));
             }
             Command::SpeedMap { map } => self.set_speed_map(map),
@@ -121,16 +44,6 @@ impl LoopCore {
                 }
                 let _ = reply.send(Ok(driving));
             }
-            Command::StartCalibration { reply } => {
-                let _ = reply.send(self.start_calibration());
-            }
-            Command::SubmitCalibration {
-                centre_click_px,
-                right_click_px,
-                reply,
-            } => {
-                let _ = reply.send(self.submit_calibration(centre_click_px, right_click_px));
-            }
             Command::PendingCalibration { reply } => {
                 let _ = reply.send(self.pending_calibration());
             }
@@ -140,10 +53,6 @@ impl LoopCore {
                 reply,
             } => {
                 let _ = reply.send(self.apply_calibration(calibration, saved_to));
-            }
-            Command::CancelCalibration { reply } => {
-                self.end_calibration();
-                let _ = reply.send(Ok(()));
             }
             Command::SimFaults { faults, reply } => {
                 let _ = reply.send(self.set_sim_faults(faults));

@@ -37,9 +37,13 @@ pub enum Resource {
 }
 
 impl Revisions {
-    /// Count a change of `resource`; its new revision.
-    pub fn bump(&mut self, resource: Resource) -> u64 {
-        let r = match resource {
+    /// The revision of `resource` now.
+    pub fn of(mut self, resource: Resource) -> u64 {
+        *self.slot(resource)
+    }
+
+    fn slot(&mut self, resource: Resource) -> &mut u64 {
+        match resource {
             Resource::Target => &mut self.target,
             Resource::Waypoints => &mut self.waypoints,
             Resource::Obstacles => &mut self.obstacles,
@@ -47,7 +51,12 @@ impl Revisions {
             Resource::Mode => &mut self.mode,
             Resource::Calibration => &mut self.calibration,
             Resource::Particles => &mut self.particles,
-        };
+        }
+    }
+
+    /// Count a change of `resource`; its new revision.
+    pub fn bump(&mut self, resource: Resource) -> u64 {
+        let r = self.slot(resource);
         *r += 1;
         *r
     }
