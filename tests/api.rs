@@ -1582,3 +1582,45 @@ async fn obstacles_in_telemetry_carry_their_base_and_motion() {
     assert_eq!(o["moving"], true);
     s.handle.shutdown().await;
 }
+
+/// Patches of different controller fields sent at once all land: the loop merges each into the
+/// controller in use, one at a time (a merge into a snapshot read beside the loop lost all but
+/// the last of a burst, each writing back the fields the others had just changed).
+#[tokio::test(flavor = "multi_thread")]
+async fn concurrent_controller_patches_of_different_fields_all_land() {
+    let s = start(test_config()).await;
+    // (section, key, a value in its range per round, none of them the default)
+    let fields = [
+        ("follower", "cruise_um_s", [4100.0, 4200.0, 4300.0]),
+        ("follower", "speed_margin", [0.91, 0.92, 0.93]),
+        ("follower", "cross_gain_per_s", [11.0, 12.0, 13.0]),
+        ("follower", "cross_ki_per_s2", [21.0, 22.0, 23.0]),
+        ("pi", "kp_per_s", [31.0, 32.0, 33.0]),
+        ("pi", "ki_per_s2", [0.06, 0.07, 0.08]),
+        ("pi", "switch_radius_um", [24.0, 25.0, 26.0]),
+        ("pi", "saturation_um_s", [191.0, 192.0, 193.0]),
+    ];
+    for round in 0..3 {
+        let patches = fields.iter().map(|(section, key, values)| {
+            call(
+                &s,
+                "PUT",
+                "/api/v1/controller",
+                Who::Operator("alice"),
+                Some(json!({ *section: { *key: values[round] } })),
+            )
+        });
+        for (status, answer) in futures_util::future::join_all(patches).await {
+            assert_eq!(status, StatusCode::OK, "{answer}");
+        }
+        let (_, now) = call(&s, "GET", "/api/v1/controller", Who::Viewer, None).await;
+        for (section, key, values) in &fields {
+            assert_eq!(
+                now[section][key].as_f64(),
+                Some(values[round]),
+                "round {round}: {section}.{key} was lost: {now}"
+            );
+        }
+    }
+    s.handle.shutdown().await;
+}
