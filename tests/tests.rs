@@ -25,6 +25,7 @@ mod identification;
 mod jog;
 mod openapi;
 mod planning;
+mod rate_schedule;
 mod replay;
 mod runs;
 mod runtime;

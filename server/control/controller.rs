@@ -143,6 +143,11 @@ pub trait Controller: Send {
     /// Cap the cruise speed segment by segment along the present path [um/s] (the speed
     /// schedule of the force-authority map); controllers without a cruise speed ignore it.
     fn set_speed_caps(&mut self, _caps_um_s: Vec<f64>) {}
+
+    /// The actuation delay the loop closes through, the identified one or the configured
+    /// (`None`: not known) [s]: controllers that schedule their gains by it
+    /// ([`super::rate_schedule`]) use it, the others ignore it.
+    fn set_actuation_delay(&mut self, _delay_s: Option<f64>) {}
 }
 
 /// Wrap an angle to (-pi, pi].

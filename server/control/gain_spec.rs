@@ -104,6 +104,9 @@ pub const FOLLOWER: &[GainSpec<FollowerParams>] = &[
         "Overshoot planned for at a corner", |p| json!(p.corner_overshoot_um)),
     number("arrive_um", "Arrival radius", "um", 0.01, 1e4,
         "A held point counts as reached within this distance", |p| json!(p.arrive_um)),
+    number("delay_gain_factor", "Delay gain factor", "", 0.0, 10.0,
+        "Position gains at most this over (actuation delay + half a frame); 0: no schedule",
+        |p| json!(p.delay_gain_factor)),
     GainSpec {
         name: "drift_compensation",
         label: "Drift compensation",

@@ -24,6 +24,7 @@ pub mod path;
 pub mod path_follower;
 pub mod pi_controller;
 pub mod pi_current_controller;
+pub mod rate_schedule;
 pub mod steering;
 pub mod thesis_lm_allocator;
 

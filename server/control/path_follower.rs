@@ -25,6 +25,12 @@
 //!   slowest reachable speed along the segment's direction, times a margin), so it never plans
 //!   for more than physics gives anywhere on the segment, not only where the bead is now.
 //!
+//! - **schedules its gains by the rate and the delay** (issue 26, item 5): when the loop tells
+//!   it the actuation delay ([`Controller::set_actuation_delay`]), the hold's and the
+//!   cross-track's proportional gains are at most `delay_gain_factor / (delay + dt/2)` and the
+//!   integral gains scale with the square ([`super::rate_schedule`]), so a gain or delay error
+//!   of tens of percent cannot make the position loop ring through the delay at 10 or 30 Hz.
+//!
 //! At the end of an open path it holds the last waypoint.
 
 use nalgebra::Vector2;
@@ -63,6 +69,13 @@ pub struct FollowerParams {
     pub drift_compensation: bool,
     /// A held point counts as reached within this distance [um]. Default 3.
     pub arrive_um: f64,
+    /// The position gains (hold, cross-track) are at most this over the delay the loop closes
+    /// through (the actuation delay plus half the frame interval; `super::rate_schedule`), the
+    /// integral gains scaled with the square. Default 0.75: with the estimator's
+    /// `drift_bandwidth_factor` 0.25, stable for force gains 0.6..1.4 and the delay told
+    /// 0.7..1.3x (`tests/rate_schedule.rs`); on the harder twin it allows 37 /s at 100 Hz
+    /// (the gains stay), 13.6 /s at 30 Hz, 4.8 /s at 10 Hz. 0: off.
+    pub delay_gain_factor: f64,
 }
 
 impl FollowerParams {
@@ -82,6 +95,8 @@ pub struct PathFollower {
     holding_end: bool,
     /// Cruise cap per segment of the path [um/s]; empty: none.
     speed_caps: Vec<f64>,
+    /// The actuation delay the loop told (`None`: not told, no gain schedule) [s].
+    actuation_delay_s: Option<f64>,
 }
 
 impl PathFollower {
@@ -115,6 +130,7 @@ impl Default for FollowerParams {
             corner_overshoot_um: 4.0,
             drift_compensation: true,
             arrive_um: 3.0,
+            delay_gain_factor: 0.75,
         }
     }
 }
@@ -131,6 +147,16 @@ fn largest_along(t: Vector2<f64>, c: Vector2<f64>, limit: f64) -> f64 {
 }
 
 impl PathFollower {
+    /// `(kp, ki)` after the rate schedule for a tick of `dt_s` (module doc).
+    fn scheduled(&self, kp: f64, ki: f64, dt_s: f64) -> (f64, f64) {
+        let Some(delay) = self.actuation_delay_s else {
+            return (kp, ki);
+        };
+        let scale =
+            super::rate_schedule::gain_scale(kp, self.params.delay_gain_factor, delay, dt_s);
+        (kp * scale, ki * scale * scale)
+    }
+
     fn drift(&self, input: &ControlInput) -> Vector2<f64> {
         if self.params.drift_compensation {
             input.drift_um_s
@@ -148,8 +174,12 @@ impl PathFollower {
     ) -> ControlOutput {
         let e = target - input.position_um;
         let drift = self.drift(input);
-        let mut v =
-            e * self.params.hold_gain_per_s + self.hold_integral * self.params.hold_ki_per_s2;
+        let (kp, ki) = self.scheduled(
+            self.params.hold_gain_per_s,
+            self.params.hold_ki_per_s2,
+            input.dt_s,
+        );
+        let mut v = e * kp + self.hold_integral * ki;
         let through_water = v - drift;
         let limit = self.params.speed_margin * input.reach.max_speed_um_s(through_water);
         let saturated = through_water.norm() > limit;
@@ -193,14 +223,21 @@ impl PathFollower {
         turn: Option<f64>,
     ) -> ControlOutput {
         let e = frame.cross_track_um;
-        let v_cross = (-self.params.cross_gain_per_s * e
-            - self.params.cross_ki_per_s2 * self.cross_integral)
+        let (kp, ki) = self.scheduled(
+            self.params.cross_gain_per_s,
+            self.params.cross_ki_per_s2,
+            input.dt_s,
+        );
+        let v_cross = (-kp * e - ki * self.cross_integral)
             .clamp(-self.params.cross_max_um_s, self.params.cross_max_um_s);
         let to_corner = (1.0 - frame.progress) * frame.length_um;
         let speed_cap = match turn {
             Some(turn) => self.corner_speed(turn, to_corner),
             // End of an open path: come in to the last waypoint as the hold law would.
-            None => self.params.hold_gain_per_s * to_corner.max(0.0),
+            None => {
+                let (kp, _) = self.scheduled(self.params.hold_gain_per_s, 0.0, input.dt_s);
+                kp * to_corner.max(0.0)
+            }
         }
         .min(self.params.cruise_um_s)
         .min(self.segment_cap(self.segment));
@@ -247,6 +284,10 @@ impl Controller for PathFollower {
     /// Segment k runs from waypoint k to k + 1; a new goal clears the caps.
     fn set_speed_caps(&mut self, caps_um_s: Vec<f64>) {
         self.speed_caps = caps_um_s;
+    }
+
+    fn set_actuation_delay(&mut self, delay_s: Option<f64>) {
+        self.actuation_delay_s = delay_s;
     }
 
     fn goal(&self) -> &Goal {

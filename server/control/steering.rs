@@ -113,6 +113,8 @@ pub struct Steering {
     force_gain: Option<nalgebra::Matrix2<f64>>,
     /// The identified gain's scalar the reach is scaled by; `None`: the model's reach.
     speed_scale: Option<f64>,
+    /// The actuation delay told to every controller (the rate schedule); `None`: not known.
+    actuation_delay_s: Option<f64>,
 }
 
 impl Steering {
@@ -133,7 +135,16 @@ impl Steering {
             jog: None,
             force_gain: None,
             speed_scale: None,
+            actuation_delay_s: None,
         }
+    }
+
+    /// The actuation delay the loop closes through (identified, else configured) [s]: the
+    /// controller schedules its gains by it and the frame interval
+    /// ([`super::rate_schedule`]); `None`: no schedule.
+    pub fn set_actuation_delay(&mut self, delay_s: Option<f64>) {
+        self.actuation_delay_s = delay_s;
+        self.controller.set_actuation_delay(delay_s);
     }
 
     /// Allocate through the identified force gain `M` (the bead's velocity over the model's),
@@ -177,6 +188,7 @@ impl Steering {
     /// A new controller; it takes over the old one's goal.
     pub fn replace_controller(&mut self, mut controller: Box<dyn Controller>) {
         controller.set_goal(self.controller.goal().clone());
+        controller.set_actuation_delay(self.actuation_delay_s);
         self.controller = controller;
     }
 

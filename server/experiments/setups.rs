@@ -68,8 +68,10 @@ impl Setup {
                 ("estimator.exposure_s", serde_json::json!(0.0)),
                 ("estimator.force_uncertainty", serde_json::json!(1.0)),
                 ("estimator.outlier_gate_sigma", serde_json::json!(1e6)),
-                // The thesis identified nothing online (issue 26 is ours).
+                // The thesis identified nothing online and scheduled nothing by its rate
+                // (issue 26 is ours).
                 ("identification.enabled", serde_json::json!(false)),
+                ("estimator.drift_bandwidth_factor", serde_json::json!(0.0)),
             ],
             objective: Objective::Distance,
         }
@@ -99,6 +101,7 @@ impl Setup {
                 ("control.pi.kp_per_s", serde_json::json!(PI_UNIT * kp)),
                 ("control.pi.ki_per_s2", serde_json::json!(PI_UNIT * ki)),
                 ("identification.enabled", serde_json::json!(false)),
+                ("estimator.drift_bandwidth_factor", serde_json::json!(0.0)),
             ],
             objective: Objective::Distance,
         }
@@ -124,8 +127,12 @@ impl Setup {
             allocator: AllocatorKind::Optimal,
             switching,
             replan_online: false,
-            // The thesis identified nothing online (issue 26 is ours).
-            changes: vec![("identification.enabled", serde_json::json!(false))],
+            // The thesis identified nothing online and scheduled nothing by its rate (issue 26
+            // is ours).
+            changes: vec![
+                ("identification.enabled", serde_json::json!(false)),
+                ("estimator.drift_bandwidth_factor", serde_json::json!(0.0)),
+            ],
             objective: Objective::Distance,
         }
     }

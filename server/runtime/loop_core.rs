@@ -121,13 +121,16 @@ impl LoopCore {
         let model = crate::config::force_model(&config)?;
         let bounds = camera_bounds(&config, &transform);
         let nominal_period_s = 1.0 / config.control_loop.rate_hz;
-        let steering = Steering::new(
+        let mut steering = Steering::new(
             model,
             config.coils.max_current_a,
             config.control.build_controller(),
             config.control.allocator.build(),
             CombinedPlanner::new(&config.planning, &config.rig, bounds)?,
         );
+        // The rate schedule's delay (issue 26, item 5): the configured one, until the timing
+        // is identified (item 2) and sets it in the estimator.
+        steering.set_actuation_delay(Some(config.estimator.actuation_delay_s));
         let gate = SafetyGate::new(rig.coils);
         Ok(LoopCore {
             camera: rig.camera,

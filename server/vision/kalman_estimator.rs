@@ -33,6 +33,16 @@
 //!   the speed changes, against a gate of a few tenths of a micrometre. The lag comes from the
 //!   force model, so the measurement's variance gains `(eps |lag|)^2`.
 //!
+//! - The drift's bandwidth is limited (issue 26, item 5): the hold subtracts `w`, so `w`
+//!   closes a loop around the actuation delay, and after a change of force the optimal gain
+//!   would learn the force model's error into `w` within one frame. The drift rows of the gain
+//!   are capped so that the filter's drift is no faster than `w_max =
+//!   estimator.drift_bandwidth_factor / (actuation_delay_s + T/2)` (T the time since the last
+//!   measurement; the cap depends on the position gain of the same update,
+//!   [`crate::control::rate_schedule::drift_gain_cap_per_s`]); what the drift may not take the
+//!   position does, and the covariance is that of the gain applied (Joseph form, valid for
+//!   any gain).
+//!
 //! Velocity out: `v_F + w`, with covariance `P_ww + (eps |v_F|)^2 I`.
 //!
 //! Pure: nalgebra only; imports nothing from tokio, axum, serialport or wgpu.
@@ -104,6 +114,12 @@ pub struct KalmanEstimator {
     drift_correlation_s: f64,
     force_uncertainty: f64,
     outlier_gate_sigma: f64,
+    /// `estimator.drift_bandwidth_factor` (0: the drift's gain is the optimal one).
+    drift_bandwidth_factor: f64,
+    /// The actuation delay the drift's loop closes through [s].
+    actuation_delay_s: f64,
+    /// Time predicted since the last measurement [s]: the frame interval of the next one.
+    since_update_s: f64,
     /// [x_um, y_um, wx_um_s, wy_um_s]
     x: Vector4<f64>,
     p: Matrix4<f64>,
@@ -162,6 +178,9 @@ impl KalmanEstimator {
             drift_correlation_s: config.drift_correlation_s,
             force_uncertainty: config.force_uncertainty,
             outlier_gate_sigma: config.outlier_gate_sigma,
+            drift_bandwidth_factor: config.drift_bandwidth_factor,
+            actuation_delay_s: config.actuation_delay_s,
+            since_update_s: 0.0,
             x: Vector4::zeros(),
             p: Matrix4::identity(),
             force_velocity_um_s: Vector2::zeros(),
@@ -233,6 +252,7 @@ impl KalmanEstimator {
         ));
         self.initialised = true;
         self.outliers_in_row = 0;
+        self.since_update_s = 0.0;
     }
 
     /// Advance by `dt_s` with `force_n` [N] acting from now on (rig frame).
@@ -246,6 +266,7 @@ impl KalmanEstimator {
         if !self.initialised {
             return Ok(());
         }
+        self.since_update_s += dt;
         let (f, q, u) = self.transition(dt, dv, v_f);
         self.x = f * self.x + u;
         self.p = f * self.p * f.transpose() + q;
@@ -387,7 +408,9 @@ impl KalmanEstimator {
             });
         }
         self.outliers_in_row = 0;
-        let k: Matrix4x2<f64> = self.p * h.transpose() * s_inv;
+        let mut k: Matrix4x2<f64> = self.p * h.transpose() * s_inv;
+        self.limit_drift_gain(&mut k);
+        self.since_update_s = 0.0;
         self.x += k * residual;
         // Joseph form: stays symmetric and positive.
         let i_kh = Matrix4::identity() - k * h;
@@ -397,6 +420,28 @@ impl KalmanEstimator {
             distance_sigma,
             restarted: false,
         })
+    }
+
+    /// Scale the drift rows of the gain `k` down to the rate schedule's cap (module doc).
+    fn limit_drift_gain(&self, k: &mut Matrix4x2<f64>) {
+        let position_rows: Matrix2<f64> = k.fixed_view::<2, 2>(0, 0).into_owned();
+        // The weaker axis's position gain: the smaller alpha gives the lower cap.
+        let alpha = position_rows.singular_values().min();
+        let cap = crate::control::rate_schedule::drift_gain_cap_per_s(
+            self.drift_bandwidth_factor,
+            self.actuation_delay_s,
+            self.since_update_s,
+            alpha,
+        );
+        if !cap.is_finite() {
+            return;
+        }
+        let drift_rows: Matrix2<f64> = k.fixed_view::<2, 2>(2, 0).into_owned();
+        let largest = drift_rows.singular_values().max();
+        if largest > cap {
+            let scaled = drift_rows * (cap / largest);
+            k.fixed_view_mut::<2, 2>(2, 0).copy_from(&scaled);
+        }
     }
 
     /// The estimate now, once a measurement has started the filter.
@@ -450,6 +495,61 @@ mod tests {
             "{e:?}"
         );
         assert!(e.velocity_cov_um2_s2[(0, 0)] > 0.0);
+    }
+
+    /// One frame at 30 Hz after a step of force into a plant 40 % stronger than the model: how
+    /// far the drift moved, over the residual [1/s].
+    fn drift_gain_after_a_force_step(drift_bandwidth_factor: f64) -> (f64, f64) {
+        let config = EstimatorConfig {
+            drift_bandwidth_factor,
+            actuation_delay_s: 0.038,
+            ..EstimatorConfig::default()
+        };
+        let mut kf = KalmanEstimator::for_rig(
+            &config,
+            &ParticleConfig::default(),
+            &WaterConfig::default(),
+            &CoilConfig::default(),
+        );
+        let dt = 1.0 / 30.0;
+        kf.update(Vector2::zeros(), 0.05).unwrap();
+        for _ in 0..60 {
+            kf.predict(Vector2::zeros(), dt).unwrap();
+            kf.update(Vector2::zeros(), 0.05).unwrap();
+        }
+        let force = Vector2::new(200e-6 * kf.drag_n_s_per_m, 0.0);
+        let before = kf.estimate().unwrap().unexplained_velocity_um_s;
+        kf.predict(force, dt).unwrap();
+        let innovation = kf
+            .update(Vector2::new(1.4 * 200.0 * dt, 0.0), 0.05)
+            .unwrap();
+        let after = kf.estimate().unwrap().unexplained_velocity_um_s;
+        let gain = (after - before).norm() / innovation.residual_um.norm();
+        // The cap for a filter that trusts the measurement (alpha = 1), the largest there is.
+        let cap = crate::control::rate_schedule::drift_gain_cap_per_s(
+            drift_bandwidth_factor,
+            0.038,
+            dt,
+            1.0,
+        );
+        (gain, cap)
+    }
+
+    #[test]
+    fn a_force_step_moves_the_drift_no_faster_than_the_rate_schedule_allows() {
+        // Unlimited: the force model's error is learnt into the drift within the frame (a gain
+        // near 1 / T = 30 /s).
+        let (free, _) = drift_gain_after_a_force_step(0.0);
+        assert!(free > 15.0, "{free}");
+        // Limited: after the force step the filter trusts the measurement (alpha near 1), so
+        // the drift's gain is at most w_max = 0.25 / (38 ms + T/2) = 4.6 /s.
+        let (limited, cap) = drift_gain_after_a_force_step(0.25);
+        assert!((cap - 0.25 / (0.038 + 0.5 / 30.0)).abs() < 1e-9);
+        assert!(limited <= cap * (1.0 + 1e-9), "{limited} > {cap}");
+        assert!(
+            limited > 0.5 * cap,
+            "{limited}: the cap is reached, not undercut"
+        );
     }
 
     #[test]

@@ -122,6 +122,13 @@ pub struct EstimatorConfig {
     /// exposure's end); the filter measures that, not the position at the timestamp. Default 0
     /// (an instantaneous exposure, as the twin without `sim.timing.exposure_s`).
     pub exposure_s: f64,
+    /// The drift estimate's bandwidth is at most this over the delay its loop closes through,
+    /// `actuation_delay_s` plus half the frame interval (`crate::control::rate_schedule`: the
+    /// hold subtracts the drift, so a faster drift closes a loop around the delay that a gain
+    /// or timing error drives unstable). Default 0.25: a quarter of `1 / (2 pi delay)` [Hz];
+    /// with the follower's `delay_gain_factor` 0.75, stable for force gains 0.6..1.4 and the
+    /// delay told 0.7..1.3x at 10 to 100 Hz (`tests/rate_schedule.rs`). 0: no limit.
+    pub drift_bandwidth_factor: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -134,6 +141,7 @@ impl Default for EstimatorConfig {
             observer_poles: [0.0, 0.5],
             actuation_delay_s: 0.0,
             exposure_s: 0.0,
+            drift_bandwidth_factor: 0.25,
         }
     }
 }
@@ -233,6 +241,12 @@ impl EstimatorConfig {
         positive("drift_correlation_s", self.drift_correlation_s)?;
         non_negative("force_uncertainty", self.force_uncertainty)?;
         positive("outlier_gate_sigma", self.outlier_gate_sigma)?;
+        in_range(
+            "drift_bandwidth_factor",
+            self.drift_bandwidth_factor,
+            0.0,
+            10.0,
+        )?;
         for (name, value) in [
             ("actuation_delay_s", self.actuation_delay_s),
             ("exposure_s", self.exposure_s),
