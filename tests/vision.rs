@@ -535,6 +535,12 @@ fn kalman_has_lower_velocity_error_at_lower_lag_than_a_moving_average() {
     config.sim.extra_particles = 0;
     config.sim.start_x_um = 0.0;
     config.sim.start_y_um = 0.0;
+    // The filter as a velocity sensor, open loop: no hold subtracts its drift here, so the
+    // rate schedule's drift bandwidth limit (issue 26, item 5), which keeps a closed loop
+    // stable by learning the force model's error into the drift slowly, is off. With it on
+    // (0.25) this velocity error is about 11.6 um/s against 7.3 for N = 1: the price of the
+    // limit as a sensor, paid for a loop that holds (tests/rate_schedule.rs).
+    config.estimator.drift_bandwidth_factor = 0.0;
     let dt = 1.0 / config.control_loop.rate_hz;
     let rig = SimRig::new(&config).unwrap();
     let handle = rig.handle();
