@@ -26,6 +26,7 @@ mod jog;
 mod mismatch;
 mod openapi;
 mod planning;
+mod rate_schedule;
 mod replay;
 mod runs;
 mod runtime;
