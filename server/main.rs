@@ -37,6 +37,10 @@ enum Command {
     FitField(cli::fit_field::FitFieldArgs),
     /// Write field samples of the thick-solenoid model as CSV (the format fit-field reads).
     FieldSamples(cli::fit_field::FieldSamplesArgs),
+    /// Identify the rig from the bead's own motion: `--field` fits per-coil gain, offset and
+    /// tilt on the digital twin (simulated) and saves them to field_calibration.toml, which
+    /// every later start applies (`--timing` is not built yet).
+    Identify(cli::identify::IdentifyArgs),
     /// Plan a path around circular obstacles (A* on the camera view's grid, thesis Part II III).
     Plan(cli::plan::PlanArgs),
     /// Track beads in a video file or an image folder; write every detection as CSV
@@ -87,6 +91,7 @@ fn main() -> ExitCode {
         Command::Render(args) => cli::render::run(args, config),
         Command::FitField(args) => cli::fit_field::run(args),
         Command::FieldSamples(args) => cli::fit_field::run_samples(args, config),
+        Command::Identify(args) => cli::identify::run(args, config),
         Command::Plan(args) => cli::plan::run(args, config),
         Command::Track(args) => cli::track::run(args, config),
         Command::Calibrate(args) => cli::calibrate::run(args, config),

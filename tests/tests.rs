@@ -18,6 +18,7 @@ mod control;
 mod doctor;
 mod experiments;
 mod field;
+mod field_calibration;
 mod foxglove;
 #[cfg(feature = "genicam")]
 mod genicam;

@@ -9,6 +9,7 @@ pub mod config;
 pub mod doctor;
 pub mod field;
 pub mod fit_field;
+pub mod identify;
 pub mod log_writer;
 pub mod parse;
 pub mod plan;

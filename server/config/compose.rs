@@ -6,9 +6,80 @@ use std::sync::Arc;
 use super::{Config, FieldModelKind};
 use crate::physics::{solenoid_field_model, FieldModel, FieldModelError, ForceModel, Poly55Field};
 
-/// The field model the configuration asks for: the precomputed solenoid grid by default, or the
-/// fitted Poly55 surfaces read from `field.poly55_file`.
+/// The field model the controller uses: [`nominal_field_model`] with the field
+/// self-calibration applied when its file exists ([`field_calibration_path`], unless
+/// `field.apply_calibration = false`): each coil's fitted relative gain, offset and tilt as a
+/// [`crate::physics::mismatch::MismatchedField`] (`control::field_identification`). The
+/// allocator, the force-authority map and the planner all take it from here. A file that
+/// exists but does not read is an error, never silently the nominal model.
 pub fn field_model(config: &Config) -> Result<Arc<dyn FieldModel>, FieldModelError> {
+    let nominal = nominal_field_model(config)?;
+    match load_field_calibration(config)? {
+        None => Ok(nominal),
+        Some((_, file)) => {
+            let params = file
+                .params()
+                .map_err(|message| FieldModelError::Calibration {
+                    path: field_calibration_path(config),
+                    message,
+                })?;
+            Ok(Arc::new(params.apply(nominal, coil_pivots_m(config))))
+        }
+    }
+}
+
+/// The field calibration's file name in the data directory when `field.calibration_file` is
+/// empty.
+pub const FIELD_CALIBRATION_FILE_NAME: &str = "field_calibration.toml";
+
+/// Where the field calibration is saved and read: `field.calibration_file` (relative to the
+/// config file), else `field_calibration.toml` in the data directory, beside the camera's.
+pub fn field_calibration_path(config: &Config) -> std::path::PathBuf {
+    if config.field.calibration_file.trim().is_empty() {
+        config.data_dir().join(FIELD_CALIBRATION_FILE_NAME)
+    } else {
+        config.resolve(&config.field.calibration_file)
+    }
+}
+
+/// The field calibration to apply with its text: `None` when `field.apply_calibration` is off
+/// or there is no file.
+pub fn load_field_calibration(
+    config: &Config,
+) -> Result<
+    Option<(
+        String,
+        crate::control::field_identification::FieldCalibrationFile,
+    )>,
+    FieldModelError,
+> {
+    if !config.field.apply_calibration {
+        return Ok(None);
+    }
+    let path = field_calibration_path(config);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path).map_err(|source| FieldModelError::Read {
+        path: path.clone(),
+        source,
+    })?;
+    let file = crate::control::field_identification::FieldCalibrationFile::parse_toml(&text)
+        .map_err(|message| FieldModelError::Calibration { path, message })?;
+    Ok(Some((text, file)))
+}
+
+/// Each coil's centre, the point a tilt turns it about: on its axis, the near face's distance
+/// plus half the winding's length [m].
+pub fn coil_pivots_m(config: &Config) -> [nalgebra::Vector2<f64>; 4] {
+    let centre_m = (config.coils.near_face_distance_mm + 0.5 * config.coils.length_mm) * 1e-3;
+    crate::physics::CoilId::ALL.map(|c| c.axis() * centre_m)
+}
+
+/// The field model the configuration names, without any calibration: the precomputed solenoid
+/// grid by default, or the fitted Poly55 surfaces read from `field.poly55_file`. The twin's
+/// plant is built on it.
+pub fn nominal_field_model(config: &Config) -> Result<Arc<dyn FieldModel>, FieldModelError> {
     match config.field.model {
         FieldModelKind::Solenoid => Ok(solenoid_field_model(
             &config.coils,
@@ -71,6 +142,8 @@ pub fn authority_map(
         "coils": config.coils,
         "field": config.field,
         "poly55_path": config.resolve(&config.field.poly55_file),
+        // The field calibration in force, by content (a new fit is a new rig's map).
+        "field_calibration": load_field_calibration(config)?.map(|(text, _)| text),
         "particle": config.particle,
         "water": config.water,
         "camera": config.camera,
@@ -166,19 +239,19 @@ pub fn plant(config: &Config) -> Result<(Config, Arc<dyn FieldModel>), FieldMode
     let mut plant = config.clone();
     plant.particle.alpha_a2_per_n *= (1.0 + m.alpha_error) * m.force_factor;
     plant.particle.diameter_um *= (1.0 + m.diameter_error) * draws.diameter_factor;
-    let field = field_model(config)?;
+    // The plant is the nominal field moved by the twin's own draws, whatever calibration the
+    // controller holds.
+    let field = nominal_field_model(config)?;
     if !m.moves_the_field() {
         return Ok((plant, field));
     }
-    // Each coil's centre: on its axis, the near face's distance plus half the winding's length.
-    let centre_m = (config.coils.near_face_distance_mm + 0.5 * config.coils.length_mm) * 1e-3;
     let mismatched = crate::physics::mismatch::MismatchedField {
         inner: field,
         scale: 1.0 + m.field_scale_error,
         offsets_m: draws.offsets_m,
         gains: draws.gains,
         tilts_rad: draws.tilts_rad,
-        pivots_m: crate::physics::CoilId::ALL.map(|c| c.axis() * centre_m),
+        pivots_m: coil_pivots_m(config),
     };
     Ok((plant, Arc::new(mismatched)))
 }

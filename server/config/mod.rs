@@ -35,8 +35,9 @@ pub use crate::planning::PlanningConfig;
 pub use crate::recording::RecordingConfig;
 pub use crate::vision::{CalibrationConfig, EstimatorConfig, TrackerConfig, TrackerMode};
 pub use compose::{
-    authority_map, field_model, field_query_limits, force_model, plant, plant_draws,
-    AuthorityMapError, PlantDraws,
+    authority_map, coil_pivots_m, field_calibration_path, field_model, field_query_limits,
+    force_model, load_field_calibration, nominal_field_model, plant, plant_draws,
+    AuthorityMapError, PlantDraws, FIELD_CALIBRATION_FILE_NAME,
 };
 pub use defaults::{ConfigSource, DEFAULT_CONFIG_TOML};
 pub use genicam_config::GenicamConfig;

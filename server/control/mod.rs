@@ -14,6 +14,8 @@ pub mod allocator;
 pub mod axis_allocator;
 pub mod control_config;
 pub mod controller;
+pub mod field_excitation;
+pub mod field_identification;
 pub mod force_map;
 pub mod gain_spec;
 pub mod identification;

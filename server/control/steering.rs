@@ -113,6 +113,10 @@ pub struct Steering {
     force_gain: Option<nalgebra::Matrix2<f64>>,
     /// The identified gain's scalar the reach is scaled by; `None`: the model's reach.
     speed_scale: Option<f64>,
+    /// Currents that replace the controller's demand in modes hold and follow while set: the
+    /// field self-calibration's excitation ([`super::field_excitation`]), through the same
+    /// limits and faults as any demand.
+    excitation: Option<crate::physics::Currents>,
 }
 
 impl Steering {
@@ -133,7 +137,18 @@ impl Steering {
             jog: None,
             force_gain: None,
             speed_scale: None,
+            excitation: None,
         }
+    }
+
+    /// Apply these currents instead of the controller's demand in modes hold and follow
+    /// (`None`: the controller again). The controller is not updated meanwhile.
+    pub fn set_excitation(&mut self, currents: Option<crate::physics::Currents>) {
+        self.excitation = currents;
+    }
+
+    pub fn excitation(&self) -> Option<crate::physics::Currents> {
+        self.excitation
     }
 
     /// Allocate through the identified force gain `M` (the bead's velocity over the model's),
@@ -239,6 +254,15 @@ impl Steering {
         let map = ForceMap::at(&self.model, bead.position_um, self.max_current_a);
         if input.enabled && input.mode.drives() {
             match input.mode {
+                Mode::Hold | Mode::Follow if self.excitation.is_some() => {
+                    let currents = self.excitation.unwrap_or(crate::physics::Currents::ZERO);
+                    decision.output = ControlOutput {
+                        demand: Demand::Currents {
+                            currents_a: currents.0,
+                        },
+                        ..ControlOutput::off()
+                    };
+                }
                 Mode::Hold | Mode::Follow => {
                     let mut reach = MapReach {
                         map: &map,

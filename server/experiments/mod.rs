@@ -12,8 +12,10 @@
 //! | [`robustness`] | the named scenarios and the sweep of `reproduce --robustness` |
 //! | [`report`] | markdown table, CSV per run, SVG plots, JSON; the sweep's heat map |
 //! | [`suite`] | the above as one namespace |
+//! | [`field_run`] | field self-calibration on the twin: the excitation through the whole loop, the fit, the truth it is checked against |
 //! | [`ideal_loop`] | a loop with perfect measurement, for testing the control laws alone |
 
+pub mod field_run;
 pub mod ideal_loop;
 pub mod metrics;
 pub mod report;

@@ -245,7 +245,7 @@ pub fn apply(base: &Config, overrides: Vec<Override>) -> Result<Config, SuiteErr
 
 /// Calibrate from the marker plate as an operator would: click near the centre dot and the
 /// dot to its right (2 px off), accept.
-fn calibrate(core: &mut LoopCore, sim: &SimHandle) -> Result<(), String> {
+pub(crate) fn calibrate(core: &mut LoopCore, sim: &SimHandle) -> Result<(), String> {
     core.start_calibration().map_err(|e| e.to_string())?;
     core.tick();
     let t = sim.renderer().transform();
@@ -261,7 +261,7 @@ fn calibrate(core: &mut LoopCore, sim: &SimHandle) -> Result<(), String> {
 }
 
 /// Choose the bead at `at_um` to steer, as the operator clicks it on the page.
-fn select_bead_at(core: &mut LoopCore, at_um: Vector2<f64>) -> Result<(), String> {
+pub(crate) fn select_bead_at(core: &mut LoopCore, at_um: Vector2<f64>) -> Result<(), String> {
     core.tick();
     core.select_bead_near(at_um).map_err(|e| e.to_string())?;
     Ok(())

@@ -43,6 +43,11 @@ pub enum FieldModelError {
         path: std::path::PathBuf,
         source: poly55::Poly55Error,
     },
+    #[error("field calibration {path}: {message}")]
+    Calibration {
+        path: std::path::PathBuf,
+        message: String,
+    },
 }
 
 /// The thick-solenoid field of the four coils, precomputed on a grid over the reservoir

@@ -75,6 +75,13 @@ pub struct FieldConfig {
     /// Poly55 coefficient file written by `microsteer fit-field` (relative to the config file).
     /// Default empty; required when `model = "poly55"`.
     pub poly55_file: String,
+    /// The field self-calibration (`microsteer identify --field`) applied to the model: per-coil
+    /// relative gain, offset and tilt (`control::field_identification`). Empty (the default):
+    /// `field_calibration.toml` in the data directory, beside the camera's `calibration.toml`;
+    /// else a path relative to the config file. Applied when the file exists.
+    pub calibration_file: String,
+    /// False: the nominal model even when the calibration file exists. Default true.
+    pub apply_calibration: bool,
 }
 
 impl Default for FieldConfig {
@@ -85,6 +92,8 @@ impl Default for FieldConfig {
             axial_filaments: 8,
             grid_spacing_um: 250.0,
             poly55_file: String::new(),
+            calibration_file: String::new(),
+            apply_calibration: true,
         }
     }
 }

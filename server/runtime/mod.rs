@@ -6,6 +6,7 @@ pub mod control_loop;
 mod loop_calibration;
 mod loop_commands;
 pub mod loop_core;
+mod loop_excitation;
 mod loop_identification;
 mod loop_jog;
 mod loop_planning;
