@@ -18,7 +18,8 @@ TEST_PACKAGES := chromium aravis-tools
 CARGO ?= cargo
 
 .PHONY: all run test deps test-deps node-deps web-deps build e2e bench lint fmt clean robustness \
-	firmware firmware-deps hil hil-deps pytest py-deps fuzz-deps fuzz-api fuzz-api-quick smoke
+	firmware firmware-deps hil hil-deps pytest py-deps fuzz-deps fuzz-api fuzz-api-quick smoke \
+	identify-field
 
 # The browser tests (tests/e2e/), run one file at a time against the real server on the twin.
 E2E_TESTS := $(sort $(wildcard tests/e2e/*.test.mjs))
@@ -87,6 +88,20 @@ test: test-deps web-deps
 ROBUSTNESS_ARGS ?=
 robustness: build
 	./target/release/microsteer reproduce --robustness --out out/robustness $(ROBUSTNESS_ARGS)
+
+# Field self-calibration on the twin (issue 26, item 3; simulated), the issue's per-coil spreads
+# (gains 2 %, tilts 1.5 deg, offsets 500 um per axis) on the harder twin, one run per seed on
+# the default 3 x 3 grid; each run's table and JSON go to out/identify-field/ (nothing is saved
+# to the data directory). `make test` runs a 2 x 2 grid, one seed (tests/field_calibration.rs).
+IDENTIFY_SEEDS ?= 1 2 3 4 5
+identify-field: build
+	mkdir -p out/identify-field
+	for seed in $(IDENTIFY_SEEDS); do \
+		./target/release/microsteer identify --field --seed $$seed --coil-gain-sigma 0.02 \
+			--coil-tilt-sigma-deg 1.5 --coil-offset-sigma-um 500 --json \
+			--out out/identify-field/field_calibration_seed$$seed.toml \
+			> out/identify-field/seed$$seed.json || echo "seed $$seed: not saved (see its JSON)"; \
+	done
 
 # Browser tests only: screenshots and fps.json go to target/e2e/. Node's WebSocket (a flag on
 # Node 20) is for Foxglove's own protocol client in foxglove.test.mjs. The binary is the one

@@ -219,7 +219,8 @@ fn samples_from_one_position_are_refused_by_name() {
             fit.not_determined
         );
     }
-    let refused = FieldCalibrationFile::from_fit(&fit, "test", true).unwrap_err();
+    let refused =
+        FieldCalibrationFile::from_fit(&fit, "test", true, 0.0, &FitLimits::default()).unwrap_err();
     assert!(refused.contains("coil[-y].offset_y"), "{refused}");
 }
 
@@ -270,5 +271,127 @@ fn a_coil_never_driven_is_refused_by_name() {
             "{name}: {:?}",
             why(name)
         );
+    }
+}
+
+/// The saved file is applied at start: `config::field_model` is the nominal model with the
+/// file's per-coil parameters (checked against `MismatchedField` built here from the same
+/// numbers), `apply_calibration = false` keeps the nominal model, the twin's plant never takes
+/// it, and a broken file is an error naming it.
+#[test]
+fn a_saved_calibration_is_applied_by_the_field_model() {
+    let c = plant_config(5);
+    let (plant, field) = microsteer::config::plant(&c).unwrap();
+    let truth = ForceModel::new(field, &plant.particle, &plant.water);
+    let fit = fit_of(&c, &synthetic_samples(&c, &truth, 0.5, [3, 3], 6));
+    let file =
+        FieldCalibrationFile::from_fit(&fit, "test", true, 0.0, &FitLimits::default()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("field_calibration.toml");
+    std::fs::write(&path, file.to_toml_text().unwrap()).unwrap();
+    let mut c = Config::default();
+    c.field.calibration_file = path.display().to_string();
+    assert_eq!(microsteer::config::field_calibration_path(&c), path);
+    let applied = microsteer::config::field_model(&c).unwrap();
+    let expected = fit.params.apply(
+        microsteer::config::nominal_field_model(&c).unwrap(),
+        microsteer::config::coil_pivots_m(&c),
+    );
+    let nominal = microsteer::config::nominal_field_model(&c).unwrap();
+    let p = Vector2::new(4e-4, -3e-4);
+    for i in 0..4 {
+        let (a, e, n) = (
+            applied.coil_fields(p)[i],
+            expected.coil_fields(p)[i],
+            nominal.coil_fields(p)[i],
+        );
+        assert!((a.b - e.b).norm() < 1e-6 * e.b.norm(), "{i}");
+        assert!(
+            (a.b - n.b).norm() > 1e-4 * n.b.norm(),
+            "{i}: the calibration changes the field"
+        );
+    }
+    // The twin's plant stays the nominal field with its own draws.
+    let (_, plant_field) = microsteer::config::plant(&c).unwrap();
+    assert!((plant_field.coil_fields(p)[0].b - nominal.coil_fields(p)[0].b).norm() < 1e-12);
+    c.field.apply_calibration = false;
+    let off = microsteer::config::field_model(&c).unwrap();
+    assert!((off.coil_fields(p)[0].b - nominal.coil_fields(p)[0].b).norm() < 1e-15);
+    c.field.apply_calibration = true;
+    std::fs::write(&path, "coil = 3\n").unwrap();
+    let err = microsteer::config::field_model(&c)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("field_calibration.toml"), "{err}");
+}
+
+/// The whole run on the twin (simulated): the harder twin with per-coil spreads (gains 2 %,
+/// tilts 1.5 deg, offsets 500 um per axis), excited on a 2 x 2 grid to keep the run short; the
+/// fit checked against the twin's own seeded draws. Asserts what is achieved: the force-direction
+/// error over the view falls from several degrees to the goal's 1 deg or less, and every single
+/// parameter's error is within 4 sigma of its own covariance (single parameters are not
+/// determined to the 1 % / 100 um / 0.3 deg from a 2 mm view: they trade against each
+/// other, and the fit says so by name). `make identify-field` runs the 3 x 3 grid over seeds.
+#[test]
+fn on_the_twin_the_calibration_brings_the_force_direction_error_under_a_degree() {
+    use microsteer::experiments::field_run::{run_field_identification, FieldRunOptions};
+    use microsteer::experiments::suite::Twin;
+    let twin = Twin {
+        coil_gain_sigma: Some(0.02),
+        coil_tilt_sigma_deg: Some(1.5),
+        coil_offset_sigma_um: Some(500.0),
+        ..Twin::harder()
+    };
+    let settings = ExcitationSettings {
+        grid: [2, 2],
+        ..ExcitationSettings::for_loop(30.0, twin.delay_s(30.0), twin.exposure_s)
+    };
+    let options = FieldRunOptions {
+        excitation: Some(settings),
+        ..FieldRunOptions::default()
+    };
+    let r = run_field_identification(&Config::default(), &twin, 1, &options).unwrap();
+    eprintln!(
+        "twin seed 1 (simulated): {} samples, residual {:.2} -> {:.2} um/s, p95 {:.2} -> {:.2} deg (sigma {:.2}), worst gain {:.2} %, offset {:.0} um, tilt {:.2} deg",
+        r.samples.len(),
+        r.fit.residual_rms_before_um_s,
+        r.fit.residual_rms_after_um_s,
+        r.direction_error_p95_before_deg,
+        r.direction_error_p95_after_deg,
+        r.direction_sigma_p95_deg,
+        r.max_gain_error * 100.0,
+        r.max_offset_error_um,
+        r.max_tilt_error_deg
+    );
+    assert!(r.simulated);
+    assert_eq!(r.samples.len() + r.dropped, 4 * 20);
+    assert!(r.samples.len() >= 70, "{} samples", r.samples.len());
+    assert!(r.fit.residual_rms_after_um_s < 0.5 * r.fit.residual_rms_before_um_s);
+    assert!(
+        r.direction_error_p95_before_deg > 3.0,
+        "{}",
+        r.direction_error_p95_before_deg
+    );
+    assert!(
+        r.direction_error_p95_after_deg <= 1.0,
+        "{}",
+        r.direction_error_p95_after_deg
+    );
+    for t in &r.truth {
+        let sigma = |what: &str| {
+            r.fit
+                .parameters
+                .iter()
+                .find(|p| p.name == format!("coil[{}].{what}", t.name))
+                .unwrap()
+                .sigma
+        };
+        assert!(t.gain_error * t.true_gain < 4.0 * sigma("gain"), "{t:?}");
+        assert!(
+            t.offset_error_um < 4.0 * sigma("offset_x").max(sigma("offset_y")),
+            "{t:?}"
+        );
+        assert!(t.tilt_error_deg < 4.0 * sigma("tilt"), "{t:?}");
     }
 }

@@ -128,7 +128,13 @@ pub fn run(args: IdentifyArgs, config: Option<&std::path::Path>) -> anyhow::Resu
         .out
         .clone()
         .unwrap_or_else(|| microsteer::config::field_calibration_path(&config));
-    let file = FieldCalibrationFile::from_fit(&report.fit, &source, true);
+    let file = FieldCalibrationFile::from_fit(
+        &report.fit,
+        &source,
+        true,
+        report.direction_sigma_p95_deg,
+        &options.limits,
+    );
     if args.json {
         let mut v = serde_json::to_value(&report)?;
         v["saved_to"] = match (&file, args.no_save) {
@@ -189,8 +195,15 @@ fn print_table(r: &microsteer::experiments::field_run::FieldRunReport) {
     if f.not_determined.is_empty() {
         println!("every parameter is determined");
     } else {
-        println!("not determined: {}", f.not_determined.join(", "));
+        println!(
+            "not determined on their own: {}",
+            f.not_determined.join(", ")
+        );
     }
+    println!(
+        "the calibrated model's force directions are known to {:.2} deg (p95 over the view, from the covariance)",
+        r.direction_sigma_p95_deg
+    );
     println!(
         "against the twin's true plant (simulated): worst gain error {:.2} %, offset {:.0} um, tilt {:.3} deg",
         r.max_gain_error * 100.0,

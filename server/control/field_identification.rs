@@ -129,6 +129,11 @@ pub struct FitLimits {
     /// A singular value of the column-normalised Jacobian below this fraction of the largest
     /// makes its direction undetermined. Default 1e-6.
     pub rank_tolerance: f64,
+    /// Largest p95 sigma of the fitted model's force directions over the view
+    /// ([`direction_sigmas_deg`]) for the calibration to be saved when single parameters are
+    /// not separately determined [deg]. Default 1 (the goal for the force-direction
+    /// error: a calibration whose directions are less certain than that is not worth applying).
+    pub direction_sigma_deg: f64,
 }
 
 impl Default for FitLimits {
@@ -138,6 +143,7 @@ impl Default for FitLimits {
             offset_sigma_um: 50.0,
             tilt_sigma_deg: 0.15,
             rank_tolerance: 1e-6,
+            direction_sigma_deg: 1.0,
         }
     }
 }
@@ -184,6 +190,12 @@ pub struct FieldFit {
     pub n_samples: usize,
     /// Levenberg-Marquardt's function evaluations.
     pub evaluations: usize,
+    /// The fit's parameter vector and its covariance, in the fit's own units (see
+    /// [`direction_sigmas_deg`]).
+    #[serde(skip)]
+    pub solution: DVector<f64>,
+    #[serde(skip)]
+    pub covariance: DMatrix<f64>,
     /// MINPACK's termination reason.
     pub termination: String,
 }
@@ -599,6 +611,8 @@ pub fn fit_field(
         n_parameters: N_PARAMS,
         n_samples: samples.len(),
         evaluations: report.number_of_evaluations,
+        solution: x.clone(),
+        covariance: covariance.clone(),
         termination: format!("{:?}", report.termination),
     })
 }
@@ -635,6 +649,93 @@ pub fn force_direction_errors(
         }
     }
     out
+}
+
+/// How well the fitted field's force directions are known, whatever its single parameters
+/// are (they trade against each other, module doc): at the points and directions of
+/// [`force_direction_errors`], the fitted model's largest-force currents, and the sigma [deg]
+/// of the direction of the force they give, propagated from the fit's covariance to first
+/// order (sigma^2 = g^T C g, g the direction's derivative by each parameter, by central
+/// differences). Infinite when a parameter the direction depends on is rank-deficient.
+pub fn direction_sigmas_deg(
+    nominal: &Arc<dyn FieldModel>,
+    pivots_m: [Vector2<f64>; 4],
+    model: &ForceModel,
+    fit: &FieldFit,
+    limit_a: f64,
+    view_um: (Vector2<f64>, Vector2<f64>),
+) -> Vec<f64> {
+    let (lo, hi) = view_um;
+    let points: Vec<Vector2<f64>> = (0..7)
+        .flat_map(|ix| {
+            (0..5).map(move |iy| {
+                Vector2::new(
+                    lo.x + (hi.x - lo.x) * ix as f64 / 6.0,
+                    lo.y + (hi.y - lo.y) * iy as f64 / 4.0,
+                )
+            })
+        })
+        .collect();
+    let field_of = |x: &DVector<f64>| -> ForceModel {
+        ForceModel {
+            field: Arc::new(unpack(x).apply(nominal.clone(), pivots_m)),
+            bead: model.bead,
+        }
+    };
+    let fitted = field_of(&fit.solution);
+    let mut allocator = OptimalAllocator::default();
+    // (point, currents, direction of the fitted force).
+    let mut cases = Vec::new();
+    for &p in &points {
+        let map = ForceMap::at(&fitted, p, limit_a);
+        for k in 0..24 {
+            let a = k as f64 * std::f64::consts::TAU / 24.0;
+            let best = allocator.max_force(&map, Vector2::new(a.cos(), a.sin()));
+            cases.push((p, best.currents, best.force_n));
+        }
+    }
+    // The derivative of each case's force angle by each field parameter (the scale and the
+    // drift do not turn a force).
+    let h = 1e-3;
+    let mut g = DMatrix::zeros(cases.len(), N_PARAMS);
+    for q in 0..SCALE_INDEX {
+        let (mut up, mut down) = (fit.solution.clone(), fit.solution.clone());
+        up[q] += h;
+        down[q] -= h;
+        let (mu, md) = (field_of(&up), field_of(&down));
+        let mut at_point = None;
+        for (c, (p, currents, f0)) in cases.iter().enumerate() {
+            if at_point.as_ref().is_none_or(|(q0, _, _)| q0 != p) {
+                at_point = Some((
+                    *p,
+                    ForceMap::at(&mu, *p, limit_a),
+                    ForceMap::at(&md, *p, limit_a),
+                ));
+            }
+            let (_, map_up, map_down) = at_point.as_ref().expect("set above");
+            let angle = |f: Vector2<f64>| f0.x.mul_add(f.y, -(f0.y * f.x)).atan2(f0.dot(&f));
+            g[(c, q)] =
+                (angle(map_up.force(currents)) - angle(map_down.force(currents))) / (2.0 * h);
+        }
+    }
+    (0..cases.len())
+        .map(|c| {
+            let row = g.row(c);
+            let mut var = 0.0;
+            for a in 0..SCALE_INDEX {
+                for b in 0..SCALE_INDEX {
+                    if row[a] != 0.0 && row[b] != 0.0 {
+                        var += row[a] * fit.covariance[(a, b)] * row[b];
+                    }
+                }
+            }
+            if var.is_finite() {
+                var.max(0.0).sqrt().to_degrees()
+            } else {
+                f64::INFINITY
+            }
+        })
+        .collect()
 }
 
 /// The `q` quantile (0..1) of `values` (nearest rank), NaN for none.
@@ -678,23 +779,58 @@ pub struct FieldCalibrationFile {
     pub residual_rms_after_um_s: f64,
     /// Not applied to the field (module doc: the magnitude is the force-gain identification's).
     pub velocity_scale: f64,
+    /// p95 sigma of the calibrated model's force directions over the view [deg].
+    pub direction_sigma_p95_deg: f64,
+    /// Parameters whose own sigma is above its limit (they trade against others; the field
+    /// they make together is known to `direction_sigma_p95_deg`).
+    pub not_separately_determined: Vec<String>,
     /// `[+x, -x, +y, -y]`.
     pub coil: Vec<CoilCalibration>,
 }
 
 impl FieldCalibrationFile {
-    /// The file for `fit`. Refused when a field parameter is not determined (naming them).
-    pub fn from_fit(fit: &FieldFit, source: &str, simulated: bool) -> Result<Self, String> {
-        let undetermined: Vec<&str> = fit
-            .not_determined
-            .iter()
-            .filter(|n| n.starts_with("coil["))
-            .map(String::as_str)
+    /// The file for `fit`. Refused, naming them, when the Jacobian is rank-deficient in a
+    /// coil's parameter (the data leave it free), or when some are not determined on their own
+    /// and the force directions they make together are known worse than
+    /// `limits.direction_sigma_deg` at the 95th percentile (`direction_sigma_p95_deg`,
+    /// [`direction_sigmas_deg`]).
+    pub fn from_fit(
+        fit: &FieldFit,
+        source: &str,
+        simulated: bool,
+        direction_sigma_p95_deg: f64,
+        limits: &FitLimits,
+    ) -> Result<Self, String> {
+        let coil_params = || {
+            fit.parameters
+                .iter()
+                .filter(|p| p.name.starts_with("coil["))
+        };
+        let free: Vec<&str> = coil_params()
+            .filter(|p| {
+                p.why
+                    .as_deref()
+                    .is_some_and(|w| w.contains("rank-deficient"))
+            })
+            .map(|p| p.name.as_str())
             .collect();
-        if !undetermined.is_empty() {
+        if !free.is_empty() {
             return Err(format!(
-                "not saved: the data do not determine {}",
-                undetermined.join(", ")
+                "not saved: the data do not determine {} (the Jacobian is rank-deficient in them)",
+                free.join(", ")
+            ));
+        }
+        let loose: Vec<String> = coil_params()
+            .filter(|p| !p.determined)
+            .map(|p| p.name.clone())
+            .collect();
+        let too_loose = direction_sigma_p95_deg.is_nan()
+            || direction_sigma_p95_deg > limits.direction_sigma_deg;
+        if !loose.is_empty() && too_loose {
+            return Err(format!(
+                "not saved: the data do not determine {} on their own, and the force directions they make together are known to {direction_sigma_p95_deg:.2} deg (p95), above {} deg",
+                loose.join(", "),
+                limits.direction_sigma_deg
             ));
         }
         let sigma = |name: String| {
@@ -710,6 +846,8 @@ impl FieldCalibrationFile {
             residual_rms_before_um_s: fit.residual_rms_before_um_s,
             residual_rms_after_um_s: fit.residual_rms_after_um_s,
             velocity_scale: fit.velocity_scale,
+            direction_sigma_p95_deg,
+            not_separately_determined: loose,
             coil: CoilId::ALL
                 .iter()
                 .map(|&c| {

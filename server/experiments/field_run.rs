@@ -19,7 +19,8 @@ use crate::control::field_excitation::{
     excitation_schedule, ExcitationAction, ExcitationRun, ExcitationSettings,
 };
 use crate::control::field_identification::{
-    fit_field, force_direction_errors, quantile, FieldFit, FitLimits, VelocitySample,
+    direction_sigmas_deg, fit_field, force_direction_errors, quantile, FieldFit, FitLimits,
+    VelocitySample,
 };
 use crate::control::Mode;
 use crate::physics::{BeadModel, CoilId, ForceModel};
@@ -87,6 +88,9 @@ pub struct FieldRunReport {
     pub direction_error_p95_after_deg: f64,
     pub direction_error_median_before_deg: f64,
     pub direction_error_median_after_deg: f64,
+    /// p95 over the view of the calibrated model's force-direction sigma, from the fit's
+    /// covariance [deg] (`direction_sigmas_deg`).
+    pub direction_sigma_p95_deg: f64,
     /// What the view is [um]: lower-left and upper-right.
     pub view_um: [[f64; 2]; 2],
 }
@@ -208,9 +212,13 @@ pub fn run_field_identification(
     let truth_model = ForceModel::new(plant_field, &plant.particle, &plant.water);
     let nominal_model = ForceModel::new(nominal.clone(), &config.particle, &config.water);
     let calibrated_model = ForceModel::new(
-        Arc::new(fit.params.apply(nominal, pivots)),
+        Arc::new(fit.params.apply(nominal.clone(), pivots)),
         &config.particle,
         &config.water,
+    );
+    let direction_sigma_p95_deg = quantile(
+        &direction_sigmas_deg(&nominal, pivots, &nominal_model, &fit, limit_a, (lo, hi)),
+        0.95,
     );
     let before = force_direction_errors(&nominal_model, &truth_model, limit_a, (lo, hi));
     let after = force_direction_errors(&calibrated_model, &truth_model, limit_a, (lo, hi));
@@ -232,6 +240,7 @@ pub fn run_field_identification(
         direction_error_p95_after_deg: quantile(&after, 0.95),
         direction_error_median_before_deg: quantile(&before, 0.5),
         direction_error_median_after_deg: quantile(&after, 0.5),
+        direction_sigma_p95_deg,
         view_um: [[lo.x, lo.y], [hi.x, hi.y]],
     })
 }
