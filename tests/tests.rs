@@ -34,6 +34,7 @@ mod serial;
 mod served;
 mod streams;
 mod support;
+mod timing_identification;
 mod twin;
 mod vision;
 mod web_files;

@@ -92,7 +92,8 @@ pub struct EventsQuery {
     /// Wait this long for one [s] (at most `server.max_event_wait_s`, default 60); default 0: answer at once.
     pub wait_s: Option<f64>,
     /// Comma-separated kinds: arrived, path_done, fault, faults_cleared, mode_changed,
-    /// run_started, run_stopped, model_mismatch, model_matched; default all.
+    /// run_started, run_stopped, model_mismatch, model_matched, timing_identified,
+    /// timing_failed; default all.
     pub types: Option<String>,
 }
 

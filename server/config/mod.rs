@@ -21,6 +21,7 @@ pub mod hardware_config;
 pub mod loop_config;
 pub mod server_config;
 pub mod sim_config;
+pub mod timing_file;
 
 use std::path::{Path, PathBuf};
 

@@ -92,6 +92,14 @@ pub struct IdentificationConfig {
     /// Above the band this long without a break raises `model_mismatch` (back inside as long
     /// clears it) [s].
     pub mismatch_hold_s: f64,
+    /// A timing identification commands its excitation for this long [s].
+    pub timing_duration_s: f64,
+    /// ... at this speed through the water [um/s].
+    pub timing_speed_um_s: f64,
+    /// The exposure is identified only when its 95 % interval is at most this wide [s].
+    pub timing_exposure_tolerance_s: f64,
+    /// The delay is refused when its 95 % interval is wider than this [s].
+    pub timing_delay_tolerance_s: f64,
 }
 
 impl Default for IdentificationConfig {
@@ -117,6 +125,10 @@ impl Default for IdentificationConfig {
             mismatch_window_s: 3.0,
             mismatch_band_sigma: 3.3,
             mismatch_hold_s: 2.0,
+            timing_duration_s: 6.0,
+            timing_speed_um_s: 300.0,
+            timing_exposure_tolerance_s: 0.003,
+            timing_delay_tolerance_s: 0.006,
         }
     }
 }
@@ -136,6 +148,20 @@ impl IdentificationConfig {
         in_range("mismatch_window_s", self.mismatch_window_s, 0.1, 600.0)?;
         in_range("mismatch_band_sigma", self.mismatch_band_sigma, 0.5, 10.0)?;
         in_range("mismatch_hold_s", self.mismatch_hold_s, 0.0, 600.0)?;
+        in_range("timing_duration_s", self.timing_duration_s, 1.0, 60.0)?;
+        in_range("timing_speed_um_s", self.timing_speed_um_s, 10.0, 2000.0)?;
+        in_range(
+            "timing_exposure_tolerance_s",
+            self.timing_exposure_tolerance_s,
+            1e-4,
+            0.1,
+        )?;
+        in_range(
+            "timing_delay_tolerance_s",
+            self.timing_delay_tolerance_s,
+            1e-4,
+            0.1,
+        )?;
         if !(1..=10_000).contains(&self.diameter_samples) {
             return Err(ParamError::new(
                 "diameter_samples",

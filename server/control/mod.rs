@@ -26,6 +26,7 @@ pub mod pi_controller;
 pub mod pi_current_controller;
 pub mod steering;
 pub mod thesis_lm_allocator;
+pub mod timing_identification;
 
 pub use actuation::{actuate, MapReach};
 pub use allocator::{Allocation, Allocator, AllocatorKind};

@@ -285,17 +285,17 @@ pub fn run(
     )
 }
 
-/// Run one experiment with one setup on `base` and `twin` (with the suite's [`overrides`]),
-/// handing every measured tick to `recorder` too.
-pub fn run_with(
+/// The loop on the twin as `experiment` starts with `setup` (the suite's [`overrides`] on
+/// `base` and `twin`, in virtual time): the camera calibrated, the bead at the experiment's
+/// start selected, the authority map set when the experiment uses it, half a second settled;
+/// with the handle on the twin's world (its truth).
+pub fn twin_core(
     experiment: &Experiment,
     setup: &Setup,
-    duration_s: f64,
     seed: u64,
     base: &Config,
     twin: &Twin,
-    recorder: Option<&dyn RunRecorder>,
-) -> Result<RunResult, SuiteError> {
+) -> Result<(LoopCore, crate::rig::sim::SimHandle), SuiteError> {
     let fail = |message: String| SuiteError::Run {
         experiment: experiment.key,
         setup: setup.label,
@@ -320,6 +320,26 @@ pub fn run_with(
     for _ in 0..settle {
         core.tick();
     }
+    Ok((core, sim))
+}
+
+/// Run one experiment with one setup on `base` and `twin` (with the suite's [`overrides`]),
+/// handing every measured tick to `recorder` too.
+pub fn run_with(
+    experiment: &Experiment,
+    setup: &Setup,
+    duration_s: f64,
+    seed: u64,
+    base: &Config,
+    twin: &Twin,
+    recorder: Option<&dyn RunRecorder>,
+) -> Result<RunResult, SuiteError> {
+    let fail = |message: String| SuiteError::Run {
+        experiment: experiment.key,
+        setup: setup.label,
+        message,
+    };
+    let (mut core, sim) = twin_core(experiment, setup, seed, base, twin)?;
     let mut planned_um = Vec::new();
     // The plan's own figures (A*): its length and the follower time it predicts.
     let (mut planned_length_um, mut predicted_time_s) = (None, None);

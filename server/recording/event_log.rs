@@ -38,6 +38,8 @@ pub const KINDS: &[&str] = &[
     "run_stopped",
     "model_mismatch",
     "model_matched",
+    "timing_identified",
+    "timing_failed",
 ];
 
 impl EventLog {

@@ -354,7 +354,8 @@ impl OverrunWatch {
 
 /// Build the loop state and start the loop and encoder threads. The camera's pixel-to-rig
 /// transform comes from the calibration file when there is one (read here, before the loop
-/// starts), else the nominal one.
+/// starts), else the nominal one; the delay and exposure from the timing file beside it when a
+/// timing identification saved one at this loop rate.
 pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let (transform, source) = calibration_file::load_transform(&config)?;
     let stream_period_s = 1.0 / config.control_loop.stream_fps;
@@ -382,7 +383,12 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
         })
         .map_err(|e| LoopError::Thread(format!("the camera thread: {e}")))?,
     );
+    let saved_timing = crate::config::timing_file::load_for_start(&config)?;
     let mut core = LoopCore::with_transform(config, rig, transform, source)?;
+    if let Some(t) = saved_timing {
+        // The timing identified before (`timing.toml` beside the calibration).
+        core.apply_timing(t.actuation_delay_s, t.exposure_s);
+    }
     let gate = core.gate();
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);
     let (urgent_tx, mut urgent_rx) = mpsc::channel::<Command>(16);

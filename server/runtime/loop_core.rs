@@ -47,6 +47,8 @@ pub enum LoopError {
     Planning(#[from] PlanError),
     #[error("calibration: {0}")]
     Calibration(#[from] marker_calibration::CalibrationError),
+    #[error(transparent)]
+    Timing(#[from] crate::config::timing_file::TimingFileError),
     /// A thread of the loop could not be started.
     #[error("could not start {0}")]
     Thread(String),
@@ -85,6 +87,11 @@ pub struct LoopCore {
     pub(super) speed_map: Option<std::sync::Arc<crate::authority::AuthorityMap>>,
     /// The follower's cruise cap per segment of the waypoint path now followed [um/s].
     pub(super) speed_caps: Vec<f64>,
+    /// A timing identification under way, and the last one's result (`loop_timing`).
+    pub(super) timing_run: Option<super::loop_timing::TimingRun>,
+    pub(super) timing_outcome: Option<super::loop_timing::TimingOutcome>,
+    /// Where the delay and exposure come from: `configured` or `identified`.
+    pub(super) timing_source: &'static str,
 }
 
 pub(super) fn pair(v: Vector2<f64>) -> [f64; 2] {
@@ -161,6 +168,7 @@ impl LoopCore {
                 }),
                 gain_last: None,
                 speeds_scaled_by: 1.0,
+                measured: None,
                 monitor: config.identification.mismatch_monitor.then(|| {
                     crate::vision::InnovationMonitor::new(
                         config
@@ -197,6 +205,9 @@ impl LoopCore {
             events: Vec::new(),
             speed_map: None,
             speed_caps: Vec::new(),
+            timing_run: None,
+            timing_outcome: None,
+            timing_source: "configured",
             config,
         })
     }
@@ -332,11 +343,13 @@ impl LoopCore {
                 self.detect_all(&frame);
             }
             self.timer.timing.detect_ms = lap.next();
-            let decision = self.decide(dt);
+            let mut decision = self.decide(dt);
+            self.timing_demand(&mut decision.output.demand);
             self.timer.timing.control_ms = lap.next();
             let step = self.steering.allocate(decision);
             self.timer.timing.allocate_ms = lap.next();
             self.apply(step.allocation);
+            self.timing_applied();
             self.timer.timing.apply_ms = lap.next();
         }
         self.timer.timing.processing_ms = (clock.monotonic_s() - arrived) * 1e3;

@@ -147,7 +147,7 @@ impl LoopCore {
             force_gain_sigma: e.force_gain_sigma,
             direction_correction: [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]],
             delay_s: self.config.estimator.actuation_delay_s,
-            delay_source: "configured",
+            delay_source: self.timing_source,
             prior_gain: e.prior_gain,
             measured_diameter_um: id.measured_diameter_um(),
             samples: e.samples,

@@ -83,7 +83,7 @@ impl LoopCore {
             TransformSource::Nominal => "nominal",
         };
         // The delay and exposure are whatever `[estimator]` says until they are identified.
-        let timing = "configured";
+        let timing = self.timing_source;
         let field = match self.config.field.model {
             FieldModelKind::Poly55 => "fitted",
             FieldModelKind::Solenoid => "nominal",

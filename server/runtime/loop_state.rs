@@ -35,6 +35,10 @@ pub(crate) struct TrackingState {
     pub(crate) gain_last: Option<(f64, Vector2<f64>, f64)>,
     /// The gain's scalar the speed caps and the time model were last scaled by.
     pub(crate) speeds_scaled_by: f64,
+    /// This frame's tracker position (timestamp [s], position [um]) whether or not the
+    /// estimator accepted it; `None` when the tracker found nothing (the timing
+    /// identification fits the raw response).
+    pub(crate) measured: Option<(f64, Vector2<f64>)>,
     /// The model-mismatch monitor; `None` with `identification.mismatch_monitor` off.
     pub(crate) monitor: Option<crate::vision::InnovationMonitor>,
 }

@@ -114,6 +114,7 @@ impl LoopCore {
             model_mismatch: self.model_mismatch(),
             innovations: self.innovations_info(),
             calibration_status: self.calibration_status(),
+            timing_identification: self.timing_info(),
             timing: self.timer.timing,
             revisions: self.revisions,
             calibration: CalibrationInfo {

@@ -26,9 +26,11 @@ impl LoopCore {
             Err(crate::vision::TrackLost::NoStart) => t.tracker.acquire(frame, None),
             other => other,
         };
+        t.measured = None;
         let lost = match found {
             Ok(detection) => {
                 let z = detection.position_um(&transform);
+                t.measured = Some((now, z));
                 let sigma = detection.sigma_um(&transform).max(1e-3);
                 let during = t.forces.pieces(now - exposure, now);
                 let result = t.estimator.update_exposed(z, sigma, &during);

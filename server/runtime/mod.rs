@@ -12,6 +12,7 @@ mod loop_mismatch;
 mod loop_planning;
 mod loop_state;
 mod loop_telemetry;
+mod loop_timing;
 mod loop_tracking;
 pub mod safety;
 pub mod safety_gate;

@@ -207,7 +207,8 @@ pub struct IdentificationInfo {
     pub direction_correction: [[f64; 2]; 2],
     /// The exposure-to-actuation delay the loop compares with [s].
     pub delay_s: f64,
-    /// Where `delay_s` comes from: `configured` (`estimator.actuation_delay_s`).
+    /// Where `delay_s` comes from: `configured` (`estimator.actuation_delay_s`) or `identified`
+    /// (a timing identification, this session's or the saved one loaded at start).
     pub delay_source: &'static str,
     /// The gain it started from: (measured diameter / model diameter)^2, or 1.
     pub prior_gain: f64,
@@ -267,6 +268,33 @@ pub struct CalibrationStatus {
     pub uncalibrated: Vec<&'static str>,
 }
 
+/// A timing identification (issue 26, item 2; [`crate::control::timing_identification`]).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct TimingIdentificationInfo {
+    /// `running`, `done` or `failed`.
+    pub state: &'static str,
+    /// Share of the excitation commanded (0..1).
+    pub progress: f64,
+    /// The exposure-to-actuation delay found, and its 95 % interval [s].
+    pub delay_s: Option<f64>,
+    pub delay_interval_s: Option<[f64; 2]>,
+    /// The exposure: identified, or the configured one (see `exposure_refused`) [s].
+    pub exposure_s: Option<f64>,
+    pub exposure_interval_s: Option<[f64; 2]>,
+    /// Why the exposure was not identified (the response cannot tell it from a delay).
+    pub exposure_refused: Option<String>,
+    /// The bead's speed over the model's in the fit.
+    pub gain: Option<f64>,
+    /// RMS position residual with the timing found, and with the timing it was told [um].
+    pub rms_residual_um: Option<f64>,
+    pub rms_residual_told_um: Option<f64>,
+    /// Frames fitted, and those left out as outliers.
+    pub frames: usize,
+    pub left_out: usize,
+    /// Why it failed.
+    pub message: Option<String>,
+}
+
 /// The whole state after one tick.
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Telemetry {
@@ -314,6 +342,9 @@ pub struct Telemetry {
     pub model_mismatch: bool,
     pub innovations: Option<InnovationsInfo>,
     pub calibration_status: CalibrationStatus,
+    /// The timing identification (`POST /identify {"what": "timing"}`): running, or the last
+    /// one's result; null before the first.
+    pub timing_identification: Option<TimingIdentificationInfo>,
     pub timing: Timing,
     pub revisions: Revisions,
     pub calibration: CalibrationInfo,
@@ -374,6 +405,21 @@ pub enum Event {
     /// The innovations have been back in their band for the hold time.
     ModelMatched {
         time_s: f64,
+    },
+    /// A timing identification found the delay (and the exposure, when the response tells it)
+    /// and the loop uses them now.
+    TimingIdentified {
+        time_s: f64,
+        delay_s: f64,
+        exposure_s: f64,
+        exposure_identified: bool,
+        rms_residual_um: f64,
+    },
+    /// A timing identification ended without a result (the bead lost, a fault, a response
+    /// that does not determine the delay).
+    TimingFailed {
+        time_s: f64,
+        message: String,
     },
     /// A recorded run started.
     RunStarted {
