@@ -36,6 +36,7 @@ mod serial;
 mod served;
 mod streams;
 mod support;
+mod timing_identification;
 mod twin;
 mod vision;
 mod web_files;

@@ -14,6 +14,7 @@ mod loop_planning;
 mod loop_requests;
 mod loop_state;
 mod loop_telemetry;
+mod loop_timing;
 mod loop_tracking;
 pub mod requests;
 pub mod safety;
