@@ -1624,3 +1624,94 @@ async fn concurrent_controller_patches_of_different_fields_all_land() {
     }
     s.handle.shutdown().await;
 }
+
+/// Issue 26, item 2 over REST: `POST /identify {"what": "timing"}` starts the timing
+/// identification on the loop, its progress and result come in the telemetry, the result is
+/// saved beside the calibration (here its own file) and read by the next start; `field` is
+/// refused by name (the loop does not run it yet); a bad `what` names the field.
+#[tokio::test(flavor = "multi_thread")]
+async fn identify_timing_runs_on_the_loop_saves_it_and_the_next_start_reads_it() {
+    let mut config = test_config();
+    let file = std::env::temp_dir().join(format!(
+        "microsteer-api-identify-{}.timing.toml",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_file(&file);
+    config.identification.timing_file = file.to_string_lossy().into_owned();
+    let s = start(config.clone()).await;
+    let op = || Who::Operator("alice");
+    let (status, v) = call(
+        &s,
+        "POST",
+        "/api/v1/identify",
+        Who::Viewer,
+        Some(json!({"what": "timing"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED, "{v}");
+    let (status, v) = call(
+        &s,
+        "POST",
+        "/api/v1/identify",
+        op(),
+        Some(json!({"what": "gain"})),
+    )
+    .await;
+    assert!(status.is_client_error(), "{status} {v}");
+    assert_eq!(v["field"], "what", "{v}");
+    let (status, v) = call(
+        &s,
+        "POST",
+        "/api/v1/identify",
+        op(),
+        Some(json!({"what": "field"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{v}");
+    assert!(
+        v["message"].as_str().unwrap().contains("identify --field"),
+        "{v}"
+    );
+    let (status, v) = call(
+        &s,
+        "POST",
+        "/api/v1/identify",
+        op(),
+        Some(json!({"what": "timing"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{v}");
+    assert_eq!(v["what"], "timing", "{v}");
+    wait_for(&s.handle, |t| {
+        t.timing_identification
+            .as_ref()
+            .is_some_and(|i| i.state != "running")
+    })
+    .await;
+    let info = s.handle.telemetry().timing_identification.clone().unwrap();
+    assert_eq!(info.state, "done", "{info:?}");
+    let delay = info.delay_s.unwrap();
+    // The default twin acts at once (no `sim.timing`): the delay found is the input lag's
+    // few milliseconds at most.
+    assert!((0.0..0.01).contains(&delay), "{info:?}");
+    assert_eq!(s.handle.telemetry().calibration_status.timing, "identified");
+    let deadline = tokio::time::Instant::now() + DEADLINE;
+    while !file.exists() {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "no timing file saved"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let saved = microsteer::config::timing_file::load(&file).unwrap();
+    assert_eq!(saved.actuation_delay_s, delay);
+    assert_eq!(saved.rate_hz, config.control_loop.rate_hz);
+    s.handle.shutdown().await;
+    // The next start at this rate uses it.
+    let s = start(config).await;
+    let t = s.handle.telemetry();
+    assert_eq!(t.calibration_status.timing, "identified");
+    assert_eq!(t.identification.unwrap().delay_s, delay);
+    s.handle.shutdown().await;
+    let _ = std::fs::remove_file(&file);
+}

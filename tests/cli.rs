@@ -406,3 +406,39 @@ fn serve_refuses_real_coils_behind_the_twins_camera() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("hardware.camera"), "{}", stderr(&o));
 }
+
+/// `microsteer identify --timing` on the twin (issue 26, item 2): told 1.5 times the true delay,
+/// it finds the twin's within 3 ms and writes the file `--out` names; a bad factor and a
+/// request for two things at once are exit 2 by name.
+#[test]
+fn identify_timing_finds_the_twins_delay_and_saves_it() {
+    let out =
+        std::env::temp_dir().join(format!("microsteer-cli-timing-{}.toml", std::process::id()));
+    let _ = std::fs::remove_file(&out);
+    let o = microsteer(&[
+        "identify",
+        "--timing",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v = json(&o);
+    let (found, truth) = (
+        v["delay_s"].as_f64().unwrap(),
+        v["true_delay_s"].as_f64().unwrap(),
+    );
+    assert!((found - truth).abs() <= 0.003, "{v}");
+    assert!(v["source"].as_str().unwrap().contains("simulated"), "{v}");
+    let saved = microsteer::config::timing_file::load(&out).unwrap();
+    assert_eq!(saved.actuation_delay_s, found);
+    let _ = std::fs::remove_file(&out);
+    for args in [
+        &["identify", "--timing", "--told-delay-factor", "0"][..],
+        &["identify", "--timing", "--field"][..],
+        &["identify"][..],
+    ] {
+        let o = microsteer(args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+    }
+}

@@ -29,6 +29,7 @@ pub mod rest;
 pub mod runs;
 pub mod session_caps;
 pub mod telemetry_stream;
+pub mod timing_store;
 pub mod web_files;
 pub mod ws;
 pub mod ws_commands;
@@ -163,6 +164,7 @@ impl AppState {
         }
 
         let events = crate::recording::EventLog::spawn(&loop_handle, config.recording.arrive_um);
+        timing_store::spawn(&loop_handle, &config);
         let rate_limit = Arc::new(rate_limit::RateLimiter::new(
             config.server.command_rate_per_s,
         ));
@@ -263,6 +265,7 @@ pub fn api_router() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(rest::calibration_clicks))
         .routes(routes!(rest::calibration_accept))
         .routes(routes!(rest::calibration_cancel))
+        .routes(routes!(rest::identify))
         .routes(routes!(
             rest::get_lease,
             rest::post_lease,

@@ -62,6 +62,7 @@ the schemas `ServerMessage` and `ClientMessage` below are the same.";
         (name = "safety", description = "Emergency stop and reset"),
         (name = "lease", description = "Who may command"),
         (name = "sim", description = "The digital twin only"),
+        (name = "identification", description = "Finding what the model cannot know: the delay and exposure (issue 26)"),
         (name = "runs", description = "Recorded runs (MCAP files and their catalog) and the events scripts wait for"),
         (name = "docs", description = "This document, its page and the WebSocket"),
     )

@@ -25,6 +25,7 @@ use super::AppState;
 use crate::control::ControlSpec;
 use crate::planning::Obstacle;
 use crate::runtime::commands::CostMap;
+use crate::runtime::requests::{IdentifyBody, IdentifyingReply};
 use crate::runtime::{JogAnswer, PlanPreview, Request};
 
 async fn act(
@@ -672,6 +673,24 @@ pub async fn calibration_cancel(
     caller: Caller,
 ) -> Result<Json<Reply>, ApiError> {
     act(&s, caller, Request::CalibrationCancel).await
+}
+
+#[utoipa::path(
+    post,
+    path = "/identify",
+    tag = "identification",
+    summary = "Identify what the model cannot know: {\"what\": \"timing\"} drives a short open-loop excitation and fits the actuation delay and the exposure (the bead must be tracked; progress and result in the telemetry's timing_identification, saved beside the calibration); \"field\" is not run by the loop yet (503)",
+    request_body = IdentifyBody,
+    responses((status = 200, description = "Started", body = IdentifyingReply), CommandRefusals),
+    security(("operator" = [])),
+    extensions(("x-websocket-action" = json!("identify")))
+)]
+pub async fn identify(
+    State(s): State<AppState>,
+    caller: Caller,
+    ValidJson(b): ValidJson<IdentifyBody>,
+) -> Result<Json<Reply>, ApiError> {
+    act(&s, caller, Request::Identify(b)).await
 }
 
 #[utoipa::path(

@@ -4,7 +4,13 @@
 //! by name, the residual before and after, and the force-direction error against the twin's
 //! true plant (simulated, and said so). Saves the calibration as TOML where `[field]
 //! calibration_file` points (default `field_calibration.toml` in the data directory), which
-//! `config::field_model` applies at every start. `--timing` (item 2) is not built yet.
+//! `config::field_model` applies at every start.
+//!
+//! `microsteer identify --timing` (item 2): the delay and exposure identification
+//! (`LoopCore::start_timing_identification`, what `POST /api/v1/identify {"what": "timing"}`
+//! runs on `serve`) on the twin in virtual time, its result beside the twin's true delay
+//! (simulated, and said so), saved as `timing.toml` beside the camera calibration (read at the
+//! next start at the same loop rate).
 
 use std::path::PathBuf;
 
@@ -20,14 +26,19 @@ pub struct IdentifyArgs {
     /// Calibrate the field: per-coil gain, offset and tilt from the bead's motion.
     #[arg(long)]
     field: bool,
-    /// Identify the actuation delay and the exposure (not built yet: exits with status 2).
+    /// Identify the actuation delay and the exposure from the bead's response to an
+    /// open-loop excitation.
     #[arg(long)]
     timing: bool,
+    /// With `--timing`: the delay the loop is told first, as a factor of the twin's true one.
+    #[arg(long, default_value_t = 1.5)]
+    told_delay_factor: f64,
     /// Print the whole result as JSON on stdout instead of the table.
     #[arg(long)]
     json: bool,
     /// Where to save the calibration (default: [field] calibration_file, else
-    /// field_calibration.toml in the data directory).
+    /// field_calibration.toml in the data directory; with `--timing`, timing.toml beside the
+    /// camera calibration).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Fit and report, save nothing.
@@ -58,13 +69,11 @@ pub struct IdentifyArgs {
 }
 
 pub fn run(args: IdentifyArgs, config: Option<&std::path::Path>) -> anyhow::Result<()> {
-    if args.timing {
-        return Err(usage(
-            "identify --timing (the delay and exposure identification, issue 26 item 2) is not built yet; use --field",
-        ));
+    if args.timing && args.field {
+        return Err(usage("identify one thing at a time: --field or --timing"));
     }
-    if !args.field {
-        return Err(usage("say what to identify: --field"));
+    if !args.field && !args.timing {
+        return Err(usage("say what to identify: --field or --timing"));
     }
     let config = load_config(config)?;
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 1000.0) {
@@ -72,6 +81,9 @@ pub fn run(args: IdentifyArgs, config: Option<&std::path::Path>) -> anyhow::Resu
             "--rate-hz must be in (0, 1000], got {}",
             args.rate_hz
         )));
+    }
+    if args.timing {
+        return run_timing(&args, &config);
     }
     let grid = grid_of(&args.grid)
         .filter(|[w, h]| *w >= 1 && *h >= 1 && w * h <= 100)
@@ -238,4 +250,120 @@ fn truth_of(r: &microsteer::experiments::field_run::FieldRunReport, name: &str) 
 fn grid_of(text: &str) -> Option<[usize; 2]> {
     let (w, h) = text.split_once(',')?;
     Some([w.trim().parse().ok()?, h.trim().parse().ok()?])
+}
+
+/// `identify --timing` on the twin.
+fn run_timing(args: &IdentifyArgs, config: &microsteer::config::Config) -> anyhow::Result<()> {
+    use microsteer::config::timing_file::{save, timing_path, SavedTiming};
+    use microsteer::experiments::suite::{experiments, twin_core, Setup};
+    let f = args.told_delay_factor;
+    if !(f.is_finite() && (0.1..=10.0).contains(&f)) {
+        return Err(usage(format!(
+            "--told-delay-factor must be in [0.1, 10], got {f}"
+        )));
+    }
+    let twin = Twin {
+        told_delay_factor: f,
+        ..if args.twin == "easy" {
+            Twin::easy()
+        } else {
+            Twin::harder()
+        }
+    };
+    let truth_s = twin.delay_s(args.rate_hz);
+    let step = experiments()
+        .into_iter()
+        .find(|e| e.key == "step")
+        .context("the suite's step experiment")?;
+    let (mut core, _) = twin_core(
+        &step,
+        &Setup::best_at(args.rate_hz),
+        args.seed,
+        config,
+        &twin,
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    core.start_timing_identification()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let limit = (4.0 * config.identification.timing_duration_s * args.rate_hz).ceil() as usize + 10;
+    for _ in 0..limit {
+        core.tick();
+        if !core.timing_running() {
+            break;
+        }
+    }
+    let info = core
+        .telemetry()
+        .timing_identification
+        .context("the timing identification did not report")?;
+    let source = format!(
+        "digital twin (simulated), {} twin, seed {}, {} Hz, told {:.2} ms (x{f})",
+        args.twin,
+        args.seed,
+        args.rate_hz,
+        f * truth_s * 1e3
+    );
+    let saved_to = match (info.state, info.delay_s, info.exposure_s) {
+        ("done", Some(delay), Some(exposure)) if !args.no_save => {
+            let path = args.out.clone().unwrap_or_else(|| timing_path(config));
+            save(
+                &path,
+                &SavedTiming {
+                    actuation_delay_s: delay,
+                    delay_interval_s: info.delay_interval_s.unwrap_or([delay, delay]),
+                    exposure_s: exposure,
+                    exposure_identified: info.exposure_refused.is_none(),
+                    rate_hz: args.rate_hz,
+                    identified_unix_s: std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0.0, |d| d.as_secs_f64()),
+                },
+            )?;
+            Some(path)
+        }
+        _ => None,
+    };
+    if args.json {
+        let mut v = serde_json::to_value(&info)?;
+        v["source"] = serde_json::json!(source);
+        v["true_delay_s"] = serde_json::json!(truth_s);
+        v["true_exposure_s"] = serde_json::json!(twin.exposure_s);
+        v["saved_to"] = serde_json::json!(saved_to);
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!("timing identification on the {source}");
+        match (info.delay_s, info.delay_interval_s) {
+            (Some(d), Some([lo, hi])) => println!(
+                "  delay    {:.2} ms (95 % {:.2}..{:.2}); the twin's true delay {:.2} ms",
+                d * 1e3,
+                lo * 1e3,
+                hi * 1e3,
+                truth_s * 1e3
+            ),
+            _ => println!("  no delay: {}", info.message.clone().unwrap_or_default()),
+        }
+        if let Some(e) = info.exposure_s {
+            println!(
+                "  exposure {:.2} ms{}; the twin's {:.2} ms",
+                e * 1e3,
+                info.exposure_refused
+                    .as_ref()
+                    .map_or(String::new(), |r| format!(" ({r})")),
+                twin.exposure_s * 1e3
+            );
+        }
+        if let (Some(r), Some(told)) = (info.rms_residual_um, info.rms_residual_told_um) {
+            println!("  residual {r:.3} um RMS (with the told timing {told:.3} um), {} frames, {} left out", info.frames, info.left_out);
+        }
+        if let Some(p) = &saved_to {
+            println!("  saved to {}", p.display());
+        }
+    }
+    if info.state != "done" {
+        anyhow::bail!(
+            "timing identification failed: {}",
+            info.message.unwrap_or_default()
+        );
+    }
+    Ok(())
 }

@@ -1,5 +1,6 @@
-//! The identified timing (issue 26, item 2): saved beside the camera calibration when a timing
-//! identification succeeds, loaded at start. File I/O lives here, at the edge.
+//! The identified timing (issue 26, item 2): saved beside the camera calibration (in the data
+//! directory, or `identification.timing_file`) when a timing identification succeeds, loaded at
+//! start. File I/O lives here, at the edge.
 //!
 //! The delay holds for the loop rate it was measured at (a delay of one frame is another
 //! delay at another rate): a file measured at another `loop.rate_hz` is not applied, and the
@@ -44,13 +45,14 @@ fn file_error(path: &Path, message: impl Into<String>) -> TimingFileError {
     }
 }
 
-/// `timing.toml` in the folder of the camera calibration file.
+/// `identification.timing_file` (relative to the config file), else `timing.toml` in the data
+/// directory, where `calibration.toml` is by default.
 pub fn timing_path(config: &Config) -> PathBuf {
-    let calibration = super::calibration_file::calibration_path(config);
-    calibration.parent().map_or_else(
-        || PathBuf::from(TIMING_FILE_NAME),
-        |d| d.join(TIMING_FILE_NAME),
-    )
+    if config.identification.timing_file.trim().is_empty() {
+        config.data_dir().join(TIMING_FILE_NAME)
+    } else {
+        config.resolve(&config.identification.timing_file)
+    }
 }
 
 pub fn save(path: &Path, timing: &SavedTiming) -> Result<(), TimingFileError> {
@@ -59,7 +61,10 @@ pub fn save(path: &Path, timing: &SavedTiming) -> Result<(), TimingFileError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| file_error(path, e.to_string()))?;
     }
-    std::fs::write(path, text).map_err(|e| file_error(path, e.to_string()))
+    // Written aside and renamed: a reader (the next start) sees the old file or the new one.
+    let aside = path.with_extension("toml.part");
+    std::fs::write(&aside, text).map_err(|e| file_error(path, e.to_string()))?;
+    std::fs::rename(&aside, path).map_err(|e| file_error(path, e.to_string()))
 }
 
 pub fn load(path: &Path) -> Result<SavedTiming, TimingFileError> {

@@ -100,6 +100,9 @@ pub struct IdentificationConfig {
     pub timing_exposure_tolerance_s: f64,
     /// The delay is refused when its 95 % interval is wider than this [s].
     pub timing_delay_tolerance_s: f64,
+    /// Where an identified timing is saved and read at start (relative to the config file);
+    /// "": `timing.toml` in the data directory, beside the camera's `calibration.toml`.
+    pub timing_file: String,
 }
 
 impl Default for IdentificationConfig {
@@ -128,7 +131,8 @@ impl Default for IdentificationConfig {
             timing_duration_s: 6.0,
             timing_speed_um_s: 300.0,
             timing_exposure_tolerance_s: 0.003,
-            timing_delay_tolerance_s: 0.006,
+            timing_delay_tolerance_s: 0.012,
+            timing_file: String::new(),
         }
     }
 }

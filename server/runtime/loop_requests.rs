@@ -9,8 +9,9 @@ use nalgebra::Vector2;
 use super::commands::{CommandError, ListEdit};
 use super::loop_core::LoopCore;
 use super::requests::{
-    merge, Answer, CalibratingReply, ClicksBody, ClicksReply, ControllerPatch, LoopReply, ModeBody,
-    PresetBody, PresetReply, Request, ResetReply, SelectBody, Written,
+    merge, Answer, CalibratingReply, ClicksBody, ClicksReply, ControllerPatch, IdentifyBody,
+    IdentifyWhat, IdentifyingReply, LoopReply, ModeBody, PresetBody, PresetReply, Request,
+    ResetReply, SelectBody, Written,
 };
 use super::telemetry::Resource;
 use super::timing::TickClock;
@@ -166,6 +167,21 @@ impl LoopCore {
                     calibrating: false,
                 }))
             }
+            Request::Identify(IdentifyBody { what }) => match what {
+                IdentifyWhat::Timing => {
+                    self.start_timing_identification()?;
+                    Answer::reply(LoopReply::Identifying(IdentifyingReply {
+                        what,
+                        duration_s: self.config.identification.timing_duration_s,
+                    }))
+                }
+                IdentifyWhat::Field => {
+                    return Err(CommandError::Unavailable {
+                        message: "identify field: the loop does not run the field                                   self-calibration yet; run `microsteer identify --field`                                   (on the twin) and restart with its field_calibration.toml"
+                            .into(),
+                    })
+                }
+            },
         })
     }
 

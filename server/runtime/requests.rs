@@ -203,6 +203,34 @@ pub enum Request {
     CalibrationStart,
     CalibrationClicks(ClicksBody),
     CalibrationCancel,
+    /// Identify what the model cannot know (issue 26): `timing` drives a short open-loop
+    /// excitation and fits the actuation delay and the exposure to the response
+    /// (`identification.timing_duration_s`; the result in the telemetry's
+    /// `timing_identification` and the event `timing_identified`, saved beside the camera
+    /// calibration); `field` is not run by the loop yet (`microsteer identify --field`).
+    Identify(IdentifyBody),
+}
+
+/// What to identify.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum IdentifyWhat {
+    Timing,
+    Field,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifyBody {
+    pub what: IdentifyWhat,
+}
+
+/// An identification started: it runs for about `duration_s` of loop time.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct IdentifyingReply {
+    pub what: IdentifyWhat,
+    /// How long its excitation runs [s].
+    pub duration_s: f64,
 }
 
 impl Request {
@@ -266,6 +294,7 @@ pub enum LoopReply {
     Reset(ResetReply),
     Calibrating(CalibratingReply),
     Clicks(ClicksReply),
+    Identifying(IdentifyingReply),
 }
 
 /// The changed resource's revision: the state published now carries the change.

@@ -51,6 +51,9 @@ test('the page connects and shows live frames with overlays', async (t) => {
     await page.locator('#st-calib').getByText(/uncalibrated: camera/).waitFor();
     // The model-mismatch monitor's verdict, with its chi-square figures once judged.
     await page.locator('#st-model').getByText(/^(model fits|MODEL MISMATCH|model: –)$/).waitFor();
+    // An operator may identify the timing from the status bar; the loop reports it there.
+    await page.locator('#identify-timing').click();
+    await page.locator('#st-calib').getByText(/identifying timing \d+ %|delay \d+\.\d ms identified|timing identification failed/).waitFor();
   });
 });
 

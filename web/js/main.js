@@ -153,6 +153,11 @@ connection.on('event', (e) => {
     notices.error(`Model mismatch: the bead does not move as the model predicts (mean NIS ${e.mean_nis.toFixed(1)}, band ${e.band[0].toFixed(1)}–${e.band[1].toFixed(1)}).${calibrate}`);
   }
   if (e.event === 'model_matched') notices.info('The model fits the bead again.');
+  if (e.event === 'timing_identified') {
+    const exposure = e.exposure_identified ? `, exposure ${(e.exposure_s * 1e3).toFixed(1)} ms` : ' (exposure as configured: the response cannot tell it)';
+    notices.info(`Timing identified: delay ${(e.delay_s * 1e3).toFixed(1)} ms${exposure}; the loop uses it now and it is saved.`);
+  }
+  if (e.event === 'timing_failed') notices.error(`Timing identification failed: ${e.message}`);
 });
 connection.on('frame', (f) => view.pushFrame(f));
 

@@ -24,6 +24,7 @@ export class StatusBar {
       ident: $('#st-ident'),
       model: $('#st-model'),
       calib: $('#st-calib'),
+      identifyTiming: $('#identify-timing'),
       time: $('#st-time'),
     };
     this.conn = { state: 'connecting' };
@@ -36,6 +37,7 @@ export class StatusBar {
     this.el.take.addEventListener('click', () => this.take());
     this.el.release.addEventListener('click', () => this.release());
     this.el.conn.addEventListener('click', () => connection.retryNow());
+    this.el.identifyTiming?.addEventListener('click', () => this.identifyTiming());
     store.subscribe('permissions', () => this.render());
     store.subscribe('lease', () => this.renderLease());
     setInterval(() => this.render(), 250);
@@ -103,6 +105,12 @@ export class StatusBar {
     el.time.textContent = s.telemetry ? `t ${s.telemetry.time_s.toFixed(0)} s` : "";
   }
 
+  /** Start the timing identification; its progress and result show beside. */
+  async identifyTiming() {
+    const r = await this.commands.send('identify', { what: 'timing' });
+    if (r) this.notices.info(`Identifying the timing: about ${r.duration_s.toFixed(0)} s of small moves of the bead.`);
+  }
+
   /** The model-mismatch monitor's verdict, and what is still nominal. */
   renderModel(t) {
     const { model, calib } = this.el;
@@ -129,7 +137,16 @@ export class StatusBar {
       return;
     }
     calib.dataset.state = cs.uncalibrated.length ? 'uncalibrated' : 'calibrated';
-    calib.textContent = cs.uncalibrated.length ? `uncalibrated: ${cs.uncalibrated.join(', ')}` : 'calibrated';
+    const ti = t.timing_identification;
+    const timing = ti?.state === 'running' ? ` · identifying timing ${(100 * ti.progress).toFixed(0)} %`
+      : ti?.state === 'failed' ? ` · timing identification failed: ${ti.message}`
+        : ti?.state === 'done' ? ` · delay ${(ti.delay_s * 1e3).toFixed(1)} ms identified` : '';
+    calib.textContent = (cs.uncalibrated.length ? `uncalibrated: ${cs.uncalibrated.join(', ')}` : 'calibrated') + timing;
+    const button = this.el.identifyTiming;
+    if (button) {
+      button.hidden = !(this.store.isOperator && this.store.connected);
+      button.disabled = ti?.state === 'running';
+    }
     calib.title = `camera ${cs.camera}, timing ${cs.timing}, field ${cs.field}`
       + (cs.uncalibrated.length ? '\nFigures measured now are in nominal units: calibrate before you publish one.' : '');
   }

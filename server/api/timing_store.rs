@@ -1,0 +1,55 @@
+//! Saving an identified timing (issue 26, item 2) beside the camera calibration: the loop
+//! applies what it found and says so (`timing_identified`); the file is written here, at the
+//! edge, off the loop, and read at the next start (`config::timing_file`).
+
+use tokio::sync::broadcast::error::RecvError;
+
+use crate::config::timing_file::{save, timing_path, SavedTiming};
+use crate::config::Config;
+use crate::runtime::{Event, LoopHandle};
+
+/// Save every timing the loop identifies from now on (on the current tokio runtime).
+pub fn spawn(loop_handle: &LoopHandle, config: &Config) {
+    let path = timing_path(config);
+    let rate_hz = config.control_loop.rate_hz;
+    let mut events = loop_handle.subscribe_events();
+    let handle = loop_handle.clone();
+    tokio::spawn(async move {
+        loop {
+            let (delay_s, exposure_s, exposure_identified) = match events.recv().await {
+                Ok(Event::TimingIdentified {
+                    delay_s,
+                    exposure_s,
+                    exposure_identified,
+                    ..
+                }) => (delay_s, exposure_s, exposure_identified),
+                Ok(_) | Err(RecvError::Lagged(_)) => continue,
+                Err(RecvError::Closed) => break,
+            };
+            let interval = handle
+                .telemetry()
+                .timing_identification
+                .as_ref()
+                .and_then(|t| t.delay_interval_s)
+                .unwrap_or([delay_s, delay_s]);
+            let timing = SavedTiming {
+                actuation_delay_s: delay_s,
+                delay_interval_s: interval,
+                exposure_s,
+                exposure_identified,
+                rate_hz,
+                identified_unix_s: std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64()),
+            };
+            let path = path.clone();
+            let saved =
+                tokio::task::spawn_blocking(move || save(&path, &timing).map(|()| path)).await;
+            match saved {
+                Ok(Ok(path)) => tracing::info!(path = %path.display(), "identified timing saved"),
+                Ok(Err(e)) => tracing::error!(error = %e, "the identified timing was not saved"),
+                Err(e) => tracing::error!(error = %e, "the identified timing was not saved"),
+            }
+        }
+    });
+}
