@@ -89,7 +89,7 @@ fn the_monitor_raises_model_mismatch_when_the_bead_does_worse_than_the_model_all
             true,
         ),
         (
-            "told 1.5 x the delay, 2 % claimed",
+            "1.4 x stronger and told 1.5 x the delay, 2 % claimed",
             Twin {
                 told_delay_factor: 1.5,
                 ..stronger.clone()

@@ -73,11 +73,52 @@ fn the_delay_is_identified_within_three_milliseconds_at_30_and_100_hz() {
 }
 
 #[test]
-fn without_a_tracked_bead_it_is_refused_by_name() {
+fn on_the_marker_plate_it_is_refused_by_name() {
     let twin = Twin::harder();
     let (mut core, _) =
         twin_core(&step(), &Setup::best_at(30.0), 1, &Config::default(), &twin).unwrap();
     core.start_calibration().unwrap();
     let e = core.start_timing_identification().unwrap_err();
     assert!(e.to_string().contains("marker plate"), "{e}");
+}
+
+/// A stop (or any request, a fault) during the excitation ends it at once: the run reports
+/// failed naming what came first, the coils are at zero on the next tick and the loop stays
+/// idle (it never resumes a driving mode by itself).
+#[test]
+fn a_stop_during_the_excitation_ends_it_and_the_coils_go_to_zero() {
+    use microsteer::runtime::requests::ModeBody;
+    use microsteer::runtime::{Mode, NoTickClock, Request};
+    for stop in [
+        Request::SetMode(ModeBody { mode: Mode::Idle }),
+        Request::Hold,
+        Request::CalibrationStart,
+    ] {
+        let (mut core, _) = twin_core(
+            &step(),
+            &Setup::best_at(30.0),
+            2,
+            &Config::default(),
+            &Twin::harder(),
+        )
+        .unwrap();
+        core.start_timing_identification().unwrap();
+        // Into the doublets: the coils are driven.
+        let mut driven = false;
+        for _ in 0..40 {
+            driven |= core.tick().telemetry.currents_a.iter().any(|i| *i != 0.0);
+        }
+        assert!(driven, "the excitation drives the coils");
+        let name = stop.name();
+        let _ = core.request(stop, &NoTickClock);
+        assert!(!core.timing_running(), "{name}: still running");
+        let t = core.tick().telemetry;
+        let info = t.timing_identification.unwrap();
+        assert_eq!(info.state, "failed", "{name}");
+        assert!(info.message.unwrap().contains(name), "{name}");
+        if name != "hold" {
+            assert_eq!(t.currents_a, [0.0; 4], "{name}: coils at zero");
+            assert_eq!(t.mode, Mode::Idle, "{name}");
+        }
+    }
 }

@@ -13,25 +13,26 @@ pub fn spawn(loop_handle: &LoopHandle, config: &Config) {
     let path = timing_path(config);
     let rate_hz = config.control_loop.rate_hz;
     let mut events = loop_handle.subscribe_events();
-    let handle = loop_handle.clone();
     tokio::spawn(async move {
         loop {
-            let (delay_s, exposure_s, exposure_identified) = match events.recv().await {
+            let (delay_s, interval, exposure_s, exposure_identified) = match events.recv().await {
                 Ok(Event::TimingIdentified {
                     delay_s,
+                    delay_interval_s,
                     exposure_s,
                     exposure_identified,
                     ..
-                }) => (delay_s, exposure_s, exposure_identified),
-                Ok(_) | Err(RecvError::Lagged(_)) => continue,
+                }) => (delay_s, delay_interval_s, exposure_s, exposure_identified),
+                Ok(_) => continue,
+                Err(RecvError::Lagged(n)) => {
+                    tracing::error!(
+                        missed = n,
+                        "events missed: an identified timing may not be saved"
+                    );
+                    continue;
+                }
                 Err(RecvError::Closed) => break,
             };
-            let interval = handle
-                .telemetry()
-                .timing_identification
-                .as_ref()
-                .and_then(|t| t.delay_interval_s)
-                .unwrap_or([delay_s, delay_s]);
             let timing = SavedTiming {
                 actuation_delay_s: delay_s,
                 delay_interval_s: interval,

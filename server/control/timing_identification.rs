@@ -210,6 +210,9 @@ struct Solved {
 impl<'a> Regression<'a> {
     fn new(frames: &'a [TimingFrame], integrals: &'a Integrals) -> Option<Self> {
         let n = frames.len();
+        if n < 2 {
+            return None;
+        }
         let (t0, t1) = (frames[0].t_s, frames[n - 1].t_s);
         let knots: Vec<f64> = (1..)
             .map(|k| t0 + k as f64 * DRIFT_KNOT_S)
@@ -398,7 +401,7 @@ pub fn fit_timing(
     let kept: Vec<TimingFrame> = frames
         .iter()
         .zip(&residuals)
-        .filter(|(_, &r)| r <= 6.0 * robust_sigma.max(1e-6))
+        .filter(|(_, &r)| r.is_finite() && r <= 6.0 * robust_sigma.max(1e-6))
         .map(|(f, _)| *f)
         .collect();
     let trimmed = if kept.len() < frames.len() {
@@ -421,7 +424,9 @@ pub fn fit_timing(
         exposure_interval_s,
         exposure_refused,
     } = found;
-    if delay_interval_s[1] - delay_interval_s[0] > search.delay_tolerance_s {
+    // (A NaN interval, from a response no (d, e) fits, is refused too.)
+    let width = delay_interval_s[1] - delay_interval_s[0];
+    if !width.is_finite() || width > search.delay_tolerance_s {
         return Err(TimingError::DelayNotDetermined {
             best_s: delay_s,
             interval_s: delay_interval_s,

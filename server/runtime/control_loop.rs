@@ -386,8 +386,14 @@ pub fn spawn(config: Config, rig: Rig) -> Result<LoopHandle, LoopError> {
     let saved_timing = crate::config::timing_file::load_for_start(&config)?;
     let mut core = LoopCore::with_transform(config, rig, transform, source)?;
     if let Some(t) = saved_timing {
-        // The timing identified before (`timing.toml` beside the calibration).
-        core.apply_timing(t.actuation_delay_s, t.exposure_s);
+        // The timing identified before (`timing.toml` beside the calibration); an exposure it
+        // could not tell stays the one configured now.
+        let exposure = if t.exposure_identified {
+            t.exposure_s
+        } else {
+            core.config().estimator.exposure_s
+        };
+        core.apply_timing(t.actuation_delay_s, exposure);
     }
     let gate = core.gate();
     let (command_tx, mut command_rx) = mpsc::channel::<Command>(64);

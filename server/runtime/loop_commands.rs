@@ -21,11 +21,13 @@ impl LoopCore {
                 let _ = reply.send(self.request(request, clock));
             }
             Command::EmergencyStop { reason, reply } => {
+                self.cancel_timing("the emergency stop");
                 self.emergency_stop(&reason);
                 let _ = reply.send(Ok(()));
             }
             Command::SpeedMap { map } => self.set_speed_map(map),
             Command::OperatorLost { who } => {
+                self.cancel_timing("the operator was lost");
                 if self.mode.drives() {
                     self.latch(
                         FaultKind::OperatorLost,
@@ -34,7 +36,8 @@ impl LoopCore {
                 }
             }
             Command::LeaseReleased { who, reply } => {
-                let driving = self.mode.drives();
+                let driving = self.mode.drives() || self.timing_running();
+                self.cancel_timing("the lease was released");
                 if driving {
                     tracing::warn!(%who, "lease released while driving: mode idle, coils off");
                     self.change_mode(Mode::Idle);
@@ -52,9 +55,11 @@ impl LoopCore {
                 saved_to,
                 reply,
             } => {
+                self.cancel_timing("a calibration");
                 let _ = reply.send(self.apply_calibration(calibration, saved_to));
             }
             Command::SimFaults { faults, reply } => {
+                self.cancel_timing("injected twin faults");
                 let _ = reply.send(self.set_sim_faults(faults));
             }
             Command::Shutdown => {}

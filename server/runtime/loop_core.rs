@@ -256,6 +256,9 @@ impl LoopCore {
     /// zeroes the coils again.
     pub fn latch(&mut self, kind: FaultKind, message: impl Into<String>) {
         let _ = self.coils_off();
+        // No open-loop excitation outlives a fault.
+        self.cancel_timing("a fault was latched");
+        self.steering.set_excitation(None);
         if self.faults.iter().any(|f| f.kind == kind) {
             return;
         }
@@ -466,6 +469,8 @@ impl LoopCore {
 
     /// Zero the coils (shutdown).
     pub fn shutdown(&mut self) {
+        self.cancel_timing("shutdown");
+        self.steering.set_excitation(None);
         self.change_mode(Mode::Idle);
         if let Err(e) = self.coils_off() {
             tracing::error!(error = %e, "could not zero the coils at shutdown");

@@ -27,6 +27,11 @@ impl LoopCore {
         request: Request,
         clock: &dyn TickClock,
     ) -> Result<Answer, CommandError> {
+        // Any request but the identification's own ends a timing identification under way:
+        // nothing drives open loop past a stop, a mode, a calibration or a scene edit.
+        if !matches!(request, Request::Identify(_)) {
+            self.cancel_timing(request.name());
+        }
         let waypoint = |x_um: f64, y_um: f64| Vector2::new(x_um, y_um);
         Ok(match request {
             Request::SetTarget(p) => {
@@ -167,21 +172,24 @@ impl LoopCore {
                     calibrating: false,
                 }))
             }
-            Request::Identify(IdentifyBody { what }) => match what {
-                IdentifyWhat::Timing => {
-                    self.start_timing_identification()?;
-                    Answer::reply(LoopReply::Identifying(IdentifyingReply {
-                        what,
-                        duration_s: self.config.identification.timing_duration_s,
-                    }))
+            Request::Identify(IdentifyBody { what }) => {
+                match what {
+                    IdentifyWhat::Timing => {
+                        self.start_timing_identification()?;
+                        Answer::reply(LoopReply::Identifying(IdentifyingReply {
+                            what,
+                            duration_s: self.config.identification.timing_duration_s,
+                        }))
+                    }
+                    IdentifyWhat::Field => return Err(CommandError::Unavailable {
+                        message:
+                            "identify field: the loop does not run the field self-calibration yet; \
+                                  run `microsteer identify --field` (on the twin) and restart \
+                                  with its field_calibration.toml"
+                                .into(),
+                    }),
                 }
-                IdentifyWhat::Field => {
-                    return Err(CommandError::Unavailable {
-                        message: "identify field: the loop does not run the field                                   self-calibration yet; run `microsteer identify --field`                                   (on the twin) and restart with its field_calibration.toml"
-                            .into(),
-                    })
-                }
-            },
+            }
         })
     }
 

@@ -11,8 +11,9 @@
 //!
 //! Open loop on purpose: feedback would correlate the commands with the tracker's noise and
 //! bias the fit. The run is short (`identification.timing_duration_s`) and slow
-//! (`timing_speed_um_s`), a lost bead or a fault ends it, and the mode the operator had is
-//! restored after.
+//! (`timing_speed_um_s`); a fault, the tracker losing the bead, and any command (a stop, a mode,
+//! the lease released, the operator lost, a calibration) end it, and the loop stays idle after
+//! it. The fit runs off the loop's thread with the coils at zero.
 
 use nalgebra::Vector2;
 
@@ -32,8 +33,8 @@ pub(crate) struct TimingRun {
     next: usize,
     frames: Vec<TimingFrame>,
     commands: Vec<TimingCommand>,
-    /// The mode to return to.
-    mode_before: Mode,
+    /// The fit, running off the loop's thread once the pattern is done (the coils at zero).
+    fitting: Option<std::sync::mpsc::Receiver<Result<TimingFit, String>>>,
     /// The last measurement's timestamp, to keep each frame once.
     last_frame_s: Option<f64>,
     /// Since when the tracker has found nothing [s].
@@ -84,7 +85,7 @@ impl LoopCore {
             next: 0,
             frames: Vec::with_capacity(frames),
             commands: Vec::with_capacity(frames),
-            mode_before: self.mode,
+            fitting: None,
             last_frame_s: None,
             missing_since_s: None,
         });
@@ -102,6 +103,18 @@ impl LoopCore {
         let Some(run) = self.timing_run.as_mut() else {
             return;
         };
+        if let Some(fitting) = &run.fitting {
+            // The pattern is done: the coils stay at zero until the fit answers.
+            *demand = Demand::Off;
+            match fitting.try_recv() {
+                Ok(result) => self.end_timing(result),
+                Err(std::sync::mpsc::TryRecvError::Empty) => {}
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                    self.end_timing(Err("timing identification: the fit stopped".into()))
+                }
+            }
+            return;
+        }
         let now = self.timer.time_s;
         match self.tracking.measured {
             Some((t, z)) if t == now => {
@@ -146,6 +159,9 @@ impl LoopCore {
         let Some(run) = self.timing_run.as_mut() else {
             return;
         };
+        if run.fitting.is_some() {
+            return;
+        }
         run.commands.push(TimingCommand {
             t_s: time_s,
             u_um_s: force / drag * 1e6,
@@ -164,29 +180,60 @@ impl LoopCore {
             exposure_tolerance_s: self.config.identification.timing_exposure_tolerance_s,
             delay_tolerance_s: self.config.identification.timing_delay_tolerance_s,
         };
-        let fit = fit_timing(
-            &run.frames,
-            &run.commands,
-            &search,
-            Some((e.actuation_delay_s, e.exposure_s)),
-        )
-        .map_err(|e| e.to_string());
-        self.end_timing(fit);
+        // The search takes a good part of a second: off the loop's thread, the coils at zero
+        // (the pattern ends with `lead` frames of none) until it answers.
+        let told = Some((e.actuation_delay_s, e.exposure_s));
+        let (frames, commands) = (
+            std::mem::take(&mut run.frames),
+            std::mem::take(&mut run.commands),
+        );
+        let (tx, rx) = std::sync::mpsc::channel();
+        let spawned = std::thread::Builder::new()
+            .name("timing-fit".into())
+            .spawn(move || {
+                let fit = fit_timing(&frames, &commands, &search, told).map_err(|e| e.to_string());
+                let _ = tx.send(fit);
+            });
+        match spawned {
+            Ok(_) => run.fitting = Some(rx),
+            Err(e) => self.end_timing(Err(format!(
+                "timing identification: no thread for the fit: {e}"
+            ))),
+        }
     }
 
-    /// End the run with its result: apply a fit, restore the mode, tell.
+    /// A command or a fault came while a run was under way: it ends, failed, and the mode stays
+    /// what the command made it (idle with the run). Nothing drives open loop past it.
+    pub(super) fn cancel_timing(&mut self, reason: &str) {
+        if self.timing_run.is_some() {
+            self.end_timing(Err(format!(
+                "timing identification stopped: {reason} came first"
+            )));
+        }
+    }
+
+    /// End the run with its result: apply a fit and tell. The mode stays idle: the operator
+    /// holds or goes again (a mode that drives is never resumed by itself).
     fn end_timing(&mut self, result: Result<TimingFit, String>) {
-        let Some(run) = self.timing_run.take() else {
+        if self.timing_run.take().is_none() {
             return;
-        };
+        }
         let time_s = self.timer.time_s;
         match result {
             Ok(fit) => {
-                self.apply_timing(fit.delay_s, fit.exposure_s);
+                // An exposure the response could not tell is the one configured then, not a
+                // finding: only the delay is applied.
+                let exposure = if fit.exposure_refused.is_none() {
+                    fit.exposure_s
+                } else {
+                    self.config.estimator.exposure_s
+                };
+                self.apply_timing(fit.delay_s, exposure);
                 self.events.push(Event::TimingIdentified {
                     time_s,
                     delay_s: fit.delay_s,
-                    exposure_s: fit.exposure_s,
+                    delay_interval_s: fit.delay_interval_s,
+                    exposure_s: exposure,
                     exposure_identified: fit.exposure_refused.is_none(),
                     rms_residual_um: fit.rms_residual_um,
                 });
@@ -199,9 +246,6 @@ impl LoopCore {
                 });
                 self.timing_outcome = Some(TimingOutcome::Failed(message));
             }
-        }
-        if self.faults.is_empty() {
-            self.change_mode(run.mode_before);
         }
     }
 

@@ -420,6 +420,9 @@ pub enum Event {
     TimingIdentified {
         time_s: f64,
         delay_s: f64,
+        /// Its 95 % interval [s].
+        delay_interval_s: [f64; 2],
+        /// The exposure the loop uses now: identified, or as configured [s].
         exposure_s: f64,
         exposure_identified: bool,
         rms_residual_um: f64,
