@@ -262,6 +262,13 @@ impl LoopCore {
             .replace_controller(self.config.control.build_controller());
         // The rate schedule closes its loops through the delay found.
         self.steering.set_actuation_delay(Some(delay_s));
+        // The new controller keeps the waypoint path's speed caps (as the identified gain
+        // scales them).
+        if !self.speed_caps.is_empty() {
+            let scale = self.speed_scale();
+            self.steering
+                .set_speed_caps(self.speed_caps.iter().map(|c| c * scale).collect());
+        }
         self.tracking.estimator = crate::vision::KalmanEstimator::for_rig(
             &self.config.estimator,
             &self.config.particle,

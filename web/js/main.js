@@ -155,7 +155,7 @@ connection.on('event', (e) => {
   if (e.event === 'model_matched') notices.info('The model fits the bead again.');
   if (e.event === 'timing_identified') {
     const exposure = e.exposure_identified ? `, exposure ${(e.exposure_s * 1e3).toFixed(1)} ms` : ' (exposure as configured: the response cannot tell it)';
-    notices.info(`Timing identified: delay ${(e.delay_s * 1e3).toFixed(1)} ms${exposure}; the loop uses it now and it is saved.`);
+    notices.info(`Timing identified: delay ${(e.delay_s * 1e3).toFixed(1)} ms${exposure}; the loop uses it now; the server saves it beside the calibration.`);
   }
   if (e.event === 'timing_failed') notices.error(`Timing identification failed: ${e.message}`);
 });
