@@ -1649,29 +1649,20 @@ async fn identify_timing_runs_on_the_loop_saves_it_and_the_next_start_reads_it()
     )
     .await;
     assert_eq!(status, StatusCode::UNAUTHORIZED, "{v}");
-    let (status, v) = call(
-        &s,
-        "POST",
-        "/api/v1/identify",
-        op(),
-        Some(json!({"what": "gain"})),
-    )
-    .await;
-    assert!(status.is_client_error(), "{status} {v}");
-    assert_eq!(v["field"], "what", "{v}");
-    let (status, v) = call(
-        &s,
-        "POST",
-        "/api/v1/identify",
-        op(),
-        Some(json!({"what": "field"})),
-    )
-    .await;
-    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{v}");
-    assert!(
-        v["message"].as_str().unwrap().contains("identify --field"),
-        "{v}"
-    );
+    // A value it does not know (`field` too: the loop does not run the field calibration yet)
+    // is refused by name.
+    for what in ["gain", "field"] {
+        let (status, v) = call(
+            &s,
+            "POST",
+            "/api/v1/identify",
+            op(),
+            Some(json!({ "what": what })),
+        )
+        .await;
+        assert!(status.is_client_error(), "{what}: {status} {v}");
+        assert_eq!(v["field"], "what", "{what}: {v}");
+    }
     let (status, v) = call(
         &s,
         "POST",

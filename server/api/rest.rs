@@ -679,7 +679,7 @@ pub async fn calibration_cancel(
     post,
     path = "/identify",
     tag = "identification",
-    summary = "Identify what the model cannot know: {\"what\": \"timing\"} drives a short open-loop excitation and fits the actuation delay and the exposure (the bead must be tracked; progress and result in the telemetry's timing_identification, saved beside the calibration); \"field\" is not run by the loop yet (503)",
+    summary = "Identify what the model cannot know: {\"what\": \"timing\"} drives a short open-loop excitation and fits the actuation delay and the exposure (the bead must be tracked; progress and result in the telemetry's timing_identification, saved beside the calibration); the field self-calibration is not run by the loop yet (microsteer identify --field)",
     request_body = IdentifyBody,
     responses((status = 200, description = "Started", body = IdentifyingReply), CommandRefusals),
     security(("operator" = [])),

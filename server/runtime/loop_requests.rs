@@ -172,24 +172,15 @@ impl LoopCore {
                     calibrating: false,
                 }))
             }
-            Request::Identify(IdentifyBody { what }) => {
-                match what {
-                    IdentifyWhat::Timing => {
-                        self.start_timing_identification()?;
-                        Answer::reply(LoopReply::Identifying(IdentifyingReply {
-                            what,
-                            duration_s: self.config.identification.timing_duration_s,
-                        }))
-                    }
-                    IdentifyWhat::Field => return Err(CommandError::Unavailable {
-                        message:
-                            "identify field: the loop does not run the field self-calibration yet; \
-                                  run `microsteer identify --field` (on the twin) and restart \
-                                  with its field_calibration.toml"
-                                .into(),
-                    }),
+            Request::Identify(IdentifyBody { what }) => match what {
+                IdentifyWhat::Timing => {
+                    self.start_timing_identification()?;
+                    Answer::reply(LoopReply::Identifying(IdentifyingReply {
+                        what,
+                        duration_s: self.config.identification.timing_duration_s,
+                    }))
                 }
-            }
+            },
         })
     }
 

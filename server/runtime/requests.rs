@@ -207,7 +207,8 @@ pub enum Request {
     /// excitation and fits the actuation delay and the exposure to the response
     /// (`identification.timing_duration_s`; the result in the telemetry's
     /// `timing_identification` and the event `timing_identified`, saved beside the camera
-    /// calibration); `field` is not run by the loop yet (`microsteer identify --field`).
+    /// calibration). The field self-calibration is not run by the loop yet (`microsteer
+    /// identify --field`): `field` is not a value here until it is.
     Identify(IdentifyBody),
 }
 
@@ -216,7 +217,6 @@ pub enum Request {
 #[serde(rename_all = "snake_case")]
 pub enum IdentifyWhat {
     Timing,
-    Field,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
