@@ -33,16 +33,13 @@ pub fn spawn(loop_handle: &LoopHandle, config: &Config) {
                 }
                 Err(RecvError::Closed) => break,
             };
-            let timing = SavedTiming {
-                actuation_delay_s: delay_s,
-                delay_interval_s: interval,
+            let timing = SavedTiming::identified_now(
+                delay_s,
+                interval,
                 exposure_s,
                 exposure_identified,
                 rate_hz,
-                identified_unix_s: std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0.0, |d| d.as_secs_f64()),
-            };
+            );
             let path = path.clone();
             let saved =
                 tokio::task::spawn_blocking(move || save(&path, &timing).map(|()| path)).await;

@@ -308,16 +308,13 @@ fn run_timing(args: &IdentifyArgs, config: &microsteer::config::Config) -> anyho
             let path = args.out.clone().unwrap_or_else(|| timing_path(config));
             save(
                 &path,
-                &SavedTiming {
-                    actuation_delay_s: delay,
-                    delay_interval_s: info.delay_interval_s.unwrap_or([delay, delay]),
-                    exposure_s: exposure,
-                    exposure_identified: info.exposure_refused.is_none(),
-                    rate_hz: args.rate_hz,
-                    identified_unix_s: std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .map_or(0.0, |d| d.as_secs_f64()),
-                },
+                &SavedTiming::identified_now(
+                    delay,
+                    info.delay_interval_s.unwrap_or([delay, delay]),
+                    exposure,
+                    info.exposure_refused.is_none(),
+                    args.rate_hz,
+                ),
             )?;
             Some(path)
         }

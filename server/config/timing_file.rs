@@ -32,6 +32,28 @@ pub struct SavedTiming {
     pub identified_unix_s: f64,
 }
 
+impl SavedTiming {
+    /// What a timing identification at `rate_hz` found, stamped now.
+    pub fn identified_now(
+        actuation_delay_s: f64,
+        delay_interval_s: [f64; 2],
+        exposure_s: f64,
+        exposure_identified: bool,
+        rate_hz: f64,
+    ) -> SavedTiming {
+        SavedTiming {
+            actuation_delay_s,
+            delay_interval_s,
+            exposure_s,
+            exposure_identified,
+            rate_hz,
+            identified_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum TimingFileError {
     #[error("timing file {path}: {message}")]

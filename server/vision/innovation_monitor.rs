@@ -138,7 +138,7 @@ impl InnovationMonitor {
         if self.window.is_empty() {
             self.sum = 0.0;
         }
-        let Some(state) = self.judgeable() else {
+        let Some(state) = self.state() else {
             return Verdict::Same;
         };
         if state.mean_nis > state.band[1] {
@@ -162,8 +162,8 @@ impl InnovationMonitor {
         Verdict::Same
     }
 
-    /// The mean and band when the window holds enough samples.
-    fn judgeable(&self) -> Option<MonitorState> {
+    /// The view now: the mean and band once the window holds enough samples, else `None`.
+    pub fn state(&self) -> Option<MonitorState> {
         let n = self.window.len();
         if n < self.settings.min_samples.max(1) {
             return None;
@@ -184,11 +184,6 @@ impl InnovationMonitor {
             outside_since_s: self.outside_since_s,
             mismatch: self.mismatch,
         })
-    }
-
-    /// The view now; `None` until the window holds enough samples.
-    pub fn state(&self) -> Option<MonitorState> {
-        self.judgeable()
     }
 
     /// The verdict (kept while the window refills after a restart).
